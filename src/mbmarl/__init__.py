@@ -1,0 +1,6 @@
+"""mbmarl: Multi-Behavior Multi-Agent Reinforcement Learning for informed search."""
+
+from mbmarl.errors import MbmarlError
+
+__version__ = "0.1.0"
+__all__ = ["MbmarlError", "__version__"]

@@ -1,0 +1,162 @@
+"""Environment 1: plume source search on a 3D point field (the paper's underwater gas leak).
+
+State of an agent: the index of the field point it sits on. Observation: (x, y, z, c) of that
+point, x/y/z in the field's units measured from the field's lower corner (so float32 keeps full
+precision for offset coordinates such as UTM metres).
+
+Choices the paper leaves open (also in the README):
+- moves are +-step along each axis the field extends along (6 in 3D, 4 on a flat field),
+  ``step_size`` defaults to the field spacing (median nearest-neighbour distance);
+- after a move the agent snaps to the nearest field point (O(1) lookup table, see fields.field);
+- a move whose target leaves the bounding box gives -100; the target is clipped to the box
+  ("put back inside") and snapped, so the agent ends on the nearest point at the wall;
+- the source is found when the target point (default: the highest-concentration point) lies
+  within ``detection_range`` (default 2 x spacing) of the agent's point: +100 and that agent is
+  done. Otherwise +5 if the concentration rose, -5 if it fell or stayed equal.
+  Priority: found > out of bounds > concentration change;
+- start positions: uniform over the field points within ``start_radius`` of ``start_center``
+  (default: the whole field), excluding points from which the source is already detected.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbmarl.envs.base import MultiAgentEnv
+from mbmarl.errors import MbmarlError
+from mbmarl.fields.field import Field, Lookup, build_lookup
+
+_UNIT = np.eye(3)
+
+
+class PlumeParams(NamedTuple):
+    points: jax.Array  # [N, 3] relative to the field's lower corner
+    conc: jax.Array  # [N]
+    table: jax.Array  # [cells] nearest-point index per lookup cell
+    lut_shape: jax.Array  # [3]
+    cell: jax.Array  # [3]
+    upper: jax.Array  # [3] box is [0, upper]
+    moves: jax.Array  # [A, 3] unit directions
+    step_size: jax.Array
+    detection_range: jax.Array
+    target: jax.Array  # [3]
+    start_center: jax.Array  # [3]
+    start_radius: jax.Array
+    max_steps: jax.Array
+    reward_up: jax.Array
+    reward_down: jax.Array
+    reward_out: jax.Array
+    reward_found: jax.Array
+
+
+def snap(params: PlumeParams, rel_pos):
+    ijk = jnp.floor(rel_pos / params.cell).astype(jnp.int32)
+    ijk = jnp.clip(ijk, 0, params.lut_shape - 1)
+    flat = (ijk[..., 0] * params.lut_shape[1] + ijk[..., 1]) * params.lut_shape[2] + ijk[..., 2]
+    return params.table[flat]
+
+
+class PlumeEnv(MultiAgentEnv):
+    name = "plume"
+    obs_dim = 4
+
+    def __init__(
+        self,
+        fld: Field,
+        num_agents: int = 4,
+        *,
+        step_size: float | None = None,
+        detection_range: float | None = None,
+        max_steps: int = 1000,
+        target=None,
+        start_center=None,
+        start_radius: float = np.inf,
+        lookup: Lookup | None = None,
+    ):
+        if num_agents < 1:
+            raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
+        if max_steps < 1:
+            raise MbmarlError(f"max_steps must be >= 1, got {max_steps}")
+        self.field = fld
+        self.num_agents = int(num_agents)
+        self.axes = fld.active_axes
+        self.num_actions = 2 * len(self.axes)
+        self.step_size = float(step_size) if step_size is not None else fld.spacing
+        self.detection_range = (
+            float(detection_range) if detection_range is not None else 2.0 * fld.spacing
+        )
+        if not self.step_size > 0 or not np.isfinite(self.step_size):
+            raise MbmarlError(f"step_size must be positive, got {self.step_size}")
+        if not self.detection_range >= 0:
+            raise MbmarlError(f"detection_range must be >= 0, got {self.detection_range}")
+        self.max_steps = int(max_steps)
+        self.target = np.asarray(fld.source if target is None else target, dtype=np.float64)
+        self.start_center = np.asarray(
+            fld.source if start_center is None else start_center, dtype=np.float64
+        )
+        self.start_radius = float(start_radius)
+        self.lookup = lookup or build_lookup(fld)
+        rel = fld.points - fld.lower
+        start_ok = (np.linalg.norm(fld.points - self.start_center, axis=1) <= self.start_radius) & (
+            np.linalg.norm(fld.points - self.target, axis=1) > self.detection_range
+        )
+        if not start_ok.any():
+            raise MbmarlError("no field point is a valid start (start region empty or all in range)")
+        self._start_logits = np.where(start_ok, 0.0, -np.inf).astype(np.float32)
+        self._rel_points = rel
+
+    def default_params(self) -> PlumeParams:
+        f32 = lambda x: jnp.asarray(x, jnp.float32)
+        lo = self.field.lower
+        moves = np.concatenate([[_UNIT[a], -_UNIT[a]] for a in self.axes])
+        return PlumeParams(
+            points=f32(self._rel_points),
+            conc=f32(self.field.conc),
+            table=jnp.asarray(self.lookup.table, jnp.int32),
+            lut_shape=jnp.asarray(self.lookup.shape, jnp.int32),
+            cell=f32(self.lookup.cell),
+            upper=f32(self.field.extent),
+            moves=f32(moves),
+            step_size=f32(self.step_size),
+            detection_range=f32(self.detection_range),
+            target=f32(self.target - lo),
+            start_center=f32(self.start_center - lo),
+            start_radius=f32(self.start_radius),
+            max_steps=jnp.asarray(self.max_steps, jnp.int32),
+            reward_up=f32(5.0),
+            reward_down=f32(-5.0),
+            reward_out=f32(-100.0),
+            reward_found=f32(100.0),
+        )
+
+    def _reset_agents(self, key, params):
+        logits = jnp.asarray(self._start_logits)
+        return jax.random.categorical(key, logits, shape=(self.num_agents,)).astype(jnp.int32)
+
+    def _move(self, key, idx, actions, params):
+        pos = params.points[idx]
+        want = pos + params.moves[actions] * params.step_size
+        tol = 1e-4 * params.step_size
+        out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
+        new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
+        found = jnp.linalg.norm(params.points[new_idx] - params.target, axis=-1) <= (
+            params.detection_range
+        )
+        rose = params.conc[new_idx] > params.conc[idx]
+        rewards = jnp.where(
+            found,
+            params.reward_found,
+            jnp.where(out, params.reward_out, jnp.where(rose, params.reward_up, params.reward_down)),
+        )
+        return new_idx, rewards, found, jnp.zeros_like(found)
+
+    def _obs(self, idx, params):
+        return jnp.concatenate([params.points[idx], params.conc[idx][:, None]], axis=-1)
+
+    def positions(self, state, params):
+        """Agent positions in the field's own coordinates (float32 from the lower corner)."""
+        return params.points[state.agent]

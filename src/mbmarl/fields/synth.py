@@ -1,0 +1,186 @@
+"""Synthetic fields: the default underwater gas leak (unsteady puffs) and a smooth reference.
+
+Why puffs: a steady advection-diffusion solution in an incompressible flow has the source as its
+only local maximum (maximum principle), whatever the eddies, so it cannot show the local optima
+the paper describes. Following Farrell et al. (2002), the leak releases puffs at a fixed rate; each
+puff is carried by the current (with depth shear and a slow meander), by a few drifting
+Lamb-Oseen eddies and by large-scale turbulence (a random walk), rises slowly (gas), and grows by
+small-scale turbulent diffusion. The field is a short time average of the puff sum at the end of
+the simulation, read through a sensor detection threshold. Eddies trap puffs and the meander
+detaches blobs from the plume: local maxima away from the source; everything off the plume reads
+zero: sparsity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mbmarl.errors import MbmarlError
+from mbmarl.fields.field import Field
+
+
+@dataclass(frozen=True)
+class PlumeConfig:
+    """Knobs of the default field (SI units: metres, seconds). Defaults give the default field."""
+
+    seed: int = 0
+    extent: tuple[float, float, float] = (100.0, 100.0, 20.0)
+    spacing: float = 2.0
+    source: tuple[float, float, float] = (16.0, 50.0, 2.0)
+    current: float = 0.12  # mean current speed at the surface [m/s]
+    current_heading: float = 0.0  # radians, 0 = +x
+    shear_bottom: float = 0.4  # current at the seabed as a fraction of the surface current
+    meander_amplitude: float = 0.5  # radians
+    meander_period: float = 400.0
+    n_eddies: int = 6
+    eddy_circulation: float = 6.0  # max |circulation| [m^2/s]
+    eddy_core: tuple[float, float] = (5.0, 12.0)  # core radius range [m]
+    eddy_drift: float = 0.25  # eddies drift with this fraction of the mean current
+    release_interval: float = 2.0
+    duration: float = 900.0
+    dt: float = 1.0
+    puff_sigma0: float = 0.5
+    diffusivity: float = 0.004  # puff growth: sigma^2 = sigma0^2 + 2 K age  [m^2/s]
+    turbulence: float = 0.01  # random-walk diffusivity of puff centres [m^2/s]
+    rise_speed: float = 0.004  # buoyant rise of the gas [m/s]
+    average_window: float = 60.0
+    average_snapshots: int = 6
+    threshold: float = 1e-3  # sensor detection threshold, relative to the maximum
+
+    def validate(self) -> None:
+        checks = {
+            "spacing": self.spacing > 0,
+            "extent": all(e >= 0 for e in self.extent) and max(self.extent) > 0,
+            "duration": self.duration > 0,
+            "dt": 0 < self.dt <= self.duration,
+            "release_interval": self.release_interval > 0,
+            "puff_sigma0": self.puff_sigma0 > 0,
+            "diffusivity": self.diffusivity >= 0,
+            "turbulence": self.turbulence >= 0,
+            "average_snapshots": self.average_snapshots >= 1,
+            "average_window": self.average_window >= 0,
+            "threshold": 0 <= self.threshold < 1,
+            "n_eddies": self.n_eddies >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible plume parameter(s): {', '.join(bad)}")
+        if not all(0 <= s <= e for s, e in zip(self.source, self.extent, strict=True)):
+            raise MbmarlError(f"source {self.source} lies outside the box {self.extent}")
+
+
+def grid_points(extent, spacing) -> tuple[np.ndarray, list[np.ndarray]]:
+    axes = [np.arange(0.0, e + 1e-9, spacing) if e > 0 else np.zeros(1) for e in extent]
+    mesh = np.meshgrid(*axes, indexing="ij")
+    return np.stack([m.reshape(-1) for m in mesh], axis=1), axes
+
+
+def _velocity(pos, t, eddies, cfg: PlumeConfig):
+    z = np.clip(pos[:, 2] / max(cfg.extent[2], 1e-9), 0.0, 1.0)
+    speed = cfg.current * (cfg.shear_bottom + (1.0 - cfg.shear_bottom) * z)
+    heading = cfg.current_heading + cfg.meander_amplitude * np.sin(2 * np.pi * t / cfg.meander_period)
+    vel = np.zeros_like(pos)
+    vel[:, 0] = speed * np.cos(heading)
+    vel[:, 1] = speed * np.sin(heading)
+    vel[:, 2] = cfg.rise_speed
+    for cx, cy, gamma, core in eddies(t):
+        dx, dy = pos[:, 0] - cx, pos[:, 1] - cy
+        r2 = dx * dx + dy * dy + 1e-9
+        utheta_over_r = gamma / (2 * np.pi * r2) * (1.0 - np.exp(-r2 / core**2))
+        vel[:, 0] += -utheta_over_r * dy
+        vel[:, 1] += utheta_over_r * dx
+    return vel
+
+
+def simulate_puffs(cfg: PlumeConfig):
+    """Return snapshots [(centres [P,3], sigmas [P]), ...] over the averaging window."""
+    rng = np.random.default_rng(cfg.seed)
+    ext = np.asarray(cfg.extent, dtype=np.float64)
+    n_e = cfg.n_eddies
+    e0 = rng.uniform([0.2 * ext[0], 0.1 * ext[1]], [1.0 * ext[0], 0.9 * ext[1]], size=(n_e, 2))
+    e_gamma = rng.uniform(0.4, 1.0, n_e) * cfg.eddy_circulation * rng.choice([-1.0, 1.0], n_e)
+    e_core = rng.uniform(*cfg.eddy_core, n_e)
+    drift = cfg.eddy_drift * cfg.current * np.array([np.cos(cfg.current_heading),
+                                                     np.sin(cfg.current_heading)])
+
+    def eddies(t):
+        centres = e0 + drift * t
+        return [(c[0], c[1], g, r) for c, g, r in zip(centres, e_gamma, e_core, strict=True)]
+
+    n_steps = int(round(cfg.duration / cfg.dt))
+    n_puffs = int(cfg.duration // cfg.release_interval) + 1
+    release_t = np.arange(n_puffs) * cfg.release_interval
+    pos = np.tile(np.asarray(cfg.source, dtype=np.float64), (n_puffs, 1))
+    kick = np.sqrt(2 * cfg.turbulence * cfg.dt)
+    snap_times = set(
+        np.round(np.linspace(cfg.duration - cfg.average_window, cfg.duration,
+                             cfg.average_snapshots) / cfg.dt).astype(int).tolist()
+    )
+    snapshots = []
+    for k in range(n_steps + 1):
+        t = k * cfg.dt
+        alive = release_t <= t
+        if k in snap_times:
+            age = t - release_t[alive]
+            sigma = np.sqrt(cfg.puff_sigma0**2 + 2 * cfg.diffusivity * age)
+            snapshots.append((pos[alive].copy(), sigma))
+        if k == n_steps:
+            break
+        p = pos[alive]
+        # midpoint rule: eddies make forward Euler spiral outwards
+        mid = p + 0.5 * cfg.dt * _velocity(p, t, eddies, cfg)
+        p = p + cfg.dt * _velocity(mid, t + 0.5 * cfg.dt, eddies, cfg)
+        p = p + kick * rng.standard_normal(p.shape)
+        # seabed and surface reflect the gas
+        if ext[2] > 0:
+            p[:, 2] = np.abs(p[:, 2])
+            p[:, 2] = ext[2] - np.abs(ext[2] - p[:, 2])
+        pos[alive] = p
+    return snapshots
+
+
+def puff_concentration(points, snapshots, chunk=4096):
+    conc = np.zeros(len(points))
+    for centres, sigma in snapshots:
+        norm = (2 * np.pi * sigma**2) ** -1.5
+        inv = 0.5 / sigma**2
+        for s in range(0, len(points), chunk):
+            d2 = ((points[s : s + chunk, None, :] - centres[None]) ** 2).sum(-1)
+            conc[s : s + chunk] += (norm * np.exp(-d2 * inv)).sum(-1)
+    return conc / len(snapshots)
+
+
+def generate_plume(cfg: PlumeConfig | None = None) -> Field:
+    """The synthetic gas leak; deterministic for ``cfg.seed``. Concentrations scaled to max 1."""
+    cfg = cfg or PlumeConfig()
+    cfg.validate()
+    points, _ = grid_points(cfg.extent, cfg.spacing)
+    conc = puff_concentration(points, simulate_puffs(cfg))
+    if conc.max() <= 0:
+        raise MbmarlError("the plume left the box: no point has a positive concentration")
+    conc = conc / conc.max()
+    conc[conc < cfg.threshold] = 0.0
+    meta = {"generator": "puff-plume", "config": asdict(cfg), "release": list(cfg.source)}
+    return Field.from_arrays(points, conc, name=f"plume-seed{cfg.seed}", meta=meta)
+
+
+def steady_plume(
+    extent=(60.0, 60.0, 12.0),
+    spacing=2.0,
+    source=(12.0, 30.0, 6.0),
+    current=0.1,
+    diffusivity=1.0,
+) -> Field:
+    """Steady advection-diffusion from a point source in a uniform current (+x).
+
+    c = exp(-U (r - x') / 2D) / (4 pi D r), r = |x - x_s|: one smooth maximum at the source, the
+    control case on which a fair gradient ascent must succeed.
+    """
+    points, _ = grid_points(extent, spacing)
+    d = points - np.asarray(source, dtype=np.float64)
+    r = np.maximum(np.linalg.norm(d, axis=1), 0.5 * spacing)
+    conc = np.exp(-current * (r - d[:, 0]) / (2 * diffusivity)) / (4 * np.pi * diffusivity * r)
+    return Field.from_arrays(points, conc / conc.max(), name="steady-plume",
+                             meta={"generator": "steady-advection-diffusion"})

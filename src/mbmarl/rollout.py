@@ -1,0 +1,72 @@
+"""Compiled episodes: any controller against any environment of the shared interface.
+
+A controller is a pair of pure functions ``init(key, obs) -> cstate`` and
+``act(key, cstate, obs) -> (actions, cstate)``; memoryless policies ignore ``cstate``.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Controller(NamedTuple):
+    name: str
+    init: Callable[[Any, Any], Any]
+    act: Callable[[Any, Any, Any], tuple[Any, Any]]
+
+
+class EpisodeResult(NamedTuple):
+    success: jax.Array  # [..., n] bool
+    steps: jax.Array  # [..., n] steps taken (to success, for the successful)
+    returns: jax.Array  # [..., n]
+    trajectory: Any  # [..., T+1, n, obs_dim] observations, or None
+
+
+def rollout(env, params, controller: Controller, key, num_steps: int, record: bool = False):
+    k_reset, k_init, k_run = jax.random.split(key, 3)
+    obs, state = env.reset(k_reset, params)
+    cstate = controller.init(k_init, obs)
+
+    def body(carry, k):
+        obs, state, cstate, ret = carry
+        k_act, k_env = jax.random.split(k)
+        actions, cstate = controller.act(k_act, cstate, obs)
+        obs, state, rewards, _, _ = env.step(k_env, state, actions, params)
+        return (obs, state, cstate, ret + rewards), (obs if record else None)
+
+    ret0 = jnp.zeros(env.num_agents, jnp.float32)
+    (_, state, _, ret), traj = jax.lax.scan(
+        body, (obs, state, cstate, ret0), jax.random.split(k_run, num_steps)
+    )
+    if record:
+        traj = jnp.concatenate([obs[None], traj], axis=0)
+    return EpisodeResult(state.success, state.steps, ret, traj)
+
+
+@partial(jax.jit, static_argnums=(0, 2, 4, 5, 6))
+def run_trials(env, params, controller, key, trials: int, num_steps: int, record: bool = False):
+    """``trials`` independent episodes, vmapped; results have a leading trials axis."""
+    keys = jax.random.split(key, trials)
+    return jax.vmap(lambda k: rollout(env, params, controller, k, num_steps, record))(keys)
+
+
+def summarize(result: EpisodeResult) -> dict:
+    """Success by any agent per trial; mean steps of the first successful agent."""
+    import numpy as np
+
+    success = np.asarray(result.success).reshape(result.success.shape[0], -1)
+    steps = np.asarray(result.steps).reshape(success.shape)
+    any_success = success.any(axis=1)
+    first = np.where(success, steps, np.iinfo(np.int32).max).min(axis=1)
+    n = int(success.shape[0])
+    k = int(any_success.sum())
+    return {
+        "trials": n,
+        "successes": k,
+        "success_rate": k / n,
+        "mean_steps": float(first[any_success].mean()) if k else None,
+    }
