@@ -44,8 +44,7 @@ class PlumeParams(NamedTuple):
     step_size: jax.Array
     detection_range: jax.Array
     target: jax.Array  # [3]
-    start_center: jax.Array  # [3]
-    start_radius: jax.Array
+    start_indices: jax.Array  # [K] the points an agent may start on
     max_steps: jax.Array
     reward_up: jax.Array
     reward_down: jax.Array
@@ -106,7 +105,7 @@ class PlumeEnv(MultiAgentEnv):
         )
         if not start_ok.any():
             raise MbmarlError("no field point is a valid start (start region empty or all in range)")
-        self._start_logits = np.where(start_ok, 0.0, -np.inf).astype(np.float32)
+        self.start_indices = np.flatnonzero(start_ok).astype(np.int32)
         self._rel_points = rel
 
     def default_params(self) -> PlumeParams:
@@ -124,8 +123,7 @@ class PlumeEnv(MultiAgentEnv):
             step_size=f32(self.step_size),
             detection_range=f32(self.detection_range),
             target=f32(self.target - lo),
-            start_center=f32(self.start_center - lo),
-            start_radius=f32(self.start_radius),
+            start_indices=jnp.asarray(self.start_indices),
             max_steps=jnp.asarray(self.max_steps, jnp.int32),
             reward_up=f32(5.0),
             reward_down=f32(-5.0),
@@ -134,8 +132,8 @@ class PlumeEnv(MultiAgentEnv):
         )
 
     def _reset_agents(self, key, params):
-        logits = jnp.asarray(self._start_logits)
-        return jax.random.categorical(key, logits, shape=(self.num_agents,)).astype(jnp.int32)
+        k = params.start_indices.shape[0]
+        return params.start_indices[jax.random.randint(key, (self.num_agents,), 0, k)]
 
     def _move(self, key, idx, actions, params):
         pos = params.points[idx]
@@ -143,9 +141,8 @@ class PlumeEnv(MultiAgentEnv):
         tol = 1e-4 * params.step_size
         out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
         new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
-        found = jnp.linalg.norm(params.points[new_idx] - params.target, axis=-1) <= (
-            params.detection_range
-        )
+        gap = params.points[new_idx] - params.target
+        found = (gap * gap).sum(-1) <= params.detection_range**2
         rose = params.conc[new_idx] > params.conc[idx]
         rewards = jnp.where(
             found,

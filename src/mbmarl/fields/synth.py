@@ -14,6 +14,7 @@ zero: sparsity.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -184,3 +185,9 @@ def steady_plume(
     conc = np.exp(-current * (r - d[:, 0]) / (2 * diffusivity)) / (4 * np.pi * diffusivity * r)
     return Field.from_arrays(points, conc / conc.max(), name="steady-plume",
                              meta={"generator": "steady-advection-diffusion"})
+
+
+@lru_cache(maxsize=4)
+def default_field(seed: int = 0) -> Field:
+    """The built-in default field: :class:`PlumeConfig` defaults, regenerated from the package."""
+    return generate_plume(PlumeConfig(seed=seed))

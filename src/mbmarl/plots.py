@@ -1,0 +1,105 @@
+"""Figures. Every writer goes through :func:`save_figure`, which writes atomically."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mbmarl.errors import MbmarlError  # noqa: E402
+
+
+def save_figure(fig, out) -> Path:
+    out = Path(out)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise MbmarlError(f"{out}: figure must be .png, .pdf or .svg")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(".part-" + out.name)
+    fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:].lower())
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
+
+
+def _slice_levels(fld, n_slices):
+    z = np.unique(fld.points[:, 2])
+    if len(z) <= n_slices:
+        return z
+    pick = np.linspace(0, len(z) - 1, n_slices).round().astype(int)
+    return z[pick]
+
+
+def _scatter_slice(ax, fld, mask, vmax):
+    pts, c = fld.points[mask], fld.conc[mask]
+    sc = ax.scatter(pts[:, 0], pts[:, 1], c=np.log10(np.maximum(c / vmax, 1e-4)), s=6,
+                    cmap="viridis", vmin=-4, vmax=0, marker="s", linewidths=0)
+    ax.set_aspect("equal")
+    return sc
+
+
+def plot_field(fld, out, maxima=(), n_slices=4, trajectories=None, title=None):
+    """Horizontal slices (log concentration), the source (red star), local maxima (white x),
+    and optionally searcher trajectories ``[(positions [T, 3], success), ...]`` on top."""
+    levels = _slice_levels(fld, n_slices)
+    z_all = fld.points[:, 2]
+    src, vmax = fld.source, fld.max_concentration
+    fig, axes = plt.subplots(1, len(levels), figsize=(4.2 * len(levels), 4.2), squeeze=False)
+    half = (levels[1] - levels[0]) / 2 if len(levels) > 1 else np.inf
+    for ax, z in zip(axes[0], levels, strict=True):
+        mask = np.isclose(z_all, z)
+        sc = _scatter_slice(ax, fld, mask, vmax)
+        near = lambda p, z=z: np.abs(p[..., 2] - z) <= max(half, 1e-9)
+        if maxima is not None and len(maxima):
+            m = fld.points[np.asarray(maxima)]
+            m = m[near(m)]
+            ax.scatter(m[:, 0], m[:, 1], marker="x", c="white", s=40, label="local maxima")
+        if near(src):
+            ax.scatter([src[0]], [src[1]], marker="*", c="red", s=160, label="source")
+        for traj, ok in trajectories or []:
+            ax.plot(traj[:, 0], traj[:, 1], lw=0.7, alpha=0.7, c="tab:orange" if ok else "0.8")
+        ax.set_title(f"z = {z:.3g}")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    fig.colorbar(sc, ax=axes[0].tolist(), label="log10(c / max)", shrink=0.8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    for ax in axes[0][1:]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    if handles:
+        fig.legend(handles, labels, loc="upper right")
+    fig.suptitle(title or fld.name)
+    return save_figure(fig, out)
+
+
+def plot_trajectories(fld, trajectories, out, title=None):
+    """Top view: maximum concentration over depth, with each searcher's path (x, y).
+
+    ``trajectories``: ``[(positions [T, 3], success), ...]`` in the field's coordinates."""
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    xy = np.round(fld.points[:, :2], 9)
+    keys, inv = np.unique(xy, axis=0, return_inverse=True)
+    top = np.zeros(len(keys))
+    np.maximum.at(top, inv.reshape(-1), fld.conc)
+    sc = ax.scatter(keys[:, 0], keys[:, 1], c=np.log10(np.maximum(top / fld.max_concentration,
+                                                                   1e-4)),
+                    s=8, marker="s", cmap="viridis", vmin=-4, vmax=0, linewidths=0)
+    for traj, ok in trajectories:
+        ax.plot(traj[:, 0], traj[:, 1], lw=0.8, alpha=0.8, c="tab:orange" if ok else "0.85")
+        ax.scatter([traj[0, 0]], [traj[0, 1]], s=8, c="tab:orange" if ok else "0.85")
+    ax.scatter([fld.source[0]], [fld.source[1]], marker="*", c="red", s=200, label="source")
+    ax.plot([], [], c="tab:orange", label="found the source")
+    ax.plot([], [], c="0.85", label="did not")
+    ax.legend(loc="upper right")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    fig.colorbar(sc, ax=ax, label="log10(max over z of c / max)", shrink=0.8)
+    ax.set_title(title or fld.name)
+    return save_figure(fig, out)
