@@ -85,8 +85,13 @@ def cmd_field_stats(args) -> int:
     _, stats = _stats_for(args)
     if not args.all_maxima:
         stats.pop("local_maxima_points")
-    _emit(args, stats, lambda s: _table("field statistics", [
-        (k, v) for k, v in s.items() if k != "local_maxima_points"]))
+    _emit(
+        args,
+        stats,
+        lambda s: _table(
+            "field statistics", [(k, v) for k, v in s.items() if k != "local_maxima_points"]
+        ),
+    )
     return 0
 
 
@@ -112,8 +117,13 @@ def _make_env(args, num_agents=1):
     from mbmarl.fields import resolve_field
 
     if args.env == "plume":
-        return PlumeEnv(resolve_field(args.field), num_agents, max_steps=args.max_steps,
-                        step_size=args.step_size, detection_range=args.detection_range)
+        return PlumeEnv(
+            resolve_field(args.field),
+            num_agents,
+            max_steps=args.max_steps,
+            step_size=args.step_size,
+            detection_range=args.detection_range,
+        )
     if args.field:
         raise MbmarlError("--field applies to --env plume only")
     return make_two_region_env(args.env.removeprefix("two-region-"), max_steps=args.max_steps)
@@ -132,8 +142,15 @@ def baseline(args, searcher: str):
     params = env.default_params()
     ctl = SEARCHERS[searcher](env.num_actions)
     t0 = time.perf_counter()
-    res = run_trials(env, params, ctl, jax.random.PRNGKey(args.seed), args.trials,
-                     env.max_steps, bool(getattr(args, "plot", None)))
+    res = run_trials(
+        env,
+        params,
+        ctl,
+        jax.random.PRNGKey(args.seed),
+        args.trials,
+        env.max_steps,
+        bool(getattr(args, "plot", None)),
+    )
     summary = summarize(res)
     _log(f"{args.trials} trials of {searcher} in {time.perf_counter() - t0:.1f} s")
     return summary, env, res
@@ -149,10 +166,12 @@ def cmd_baseline(args) -> int:
         traj = np.asarray(res.trajectory)[:, :, 0, :3] + env.field.lower
         ok = np.asarray(res.success)[:, 0]
         steps = np.asarray(res.steps)[:, 0]
-        plot_trajectories(env.field, [(t[: s + 1], o) for t, s, o in zip(traj, steps, ok,
-                                                                          strict=True)],
-                          args.plot, title=f"{args.searcher}: {summary['successes']}/"
-                          f"{summary['trials']} found the source")
+        plot_trajectories(
+            env.field,
+            [(t[: s + 1], o) for t, s, o in zip(traj, steps, ok, strict=True)],
+            args.plot,
+            title=f"{args.searcher}: {summary['successes']}/{summary['trials']} found the source",
+        )
         _log(f"wrote {args.plot}")
     _emit(args, summary, lambda s: _table(f"{args.searcher} searcher", list(s.items())))
     return 0
@@ -184,8 +203,14 @@ def cmd_run(args) -> int:
     stats.pop("local_maxima_points")
     summary, _, _ = baseline(args, "gradient")
     out = {"field": stats, "gradient": summary}
-    _emit(args, out, lambda s: (_table("field", list(s["field"].items())),
-                                _table("gradient ascent", list(s["gradient"].items()))))
+    _emit(
+        args,
+        out,
+        lambda s: (
+            _table("field", list(s["field"].items())),
+            _table("gradient ascent", list(s["gradient"].items())),
+        ),
+    )
     return 0
 
 
@@ -193,13 +218,13 @@ def cmd_run(args) -> int:
 
 
 def _env_args(p):
-    p.add_argument("--env", default="plume", choices=["plume", "two-region-blue",
-                                                      "two-region-green"])
+    p.add_argument(
+        "--env", default="plume", choices=["plume", "two-region-blue", "two-region-green"]
+    )
     p.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
-    p.add_argument("--detection-range", type=float, default=None,
-                   help="default: 2 x field spacing")
+    p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -34,10 +34,21 @@ def _slice_levels(fld, n_slices):
     return z[pick]
 
 
+def _log_rel(c, vmax):
+    return np.log10(np.maximum(c / vmax, 1e-4))
+
+
+def _shade(ax, xy, values):
+    """Colour a slice from point values: Gouraud triangles (regular or irregular points)."""
+    kw = dict(cmap="viridis", vmin=-4, vmax=0)
+    try:
+        return ax.tripcolor(xy[:, 0], xy[:, 1], values, shading="gouraud", **kw)
+    except (ValueError, RuntimeError):  # fewer than 3 points or all collinear
+        return ax.scatter(xy[:, 0], xy[:, 1], c=values, s=12, **kw)
+
+
 def _scatter_slice(ax, fld, mask, vmax):
-    pts, c = fld.points[mask], fld.conc[mask]
-    sc = ax.scatter(pts[:, 0], pts[:, 1], c=np.log10(np.maximum(c / vmax, 1e-4)), s=6,
-                    cmap="viridis", vmin=-4, vmax=0, marker="s", linewidths=0)
+    sc = _shade(ax, fld.points[mask][:, :2], _log_rel(fld.conc[mask], vmax))
     ax.set_aspect("equal")
     return sc
 
@@ -87,9 +98,7 @@ def plot_trajectories(fld, trajectories, out, title=None):
     keys, inv = np.unique(xy, axis=0, return_inverse=True)
     top = np.zeros(len(keys))
     np.maximum.at(top, inv.reshape(-1), fld.conc)
-    sc = ax.scatter(keys[:, 0], keys[:, 1], c=np.log10(np.maximum(top / fld.max_concentration,
-                                                                   1e-4)),
-                    s=8, marker="s", cmap="viridis", vmin=-4, vmax=0, linewidths=0)
+    sc = _shade(ax, keys, _log_rel(top, fld.max_concentration))
     for traj, ok in trajectories:
         ax.plot(traj[:, 0], traj[:, 1], lw=0.8, alpha=0.8, c="tab:orange" if ok else "0.85")
         ax.scatter([traj[0, 0]], [traj[0, 1]], s=8, c="tab:orange" if ok else "0.85")

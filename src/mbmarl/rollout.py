@@ -6,8 +6,9 @@ A controller is a pair of pure functions ``init(key, obs) -> cstate`` and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp

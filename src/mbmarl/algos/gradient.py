@@ -20,7 +20,7 @@ estimates the gradient by probing, one axis direction at a time (compass / patte
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from typing import NamedTuple
 
 import jax
@@ -46,7 +46,7 @@ def _random_choice(key, allowed):
     return jnp.argmax(jnp.where(allowed | ~any_ok, g, -jnp.inf), axis=-1).astype(jnp.int32)
 
 
-@lru_cache(maxsize=None)
+@cache
 def gradient_ascent(num_actions: int) -> Controller:
     def init(key, obs):
         n = obs.shape[0]
@@ -105,7 +105,7 @@ def gradient_ascent(num_actions: int) -> Controller:
     return Controller("gradient", init, act)
 
 
-@lru_cache(maxsize=None)
+@cache
 def random_walk(num_actions: int) -> Controller:
     def init(key, obs):
         return ()

@@ -39,8 +39,13 @@ class GridEnv(MultiAgentEnv):
     num_actions = 4
     obs_dim = 3
 
-    def __init__(self, num_agents: int = 4, size: int = 30, max_steps: int = 1000,
-                 start_max: int | None = None):
+    def __init__(
+        self,
+        num_agents: int = 4,
+        size: int = 30,
+        max_steps: int = 1000,
+        start_max: int | None = None,
+    ):
         if num_agents < 1:
             raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
         if size < 4:

@@ -104,7 +104,9 @@ class PlumeEnv(MultiAgentEnv):
             np.linalg.norm(fld.points - self.target, axis=1) > self.detection_range
         )
         if not start_ok.any():
-            raise MbmarlError("no field point is a valid start (start region empty or all in range)")
+            raise MbmarlError(
+                "no field point is a valid start (start region empty or all in range)"
+            )
         self.start_indices = np.flatnonzero(start_ok).astype(np.int32)
         self._rel_points = rel
 
@@ -147,7 +149,9 @@ class PlumeEnv(MultiAgentEnv):
         rewards = jnp.where(
             found,
             params.reward_found,
-            jnp.where(out, params.reward_out, jnp.where(rose, params.reward_up, params.reward_down)),
+            jnp.where(
+                out, params.reward_out, jnp.where(rose, params.reward_up, params.reward_down)
+            ),
         )
         return new_idx, rewards, found, jnp.zeros_like(found)
 

@@ -50,8 +50,9 @@ def two_region_field(cfg: TwoRegionConfig | None = None) -> Field:
     return Field.from_arrays(points, v, name="two-region", meta={"generator": "two-region"})
 
 
-def make_two_region_env(scenario: str = "green", cfg: TwoRegionConfig | None = None,
-                        max_steps: int = 1000) -> PlumeEnv:
+def make_two_region_env(
+    scenario: str = "green", cfg: TwoRegionConfig | None = None, max_steps: int = 1000
+) -> PlumeEnv:
     cfg = cfg or TwoRegionConfig()
     starts = {"blue": cfg.start_near_blue, "green": cfg.start_near_green}
     if scenario not in starts:

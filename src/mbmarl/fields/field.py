@@ -147,7 +147,9 @@ def build_lookup(fld: Field, cell: float | None = None, max_cells: int = 4_000_0
             break
         edge *= 1.25
     cells = np.full(3, edge)
-    axes = [(np.arange(shape[i]) + 0.5) * cells[i] if i in active else np.zeros(1) for i in range(3)]
+    axes = [
+        (np.arange(shape[i]) + 0.5) * cells[i] if i in active else np.zeros(1) for i in range(3)
+    ]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     _, idx = fld.tree.query(centres + fld.lower)
     return Lookup(table=idx.astype(np.int32), shape=shape.astype(np.int32), cell=cells)

@@ -1,4 +1,4 @@
-"""Field statistics: sparsity and the local maxima a searcher that follows moves can be trapped in."""
+"""Field statistics: sparsity, and the local maxima that trap a move-by-move searcher."""
 
 from __future__ import annotations
 
@@ -53,7 +53,10 @@ def field_stats(fld: Field, step=None, detection_range=None) -> dict:
         "near_zero_fraction": float((fld.conc < NEAR_ZERO * fld.max_concentration).mean()),
         "local_maxima": int(len(m)),
         "local_maxima_points": [
-            {"position": fld.points[i].tolist(), "relative_concentration":
-             float(fld.conc[i] / fld.max_concentration)} for i in m[:50]
+            {
+                "position": fld.points[i].tolist(),
+                "relative_concentration": float(fld.conc[i] / fld.max_concentration),
+            }
+            for i in m[:50]
         ],
     }

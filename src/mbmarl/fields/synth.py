@@ -43,11 +43,11 @@ class PlumeConfig:
     duration: float = 900.0
     dt: float = 1.0
     puff_sigma0: float = 0.5
-    diffusivity: float = 0.004  # puff growth: sigma^2 = sigma0^2 + 2 K age  [m^2/s]
-    turbulence: float = 0.01  # random-walk diffusivity of puff centres [m^2/s]
+    diffusivity: float = 0.01  # puff growth: sigma^2 = sigma0^2 + 2 K age  [m^2/s]
+    turbulence: float = 0.1  # random-walk diffusivity of puff centres [m^2/s]
     rise_speed: float = 0.004  # buoyant rise of the gas [m/s]
-    average_window: float = 60.0
-    average_snapshots: int = 6
+    average_window: float = 120.0
+    average_snapshots: int = 24
     threshold: float = 1e-3  # sensor detection threshold, relative to the maximum
 
     def validate(self) -> None:
@@ -81,7 +81,9 @@ def grid_points(extent, spacing) -> tuple[np.ndarray, list[np.ndarray]]:
 def _velocity(pos, t, eddies, cfg: PlumeConfig):
     z = np.clip(pos[:, 2] / max(cfg.extent[2], 1e-9), 0.0, 1.0)
     speed = cfg.current * (cfg.shear_bottom + (1.0 - cfg.shear_bottom) * z)
-    heading = cfg.current_heading + cfg.meander_amplitude * np.sin(2 * np.pi * t / cfg.meander_period)
+    heading = cfg.current_heading + cfg.meander_amplitude * np.sin(
+        2 * np.pi * t / cfg.meander_period
+    )
     vel = np.zeros_like(pos)
     vel[:, 0] = speed * np.cos(heading)
     vel[:, 1] = speed * np.sin(heading)
@@ -103,8 +105,11 @@ def simulate_puffs(cfg: PlumeConfig):
     e0 = rng.uniform([0.2 * ext[0], 0.1 * ext[1]], [1.0 * ext[0], 0.9 * ext[1]], size=(n_e, 2))
     e_gamma = rng.uniform(0.4, 1.0, n_e) * cfg.eddy_circulation * rng.choice([-1.0, 1.0], n_e)
     e_core = rng.uniform(*cfg.eddy_core, n_e)
-    drift = cfg.eddy_drift * cfg.current * np.array([np.cos(cfg.current_heading),
-                                                     np.sin(cfg.current_heading)])
+    drift = (
+        cfg.eddy_drift
+        * cfg.current
+        * np.array([np.cos(cfg.current_heading), np.sin(cfg.current_heading)])
+    )
 
     def eddies(t):
         centres = e0 + drift * t
@@ -116,8 +121,12 @@ def simulate_puffs(cfg: PlumeConfig):
     pos = np.tile(np.asarray(cfg.source, dtype=np.float64), (n_puffs, 1))
     kick = np.sqrt(2 * cfg.turbulence * cfg.dt)
     snap_times = set(
-        np.round(np.linspace(cfg.duration - cfg.average_window, cfg.duration,
-                             cfg.average_snapshots) / cfg.dt).astype(int).tolist()
+        np.round(
+            np.linspace(cfg.duration - cfg.average_window, cfg.duration, cfg.average_snapshots)
+            / cfg.dt
+        )
+        .astype(int)
+        .tolist()
     )
     snapshots = []
     for k in range(n_steps + 1):
@@ -142,23 +151,31 @@ def simulate_puffs(cfg: PlumeConfig):
     return snapshots
 
 
-def puff_concentration(points, snapshots, chunk=4096):
-    conc = np.zeros(len(points))
-    for centres, sigma in snapshots:
-        norm = (2 * np.pi * sigma**2) ** -1.5
-        inv = 0.5 / sigma**2
-        for s in range(0, len(points), chunk):
-            d2 = ((points[s : s + chunk, None, :] - centres[None]) ** 2).sum(-1)
-            conc[s : s + chunk] += (norm * np.exp(-d2 * inv)).sum(-1)
-    return conc / len(snapshots)
+def puff_concentration(axes, snapshots, block=2048) -> np.ndarray:
+    """Time-averaged puff sum on the grid spanned by ``axes`` (x, y, z), flattened as
+    :func:`grid_points`. A Gaussian puff is separable, so the sum is a matrix product."""
+    centres = np.concatenate([c for c, _ in snapshots])
+    sigma = np.concatenate([s for _, s in snapshots])
+    weight = (2 * np.pi * sigma**2) ** -1.5 / len(snapshots)
+    nx, ny, nz = (len(a) for a in axes)
+    out = np.zeros((nx * ny, nz))
+    for s in range(0, len(sigma), block):
+        sl = slice(s, s + block)
+        g = [
+            np.exp(-((ax[:, None] - centres[None, sl, i]) ** 2) / (2 * sigma[sl] ** 2))
+            for i, ax in enumerate(axes)
+        ]
+        gxy = (g[0][:, None, :] * g[1][None, :, :]).reshape(nx * ny, -1)
+        out += gxy @ (g[2] * weight[sl]).T
+    return out.reshape(-1)
 
 
 def generate_plume(cfg: PlumeConfig | None = None) -> Field:
     """The synthetic gas leak; deterministic for ``cfg.seed``. Concentrations scaled to max 1."""
     cfg = cfg or PlumeConfig()
     cfg.validate()
-    points, _ = grid_points(cfg.extent, cfg.spacing)
-    conc = puff_concentration(points, simulate_puffs(cfg))
+    points, axes = grid_points(cfg.extent, cfg.spacing)
+    conc = puff_concentration(axes, simulate_puffs(cfg))
     if conc.max() <= 0:
         raise MbmarlError("the plume left the box: no point has a positive concentration")
     conc = conc / conc.max()
@@ -183,8 +200,12 @@ def steady_plume(
     d = points - np.asarray(source, dtype=np.float64)
     r = np.maximum(np.linalg.norm(d, axis=1), 0.5 * spacing)
     conc = np.exp(-current * (r - d[:, 0]) / (2 * diffusivity)) / (4 * np.pi * diffusivity * r)
-    return Field.from_arrays(points, conc / conc.max(), name="steady-plume",
-                             meta={"generator": "steady-advection-diffusion"})
+    return Field.from_arrays(
+        points,
+        conc / conc.max(),
+        name="steady-plume",
+        meta={"generator": "steady-advection-diffusion"},
+    )
 
 
 @lru_cache(maxsize=4)
