@@ -39,6 +39,15 @@ class MultiAgentEnv:
     def default_params(self):
         raise NotImplementedError
 
+    def obs_scale(self):
+        """``[obs_dim]`` numbers a network divides observations by (roughly unit inputs)."""
+        raise NotImplementedError
+
+    def describe(self) -> dict:
+        """JSON-able description for provenance (datasets, behavior sets, run folders)."""
+        return {"name": self.name, "num_agents": self.num_agents,
+                "num_actions": self.num_actions, "obs_dim": self.obs_dim}
+
     def _reset_agents(self, key, params):
         raise NotImplementedError
 

@@ -73,6 +73,9 @@ class GridEnv(MultiAgentEnv):
         grid[self.size - 2, self.size - 2] = "G"
         return grid
 
+    def obs_scale(self) -> np.ndarray:
+        return np.array([self.size, self.size, 1.0], np.float32)
+
     def _reset_agents(self, key, params):
         pos = jax.random.randint(key, (self.num_agents, 2), 1, params.start_max + 1)
         return pos.astype(jnp.int32)

@@ -158,6 +158,11 @@ class PlumeEnv(MultiAgentEnv):
     def _obs(self, idx, params):
         return jnp.concatenate([params.points[idx], params.conc[idx][:, None]], axis=-1)
 
+    def obs_scale(self) -> np.ndarray:
+        """Divide observations by this before a network: box extent and maximum reading."""
+        ext = np.where(self.field.extent > 0, self.field.extent, 1.0)
+        return np.append(ext, self.field.max_concentration).astype(np.float32)
+
     def positions(self, state, params):
         """Agent positions in the field's own coordinates (float32 from the lower corner)."""
         return params.points[state.agent]

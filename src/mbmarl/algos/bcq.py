@@ -1,0 +1,149 @@
+"""Phase 2, discrete BCQ (Sect. II-B, eqs. 1-2; Fujimoto et al. 2019, discrete version).
+
+Networks: Q_bcq and its target T_bcq, and the generative model G, a classifier of the data's
+actions, so softmax(G(s)) ~ pi_b(a|s). Defaults as the paper: one hidden layer of 256 each.
+
+Action filter C: G(a|s) / max_a' G(a'|s) >= tau (tau = 0.3). tau = 0 admits every action
+(Q-learning); tau = 1 admits only argmax G (cloning of the data's behavior).
+Policy (eq. 1): argmax of Q_bcq over the admitted actions.
+
+Target (eq. 2): r + gamma * T_bcq(s', a') over the admitted a'. How a' is chosen:
+- ``target="paper"`` (default): the paper's eq. 2, a' = argmax over admitted a' of T_bcq(s', a');
+- ``target="double"``: the reference implementation (and d3rlpy), a' = argmax over admitted a'
+  of Q_bcq(s', a'), evaluated by T_bcq.
+The filter on s' always uses the current G. Loss: 1/2 TD error^2 (the paper's DQN loss; ``huber``
+optional as in the reference) + cross-entropy of G on the data's actions + ``logit_reg`` x mean
+squared logits of G (the reference implementation's 1e-2 regularizer).
+Training is compiled per epoch (one ``lax.scan`` over the shuffled batches of the whole data set:
+"for each epoch, we train the whole data set D once").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from mbmarl.errors import MbmarlError
+from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.qlearn import QState, Transition, init_qstate, q_update
+
+NEG = -1e9
+
+
+@dataclass(frozen=True)
+class BCQConfig:
+    hidden: tuple[int, ...] = (256,)
+    lr: float = 1e-3
+    gamma: float = 0.99
+    tau: float = 0.3
+    batch_size: int = 32
+    target_every: int = 100
+    target: str = "paper"  # or "double"
+    huber: bool = False
+    logit_reg: float = 1e-2
+    seed: int = 0
+
+    def validate(self):
+        checks = {
+            "tau": 0.0 <= self.tau <= 1.0,
+            "lr": self.lr > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "batch_size": self.batch_size >= 1,
+            "target_every": self.target_every >= 1,
+            "target": self.target in ("paper", "double"),
+            "logit_reg": self.logit_reg >= 0,
+            "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible BCQ parameter(s): {', '.join(bad)}")
+
+
+def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:
+    kq, kg = jax.random.split(key)
+    sizes = mlp_sizes(obs_dim, cfg.hidden, num_actions)
+    return {"q": init_mlp(kq, sizes, obs_scale), "g": init_mlp(kg, sizes, obs_scale)}
+
+
+def admitted(g_params, obs, tau):
+    """Condition C: G(a|s) / max G(.|s) >= tau, as a boolean mask [..., A]."""
+    if tau <= 0:  # exactly Q-learning, whatever G says
+        return jnp.ones(obs.shape[:-1] + (g_params["layers"][-1]["b"].shape[-1],), bool)
+    logp = jax.nn.log_softmax(apply_mlp(g_params, obs), axis=-1)
+    return logp - logp.max(-1, keepdims=True) >= jnp.log(jnp.maximum(tau, 1e-30))
+
+
+def bcq_act(q_params, g_params, obs, tau):
+    """Eq. 1: the admitted action with the largest Q_bcq."""
+    q = apply_mlp(q_params, obs)
+    return jnp.argmax(jnp.where(admitted(g_params, obs, tau), q, NEG), axis=-1).astype(jnp.int32)
+
+
+def _q_of(p, obs):
+    return apply_mlp(p["q"], obs)
+
+
+def bcq_next_value(tau: float, target: str):
+    def next_value(params, target_params, batch: Transition):
+        ok = admitted(params["g"], batch.next_obs, tau)
+        t = apply_mlp(target_params["q"], batch.next_obs)
+        if target == "paper":
+            return jnp.where(ok, t, NEG).max(-1)
+        a = jnp.argmax(jnp.where(ok, apply_mlp(params["q"], batch.next_obs), NEG), axis=-1)
+        return jnp.take_along_axis(t, a[:, None], axis=-1)[:, 0]
+
+    return next_value
+
+
+def imitation_loss(logit_reg):
+    def loss(params, batch: Transition):
+        logits = apply_mlp(params["g"], batch.obs)
+        nll = -jnp.take_along_axis(jax.nn.log_softmax(logits), batch.action[:, None], -1).mean()
+        return nll + logit_reg * (logits**2).mean(), {"imitation_nll": nll}
+
+    return loss
+
+
+def make_bcq_trainer(cfg: BCQConfig):
+    """Return (init(params) -> QState, train_epoch(qs, data, key) -> (qs, metrics)).
+
+    ``data`` is a :class:`Transition` of device arrays holding the whole data set."""
+    cfg.validate()
+    optimizer = optax.adam(cfg.lr)
+    update = partial(q_update, optimizer=optimizer, gamma=cfg.gamma,
+                     target_every=cfg.target_every, next_value=bcq_next_value(cfg.tau, cfg.target),
+                     huber=cfg.huber, extra_loss=imitation_loss(cfg.logit_reg), q_fn=_q_of)
+
+    def init(params):
+        return init_qstate(params, optimizer)
+
+    @jax.jit
+    def train_epoch(qs: QState, data: Transition, key):
+        n = data.action.shape[0]
+        nb = n // cfg.batch_size
+        if nb < 1:
+            raise MbmarlError(f"data set of {n} transitions is smaller than one batch")
+        perm = jax.random.permutation(key, n)[: nb * cfg.batch_size].reshape(nb, cfg.batch_size)
+
+        def body(qs, idx):
+            batch = jax.tree_util.tree_map(lambda x: x[idx], data)
+            return update(qs, batch)
+
+        qs, metrics = jax.lax.scan(body, qs, perm)
+        return qs, jax.tree_util.tree_map(jnp.mean, metrics)
+
+    return init, train_epoch
+
+
+def dataset_transitions(ds) -> Transition:
+    return Transition(
+        obs=jnp.asarray(ds["obs"]),
+        action=jnp.asarray(ds["actions"]),
+        reward=jnp.asarray(ds["rewards"]),
+        next_obs=jnp.asarray(ds["next_obs"]),
+        terminal=jnp.asarray(ds["terminals"]),
+    )

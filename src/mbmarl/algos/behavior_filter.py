@@ -1,0 +1,83 @@
+"""The behavior filter (Fig. 2): drop low-reward pool models, keep the n most mutually different.
+
+1. Reward: every pool model is deployed greedily (eq. 1) on all agents for the same
+   ``episodes`` episodes (same keys for every model); its reward is the mean per-agent return.
+2. Low-reward removal (the paper gives no rule): models whose reward is below the pool median
+   are dropped, but at least ``n`` of the best always stay.
+3. Diversity: a common set of test states is sampled from the environment (observations at
+   reset, i.e. the environment's start distribution over the whole field). A Q-network becomes
+   a distribution per state as softmax(Q(s, .) / temperature) over the BCQ-admitted actions,
+   mixed with ``smoothing`` of the uniform distribution so every KL is finite.
+   KL_ij = mean over states of sum_a O_j (log O_j - log O_i) (the paper's formula, KL(O_j||O_i)),
+   KLV_i = sum over j != i of KL_ij; the n models with the largest KLV are the behaviors.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbmarl.algos.bcq import admitted, bcq_act
+from mbmarl.nets import apply_mlp
+from mbmarl.rollout import Controller, rollout
+
+
+def greedy_controller(q_params, g_params, tau) -> Controller:
+    return Controller("bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau),
+                                                               s))
+
+
+def evaluate_pool(env, params, q_stack, g_params, tau, key, episodes: int):
+    """Per-agent returns ``[P, episodes, n]`` and successes of every stacked Q-network."""
+
+    @jax.jit
+    def run(q_stack, g_params, key):
+        keys = jax.random.split(key, episodes)
+
+        def one_model(q):
+            ctl = greedy_controller(q, g_params, tau)
+            return jax.vmap(lambda k: rollout(env, params, ctl, k, int(env.max_steps)))(keys)
+
+        return jax.lax.map(one_model, q_stack)
+
+    res = run(q_stack, g_params, key)
+    return np.asarray(res.returns), np.asarray(res.success), np.asarray(res.steps)
+
+
+def sample_test_states(env, params, key, count: int) -> jax.Array:
+    n_resets = -(-count // env.num_agents)
+    obs, _ = jax.vmap(lambda k: env.reset(k, params))(jax.random.split(key, n_resets))
+    return obs.reshape(-1, env.obs_dim)[:count]
+
+
+def action_distributions(q_stack, g_params, states, tau, temperature=1.0, smoothing=1e-3):
+    """``[P, S, A]`` per-state action distributions of every stacked Q-network."""
+    ok = admitted(g_params, states, tau)
+
+    def one(q):
+        logits = jnp.where(ok, apply_mlp(q, states) / temperature, -jnp.inf)
+        p = jax.nn.softmax(logits, axis=-1)
+        return (1 - smoothing) * p + smoothing / p.shape[-1]
+
+    return jax.vmap(one)(q_stack)
+
+
+def kl_matrix(dists) -> np.ndarray:
+    """KL[i, j] = mean_s sum_a O_j (log O_j - log O_i)."""
+    logd = jnp.log(dists)
+    kl = jnp.einsum("jsa,jsa->j", dists, logd)[None, :] - jnp.einsum("jsa,isa->ij", dists, logd)
+    return np.asarray(kl / dists.shape[1])
+
+
+def reward_filter(rewards: np.ndarray, n: int) -> np.ndarray:
+    """Indices kept: at or above the median reward, at least the ``n`` best."""
+    order = np.argsort(-rewards, kind="stable")
+    keep = set(np.flatnonzero(rewards >= np.median(rewards)).tolist()) | set(order[:n].tolist())
+    return np.array(sorted(keep))
+
+
+def select_diverse(kl: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(indices of the n largest KLV, KLV of every model)."""
+    klv = kl.sum(axis=1) - np.diag(kl)
+    return np.sort(np.argsort(-klv, kind="stable")[:n]), klv

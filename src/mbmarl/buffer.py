@@ -1,0 +1,38 @@
+"""A replay buffer as pure functions over a pytree (flashbax style): init, add, sample."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+
+class Buffer(NamedTuple):
+    data: Any  # pytree of [capacity, ...] arrays
+    pos: jax.Array  # next write index
+    size: jax.Array  # number of valid entries
+
+
+def init(example, capacity: int) -> Buffer:
+    """``example``: one item (pytree of arrays without the leading axis)."""
+    data = jax.tree_util.tree_map(
+        lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
+    return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+
+def add(buf: Buffer, items, mask=None) -> Buffer:
+    """Add a batch (leading axis m) of items; rows with ``mask`` False are skipped."""
+    capacity = jax.tree_util.tree_leaves(buf.data)[0].shape[0]
+    m = jax.tree_util.tree_leaves(items)[0].shape[0]
+    mask = jnp.ones(m, bool) if mask is None else mask
+    offset = jnp.cumsum(mask) - 1
+    idx = jnp.where(mask, (buf.pos + offset) % capacity, capacity)  # capacity: dropped
+    data = jax.tree_util.tree_map(lambda d, x: d.at[idx].set(x, mode="drop"), buf.data, items)
+    n = mask.sum().astype(jnp.int32)
+    return Buffer(data, (buf.pos + n) % capacity, jnp.minimum(buf.size + n, capacity))
+
+
+def sample(buf: Buffer, key, batch_size: int):
+    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
+    return jax.tree_util.tree_map(lambda d: d[idx], buf.data)

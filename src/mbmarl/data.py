@@ -1,0 +1,138 @@
+"""The offline dataset: a documented, versioned format loadable without the environment.
+
+On disk a dataset is a folder:
+- ``transitions.npz``: one row per agent-step, sorted by (episode, agent, step):
+  ``obs [T, D] float32``, ``actions [T] int32``, ``rewards [T] float32``,
+  ``next_obs [T, D] float32``, ``terminals [T] bool`` (the agent's episode ended by reaching
+  the target or failing), ``truncations [T] bool`` (cut by the step limit), ``agent [T] int32``,
+  ``episode [T] int32``, ``step [T] int32`` (time in the episode, from 0);
+  and per collection episode ``episode_returns [E, n]``, ``episode_steps [E, n]``,
+  ``episode_success [E, n]``, ``episode_avg_reward [E]`` (reward per agent per step: the
+  paper's y-axis);
+- ``metadata.json``: ``format`` ("mbmarl.dataset"), ``version``, environment and its parameters,
+  field file and hash, collection policy and its config, seed, counts, ``obs_scale``.
+
+Within one (episode, agent) the rows are consecutive and ``next_obs[t] == obs[t + 1]``.
+A behavior acts on one agent's own state, so offline training pools all agents' rows.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mbmarl.errors import MbmarlError
+
+FORMAT = "mbmarl.dataset"
+VERSION = 1
+ROW_KEYS = ("obs", "actions", "rewards", "next_obs", "terminals", "truncations", "agent",
+            "episode", "step")
+EPISODE_KEYS = ("episode_returns", "episode_steps", "episode_success", "episode_avg_reward")
+DTYPES = {"obs": np.float32, "actions": np.int32, "rewards": np.float32, "next_obs": np.float32,
+          "terminals": bool, "truncations": bool, "agent": np.int32, "episode": np.int32,
+          "step": np.int32}
+
+
+@dataclass
+class Dataset:
+    arrays: dict
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        for k in ROW_KEYS:
+            if k not in self.arrays:
+                raise MbmarlError(f"dataset is missing array {k!r}")
+            self.arrays[k] = np.asarray(self.arrays[k], DTYPES[k])
+        t = len(self.arrays["actions"])
+        bad = [k for k in ROW_KEYS if len(self.arrays[k]) != t]
+        if bad:
+            raise MbmarlError(f"dataset arrays {bad} do not have {t} rows")
+        for k in ("obs", "next_obs", "rewards"):
+            if not np.isfinite(self.arrays[k]).all():
+                raise MbmarlError(f"dataset array {k!r} holds NaN or inf")
+
+    def __len__(self) -> int:
+        return len(self.arrays["actions"])
+
+    def __getitem__(self, key):
+        return self.arrays[key]
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.arrays["obs"].shape[1])
+
+    @property
+    def num_actions(self) -> int:
+        return int(self.meta.get("num_actions", int(self.arrays["actions"].max()) + 1))
+
+    @property
+    def obs_scale(self) -> np.ndarray:
+        return np.asarray(self.meta.get("obs_scale", np.ones(self.obs_dim)), np.float32)
+
+    def trajectories(self):
+        """Yield (episode, agent, slice) per agent-episode, in stored order."""
+        key = self.arrays["episode"].astype(np.int64) * 1_000_003 + self.arrays["agent"]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        ends = np.r_[starts[1:], len(key)]
+        for s, e in zip(starts, ends, strict=True):
+            yield int(self.arrays["episode"][s]), int(self.arrays["agent"][s]), slice(s, e)
+
+
+def sort_rows(arrays: dict) -> dict:
+    order = np.lexsort((arrays["step"], arrays["agent"], arrays["episode"]))
+    return {k: (v[order] if k in ROW_KEYS else v) for k, v in arrays.items()}
+
+
+def save_dataset(ds: Dataset, out) -> Path:
+    """Write atomically: a half-written folder never appears under ``out``."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise MbmarlError(f"{out}: output folder exists and is not empty")
+    tmp = out.with_name(out.name + ".part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    np.savez_compressed(tmp / "transitions.npz", **ds.arrays)
+    meta = {"format": FORMAT, "version": VERSION, "transitions": len(ds), **ds.meta}
+    (tmp / "metadata.json").write_text(json.dumps(meta, indent=2, default=_jsonable))
+    if out.exists():
+        out.rmdir()
+    os.replace(tmp, out)
+    return out
+
+
+def load_dataset(path) -> Dataset:
+    path = Path(path)
+    meta_file, data_file = path / "metadata.json", path / "transitions.npz"
+    if not path.is_dir():
+        raise MbmarlError(f"{path}: not a dataset folder")
+    if not meta_file.exists() or not data_file.exists():
+        raise MbmarlError(f"{path}: not a dataset folder (needs metadata.json, transitions.npz)")
+    try:
+        meta = json.loads(meta_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise MbmarlError(f"{meta_file}: malformed JSON ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise MbmarlError(f"{path}: not an mbmarl dataset (format {meta.get('format')!r})")
+    if meta.get("version", 0) > VERSION:
+        raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
+    try:
+        with np.load(data_file, allow_pickle=False) as npz:
+            arrays = {k: npz[k] for k in npz.files}
+    except Exception as exc:  # zip and npy errors come in many types
+        raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
+    return Dataset(arrays, meta)
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON-able: {type(x)}")

@@ -1,0 +1,328 @@
+"""Export an mbmarl offline dataset to Minari (HDF5) and read it back.
+
+Minari's schema is single-agent, so a multi-agent collection is stored flattened:
+
+- **One Minari episode per (collection episode, agent) pair**, in the dataset's stored order
+  (sorted by collection episode, then agent). Minari episode ``i`` is the ``i``-th item of
+  :meth:`mbmarl.data.Dataset.trajectories`. Every Minari episode is self-contained: its
+  observations are that agent's own states only, so nothing is shifted across episode
+  boundaries (the obs/action misalignment some loaders show after the first episode
+  cannot come from the data).
+- For an agent-episode of ``T`` rows (``T >= 1``):
+
+  ============================  ===========  ====================================================
+  Minari field                  shape        content
+  ============================  ===========  ====================================================
+  ``observations``              [T+1, D] f4  ``obs`` rows, then the last row's ``next_obs``;
+                                             so ``observations[:-1] == obs`` and
+                                             ``observations[1:] == next_obs``
+  ``actions``                   [T] i4       ``actions`` (``actions[t]`` is taken in
+                                             ``observations[t]``)
+  ``rewards``                   [T] f4       ``rewards``
+  ``terminations``              [T] bool     ``terminals``
+  ``truncations``               [T] bool     ``truncations``
+  ``infos["episode"]``          [T+1] i4     the collection episode id (constant)
+  ``infos["agent"]``            [T+1] i4     the agent index (constant)
+  ``infos["step"]``             [T+1] i4     time of ``observations[k]`` in the collection
+                                             episode: ``step`` rows, then last ``step + 1``
+  ============================  ===========  ====================================================
+
+  ``infos`` have ``T + 1`` entries like the infos Minari's own ``DataCollector`` writes (one per
+  observation, the reset info first). Each Minari episode's metadata (HDF5 attributes, read with
+  ``MinariDataset.storage.get_episode_metadata``) also holds ``collection_episode`` and
+  ``agent``, so episodes can be selected without reading their data.
+- Terminal and truncation flags are stored unchanged. Minari 0.5 does not require the last step
+  of an episode to be terminal or truncated (``create_dataset_from_buffers`` does not check), so
+  an agent-episode that ends with neither flag (which mbmarl collection never writes) is stored
+  as it is rather than marked truncated; the round trip stays exact.
+- Spaces: ``observation_space = Box(-inf, inf, (D,), float32)``,
+  ``action_space = Discrete(ds.num_actions)``. No environment spec is stored (the plume
+  environments are not Gymnasium-registered), so ``recover_environment`` is unavailable.
+- Dataset metadata (the ``metadata.json`` next to ``main_data.hdf5``): ``description`` is a
+  human-readable summary; ``algorithm_name`` is ``meta["policy"]`` when present;
+  ``mbmarl_format`` is ``"mbmarl.minari"`` and ``mbmarl_layout`` is ``1``; ``mbmarl_meta`` holds
+  ``ds.meta`` as a JSON string; ``mbmarl_arrays`` holds every non-row array of the dataset
+  (the per-episode ``episode_returns``, ``episode_steps``, ``episode_success``,
+  ``episode_avg_reward``) as ``{"dtype", "shape", "data"}`` so they come back bit-exact.
+- The dataset id defaults to ``mbmarl/<env name>-<policy>-v0`` (for example
+  ``mbmarl/plume-dqn-v0``). Minari's syntax is ``(namespace/)name-v<version>``: letters,
+  digits, ``_`` and ``-``; a namespace has at least two characters; the ``-v<N>`` suffix is
+  required (Minari 0.5 fails on ids without it).
+
+Writing is atomic: the dataset is built in a hidden temporary root inside ``out_dir``
+(``.mbmarl-minari-*``, which Minari's listing skips) and moved into place; on any failure the
+temporary root is deleted. ``MINARI_DATASETS_PATH`` is set only while Minari runs and restored
+afterwards (Minari reads the dataset root from that variable, falling back to
+``~/.minari/datasets``). Because it is a process-wide variable, do not export or import from
+several threads at once.
+
+Loading elsewhere::
+
+    import os, minari
+    os.environ["MINARI_DATASETS_PATH"] = "out_dir"
+    data = minari.load_dataset("mbmarl/plume-dqn-v0")
+    for ep in data.iterate_episodes():  # ep.infos["episode"][0], ep.infos["agent"][0]
+        ...
+
+:func:`import_minari` rebuilds the :class:`~mbmarl.data.Dataset`: the row arrays equal the
+exported ones exactly (same values and dtypes), the meta is the exported meta after a JSON round
+trip (plus ``num_actions`` from the action space when the meta lacked it). A Minari dataset
+not written by mbmarl imports too when its observations are a 1-D ``Box`` and its actions a
+``Discrete``: each Minari episode becomes collection episode ``id`` with agent 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import gymnasium as gym
+import minari
+import numpy as np
+from minari.data_collector import EpisodeBuffer
+from minari.dataset.minari_dataset import parse_dataset_id
+
+from mbmarl.data import ROW_KEYS, Dataset, _jsonable
+from mbmarl.errors import MbmarlError
+
+ENV_VAR = "MINARI_DATASETS_PATH"
+FORMAT = "mbmarl.minari"
+LAYOUT = 1
+_NAMESPACE_FILE = "namespace_metadata.json"
+_VERSION_SUFFIX = re.compile(r"-v\d+$")
+
+
+def default_dataset_id(meta: dict) -> str:
+    """``mbmarl/<env name>-<policy>-v0`` from a dataset's meta, made Minari-safe."""
+    env = meta.get("env")
+    env_name = env.get("name") if isinstance(env, dict) else env
+    parts = [str(p) for p in (env_name, meta.get("policy")) if p not in (None, "")]
+    name = re.sub(r"[^A-Za-z0-9_]+", "-", "-".join(parts)).strip("-").lower() or "dataset"
+    return f"mbmarl/{name}-v0"
+
+
+def check_dataset_id(dataset_id) -> str:
+    """Return ``dataset_id`` if Minari accepts it, else raise :class:`MbmarlError`."""
+    hint = "expected (namespace/)name-v<N>, e.g. mbmarl/plume-dqn-v0"
+    if not isinstance(dataset_id, str) or not _VERSION_SUFFIX.search(dataset_id) \
+            or "//" in dataset_id:
+        raise MbmarlError(f"bad Minari dataset id {dataset_id!r}: {hint}")
+    try:
+        parse_dataset_id(dataset_id)
+    except (ValueError, TypeError):
+        raise MbmarlError(f"bad Minari dataset id {dataset_id!r}: {hint}") from None
+    return dataset_id
+
+
+@contextmanager
+def _datasets_root(root: Path) -> Iterator[None]:
+    """Point Minari at ``root`` for the duration of the block, then restore the variable."""
+    old = os.environ.get(ENV_VAR)
+    os.environ[ENV_VAR] = str(root)
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(ENV_VAR, None)
+        else:
+            os.environ[ENV_VAR] = old
+
+
+def _episode_buffers(ds: Dataset) -> tuple[list[EpisodeBuffer], list[dict]]:
+    a = ds.arrays
+    buffers, ep_meta = [], []
+    for episode, agent, sl in ds.trajectories():
+        obs, nxt = a["obs"][sl], a["next_obs"][sl]
+        if not np.array_equal(obs[1:], nxt[:-1]):
+            raise MbmarlError(f"episode {episode} agent {agent}: next_obs[t] != obs[t + 1], "
+                              "cannot be stored as one Minari episode")
+        t = len(obs)
+        steps = np.append(a["step"][sl], a["step"][sl][-1] + 1).astype(np.int32)
+        buffers.append(EpisodeBuffer(
+            observations=np.concatenate([obs, nxt[-1:]]),
+            actions=a["actions"][sl].copy(),
+            rewards=a["rewards"][sl].copy(),
+            terminations=a["terminals"][sl].copy(),
+            truncations=a["truncations"][sl].copy(),
+            infos={"episode": np.full(t + 1, episode, np.int32),
+                   "agent": np.full(t + 1, agent, np.int32),
+                   "step": steps},
+        ))
+        ep_meta.append({"collection_episode": episode, "agent": agent})
+    return buffers, ep_meta
+
+
+def _encode_extra(arrays: dict) -> dict:
+    out = {}
+    for k, v in arrays.items():
+        if k in ROW_KEYS:
+            continue
+        v = np.asarray(v)
+        if v.dtype.kind not in "biuf":
+            raise MbmarlError(f"dataset array {k!r} has dtype {v.dtype}, cannot export it")
+        out[k] = {"dtype": v.dtype.str, "shape": list(v.shape), "data": v.tolist()}
+    return out
+
+
+def _decode_extra(spec: dict) -> dict:
+    return {k: np.asarray(s["data"], np.dtype(s["dtype"])).reshape(s["shape"])
+            for k, s in spec.items()}
+
+
+def _description(ds: Dataset) -> str:
+    env = ds.meta.get("env")
+    env_name = env.get("name") if isinstance(env, dict) else env
+    return (f"mbmarl multi-agent offline dataset (env {env_name or '?'}, policy "
+            f"{ds.meta.get('policy', '?')}): one Minari episode per (collection episode, agent); "
+            "infos 'episode', 'agent', 'step' give the origin of each observation; "
+            "metadata 'mbmarl_meta' holds the mbmarl meta as JSON. See mbmarl.minari_export.")
+
+
+def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
+    """Write ``ds`` as Minari dataset ``dataset_id`` under the root folder ``out_dir``.
+
+    Returns the dataset id; load it with ``minari.load_dataset(id)`` when
+    ``MINARI_DATASETS_PATH=out_dir``. See the module docstring for the layout.
+    """
+    dataset_id = check_dataset_id(default_dataset_id(ds.meta) if dataset_id is None
+                                  else dataset_id)
+    if len(ds) == 0:
+        raise MbmarlError("dataset is empty: nothing to export")
+    a = ds.arrays
+    if a["obs"].ndim != 2:
+        raise MbmarlError(f"obs must be [T, D], got shape {a['obs'].shape}")
+    n_actions = ds.num_actions
+    if a["actions"].min() < 0 or a["actions"].max() >= n_actions:
+        raise MbmarlError(f"actions outside 0..{n_actions - 1}")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise MbmarlError(f"{out}: not a folder")
+    target = out / dataset_id
+    if target.exists():
+        raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists")
+    meta_json = json.dumps(ds.meta, default=_jsonable)
+    extra = _encode_extra(a)
+    buffers, ep_meta = _episode_buffers(ds)
+
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-", dir=out))
+    try:
+        with _datasets_root(tmp), warnings.catch_warnings():
+            # Minari warns for every unset optional field (author, code_permalink, ...).
+            warnings.filterwarnings("ignore", category=UserWarning, module=r"minari(\.|$)")
+            mds = minari.create_dataset_from_buffers(
+                dataset_id, buffers,
+                observation_space=gym.spaces.Box(-np.inf, np.inf, (ds.obs_dim,), np.float32),
+                action_space=gym.spaces.Discrete(n_actions),
+                algorithm_name=str(ds.meta.get("policy", "unknown")),
+                description=_description(ds),
+                jpeg_encoding=False,
+            )
+            mds.storage.update_episode_metadata(ep_meta)
+            mds.storage.update_metadata({"mbmarl_format": FORMAT, "mbmarl_layout": LAYOUT,
+                                         "mbmarl_meta": meta_json, "mbmarl_arrays": extra})
+        _move_into_place(tmp, out, dataset_id)
+    except MbmarlError:
+        raise
+    except Exception as exc:  # h5py, OS and Minari errors come in many types
+        raise MbmarlError(f"{target}: Minari export failed ({exc.__class__.__name__}: "
+                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return dataset_id
+
+
+def _move_into_place(tmp: Path, out: Path, dataset_id: str) -> None:
+    """Create missing namespace folders (with Minari's metadata file), then rename the dataset."""
+    namespace = parse_dataset_id(dataset_id)[0]
+    parts = namespace.split("/") if namespace else []
+    created = []
+    try:
+        for i in range(len(parts)):
+            rel = Path(*parts[: i + 1])
+            dst = out / rel
+            if (dst / "data").exists():
+                raise MbmarlError(f"{dst}: is a Minari dataset, cannot be a namespace")
+            if not dst.exists():
+                dst.mkdir()
+                created.append(dst)
+            src_meta = tmp / rel / _NAMESPACE_FILE
+            if not (dst / _NAMESPACE_FILE).exists() and src_meta.exists():
+                shutil.copyfile(src_meta, dst / _NAMESPACE_FILE)
+        target = out / dataset_id
+        if target.exists():
+            raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists")
+        os.rename(tmp / dataset_id, target)
+    except BaseException:
+        for d in reversed(created):
+            shutil.rmtree(d, ignore_errors=True)
+        raise
+
+
+def import_minari(dataset_id: str, root) -> Dataset:
+    """Read Minari dataset ``dataset_id`` from the root folder ``root`` into a :class:`Dataset`."""
+    check_dataset_id(dataset_id)
+    root = Path(root)
+    if not root.is_dir():
+        raise MbmarlError(f"{root}: not a folder")
+    try:
+        with _datasets_root(root):
+            mds = minari.load_dataset(dataset_id)
+        md = mds.storage.metadata
+        episodes = list(mds.iterate_episodes())
+    except FileNotFoundError:
+        raise MbmarlError(f"no Minari dataset {dataset_id} under {root}") from None
+    except Exception as exc:  # h5py, JSON and Minari errors come in many types
+        raise MbmarlError(f"{root / dataset_id}: unreadable Minari dataset "
+                          f"({exc.__class__.__name__})") from None
+    obs_space, act_space = mds.observation_space, mds.action_space
+    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1
+            and isinstance(act_space, gym.spaces.Discrete)):
+        raise MbmarlError(f"{dataset_id}: needs a 1-D Box observation space and a Discrete "
+                          f"action space, got {obs_space} and {act_space}")
+    if not episodes:
+        raise MbmarlError(f"{dataset_id}: has no episodes")
+    ours = md.get("mbmarl_format") == FORMAT
+    if ours and md.get("mbmarl_layout", 0) > LAYOUT:
+        raise MbmarlError(f"{dataset_id}: layout {md['mbmarl_layout']} is newer than {LAYOUT}")
+
+    parts: dict[str, list] = {k: [] for k in ROW_KEYS}
+    for ep in episodes:
+        t = len(ep.rewards)
+        o = np.asarray(ep.observations)
+        if o.shape[0] != t + 1:
+            raise MbmarlError(f"{dataset_id}: episode {ep.id} has {o.shape[0]} observations "
+                              f"for {t} steps")
+        infos = ep.infos or {}
+        parts["obs"].append(o[:-1])
+        parts["next_obs"].append(o[1:])
+        parts["actions"].append(np.asarray(ep.actions).reshape(t))
+        parts["rewards"].append(ep.rewards)
+        parts["terminals"].append(ep.terminations)
+        parts["truncations"].append(ep.truncations)
+        defaults = {"episode": np.full(t, ep.id), "agent": np.zeros(t), "step": np.arange(t)}
+        for k, d in defaults.items():
+            v = np.asarray(infos[k])[:t] if ours and k in infos else d
+            if len(v) != t:
+                raise MbmarlError(f"{dataset_id}: episode {ep.id} infos[{k!r}] is too short")
+            parts[k].append(v)
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    meta: dict = {}
+    if ours:
+        try:
+            meta = json.loads(md["mbmarl_meta"])
+            arrays.update(_decode_extra(md.get("mbmarl_arrays", {})))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MbmarlError(f"{dataset_id}: malformed mbmarl metadata "
+                              f"({exc.__class__.__name__})") from None
+    else:
+        meta["minari_dataset_id"] = dataset_id
+    meta.setdefault("num_actions", int(act_space.n))
+    return Dataset(arrays, meta)

@@ -1,0 +1,139 @@
+"""Phase 2 end to end (Algorithm 1): BCQ epochs, R&ESN every e epochs into a pool, the filter.
+
+Training stops as soon as the pool holds ``pool_size`` models (Algorithm 1's break); with the
+defaults (e = 2, k = 4, pool 12) that is after 6 epochs over the data set. The paper gives no
+values for e, k or the pool size. The noise-free Q_bcq at that point is the plain BCQ policy
+of the ablation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbmarl.algos import behavior_filter as bf
+from mbmarl.algos.bcq import BCQConfig, dataset_transitions, init_bcq, make_bcq_trainer
+from mbmarl.algos.resn import replicate_with_noise
+from mbmarl.behaviors import BehaviorSet
+from mbmarl.errors import MbmarlError
+
+
+@dataclass(frozen=True)
+class OfflineConfig:
+    bcq: BCQConfig = field(default_factory=BCQConfig)
+    behaviors: int = 3
+    resn_every: int = 2  # e, epochs
+    replicas: int = 4  # k, models per R&ESN
+    pool_size: int = 12
+    noise_scale: float = 1.0
+    eval_episodes: int = 10
+    test_states: int = 2000
+    temperature: float = 1.0
+    seed: int = 0
+
+    @property
+    def epochs(self) -> int:
+        return self.resn_every * math.ceil(self.pool_size / self.replicas)
+
+    def validate(self):
+        self.bcq.validate()
+        checks = {
+            "behaviors": self.behaviors >= 1,
+            "resn_every": self.resn_every >= 1,
+            "replicas": self.replicas >= 1,
+            "pool_size": self.pool_size >= self.behaviors,
+            "noise_scale": self.noise_scale >= 0,
+            "eval_episodes": self.eval_episodes >= 1,
+            "test_states": self.test_states >= 1,
+            "temperature": self.temperature > 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible offline parameter(s): {', '.join(bad)} "
+                              "(pool size must be at least the number of behaviors)")
+
+
+def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, provenance=None):
+    """Return a :class:`BehaviorSet`. ``progress(stage, done, total, info)`` between steps."""
+    cfg = cfg or OfflineConfig()
+    cfg.validate()
+    if ds.obs_dim != env.obs_dim or ds.num_actions != env.num_actions:
+        raise MbmarlError(f"dataset (obs {ds.obs_dim}, actions {ds.num_actions}) does not match "
+                          f"the environment (obs {env.obs_dim}, actions {env.num_actions})")
+    params = env.default_params()
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, k_train, k_noise, k_eval, k_states = jax.random.split(key, 5)
+    init, train_epoch = make_bcq_trainer(cfg.bcq)
+    qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
+    data = dataset_transitions(ds)
+    pool, history = [], []
+    epoch_keys = jax.random.split(k_train, cfg.epochs)
+    noise_keys = jax.random.split(k_noise, cfg.epochs)
+    for epoch in range(1, cfg.epochs + 1):
+        t0 = time.perf_counter()
+        qs, metrics = train_epoch(qs, data, epoch_keys[epoch - 1])
+        metrics = {k: float(v) for k, v in metrics.items()}
+        history.append({"epoch": epoch, "seconds": time.perf_counter() - t0, **metrics})
+        if epoch % cfg.resn_every == 0:
+            pool.append(replicate_with_noise(noise_keys[epoch - 1], qs.params["q"],
+                                             cfg.replicas, cfg.noise_scale))
+        if progress:
+            progress("bcq", epoch, cfg.epochs, history[-1])
+        if sum(_count(p) for p in pool) >= cfg.pool_size:
+            break
+    pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
+    g = qs.params["g"]
+    tau = cfg.bcq.tau
+
+    returns, success, _ = bf.evaluate_pool(env, params, pool_q, g, tau, k_eval,
+                                           cfg.eval_episodes)
+    rewards = returns.mean(axis=(1, 2))
+    if progress:
+        progress("filter", 1, 2, {"pool_rewards": rewards.tolist()})
+    kept = bf.reward_filter(rewards, cfg.behaviors)
+    states = bf.sample_test_states(env, params, k_states, cfg.test_states)
+    kept_q = jax.tree_util.tree_map(lambda x: x[kept], pool_q)
+    kl = bf.kl_matrix(bf.action_distributions(kept_q, g, states, tau, cfg.temperature))
+    chosen_local, klv = bf.select_diverse(kl, cfg.behaviors)
+    chosen = kept[chosen_local]
+    if progress:
+        progress("filter", 2, 2, {"chosen": chosen.tolist()})
+    info = {
+        "tau": tau,
+        "behaviors": int(len(chosen)),
+        "pool": int(cfg.pool_size),
+        "chosen": chosen.tolist(),
+        "rewards": rewards[chosen].tolist(),
+        "klv": klv[chosen_local].tolist(),
+        "kl_matrix": kl[np.ix_(chosen_local, chosen_local)].tolist(),
+        "pool_rewards": rewards.tolist(),
+        "pool_success_rate": success.mean(axis=(1, 2)).tolist(),
+        "reward_filter_kept": kept.tolist(),
+        "pool_kl_matrix": kl.tolist(),
+        "pool_klv": klv.tolist(),
+        "training": history,
+        "config": asdict(cfg),
+        "env": env.describe(),
+        "obs_scale": np.asarray(ds.obs_scale).tolist(),
+        "provenance": provenance or {},
+    }
+    q = jax.tree_util.tree_map(lambda x: x[chosen], pool_q)
+    return BehaviorSet(q=q, g=g, bcq=qs.params["q"], info=info)
+
+
+def _count(stacked) -> int:
+    return int(jax.tree_util.tree_leaves(stacked)[0].shape[0])
+
+
+def file_hash(path, chunk=1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()[:16]

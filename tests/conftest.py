@@ -1,0 +1,78 @@
+"""Shared fixtures: small fields (cheap to compile against), the default field, file writers."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbmarl.fields import Field, default_field, steady_plume
+
+
+@pytest.fixture(scope="session")
+def small_field() -> Field:
+    """A 3D regular 2 m grid (11 x 11 x 5 = 605 points) with one smooth maximum inside the box.
+
+    (``steady_plume``'s default source (12, 30, 6) lies outside a 20 x 20 box, so pass one.)"""
+    return steady_plume(extent=(20.0, 20.0, 8.0), spacing=2.0, source=(10.0, 10.0, 4.0))
+
+
+@pytest.fixture(scope="session")
+def steady_field() -> Field:
+    """The default steady field (smooth, single maximum): the control case for searchers."""
+    return steady_plume()
+
+
+@pytest.fixture(scope="session")
+def default_fld() -> Field:
+    """The built-in default field (lru_cached inside the package, so generated once)."""
+    return default_field()
+
+
+def _grid_field(shape, spacing=1.0, offset=(0.0, 0.0, 0.0), conc=None, name="grid") -> Field:
+    """Regular grid of ``shape`` (nx, ny, nz) points; ``conc(i, j, k)`` on integer indices."""
+    axes = [np.arange(n) for n in shape]
+    ii, jj, kk = (a.reshape(-1) for a in np.meshgrid(*axes, indexing="ij"))
+    points = np.stack([ii, jj, kk], axis=1) * float(spacing) + np.asarray(offset, float)
+    values = conc(ii, jj, kk) if conc is not None else 1.0 + ii + 0.5 * jj + 0.25 * kk
+    return Field.from_arrays(points, np.asarray(values, float), name=name)
+
+
+@pytest.fixture(scope="session")
+def make_grid_field():
+    """Factory: ``make_grid_field((nx, ny, nz), spacing, offset, conc=lambda i, j, k: ...)``."""
+    return _grid_field
+
+
+@pytest.fixture
+def write_csv(tmp_path):
+    """Factory: ``write_csv(name, header, rows) -> Path`` of a CSV under ``tmp_path``."""
+
+    def write(name: str, header, rows) -> Path:
+        path = tmp_path / name
+        with open(path, "w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            for row in rows:
+                w.writerow([repr(float(v)) if isinstance(v, (float, np.floating)) else v
+                            for v in row])
+        return path
+
+    return write
+
+
+@pytest.fixture
+def utm_cloud_csv(write_csv):
+    """An irregular random 3D point cloud with UTM-like offsets, written as a user CSV.
+
+    Returns ``(path, points [N, 3], conc [N])`` with the exact values written."""
+    rng = np.random.default_rng(7)
+    n = 400
+    rel = rng.uniform([0.0, 0.0, 0.0], [60.0, 40.0, 10.0], size=(n, 3))
+    points = rel + np.array([500000.0, 4400000.0, -25.0])
+    blob = rel[0]
+    conc = np.exp(-((rel - blob) ** 2).sum(axis=1) / (2 * 12.0**2))
+    path = write_csv("utm_cloud.csv", ["x", "y", "z", "c"], np.column_stack([points, conc]))
+    return path, points, conc
