@@ -121,8 +121,9 @@ def load_behaviors(path) -> BehaviorSet:
             arrays = {k: npz[k] for k in npz.files}
     except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{data}: unreadable ({exc.__class__.__name__})") from None
-    return BehaviorSet(_unflatten(arrays, "q"), _unflatten(arrays, "g"),
-                       _unflatten(arrays, "bcq"), info)
+    return BehaviorSet(
+        _unflatten(arrays, "q"), _unflatten(arrays, "g"), _unflatten(arrays, "bcq"), info
+    )
 
 
 def _jsonable(x):

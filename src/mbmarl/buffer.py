@@ -17,7 +17,8 @@ class Buffer(NamedTuple):
 def init(example, capacity: int) -> Buffer:
     """``example``: one item (pytree of arrays without the leading axis)."""
     data = jax.tree_util.tree_map(
-        lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example)
+        lambda x: jnp.zeros((capacity, *jnp.shape(x)), jnp.asarray(x).dtype), example
+    )
     return Buffer(data, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
 

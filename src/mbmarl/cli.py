@@ -41,17 +41,36 @@ def _table(title: str, rows: list[tuple[str, object]]) -> None:
 # ---- field -----------------------------------------------------------------------------------
 
 
-def _plume_config_args(p: argparse.ArgumentParser) -> None:
-    from mbmarl.fields.synth import PlumeConfig
+def _dataclass_args(p: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
+    """One option per field of a config dataclass, defaults from the dataclass."""
+    import typing
 
-    g = p.add_argument_group("plume knobs (defaults give the default field)")
-    for f in dataclasses.fields(PlumeConfig):
+    g = p.add_argument_group(title)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip or dataclasses.is_dataclass(hints[f.name]):
+            continue
         default = f.default
         flag = "--" + f.name.replace("_", "-")
-        if isinstance(default, tuple):
-            g.add_argument(flag, type=float, nargs=len(default), default=default, metavar="V")
+        if isinstance(default, bool):
+            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+        elif isinstance(default, tuple):
+            kind = type(default[0]) if default else float
+            nargs = "+" if kind is int else len(default)
+            g.add_argument(flag, type=kind, nargs=nargs, default=default, metavar="V")
+        elif default is None:
+            g.add_argument(flag, type=int, default=None)
         else:
             g.add_argument(flag, type=type(default), default=default)
+
+
+def _dataclass_from_args(cls, args, **extra):
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if hasattr(args, f.name) and f.name not in extra:
+            v = getattr(args, f.name)
+            kw[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**kw, **extra)
 
 
 def cmd_field_generate(args) -> int:
@@ -59,11 +78,9 @@ def cmd_field_generate(args) -> int:
     from mbmarl.fields.stats import field_stats
     from mbmarl.fields.synth import PlumeConfig, generate_plume
 
-    kw = {f.name: getattr(args, f.name) for f in dataclasses.fields(PlumeConfig)}
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
     t0 = time.perf_counter()
     _log("simulating puffs ...")
-    fld = generate_plume(PlumeConfig(**kw))
+    fld = generate_plume(_dataclass_from_args(PlumeConfig, args))
     _log(f"generated {fld.n} points in {time.perf_counter() - t0:.1f} s")
     save_field(fld, args.out)
     stats = field_stats(fld)
@@ -112,21 +129,18 @@ def cmd_field_plot(args) -> int:
 # ---- baselines -------------------------------------------------------------------------------
 
 
-def _make_env(args, num_agents=1):
-    from mbmarl.envs import PlumeEnv, make_two_region_env
-    from mbmarl.fields import resolve_field
+def _spec_from_args(args, agents: int) -> dict:
+    from mbmarl.envs.registry import env_spec
 
-    if args.env == "plume":
-        return PlumeEnv(
-            resolve_field(args.field),
-            num_agents,
-            max_steps=args.max_steps,
-            step_size=args.step_size,
-            detection_range=args.detection_range,
-        )
-    if args.field:
-        raise MbmarlError("--field applies to --env plume only")
-    return make_two_region_env(args.env.removeprefix("two-region-"), max_steps=args.max_steps)
+    return env_spec(
+        args.env, args.field, agents, args.max_steps, args.step_size, args.detection_range
+    )
+
+
+def _make_env(args, num_agents=1):
+    from mbmarl.envs.registry import make_env
+
+    return make_env(_spec_from_args(args, num_agents))
 
 
 def baseline(args, searcher: str):
@@ -138,6 +152,11 @@ def baseline(args, searcher: str):
 
     if args.trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
+    if args.env == "grid":
+        raise MbmarlError(
+            "the model-based searchers need a concentration reading: use --env "
+            "plume or two-region-*"
+        )
     env = _make_env(args)
     params = env.default_params()
     ctl = SEARCHERS[searcher](env.num_actions)
@@ -177,6 +196,162 @@ def cmd_baseline(args) -> int:
     return 0
 
 
+# ---- phase 1 and 2: collect, offline, export, behaviors -------------------------------------
+
+
+def cmd_collect(args) -> int:
+    from mbmarl.algos.dqn import DQNConfig, collect
+    from mbmarl.data import save_dataset
+    from mbmarl.envs.registry import make_env
+    from mbmarl.progress import Progress
+
+    _check_out_free(args.out)
+    spec = _spec_from_args(args, args.agents)
+    env = make_env(spec)
+    cfg = _dataclass_from_args(DQNConfig, args)
+    cfg.validate()
+    with Progress(cfg.episodes, f"collect ({cfg.policy})") as bar:
+        ds, _ = collect(
+            env,
+            cfg,
+            env_spec=spec,
+            progress=lambda d, t, s: bar.update(d, f"mean return {float(s['returns'].mean()):.1f}"),
+        )
+    save_dataset(ds, args.out)
+    out = {
+        "transitions": len(ds),
+        "episodes": cfg.episodes,
+        "mean_return": ds.meta["mean_return"],
+        "out": str(args.out),
+    }
+    _emit(args, out, lambda s: _table(f"dataset written to {args.out}", list(s.items())))
+    return 0
+
+
+def _check_out_free(out) -> None:
+    from pathlib import Path
+
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise MbmarlError(f"{out}: output exists and is not an empty folder")
+
+
+def _env_from_meta(meta: dict, what: str):
+    from mbmarl.envs.registry import make_env
+
+    spec = meta.get("env_spec")
+    if not spec:
+        raise MbmarlError(f"{what} records no environment spec; it was not made by mbmarl collect")
+    return make_env(dict(spec))
+
+
+def cmd_offline(args) -> int:
+    from mbmarl.algos.bcq import BCQConfig
+    from mbmarl.behaviors import save_behaviors
+    from mbmarl.data import load_dataset
+    from mbmarl.offline import OfflineConfig, file_hash, train_offline
+    from mbmarl.progress import Progress
+
+    _check_out_free(args.out)
+    ds = load_dataset(args.dataset)
+    env = _env_from_meta(ds.meta, f"dataset {args.dataset}")
+    cfg = _dataclass_from_args(OfflineConfig, args, bcq=_dataclass_from_args(BCQConfig, args))
+    cfg.validate()
+    provenance = {
+        "dataset": str(args.dataset),
+        "dataset_hash": file_hash(f"{args.dataset}/transitions.npz"),
+        "env_spec": ds.meta.get("env_spec"),
+        "collector": ds.meta.get("collector"),
+    }
+    with Progress(cfg.total_epochs + 2, "offline") as bar:
+
+        def progress(stage, done, total, info):
+            if stage == "bcq":
+                bar.update(done, f"epoch {done}: loss {info['loss']:.3g}")
+            else:
+                bar.update(cfg.total_epochs + done, "behavior filter")
+
+        bs = train_offline(ds, env, cfg, progress=progress, provenance=provenance)
+    bs.info["env_spec"] = ds.meta.get("env_spec")
+    save_behaviors(bs, args.out)
+    i = bs.info
+    out = {
+        "behaviors": i["behaviors"],
+        "pool": i["pool"],
+        "rewards": i["rewards"],
+        "klv": i["klv"],
+        "kl_matrix": i["kl_matrix"],
+        "out": str(args.out),
+    }
+    _emit(args, out, lambda s: _table(f"behaviors written to {args.out}", list(s.items())))
+    return 0
+
+
+def cmd_export_minari(args) -> int:
+    from mbmarl.data import load_dataset
+    from mbmarl.minari_export import export_minari
+
+    ds = load_dataset(args.dataset)
+    dataset_id = export_minari(ds, args.out, args.id)
+    out = {
+        "dataset_id": dataset_id,
+        "root": str(args.out),
+        "episodes": sum(1 for _ in ds.trajectories()),
+        "transitions": len(ds),
+    }
+    _emit(
+        args,
+        out,
+        lambda s: _table("Minari export (load with MINARI_DATASETS_PATH=root)", list(s.items())),
+    )
+    return 0
+
+
+def cmd_behaviors_plot(args) -> int:
+    from mbmarl.behaviors import load_behaviors
+    from mbmarl.plots import plot_action_distributions
+
+    if args.states < 1:
+        raise MbmarlError(f"--states must be >= 1, got {args.states}")
+    bs = load_behaviors(args.behaviors)
+    env = _env_from_meta(bs.info, f"behavior set {args.behaviors}")
+    dist = behavior_action_distributions(bs, env, args.states, args.seed)
+    names = list(getattr(env, "action_names", range(env.num_actions)))
+    if args.out:
+        plot_action_distributions(
+            dist, names, args.out, title=f"{bs.n} behaviors over {args.states} sampled states"
+        )
+        _log(f"wrote {args.out}")
+    out = {"states": args.states, "actions": names, "distributions": dist.tolist()}
+    _emit(
+        args,
+        out,
+        lambda s: _table(
+            "action distribution per behavior",
+            [
+                (
+                    f"behavior {i + 1}",
+                    " ".join(f"{n}:{p:.2f}" for n, p in zip(names, d, strict=True)),
+                )
+                for i, d in enumerate(s["distributions"])
+            ],
+        ),
+    )
+    return 0
+
+
+def behavior_action_distributions(bs, env, states: int, seed: int = 0):
+    """Fig. 4(a): each behavior's greedy action frequencies over ``states`` sampled states."""
+    import jax
+    import numpy as np
+
+    from mbmarl.algos.behavior_filter import sample_test_states
+
+    s = sample_test_states(env, env.default_params(), jax.random.PRNGKey(seed), states)
+    acts = np.asarray(jax.vmap(lambda i: bs.act(i, s))(np.arange(bs.n)))
+    return np.stack([np.bincount(a, minlength=env.num_actions) / len(a) for a in acts])
+
+
 # ---- bench -----------------------------------------------------------------------------------
 
 
@@ -187,6 +362,25 @@ def cmd_bench_env(args) -> int:
         raise MbmarlError("--agents and --steps must be >= 1")
     out = bench_env(args.agents, args.steps, args.repeats, args.field)
     _emit(args, out, lambda s: _table("plume env step throughput", list(s.items())))
+    return 0
+
+
+def cmd_bench_bcq(args) -> int:
+    from mbmarl.bench_bcq import bench_bcq
+
+    rows = bench_bcq(
+        tuple(args.batch_sizes),
+        args.updates,
+        args.transitions,
+        args.seed,
+        args.eval_episodes,
+        progress=_log,
+    )
+    if args.json:
+        print(json.dumps(rows, default=float))
+    else:
+        for row in rows:
+            _table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", list(row.items()))
     return 0
 
 
@@ -236,7 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen = fsub.add_parser("generate", help="synthesize a plume field (puff model)")
     gen.add_argument("--out", required=True, help="output .npz")
     gen.add_argument("--json", action="store_true")
-    _plume_config_args(gen)
+    from mbmarl.fields.synth import PlumeConfig
+
+    _dataclass_args(gen, PlumeConfig, "plume knobs (defaults give the default field)")
     gen.set_defaults(func=cmd_field_generate)
     st = fsub.add_parser("stats", help="field statistics")
     st.add_argument("--field")
@@ -267,6 +463,54 @@ def build_parser() -> argparse.ArgumentParser:
     benv.add_argument("--field")
     benv.add_argument("--json", action="store_true")
     benv.set_defaults(func=cmd_bench_env)
+
+    bbcq = bsub.add_parser("bcq", help="our discrete BCQ vs d3rlpy's (needs make bench-bcq)")
+    bbcq.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
+    bbcq.add_argument("--updates", type=int, default=20000)
+    bbcq.add_argument("--transitions", type=int, default=200_000)
+    bbcq.add_argument("--eval-episodes", type=int, default=20)
+    bbcq.add_argument("--seed", type=int, default=0)
+    bbcq.add_argument("--json", action="store_true")
+    bbcq.set_defaults(func=cmd_bench_bcq)
+
+    from mbmarl.algos.bcq import BCQConfig
+    from mbmarl.algos.dqn import DQNConfig
+    from mbmarl.offline import OfflineConfig
+
+    col = sub.add_parser("collect", help="phase 1: collect transitions (DQN or random)")
+    _env_args(col)
+    col.add_argument("--agents", type=int, default=4)
+    col.add_argument("--out", required=True, help="dataset folder to create")
+    col.add_argument("--json", action="store_true")
+    _dataclass_args(col, DQNConfig, "collection (DQN) knobs", skip=("chunk",))
+    col.set_defaults(func=cmd_collect)
+
+    off = sub.add_parser("offline", help="phase 2: BCQ, R&ESN and the behavior filter")
+    off.add_argument("--dataset", required=True)
+    off.add_argument("--out", required=True, help="behavior-set folder to create")
+    off.add_argument("--json", action="store_true")
+    _dataclass_args(off, OfflineConfig, "R&ESN and filter knobs")
+    _dataclass_args(off, BCQConfig, "BCQ knobs", skip=("seed",))
+    off.set_defaults(func=cmd_offline)
+
+    exp = sub.add_parser("export", help="export a dataset to other tools' formats")
+    esub = exp.add_subparsers(dest="export_command", required=True)
+    emin = esub.add_parser("minari", help="Minari (HDF5), one episode per agent-episode")
+    emin.add_argument("--dataset", required=True)
+    emin.add_argument("--out", required=True, help="Minari root folder")
+    emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
+    emin.add_argument("--json", action="store_true")
+    emin.set_defaults(func=cmd_export_minari)
+
+    beh = sub.add_parser("behaviors", help="inspect a behavior set")
+    bhsub = beh.add_subparsers(dest="behaviors_command", required=True)
+    bplot = bhsub.add_parser("plot", help="Fig. 4(a): action distribution of each behavior")
+    bplot.add_argument("behaviors")
+    bplot.add_argument("--out", help="figure file (.png, .pdf, .svg)")
+    bplot.add_argument("--states", type=int, default=20000)
+    bplot.add_argument("--seed", type=int, default=0)
+    bplot.add_argument("--json", action="store_true")
+    bplot.set_defaults(func=cmd_behaviors_plot)
 
     run = sub.add_parser("run", help="the main job on the built-in default")
     run.add_argument("--trials", type=int, default=100)

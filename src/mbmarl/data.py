@@ -30,12 +30,29 @@ from mbmarl.errors import MbmarlError
 
 FORMAT = "mbmarl.dataset"
 VERSION = 1
-ROW_KEYS = ("obs", "actions", "rewards", "next_obs", "terminals", "truncations", "agent",
-            "episode", "step")
+ROW_KEYS = (
+    "obs",
+    "actions",
+    "rewards",
+    "next_obs",
+    "terminals",
+    "truncations",
+    "agent",
+    "episode",
+    "step",
+)
 EPISODE_KEYS = ("episode_returns", "episode_steps", "episode_success", "episode_avg_reward")
-DTYPES = {"obs": np.float32, "actions": np.int32, "rewards": np.float32, "next_obs": np.float32,
-          "terminals": bool, "truncations": bool, "agent": np.int32, "episode": np.int32,
-          "step": np.int32}
+DTYPES = {
+    "obs": np.float32,
+    "actions": np.int32,
+    "rewards": np.float32,
+    "next_obs": np.float32,
+    "terminals": bool,
+    "truncations": bool,
+    "agent": np.int32,
+    "episode": np.int32,
+    "step": np.int32,
+}
 
 
 @dataclass

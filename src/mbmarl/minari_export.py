@@ -111,8 +111,11 @@ def default_dataset_id(meta: dict) -> str:
 def check_dataset_id(dataset_id) -> str:
     """Return ``dataset_id`` if Minari accepts it, else raise :class:`MbmarlError`."""
     hint = "expected (namespace/)name-v<N>, e.g. mbmarl/plume-dqn-v0"
-    if not isinstance(dataset_id, str) or not _VERSION_SUFFIX.search(dataset_id) \
-            or "//" in dataset_id:
+    if (
+        not isinstance(dataset_id, str)
+        or not _VERSION_SUFFIX.search(dataset_id)
+        or "//" in dataset_id
+    ):
         raise MbmarlError(f"bad Minari dataset id {dataset_id!r}: {hint}")
     try:
         parse_dataset_id(dataset_id)
@@ -141,20 +144,26 @@ def _episode_buffers(ds: Dataset) -> tuple[list[EpisodeBuffer], list[dict]]:
     for episode, agent, sl in ds.trajectories():
         obs, nxt = a["obs"][sl], a["next_obs"][sl]
         if not np.array_equal(obs[1:], nxt[:-1]):
-            raise MbmarlError(f"episode {episode} agent {agent}: next_obs[t] != obs[t + 1], "
-                              "cannot be stored as one Minari episode")
+            raise MbmarlError(
+                f"episode {episode} agent {agent}: next_obs[t] != obs[t + 1], "
+                "cannot be stored as one Minari episode"
+            )
         t = len(obs)
         steps = np.append(a["step"][sl], a["step"][sl][-1] + 1).astype(np.int32)
-        buffers.append(EpisodeBuffer(
-            observations=np.concatenate([obs, nxt[-1:]]),
-            actions=a["actions"][sl].copy(),
-            rewards=a["rewards"][sl].copy(),
-            terminations=a["terminals"][sl].copy(),
-            truncations=a["truncations"][sl].copy(),
-            infos={"episode": np.full(t + 1, episode, np.int32),
-                   "agent": np.full(t + 1, agent, np.int32),
-                   "step": steps},
-        ))
+        buffers.append(
+            EpisodeBuffer(
+                observations=np.concatenate([obs, nxt[-1:]]),
+                actions=a["actions"][sl].copy(),
+                rewards=a["rewards"][sl].copy(),
+                terminations=a["terminals"][sl].copy(),
+                truncations=a["truncations"][sl].copy(),
+                infos={
+                    "episode": np.full(t + 1, episode, np.int32),
+                    "agent": np.full(t + 1, agent, np.int32),
+                    "step": steps,
+                },
+            )
+        )
         ep_meta.append({"collection_episode": episode, "agent": agent})
     return buffers, ep_meta
 
@@ -172,17 +181,20 @@ def _encode_extra(arrays: dict) -> dict:
 
 
 def _decode_extra(spec: dict) -> dict:
-    return {k: np.asarray(s["data"], np.dtype(s["dtype"])).reshape(s["shape"])
-            for k, s in spec.items()}
+    return {
+        k: np.asarray(s["data"], np.dtype(s["dtype"])).reshape(s["shape"]) for k, s in spec.items()
+    }
 
 
 def _description(ds: Dataset) -> str:
     env = ds.meta.get("env")
     env_name = env.get("name") if isinstance(env, dict) else env
-    return (f"mbmarl multi-agent offline dataset (env {env_name or '?'}, policy "
-            f"{ds.meta.get('policy', '?')}): one Minari episode per (collection episode, agent); "
-            "infos 'episode', 'agent', 'step' give the origin of each observation; "
-            "metadata 'mbmarl_meta' holds the mbmarl meta as JSON. See mbmarl.minari_export.")
+    return (
+        f"mbmarl multi-agent offline dataset (env {env_name or '?'}, policy "
+        f"{ds.meta.get('policy', '?')}): one Minari episode per (collection episode, agent); "
+        "infos 'episode', 'agent', 'step' give the origin of each observation; "
+        "metadata 'mbmarl_meta' holds the mbmarl meta as JSON. See mbmarl.minari_export."
+    )
 
 
 def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
@@ -191,8 +203,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
     Returns the dataset id; load it with ``minari.load_dataset(id)`` when
     ``MINARI_DATASETS_PATH=out_dir``. See the module docstring for the layout.
     """
-    dataset_id = check_dataset_id(default_dataset_id(ds.meta) if dataset_id is None
-                                  else dataset_id)
+    dataset_id = check_dataset_id(default_dataset_id(ds.meta) if dataset_id is None else dataset_id)
     if len(ds) == 0:
         raise MbmarlError("dataset is empty: nothing to export")
     a = ds.arrays
@@ -218,7 +229,8 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
             # Minari warns for every unset optional field (author, code_permalink, ...).
             warnings.filterwarnings("ignore", category=UserWarning, module=r"minari(\.|$)")
             mds = minari.create_dataset_from_buffers(
-                dataset_id, buffers,
+                dataset_id,
+                buffers,
                 observation_space=gym.spaces.Box(-np.inf, np.inf, (ds.obs_dim,), np.float32),
                 action_space=gym.spaces.Discrete(n_actions),
                 algorithm_name=str(ds.meta.get("policy", "unknown")),
@@ -226,14 +238,22 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
                 jpeg_encoding=False,
             )
             mds.storage.update_episode_metadata(ep_meta)
-            mds.storage.update_metadata({"mbmarl_format": FORMAT, "mbmarl_layout": LAYOUT,
-                                         "mbmarl_meta": meta_json, "mbmarl_arrays": extra})
+            mds.storage.update_metadata(
+                {
+                    "mbmarl_format": FORMAT,
+                    "mbmarl_layout": LAYOUT,
+                    "mbmarl_meta": meta_json,
+                    "mbmarl_arrays": extra,
+                }
+            )
         _move_into_place(tmp, out, dataset_id)
     except MbmarlError:
         raise
     except Exception as exc:  # h5py, OS and Minari errors come in many types
-        raise MbmarlError(f"{target}: Minari export failed ({exc.__class__.__name__}: "
-                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+        raise MbmarlError(
+            f"{target}: Minari export failed ({exc.__class__.__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return dataset_id
@@ -280,13 +300,19 @@ def import_minari(dataset_id: str, root) -> Dataset:
     except FileNotFoundError:
         raise MbmarlError(f"no Minari dataset {dataset_id} under {root}") from None
     except Exception as exc:  # h5py, JSON and Minari errors come in many types
-        raise MbmarlError(f"{root / dataset_id}: unreadable Minari dataset "
-                          f"({exc.__class__.__name__})") from None
+        raise MbmarlError(
+            f"{root / dataset_id}: unreadable Minari dataset ({exc.__class__.__name__})"
+        ) from None
     obs_space, act_space = mds.observation_space, mds.action_space
-    if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1
-            and isinstance(act_space, gym.spaces.Discrete)):
-        raise MbmarlError(f"{dataset_id}: needs a 1-D Box observation space and a Discrete "
-                          f"action space, got {obs_space} and {act_space}")
+    if not (
+        isinstance(obs_space, gym.spaces.Box)
+        and len(obs_space.shape) == 1
+        and isinstance(act_space, gym.spaces.Discrete)
+    ):
+        raise MbmarlError(
+            f"{dataset_id}: needs a 1-D Box observation space and a Discrete "
+            f"action space, got {obs_space} and {act_space}"
+        )
     if not episodes:
         raise MbmarlError(f"{dataset_id}: has no episodes")
     ours = md.get("mbmarl_format") == FORMAT
@@ -298,8 +324,9 @@ def import_minari(dataset_id: str, root) -> Dataset:
         t = len(ep.rewards)
         o = np.asarray(ep.observations)
         if o.shape[0] != t + 1:
-            raise MbmarlError(f"{dataset_id}: episode {ep.id} has {o.shape[0]} observations "
-                              f"for {t} steps")
+            raise MbmarlError(
+                f"{dataset_id}: episode {ep.id} has {o.shape[0]} observations for {t} steps"
+            )
         infos = ep.infos or {}
         parts["obs"].append(o[:-1])
         parts["next_obs"].append(o[1:])
@@ -320,8 +347,9 @@ def import_minari(dataset_id: str, root) -> Dataset:
             meta = json.loads(md["mbmarl_meta"])
             arrays.update(_decode_extra(md.get("mbmarl_arrays", {})))
         except (KeyError, TypeError, ValueError) as exc:
-            raise MbmarlError(f"{dataset_id}: malformed mbmarl metadata "
-                              f"({exc.__class__.__name__})") from None
+            raise MbmarlError(
+                f"{dataset_id}: malformed mbmarl metadata ({exc.__class__.__name__})"
+            ) from None
     else:
         meta["minari_dataset_id"] = dataset_id
     meta.setdefault("num_actions", int(act_space.n))

@@ -18,14 +18,17 @@ import jax.numpy as jnp
 def init_mlp(key, sizes: Sequence[int], scale=None) -> dict:
     """He-uniform weights (PyTorch's default bounds), zero biases."""
     layers = []
-    for k, (fan_in, fan_out) in zip(jax.random.split(key, len(sizes) - 1),
-                                    zip(sizes[:-1], sizes[1:], strict=True), strict=True):
+    for k, (fan_in, fan_out) in zip(
+        jax.random.split(key, len(sizes) - 1), zip(sizes[:-1], sizes[1:], strict=True), strict=True
+    ):
         bound = 1.0 / jnp.sqrt(fan_in)
         kw, kb = jax.random.split(k)
-        layers.append({
-            "w": jax.random.uniform(kw, (fan_in, fan_out), jnp.float32, -bound, bound),
-            "b": jax.random.uniform(kb, (fan_out,), jnp.float32, -bound, bound),
-        })
+        layers.append(
+            {
+                "w": jax.random.uniform(kw, (fan_in, fan_out), jnp.float32, -bound, bound),
+                "b": jax.random.uniform(kb, (fan_out,), jnp.float32, -bound, bound),
+            }
+        )
     scale = jnp.ones(sizes[0], jnp.float32) if scale is None else jnp.asarray(scale, jnp.float32)
     return {"scale": scale, "layers": layers}
 

@@ -1,9 +1,10 @@
 """Phase 2 end to end (Algorithm 1): BCQ epochs, R&ESN every e epochs into a pool, the filter.
 
-Training stops as soon as the pool holds ``pool_size`` models (Algorithm 1's break); with the
-defaults (e = 2, k = 4, pool 12) that is after 6 epochs over the data set. The paper gives no
-values for e, k or the pool size. The noise-free Q_bcq at that point is the plain BCQ policy
-of the ablation.
+By default training stops as soon as the pool holds ``pool_size`` models (Algorithm 1's
+break); with the defaults (e = 2, k = 4, pool 12) that is after 6 epochs over the data set.
+``epochs`` may ask for more: BCQ then keeps training after the pool is full, which only changes
+the plain BCQ policy. The paper gives no values for e, k or the pool size. The noise-free Q_bcq
+at the end is the plain BCQ policy of the ablation.
 """
 
 from __future__ import annotations
@@ -35,11 +36,17 @@ class OfflineConfig:
     eval_episodes: int = 10
     test_states: int = 2000
     temperature: float = 1.0
+    epochs: int | None = None  # BCQ epochs; default: just enough to fill the pool
     seed: int = 0
 
     @property
-    def epochs(self) -> int:
+    def pool_epochs(self) -> int:
+        """Epochs after which the pool is full (Algorithm 1's break)."""
         return self.resn_every * math.ceil(self.pool_size / self.replicas)
+
+    @property
+    def total_epochs(self) -> int:
+        return self.pool_epochs if self.epochs is None else self.epochs
 
     def validate(self):
         self.bcq.validate()
@@ -52,11 +59,15 @@ class OfflineConfig:
             "eval_episodes": self.eval_episodes >= 1,
             "test_states": self.test_states >= 1,
             "temperature": self.temperature > 0,
+            "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
-            raise MbmarlError(f"impossible offline parameter(s): {', '.join(bad)} "
-                              "(pool size must be at least the number of behaviors)")
+            raise MbmarlError(
+                f"impossible offline parameter(s): {', '.join(bad)} "
+                "(pool size must be at least the number of behaviors; epochs at least "
+                f"e x ceil(pool / k) = {self.pool_epochs} to fill the pool)"
+            )
 
 
 def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, provenance=None):
@@ -64,8 +75,10 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
     cfg = cfg or OfflineConfig()
     cfg.validate()
     if ds.obs_dim != env.obs_dim or ds.num_actions != env.num_actions:
-        raise MbmarlError(f"dataset (obs {ds.obs_dim}, actions {ds.num_actions}) does not match "
-                          f"the environment (obs {env.obs_dim}, actions {env.num_actions})")
+        raise MbmarlError(
+            f"dataset (obs {ds.obs_dim}, actions {ds.num_actions}) does not match "
+            f"the environment (obs {env.obs_dim}, actions {env.num_actions})"
+        )
     params = env.default_params()
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_train, k_noise, k_eval, k_states = jax.random.split(key, 5)
@@ -73,26 +86,27 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
     qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
     data = dataset_transitions(ds)
     pool, history = [], []
-    epoch_keys = jax.random.split(k_train, cfg.epochs)
-    noise_keys = jax.random.split(k_noise, cfg.epochs)
-    for epoch in range(1, cfg.epochs + 1):
+    epochs = cfg.total_epochs
+    epoch_keys = jax.random.split(k_train, epochs)
+    noise_keys = jax.random.split(k_noise, epochs)
+    for epoch in range(1, epochs + 1):
         t0 = time.perf_counter()
         qs, metrics = train_epoch(qs, data, epoch_keys[epoch - 1])
         metrics = {k: float(v) for k, v in metrics.items()}
         history.append({"epoch": epoch, "seconds": time.perf_counter() - t0, **metrics})
-        if epoch % cfg.resn_every == 0:
-            pool.append(replicate_with_noise(noise_keys[epoch - 1], qs.params["q"],
-                                             cfg.replicas, cfg.noise_scale))
+        if epoch % cfg.resn_every == 0 and sum(_count(p) for p in pool) < cfg.pool_size:
+            pool.append(
+                replicate_with_noise(
+                    noise_keys[epoch - 1], qs.params["q"], cfg.replicas, cfg.noise_scale
+                )
+            )
         if progress:
-            progress("bcq", epoch, cfg.epochs, history[-1])
-        if sum(_count(p) for p in pool) >= cfg.pool_size:
-            break
+            progress("bcq", epoch, epochs, history[-1])
     pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
     g = qs.params["g"]
     tau = cfg.bcq.tau
 
-    returns, success, _ = bf.evaluate_pool(env, params, pool_q, g, tau, k_eval,
-                                           cfg.eval_episodes)
+    returns, success, _ = bf.evaluate_pool(env, params, pool_q, g, tau, k_eval, cfg.eval_episodes)
     rewards = returns.mean(axis=(1, 2))
     if progress:
         progress("filter", 1, 2, {"pool_rewards": rewards.tolist()})

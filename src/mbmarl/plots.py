@@ -112,3 +112,19 @@ def plot_trajectories(fld, trajectories, out, title=None):
     fig.colorbar(sc, ax=ax, label="log10(max over z of c / max)", shrink=0.8)
     ax.set_title(title or fld.name)
     return save_figure(fig, out)
+
+
+def plot_action_distributions(dist, action_names, out, title=None):
+    """Fig. 4(a): grouped bars, one group per action, one bar per behavior."""
+    dist = np.asarray(dist)
+    n, a = dist.shape
+    fig, ax = plt.subplots(figsize=(1.2 * a + 2, 3.8))
+    width = 0.8 / n
+    for i in range(n):
+        ax.bar(np.arange(a) + (i - (n - 1) / 2) * width, dist[i], width, label=f"behavior {i + 1}")
+    ax.set_xticks(np.arange(a), action_names)
+    ax.set_ylabel("fraction of states")
+    ax.set_xlabel("action")
+    ax.legend()
+    ax.set_title(title or "action distribution of each behavior")
+    return save_figure(fig, out)

@@ -44,8 +44,15 @@ def max_next(q_params, target_params, batch: Transition):
     return apply_mlp(target_params, batch.next_obs).max(-1)
 
 
-def td_loss(params, target_params, batch: Transition, gamma, next_value: Callable, huber=False,
-            q_fn: Callable = apply_mlp):
+def td_loss(
+    params,
+    target_params,
+    batch: Transition,
+    gamma,
+    next_value: Callable,
+    huber=False,
+    q_fn: Callable = apply_mlp,
+):
     q_all = q_fn(params, batch.obs)
     q = jnp.take_along_axis(q_all, batch.action[:, None].astype(jnp.int32), axis=-1)[:, 0]
     y = jax.lax.stop_gradient(next_value(params, target_params, batch))
@@ -84,5 +91,6 @@ def q_update(
     params = optax.apply_updates(qs.params, updates)
     n = qs.updates + 1
     target = jax.tree_util.tree_map(
-        lambda new, old: jnp.where(n % target_every == 0, new, old), params, qs.target)
+        lambda new, old: jnp.where(n % target_every == 0, new, old), params, qs.target
+    )
     return QState(params, target, opt_state, n), {"loss": loss, **metrics}

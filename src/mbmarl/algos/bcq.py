@@ -114,9 +114,16 @@ def make_bcq_trainer(cfg: BCQConfig):
     ``data`` is a :class:`Transition` of device arrays holding the whole data set."""
     cfg.validate()
     optimizer = optax.adam(cfg.lr)
-    update = partial(q_update, optimizer=optimizer, gamma=cfg.gamma,
-                     target_every=cfg.target_every, next_value=bcq_next_value(cfg.tau, cfg.target),
-                     huber=cfg.huber, extra_loss=imitation_loss(cfg.logit_reg), q_fn=_q_of)
+    update = partial(
+        q_update,
+        optimizer=optimizer,
+        gamma=cfg.gamma,
+        target_every=cfg.target_every,
+        next_value=bcq_next_value(cfg.tau, cfg.target),
+        huber=cfg.huber,
+        extra_loss=imitation_loss(cfg.logit_reg),
+        q_fn=_q_of,
+    )
 
     def init(params):
         return init_qstate(params, optimizer)

@@ -24,8 +24,9 @@ from mbmarl.rollout import Controller, rollout
 
 
 def greedy_controller(q_params, g_params, tau) -> Controller:
-    return Controller("bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau),
-                                                               s))
+    return Controller(
+        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau), s)
+    )
 
 
 def evaluate_pool(env, params, q_stack, g_params, tau, key, episodes: int):
@@ -67,7 +68,9 @@ def kl_matrix(dists) -> np.ndarray:
     """KL[i, j] = mean_s sum_a O_j (log O_j - log O_i)."""
     logd = jnp.log(dists)
     kl = jnp.einsum("jsa,jsa->j", dists, logd)[None, :] - jnp.einsum("jsa,isa->ij", dists, logd)
-    return np.asarray(kl / dists.shape[1])
+    kl = np.maximum(np.asarray(kl / dists.shape[1]), 0.0)  # >= 0; rounding made tiny negatives
+    np.fill_diagonal(kl, 0.0)
+    return kl
 
 
 def reward_filter(rewards: np.ndarray, n: int) -> np.ndarray:

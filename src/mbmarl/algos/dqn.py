@@ -97,10 +97,16 @@ def make_collect(env, params, cfg: DQNConfig):
 
     def init(key):
         q = init_mlp(key, mlp_sizes(env.obs_dim, cfg.hidden, env.num_actions), env.obs_scale())
-        example = Transition(jnp.zeros(env.obs_dim), jnp.zeros((), jnp.int32), jnp.zeros(()),
-                             jnp.zeros(env.obs_dim), jnp.zeros((), bool))
-        return CollectCarry(init_qstate(q, optimizer), rb.init(example, cfg.buffer_size),
-                            jnp.zeros((), jnp.int32))
+        example = Transition(
+            jnp.zeros(env.obs_dim),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros(()),
+            jnp.zeros(env.obs_dim),
+            jnp.zeros((), bool),
+        )
+        return CollectCarry(
+            init_qstate(q, optimizer), rb.init(example, cfg.buffer_size), jnp.zeros((), jnp.int32)
+        )
 
     def env_step(carry_ep, key):
         carry, obs, state = carry_ep
@@ -120,23 +126,35 @@ def make_collect(env, params, cfg: DQNConfig):
             batch = rb.sample(buf, k_sample, cfg.batch_size)
 
             def do_update(qs):
-                return q_update(qs, batch, optimizer, gamma=cfg.gamma,
-                                target_every=cfg.target_every)[0]
+                return q_update(
+                    qs, batch, optimizer, gamma=cfg.gamma, target_every=cfg.target_every
+                )[0]
 
-            qs = jax.lax.cond(buf.size >= max(cfg.learning_starts, cfg.batch_size), do_update,
-                              lambda qs: qs, qs)
-        row = {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": next_obs,
-               "terminals": terminal, "truncations": info["truncated"] & active & ~terminal,
-               "active": active}
+            qs = jax.lax.cond(
+                buf.size >= max(cfg.learning_starts, cfg.batch_size), do_update, lambda qs: qs, qs
+            )
+        row = {
+            "obs": obs,
+            "actions": actions,
+            "rewards": rewards,
+            "next_obs": next_obs,
+            "terminals": terminal,
+            "truncations": info["truncated"] & active & ~terminal,
+            "active": active,
+        }
         return (CollectCarry(qs, buf, carry.t + 1), next_obs, state), row
 
     def episode(carry, key):
         k_reset, k_steps = jax.random.split(key)
         obs, state = env.reset(k_reset, params)
-        (carry, _, state), rows = jax.lax.scan(env_step, (carry, obs, state),
-                                               jax.random.split(k_steps, steps))
-        summary = {"returns": rows["rewards"].sum(0), "steps": state.steps,
-                   "success": state.success}
+        (carry, _, state), rows = jax.lax.scan(
+            env_step, (carry, obs, state), jax.random.split(k_steps, steps)
+        )
+        summary = {
+            "returns": rows["rewards"].sum(0),
+            "steps": state.steps,
+            "success": state.success,
+        }
         return carry, (rows, summary)
 
     @jax.jit
@@ -146,7 +164,7 @@ def make_collect(env, params, cfg: DQNConfig):
     return init, run_chunk
 
 
-def collect(env, cfg: DQNConfig | None = None, params=None, progress=None):
+def collect(env, cfg: DQNConfig | None = None, params=None, progress=None, env_spec=None):
     """Run phase 1; returns (Dataset, final Q-network params).
 
     ``progress(done_episodes, total, summary)`` is called between compiled chunks."""
@@ -171,10 +189,12 @@ def collect(env, cfg: DQNConfig | None = None, params=None, progress=None):
     arrays["episode_returns"] = ep["returns"].astype(np.float32)
     arrays["episode_steps"] = ep["steps"].astype(np.int32)
     arrays["episode_success"] = ep["success"].astype(bool)
-    arrays["episode_avg_reward"] = (ep["returns"].sum(1) / np.maximum(ep["steps"].sum(1), 1)
-                                    ).astype(np.float32)
+    arrays["episode_avg_reward"] = (
+        ep["returns"].sum(1) / np.maximum(ep["steps"].sum(1), 1)
+    ).astype(np.float32)
     meta = {
         "env": env.describe(),
+        "env_spec": env_spec,
         "num_actions": env.num_actions,
         "obs_scale": env.obs_scale().tolist(),
         "policy": cfg.policy,
@@ -191,10 +211,10 @@ def _flatten_rows(rows, first_episode):
     """[C, T, n, ...] scan outputs -> rows of active agent-steps with their indices."""
     c, t, n = rows["actions"].shape
     active = rows["active"].reshape(-1)
-    ep, step, agent = np.meshgrid(np.arange(c) + first_episode, np.arange(t), np.arange(n),
-                                  indexing="ij")
-    out = {k: v.reshape(c * t * n, *v.shape[3:])[active] for k, v in rows.items()
-           if k != "active"}
+    ep, step, agent = np.meshgrid(
+        np.arange(c) + first_episode, np.arange(t), np.arange(n), indexing="ij"
+    )
+    out = {k: v.reshape(c * t * n, *v.shape[3:])[active] for k, v in rows.items() if k != "active"}
     out["episode"] = ep.reshape(-1)[active]
     out["step"] = step.reshape(-1)[active]
     out["agent"] = agent.reshape(-1)[active]

@@ -19,12 +19,14 @@ def replicate_with_noise(key, q_params: dict, k: int, noise_scale: float = 1.0) 
 
     def one(key):
         layers = []
-        for lk, layer in zip(jax.random.split(key, len(q_params["layers"])),
-                             q_params["layers"], strict=True):
+        for lk, layer in zip(
+            jax.random.split(key, len(q_params["layers"])), q_params["layers"], strict=True
+        ):
             w = layer["w"]
             m = noise_scale * jnp.abs(w).mean()
-            layers.append({"w": w + jax.random.uniform(lk, w.shape, w.dtype, -m, m),
-                           "b": layer["b"]})
+            layers.append(
+                {"w": w + jax.random.uniform(lk, w.shape, w.dtype, -m, m), "b": layer["b"]}
+            )
         return {"scale": q_params["scale"], "layers": layers}
 
     return jax.vmap(one)(jax.random.split(key, k))

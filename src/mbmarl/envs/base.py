@@ -45,8 +45,12 @@ class MultiAgentEnv:
 
     def describe(self) -> dict:
         """JSON-able description for provenance (datasets, behavior sets, run folders)."""
-        return {"name": self.name, "num_agents": self.num_agents,
-                "num_actions": self.num_actions, "obs_dim": self.obs_dim}
+        return {
+            "name": self.name,
+            "num_agents": self.num_agents,
+            "num_actions": self.num_actions,
+            "obs_dim": self.obs_dim,
+        }
 
     def _reset_agents(self, key, params):
         raise NotImplementedError

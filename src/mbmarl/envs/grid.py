@@ -38,6 +38,7 @@ class GridEnv(MultiAgentEnv):
     name = "grid"
     num_actions = 4
     obs_dim = 3
+    action_names = ["right", "left", "down", "up"]
 
     def __init__(
         self,

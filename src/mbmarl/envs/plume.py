@@ -84,6 +84,7 @@ class PlumeEnv(MultiAgentEnv):
         self.num_agents = int(num_agents)
         self.axes = fld.active_axes
         self.num_actions = 2 * len(self.axes)
+        self.action_names = [f"{sign}{'xyz'[a]}" for a in self.axes for sign in "+-"]
         self.step_size = float(step_size) if step_size is not None else fld.spacing
         self.detection_range = (
             float(detection_range) if detection_range is not None else 2.0 * fld.spacing

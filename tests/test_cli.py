@@ -1,0 +1,131 @@
+"""The ``mbmarl`` command, run in-process (numbers on stdout, one JSON object with --json)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mbmarl import cli
+from mbmarl.fields import load_field, save_field
+
+
+def _run_json(capsys, argv):
+    rc = cli.main(argv)
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    lines = out.strip().splitlines()
+    assert len(lines) == 1, out
+    return json.loads(lines[0]), err
+
+
+def test_field_stats_json_on_default_field(capsys, default_fld):
+    stats, _ = _run_json(capsys, ["field", "stats", "--json"])
+    assert {"points", "bounds", "source", "max_concentration", "near_zero_fraction",
+            "local_maxima"} <= set(stats)
+    assert "local_maxima_points" not in stats
+    assert stats["points"] == default_fld.n
+    np.testing.assert_allclose(stats["bounds"], default_fld.bounds())
+    np.testing.assert_allclose(stats["source"], default_fld.source)
+    assert stats["max_concentration"] == pytest.approx(default_fld.max_concentration)
+    near_zero = float((default_fld.conc < 1e-3 * default_fld.max_concentration).mean())
+    assert stats["near_zero_fraction"] == pytest.approx(near_zero)
+    # the default field is meant to be sparse and to have local maxima away from the source
+    assert 0.0 < stats["near_zero_fraction"] < 1.0
+    assert isinstance(stats["local_maxima"], int) and stats["local_maxima"] >= 1
+
+
+def test_field_stats_all_maxima_lists_them(capsys, tmp_path, small_field):
+    path = save_field(small_field, tmp_path / "small.npz")
+    stats, _ = _run_json(capsys, ["field", "stats", "--field", str(path), "--all-maxima",
+                                  "--json"])
+    assert stats["points"] == small_field.n
+    assert len(stats["local_maxima_points"]) == min(stats["local_maxima"], 50)
+    # one smooth maximum: nothing away from the source
+    assert stats["local_maxima"] == 0
+
+
+def test_baseline_gradient_json(capsys):
+    summary, err = _run_json(capsys, ["baseline", "gradient", "--trials", "5", "--json"])
+    assert set(summary) >= {"trials", "successes", "success_rate", "mean_steps"}
+    assert summary["trials"] == 5
+    assert 0 <= summary["successes"] <= 5
+    assert summary["success_rate"] == pytest.approx(summary["successes"] / 5)
+    if summary["successes"]:
+        assert 1 <= summary["mean_steps"] <= 1000  # the default --max-steps
+    else:
+        assert summary["mean_steps"] is None
+    assert "trials of gradient" in err  # progress goes to stderr, not stdout
+
+
+def test_baseline_rejects_zero_trials(capsys):
+    rc = cli.main(["baseline", "gradient", "--trials", "0", "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == "" and len(err.splitlines()) == 1
+
+
+GEN_KNOBS = ["--extent", "20", "20", "4", "--source", "10", "10", "2", "--duration", "100",
+             "--n-eddies", "1"]
+
+
+def test_field_generate_writes_a_loadable_file(capsys, tmp_path):
+    out = tmp_path / "tmp.npz"
+    stats, _ = _run_json(capsys, ["field", "generate", "--out", str(out), *GEN_KNOBS, "--json"])
+    fld = load_field(out)
+    assert stats["out"] == str(out)
+    assert stats["points"] == fld.n == 11 * 11 * 3  # 20 x 20 x 4 box at the default 2 m spacing
+    np.testing.assert_allclose(fld.bounds(), [[0, 0, 0], [20, 20, 4]])
+    assert fld.max_concentration == pytest.approx(1.0)
+    # deterministic for the seed
+    out2 = tmp_path / "again.npz"
+    _run_json(capsys, ["field", "generate", "--out", str(out2), *GEN_KNOBS, "--json"])
+    assert load_field(out2).digest == fld.digest
+
+
+def test_field_generate_source_outside_box_is_an_error(capsys, tmp_path):
+    out = tmp_path / "bad.npz"
+    rc = cli.main(["field", "generate", "--out", str(out), "--extent", "20", "20", "4",
+                   "--duration", "100", "--json"])  # default source (16, 50, 2) is outside
+    stdout, err = capsys.readouterr()
+    assert rc == 2 and stdout == "" and not out.exists()
+    assert len([ln for ln in err.splitlines() if "error" in ln]) == 1
+
+
+def test_field_plot_writes_a_png(capsys, tmp_path, small_field):
+    path = save_field(small_field, tmp_path / "small.npz")
+    out = tmp_path / "plots" / "field.png"
+    rc = cli.main(["field", "plot", "--field", str(path), "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["field.png"]
+
+
+def test_field_plot_rejects_unknown_figure_type(capsys, tmp_path, small_field):
+    path = save_field(small_field, tmp_path / "small.npz")
+    out = tmp_path / "field.txt"
+    rc = cli.main(["field", "plot", "--field", str(path), "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert rc == 2 and len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_bench_env_json(capsys, default_fld):
+    res, _ = _run_json(capsys, ["bench", "env", "--agents", "64", "--steps", "50", "--repeats",
+                                "1", "--json"])
+    assert res["agent_steps_per_s"] > 0
+    assert res["agents"] == 64 and res["steps"] == 50
+    assert res["points"] == default_fld.n
+    assert res["agent_steps_per_s"] == pytest.approx(64 * 50 / res["seconds"])
+
+
+@pytest.mark.xfail(strict=True, reason="src bug: bench --repeats 0 is not validated and "
+                   "bench_env crashes on min() of an empty list (traceback, exit 1)")
+def test_bench_env_rejects_zero_repeats(capsys, small_field, tmp_path):
+    path = save_field(small_field, tmp_path / "small.npz")
+    try:
+        rc = cli.main(["bench", "env", "--agents", "4", "--steps", "5", "--repeats", "0",
+                       "--field", str(path), "--json"])
+    except ValueError:
+        rc = 1
+    _, err = capsys.readouterr()
+    assert rc == 2 and len(err.splitlines()) == 1
