@@ -264,3 +264,20 @@ def test_rewards_follow_the_rules_on_irregular_cloud(utm_cloud_csv):
         np.testing.assert_array_equal(dones, found)
         seen |= set(expect.tolist())
     assert seen >= {5.0, -5.0, -100.0}  # the random moves exercised the rules
+
+
+def test_lookup_cells_hold_the_point_nearest_their_centre(utm_cloud_csv):
+    from mbmarl.fields import build_lookup, load_field
+
+    fld = load_field(utm_cloud_csv[0])
+    lu = build_lookup(fld)
+    shape = np.asarray(lu.shape)
+    assert shape.prod() == len(lu.table)
+    ijk = np.stack(np.unravel_index(np.arange(len(lu.table)), shape), axis=1)
+    centres = (ijk + 0.5) * lu.cell
+    # the cells cover the box, and no row of cells lies wholly outside it
+    assert np.all(shape * lu.cell >= fld.extent) and np.all((shape - 1) * lu.cell <= fld.extent)
+    rel = fld.points - fld.lower
+    sample = np.random.default_rng(0).choice(len(centres), 2000, replace=False)
+    d = np.linalg.norm(rel[None] - centres[sample, None], axis=2)
+    np.testing.assert_array_equal(lu.table[sample], d.argmin(axis=1))

@@ -119,3 +119,17 @@ def test_gradient_trapped_at_a_strict_local_maximum(two_bumps):
 def test_gradient_climbs_the_higher_bump_from_its_basin(two_bumps):
     _, res = _bump_trials(two_bumps, 24.0)
     assert summarize(res)["success_rate"] == 1.0
+
+
+def test_summarize_counts_any_agent_and_first_success():
+    import jax.numpy as jnp
+
+    from mbmarl.rollout import EpisodeResult
+
+    success = jnp.asarray([[True, False], [False, False], [True, True], [False, True]])
+    steps = jnp.asarray([[3, 40], [50, 50], [9, 5], [50, 7]], jnp.int32)
+    s = summarize(EpisodeResult(success, steps, jnp.zeros((4, 2)), None))
+    assert s == {"trials": 4, "successes": 3, "success_rate": 0.75,
+                 "mean_steps": pytest.approx((3 + 5 + 7) / 3)}
+    none = summarize(EpisodeResult(success & False, steps, jnp.zeros((4, 2)), None))
+    assert none["successes"] == 0 and none["mean_steps"] is None

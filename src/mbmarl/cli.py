@@ -281,6 +281,10 @@ def cmd_offline(args) -> int:
         "rewards": i["rewards"],
         "klv": i["klv"],
         "kl_matrix": i["kl_matrix"],
+        "mean_pairwise_kl": i["mean_pairwise_kl"],
+        "bcq_return": i["bcq_return"],
+        "bcq_success_rate": i["bcq_success_rate"],
+        "collection_return": i["collection_return"],
         "out": str(args.out),
     }
     _emit(args, out, lambda s: _table(f"behaviors written to {args.out}", list(s.items())))

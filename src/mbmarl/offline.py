@@ -34,6 +34,7 @@ class OfflineConfig:
     pool_size: int = 12
     noise_scale: float = 1.0
     eval_episodes: int = 10
+    bcq_eval_episodes: int = 100  # plain BCQ's evaluation, compared with the data's policy
     test_states: int = 2000
     temperature: float = 1.0
     epochs: int | None = None  # BCQ epochs; default: just enough to fill the pool
@@ -57,6 +58,7 @@ class OfflineConfig:
             "pool_size": self.pool_size >= self.behaviors,
             "noise_scale": self.noise_scale >= 0,
             "eval_episodes": self.eval_episodes >= 1,
+            "bcq_eval_episodes": self.bcq_eval_episodes >= 1,
             "test_states": self.test_states >= 1,
             "temperature": self.temperature > 0,
             "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
@@ -81,7 +83,7 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
         )
     params = env.default_params()
     key = jax.random.PRNGKey(cfg.seed)
-    k_init, k_train, k_noise, k_eval, k_states = jax.random.split(key, 5)
+    k_init, k_train, k_noise, k_eval, k_states, k_bcq = jax.random.split(key, 6)
     init, train_epoch = make_bcq_trainer(cfg.bcq)
     qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
     data = dataset_transitions(ds)
@@ -118,6 +120,16 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
     chosen = kept[chosen_local]
     if progress:
         progress("filter", 2, 2, {"chosen": chosen.tolist()})
+    bcq_returns, bcq_success, _ = bf.evaluate_pool(
+        env,
+        params,
+        jax.tree_util.tree_map(lambda x: x[None], qs.params["q"]),
+        g,
+        tau,
+        k_bcq,
+        cfg.bcq_eval_episodes,
+    )
+    collection = ds.arrays.get("episode_returns")
     info = {
         "tau": tau,
         "behaviors": int(len(chosen)),
@@ -126,6 +138,10 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
         "rewards": rewards[chosen].tolist(),
         "klv": klv[chosen_local].tolist(),
         "kl_matrix": kl[np.ix_(chosen_local, chosen_local)].tolist(),
+        "mean_pairwise_kl": _mean_offdiag(kl[np.ix_(chosen_local, chosen_local)]),
+        "bcq_return": float(bcq_returns.mean()),
+        "bcq_success_rate": float(bcq_success.mean()),
+        "collection_return": float(collection.mean()) if collection is not None else None,
         "pool_rewards": rewards.tolist(),
         "pool_success_rate": success.mean(axis=(1, 2)).tolist(),
         "reward_filter_kept": kept.tolist(),
@@ -139,6 +155,11 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
     }
     q = jax.tree_util.tree_map(lambda x: x[chosen], pool_q)
     return BehaviorSet(q=q, g=g, bcq=qs.params["q"], info=info)
+
+
+def _mean_offdiag(m: np.ndarray) -> float:
+    n = len(m)
+    return float((m.sum() - np.trace(m)) / (n * (n - 1))) if n > 1 else 0.0
 
 
 def _count(stacked) -> int:

@@ -11,9 +11,14 @@ Target (eq. 2): r + gamma * T_bcq(s', a') over the admitted a'. How a' is chosen
 - ``target="paper"`` (default): the paper's eq. 2, a' = argmax over admitted a' of T_bcq(s', a');
 - ``target="double"``: the reference implementation (and d3rlpy), a' = argmax over admitted a'
   of Q_bcq(s', a'), evaluated by T_bcq.
-The filter on s' always uses the current G. Loss: 1/2 TD error^2 (the paper's DQN loss; ``huber``
-optional as in the reference) + cross-entropy of G on the data's actions + ``logit_reg`` x mean
-squared logits of G (the reference implementation's 1e-2 regularizer).
+The filter on s' always uses the current G. Loss: Huber of the TD error (the reference
+implementation's; ``huber=False`` gives the paper's DQN loss 1/2 TD error^2) + cross-entropy of
+G on the data's actions + ``logit_reg`` x mean squared logits of G (the reference
+implementation's 1e-2 regularizer). The target network is loaded from Q every 1000 updates (the
+paper gives no value for BCQ). Both defaults were chosen on measurements: with the squared loss
+and a sync every 100 updates, Q-values grew to several hundred and greedy policies pushed into
+the walls (mean return -10 to -50, <= 10 % success on a 100-episode DQN data set); with Huber and
+1000, the same data gave +10 to +70 and up to 45 % success (see the README).
 Training is compiled per epoch (one ``lax.scan`` over the shuffled batches of the whole data set:
 "for each epoch, we train the whole data set D once").
 """
@@ -41,9 +46,9 @@ class BCQConfig:
     gamma: float = 0.99
     tau: float = 0.3
     batch_size: int = 32
-    target_every: int = 100
+    target_every: int = 1000
     target: str = "paper"  # or "double"
-    huber: bool = False
+    huber: bool = True
     logit_reg: float = 1e-2
     seed: int = 0
 
