@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint clean
+.PHONY: run test bench-bcq clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -16,6 +16,11 @@ run: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/pytest
+
+# Optional: installs the 'bench' extra (d3rlpy, CPU torch) into .venv, then compares BCQ speed.
+bench-bcq: $(STAMP)
+	$(PY) -m pip install -q -e ".[test,bench]"
+	$(VENV)/bin/mbmarl bench bcq
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
