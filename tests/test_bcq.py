@@ -123,7 +123,8 @@ def test_tau_zero_bcq_update_moves_q_exactly_as_dqn():
 
 def test_tau_zero_train_epoch_matches_dqn_update():
     """make_bcq_trainer itself: one batch per epoch, same Q step as a DQN q_update."""
-    cfg = BCQConfig(hidden=(16,), batch_size=16, tau=0.0, lr=1e-2, gamma=0.9, target_every=1)
+    cfg = BCQConfig(hidden=(16,), batch_size=16, tau=0.0, lr=1e-2, gamma=0.9, target_every=1,
+                    huber=False)
     init, train_epoch = make_bcq_trainer(cfg)
     p = init_bcq(jax.random.PRNGKey(5), OBS_DIM, A, cfg)
     batch = _batch(5, n=16)

@@ -191,6 +191,7 @@ def test_done_agents_stay_frozen_with_zero_reward(case):
         np.testing.assert_array_equal(np.asarray(new.steps), (~frozen).astype(int))
         assert np.all(np.asarray(rewards)[~frozen] != 0.0)
         assert not np.any(np.asarray(info["success"])[frozen])
+        assert bool(info["episode_done"]) == bool(np.asarray(dones).all())
 
 
 def test_all_done_at_max_steps(case):

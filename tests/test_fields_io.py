@@ -226,6 +226,18 @@ def test_csv_with_byte_order_mark(tmp_path):
     assert load_field(path).n == 2
 
 
+@pytest.mark.xfail(strict=True, reason="src bug: _read_csv does not catch csv.Error (a stray "
+                   "quote swallowing > 128 KiB, or a longer cell) -> traceback, exit 1")
+def test_csv_cell_over_the_csv_field_limit(tmp_path, capsys):
+    path = _text("quote.csv", HEADER + '1,2,3,"0.5\n' + "4,5,6,1\n" * 20000)(tmp_path)
+    try:
+        rc = cli.main(["field", "stats", "--field", str(path), "--json"])
+    except Exception as exc:  # noqa: BLE001 - the bug: the error escapes main()
+        rc = repr(exc)
+    out, err = capsys.readouterr()
+    _assert_one_line_error(rc, out, err, path)
+
+
 def test_bad_field_via_subprocess(tmp_path):
     path = BAD_INPUTS["nan"](tmp_path)
     proc = subprocess.run([sys.executable, "-m", "mbmarl.cli", "field", "stats", "--field",

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import sys
 import time
 
@@ -230,10 +231,15 @@ def bench_bcq(
     seed=0,
     eval_episodes=20,
     progress=None,
+    torch_threads: int = TORCH_THREADS,
 ) -> list[dict]:
-    """Updates/s and evaluated mean return of our BCQ and d3rlpy's, one dict per batch size."""
-    if updates < 1 or transitions < 1 or eval_episodes < 1:
-        raise MbmarlError("updates, transitions and eval_episodes must be >= 1")
+    """Updates/s and evaluated mean return of our BCQ and d3rlpy's, one dict per batch size.
+
+    ``torch_threads`` (default 2, the machine's cores) is torch's intra-op thread count. On a
+    loaded machine torch's OpenMP threads wait on each other and 2 threads can be many times
+    slower than 1 for these small networks: compare ``loadavg_1min`` and try 1."""
+    if updates < 1 or transitions < 1 or eval_episodes < 1 or torch_threads < 1:
+        raise MbmarlError("updates, transitions, eval_episodes and torch_threads must be >= 1")
     try:
         with contextlib.redirect_stdout(sys.stderr):
             import d3rlpy
@@ -248,7 +254,8 @@ def bench_bcq(
     from mbmarl.fields import default_field
 
     t_start = time.perf_counter()
-    torch.set_num_threads(TORCH_THREADS)
+    torch.set_num_threads(int(torch_threads))
+    load_start = os.getloadavg()[0]
     env = PlumeEnv(default_field(), num_agents=4)
     env_params = env.default_params()
     obs_scale = env.obs_scale()
@@ -345,6 +352,8 @@ def bench_bcq(
             "torch_version": torch.__version__,
             "torch_threads": torch.get_num_threads(),
             "jax_backend": jax.default_backend(),
+            "loadavg_1min": os.getloadavg()[0],
+            "cpu_count": os.cpu_count(),
         }
         results.append(row)
         _say(
@@ -356,4 +365,5 @@ def bench_bcq(
     total = time.perf_counter() - t_start
     for row in results:
         row["total_seconds"] = total
+        row["loadavg_1min_start"] = load_start
     return results

@@ -1,0 +1,269 @@
+"""Baseline (i): decentralized REINFORCE (Sect. III "Comparison Plan", Williams 1992 [27]).
+
+Every agent learns alone from its own experience and never communicates. All agents act in the
+same environment episode, each with its OWN network (parameters stacked on a leading agent axis,
+every per-agent computation vmapped over that axis).
+
+Network (the paper: "one shared input layer with a hidden size of 256 followed by ReLU and two
+output layers"): ``obs / obs_scale -> Linear(256) -> ReLU`` shared, then two linear heads:
+
+- head 1, ``policy``: action logits, the softmax policy pi(a|s);
+- head 2, ``value``: a scalar state-value baseline V(s). The paper does not say what the second
+  output layer is; we read it as REINFORCE with a learned baseline (variance reduction), the
+  usual reason a REINFORCE network has two heads.
+
+Training (lr 0.001 with Adam, gamma 0.99 from the paper; the paper's "Horizon 1" does not apply
+to a Monte-Carlo method). Choices the paper leaves open:
+
+- actions are sampled from the softmax while training; :func:`controller` acts greedily (argmax
+  of the logits) for evaluation;
+- one Adam step per agent per episode, from that agent's own episode only: Monte-Carlo returns
+  G_t = sum_k gamma^k r_{t+k} over the steps the agent was active (the environment freezes a
+  done agent with reward 0, so the frozen steps add nothing to G and are masked out of the loss);
+  an episode cut by the step limit is not bootstrapped (plain Monte-Carlo);
+- loss = -mean_t(log pi(a_t|s_t) * A_t) + value_coef * mean_t((V(s_t) - G_t)^2)
+  - entropy_coef * mean_t(H(pi(.|s_t))), means over the agent's active steps, with the
+  advantage A_t = stop_gradient(G_t - V(s_t)). ``normalize_advantage`` (default True) centres A
+  and divides it by its standard deviation over the agent's active steps of the episode, so the
+  policy term has the same size whatever the reward scale (plume rewards are +-5 / +-100, grid
+  rewards <= 1); the value head regresses the raw (unnormalized) returns;
+- value_coef 0.5, entropy_coef 0 (plain REINFORCE), no gradient clipping (``max_grad_norm`` 0;
+  a positive value clips each agent's gradient by its global norm);
+- weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds), observations divided
+  by ``env.obs_scale()`` (a fixed, untrained leaf ``scale`` of the parameters).
+
+The whole loop is compiled: a ``lax.scan`` over the ``env.max_steps`` steps of an episode inside
+a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a
+leading seed axis of the carry and the episode keys trains several seeds at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mbmarl.errors import MbmarlError
+from mbmarl.metrics import episode_metrics
+from mbmarl.nets import init_mlp
+from mbmarl.rollout import Controller
+
+
+@dataclass(frozen=True)
+class ReinforceConfig:
+    hidden: int = 256  # the shared input layer
+    lr: float = 1e-3
+    gamma: float = 0.99
+    value_coef: float = 0.5
+    entropy_coef: float = 0.0
+    normalize_advantage: bool = True
+    max_grad_norm: float = 0.0  # 0: no clipping
+
+    def validate(self):
+        checks = {
+            "hidden": int(self.hidden) >= 1,
+            "lr": self.lr > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "value_coef": self.value_coef >= 0,
+            "entropy_coef": self.entropy_coef >= 0,
+            "max_grad_norm": self.max_grad_norm >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible REINFORCE parameter(s): {', '.join(bad)}")
+
+
+class ReinforceCarry(NamedTuple):
+    params: dict  # per-agent network, leaves with a leading agent axis [n, ...]
+    opt_state: object  # per-agent Adam state, leading agent axis
+    episodes: jax.Array  # [] int32, episodes trained on
+
+
+# ---------------------------------------------------------------------------------------------
+# The network: one shared layer, two heads
+
+
+def init_net(key, obs_dim: int, num_actions: int, hidden: int = 256, scale=None) -> dict:
+    """``{"scale": [D], "shared": {w [D, H], b}, "policy": {w [H, A], b}, "value": {w [H, 1], b}}``."""
+    k_shared, k_pi, k_v = jax.random.split(key, 3)
+    shared = init_mlp(k_shared, [obs_dim, hidden], scale)
+    return {
+        "scale": shared["scale"],
+        "shared": shared["layers"][0],
+        "policy": init_mlp(k_pi, [hidden, num_actions])["layers"][0],
+        "value": init_mlp(k_v, [hidden, 1])["layers"][0],
+    }
+
+
+def apply_net(params: dict, obs):
+    """``obs [..., D] -> (logits [..., A], value [...])`` for one agent's network."""
+    x = obs / jax.lax.stop_gradient(params["scale"])
+    h = jax.nn.relu(x @ params["shared"]["w"] + params["shared"]["b"])
+    logits = h @ params["policy"]["w"] + params["policy"]["b"]
+    value = (h @ params["value"]["w"] + params["value"]["b"])[..., 0]
+    return logits, value
+
+
+def init_agents(key, env, cfg: ReinforceConfig) -> dict:
+    """One independent network per agent, stacked on a leading agent axis."""
+    keys = jax.random.split(key, env.num_agents)
+    scale = np.asarray(env.obs_scale(), np.float32)
+    return jax.vmap(lambda k: init_net(k, env.obs_dim, env.num_actions, int(cfg.hidden), scale))(
+        keys
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The loss
+
+
+def discounted_returns(rewards, gamma):
+    """``G_t = r_t + gamma G_{t+1}`` along the leading (time) axis, ``G_T = 0``."""
+
+    def back(g, r):
+        g = r + gamma * g
+        return g, g
+
+    _, g = jax.lax.scan(back, jnp.zeros_like(rewards[0]), rewards, reverse=True)
+    return g
+
+
+def reinforce_loss(params, obs, actions, rewards, mask, cfg: ReinforceConfig):
+    """One agent's episode: ``obs [T, D]``, ``actions [T]``, ``rewards [T]``, ``mask [T]`` (True
+    where the agent was active). Returns ``(loss, aux)``."""
+    m = mask.astype(jnp.float32)
+    count = jnp.maximum(m.sum(), 1.0)
+    returns = discounted_returns(rewards * m, cfg.gamma)
+    logits, value = apply_net(params, obs)
+    logp_all = jax.nn.log_softmax(logits)
+    logp = jnp.take_along_axis(logp_all, actions[:, None].astype(jnp.int32), axis=-1)[:, 0]
+    adv = jax.lax.stop_gradient(returns - value)
+    if cfg.normalize_advantage:
+        mean = (adv * m).sum() / count
+        std = jnp.sqrt((((adv - mean) * m) ** 2).sum() / count)
+        adv = (adv - mean) / (std + 1e-8)
+    pg = -(m * logp * adv).sum() / count
+    v_loss = (m * (value - returns) ** 2).sum() / count
+    entropy = -(m * (jnp.exp(logp_all) * logp_all).sum(-1)).sum() / count
+    loss = pg + cfg.value_coef * v_loss - cfg.entropy_coef * entropy
+    return loss, {"pg": pg, "value_loss": v_loss, "entropy": entropy}
+
+
+def make_optimizer(cfg: ReinforceConfig) -> optax.GradientTransformation:
+    adam = optax.adam(cfg.lr)
+    if cfg.max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+    return adam
+
+
+def update_agents(params, opt_state, optimizer, obs, actions, rewards, mask, cfg):
+    """One Adam step per agent from its own episode; data with a leading agent axis."""
+
+    def one(p, s, o, a, r, mk):
+        grads, aux = jax.grad(reinforce_loss, has_aux=True)(p, o, a, r, mk, cfg)
+        updates, s = optimizer.update(grads, s, p)
+        return optax.apply_updates(p, updates), s, aux
+
+    return jax.vmap(one)(params, opt_state, obs, actions, rewards, mask)
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+
+
+def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
+    """Return ``(init(key) -> carry, run_chunk(carry, episode_keys [C]) -> (carry, metrics))``.
+
+    ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode, stacked (leading C)."""
+    cfg = cfg or ReinforceConfig()
+    cfg.validate()
+    optimizer = make_optimizer(cfg)
+    steps = int(env.max_steps)
+
+    def init(key):
+        params = init_agents(key, env, cfg)
+        return ReinforceCarry(params, jax.vmap(optimizer.init)(params), jnp.zeros((), jnp.int32))
+
+    def episode(carry: ReinforceCarry, key):
+        k_reset, k_steps = jax.random.split(key)
+        obs, state = env.reset(k_reset, env_params)
+
+        def env_step(c, k):
+            obs, state = c
+            k_act, k_env = jax.random.split(k)
+            logits, _ = jax.vmap(apply_net)(carry.params, obs)
+            actions = jax.random.categorical(k_act, logits).astype(jnp.int32)
+            active = ~state.done
+            next_obs, state, rewards, _, _ = env.step(k_env, state, actions, env_params)
+            return (next_obs, state), (obs, actions, rewards, active)
+
+        (_, state), (obs_t, act_t, rew_t, act_mask) = jax.lax.scan(
+            env_step, (obs, state), jax.random.split(k_steps, steps)
+        )
+        agent_major = lambda x: jnp.swapaxes(x, 0, 1)  # [T, n, ...] -> [n, T, ...]
+        params, opt_state, _ = update_agents(
+            carry.params,
+            carry.opt_state,
+            optimizer,
+            agent_major(obs_t),
+            agent_major(act_t),
+            agent_major(rew_t),
+            agent_major(act_mask),
+            cfg,
+        )
+        metrics = episode_metrics(rew_t.sum(0), state)
+        return ReinforceCarry(params, opt_state, carry.episodes + 1), metrics
+
+    @jax.jit
+    def run_chunk(carry, keys):
+        return jax.lax.scan(episode, carry, keys)
+
+    return init, run_chunk
+
+
+def controller(carry_or_params) -> Controller:
+    """Greedy evaluation: each agent takes the argmax of its own policy logits."""
+    params = getattr(carry_or_params, "params", carry_or_params)
+
+    def init(key, obs):
+        return None
+
+    def act(key, cstate, obs):
+        logits, _ = jax.vmap(apply_net)(params, obs)
+        return jnp.argmax(logits, -1).astype(jnp.int32), cstate
+
+    return Controller("reinforce", init, act)
+
+
+def train(env, cfg: ReinforceConfig | None = None, episodes: int = 200, seed: int = 0,
+          progress=None, chunk: int = 10, env_params=None):
+    """Train ``episodes`` episodes; returns ``(carry, metrics)`` with numpy metrics ``[episodes]``.
+
+    ``progress(done_episodes, total, chunk_metrics)`` is called between compiled chunks."""
+    if episodes < 1 or chunk < 1:
+        raise MbmarlError(f"episodes and chunk must be >= 1, got {episodes}, {chunk}")
+    env_params = env.default_params() if env_params is None else env_params
+    init, run_chunk = make_reinforce(env, env_params, cfg)
+    return train_chunks(init, run_chunk, episodes, seed, progress, chunk)
+
+
+def train_chunks(init, run_chunk, episodes: int, seed: int, progress=None, chunk: int = 10):
+    """Drive any ``(init, run_chunk)`` pair: the seed's key splits into the init key and the
+    episode keys; chunks of ``chunk`` episodes (the last may be shorter and compiles again)."""
+    k_init, k_run = jax.random.split(jax.random.PRNGKey(seed))
+    carry = init(k_init)
+    ep_keys = jax.random.split(k_run, episodes)
+    parts = []
+    for start in range(0, episodes, chunk):
+        keys = ep_keys[start : start + chunk]
+        carry, m = run_chunk(carry, keys)
+        m = jax.device_get(m)
+        parts.append(m)
+        if progress:
+            progress(start + len(keys), episodes, m)
+    metrics = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
+    return carry, metrics

@@ -1,0 +1,253 @@
+"""Phase 3, the behavior selectors (Sect. II-C, Fig. 3, eq. 3): MBMARL online training.
+
+Each agent has its own selector C_theta, a Q-network over behavior ids whose input is the states
+of all agents as this agent last received them (own current state first, then the others in
+cyclic order; see :mod:`mbmarl.comm`). Every ``switch_interval`` steps the selector picks a
+behavior (epsilon-greedy), which then acts (eq. 1) on the agent's own state until the next pick.
+
+Training (after every environment step, each agent on its own transitions): the selector's MDP
+runs at environment-step granularity with the held behavior as its action, so the transition of
+step t is (input_t, b_t, r_t, input_t+1, b_t+1) with b_t+1 the behavior selected for the next
+step (equal to b_t inside an interval). Eq. 3's target uses the value of the next selected
+behavior, r + gamma C_target(s', b') (SARSA-style, as the paper writes it); ``target="max"`` uses
+the Q-learning max instead. gamma = 0.95, the target network is loaded from C after every 100
+updates (the shared core in :mod:`mbmarl.qlearn`), lr 0.001, one hidden layer of 256.
+
+Choices the paper leaves open: epsilon starts at 0.9 and decays by 0.001 per selection (a pick
+every ``switch_interval`` steps, not per environment step, so exploration lasts 900 picks) down
+to a floor of 0.05; each agent keeps a replay buffer of its own last 10,000 transitions and
+trains on a minibatch of 32 from it after every step; rewards are the agent's own rewards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mbmarl import buffer as rb
+from mbmarl.algos.bcq import bcq_act
+from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
+from mbmarl.errors import MbmarlError
+from mbmarl.metrics import episode_metrics
+from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.qlearn import QState, init_qstate, max_next, q_update
+from mbmarl.rollout import Controller
+
+
+@dataclass(frozen=True)
+class SelectorConfig:
+    switch_interval: int = 10
+    comm_loss: float = 0.5  # p, probability that a message is lost
+    hidden: tuple[int, ...] = (256,)
+    lr: float = 1e-3
+    gamma: float = 0.95
+    eps_start: float = 0.9
+    eps_decay: float = 0.001  # per selection
+    eps_floor: float = 0.05
+    target_every: int = 100
+    target: str = "sarsa"  # or "max"
+    buffer_size: int = 10_000
+    batch_size: int = 32
+    seed: int = 0
+
+    def validate(self):
+        checks = {
+            "switch_interval": self.switch_interval >= 1,
+            "comm_loss": 0.0 <= self.comm_loss <= 1.0,
+            "lr": self.lr > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "eps_start": 0 <= self.eps_start <= 1,
+            "eps_decay": self.eps_decay >= 0,
+            "eps_floor": 0 <= self.eps_floor <= 1,
+            "target_every": self.target_every >= 1,
+            "target": self.target in ("sarsa", "max"),
+            "buffer_size": self.buffer_size >= self.batch_size >= 1,
+            "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible selector parameter(s): {', '.join(bad)}")
+
+
+def selector_epsilon(cfg: SelectorConfig, picks):
+    return jnp.maximum(cfg.eps_floor, cfg.eps_start - cfg.eps_decay * picks)
+
+
+class SelTransition(NamedTuple):
+    obs: jax.Array  # selector input
+    action: jax.Array  # behavior id
+    reward: jax.Array
+    next_obs: jax.Array
+    terminal: jax.Array
+    next_action: jax.Array
+
+
+def sarsa_next(q_params, target_params, batch: SelTransition):
+    """Eq. 3: the target network's value of the next *selected* behavior."""
+    t = apply_mlp(target_params, batch.next_obs)
+    return jnp.take_along_axis(t, batch.next_action[:, None].astype(jnp.int32), -1)[:, 0]
+
+
+class PickState(NamedTuple):
+    comm: CommState
+    behavior: jax.Array  # [n] the behavior acting now
+    inputs: jax.Array  # [n, n * D] selector inputs behind the last pick
+    t: jax.Array  # steps since reset
+    picks: jax.Array  # selections made so far (drives epsilon)
+
+
+def behavior_actions(behaviors, b, obs):
+    """Agent i acts with behavior b[i] on its own observation (eq. 1)."""
+    acts = jax.vmap(lambda q: bcq_act(q, behaviors.g, obs, behaviors.tau))(behaviors.q)
+    return jnp.take_along_axis(acts, b[None, :], axis=0)[0]
+
+
+def _choose(key, sel_params, inputs, eps):
+    """Per-agent epsilon-greedy over behavior ids, each agent with its own network."""
+    q = jax.vmap(apply_mlp)(sel_params, inputs)  # [n, B]
+    k1, k2 = jax.random.split(key)
+    n, nb = q.shape
+    explore = jax.random.uniform(k1, (n,)) < eps
+    return jnp.where(explore, jax.random.randint(k2, (n,), 0, nb), jnp.argmax(q, -1)).astype(
+        jnp.int32
+    )
+
+
+def pick_init(key, sel_params, obs, eps) -> PickState:
+    comm = comm_init(obs)
+    inputs = selector_inputs(comm)
+    b = _choose(key, sel_params, inputs, eps)
+    return PickState(comm, b, inputs, jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32))
+
+
+def pick_next(key, ps: PickState, obs, sel_params, eps, cfg: SelectorConfig) -> PickState:
+    """After a step: the new observations travel over the lossy link, then maybe a new pick."""
+    k_comm, k_choose = jax.random.split(key)
+    comm = comm_step(k_comm, ps.comm, obs, cfg.comm_loss)
+    inputs = selector_inputs(comm)
+    t = ps.t + 1
+    switch = t % cfg.switch_interval == 0
+    b = jnp.where(switch, _choose(k_choose, sel_params, inputs, eps), ps.behavior)
+    return PickState(comm, b, inputs, t, ps.picks + switch.astype(jnp.int32))
+
+
+class MBMARLCarry(NamedTuple):
+    sel: QState  # stacked over agents
+    buf: rb.Buffer  # stacked over agents
+    picks: jax.Array  # total selections so far (epsilon schedule across episodes)
+
+
+def make_mbmarl(env, env_params, behaviors, cfg: SelectorConfig | None = None):
+    """Return (init(key) -> carry, run_chunk(carry, keys[C]) -> (carry, metrics[C])).
+
+    Pure and vmappable over a leading seed axis."""
+    cfg = cfg or SelectorConfig()
+    cfg.validate()
+    n, steps = env.num_agents, int(env.max_steps)
+    in_dim, nb = n * env.obs_dim, behaviors.n
+    optimizer = optax.adam(cfg.lr)
+    scale = np.tile(env.obs_scale(), n)
+    next_value = sarsa_next if cfg.target == "sarsa" else max_next
+    update = partial(
+        q_update,
+        optimizer=optimizer,
+        gamma=cfg.gamma,
+        target_every=cfg.target_every,
+        next_value=next_value,
+    )
+
+    def init(key):
+        keys = jax.random.split(key, n)
+        sel = jax.vmap(
+            lambda k: init_qstate(init_mlp(k, mlp_sizes(in_dim, cfg.hidden, nb), scale), optimizer)
+        )(keys)
+        example = SelTransition(
+            jnp.zeros(in_dim),
+            jnp.zeros((), jnp.int32),
+            jnp.zeros(()),
+            jnp.zeros(in_dim),
+            jnp.zeros((), bool),
+            jnp.zeros((), jnp.int32),
+        )
+        buf = jax.vmap(lambda _: rb.init(example, cfg.buffer_size))(jnp.arange(n))
+        return MBMARLCarry(sel, buf, jnp.zeros((), jnp.int32))
+
+    def env_step(c, key):
+        carry, ps, obs, state, total = c
+        k_env, k_pick, k_sample = jax.random.split(key, 3)
+        active = ~state.done
+        actions = behavior_actions(behaviors, ps.behavior, obs)
+        obs, state, rewards, _, info = env.step(k_env, state, actions, env_params)
+        eps = selector_epsilon(cfg, carry.picks + ps.picks)
+        ps2 = pick_next(k_pick, ps, obs, carry.sel.params, eps, cfg)
+        tr = SelTransition(
+            ps.inputs,
+            ps.behavior,
+            rewards,
+            ps2.inputs,
+            info["reached"] | info["failed"],
+            ps2.behavior,
+        )
+        buf = jax.vmap(
+            lambda b, t, m: rb.add(b, jax.tree_util.tree_map(lambda x: x[None], t), m[None])
+        )(carry.buf, tr, active)
+        batches = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
+            buf, jax.random.split(k_sample, n)
+        )
+        ready = buf.size >= cfg.batch_size
+        new_sel, _ = jax.vmap(update)(carry.sel, batches)
+        sel = jax.tree_util.tree_map(
+            lambda new, old: jnp.where(
+                ready.reshape(ready.shape + (1,) * (new.ndim - 1)), new, old
+            ),
+            new_sel,
+            carry.sel,
+        )
+        return (MBMARLCarry(sel, buf, carry.picks), ps2, obs, state, total + rewards), None
+
+    def episode(carry, key):
+        k_reset, k_pick, k_steps = jax.random.split(key, 3)
+        obs, state = env.reset(k_reset, env_params)
+        eps = selector_epsilon(cfg, carry.picks)
+        ps = pick_init(k_pick, carry.sel.params, obs, eps)
+        (carry, ps, _, state, total), _ = jax.lax.scan(
+            env_step, (carry, ps, obs, state, jnp.zeros(n)), jax.random.split(k_steps, steps)
+        )
+        carry = carry._replace(picks=carry.picks + ps.picks)
+        m = episode_metrics(total, state)
+        m["epsilon"] = selector_epsilon(cfg, carry.picks)
+        return carry, m
+
+    def run_chunk(carry, keys):
+        return jax.lax.scan(episode, carry, keys)
+
+    return init, run_chunk
+
+
+def mbmarl_controller(sel_params, behaviors, cfg: SelectorConfig, epsilon: float = 0.0):
+    """Trained selectors (greedy by default) picking behaviors over the lossy link."""
+
+    def init(key, obs):
+        return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
+
+    def act(key, cs, obs):
+        ps, started = cs  # obs: the reset state at the first call, then each step's result
+        ps = jax.lax.cond(
+            started, lambda: pick_next(key, ps, obs, sel_params, epsilon, cfg), lambda: ps
+        )
+        return behavior_actions(behaviors, ps.behavior, obs), (ps, jnp.ones((), bool))
+
+    return Controller("mbmarl", init, act)
+
+
+def fixed_behavior_controller(q_params, behaviors_g, tau) -> Controller:
+    """One behavior for every agent, no selector (the plain BCQ ablation)."""
+    return Controller(
+        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, behaviors_g, o, tau), s)
+    )
