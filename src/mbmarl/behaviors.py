@@ -23,6 +23,7 @@ import numpy as np
 
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.errors import MbmarlError
+from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.behaviors"
 VERSION = 1
@@ -52,40 +53,6 @@ class BehaviorSet:
         return bcq_act(q_i, self.g, obs, self.tau)
 
 
-def _flatten(prefix, tree, out):
-    if isinstance(tree, dict):
-        for k, v in tree.items():
-            _flatten(f"{prefix}/{k}", v, out)
-    elif isinstance(tree, list | tuple):
-        for i, v in enumerate(tree):
-            _flatten(f"{prefix}/{i}", v, out)
-    else:
-        out[prefix] = np.asarray(tree)
-    return out
-
-
-def _unflatten(arrays, prefix):
-    tree: dict = {}
-    for key, val in arrays.items():
-        parts = key.split("/")
-        if parts[0] != prefix:
-            continue
-        node = tree
-        for p in parts[1:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = jnp.asarray(val)
-    return _listify(tree)
-
-
-def _listify(node):
-    if not isinstance(node, dict):
-        return node
-    node = {k: _listify(v) for k, v in node.items()}
-    if node and all(k.isdigit() for k in node):
-        return [node[str(i)] for i in range(len(node))]
-    return node
-
-
 def save_behaviors(bs: BehaviorSet, out) -> Path:
     out = Path(out)
     if out.exists() and any(out.iterdir()):
@@ -93,10 +60,7 @@ def save_behaviors(bs: BehaviorSet, out) -> Path:
     tmp = out.with_name(out.name + ".part")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    arrays = {}
-    for name in ("q", "g", "bcq"):
-        _flatten(name, jax.device_get(getattr(bs, name)), arrays)
-    np.savez(tmp / "behaviors.npz", **arrays)
+    save_trees(tmp / "behaviors.npz", q=bs.q, g=bs.g, bcq=bs.bcq)
     info = {"format": FORMAT, "version": VERSION, **bs.info}
     (tmp / "behaviors.json").write_text(json.dumps(info, indent=2, default=_jsonable))
     if out.exists():
@@ -116,14 +80,8 @@ def load_behaviors(path) -> BehaviorSet:
         raise MbmarlError(f"{meta}: malformed JSON ({exc})") from None
     if info.get("format") != FORMAT:
         raise MbmarlError(f"{path}: not an mbmarl behavior set")
-    try:
-        with np.load(data, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as exc:  # zip and npy errors come in many types
-        raise MbmarlError(f"{data}: unreadable ({exc.__class__.__name__})") from None
-    return BehaviorSet(
-        _unflatten(arrays, "q"), _unflatten(arrays, "g"), _unflatten(arrays, "bcq"), info
-    )
+    q, g, bcq = load_trees(data, "q", "g", "bcq")
+    return BehaviorSet(q, g, bcq, info)
 
 
 def _jsonable(x):

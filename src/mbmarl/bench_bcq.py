@@ -56,7 +56,7 @@ import numpy as np
 from mbmarl.errors import MbmarlError
 
 TORCH_THREADS = 2
-LOGIT_REG = 1e-2
+LOGIT_REG = 0.0  # see the module docstring: the two regularizers differ in form
 TARGET_EVERY = 100
 TAU = 0.3
 LR = 1e-3
@@ -308,6 +308,7 @@ def bench_bcq(
             _load_ours(mods.q_funcs[0], params0["q"], torch)
             _load_ours(mods.imitator, params0["g"], torch)
             algo.impl.update_target()
+            algo.set_grad_step(1)  # d3rlpy syncs when grad_step % 100 == 0: after 100, 200, ...
             d3_update_s, d3_loop_s, d3_loss = _train_d3rlpy(algo, dataset, bs, updates)
             d3_q = _export(mods.q_funcs[0], obs_scale, torch)
             d3_g = _export(mods.imitator, obs_scale, torch)

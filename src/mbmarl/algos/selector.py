@@ -102,9 +102,14 @@ class PickState(NamedTuple):
     picks: jax.Array  # selections made so far (drives epsilon)
 
 
-def behavior_actions(behaviors, b, obs):
+def behavior_params(behaviors) -> dict:
+    """The arrays of a :class:`BehaviorSet` that acting needs, as a pytree (vmappable)."""
+    return {"q": behaviors.q, "g": behaviors.g}
+
+
+def behavior_actions(beh: dict, tau: float, b, obs):
     """Agent i acts with behavior b[i] on its own observation (eq. 1)."""
-    acts = jax.vmap(lambda q: bcq_act(q, behaviors.g, obs, behaviors.tau))(behaviors.q)
+    acts = jax.vmap(lambda q: bcq_act(q, beh["g"], obs, tau))(beh["q"])
     return jnp.take_along_axis(acts, b[None, :], axis=0)[0]
 
 
@@ -143,14 +148,16 @@ class MBMARLCarry(NamedTuple):
     picks: jax.Array  # total selections so far (epsilon schedule across episodes)
 
 
-def make_mbmarl(env, env_params, behaviors, cfg: SelectorConfig | None = None):
-    """Return (init(key) -> carry, run_chunk(carry, keys[C]) -> (carry, metrics[C])).
+def make_mbmarl(env, env_params, num_behaviors: int, tau: float,
+                cfg: SelectorConfig | None = None):
+    """Return (init(key) -> carry, run_chunk(carry, keys[C], beh) -> (carry, metrics[C])).
 
-    Pure and vmappable over a leading seed axis."""
+    ``beh`` is :func:`behavior_params` of the behavior set. Pure and vmappable over a leading
+    seed axis of carry, keys and beh (each seed may have its own behavior set)."""
     cfg = cfg or SelectorConfig()
     cfg.validate()
     n, steps = env.num_agents, int(env.max_steps)
-    in_dim, nb = n * env.obs_dim, behaviors.n
+    in_dim, nb = n * env.obs_dim, int(num_behaviors)
     optimizer = optax.adam(cfg.lr)
     scale = np.tile(env.obs_scale(), n)
     next_value = sarsa_next if cfg.target == "sarsa" else max_next
@@ -178,11 +185,11 @@ def make_mbmarl(env, env_params, behaviors, cfg: SelectorConfig | None = None):
         buf = jax.vmap(lambda _: rb.init(example, cfg.buffer_size))(jnp.arange(n))
         return MBMARLCarry(sel, buf, jnp.zeros((), jnp.int32))
 
-    def env_step(c, key):
+    def env_step(beh, c, key):
         carry, ps, obs, state, total = c
         k_env, k_pick, k_sample = jax.random.split(key, 3)
         active = ~state.done
-        actions = behavior_actions(behaviors, ps.behavior, obs)
+        actions = behavior_actions(beh, tau, ps.behavior, obs)
         obs, state, rewards, _, info = env.step(k_env, state, actions, env_params)
         eps = selector_epsilon(cfg, carry.picks + ps.picks)
         ps2 = pick_next(k_pick, ps, obs, carry.sel.params, eps, cfg)
@@ -211,7 +218,7 @@ def make_mbmarl(env, env_params, behaviors, cfg: SelectorConfig | None = None):
         )
         return (MBMARLCarry(sel, buf, carry.picks), ps2, obs, state, total + rewards), None
 
-    def episode(carry, key):
+    def episode(beh, carry, key):
         k_reset, k_pick, k_steps = jax.random.split(key, 3)
         obs, state = env.reset(k_reset, env_params)
         eps = selector_epsilon(cfg, carry.picks)
@@ -224,14 +231,15 @@ def make_mbmarl(env, env_params, behaviors, cfg: SelectorConfig | None = None):
         m["epsilon"] = selector_epsilon(cfg, carry.picks)
         return carry, m
 
-    def run_chunk(carry, keys):
-        return jax.lax.scan(episode, carry, keys)
+    def run_chunk(carry, keys, beh):
+        return jax.lax.scan(partial(episode, beh), carry, keys)
 
     return init, run_chunk
 
 
 def mbmarl_controller(sel_params, behaviors, cfg: SelectorConfig, epsilon: float = 0.0):
     """Trained selectors (greedy by default) picking behaviors over the lossy link."""
+    beh = behavior_params(behaviors)
 
     def init(key, obs):
         return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
@@ -241,7 +249,7 @@ def mbmarl_controller(sel_params, behaviors, cfg: SelectorConfig, epsilon: float
         ps = jax.lax.cond(
             started, lambda: pick_next(key, ps, obs, sel_params, epsilon, cfg), lambda: ps
         )
-        return behavior_actions(behaviors, ps.behavior, obs), (ps, jnp.ones((), bool))
+        return behavior_actions(beh, behaviors.tau, ps.behavior, obs), (ps, jnp.ones((), bool))
 
     return Controller("mbmarl", init, act)
 
