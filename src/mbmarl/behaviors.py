@@ -84,6 +84,15 @@ def load_behaviors(path) -> BehaviorSet:
     return BehaviorSet(q, g, bcq, info)
 
 
+def behavior_action_distributions(bs, env, states: int, seed: int = 0):
+    """Fig. 4(a): each behavior's greedy action frequencies over ``states`` sampled states."""
+    from mbmarl.algos.behavior_filter import sample_test_states
+
+    s = sample_test_states(env, env.default_params(), jax.random.PRNGKey(seed), states)
+    acts = np.asarray(jax.vmap(lambda i: bs.act(i, s))(np.arange(bs.n)))
+    return np.stack([np.bincount(a, minlength=env.num_actions) / len(a) for a in acts])
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray | jax.Array):
         return np.asarray(x).tolist()

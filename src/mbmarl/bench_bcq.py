@@ -12,11 +12,16 @@ What is matched, and how (d3rlpy 2.x ``DiscreteBCQConfig`` against our :class:`B
   ``share_encoder=False`` because our imitator G is a separate network. d3rlpy's modules are
   loaded with our initial weights (target synced), so both start from the same function;
 - Adam, learning rate 1e-3 (torch and optax defaults: betas 0.9/0.999, eps 1e-8), gamma 0.99,
-  ``action_flexibility`` = tau = 0.3, target network loaded every 100 updates;
+  ``action_flexibility`` = tau = 0.3, target network loaded after updates 100, 200, ... (d3rlpy's
+  step counter starts at 1 so that its ``grad_step % 100 == 0`` falls on the same updates);
 - target: d3rlpy's BCQ is double-DQN style (argmax of Q over the admitted actions, evaluated by
   the target) = our ``target="double"``; d3rlpy uses a Huber TD loss (delta 1) = our
-  ``huber=True``; d3rlpy's logit regularizer ``beta`` (default 0.5) is set to our
-  ``logit_reg`` = 1e-2 (the reference implementation's value);
+  ``huber=True``; the imitator regularizer is off on both sides (``beta`` = ``logit_reg`` = 0):
+  the two differ in form, d3rlpy's ``beta`` (default 0.5) multiplies the mean squared
+  *normalized* logits (torch's ``Categorical.logits`` are log-probabilities), ours the mean
+  squared raw logits, so no pair of nonzero coefficients is the same maths. With these
+  settings one update from the same weights on the same batch gives the same parameters on
+  both sides (float32 rounding, ~3e-8);
 - observations: ours divide by ``env.obs_scale()`` inside the network; d3rlpy is given the
   observations already divided by the same scale (no observation scaler), so the functions are
   identical;
@@ -35,8 +40,8 @@ What is matched, and how (d3rlpy 2.x ``DiscreteBCQConfig`` against our :class:`B
   the ratio is a lower bound; ``d3rlpy_fit_loop_updates_per_s`` includes its sampling.
 
 Differences left: ours samples batches without replacement within an epoch, d3rlpy with
-replacement; d3rlpy syncs its target after updates 1, 101, 201, ... ours after 100, 200, ...;
-d3rlpy admits an action when the ratio is > tau, ours when >= tau (a measure-zero difference).
+replacement (from its own numpy generator), so the two see different batches; d3rlpy admits
+an action when the ratio is > tau, ours when >= tau (a measure-zero difference).
 The greedy rules are otherwise the same; ``d3rlpy_export_agreement`` is the fraction of test
 states where d3rlpy's own ``predict`` agrees with our ``bcq_act`` on the exported weights.
 """

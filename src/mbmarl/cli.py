@@ -312,7 +312,7 @@ def cmd_export_minari(args) -> int:
 
 
 def cmd_behaviors_plot(args) -> int:
-    from mbmarl.behaviors import load_behaviors
+    from mbmarl.behaviors import behavior_action_distributions, load_behaviors
     from mbmarl.plots import plot_action_distributions
 
     if args.states < 1:
@@ -342,18 +342,6 @@ def cmd_behaviors_plot(args) -> int:
         ),
     )
     return 0
-
-
-def behavior_action_distributions(bs, env, states: int, seed: int = 0):
-    """Fig. 4(a): each behavior's greedy action frequencies over ``states`` sampled states."""
-    import jax
-    import numpy as np
-
-    from mbmarl.algos.behavior_filter import sample_test_states
-
-    s = sample_test_states(env, env.default_params(), jax.random.PRNGKey(seed), states)
-    acts = np.asarray(jax.vmap(lambda i: bs.act(i, s))(np.arange(bs.n)))
-    return np.stack([np.bincount(a, minlength=env.num_actions) / len(a) for a in acts])
 
 
 # ---- bench -----------------------------------------------------------------------------------

@@ -128,3 +128,23 @@ def plot_action_distributions(dist, action_names, out, title=None):
     ax.legend()
     ax.set_title(title or "action distribution of each behavior")
     return save_figure(fig, out)
+
+
+def plot_curves(curves: dict, out, ylabel: str, title: str, window: int = 10):
+    """Per-episode curves ``{label: [seeds, episodes]}``: mean over seeds with a 95 % t band,
+    smoothed by a trailing ``window``-episode moving average."""
+    from mbmarl.metrics import mean_ci, smooth
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for label, values in curves.items():
+        values = smooth(np.atleast_2d(np.asarray(values, dtype=float)), window)
+        mean, half = mean_ci(values, axis=0)
+        x = np.arange(1, len(mean) + 1)
+        ax.plot(x, mean, label=label)
+        ax.fill_between(x, mean - half, mean + half, alpha=0.2)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, out)

@@ -60,7 +60,7 @@ class ReinforceConfig:
     gamma: float = 0.99
     value_coef: float = 0.5
     entropy_coef: float = 0.0
-    normalize_advantage: bool = True
+    normalize_advantage: bool = False
     max_grad_norm: float = 0.0  # 0: no clipping
 
     def validate(self):
