@@ -118,8 +118,6 @@ def test_bench_env_json(capsys, default_fld):
     assert res["agent_steps_per_s"] == pytest.approx(64 * 50 / res["seconds"])
 
 
-@pytest.mark.xfail(strict=True, reason="src bug: bench --repeats 0 is not validated and "
-                   "bench_env crashes on min() of an empty list (traceback, exit 1)")
 def test_bench_env_rejects_zero_repeats(capsys, small_field, tmp_path):
     path = save_field(small_field, tmp_path / "small.npz")
     try:

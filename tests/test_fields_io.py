@@ -209,8 +209,6 @@ def test_bad_field_via_cli_is_one_line_exit_2(tmp_path, capsys, make):
     _assert_one_line_error(rc, out, err, path)
 
 
-@pytest.mark.xfail(strict=True, reason="src bug: all-coincident points pass load_field; the "
-                   "error comes later from Field.spacing without the file name")
 def test_coincident_points_error_names_the_file(tmp_path, capsys):
     path = _text("same.csv", HEADER + "1,2,3,0.1\n1,2,3,0.9\n")(tmp_path)
     rc = cli.main(["field", "stats", "--field", str(path), "--json"])
@@ -218,16 +216,12 @@ def test_coincident_points_error_names_the_file(tmp_path, capsys):
     _assert_one_line_error(rc, out, err, path)
 
 
-@pytest.mark.xfail(strict=True, reason="src bug: CSV read as utf-8, not utf-8-sig: a byte-order "
-                   "mark (Excel 'CSV UTF-8') hides column x")
 def test_csv_with_byte_order_mark(tmp_path):
     path = tmp_path / "bom.csv"
     path.write_bytes(b"\xef\xbb\xbf" + (HEADER + "1,2,3,0.1\n4,5,6,0.9\n").encode())
     assert load_field(path).n == 2
 
 
-@pytest.mark.xfail(strict=True, reason="src bug: _read_csv does not catch csv.Error (a stray "
-                   "quote swallowing > 128 KiB, or a longer cell) -> traceback, exit 1")
 def test_csv_cell_over_the_csv_field_limit(tmp_path, capsys):
     path = _text("quote.csv", HEADER + '1,2,3,"0.5\n' + "4,5,6,1\n" * 20000)(tmp_path)
     try:

@@ -82,7 +82,7 @@ def test_sample_returns_only_valid_rows():
 
 
 def test_sample_after_wrap_uses_the_whole_buffer():
-    buf = rb.add(_empty(4), _items([1, 2, 3, 4, 5, 6]))
+    buf = rb.add(rb.add(_empty(4), _items([1, 2, 3])), _items([4, 5, 6]))
     values = set(np.asarray(rb.sample(buf, jax.random.PRNGKey(1), 400)["v"]).tolist())
     assert values == {3.0, 4.0, 5.0, 6.0}
 

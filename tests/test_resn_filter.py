@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos import behavior_filter as bf
+from mbmarl.algos import resn
 from mbmarl.algos.bcq import BCQConfig, admitted, init_bcq
 from mbmarl.algos.behavior_filter import (
     kl_matrix,
@@ -17,7 +18,6 @@ from mbmarl.algos.behavior_filter import (
     sample_test_states,
     select_diverse,
 )
-from mbmarl.algos import resn
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields import steady_plume
@@ -94,8 +94,8 @@ def test_copies_differ_from_each_other_and_the_original(q, replicas):
 
 
 def test_zero_noise_gives_exact_copies(q):
-    reps = replicate_with_noise(jax.random.PRNGKey(3), q, 3, noise_scale=0.0)
-    for i in range(3):
+    reps = replicate_with_noise(jax.random.PRNGKey(3), q, K, 0.0)
+    for i in range(K):
         assert _equal(_copy(reps, i), q)
 
 
@@ -210,11 +210,11 @@ def bcq_params():
 
 @pytest.mark.parametrize("tau", [0.0, 0.3, 1.0])
 def test_action_distributions_are_distributions(bcq_params, tau):
-    stack = replicate_with_noise(jax.random.PRNGKey(5), bcq_params["q"], 3)
+    stack = replicate_with_noise(jax.random.PRNGKey(5), bcq_params["q"], K)
     states = jax.random.normal(jax.random.PRNGKey(6), (50, 3)) * 3
     smoothing = 1e-3
     d = np.asarray(action_distributions(stack, bcq_params["g"], states, tau, smoothing=smoothing))
-    assert d.shape == (3, 50, 4)
+    assert d.shape == (K, 50, 4)
     np.testing.assert_allclose(d.sum(-1), 1.0, atol=1e-5)
     assert (d > 0).all()  # smoothed: every KL is finite
     ok = np.asarray(admitted(bcq_params["g"], states, tau))
@@ -227,8 +227,8 @@ def test_action_distributions_are_distributions(bcq_params, tau):
 
 
 def test_action_distributions_temperature_sharpens(bcq_params):
-    stack = replicate_with_noise(jax.random.PRNGKey(5), bcq_params["q"], 2)
-    states = jax.random.normal(jax.random.PRNGKey(7), (40, 3)) * 3
+    stack = replicate_with_noise(jax.random.PRNGKey(5), bcq_params["q"], K)
+    states = jax.random.normal(jax.random.PRNGKey(7), (50, 3)) * 3
     hot = np.asarray(action_distributions(stack, bcq_params["g"], states, 0.0, temperature=10.0))
     cold = np.asarray(action_distributions(stack, bcq_params["g"], states, 0.0, temperature=0.1))
     assert cold.max(-1).mean() > hot.max(-1).mean()

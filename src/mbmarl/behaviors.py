@@ -78,7 +78,7 @@ def load_behaviors(path) -> BehaviorSet:
         info = json.loads(meta.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MbmarlError(f"{meta}: malformed JSON ({exc})") from None
-    if info.get("format") != FORMAT:
+    if not isinstance(info, dict) or info.get("format") != FORMAT:
         raise MbmarlError(f"{path}: not an mbmarl behavior set")
     q, g, bcq = load_trees(data, "q", "g", "bcq")
     return BehaviorSet(q, g, bcq, info)

@@ -37,3 +37,18 @@ def add(buf: Buffer, items, mask=None) -> Buffer:
 def sample(buf: Buffer, key, batch_size: int):
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
     return jax.tree_util.tree_map(lambda d: d[idx], buf.data)
+
+
+def add_one(buf: Buffer, item, mask=True) -> Buffer:
+    """Add one item (no leading axis) if ``mask``: an in-place slice update, cheaper than
+    :func:`add`'s scatter inside a compiled loop."""
+    capacity = jax.tree_util.tree_leaves(buf.data)[0].shape[0]
+
+    def put(d, x):
+        old = jax.lax.dynamic_index_in_dim(d, buf.pos, keepdims=False)
+        row = jnp.where(mask, jnp.asarray(x, d.dtype), old)
+        return jax.lax.dynamic_update_index_in_dim(d, row, buf.pos, 0)
+
+    data = jax.tree_util.tree_map(put, buf.data, item)
+    step = jnp.asarray(mask, jnp.int32)
+    return Buffer(data, (buf.pos + step) % capacity, jnp.minimum(buf.size + step, capacity))

@@ -350,8 +350,8 @@ def cmd_behaviors_plot(args) -> int:
 def cmd_bench_env(args) -> int:
     from mbmarl.bench import bench_env
 
-    if args.agents < 1 or args.steps < 1:
-        raise MbmarlError("--agents and --steps must be >= 1")
+    if args.agents < 1 or args.steps < 1 or args.repeats < 1:
+        raise MbmarlError("--agents, --steps and --repeats must be >= 1")
     out = bench_env(args.agents, args.steps, args.repeats, args.field)
     _emit(args, out, lambda s: _table("plume env step throughput", list(s.items())))
     return 0
@@ -379,24 +379,113 @@ def cmd_bench_bcq(args) -> int:
 # ---- run -------------------------------------------------------------------------------------
 
 
-def cmd_run(args) -> int:
-    """The main job. Until the learning pipeline lands: gradient ascent on the default field."""
-    from mbmarl.fields import resolve_field
-    from mbmarl.fields.stats import field_stats
+RUN_FLAGS = {  # flag -> dotted config key
+    "name": "name", "seeds": "seeds", "seed": "seed", "agents": "agents", "env": "env",
+    "field": "field", "max_steps": "max_steps", "online_episodes": "online_episodes",
+    "eval_trials": "eval_trials", "comm_loss": "selector.comm_loss",
+    "switch_interval": "selector.switch_interval", "behaviors": "offline.behaviors",
+    "collect_episodes": "collect.episodes",
+}
 
-    fld = resolve_field(args.field)
-    stats = field_stats(fld)
-    stats.pop("local_maxima_points")
-    summary, _, _ = baseline(args, "gradient")
-    out = {"field": stats, "gradient": summary}
-    _emit(
-        args,
-        out,
-        lambda s: (
-            _table("field", list(s["field"].items())),
-            _table("gradient ascent", list(s["gradient"].items())),
-        ),
-    )
+
+def resolve_run_config(args):
+    from mbmarl import config as C
+    from mbmarl.pipeline import RunConfig
+
+    data = C.load_config_file(args.config) if args.config else {}
+    for flag, key in RUN_FLAGS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            C.merge(data, key.split("."), value)
+    for text in args.set or []:
+        C.merge(data, *C.parse_override(text))
+    cfg = C.build(RunConfig, data)
+    cfg.validate()
+    return cfg
+
+
+def _fmt(cell) -> str:
+    if not cell or cell.get("mean") is None:
+        return "-"
+    if cell.get("ci95") is None:
+        return f"{cell['mean']:.3g}"
+    return f"{cell['mean']:.3g} ± {cell['ci95']:.2g}"
+
+
+def results_table(summary: dict, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("algorithm", "final avg reward", "success rate", "mean steps to source"):
+        table.add_column(col, justify="left" if col == "algorithm" else "right")
+    for algo, row in summary["algorithms"].items():
+        table.add_row(algo, _fmt(row.get("final_avg_reward")), _fmt(row.get("success_rate")),
+                      _fmt(row.get("mean_steps")))
+    Console().print(table)
+
+
+def cmd_run(args) -> int:
+    """The main job: collect -> offline -> online for MBMARL and the baselines, evaluation."""
+    from mbmarl.pipeline import run
+
+    cfg = resolve_run_config(args)
+    summary = run(cfg, args.runs_dir, args.overwrite, log=_log)
+
+    def human(s):
+        results_table(s, f"{cfg.agents} agents, p = {cfg.selector.comm_loss}, interval "
+                      f"{cfg.selector.switch_interval}, {cfg.offline.behaviors} behaviors, "
+                      f"{cfg.seeds} seeds (mean ± 95 % CI; success over {cfg.eval_trials} "
+                      "greedy episodes per seed)")
+        print(f"run folder: {s['run_dir']} ({s['seconds']:.0f} s)")
+
+    _emit(args, summary, human)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from mbmarl import config as C
+    from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline import RunConfig, evaluate_controllers, load_controllers
+
+    folder = Path(args.run)
+    if not (folder / "config.json").is_file():
+        raise MbmarlError(f"{folder}: not a run folder (no config.json)")
+    if args.trials < 1:
+        raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
+    saved = json.loads((folder / "config.json").read_text())
+    cfg = C.build(RunConfig, saved["run"])
+    env = make_env(saved["env_spec"])
+    ctls = load_controllers(folder, cfg, env)
+    if "gradient" not in ctls and env.obs_dim == 4:
+        from mbmarl.algos.gradient import gradient_ascent
+
+        ctls["gradient"] = [gradient_ascent(env.num_actions)] * cfg.seeds
+    ev = evaluate_controllers(env, env.default_params(), ctls, cfg.seed_list, args.trials, _log)
+    out = {}
+    for algo, rows in ev.items():
+        k = sum(r["successes"] for r in rows)
+        steps = [r["mean_steps"] * r["successes"] for r in rows if r["successes"]]
+        out[algo] = {"trials": args.trials * len(rows), "successes": k,
+                     "success_rate": k / (args.trials * len(rows)),
+                     "mean_steps": float(np.sum(steps) / k) if k else None,
+                     "per_seed": rows}
+    _emit(args, out, lambda s: _table(f"greedy evaluation of {folder}", [
+        (a, f"{v['successes']}/{v['trials']} found, mean steps "
+         f"{'-' if v['mean_steps'] is None else round(v['mean_steps'], 1)}")
+        for a, v in s.items()]))
+    return 0
+
+
+def cmd_bench_online(args) -> int:
+    from mbmarl.bench import bench_online
+
+    out = bench_online(args.agents, args.episodes, args.field)
+    _emit(args, out, lambda s: _table("online phase throughput", list(s.items())))
     return 0
 
 
@@ -504,12 +593,36 @@ def build_parser() -> argparse.ArgumentParser:
     bplot.add_argument("--json", action="store_true")
     bplot.set_defaults(func=cmd_behaviors_plot)
 
-    run = sub.add_parser("run", help="the main job on the built-in default")
-    run.add_argument("--trials", type=int, default=100)
-    run.add_argument("--seed", type=int, default=0)
-    _env_args(run)
+    run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
+    run.add_argument("--config", help="YAML or TOML file with run options")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override any option, e.g. --set selector.gamma=0.9 (repeatable)")
+    run.add_argument("--name", help="run folder name under --runs-dir (default: default)")
+    run.add_argument("--runs-dir", default="runs")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    for flag, kind in (("seeds", int), ("seed", int), ("agents", int), ("max_steps", int),
+                       ("online_episodes", int), ("eval_trials", int), ("comm_loss", float),
+                       ("switch_interval", int), ("behaviors", int), ("collect_episodes", int)):
+        run.add_argument("--" + flag.replace("_", "-"), type=kind, default=None)
+    from mbmarl.envs.registry import ENV_NAMES
+
+    run.add_argument("--env", choices=ENV_NAMES, default=None)
+    run.add_argument("--field", default=None)
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
+
+    ev = sub.add_parser("evaluate", help="greedy evaluation of a run folder's trained agents")
+    ev.add_argument("run")
+    ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=cmd_evaluate)
+
+    bonl = bsub.add_parser("online", help="selector training agent-steps per second")
+    bonl.add_argument("--agents", type=int, default=4)
+    bonl.add_argument("--episodes", type=int, default=2)
+    bonl.add_argument("--field")
+    bonl.add_argument("--json", action="store_true")
+    bonl.set_defaults(func=cmd_bench_online)
     return ap
 
 

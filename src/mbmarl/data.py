@@ -133,8 +133,9 @@ def load_dataset(path) -> Dataset:
         meta = json.loads(meta_file.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MbmarlError(f"{meta_file}: malformed JSON ({exc})") from None
-    if meta.get("format") != FORMAT:
-        raise MbmarlError(f"{path}: not an mbmarl dataset (format {meta.get('format')!r})")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+        raise MbmarlError(f"{path}: not an mbmarl dataset (format {got!r})")
     if meta.get("version", 0) > VERSION:
         raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
     try:

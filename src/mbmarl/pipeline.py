@@ -170,7 +170,7 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
         if "mbmarl" in trained:
             trees["selectors"] = unstack(trained["mbmarl"].sel.params, i)
         if "maac" in trained:
-            trees["maac"] = maac.policy_params(unstack(trained["maac"], i))
+            trees["maac"] = unstack(trained["maac"].actor, i)
         if "reinforce" in trained:
             trees["reinforce"] = unstack(trained["reinforce"].params, i)
         if trees:

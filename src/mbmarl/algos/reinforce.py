@@ -88,7 +88,8 @@ class ReinforceCarry(NamedTuple):
 
 
 def init_net(key, obs_dim: int, num_actions: int, hidden: int = 256, scale=None) -> dict:
-    """``{"scale": [D], "shared": {w [D, H], b}, "policy": {w [H, A], b}, "value": {w [H, 1], b}}``."""
+    """``{"scale": [D], "shared": {w [D, H], b}, "policy": {w [H, A], b},
+    "value": {w [H, 1], b}}``: one shared layer, two heads."""
     k_shared, k_pi, k_v = jax.random.split(key, 3)
     shared = init_mlp(k_shared, [obs_dim, hidden], scale)
     return {
@@ -184,6 +185,7 @@ def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
     optimizer = make_optimizer(cfg)
     steps = int(env.max_steps)
 
+    @jax.jit
     def init(key):
         params = init_agents(key, env, cfg)
         return ReinforceCarry(params, jax.vmap(optimizer.init)(params), jnp.zeros((), jnp.int32))

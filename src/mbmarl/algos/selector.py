@@ -201,9 +201,7 @@ def make_mbmarl(env, env_params, num_behaviors: int, tau: float,
             info["reached"] | info["failed"],
             ps2.behavior,
         )
-        buf = jax.vmap(
-            lambda b, t, m: rb.add(b, jax.tree_util.tree_map(lambda x: x[None], t), m[None])
-        )(carry.buf, tr, active)
+        buf = jax.vmap(rb.add_one)(carry.buf, tr, active)
         batches = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
             buf, jax.random.split(k_sample, n)
         )
@@ -224,7 +222,9 @@ def make_mbmarl(env, env_params, num_behaviors: int, tau: float,
         eps = selector_epsilon(cfg, carry.picks)
         ps = pick_init(k_pick, carry.sel.params, obs, eps)
         (carry, ps, _, state, total), _ = jax.lax.scan(
-            env_step, (carry, ps, obs, state, jnp.zeros(n)), jax.random.split(k_steps, steps)
+            partial(env_step, beh),
+            (carry, ps, obs, state, jnp.zeros(n)),
+            jax.random.split(k_steps, steps),
         )
         carry = carry._replace(picks=carry.picks + ps.picks)
         m = episode_metrics(total, state)

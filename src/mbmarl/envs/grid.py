@@ -55,8 +55,10 @@ class GridEnv(MultiAgentEnv):
         self.size = int(size)
         self.max_steps = int(max_steps)
         self.start_max = int(start_max) if start_max is not None else (size - 2) // 2
-        if not 1 <= self.start_max <= size - 2:
-            raise MbmarlError(f"start_max must be in 1..{size - 2}, got {self.start_max}")
+        if not 1 <= self.start_max <= size - 3:  # size - 2 would allow starting on the goal
+            raise MbmarlError(f"start_max must be in 1..{size - 3}, got {self.start_max}")
+        if self.max_steps < 1:
+            raise MbmarlError(f"max_steps must be >= 1, got {self.max_steps}")
 
     def default_params(self) -> GridParams:
         return GridParams(

@@ -165,5 +165,6 @@ class PlumeEnv(MultiAgentEnv):
         return np.append(ext, self.field.max_concentration).astype(np.float32)
 
     def positions(self, state, params):
-        """Agent positions in the field's own coordinates (float32 from the lower corner)."""
+        """Agent positions relative to the field's lower corner (add ``field.lower`` for the
+        field's own coordinates)."""
         return params.points[state.agent]

@@ -19,6 +19,8 @@ def env_spec(
         raise MbmarlError(f"unknown environment {name!r} (choose from {', '.join(ENV_NAMES)})")
     if field and name != "plume":
         raise MbmarlError("--field applies to the plume environment only")
+    if name != "plume" and (step_size is not None or detection_range is not None):
+        raise MbmarlError("--step-size and --detection-range apply to the plume environment only")
     if name.startswith("two-region") and agents != 1:
         raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
     spec = {"env": name, "agents": int(agents), "max_steps": int(max_steps)}

@@ -46,6 +46,8 @@ class Field:
                 raise FieldError(f"{kind} in {label} ({int(bad.sum())} values)")
         if (conc < 0).any():
             raise FieldError(f"negative concentration (min {conc.min():.6g})")
+        if len(np.unique(points, axis=0)) < 2:
+            raise FieldError("all points coincide")
         if np.all(conc == conc[0]):
             raise FieldError(f"all concentrations are equal ({conc[0]:.6g}): nothing to search")
         return cls(points=points, conc=conc, name=name, meta=dict(meta or {}))
@@ -131,7 +133,7 @@ class Lookup:
 def build_lookup(fld: Field, cell: float | None = None, max_cells: int = 4_000_000) -> Lookup:
     """Cells of edge ``spacing / 2`` by default (coarsened so at most ``max_cells`` exist).
 
-    A cell holds the point nearest to its centre, so a snap is exact up to half a cell diagonal;
+    A cell holds the point nearest to its centre, so a snap is exact up to one cell diagonal;
     on a regular grid whose moves are whole grid steps it is exact.
     """
     extent = fld.extent

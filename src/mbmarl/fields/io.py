@@ -28,17 +28,21 @@ def load_field(path: str | os.PathLike) -> Field:
         if path.stat().st_size == 0:
             raise FieldError("empty file")
         suffix = path.suffix.lower()
+        saved: dict = {}
         if suffix == ".csv":
             points, conc = _read_csv(path)
         elif suffix == ".npz":
-            points, conc = _read_npz(path)
+            points, conc, saved = _read_npz(path)
         elif suffix in (".nc", ".nc4", ".netcdf", ".cdf"):
             points, conc = _read_netcdf(path)
         else:
             raise FieldError(f"unknown field format '{suffix}' (use .csv, .npz or .nc)")
-        return Field.from_arrays(points, conc, name=path.stem, meta={"file": str(path)})
+        meta = {**saved, "file": str(path)}
+        return Field.from_arrays(points, conc, name=path.stem, meta=meta)
     except FieldError as exc:
         raise FieldError(f"{path}: {exc}") from None
+    except csv.Error as exc:
+        raise FieldError(f"{path}: malformed CSV ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FieldError(f"{path}: unreadable ({exc.__class__.__name__}: {exc})") from None
 
@@ -57,7 +61,7 @@ def save_field(fld: Field, path: str | os.PathLike) -> Path:
 
 
 def _read_csv(path: Path):
-    with open(path, newline="", encoding="utf-8") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: Excel's byte-order mark
         rows = list(csv.reader(fh))
     rows = [r for r in rows if any(cell.strip() for cell in r)]
     if not rows:
@@ -93,6 +97,10 @@ def _read_npz(path: Path):
     cname = next((n for n in CONC_NAMES if n in arrays), None)
     if cname is None:
         raise FieldError(f"missing array c (has {sorted(arrays)})")
+    try:
+        saved = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
+    except json.JSONDecodeError:
+        saved = {}
     if "points" in arrays:
         points = arrays["points"]
     elif "x" in arrays and "y" in arrays:
@@ -107,7 +115,7 @@ def _read_npz(path: Path):
         raise FieldError("non-numeric points")
     if not np.issubdtype(np.asarray(arrays[cname]).dtype, np.number):
         raise FieldError("non-numeric concentrations")
-    return points, arrays[cname]
+    return points, arrays[cname], saved if isinstance(saved, dict) else {}
 
 
 def _read_netcdf(path: Path):

@@ -196,6 +196,8 @@ def steady_plume(
     c = exp(-U (r - x') / 2D) / (4 pi D r), r = |x - x_s|: one smooth maximum at the source, the
     control case on which a fair gradient ascent must succeed.
     """
+    if not all(0 <= s <= e for s, e in zip(source, extent, strict=True)):
+        raise MbmarlError(f"source {source} lies outside the box {extent}")
     points, _ = grid_points(extent, spacing)
     d = points - np.asarray(source, dtype=np.float64)
     r = np.maximum(np.linalg.norm(d, axis=1), 0.5 * spacing)

@@ -1,0 +1,379 @@
+"""Baseline (ii): MAAC, the multi-agent actor-critic of Lowe et al. 2017 (MADDPG) [28], under
+lossy communication (Sect. III "Comparison Plan" and "Training and Testing Setup").
+
+Every agent has its OWN actor, critic, target copies, Adam states and replay buffer (stacked on
+a leading agent axis, every per-agent computation vmapped over it). All agents act in the same
+environment episode.
+
+Networks (the paper):
+
+- actor mu_i(s_i) on the agent's own state: ``Linear(256) -> ReLU -> Linear(A) -> Tanh``, a
+  vector in [-1, 1]^A (A = ``env.num_actions``);
+- centralized critic Q_i(x_i, a_i) on all agents' states and actions *as agent i last received
+  them*: ``Linear(256) -> ReLU -> Linear(256) -> ReLU -> Linear(1)``. Input: agent i's own state
+  first, then the others' (order i+1, i+2, ... mod n, as :func:`mbmarl.comm.selector_inputs`),
+  then the actions in the same order; states divided by ``env.obs_scale()``;
+- critic lr 0.005, actor lr 0.001 (Adam), gamma 0.99.
+
+Communication (:mod:`mbmarl.comm`, failure probability ``p`` of :func:`make_maac`): after every
+environment step each agent sends (its new state, the action it just took) to every other agent,
+each directed message lost with probability p (one :func:`comm_step` per step; the last received
+actions are kept in an array ``[receiver, sender, A]`` updated with the same arrival mask as the
+states). At reset every agent knows every start state (``comm_init``) and the last received
+actions are zero. Agent i's transition of step t is (its view of the joint state before the step,
+its view of the joint action after the step's messages, its own reward, its view of the joint
+state after the step's messages, its own terminal flag).
+An agent that is isolated at a step (:func:`comm.isolated`: no message from any other agent
+arrived) performs no update at that step: its actor, critic, target networks and Adam states are
+left exactly as they were. With p = 1 and two or more agents nobody ever updates; a single agent
+is never isolated (plain DDPG).
+
+Choices the paper leaves open:
+
+- exploration: Ornstein-Uhlenbeck noise [30] per agent and action component,
+  ``x <- x + theta (0 - x) + sigma N(0, 1)`` (dt = 1), theta 0.15, sigma 0.2, reset to 0 at the
+  start of every episode, not decayed;
+- the discrete move is ``argmax(mu_i(s_i) + noise)``; the action vector the critics see (own and
+  sent to the others) is ``clip(mu_i(s_i) + noise, -1, 1)``, DDPG on the continuous vector; the
+  greedy evaluation :func:`controller` moves ``argmax(mu_i(s_i))``;
+- updates (MADDPG): critic target y = r_i + gamma (1 - terminal_i) Q'_i(x'_i, a'), where a' is the
+  target actors' actions on the next states in agent i's view (centralized training: agent i
+  may evaluate every agent's target actor, as in MADDPG); a step cut by the step limit still
+  bootstraps. Critic loss mean (Q - y)^2; actor loss -mean Q_i(x_i, a with own action replaced
+  by mu_i(s_i)) using the just-updated critic; gradients clipped to global norm 0.5 per network
+  (MADDPG's reference code); soft target updates with tau = 0.01 (MADDPG's value) after each
+  update;
+- one update per agent per environment step the agent takes (while it is not done and not
+  isolated) once its buffer holds ``learning_starts`` = 1000 transitions (and a batch); batch 64
+  sampled uniformly from the agent's own buffer (capacity 100 000) of its own views. Every
+  active step is stored, isolated or not (the view is then stale, which is what it has);
+- weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds).
+
+The whole loop is compiled: a ``lax.scan`` over the ``env.max_steps`` steps of an episode inside
+a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a
+leading seed axis of the carry and the episode keys trains several seeds at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from mbmarl import buffer as rb
+from mbmarl.algos.reinforce import train_chunks
+from mbmarl.comm import CommState, comm_init, comm_step, isolated, selector_inputs
+from mbmarl.errors import MbmarlError
+from mbmarl.metrics import episode_metrics
+from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.rollout import Controller
+
+
+@dataclass(frozen=True)
+class MAACConfig:
+    actor_hidden: tuple[int, ...] = (256,)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    actor_lr: float = 1e-3
+    critic_lr: float = 5e-3
+    gamma: float = 0.99
+    tau: float = 0.01
+    ou_theta: float = 0.15
+    ou_sigma: float = 0.2
+    buffer_size: int = 100_000
+    batch_size: int = 64
+    learning_starts: int = 1_000
+    max_grad_norm: float = 0.5  # 0: no clipping
+
+    def validate(self):
+        checks = {
+            "actor_hidden": len(self.actor_hidden) >= 1 and all(h >= 1 for h in self.actor_hidden),
+            "critic_hidden": len(self.critic_hidden) >= 1
+            and all(h >= 1 for h in self.critic_hidden),
+            "actor_lr": self.actor_lr > 0,
+            "critic_lr": self.critic_lr > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "tau": 0 < self.tau <= 1,
+            "ou_theta": self.ou_theta >= 0,
+            "ou_sigma": self.ou_sigma >= 0,
+            "buffer_size": self.buffer_size >= self.batch_size >= 1,
+            "learning_starts": self.learning_starts >= 0,
+            "max_grad_norm": self.max_grad_norm >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise MbmarlError(f"impossible MAAC parameter(s): {', '.join(bad)}")
+
+
+class MTransition(NamedTuple):
+    """One agent's view of one step (leading agent axis when stacked)."""
+
+    states: jax.Array  # [n * D] joint state as last received, own first
+    actions: jax.Array  # [n * A] joint action as last received, own first
+    reward: jax.Array  # []
+    next_states: jax.Array  # [n * D]
+    terminal: jax.Array  # [] bool
+
+
+class MAACCarry(NamedTuple):
+    actor: dict  # every leaf [n, ...]
+    critic: dict
+    target_actor: dict
+    target_critic: dict
+    actor_opt: object
+    critic_opt: object
+    buf: rb.Buffer  # data [n, capacity, ...], pos [n], size [n]
+    updates: jax.Array  # [n] int32, updates performed per agent
+    p: jax.Array  # [] float32, the message loss probability (a traced value, not a constant)
+
+
+# ---------------------------------------------------------------------------------------------
+# Networks and exploration
+
+
+def actor_forward(actor_params: dict, obs):
+    """One agent's actor: ``obs [..., D] -> [..., A]`` in [-1, 1]."""
+    return apply_mlp(actor_params, obs, out=jnp.tanh)
+
+
+def critic_forward(critic_params: dict, states, actions):
+    """One agent's critic: flat joint views ``[..., n D]``, ``[..., n A]`` -> ``[...]``."""
+    return apply_mlp(critic_params, jnp.concatenate([states, actions], axis=-1))[..., 0]
+
+
+def discrete_move(actor_out, noise):
+    """The environment move: ``argmax(actor output + noise)`` per agent."""
+    return jnp.argmax(actor_out + noise, axis=-1).astype(jnp.int32)
+
+
+def ou_step(key, x, theta, sigma):
+    """Ornstein-Uhlenbeck step with mean 0 and dt = 1."""
+    return x - theta * x + sigma * jax.random.normal(key, x.shape)
+
+
+def rotate(last):
+    """``[receiver, sender, ...] -> [receiver, n * ...]``, own entry first (as selector_inputs)."""
+    n = last.shape[0]
+    return selector_inputs(CommState(last, jnp.ones((n, n), bool)))
+
+
+def init_agents(key, env, cfg: MAACConfig):
+    """Per-agent (actor, critic) parameters, stacked on a leading agent axis."""
+    n, d, a = env.num_agents, env.obs_dim, env.num_actions
+    scale = np.asarray(env.obs_scale(), np.float32)
+    critic_scale = np.concatenate([np.tile(scale, n), np.ones(n * a, np.float32)])
+    k_actor, k_critic = jax.random.split(key)
+    actor = jax.vmap(lambda k: init_mlp(k, mlp_sizes(d, cfg.actor_hidden, a), scale))(
+        jax.random.split(k_actor, n)
+    )
+    critic = jax.vmap(
+        lambda k: init_mlp(k, mlp_sizes(n * (d + a), cfg.critic_hidden, 1), critic_scale)
+    )(jax.random.split(k_critic, n))
+    return actor, critic
+
+
+# ---------------------------------------------------------------------------------------------
+# The per-agent update
+
+
+def _masked(do, new, old):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(do, x, y), new, old)
+
+
+def _soft(tau, new, target):
+    return jax.tree_util.tree_map(lambda x, y: tau * x + (1.0 - tau) * y, new, target)
+
+
+def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
+    """``update(carry_parts, batch [n, B, ...], do [n]) -> carry_parts`` for all agents."""
+    n, d, a = env.num_agents, env.obs_dim, env.num_actions
+
+    def one(i, actor, critic, t_actor, t_critic, a_opt, c_opt, updates, batch, do, t_actor_all):
+        b = batch.reward.shape[0]
+        order = (i + jnp.arange(n)) % n  # view position k holds agent (i + k) mod n
+        t_actors = jax.tree_util.tree_map(lambda x: x[order], t_actor_all)
+        next_states = batch.next_states.reshape(b, n, d)
+        next_actions = jax.vmap(actor_forward, in_axes=(0, 1), out_axes=1)(t_actors, next_states)
+        q_next = critic_forward(t_critic, batch.next_states, next_actions.reshape(b, n * a))
+        not_term = 1.0 - batch.terminal.astype(jnp.float32)
+        y = jax.lax.stop_gradient(batch.reward + cfg.gamma * not_term * q_next)
+
+        def critic_loss(cp):
+            q = critic_forward(cp, batch.states, batch.actions)
+            return ((q - y) ** 2).mean()
+
+        c_grads = jax.grad(critic_loss)(critic)
+        c_upd, c_opt_new = critic_opt.update(c_grads, c_opt, critic)
+        critic_new = optax.apply_updates(critic, c_upd)
+
+        own_states = batch.states.reshape(b, n, d)[:, 0]
+        joint = batch.actions.reshape(b, n, a)
+
+        def actor_loss(ap):
+            acts = joint.at[:, 0].set(actor_forward(ap, own_states))
+            return -critic_forward(critic_new, batch.states, acts.reshape(b, n * a)).mean()
+
+        a_grads = jax.grad(actor_loss)(actor)
+        a_upd, a_opt_new = actor_opt.update(a_grads, a_opt, actor)
+        actor_new = optax.apply_updates(actor, a_upd)
+
+        new = (
+            actor_new,
+            critic_new,
+            _soft(cfg.tau, actor_new, t_actor),
+            _soft(cfg.tau, critic_new, t_critic),
+            a_opt_new,
+            c_opt_new,
+            updates + 1,
+        )
+        old = (actor, critic, t_actor, t_critic, a_opt, c_opt, updates)
+        return _masked(do, new, old)
+
+    def update(c: MAACCarry, batch: MTransition, do):
+        out = jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None))(
+            jnp.arange(n),
+            c.actor,
+            c.critic,
+            c.target_actor,
+            c.target_critic,
+            c.actor_opt,
+            c.critic_opt,
+            c.updates,
+            batch,
+            do,
+            c.target_actor,
+        )
+        actor, critic, t_actor, t_critic, a_opt, c_opt, updates = out
+        return c._replace(
+            actor=actor,
+            critic=critic,
+            target_actor=t_actor,
+            target_critic=t_critic,
+            actor_opt=a_opt,
+            critic_opt=c_opt,
+            updates=updates,
+        )
+
+    return update
+
+
+# ---------------------------------------------------------------------------------------------
+# Training
+
+
+def _optimizer(lr, max_grad_norm):
+    adam = optax.adam(lr)
+    if max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
+    return adam
+
+
+def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
+    """Return ``(init(key) -> carry, run_chunk(carry, episode_keys [C]) -> (carry, metrics))``.
+
+    ``p``: the probability that each directed message is lost (0: perfect communication). It
+    is kept in the carry (``carry.p``), so one compiled ``run_chunk`` serves every p (replace it
+    with ``carry._replace(p=...)``) and ``jax.vmap`` can sweep p alongside seeds.
+    ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode, stacked (leading C)."""
+    cfg = cfg or MAACConfig()
+    cfg.validate()
+    if isinstance(p, (int, float)) and not 0.0 <= p <= 1.0:
+        raise MbmarlError(f"communication failure probability must be in [0, 1], got {p}")
+    n, d, a = env.num_agents, env.obs_dim, env.num_actions
+    steps = int(env.max_steps)
+    actor_opt = _optimizer(cfg.actor_lr, cfg.max_grad_norm)
+    critic_opt = _optimizer(cfg.critic_lr, cfg.max_grad_norm)
+    update = make_update(env, cfg, actor_opt, critic_opt)
+    warm = max(cfg.learning_starts, cfg.batch_size)
+
+    @jax.jit
+    def init(key):
+        actor, critic = init_agents(key, env, cfg)
+        example = MTransition(
+            jnp.zeros(n * d), jnp.zeros(n * a), jnp.zeros(()), jnp.zeros(n * d), jnp.zeros((), bool)
+        )
+        one_buf = rb.init(example, cfg.buffer_size)
+        buf = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), one_buf)
+        return MAACCarry(
+            actor=actor,
+            critic=critic,
+            target_actor=actor,
+            target_critic=critic,
+            actor_opt=jax.vmap(actor_opt.init)(actor),
+            critic_opt=jax.vmap(critic_opt.init)(critic),
+            buf=buf,
+            updates=jnp.zeros(n, jnp.int32),
+            p=jnp.asarray(p, jnp.float32),
+        )
+
+    def env_step(c, key):
+        carry, obs, state, cs, last_act, noise = c
+        k_noise, k_env, k_comm, k_sample = jax.random.split(key, 4)
+        out = jax.vmap(actor_forward)(carry.actor, obs)
+        noise = ou_step(k_noise, noise, cfg.ou_theta, cfg.ou_sigma)
+        moves = discrete_move(out, noise)
+        sent = jnp.clip(out + noise, -1.0, 1.0)
+        active = ~state.done
+        next_obs, state, rewards, _, info = env.step(k_env, state, moves, env_params)
+        cs_next = comm_step(k_comm, cs, next_obs, carry.p)
+        last_act = jnp.where(cs_next.received[..., None], sent[None], last_act)
+        tr = MTransition(
+            states=selector_inputs(cs),
+            actions=rotate(last_act),
+            reward=rewards,
+            next_states=selector_inputs(cs_next),
+            terminal=info["reached"] | info["failed"],
+        )
+        one_item = jax.tree_util.tree_map(lambda x: x[:, None], tr)
+        buf = jax.vmap(rb.add)(carry.buf, one_item, active[:, None])
+        carry = carry._replace(buf=buf)
+        do = active & ~isolated(cs_next) & (buf.size >= warm)
+        batch = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
+            buf, jax.random.split(k_sample, n)
+        )
+        carry = jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
+        return (carry, next_obs, state, cs_next, last_act, noise), rewards
+
+    def episode(carry: MAACCarry, key):
+        k_reset, k_steps = jax.random.split(key)
+        obs, state = env.reset(k_reset, env_params)
+        c0 = (carry, obs, state, comm_init(obs), jnp.zeros((n, n, a)), jnp.zeros((n, a)))
+        (carry, _, state, _, _, _), rewards = jax.lax.scan(
+            env_step, c0, jax.random.split(k_steps, steps)
+        )
+        return carry, episode_metrics(rewards.sum(0), state)
+
+    @jax.jit
+    def run_chunk(carry, keys):
+        return jax.lax.scan(episode, carry, keys)
+
+    return init, run_chunk
+
+
+def controller(carry_or_params) -> Controller:
+    """Greedy evaluation: each agent moves ``argmax`` of its own actor output (no noise)."""
+    actor = getattr(carry_or_params, "actor", carry_or_params)
+
+    def init(key, obs):
+        return None
+
+    def act(key, cstate, obs):
+        out = jax.vmap(actor_forward)(actor, obs)
+        return discrete_move(out, 0.0), cstate
+
+    return Controller("maac", init, act)
+
+
+def train(env, cfg: MAACConfig | None = None, episodes: int = 200, seed: int = 0,
+          progress=None, chunk: int = 10, p=0.5, env_params=None):
+    """Train ``episodes`` episodes; returns ``(carry, metrics)`` with numpy metrics ``[episodes]``.
+
+    ``progress(done_episodes, total, chunk_metrics)`` is called between compiled chunks."""
+    if episodes < 1 or chunk < 1:
+        raise MbmarlError(f"episodes and chunk must be >= 1, got {episodes}, {chunk}")
+    env_params = env.default_params() if env_params is None else env_params
+    init, run_chunk = make_maac(env, env_params, cfg, p)
+    return train_chunks(init, run_chunk, episodes, seed, progress, chunk)

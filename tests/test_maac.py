@@ -1,0 +1,182 @@
+"""MAAC (MADDPG under lossy communication): networks, action mapping, compiled training (shapes,
+determinism, vmap over seeds), isolated agents never update, greedy controller."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbmarl.algos.maac import (
+    MAACConfig,
+    actor_forward,
+    controller,
+    discrete_move,
+    init_agents,
+    make_maac,
+    ou_step,
+    rotate,
+    train,
+)
+from mbmarl.comm import CommState, selector_inputs
+from mbmarl.envs.grid import GridEnv
+from mbmarl.errors import MbmarlError
+from mbmarl.metrics import METRIC_KEYS
+from mbmarl.rollout import rollout
+
+AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
+SMALL = MAACConfig(actor_hidden=(16,), critic_hidden=(16, 16), buffer_size=500, batch_size=8,
+                   learning_starts=16)
+NETS = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt")
+
+
+@pytest.fixture(scope="module")
+def env():
+    return GridEnv(num_agents=AGENTS, size=8, max_steps=MAX_STEPS)
+
+
+@pytest.fixture(scope="module")
+def compiled(env):
+    """One compiled pair serves every p (p lives in the carry)."""
+    return make_maac(env, env.default_params(), SMALL, p=0.0)
+
+
+@pytest.fixture(scope="module")
+def runs(compiled):
+    init, run_chunk = compiled
+    carry0 = init(jax.random.PRNGKey(0))
+    out = {p: run_chunk(carry0._replace(p=jnp.float32(p)), _keys(1)) for p in (0.0, 1.0)}
+    return carry0, out
+
+
+def _keys(seed, count=EPISODES):
+    return jax.random.split(jax.random.PRNGKey(seed), count)
+
+
+def _close(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_network_shapes(env):
+    shapes = jax.eval_shape(lambda k: init_agents(k, env, MAACConfig()), jax.random.PRNGKey(0))
+    actor, critic = shapes
+    d, a, n = env.obs_dim, env.num_actions, AGENTS
+    assert [lay["w"].shape for lay in actor["layers"]] == [(n, d, 256), (n, 256, a)]
+    assert [lay["w"].shape for lay in critic["layers"]] == [
+        (n, n * (d + a), 256), (n, 256, 256), (n, 256, 1)
+    ]
+
+
+def test_actor_output_in_unit_box():
+    actor = jax.tree_util.tree_map(lambda x: x[0], init_agents(
+        jax.random.PRNGKey(0), GridEnv(num_agents=1, size=6), SMALL)[0])
+    obs = jax.random.normal(jax.random.PRNGKey(1), (200, 3)) * 1e4
+    out = actor_forward(actor, obs)
+    assert out.shape == (200, 4)
+    assert np.all(np.abs(np.asarray(out)) <= 1.0)
+    assert np.abs(np.asarray(out)).max() > 0.99  # tanh saturates on huge inputs
+
+
+def test_move_is_argmax_of_actor_output_plus_noise():
+    out = jnp.array([[0.9, 0.1, -0.5, 0.0], [0.2, 0.3, 0.1, -1.0]])
+    noise = jnp.array([[-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.5, 0.0]])
+    np.testing.assert_array_equal(discrete_move(out, noise), [1, 2])
+    np.testing.assert_array_equal(discrete_move(out, 0.0), [0, 1])
+
+
+def test_ou_noise():
+    x = jnp.zeros((3, 4))
+    np.testing.assert_array_equal(ou_step(jax.random.PRNGKey(0), x, 0.15, 0.0), x)
+    y = ou_step(jax.random.PRNGKey(0), jnp.ones((3, 4)), 0.15, 0.0)
+    np.testing.assert_allclose(y, 0.85)  # mean reversion towards 0
+    z = jnp.zeros((2000, 1))
+    for k in jax.random.split(jax.random.PRNGKey(1), 60):
+        z = ou_step(k, z, 0.15, 0.2)
+    # stationary std sigma / sqrt(1 - (1 - theta)^2) ~ 0.38
+    assert 0.33 < float(z.std()) < 0.43
+
+
+def test_views_put_own_entry_first():
+    last = jnp.arange(3 * 3 * 2, dtype=jnp.float32).reshape(3, 3, 2)
+    np.testing.assert_array_equal(rotate(last), selector_inputs(CommState(last, None)))
+    np.testing.assert_array_equal(rotate(last)[1], np.concatenate([last[1, 1], last[1, 2],
+                                                                   last[1, 0]]))
+
+
+def test_metrics_shapes(runs):
+    _, out = runs
+    _, m = out[0.0]
+    assert set(m) == set(METRIC_KEYS)
+    assert m["avg_reward"].shape == (EPISODES,)
+    assert m["success"].shape == (EPISODES, AGENTS)
+    assert m["episode_length"].shape == (EPISODES,)
+    assert np.all(np.asarray(m["episode_length"]) <= MAX_STEPS)
+
+
+def test_p0_updates_every_agent(runs):
+    carry0, out = runs
+    carry, _ = out[0.0]
+    assert np.all(np.asarray(carry.updates) > 0)
+    for a in range(AGENTS):
+        for name in ("actor", "critic", "target_actor", "target_critic"):
+            w0 = getattr(carry0, name)["layers"][0]["w"][a]
+            assert not np.allclose(getattr(carry, name)["layers"][0]["w"][a], w0), name
+    assert np.all(np.asarray(carry.buf.size) > 0)
+
+
+def test_p1_isolated_agents_never_update(runs):
+    """p = 1: no message ever arrives, every agent is always isolated: nothing changes."""
+    carry0, out = runs
+    carry, _ = out[1.0]
+    np.testing.assert_array_equal(carry.updates, 0)
+    for name in NETS:
+        jax.tree_util.tree_map(np.testing.assert_array_equal, getattr(carry, name),
+                               getattr(carry0, name))
+    # experience is still stored
+    assert np.all(np.asarray(carry.buf.size) > SMALL.learning_starts)
+
+
+def test_deterministic(compiled, runs):
+    init, run_chunk = compiled
+    _, out = runs
+    again = run_chunk(init(jax.random.PRNGKey(0)), _keys(1))
+    jax.tree_util.tree_map(np.testing.assert_array_equal, again, out[0.0])
+
+
+def test_vmap_over_seeds_matches_separate_runs(compiled):
+    init, run_chunk = compiled
+    init_keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(7)])
+    ep_keys = jnp.stack([_keys(1), _keys(8)])
+    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(init_keys), ep_keys)
+    for s in range(2):
+        carry_s, m_s = run_chunk(init(init_keys[s]), ep_keys[s])
+        _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
+
+
+def test_controller_is_greedy(env, runs):
+    carry, _ = runs
+    ctl = controller(carry)
+    obs, _ = env.reset(jax.random.PRNGKey(1), env.default_params())
+    actions, _ = ctl.act(jax.random.PRNGKey(2), ctl.init(jax.random.PRNGKey(3), obs), obs)
+    out = jax.vmap(actor_forward)(carry.actor, obs)
+    np.testing.assert_array_equal(actions, np.argmax(out, -1))
+    res = rollout(env, env.default_params(), controller(carry.actor), jax.random.PRNGKey(4), 10)
+    assert res.returns.shape == (AGENTS,)
+
+
+def test_train_single_agent_is_never_isolated():
+    env = GridEnv(num_agents=1, size=6, max_steps=20)
+    carry, m = train(env, SMALL, episodes=2, seed=0, chunk=2, p=1.0)
+    assert m["avg_reward"].shape == (2,) and isinstance(m["avg_reward"], np.ndarray)
+    assert int(carry.updates[0]) > 0
+
+
+def test_bad_parameters(env):
+    with pytest.raises(MbmarlError, match="tau"):
+        MAACConfig(tau=0.0).validate()
+    with pytest.raises(MbmarlError, match="buffer_size"):
+        make_maac(env, env.default_params(), MAACConfig(batch_size=10, buffer_size=5))
+    with pytest.raises(MbmarlError, match="probability"):
+        make_maac(env, env.default_params(), SMALL, p=1.5)

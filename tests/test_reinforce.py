@@ -1,0 +1,201 @@
+"""Decentralized REINFORCE: network heads, the loss, compiled training (shapes, determinism,
+vmap over seeds), learning on an easy grid, greedy controller, train()."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbmarl.algos.reinforce import (
+    ReinforceConfig,
+    apply_net,
+    controller,
+    discounted_returns,
+    init_agents,
+    init_net,
+    make_reinforce,
+    reinforce_loss,
+    train,
+)
+from mbmarl.envs.grid import GridEnv
+from mbmarl.errors import MbmarlError
+from mbmarl.metrics import METRIC_KEYS
+from mbmarl.rollout import rollout
+
+AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
+SMALL = ReinforceConfig(hidden=16)
+
+
+@pytest.fixture(scope="module")
+def env():
+    return GridEnv(num_agents=AGENTS, size=8, max_steps=MAX_STEPS)
+
+
+@pytest.fixture(scope="module")
+def compiled(env):
+    return make_reinforce(env, env.default_params(), SMALL)
+
+
+def _keys(seed, count=EPISODES):
+    return jax.random.split(jax.random.PRNGKey(seed), count)
+
+
+def _close(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_two_heads_on_one_shared_layer(env, compiled):
+    shapes = jax.eval_shape(lambda k: init_agents(k, env, ReinforceConfig()),
+                            jax.random.PRNGKey(0))
+    assert set(shapes) == {"scale", "shared", "policy", "value"}
+    d, a = env.obs_dim, env.num_actions
+    assert shapes["shared"]["w"].shape == (AGENTS, d, 256)
+    assert shapes["shared"]["b"].shape == (AGENTS, 256)
+    assert shapes["policy"]["w"].shape == (AGENTS, 256, a)
+    assert shapes["value"]["w"].shape == (AGENTS, 256, 1)
+    params = compiled[0](jax.random.PRNGKey(0)).params
+    np.testing.assert_allclose(params["scale"][0], env.obs_scale())
+    # each agent has its own weights
+    assert not np.allclose(params["shared"]["w"][0], params["shared"]["w"][1])
+    logits, value = apply_net(jax.tree_util.tree_map(lambda x: x[0], params), jnp.ones((5, d)))
+    assert logits.shape == (5, a) and value.shape == (5,)
+
+
+def test_heads_read_the_shared_layer():
+    """Both heads change when only the shared layer changes; each head only moves its output."""
+    p = init_net(jax.random.PRNGKey(1), 3, 4, hidden=8)
+    obs = jnp.array([[0.3, -0.2, 0.5]])
+    logits, value = apply_net(p, obs)
+    q = {**p, "shared": {"w": p["shared"]["w"] * 2.0, "b": p["shared"]["b"] + 0.5}}
+    logits2, value2 = apply_net(q, obs)
+    assert not np.allclose(logits, logits2) and not np.allclose(value, value2)
+    r = {**p, "value": {"w": p["value"]["w"], "b": p["value"]["b"] + 1.0}}
+    logits3, value3 = apply_net(r, obs)
+    np.testing.assert_array_equal(logits, logits3)
+    assert not np.allclose(value, value3)
+
+
+def test_discounted_returns():
+    g = discounted_returns(jnp.array([1.0, 0.0, 2.0, 0.0]), 0.5)
+    np.testing.assert_allclose(g, [1.5, 1.0, 2.0, 0.0])
+
+
+def _one_agent_batch(reward):
+    obs = jnp.tile(jnp.array([[0.2, 0.4, 0.1]]), (4, 1))
+    actions = jnp.zeros(4, jnp.int32)
+    rewards = jnp.full(4, reward)
+    mask = jnp.array([True, True, True, False])
+    return obs, actions, rewards, mask
+
+
+@pytest.mark.parametrize("reward, sign", [(1.0, 1), (-1.0, -1)])
+def test_policy_gradient_sign(reward, sign):
+    """A gradient step on a good (bad) episode makes its action more (less) likely."""
+    cfg = ReinforceConfig(hidden=8, value_coef=0.0)
+    p = init_net(jax.random.PRNGKey(2), 3, 4, hidden=8)
+    # a zero value head, so the advantage is exactly the return
+    p = {**p, "value": jax.tree_util.tree_map(jnp.zeros_like, p["value"])}
+    obs, actions, rewards, mask = _one_agent_batch(reward)
+    grads, _ = jax.grad(reinforce_loss, has_aux=True)(p, obs, actions, rewards, mask, cfg)
+    stepped = jax.tree_util.tree_map(lambda x, g: x - 0.05 * g, p, grads)
+    before = jax.nn.softmax(apply_net(p, obs[:1])[0])[0, 0]
+    after = jax.nn.softmax(apply_net(stepped, obs[:1])[0])[0, 0]
+    assert sign * (after - before) > 0
+
+
+def test_frozen_steps_are_masked_out():
+    cfg = ReinforceConfig(hidden=8)
+    p = init_net(jax.random.PRNGKey(3), 3, 4, hidden=8)
+    obs, actions, rewards, mask = _one_agent_batch(1.0)
+    g_masked = jax.grad(reinforce_loss, has_aux=True)(p, obs, actions, rewards, mask, cfg)[0]
+    # change everything at the masked step: no effect
+    obs2 = obs.at[3].set(9.0)
+    actions2 = actions.at[3].set(2)
+    rewards2 = rewards.at[3].set(100.0)
+    g2 = jax.grad(reinforce_loss, has_aux=True)(p, obs2, actions2, rewards2, mask, cfg)[0]
+    _close(g_masked, g2)
+    # and the same as the 3 active steps alone
+    g3 = jax.grad(reinforce_loss, has_aux=True)(p, obs[:3], actions[:3], rewards[:3], mask[:3],
+                                                cfg)[0]
+    _close(g_masked, g3)
+
+
+def test_metrics_shapes_and_update(env, compiled):
+    init, run_chunk = compiled
+    carry0 = init(jax.random.PRNGKey(0))
+    carry, m = run_chunk(carry0, _keys(1))
+    assert set(m) == set(METRIC_KEYS)
+    assert m["avg_reward"].shape == (EPISODES,)
+    assert m["success_any"].shape == (EPISODES,)
+    assert m["success"].shape == (EPISODES, AGENTS)
+    assert m["steps_to_find"].shape == (EPISODES,)
+    assert m["episode_length"].shape == (EPISODES,)
+    assert np.all(np.asarray(m["episode_length"]) <= MAX_STEPS)
+    assert int(carry.episodes) == EPISODES
+    for a in range(AGENTS):  # every agent learned something
+        assert not np.allclose(carry.params["shared"]["w"][a], carry0.params["shared"]["w"][a])
+
+
+def test_deterministic(compiled):
+    init, run_chunk = compiled
+    out1 = run_chunk(init(jax.random.PRNGKey(0)), _keys(1))
+    out2 = run_chunk(init(jax.random.PRNGKey(0)), _keys(1))
+    jax.tree_util.tree_map(np.testing.assert_array_equal, out1, out2)
+    out3 = run_chunk(init(jax.random.PRNGKey(5)), _keys(6))
+    assert not np.allclose(out1[0].params["shared"]["w"], out3[0].params["shared"]["w"])
+
+
+def test_vmap_over_seeds_matches_separate_runs(compiled):
+    init, run_chunk = compiled
+    init_keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(7)])
+    ep_keys = jnp.stack([_keys(1), _keys(8)])
+    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(init_keys), ep_keys)
+    for s in range(2):
+        carry_s, m_s = run_chunk(init(init_keys[s]), ep_keys[s])
+        _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
+
+
+def test_learns_easy_grid():
+    """6 x 6 grid, goal bottom-right, starts top-left: moving right/down pays, walls cost -10.
+    Paper defaults (256 units, lr 1e-3); two seeds trained at once with vmap."""
+    env = GridEnv(num_agents=2, size=6, max_steps=20)
+    init, run_chunk = make_reinforce(env, env.default_params(), ReinforceConfig())
+    seeds = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    keys = jnp.stack([_keys(10, 200), _keys(11, 200)])
+    _, m = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(seeds), keys)
+    r = np.asarray(m["avg_reward"])
+    first, last = r[:, :50].mean(1), r[:, -50:].mean(1)
+    print("first 50", first, "last 50", last)
+    assert np.all(last > first + 0.5), (first, last)
+
+
+def test_controller_is_greedy(env, compiled):
+    init, _ = compiled
+    carry = init(jax.random.PRNGKey(0))
+    ctl = controller(carry)
+    obs, _ = env.reset(jax.random.PRNGKey(1), env.default_params())
+    actions, _ = ctl.act(jax.random.PRNGKey(2), ctl.init(jax.random.PRNGKey(3), obs), obs)
+    logits, _ = jax.vmap(apply_net)(carry.params, obs)
+    np.testing.assert_array_equal(actions, np.argmax(logits, -1))
+    res = rollout(env, env.default_params(), controller(carry.params), jax.random.PRNGKey(4), 10)
+    assert res.returns.shape == (AGENTS,)
+
+
+def test_train_chunks_and_progress(env):
+    calls = []
+    carry, m = train(env, SMALL, episodes=4, seed=3, chunk=2,
+                     progress=lambda done, total, part: calls.append((done, total)))
+    assert calls == [(2, 4), (4, 4)]
+    assert isinstance(m["avg_reward"], np.ndarray) and m["avg_reward"].shape == (4,)
+    assert m["success"].shape == (4, AGENTS)
+    assert int(carry.episodes) == 4
+
+
+def test_bad_config():
+    with pytest.raises(MbmarlError, match="lr"):
+        ReinforceConfig(lr=0.0).validate()
+    with pytest.raises(MbmarlError, match="gamma"):
+        make_reinforce(GridEnv(num_agents=1, size=6), None, ReinforceConfig(gamma=1.5))
