@@ -27,7 +27,7 @@ from mbmarl.rollout import rollout
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = MAACConfig(actor_hidden=(16,), critic_hidden=(16, 16), buffer_size=500, batch_size=8,
-                   learning_starts=16)
+                   learning_starts=8)
 NETS = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt")
 
 
@@ -69,9 +69,8 @@ def test_network_shapes(env):
     ]
 
 
-def test_actor_output_in_unit_box():
-    actor = jax.tree_util.tree_map(lambda x: x[0], init_agents(
-        jax.random.PRNGKey(0), GridEnv(num_agents=1, size=6), SMALL)[0])
+def test_actor_output_in_unit_box(runs):
+    actor = jax.tree_util.tree_map(lambda x: x[0], runs[0].actor)
     obs = jax.random.normal(jax.random.PRNGKey(1), (200, 3)) * 1e4
     out = actor_forward(actor, obs)
     assert out.shape == (200, 4)
@@ -91,9 +90,8 @@ def test_ou_noise():
     np.testing.assert_array_equal(ou_step(jax.random.PRNGKey(0), x, 0.15, 0.0), x)
     y = ou_step(jax.random.PRNGKey(0), jnp.ones((3, 4)), 0.15, 0.0)
     np.testing.assert_allclose(y, 0.85)  # mean reversion towards 0
-    z = jnp.zeros((2000, 1))
-    for k in jax.random.split(jax.random.PRNGKey(1), 60):
-        z = ou_step(k, z, 0.15, 0.2)
+    z = jax.lax.fori_loop(0, 60, lambda i, z: ou_step(jax.random.PRNGKey(i), z, 0.15, 0.2),
+                          jnp.zeros((2000, 1)))
     # stationary std sigma / sqrt(1 - (1 - theta)^2) ~ 0.38
     assert 0.33 < float(z.std()) < 0.43
 
@@ -134,8 +132,9 @@ def test_p1_isolated_agents_never_update(runs):
     for name in NETS:
         jax.tree_util.tree_map(np.testing.assert_array_equal, getattr(carry, name),
                                getattr(carry0, name))
-    # experience is still stored
-    assert np.all(np.asarray(carry.buf.size) > SMALL.learning_starts)
+    # experience is still stored (as for p = 0: the same episodes, since nobody learned)
+    np.testing.assert_array_equal(carry.buf.size, out[0.0][0].buf.size)
+    assert np.all(np.asarray(carry.buf.size) >= SMALL.learning_starts)
 
 
 def test_deterministic(compiled, runs):
@@ -146,12 +145,16 @@ def test_deterministic(compiled, runs):
 
 
 def test_vmap_over_seeds_matches_separate_runs(compiled):
+    """Seeds and p batched together; (the batched carry is stacked from two inits, sparing a
+    compile of vmap(init), which is as pure as init)."""
     init, run_chunk = compiled
-    init_keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(7)])
+    carries = [init(jax.random.PRNGKey(0)),
+               init(jax.random.PRNGKey(7))._replace(p=jnp.float32(0.5))]
     ep_keys = jnp.stack([_keys(1), _keys(8)])
-    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(init_keys), ep_keys)
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *carries)
+    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(stacked, ep_keys)
     for s in range(2):
-        carry_s, m_s = run_chunk(init(init_keys[s]), ep_keys[s])
+        carry_s, m_s = run_chunk(carries[s], ep_keys[s])
         _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
 
 
@@ -168,7 +171,9 @@ def test_controller_is_greedy(env, runs):
 
 def test_train_single_agent_is_never_isolated():
     env = GridEnv(num_agents=1, size=6, max_steps=20)
-    carry, m = train(env, SMALL, episodes=2, seed=0, chunk=2, p=1.0)
+    cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
+                     learning_starts=0)
+    carry, m = train(env, cfg, episodes=2, seed=0, chunk=2, p=1.0)
     assert m["avg_reward"].shape == (2,) and isinstance(m["avg_reward"], np.ndarray)
     assert int(carry.updates[0]) > 0
 

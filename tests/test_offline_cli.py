@@ -208,7 +208,7 @@ def test_offline_config_validation(kw, dataset, env):
 
 
 def test_offline_rejects_a_dataset_of_another_environment(dataset):
-    plume = PlumeEnv(steady_plume(extent=(16, 16, 4), spacing=2), 2, max_steps=40)
+    plume = PlumeEnv(steady_plume(extent=(16, 16, 4), spacing=2, source=(8, 8, 2)), 2, max_steps=40)
     with pytest.raises(MbmarlError, match="does not match"):
         train_offline(dataset, plume, small_offline_config())
 
@@ -262,8 +262,11 @@ def cli_runs(tmp_path_factory):
 
 
 def _step(cli_runs, name):
-    if name not in cli_runs:
-        pytest.fail(f"an earlier command failed: {cli_runs}")
+    if name not in cli_runs or cli_runs[name][0] != 0:
+        failed = [k for k, v in cli_runs.items() if k != "paths" and v[0] != 0]
+        rc, _, err = cli_runs[failed[0]]
+        why = [line for line in err.splitlines() if "error" in line] or err.splitlines()[-1:]
+        pytest.fail(f"the {failed[0]} command failed first (exit {rc}): {why}")
     return cli_runs[name]
 
 

@@ -248,7 +248,7 @@ def test_sample_test_states_grid(count):
 
 
 def test_sample_test_states_plume_is_deterministic():
-    env = PlumeEnv(steady_plume(extent=(16, 16, 4), spacing=2), 2, max_steps=40)
+    env = PlumeEnv(steady_plume(extent=(16, 16, 4), spacing=2, source=(8, 8, 2)), 2, max_steps=40)
     params = env.default_params()
     a = np.asarray(sample_test_states(env, params, jax.random.PRNGKey(1), 100))
     b = np.asarray(sample_test_states(env, params, jax.random.PRNGKey(1), 100))

@@ -67,8 +67,9 @@ def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int 
     env = PlumeEnv(resolve_field(field), agents)
     params = env.default_params()
     steps = int(env.max_steps)
-    net = init_bcq(jax.random.PRNGKey(0), env.obs_dim, env.num_actions, BCQConfig(),
-                   env.obs_scale())
+    net = init_bcq(
+        jax.random.PRNGKey(0), env.obs_dim, env.num_actions, BCQConfig(), env.obs_scale()
+    )
     beh = {"q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors), "g": net["g"]}
     init, run_chunk = make_mbmarl(env, params, behaviors, 0.3, SelectorConfig())
     run_chunk = jax.jit(run_chunk)

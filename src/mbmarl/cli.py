@@ -380,10 +380,18 @@ def cmd_bench_bcq(args) -> int:
 
 
 RUN_FLAGS = {  # flag -> dotted config key
-    "name": "name", "seeds": "seeds", "seed": "seed", "agents": "agents", "env": "env",
-    "field": "field", "max_steps": "max_steps", "online_episodes": "online_episodes",
-    "eval_trials": "eval_trials", "comm_loss": "selector.comm_loss",
-    "switch_interval": "selector.switch_interval", "behaviors": "offline.behaviors",
+    "name": "name",
+    "seeds": "seeds",
+    "seed": "seed",
+    "agents": "agents",
+    "env": "env",
+    "field": "field",
+    "max_steps": "max_steps",
+    "online_episodes": "online_episodes",
+    "eval_trials": "eval_trials",
+    "comm_loss": "selector.comm_loss",
+    "switch_interval": "selector.switch_interval",
+    "behaviors": "offline.behaviors",
     "collect_episodes": "collect.episodes",
 }
 
@@ -420,8 +428,12 @@ def results_table(summary: dict, title: str) -> None:
     for col in ("algorithm", "final avg reward", "success rate", "mean steps to source"):
         table.add_column(col, justify="left" if col == "algorithm" else "right")
     for algo, row in summary["algorithms"].items():
-        table.add_row(algo, _fmt(row.get("final_avg_reward")), _fmt(row.get("success_rate")),
-                      _fmt(row.get("mean_steps")))
+        table.add_row(
+            algo,
+            _fmt(row.get("final_avg_reward")),
+            _fmt(row.get("success_rate")),
+            _fmt(row.get("mean_steps")),
+        )
     Console().print(table)
 
 
@@ -430,13 +442,22 @@ def cmd_run(args) -> int:
     from mbmarl.pipeline import run
 
     cfg = resolve_run_config(args)
-    summary = run(cfg, args.runs_dir, args.overwrite, log=_log)
+    t0 = time.perf_counter()
+    summary = run(
+        cfg,
+        args.runs_dir,
+        args.overwrite,
+        log=lambda msg: _log(f"[{time.perf_counter() - t0:6.1f} s] {msg}"),
+    )
 
     def human(s):
-        results_table(s, f"{cfg.agents} agents, p = {cfg.selector.comm_loss}, interval "
-                      f"{cfg.selector.switch_interval}, {cfg.offline.behaviors} behaviors, "
-                      f"{cfg.seeds} seeds (mean ± 95 % CI; success over {cfg.eval_trials} "
-                      "greedy episodes per seed)")
+        results_table(
+            s,
+            f"{cfg.agents} agents, p = {cfg.selector.comm_loss}, interval "
+            f"{cfg.selector.switch_interval}, {cfg.offline.behaviors} behaviors, "
+            f"{cfg.seeds} seeds (mean ± 95 % CI; success over {cfg.eval_trials} "
+            "greedy episodes per seed)",
+        )
         print(f"run folder: {s['run_dir']} ({s['seconds']:.0f} s)")
 
     _emit(args, summary, human)
@@ -460,24 +481,36 @@ def cmd_evaluate(args) -> int:
     saved = json.loads((folder / "config.json").read_text())
     cfg = C.build(RunConfig, saved["run"])
     env = make_env(saved["env_spec"])
+    if env.obs_dim == 4 and "gradient" not in cfg.algorithms:  # always shown beside the others
+        cfg = dataclasses.replace(cfg, algorithms=(*cfg.algorithms, "gradient"))
     ctls = load_controllers(folder, cfg, env)
-    if "gradient" not in ctls and env.obs_dim == 4:
-        from mbmarl.algos.gradient import gradient_ascent
-
-        ctls["gradient"] = [gradient_ascent(env.num_actions)] * cfg.seeds
     ev = evaluate_controllers(env, env.default_params(), ctls, cfg.seed_list, args.trials, _log)
     out = {}
     for algo, rows in ev.items():
         k = sum(r["successes"] for r in rows)
         steps = [r["mean_steps"] * r["successes"] for r in rows if r["successes"]]
-        out[algo] = {"trials": args.trials * len(rows), "successes": k,
-                     "success_rate": k / (args.trials * len(rows)),
-                     "mean_steps": float(np.sum(steps) / k) if k else None,
-                     "per_seed": rows}
-    _emit(args, out, lambda s: _table(f"greedy evaluation of {folder}", [
-        (a, f"{v['successes']}/{v['trials']} found, mean steps "
-         f"{'-' if v['mean_steps'] is None else round(v['mean_steps'], 1)}")
-        for a, v in s.items()]))
+        out[algo] = {
+            "trials": args.trials * len(rows),
+            "successes": k,
+            "success_rate": k / (args.trials * len(rows)),
+            "mean_steps": float(np.sum(steps) / k) if k else None,
+            "per_seed": rows,
+        }
+    _emit(
+        args,
+        out,
+        lambda s: _table(
+            f"greedy evaluation of {folder}",
+            [
+                (
+                    a,
+                    f"{v['successes']}/{v['trials']} found, mean steps "
+                    f"{'-' if v['mean_steps'] is None else round(v['mean_steps'], 1)}",
+                )
+                for a, v in s.items()
+            ],
+        ),
+    )
     return 0
 
 
@@ -493,9 +526,9 @@ def cmd_bench_online(args) -> int:
 
 
 def _env_args(p):
-    p.add_argument(
-        "--env", default="plume", choices=["plume", "two-region-blue", "two-region-green"]
-    )
+    from mbmarl.envs.registry import ENV_NAMES
+
+    p.add_argument("--env", default="plume", choices=ENV_NAMES)
     p.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
@@ -595,14 +628,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
     run.add_argument("--config", help="YAML or TOML file with run options")
-    run.add_argument("--set", action="append", metavar="KEY=VALUE",
-                     help="override any option, e.g. --set selector.gamma=0.9 (repeatable)")
+    run.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any option, e.g. --set selector.gamma=0.9 (repeatable)",
+    )
     run.add_argument("--name", help="run folder name under --runs-dir (default: default)")
     run.add_argument("--runs-dir", default="runs")
     run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
-    for flag, kind in (("seeds", int), ("seed", int), ("agents", int), ("max_steps", int),
-                       ("online_episodes", int), ("eval_trials", int), ("comm_loss", float),
-                       ("switch_interval", int), ("behaviors", int), ("collect_episodes", int)):
+    for flag, kind in (
+        ("seeds", int),
+        ("seed", int),
+        ("agents", int),
+        ("max_steps", int),
+        ("online_episodes", int),
+        ("eval_trials", int),
+        ("comm_loss", float),
+        ("switch_interval", int),
+        ("behaviors", int),
+        ("collect_episodes", int),
+    ):
         run.add_argument("--" + flag.replace("_", "-"), type=kind, default=None)
     from mbmarl.envs.registry import ENV_NAMES
 

@@ -136,7 +136,10 @@ def load_dataset(path) -> Dataset:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
         raise MbmarlError(f"{path}: not an mbmarl dataset (format {got!r})")
-    if meta.get("version", 0) > VERSION:
+    version = meta.get("version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise MbmarlError(f"{path}: dataset version must be an integer, got {version!r}")
+    if version > VERSION:
         raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
     try:
         with np.load(data_file, allow_pickle=False) as npz:

@@ -43,7 +43,7 @@ class OfflineConfig:
     @property
     def pool_epochs(self) -> int:
         """Epochs after which the pool is full (Algorithm 1's break)."""
-        return self.resn_every * math.ceil(self.pool_size / self.replicas)
+        return self.resn_every * math.ceil(self.pool_size / max(self.replicas, 1))
 
     @property
     def total_epochs(self) -> int:

@@ -49,7 +49,7 @@ from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.errors import MbmarlError
 from mbmarl.metrics import episode_metrics, mean_ci, to_records
 from mbmarl.offline import OfflineConfig, train_offline
-from mbmarl.rollout import run_trials
+from mbmarl.rollout import run_seed_trials
 from mbmarl.train_seeds import stack, train_seeds, unstack
 from mbmarl.treeio import load_trees, save_trees
 
@@ -81,10 +81,15 @@ class RunConfig:
         bad = [a for a in self.algorithms if a not in ALGORITHMS]
         if bad:
             raise MbmarlError(f"unknown algorithm(s) {bad} (choose from {', '.join(ALGORITHMS)})")
-        checks = {"seeds": self.seeds >= 1, "online_episodes": self.online_episodes >= 1,
-                  "eval_trials": self.eval_trials >= 1, "chunk": self.chunk >= 1,
-                  "agents": self.agents >= 1, "max_steps": self.max_steps >= 1,
-                  "final_fraction": 0 < self.final_fraction <= 1}
+        checks = {
+            "seeds": self.seeds >= 1,
+            "online_episodes": self.online_episodes >= 1,
+            "eval_trials": self.eval_trials >= 1,
+            "chunk": self.chunk >= 1,
+            "agents": self.agents >= 1,
+            "max_steps": self.max_steps >= 1,
+            "final_fraction": 0 < self.final_fraction <= 1,
+        }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise MbmarlError(f"impossible run parameter(s): {', '.join(bad)}")
@@ -135,36 +140,50 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
     behavior_sets, collection_curves = [], []
     for s in seeds if needs_behaviors else []:
         t0 = time.perf_counter()
-        ds, _ = collect(env, dataclasses.replace(cfg.collect, seed=s), env_spec=spec,
-                        progress=_chunk_log(log, f"seed {s}: collect"))
+        ds, _ = collect(
+            env,
+            dataclasses.replace(cfg.collect, seed=s),
+            env_spec=spec,
+            progress=_chunk_log(log, f"seed {s}: collect"),
+        )
         save_dataset(ds, folder / f"seed_{s}" / "dataset")
         collection_curves.append(ds["episode_avg_reward"])
-        bs = train_offline(ds, env, dataclasses.replace(cfg.offline, seed=s),
-                           provenance={"dataset": f"seed_{s}/dataset", "env_spec": spec})
+        bs = train_offline(
+            ds,
+            env,
+            dataclasses.replace(cfg.offline, seed=s),
+            provenance={"dataset": f"seed_{s}/dataset", "env_spec": spec},
+        )
         bs.info["env_spec"] = spec
         save_behaviors(bs, folder / f"seed_{s}" / "behaviors")
         behavior_sets.append(bs)
-        log(f"seed {s}: {len(ds)} transitions, {bs.n} behaviors (mean pairwise KL "
+        log(
+            f"seed {s}: {len(ds)} transitions, {bs.n} behaviors (mean pairwise KL "
             f"{bs.info['mean_pairwise_kl']:.3g}), plain BCQ return {bs.info['bcq_return']:.1f} "
             f"vs collection {bs.info['collection_return']:.1f} "
-            f"({time.perf_counter() - t0:.0f} s)")
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
 
     online, trained = {}, {}
     n_ep = cfg.online_episodes
     if "mbmarl" in algos:
         beh = stack([behavior_params(b) for b in behavior_sets])
-        init, run_chunk = make_mbmarl(env, params, behavior_sets[0].n, behavior_sets[0].tau,
-                                      cfg.selector)
-        trained["mbmarl"], online["mbmarl"] = _train(log, "mbmarl", init, run_chunk, seeds,
-                                                     n_ep, cfg.chunk, beh)
+        init, run_chunk = make_mbmarl(
+            env, params, behavior_sets[0].n, behavior_sets[0].tau, cfg.selector
+        )
+        trained["mbmarl"], online["mbmarl"] = _train(
+            log, "mbmarl", init, run_chunk, seeds, n_ep, cfg.chunk, beh
+        )
     if "maac" in algos:
         init, run_chunk = maac.make_maac(env, params, cfg.maac, cfg.selector.comm_loss)
-        trained["maac"], online["maac"] = _train(log, "maac", init, run_chunk, seeds, n_ep,
-                                                 cfg.chunk)
+        trained["maac"], online["maac"] = _train(
+            log, "maac", init, run_chunk, seeds, n_ep, cfg.chunk
+        )
     if "reinforce" in algos:
         init, run_chunk = reinforce.make_reinforce(env, params, cfg.reinforce)
-        trained["reinforce"], online["reinforce"] = _train(log, "reinforce", init, run_chunk,
-                                                           seeds, n_ep, cfg.chunk)
+        trained["reinforce"], online["reinforce"] = _train(
+            log, "reinforce", init, run_chunk, seeds, n_ep, cfg.chunk
+        )
     for i, s in enumerate(seeds):
         trees = {}
         if "mbmarl" in trained:
@@ -181,9 +200,7 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
     for algo in ("bcq", "gradient"):
         if algo in algos:
             t0 = time.perf_counter()
-            online[algo] = _stack_seed_metrics([
-                _episodes_metrics(env, params, controllers[algo][i], s, n_ep, offset=1)
-                for i, s in enumerate(seeds)])
+            online[algo] = seed_episode_metrics(env, params, controllers[algo], seeds, n_ep, 1)
             log(f"{algo}: {n_ep} episodes x {len(seeds)} seeds ({time.perf_counter() - t0:.0f} s)")
 
     evaluation = evaluate_controllers(env, params, controllers, seeds, cfg.eval_trials, log)
@@ -192,7 +209,8 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
     summary = summarize_run(cfg, online, evaluation)
     summary["seconds"] = time.perf_counter() - t_start
     summary["collection_avg_reward"] = (
-        float(np.mean([c.mean() for c in collection_curves])) if collection_curves else None)
+        float(np.mean([c.mean() for c in collection_curves])) if collection_curves else None
+    )
     _write_json(folder / "summary.json", summary)
     _figures(folder, online, collection_curves, behavior_sets, env, cfg)
     return summary
@@ -209,64 +227,107 @@ def _train(log, name, init, run_chunk, seeds, episodes, chunk, extra=None):
     t0 = time.perf_counter()
 
     def progress(done, total):
-        log(f"{name}: online episode {done}/{total} x {len(seeds)} seeds "
-            f"({time.perf_counter() - t0:.0f} s)")
+        log(
+            f"{name}: online episode {done}/{total} x {len(seeds)} seeds "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
 
     return train_seeds(init, run_chunk, seeds, episodes, chunk, extra, progress)
 
 
-def _episodes_metrics(env, params, ctl, seed, episodes, offset=0):
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), 1000 + offset)
-    res = run_trials(env, params, ctl, key, episodes, int(env.max_steps))
-    return jax.device_get(jax.vmap(episode_metrics)(res.returns, res))
+def seed_episode_metrics(env, params, controller, seeds, episodes, offset=0) -> dict:
+    """Per-episode metrics ``[K, episodes, ...]`` of a (factory, stacked trees) controller."""
+    factory, trees = controller
+    keys = jax.numpy.stack(
+        [jax.random.fold_in(jax.random.PRNGKey(int(s)), 1000 + offset) for s in seeds]
+    )
+    res = run_seed_trials(env, params, factory, trees, keys, int(episodes), int(env.max_steps))
+    return jax.device_get(jax.vmap(jax.vmap(episode_metrics))(res.returns, res))
 
 
-def _stack_seed_metrics(per_seed):
-    return {k: np.stack([np.asarray(m[k]) for m in per_seed]) for k in per_seed[0]}
+class _Factory:
+    """A hashable controller factory (jit caches on it): builds one seed's controller."""
+
+    def __init__(self, algo: str, tau: float = 0.0, selector=None, num_actions: int = 0):
+        self.algo, self.tau, self.selector, self.num_actions = algo, tau, selector, num_actions
+
+    def __call__(self, tree):
+        if self.algo == "mbmarl":
+            return mbmarl_controller(
+                tree["sel"], {"q": tree["q"], "g": tree["g"]}, self.tau, self.selector
+            )
+        if self.algo == "bcq":
+            return fixed_behavior_controller(tree["q"], tree["g"], self.tau)
+        if self.algo == "maac":
+            return maac.controller(tree)
+        if self.algo == "reinforce":
+            return reinforce.controller(tree)
+        return gradient_ascent(self.num_actions)
+
+    def _key(self):
+        return (self.algo, self.tau, self.selector, self.num_actions)
+
+    def __hash__(self):
+        return hash(self._key())
+
+    def __eq__(self, other):
+        return isinstance(other, _Factory) and self._key() == other._key()
 
 
 def load_controllers(folder: Path, cfg: RunConfig, env) -> dict:
-    """Greedy controllers per algorithm and seed, from the run folder's files."""
-    out = {a: [] for a in cfg.algorithms}
+    """``{algo: (factory, trees stacked over seeds)}`` from the run folder's files."""
+    algos = [a for a in ALGORITHMS if a in cfg.algorithms]
+    if "gradient" in algos and env.obs_dim != 4:
+        raise MbmarlError("gradient ascent needs a concentration reading (plume envs)")
+    names = {"mbmarl": "selectors", "maac": "maac", "reinforce": "reinforce"}
+    learned = [a for a in LEARNERS if a in algos]
+    per_seed = {a: [] for a in algos}
+    tau = 0.0
     for s in cfg.seed_list:
         seed_dir = Path(folder) / f"seed_{s}"
-        if "mbmarl" in out or "bcq" in out:
+        trees = dict(
+            zip(
+                learned,
+                load_trees(seed_dir / "params.npz", *[names[a] for a in learned]),
+                strict=True,
+            )
+        )
+        if {"mbmarl", "bcq"} & set(algos):
             bs = load_behaviors(seed_dir / "behaviors")
-        learned = [a for a in ("mbmarl", "maac", "reinforce") if a in out]
-        names = {"mbmarl": "selectors", "maac": "maac", "reinforce": "reinforce"}
-        trees = dict(zip(learned, load_trees(seed_dir / "params.npz",
-                                             *[names[a] for a in learned]), strict=True))
-        if "mbmarl" in out:
-            out["mbmarl"].append(mbmarl_controller(trees["mbmarl"], bs, cfg.selector))
-        if "bcq" in out:
-            out["bcq"].append(fixed_behavior_controller(bs.bcq, bs.g, bs.tau))
-        if "maac" in out:
-            out["maac"].append(maac.controller(trees["maac"]))
-        if "reinforce" in out:
-            out["reinforce"].append(reinforce.controller(trees["reinforce"]))
-        if "gradient" in out:
-            if env.obs_dim != 4:
-                raise MbmarlError("gradient ascent needs a concentration reading (plume envs)")
-            out["gradient"].append(gradient_ascent(env.num_actions))
-    return out
+            tau = bs.tau
+        if "mbmarl" in algos:
+            per_seed["mbmarl"].append({"sel": trees["mbmarl"], "q": bs.q, "g": bs.g})
+        if "bcq" in algos:
+            per_seed["bcq"].append({"q": bs.bcq, "g": bs.g})
+        for a in ("maac", "reinforce"):
+            if a in algos:
+                per_seed[a].append(trees[a])
+        if "gradient" in algos:
+            per_seed["gradient"].append(jax.numpy.zeros(()))
+    return {a: (_Factory(a, tau, cfg.selector, env.num_actions), stack(per_seed[a])) for a in algos}
 
 
 def evaluate_controllers(env, params, controllers, seeds, trials, log=print) -> dict:
     """Greedy evaluation: ``trials`` episodes per algorithm and seed."""
     out = {}
-    for algo, ctls in controllers.items():
+    for algo, ctl in controllers.items():
+        m = seed_episode_metrics(env, params, ctl, seeds, trials, offset=2)
         rows = []
         for i, s in enumerate(seeds):
-            m = _episodes_metrics(env, params, ctls[i], s, trials, offset=2)
-            found = m["steps_to_find"][m["success_any"]]
-            rows.append({"seed": s, "trials": trials, "successes": int(m["success_any"].sum()),
-                         "success_rate": float(m["success_any"].mean()),
-                         "agent_success_rate": float(np.mean(m["success"])),
-                         "mean_steps": float(found.mean()) if len(found) else None,
-                         "avg_reward": float(np.mean(m["avg_reward"]))})
+            found = m["steps_to_find"][i][m["success_any"][i]]
+            rows.append(
+                {
+                    "seed": s,
+                    "trials": trials,
+                    "successes": int(m["success_any"][i].sum()),
+                    "success_rate": float(m["success_any"][i].mean()),
+                    "agent_success_rate": float(np.mean(m["success"][i])),
+                    "mean_steps": float(found.mean()) if len(found) else None,
+                    "avg_reward": float(np.mean(m["avg_reward"][i])),
+                }
+            )
         out[algo] = rows
-        r = rows
-        log(f"evaluate {algo}: success " + ", ".join(f"{x['successes']}/{trials}" for x in r))
+        log(f"evaluate {algo}: success " + ", ".join(f"{x['successes']}/{trials}" for x in rows))
     return out
 
 
@@ -280,22 +341,33 @@ def summarize_run(cfg: RunConfig, online: dict, evaluation: dict) -> dict:
             last = max(1, int(round(cfg.final_fraction * r.shape[1])))
             per_seed = r[:, -last:].mean(axis=1)
             m, h = mean_ci(per_seed)
-            row["final_avg_reward"] = {"mean": float(m), "ci95": float(h),
-                                       "per_seed": per_seed.tolist()}
+            row["final_avg_reward"] = {
+                "mean": float(m),
+                "ci95": float(h),
+                "per_seed": per_seed.tolist(),
+            }
             m, h = mean_ci(online[algo]["success_any"].mean(axis=1))
             row["online_success_rate"] = {"mean": float(m), "ci95": float(h)}
         ev = evaluation[algo]
         for key in ("success_rate", "mean_steps", "agent_success_rate"):
             vals = np.array([np.nan if e[key] is None else e[key] for e in ev], float)
             m, h = mean_ci(vals)
-            row[key] = {"mean": None if np.isnan(m) else float(m),
-                        "ci95": None if np.isnan(h) else float(h),
-                        "per_seed": [None if np.isnan(v) else float(v) for v in vals]}
+            row[key] = {
+                "mean": None if np.isnan(m) else float(m),
+                "ci95": None if np.isnan(h) else float(h),
+                "per_seed": [None if np.isnan(v) else float(v) for v in vals],
+            }
         table[algo] = row
-    return {"algorithms": table, "seeds": cfg.seed_list, "online_episodes": cfg.online_episodes,
-            "eval_trials": cfg.eval_trials, "agents": cfg.agents,
-            "comm_loss": cfg.selector.comm_loss, "switch_interval": cfg.selector.switch_interval,
-            "behaviors": cfg.offline.behaviors}
+    return {
+        "algorithms": table,
+        "seeds": cfg.seed_list,
+        "online_episodes": cfg.online_episodes,
+        "eval_trials": cfg.eval_trials,
+        "agents": cfg.agents,
+        "comm_loss": cfg.selector.comm_loss,
+        "switch_interval": cfg.selector.switch_interval,
+        "behaviors": cfg.offline.behaviors,
+    }
 
 
 def _write_metrics(folder: Path, online: dict, seeds) -> None:
@@ -307,8 +379,15 @@ def _write_metrics(folder: Path, online: dict, seeds) -> None:
     with open(folder / "metrics" / "online.jsonl", "w") as fh:
         for row in rows:
             fh.write(json.dumps(row) + "\n")
-    keys = ["algo", "seed", "episode", "avg_reward", "success_any", "steps_to_find",
-            "episode_length"]
+    keys = [
+        "algo",
+        "seed",
+        "episode",
+        "avg_reward",
+        "success_any",
+        "steps_to_find",
+        "episode_length",
+    ]
     with open(folder / "metrics" / "online.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(keys + ["success_per_agent"])
@@ -321,26 +400,41 @@ def _figures(folder, online, collection_curves, behavior_sets, env, cfg) -> None
 
     fig = folder / "figures"
     curves = {a: m["avg_reward"] for a, m in online.items()}
-    plot_curves(curves, fig / "online_avg_reward.png", ylabel="average reward per agent per step",
-                title=f"online training, {cfg.agents} agents, p = {cfg.selector.comm_loss}, "
-                f"interval {cfg.selector.switch_interval} (mean, 95 % CI over "
-                f"{cfg.seeds} seeds)")
+    plot_curves(
+        curves,
+        fig / "online_avg_reward.png",
+        ylabel="average reward per agent per step",
+        title=f"online training, {cfg.agents} agents, p = {cfg.selector.comm_loss}, "
+        f"interval {cfg.selector.switch_interval} (mean, 95 % CI over "
+        f"{cfg.seeds} seeds)",
+    )
     success = {a: m["success_any"].astype(float) for a, m in online.items()}
-    plot_curves(success, fig / "online_success.png", ylabel="source found (any agent)",
-                title="online training: success per episode (mean, 95 % CI)")
+    plot_curves(
+        success,
+        fig / "online_success.png",
+        ylabel="source found (any agent)",
+        title="online training: success per episode (mean, 95 % CI)",
+    )
     if collection_curves and "mbmarl" in online:
         n = min(len(c) for c in collection_curves)
-        plot_curves({"data collection (DQN)": np.stack([c[:n] for c in collection_curves]),
-                     "mbmarl (online)": online["mbmarl"]["avg_reward"]},
-                    fig / "fig4b_collection_vs_mbmarl.png",
-                    ylabel="average reward per agent per step",
-                    title="Fig. 4(b): data-collection policy vs MBMARL")
+        plot_curves(
+            {
+                "data collection (DQN)": np.stack([c[:n] for c in collection_curves]),
+                "mbmarl (online)": online["mbmarl"]["avg_reward"],
+            },
+            fig / "fig4b_collection_vs_mbmarl.png",
+            ylabel="average reward per agent per step",
+            title="Fig. 4(b): data-collection policy vs MBMARL",
+        )
     if behavior_sets:
         dist = behavior_action_distributions(behavior_sets[0], env, 20000)
         names = list(getattr(env, "action_names", range(env.num_actions)))
-        plot_action_distributions(dist, names, fig / "fig4a_behaviors_seed0.png",
-                                  title="Fig. 4(a): action distribution of each behavior "
-                                  "(seed 0, 20,000 states)")
+        plot_action_distributions(
+            dist,
+            names,
+            fig / "fig4a_behaviors_seed0.png",
+            title="Fig. 4(a): action distribution of each behavior (seed 0, 20,000 states)",
+        )
 
 
 def _write_json(path: Path, obj) -> None:

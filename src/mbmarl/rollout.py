@@ -71,3 +71,17 @@ def summarize(result: EpisodeResult) -> dict:
         "success_rate": k / n,
         "mean_steps": float(first[any_success].mean()) if k else None,
     }
+
+
+@partial(jax.jit, static_argnums=(0, 2, 5, 6))
+def run_seed_trials(env, params, factory, trees, keys, trials: int, num_steps: int):
+    """``trials`` episodes for each seed at once: ``factory(tree) -> Controller`` builds the
+    controller from one seed's parameters; ``trees`` and ``keys`` have a leading seed axis.
+    Compiles once per factory, however many seeds."""
+
+    def one(tree, key):
+        ctl = factory(tree)
+        ks = jax.random.split(key, trials)
+        return jax.vmap(lambda k: rollout(env, params, ctl, k, num_steps))(ks)
+
+    return jax.vmap(one)(trees, keys)

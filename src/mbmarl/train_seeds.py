@@ -19,8 +19,7 @@ def seed_keys(seeds, episodes: int):
     return jax.numpy.stack(inits), jax.numpy.stack(eps)
 
 
-def train_seeds(init, run_chunk, seeds, episodes: int, chunk: int = 10, extra=None,
-                progress=None):
+def train_seeds(init, run_chunk, seeds, episodes: int, chunk: int = 10, extra=None, progress=None):
     """Returns (carries stacked over seeds, metrics as numpy ``[K, episodes, ...]``).
 
     ``extra``: a pytree with a leading seed axis passed to ``run_chunk`` as its third argument

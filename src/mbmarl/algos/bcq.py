@@ -26,7 +26,7 @@ Training is compiled per epoch (one ``lax.scan`` over the shuffled batches of th
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -113,6 +113,7 @@ def imitation_loss(logit_reg):
     return loss
 
 
+@lru_cache(maxsize=16)
 def make_bcq_trainer(cfg: BCQConfig):
     """Return (init(params) -> QState, train_epoch(qs, data, key) -> (qs, metrics)).
 

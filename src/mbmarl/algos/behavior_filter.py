@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,19 +33,20 @@ def greedy_controller(q_params, g_params, tau) -> Controller:
 
 def evaluate_pool(env, params, q_stack, g_params, tau, key, episodes: int):
     """Per-agent returns ``[P, episodes, n]`` and successes of every stacked Q-network."""
-
-    @jax.jit
-    def run(q_stack, g_params, key):
-        keys = jax.random.split(key, episodes)
-
-        def one_model(q):
-            ctl = greedy_controller(q, g_params, tau)
-            return jax.vmap(lambda k: rollout(env, params, ctl, k, int(env.max_steps)))(keys)
-
-        return jax.lax.map(one_model, q_stack)
-
-    res = run(q_stack, g_params, key)
+    res = _run_pool(env, float(tau), int(episodes), params, q_stack, g_params, key)
     return np.asarray(res.returns), np.asarray(res.success), np.asarray(res.steps)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _run_pool(env, tau, episodes, params, q_stack, g_params, key):
+    """Compiled once per (environment, tau, episodes, shapes): seeds reuse it."""
+    keys = jax.random.split(key, episodes)
+
+    def one_model(q):
+        ctl = greedy_controller(q, g_params, tau)
+        return jax.vmap(lambda k: rollout(env, params, ctl, k, int(env.max_steps)))(keys)
+
+    return jax.lax.map(one_model, q_stack)
 
 
 def sample_test_states(env, params, key, count: int) -> jax.Array:

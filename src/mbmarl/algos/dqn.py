@@ -16,7 +16,8 @@ a chunk of episodes; Python only runs between chunks (progress display).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from functools import lru_cache
 from typing import NamedTuple
 
 import jax
@@ -169,8 +170,11 @@ def collect(env, cfg: DQNConfig | None = None, params=None, progress=None, env_s
 
     ``progress(done_episodes, total, summary)`` is called between compiled chunks."""
     cfg = cfg or DQNConfig()
-    params = env.default_params() if params is None else params
-    init, run_chunk = make_collect(env, params, cfg)
+    if params is None:  # seeds share one compiled loop: the seed only changes the keys
+        init, run_chunk = _cached_collect(env, replace(cfg, seed=0))
+        params = env.default_params()
+    else:
+        init, run_chunk = make_collect(env, params, cfg)
     k_init, k_run = jax.random.split(jax.random.PRNGKey(cfg.seed))
     carry = init(k_init)
     ep_keys = jax.random.split(k_run, cfg.episodes)
@@ -205,6 +209,11 @@ def collect(env, cfg: DQNConfig | None = None, params=None, progress=None, env_s
         "mean_return": float(ep["returns"].mean()),
     }
     return Dataset(arrays, meta), carry.qs.params
+
+
+@lru_cache(maxsize=8)
+def _cached_collect(env, cfg: DQNConfig):
+    return make_collect(env, env.default_params(), cfg)
 
 
 def _flatten_rows(rows, first_episode):

@@ -241,8 +241,15 @@ def controller(carry_or_params) -> Controller:
     return Controller("reinforce", init, act)
 
 
-def train(env, cfg: ReinforceConfig | None = None, episodes: int = 200, seed: int = 0,
-          progress=None, chunk: int = 10, env_params=None):
+def train(
+    env,
+    cfg: ReinforceConfig | None = None,
+    episodes: int = 200,
+    seed: int = 0,
+    progress=None,
+    chunk: int = 10,
+    env_params=None,
+):
     """Train ``episodes`` episodes; returns ``(carry, metrics)`` with numpy metrics ``[episodes]``.
 
     ``progress(done_episodes, total, chunk_metrics)`` is called between compiled chunks."""

@@ -148,8 +148,7 @@ class MBMARLCarry(NamedTuple):
     picks: jax.Array  # total selections so far (epsilon schedule across episodes)
 
 
-def make_mbmarl(env, env_params, num_behaviors: int, tau: float,
-                cfg: SelectorConfig | None = None):
+def make_mbmarl(env, env_params, num_behaviors: int, tau: float, cfg: SelectorConfig | None = None):
     """Return (init(key) -> carry, run_chunk(carry, keys[C], beh) -> (carry, metrics[C])).
 
     ``beh`` is :func:`behavior_params` of the behavior set. Pure and vmappable over a leading
@@ -237,9 +236,11 @@ def make_mbmarl(env, env_params, num_behaviors: int, tau: float,
     return init, run_chunk
 
 
-def mbmarl_controller(sel_params, behaviors, cfg: SelectorConfig, epsilon: float = 0.0):
-    """Trained selectors (greedy by default) picking behaviors over the lossy link."""
-    beh = behavior_params(behaviors)
+def mbmarl_controller(
+    sel_params, beh: dict, tau: float, cfg: SelectorConfig, epsilon: float = 0.0
+) -> Controller:
+    """Trained selectors (greedy by default) picking behaviors over the lossy link;
+    ``beh`` is :func:`behavior_params` of the behavior set."""
 
     def init(key, obs):
         return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
@@ -249,7 +250,7 @@ def mbmarl_controller(sel_params, behaviors, cfg: SelectorConfig, epsilon: float
         ps = jax.lax.cond(
             started, lambda: pick_next(key, ps, obs, sel_params, epsilon, cfg), lambda: ps
         )
-        return behavior_actions(beh, behaviors.tau, ps.behavior, obs), (ps, jnp.ones((), bool))
+        return behavior_actions(beh, tau, ps.behavior, obs), (ps, jnp.ones((), bool))
 
     return Controller("mbmarl", init, act)
 
