@@ -27,7 +27,7 @@ from mbmarl.rollout import rollout
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = MAACConfig(actor_hidden=(16,), critic_hidden=(16, 16), buffer_size=500, batch_size=8,
-                   learning_starts=8)
+                   learning_starts=8, train_every=1)
 NETS = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt")
 
 
@@ -121,7 +121,8 @@ def test_p0_updates_every_agent(runs):
         for name in ("actor", "critic", "target_actor", "target_critic"):
             w0 = getattr(carry0, name)["layers"][0]["w"][a]
             assert not np.allclose(getattr(carry, name)["layers"][0]["w"][a], w0), name
-    assert np.all(np.asarray(carry.buf.size) > 0)
+    # one update per stored (active) step from the one that fills the warm-up on
+    np.testing.assert_array_equal(carry.updates, carry.buf.size - SMALL.learning_starts + 1)
 
 
 def test_p1_isolated_agents_never_update(runs):
@@ -132,9 +133,7 @@ def test_p1_isolated_agents_never_update(runs):
     for name in NETS:
         jax.tree_util.tree_map(np.testing.assert_array_equal, getattr(carry, name),
                                getattr(carry0, name))
-    # experience is still stored (as for p = 0: the same episodes, since nobody learned)
-    np.testing.assert_array_equal(carry.buf.size, out[0.0][0].buf.size)
-    assert np.all(np.asarray(carry.buf.size) >= SMALL.learning_starts)
+    assert np.all(np.asarray(carry.buf.size) > 0)  # experience is still stored
 
 
 def test_deterministic(compiled, runs):
@@ -156,6 +155,10 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     for s in range(2):
         carry_s, m_s = run_chunk(carries[s], ep_keys[s])
         _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
+    # p = 0.5 with two agents: isolated at about half of the steps, no update there
+    eligible = np.asarray(carry_v.buf.size[1]) - SMALL.learning_starts + 1
+    assert np.all(np.asarray(carry_v.updates[1]) < eligible), (carry_v.updates, eligible)
+    assert np.all(np.asarray(carry_v.updates[1]) > 0)
 
 
 def test_controller_is_greedy(env, runs):
@@ -172,7 +175,7 @@ def test_controller_is_greedy(env, runs):
 def test_train_single_agent_is_never_isolated():
     env = GridEnv(num_agents=1, size=6, max_steps=20)
     cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
-                     learning_starts=0)
+                     learning_starts=0, train_every=1)
     carry, m = train(env, cfg, episodes=2, seed=0, chunk=2, p=1.0)
     assert m["avg_reward"].shape == (2,) and isinstance(m["avg_reward"], np.ndarray)
     assert int(carry.updates[0]) > 0
@@ -185,3 +188,19 @@ def test_bad_parameters(env):
         make_maac(env, env.default_params(), MAACConfig(batch_size=10, buffer_size=5))
     with pytest.raises(MbmarlError, match="probability"):
         make_maac(env, env.default_params(), SMALL, p=1.5)
+
+
+def test_train_every_spaces_the_updates():
+    from mbmarl.envs import PlumeEnv
+    from mbmarl.fields import steady_plume
+
+    # plume episodes run to the step limit (walls do not end them), so updates are countable
+    env = PlumeEnv(steady_plume(extent=(16, 16, 4), source=(8, 8, 2)), 1, max_steps=20)
+    cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
+                     learning_starts=0, train_every=3)
+    carry, _ = train(env, cfg, episodes=8, seed=0, chunk=8, p=0.0)
+    every = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
+                       learning_starts=0, train_every=1)
+    carry1, _ = train(env, every, episodes=8, seed=0, chunk=8, p=0.0)
+    assert 0 < int(carry.updates[0]) < int(carry1.updates[0])
+    assert int(carry.updates[0]) <= int(carry1.updates[0]) // 3 + 2

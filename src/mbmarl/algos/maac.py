@@ -43,15 +43,20 @@ Choices the paper leaves open:
   by mu_i(s_i)) using the just-updated critic; gradients clipped to global norm 0.5 per network
   (MADDPG's reference code); soft target updates with tau = 0.01 (MADDPG's value) after each
   update;
-- one update per agent per environment step the agent takes (while it is not done and not
-  isolated) once its buffer holds ``learning_starts`` = 1000 transitions (and a batch); batch 64
-  sampled uniformly from the agent's own buffer (capacity 100 000) of its own views. Every
-  active step is stored, isolated or not (the view is then stale, which is what it has);
+- one update per agent every ``train_every`` = 10 environment steps (while the agent is not
+  done and not isolated at that step) once its buffer holds ``learning_starts`` = 1000
+  transitions (and a batch); batch 64 sampled uniformly from the agent's own buffer (capacity
+  100 000) of its own views. MADDPG's reference code also updates only every 100 steps (with a
+  batch of 1024); updating every step costs ~0.3 GFLOP per step with 4 agents and made a
+  1000-step plume episode take ~10 s on 2 CPU cores, too slow for the main job. Every active
+  step is stored, isolated or not (the view is then stale, which is what it has);
 - weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds).
 
 The whole loop is compiled: a ``lax.scan`` over the ``env.max_steps`` steps of an episode inside
-a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a
-leading seed axis of the carry and the episode keys trains several seeds at once.
+a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure (and jitted), so
+``jax.vmap`` over a leading seed axis of the carry and the episode keys trains several seeds at
+once. p is kept in the carry (``carry.p``), so one compiled ``run_chunk`` serves every p and a
+vmap can batch different p too.
 """
 
 from __future__ import annotations
@@ -86,6 +91,7 @@ class MAACConfig:
     buffer_size: int = 100_000
     batch_size: int = 64
     learning_starts: int = 1_000
+    train_every: int = 10  # environment steps between updates
     max_grad_norm: float = 0.5  # 0: no clipping
 
     def validate(self):
@@ -101,6 +107,7 @@ class MAACConfig:
             "ou_sigma": self.ou_sigma >= 0,
             "buffer_size": self.buffer_size >= self.batch_size >= 1,
             "learning_starts": self.learning_starts >= 0,
+            "train_every": self.train_every >= 1,
             "max_grad_norm": self.max_grad_norm >= 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
@@ -327,10 +334,10 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
             next_states=selector_inputs(cs_next),
             terminal=info["reached"] | info["failed"],
         )
-        one_item = jax.tree_util.tree_map(lambda x: x[:, None], tr)
-        buf = jax.vmap(rb.add)(carry.buf, one_item, active[:, None])
+        buf = jax.vmap(rb.add_one)(carry.buf, tr, active)
         carry = carry._replace(buf=buf)
-        do = active & ~isolated(cs_next) & (buf.size >= warm)
+        due = state.t % cfg.train_every == 0
+        do = active & ~isolated(cs_next) & (buf.size >= warm) & due
         batch = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
             buf, jax.random.split(k_sample, n)
         )

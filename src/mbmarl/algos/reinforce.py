@@ -23,10 +23,12 @@ to a Monte-Carlo method). Choices the paper leaves open:
   an episode cut by the step limit is not bootstrapped (plain Monte-Carlo);
 - loss = -mean_t(log pi(a_t|s_t) * A_t) + value_coef * mean_t((V(s_t) - G_t)^2)
   - entropy_coef * mean_t(H(pi(.|s_t))), means over the agent's active steps, with the
-  advantage A_t = stop_gradient(G_t - V(s_t)). ``normalize_advantage`` (default True) centres A
-  and divides it by its standard deviation over the agent's active steps of the episode, so the
-  policy term has the same size whatever the reward scale (plume rewards are +-5 / +-100, grid
-  rewards <= 1); the value head regresses the raw (unnormalized) returns;
+  advantage A_t = stop_gradient(G_t - V(s_t)). Returns and advantages are NOT normalized by
+  default: with one episode per update, ``normalize_advantage=True`` (centre A and divide it by
+  its standard deviation over the agent's active steps of that episode) throws away whether the
+  whole episode was good or bad and amplifies noise in short episodes; on the 6 x 6 grid it made
+  learning worse (avg reward falling instead of rising), so it is an option only. The value
+  head regresses the raw returns (Adam makes the step size insensitive to the reward scale);
 - value_coef 0.5, entropy_coef 0 (plain REINFORCE), no gradient clipping (``max_grad_norm`` 0;
   a positive value clips each agent's gradient by its global norm);
 - weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds), observations divided

@@ -1,0 +1,211 @@
+"""Communication model, behavior selectors (eq. 3) and the MBMARL online loop."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbmarl.algos.bcq import BCQConfig, init_bcq
+from mbmarl.algos.resn import replicate_with_noise
+from mbmarl.algos.selector import (
+    SelectorConfig,
+    SelTransition,
+    behavior_actions,
+    make_mbmarl,
+    mbmarl_controller,
+    pick_init,
+    pick_next,
+    sarsa_next,
+    selector_epsilon,
+)
+from mbmarl.comm import comm_init, comm_step, isolated, selector_inputs
+from mbmarl.envs import GridEnv
+from mbmarl.errors import MbmarlError
+from mbmarl.nets import apply_mlp, init_mlp
+from mbmarl.qlearn import max_next
+from mbmarl.rollout import rollout
+
+
+def _obs(key, n=3, d=4):
+    return jax.random.normal(key, (n, d))
+
+
+def test_perfect_communication_delivers_every_state():
+    cs = comm_init(_obs(jax.random.PRNGKey(0)))
+    for t in range(5):
+        obs = _obs(jax.random.PRNGKey(t + 1))
+        cs = comm_step(jax.random.PRNGKey(100 + t), cs, obs, 0.0)
+        assert np.array_equal(cs.last, np.broadcast_to(obs[None], cs.last.shape))
+        assert not isolated(cs).any()
+
+
+def test_no_communication_keeps_start_states_but_own_state_is_current():
+    start = _obs(jax.random.PRNGKey(0))
+    cs = comm_init(start)
+    for t in range(5):
+        obs = _obs(jax.random.PRNGKey(t + 1))
+        cs = comm_step(jax.random.PRNGKey(100 + t), cs, obs, 1.0)
+        for i in range(3):
+            for j in range(3):
+                expect = obs[j] if i == j else start[j]
+                np.testing.assert_array_equal(cs.last[i, j], expect)
+        assert isolated(cs).all()
+
+
+def test_loss_rate_matches_p_and_links_are_independent():
+    n, p = 6, 0.3
+    cs = comm_init(jnp.zeros((n, 2)))
+    lost = []
+    for t in range(400):
+        cs = comm_step(jax.random.PRNGKey(t), cs, jnp.ones((n, 2)) * t, p)
+        off = ~np.eye(n, dtype=bool)
+        lost.append(~np.asarray(cs.received)[off])
+    lost = np.array(lost)
+    assert abs(lost.mean() - p) < 0.02
+    # independence: the loss of link (0->1) tells nothing about link (0->2)
+    a, b = lost[:, 0], lost[:, 1]
+    assert abs(np.mean(a & b) - p * p) < 0.03
+
+
+def test_selector_inputs_put_own_state_first_then_the_others_cyclically():
+    obs = jnp.arange(3 * 2, dtype=jnp.float32).reshape(3, 2)
+    x = np.asarray(selector_inputs(comm_init(obs)))
+    assert x.shape == (3, 6)
+    np.testing.assert_array_equal(x[1], np.concatenate([obs[1], obs[2], obs[0]]))
+
+
+def test_epsilon_starts_at_0_9_decays_0_001_per_pick_and_stops_at_the_floor():
+    cfg = SelectorConfig()
+    assert float(selector_epsilon(cfg, 0)) == pytest.approx(0.9)
+    assert float(selector_epsilon(cfg, 100)) == pytest.approx(0.8)
+    assert float(selector_epsilon(cfg, 850)) == pytest.approx(0.05)
+    assert float(selector_epsilon(cfg, 10_000)) == pytest.approx(cfg.eps_floor)
+    eps = np.asarray(selector_epsilon(cfg, jnp.arange(2000)))
+    assert np.all(np.diff(eps) <= 0)
+
+
+def test_sarsa_target_uses_the_next_selected_behavior_not_the_max():
+    key = jax.random.PRNGKey(0)
+    net = init_mlp(key, [4, 8, 3])
+    x = jax.random.normal(key, (16, 4))
+    nxt = jnp.zeros(16, jnp.int32)
+    batch = SelTransition(x, nxt, jnp.zeros(16), x, jnp.zeros(16, bool), nxt)
+    q = np.asarray(apply_mlp(net, x))
+    np.testing.assert_allclose(sarsa_next(net, net, batch), q[:, 0], rtol=1e-6)
+    np.testing.assert_allclose(max_next(net, net, batch), q.max(1), rtol=1e-6)
+
+
+def test_switch_interval_holds_the_behavior_between_picks():
+    cfg = SelectorConfig(switch_interval=4)
+    n, d, nb = 2, 3, 3
+    sel = jax.vmap(lambda k: init_mlp(k, [n * d, 8, nb]))(
+        jax.random.split(jax.random.PRNGKey(0), n)
+    )
+    ps = pick_init(jax.random.PRNGKey(1), sel, jnp.zeros((n, d)), 1.0)
+    seq = [np.asarray(ps.behavior)]
+    for t in range(12):
+        ps = pick_next(jax.random.PRNGKey(10 + t), ps, jnp.ones((n, d)) * t, sel, 1.0, cfg)
+        seq.append(np.asarray(ps.behavior))
+    seq = np.array(seq)
+    for start in (0, 4, 8):
+        assert (seq[start : start + 4] == seq[start]).all()
+    assert int(ps.picks) == 1 + 3
+    assert len({tuple(r) for r in seq[::4]}) > 1  # epsilon = 1: the picks do change
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    env = GridEnv(num_agents=2, size=8, max_steps=30)
+    net = init_bcq(
+        jax.random.PRNGKey(0),
+        env.obs_dim,
+        env.num_actions,
+        BCQConfig(hidden=(16,)),
+        env.obs_scale(),
+    )
+    beh = {"q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], 3), "g": net["g"]}
+    return env, env.default_params(), beh
+
+
+def test_behavior_actions_gives_each_agent_its_own_behavior(tiny):
+    env, params, beh = tiny
+    obs, _ = env.reset(jax.random.PRNGKey(0), params)
+    all_b = [
+        np.asarray(behavior_actions(beh, 0.3, jnp.full(2, b, jnp.int32), obs)) for b in range(3)
+    ]
+    mixed = np.asarray(behavior_actions(beh, 0.3, jnp.array([2, 0], jnp.int32), obs))
+    assert mixed[0] == all_b[2][0] and mixed[1] == all_b[0][1]
+
+
+def test_online_training_is_deterministic_syncs_target_and_learns(tiny):
+    env, params, beh = tiny
+    cfg = SelectorConfig(
+        hidden=(16,), batch_size=8, buffer_size=200, target_every=7, switch_interval=3
+    )
+    init, run_chunk = make_mbmarl(env, params, 3, 0.3, cfg)
+    run_chunk = jax.jit(run_chunk)
+    keys = jax.random.split(jax.random.PRNGKey(5), 3)
+    c0 = init(jax.random.PRNGKey(4))
+    c1, m1 = run_chunk(c0, keys, beh)
+    c2, m2 = run_chunk(init(jax.random.PRNGKey(4)), keys, beh)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(c1.sel.params),
+        jax.tree_util.tree_leaves(c2.sel.params),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+    assert m1["avg_reward"].shape == (3,) and m1["success"].shape == (3, 2)
+    updates = np.asarray(c1.sel.updates)
+    assert updates.max() > 0
+    # an agent trains only once its own buffer holds a batch
+    size = np.asarray(c1.buf.size)
+    assert ((updates > 0) == (size >= cfg.batch_size)).all()
+    changed = np.asarray(c1.sel.params["layers"][0]["w"]) != np.asarray(
+        c0.sel.params["layers"][0]["w"]
+    )
+    assert changed.any()
+    # the target equals the parameters right after a multiple of target_every updates
+    for i in range(2):
+        target_w = np.asarray(c1.sel.target["layers"][0]["w"][i])
+        if updates[i] % cfg.target_every == 0:
+            np.testing.assert_array_equal(target_w, np.asarray(c1.sel.params["layers"][0]["w"][i]))
+        else:
+            assert not np.array_equal(target_w, np.asarray(c1.sel.params["layers"][0]["w"][i]))
+    assert float(m1["epsilon"][-1]) < 0.9
+
+
+def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(tiny):
+    env, params, beh = tiny
+    n, d = env.num_agents, env.obs_dim
+    sel = jax.vmap(lambda k: init_mlp(k, [n * d, 8, 3]))(jax.random.split(jax.random.PRNGKey(0), n))
+    for p in (0.0, 1.0):
+        ctl = mbmarl_controller(sel, beh, 0.3, SelectorConfig(comm_loss=p, switch_interval=2))
+        res = rollout(env, params, ctl, jax.random.PRNGKey(3), 10, record=True)
+        obs0 = res.trajectory[0]
+        # replay the controller to read its view after 10 steps
+        key = jax.random.PRNGKey(3)
+        k_reset, k_init, k_run = jax.random.split(key, 3)
+        obs, state = env.reset(k_reset, params)
+        cs = ctl.init(k_init, obs)
+        for k in jax.random.split(k_run, 10):
+            k_act, k_env = jax.random.split(k)
+            a, cs = ctl.act(k_act, cs, obs)
+            obs, state, *_ = env.step(k_env, state, a, params)
+        view = np.asarray(cs[0].comm.last)
+        last_seen = np.asarray(res.trajectory[-2])  # the obs the controller last acted on
+        if p == 0.0:
+            np.testing.assert_array_equal(view[0, 1], last_seen[1])
+        else:
+            np.testing.assert_array_equal(view[0, 1], np.asarray(obs0[1]))
+            np.testing.assert_array_equal(view[0, 0], last_seen[0])
+
+
+def test_selector_config_rejects_impossible_values():
+    for kw in (
+        {"comm_loss": 1.5},
+        {"switch_interval": 0},
+        {"target": "nope"},
+        {"batch_size": 64, "buffer_size": 10},
+    ):
+        with pytest.raises(MbmarlError):
+            SelectorConfig(**kw).validate()
