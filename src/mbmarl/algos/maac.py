@@ -317,8 +317,8 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
         )
 
     def env_step(c, key):
-        carry, obs, state, cs, last_act, noise = c
-        k_noise, k_env, k_comm, k_sample = jax.random.split(key, 4)
+        carry, obs, state, cs, last_act, noise, _ = c
+        k_noise, k_env, k_comm = jax.random.split(key, 3)
         out = jax.vmap(actor_forward)(carry.actor, obs)
         noise = ou_step(k_noise, noise, cfg.ou_theta, cfg.ou_sigma)
         moves = discrete_move(out, noise)
@@ -334,22 +334,38 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
             next_states=selector_inputs(cs_next),
             terminal=info["reached"] | info["failed"],
         )
-        buf = jax.vmap(rb.add_one)(carry.buf, tr, active)
-        carry = carry._replace(buf=buf)
-        due = state.t % cfg.train_every == 0
-        do = active & ~isolated(cs_next) & (buf.size >= warm) & due
+        carry = carry._replace(buf=jax.vmap(rb.add_one)(carry.buf, tr, active))
+        return (carry, next_obs, state, cs_next, last_act, noise, active), rewards
+
+    def block(c, keys):
+        """``train_every`` steps, then one update per agent still active and not isolated at
+        the last of them (a fixed structure: under vmap a conditional would run every step)."""
+        c, rewards = jax.lax.scan(env_step, c, keys[1:])
+        carry, obs, state, cs, last_act, noise, active = c
+        do = active & ~isolated(cs) & (carry.buf.size >= warm)
         batch = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
-            buf, jax.random.split(k_sample, n)
+            carry.buf, jax.random.split(keys[0], n)
         )
         carry = jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
-        return (carry, next_obs, state, cs_next, last_act, noise), rewards
+        return (carry, obs, state, cs, last_act, noise, active), rewards.sum(0)
+
+    blocks = -(-steps // cfg.train_every)  # steps past the limit are no-ops: everyone is done
 
     def episode(carry: MAACCarry, key):
         k_reset, k_steps = jax.random.split(key)
         obs, state = env.reset(k_reset, env_params)
-        c0 = (carry, obs, state, comm_init(obs), jnp.zeros((n, n, a)), jnp.zeros((n, a)))
-        (carry, _, state, _, _, _), rewards = jax.lax.scan(
-            env_step, c0, jax.random.split(k_steps, steps)
+        c0 = (
+            carry,
+            obs,
+            state,
+            comm_init(obs),
+            jnp.zeros((n, n, a)),
+            jnp.zeros((n, a)),
+            jnp.zeros(n, bool),
+        )
+        keys = jax.random.split(k_steps, blocks * (cfg.train_every + 1))
+        (carry, _, state, *_), rewards = jax.lax.scan(
+            block, c0, keys.reshape(blocks, cfg.train_every + 1, *keys.shape[1:])
         )
         return carry, episode_metrics(rewards.sum(0), state)
 
