@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/mbmarl run
+	$(VENV)/bin/mbmarl run --overwrite
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

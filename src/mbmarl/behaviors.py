@@ -11,9 +11,6 @@ A behavior acts by eq. 1: argmax over the G-admitted actions of its Q-network.
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +20,7 @@ import numpy as np
 
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import atomic_folder, read_json_dict, write_json
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.behaviors"
@@ -54,19 +52,10 @@ class BehaviorSet:
 
 
 def save_behaviors(bs: BehaviorSet, out) -> Path:
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise MbmarlError(f"{out}: output folder exists and is not empty")
-    tmp = out.with_name(out.name + ".part")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save_trees(tmp / "behaviors.npz", q=bs.q, g=bs.g, bcq=bs.bcq)
-    info = {"format": FORMAT, "version": VERSION, **bs.info}
-    (tmp / "behaviors.json").write_text(json.dumps(info, indent=2, default=_jsonable))
-    if out.exists():
-        out.rmdir()
-    os.replace(tmp, out)
-    return out
+    with atomic_folder(out) as tmp:
+        save_trees(tmp / "behaviors.npz", q=bs.q, g=bs.g, bcq=bs.bcq)
+        write_json(tmp / "behaviors.json", {"format": FORMAT, "version": VERSION, **bs.info})
+    return Path(out)
 
 
 def load_behaviors(path) -> BehaviorSet:
@@ -74,12 +63,7 @@ def load_behaviors(path) -> BehaviorSet:
     meta, data = path / "behaviors.json", path / "behaviors.npz"
     if not meta.exists() or not data.exists():
         raise MbmarlError(f"{path}: not a behavior set (needs behaviors.json, behaviors.npz)")
-    try:
-        info = json.loads(meta.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MbmarlError(f"{meta}: malformed JSON ({exc})") from None
-    if not isinstance(info, dict) or info.get("format") != FORMAT:
-        raise MbmarlError(f"{path}: not an mbmarl behavior set")
+    info = read_json_dict(meta, FORMAT, "behavior set")
     q, g, bcq = load_trees(data, "q", "g", "bcq")
     return BehaviorSet(q, g, bcq, info)
 
@@ -91,11 +75,3 @@ def behavior_action_distributions(bs, env, states: int, seed: int = 0):
     s = sample_test_states(env, env.default_params(), jax.random.PRNGKey(seed), states)
     acts = np.asarray(jax.vmap(lambda i: bs.act(i, s))(np.arange(bs.n)))
     return np.stack([np.bincount(a, minlength=env.num_actions) / len(a) for a in acts])
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray | jax.Array):
-        return np.asarray(x).tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON-able: {type(x)}")

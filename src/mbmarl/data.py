@@ -18,15 +18,13 @@ A behavior acts on one agent's own state, so offline training pools all agents' 
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import atomic_folder, read_json_dict, write_json
 
 FORMAT = "mbmarl.dataset"
 VERSION = 1
@@ -107,19 +105,13 @@ def sort_rows(arrays: dict) -> dict:
 
 def save_dataset(ds: Dataset, out) -> Path:
     """Write atomically: a half-written folder never appears under ``out``."""
-    out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise MbmarlError(f"{out}: output folder exists and is not empty")
-    tmp = out.with_name(out.name + ".part")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    np.savez_compressed(tmp / "transitions.npz", **ds.arrays)
-    meta = {"format": FORMAT, "version": VERSION, "transitions": len(ds), **ds.meta}
-    (tmp / "metadata.json").write_text(json.dumps(meta, indent=2, default=_jsonable))
-    if out.exists():
-        out.rmdir()
-    os.replace(tmp, out)
-    return out
+    with atomic_folder(out) as tmp:
+        np.savez_compressed(tmp / "transitions.npz", **ds.arrays)
+        write_json(
+            tmp / "metadata.json",
+            {"format": FORMAT, "version": VERSION, "transitions": len(ds), **ds.meta},
+        )
+    return Path(out)
 
 
 def load_dataset(path) -> Dataset:
@@ -129,13 +121,7 @@ def load_dataset(path) -> Dataset:
         raise MbmarlError(f"{path}: not a dataset folder")
     if not meta_file.exists() or not data_file.exists():
         raise MbmarlError(f"{path}: not a dataset folder (needs metadata.json, transitions.npz)")
-    try:
-        meta = json.loads(meta_file.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MbmarlError(f"{meta_file}: malformed JSON ({exc})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise MbmarlError(f"{path}: not an mbmarl dataset (format {got!r})")
+    meta = read_json_dict(meta_file, FORMAT, "dataset")
     version = meta.get("version", 0)
     if not isinstance(version, int) or isinstance(version, bool):
         raise MbmarlError(f"{path}: dataset version must be an integer, got {version!r}")
@@ -147,13 +133,3 @@ def load_dataset(path) -> Dataset:
     except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     return Dataset(arrays, meta)
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"not JSON-able: {type(x)}")

@@ -47,6 +47,7 @@ from mbmarl.behaviors import behavior_action_distributions, load_behaviors, save
 from mbmarl.data import save_dataset
 from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import write_json
 from mbmarl.metrics import episode_metrics, mean_ci, to_records
 from mbmarl.offline import OfflineConfig, train_offline
 from mbmarl.rollout import run_seed_trials
@@ -132,7 +133,7 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
     spec = env_spec(cfg.env, cfg.field, cfg.agents, cfg.max_steps)
     env = make_env(spec)
     params = env.default_params()
-    _write_json(folder / "config.json", {"run": dataclasses.asdict(cfg), "env_spec": spec})
+    write_json(folder / "config.json", {"run": dataclasses.asdict(cfg), "env_spec": spec})
     seeds = cfg.seed_list
     algos = [a for a in ALGORITHMS if a in cfg.algorithms]
     needs_behaviors = {"mbmarl", "bcq"} & set(algos)
@@ -205,13 +206,13 @@ def _run(cfg: RunConfig, folder: Path, log) -> dict:
 
     evaluation = evaluate_controllers(env, params, controllers, seeds, cfg.eval_trials, log)
     _write_metrics(folder, online, seeds)
-    _write_json(folder / "metrics" / "eval.json", evaluation)
+    write_json(folder / "metrics" / "eval.json", evaluation)
     summary = summarize_run(cfg, online, evaluation)
     summary["seconds"] = time.perf_counter() - t_start
     summary["collection_avg_reward"] = (
         float(np.mean([c.mean() for c in collection_curves])) if collection_curves else None
     )
-    _write_json(folder / "summary.json", summary)
+    write_json(folder / "summary.json", summary)
     _figures(folder, online, collection_curves, behavior_sets, env, cfg)
     return summary
 
@@ -435,16 +436,3 @@ def _figures(folder, online, collection_curves, behavior_sets, env, cfg) -> None
             fig / "fig4a_behaviors_seed0.png",
             title="Fig. 4(a): action distribution of each behavior (seed 0, 20,000 states)",
         )
-
-
-def _write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2, default=_jsonable))
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray | jax.Array):
-        return np.asarray(x).tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON-able: {type(x)}")
