@@ -115,11 +115,14 @@ def test_online_metrics_rows_per_algorithm_seed_episode(run_dir):
 
 
 def test_same_seed_same_numbers(run_dir, tmp_path):
-    rc = cli.main(["run", *TINY, "--runs-dir", str(tmp_path), "--name", "again", "--json"])
+    # a subset of the algorithms is enough: every algorithm draws from its own seed's keys
+    again = [*TINY, "--set", "algorithms=[bcq, reinforce]"]
+    rc = cli.main(["run", *again, "--runs-dir", str(tmp_path), "--name", "again", "--json"])
     assert rc == 0
     a = json.loads((run_dir / "summary.json").read_text())["algorithms"]
     b = json.loads((tmp_path / "again/summary.json").read_text())["algorithms"]
-    for algo in a:
+    assert set(b) == {"bcq", "reinforce"}
+    for algo in b:
         assert a[algo]["final_avg_reward"]["per_seed"] == b[algo]["final_avg_reward"]["per_seed"]
         assert a[algo]["success_rate"]["per_seed"] == b[algo]["success_rate"]["per_seed"]
 

@@ -8,6 +8,8 @@ by each agent, the steps until the first agent found it (NaN when none did), the
 
 from __future__ import annotations
 
+import warnings
+
 import jax.numpy as jnp
 import numpy as np
 from scipy import stats
@@ -53,12 +55,13 @@ def to_records(m: dict, seed: int | None = None, algo: str | None = None) -> lis
 def mean_ci(x, axis=0, level=0.95):
     """Mean and half-width of the Student-t confidence interval over ``axis`` (seeds)."""
     x = np.asarray(x, dtype=np.float64)
-    n = x.shape[axis]
-    mean = np.nanmean(x, axis=axis)
-    if n < 2:
-        return mean, np.zeros_like(mean)
-    sem = np.nanstd(x, axis=axis, ddof=1) / np.sqrt(n)
-    return mean, sem * stats.t.ppf(0.5 + level / 2, n - 1)
+    n = np.sum(~np.isnan(x), axis=axis)  # NaN: a seed without a value (no success, say)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns give NaN, on purpose
+        mean = np.nanmean(x, axis=axis)
+        sem = np.nanstd(x, axis=axis, ddof=1) / np.sqrt(np.maximum(n, 1))
+    half = np.where(n >= 2, sem * stats.t.ppf(0.5 + level / 2, np.maximum(n - 1, 1)), 0.0)
+    return mean, half
 
 
 def smooth(x, window: int):
