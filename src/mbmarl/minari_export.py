@@ -89,8 +89,9 @@ import numpy as np
 from minari.data_collector import EpisodeBuffer
 from minari.dataset.minari_dataset import parse_dataset_id
 
-from mbmarl.data import ROW_KEYS, Dataset, _jsonable
+from mbmarl.data import ROW_KEYS, Dataset
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import jsonable as _jsonable
 
 ENV_VAR = "MINARI_DATASETS_PATH"
 FORMAT = "mbmarl.minari"
