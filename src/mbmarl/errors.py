@@ -10,3 +10,10 @@ class MbmarlError(Exception):
 
 class FieldError(MbmarlError):
     """A field file or field array that cannot be used."""
+
+
+def require(checks: dict, what: str, hint: str = "") -> None:
+    """Raise one :class:`MbmarlError` naming every parameter whose check is False."""
+    bad = [name for name, ok in checks.items() if not ok]
+    if bad:
+        raise MbmarlError(f"impossible {what} parameter(s): {', '.join(bad)}{hint}")

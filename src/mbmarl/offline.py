@@ -22,7 +22,7 @@ from mbmarl.algos import behavior_filter as bf
 from mbmarl.algos.bcq import BCQConfig, dataset_transitions, init_bcq, make_bcq_trainer
 from mbmarl.algos.resn import replicate_with_noise
 from mbmarl.behaviors import BehaviorSet
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 
 
 @dataclass(frozen=True)
@@ -63,13 +63,12 @@ class OfflineConfig:
             "temperature": self.temperature > 0,
             "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(
-                f"impossible offline parameter(s): {', '.join(bad)} "
-                "(pool size must be at least the number of behaviors; epochs at least "
-                f"e x ceil(pool / k) = {self.pool_epochs} to fill the pool)"
-            )
+        require(
+            checks,
+            "offline",
+            " (pool size must be at least the number of behaviors; "
+            f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)",
+        )
 
 
 def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, provenance=None):

@@ -46,7 +46,7 @@ from mbmarl.algos.selector import (
 from mbmarl.behaviors import behavior_action_distributions, load_behaviors, save_behaviors
 from mbmarl.data import save_dataset
 from mbmarl.envs.registry import env_spec, make_env
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 from mbmarl.folders import write_json
 from mbmarl.metrics import episode_metrics, mean_ci, to_records
 from mbmarl.offline import OfflineConfig, train_offline
@@ -91,9 +91,7 @@ class RunConfig:
             "max_steps": self.max_steps >= 1,
             "final_fraction": 0 < self.final_fraction <= 1,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible run parameter(s): {', '.join(bad)}")
+        require(checks, "run")
         if self.name in ("", ".", "..") or "/" in self.name:
             raise MbmarlError(f"run name {self.name!r} must be a plain folder name")
         self.collect.validate()

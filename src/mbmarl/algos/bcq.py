@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.qlearn import QState, Transition, init_qstate, q_update
 
@@ -63,9 +63,7 @@ class BCQConfig:
             "logit_reg": self.logit_reg >= 0,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible BCQ parameter(s): {', '.join(bad)}")
+        require(checks, "BCQ")
 
 
 def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:

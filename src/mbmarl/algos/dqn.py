@@ -27,7 +27,7 @@ import optax
 
 from mbmarl import buffer as rb
 from mbmarl.data import Dataset, sort_rows
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.qlearn import QState, Transition, init_qstate, q_update
 
@@ -64,9 +64,7 @@ class DQNConfig:
             "chunk": self.chunk >= 1,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible collection parameter(s): {', '.join(bad)}")
+        require(checks, "collection")
 
 
 class CollectCarry(NamedTuple):

@@ -72,7 +72,7 @@ import optax
 from mbmarl import buffer as rb
 from mbmarl.algos.reinforce import train_chunks
 from mbmarl.comm import CommState, comm_init, comm_step, isolated, selector_inputs
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 from mbmarl.metrics import episode_metrics
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.rollout import Controller
@@ -110,9 +110,7 @@ class MAACConfig:
             "train_every": self.train_every >= 1,
             "max_grad_norm": self.max_grad_norm >= 0,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible MAAC parameter(s): {', '.join(bad)}")
+        require(checks, "MAAC")
 
 
 class MTransition(NamedTuple):

@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 from mbmarl.metrics import episode_metrics
 from mbmarl.nets import init_mlp
 from mbmarl.rollout import Controller
@@ -74,9 +74,7 @@ class ReinforceConfig:
             "entropy_coef": self.entropy_coef >= 0,
             "max_grad_norm": self.max_grad_norm >= 0,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible REINFORCE parameter(s): {', '.join(bad)}")
+        require(checks, "REINFORCE")
 
 
 class ReinforceCarry(NamedTuple):

@@ -33,7 +33,7 @@ import optax
 from mbmarl import buffer as rb
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import require
 from mbmarl.metrics import episode_metrics
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.qlearn import QState, init_qstate, max_next, q_update
@@ -70,9 +70,7 @@ class SelectorConfig:
             "buffer_size": self.buffer_size >= self.batch_size >= 1,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible selector parameter(s): {', '.join(bad)}")
+        require(checks, "selector")
 
 
 def selector_epsilon(cfg: SelectorConfig, picks):

@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import MbmarlError, require
 from mbmarl.fields.field import Field
 
 
@@ -65,9 +65,7 @@ class PlumeConfig:
             "threshold": 0 <= self.threshold < 1,
             "n_eddies": self.n_eddies >= 0,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise MbmarlError(f"impossible plume parameter(s): {', '.join(bad)}")
+        require(checks, "plume")
         if not all(0 <= s <= e for s, e in zip(self.source, self.extent, strict=True)):
             raise MbmarlError(f"source {self.source} lies outside the box {self.extent}")
 
