@@ -7,6 +7,8 @@ file still has the recorded hash, so a run never silently uses a different field
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from mbmarl.errors import MbmarlError
 
 ENV_NAMES = ("plume", "grid", "two-region-blue", "two-region-green")
@@ -26,7 +28,8 @@ def env_spec(
     spec = {"env": name, "agents": int(agents), "max_steps": int(max_steps)}
     if name == "plume":
         spec.update(
-            field=str(field) if field else None,
+            # absolute, so a dataset or run folder reloads from any working directory
+            field=str(Path(field).resolve()) if field else None,
             step_size=step_size,
             detection_range=detection_range,
         )
