@@ -93,7 +93,7 @@ def test_run_folder_holds_everything(run_dir):
         "figures/fig4a_behaviors_seed0.png",
     ):
         assert (run_dir / rel).is_file(), rel
-    assert not list(run_dir.parent.glob(".*.part"))
+    assert not list(run_dir.parent.glob("*.part"))
 
 
 def test_summary_has_every_algorithm_with_cis(run_dir):

@@ -117,7 +117,3 @@ def _scalar(value, kind, name):
     if kind is str:
         return str(value)
     return value
-
-
-def to_dict(cfg) -> dict:
-    return dataclasses.asdict(cfg)

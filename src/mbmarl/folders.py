@@ -14,11 +14,12 @@ from mbmarl.errors import MbmarlError
 
 
 @contextmanager
-def atomic_folder(out):
+def atomic_folder(out, overwrite: bool = False):
     """Yield a temporary sibling folder that replaces ``out`` only when the block succeeds, so
-    a half-written artifact never appears. ``out`` must not exist or be empty."""
+    a half-written artifact never appears. ``out`` must not exist or be empty, unless
+    ``overwrite`` (then it is replaced whole at the end)."""
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+    if not overwrite and out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise MbmarlError(f"{out}: output folder exists and is not empty")
     tmp = out.with_name(out.name + ".part")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -28,8 +29,10 @@ def atomic_folder(out):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if out.exists():
-        out.rmdir()
+    if out.is_dir():
+        shutil.rmtree(out)
+    elif out.exists():
+        out.unlink()
     os.replace(tmp, out)
 
 

@@ -23,8 +23,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
-import shutil
 import time
 from dataclasses import dataclass
 from dataclasses import field as dc_field
@@ -34,12 +32,12 @@ import jax
 import numpy as np
 
 from mbmarl.algos import maac, reinforce
+from mbmarl.algos.behavior_filter import greedy_controller
 from mbmarl.algos.dqn import DQNConfig, collect
 from mbmarl.algos.gradient import gradient_ascent
 from mbmarl.algos.selector import (
     SelectorConfig,
     behavior_params,
-    fixed_behavior_controller,
     make_mbmarl,
     mbmarl_controller,
 )
@@ -47,7 +45,7 @@ from mbmarl.behaviors import behavior_action_distributions, load_behaviors, save
 from mbmarl.data import save_dataset
 from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.errors import MbmarlError, require
-from mbmarl.folders import write_json
+from mbmarl.folders import atomic_folder, write_json
 from mbmarl.metrics import episode_metrics, mean_ci, to_records
 from mbmarl.offline import OfflineConfig, train_offline
 from mbmarl.rollout import run_seed_trials
@@ -111,17 +109,8 @@ def run(cfg: RunConfig, runs_dir="runs", overwrite=False, log=print) -> dict:
     out = Path(runs_dir) / cfg.name
     if out.exists() and not overwrite:
         raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
-    tmp = Path(runs_dir) / f".{cfg.name}.part"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_folder(out, overwrite=True) as tmp:
         summary = _run(cfg, tmp, log)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if out.exists():
-        shutil.rmtree(out)
-    os.replace(tmp, out)
     summary["run_dir"] = str(out)
     return summary
 
@@ -256,7 +245,7 @@ class _Factory:
                 tree["sel"], {"q": tree["q"], "g": tree["g"]}, self.tau, self.selector
             )
         if self.algo == "bcq":
-            return fixed_behavior_controller(tree["q"], tree["g"], self.tau)
+            return greedy_controller(tree["q"], tree["g"], self.tau)
         if self.algo == "maac":
             return maac.controller(tree)
         if self.algo == "reinforce":

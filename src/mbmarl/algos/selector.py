@@ -251,10 +251,3 @@ def mbmarl_controller(
         return behavior_actions(beh, tau, ps.behavior, obs), (ps, jnp.ones((), bool))
 
     return Controller("mbmarl", init, act)
-
-
-def fixed_behavior_controller(q_params, behaviors_g, tau) -> Controller:
-    """One behavior for every agent, no selector (the plain BCQ ablation)."""
-    return Controller(
-        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, behaviors_g, o, tau), s)
-    )
