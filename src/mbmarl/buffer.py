@@ -52,3 +52,23 @@ def add_one(buf: Buffer, item, mask=True) -> Buffer:
     data = jax.tree_util.tree_map(put, buf.data, item)
     step = jnp.asarray(mask, jnp.int32)
     return Buffer(data, (buf.pos + step) % capacity, jnp.minimum(buf.size + step, capacity))
+
+
+# ---- one buffer per agent, stacked on a leading agent axis ---------------------------------
+
+
+def init_per_agent(example, capacity: int, n: int) -> Buffer:
+    """``n`` empty buffers stacked on a leading agent axis."""
+    one = init(example, capacity)
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), one)
+
+
+def add_per_agent(buf: Buffer, items, mask) -> Buffer:
+    """Agent i's item (leading agent axis) goes into agent i's buffer where ``mask[i]``."""
+    return jax.vmap(add_one)(buf, items, mask)
+
+
+def sample_per_agent(buf: Buffer, key, batch_size: int):
+    """One minibatch from each agent's own buffer: leaves ``[n, batch_size, ...]``."""
+    n = buf.pos.shape[0]
+    return jax.vmap(lambda b, k: sample(b, k, batch_size))(buf, jax.random.split(key, n))

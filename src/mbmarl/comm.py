@@ -9,10 +9,13 @@ stay frozen at their starts: no information after launch. p = 0 is perfect commu
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from mbmarl.errors import require
 
 
 class CommState(NamedTuple):
@@ -45,3 +48,13 @@ def selector_inputs(cs: CommState):
     order = (jnp.arange(n)[:, None] + jnp.arange(n)[None, :]) % n  # row i: i, i+1, ...
     view = jnp.take_along_axis(cs.last, order[..., None], axis=1)
     return view.reshape(n, -1)
+
+
+@dataclass(frozen=True)
+class CommConfig:
+    """The ``[comm]`` section: what every communicating learner and controller is given."""
+
+    loss: float = 0.5  # p, the probability that each directed message is lost
+
+    def validate(self):
+        require({"loss": 0.0 <= self.loss <= 1.0}, "comm")

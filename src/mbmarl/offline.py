@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbmarl import loop
 from mbmarl.algos import behavior_filter as bf
 from mbmarl.algos.bcq import BCQConfig, dataset_transitions, init_bcq, make_bcq_trainer
 from mbmarl.algos.resn import replicate_with_noise
@@ -38,7 +39,6 @@ class OfflineConfig:
     test_states: int = 2000
     temperature: float = 1.0
     epochs: int | None = None  # BCQ epochs; default: just enough to fill the pool
-    seed: int = 0
 
     @property
     def pool_epochs(self) -> int:
@@ -71,8 +71,11 @@ class OfflineConfig:
         )
 
 
-def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, provenance=None):
-    """Return a :class:`BehaviorSet`. ``progress(stage, done, total, info)`` between steps."""
+def train_offline(
+    ds, env, cfg: OfflineConfig | None = None, progress=None, provenance=None, seed: int = 0
+):
+    """Return a :class:`BehaviorSet`, drawing from the seed's offline stream
+    (``phase_key(seed, "offline")``). ``progress(stage, done, total, info)`` between steps."""
     cfg = cfg or OfflineConfig()
     cfg.validate()
     if ds.obs_dim != env.obs_dim or ds.num_actions != env.num_actions:
@@ -81,7 +84,7 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
             f"the environment (obs {env.obs_dim}, actions {env.num_actions})"
         )
     params = env.default_params()
-    key = jax.random.PRNGKey(cfg.seed)
+    key = loop.phase_key(seed, "offline")
     k_init, k_train, k_noise, k_eval, k_states, k_bcq = jax.random.split(key, 6)
     init, train_epoch = make_bcq_trainer(cfg.bcq)
     qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
@@ -148,6 +151,7 @@ def train_offline(ds, env, cfg: OfflineConfig | None = None, progress=None, prov
         "pool_klv": klv.tolist(),
         "training": history,
         "config": asdict(cfg),
+        "seed": int(seed),
         "env": env.describe(),
         "obs_scale": np.asarray(ds.obs_scale).tolist(),
         "provenance": provenance or {},

@@ -13,6 +13,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mbmarl import loop
+
 
 class Controller(NamedTuple):
     name: str
@@ -25,27 +27,29 @@ class EpisodeResult(NamedTuple):
     steps: jax.Array  # [..., n] steps taken (to success, for the successful)
     returns: jax.Array  # [..., n]
     trajectory: Any  # [..., T+1, n, obs_dim] observations, or None
+    metrics: dict  # :func:`mbmarl.metrics.episode_metrics`
+
+
+def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:
+    """A controller as the loop kit's hooks (it learns nothing; optionally records the obs)."""
+
+    def learn(key, carry, ep, s: loop.Step):
+        return carry, ep, (s.next_obs if record else None)
+
+    return loop.Hooks(
+        begin=lambda key, carry, obs: controller.init(key, obs),
+        act=lambda key, carry, ep, obs: controller.act(key, ep, obs),
+        learn=learn,
+    )
 
 
 def rollout(env, params, controller: Controller, key, num_steps: int, record: bool = False):
-    k_reset, k_init, k_run = jax.random.split(key, 3)
-    obs, state = env.reset(k_reset, params)
-    cstate = controller.init(k_init, obs)
-
-    def body(carry, k):
-        obs, state, cstate, ret = carry
-        k_act, k_env = jax.random.split(k)
-        actions, cstate = controller.act(k_act, cstate, obs)
-        obs, state, rewards, _, _ = env.step(k_env, state, actions, params)
-        return (obs, state, cstate, ret + rewards), (obs if record else None)
-
-    ret0 = jnp.zeros(env.num_agents, jnp.float32)
-    (_, state, _, ret), traj = jax.lax.scan(
-        body, (obs, state, cstate, ret0), jax.random.split(k_run, num_steps)
-    )
+    hooks = controller_hooks(controller, record)
+    _, metrics, traj, state, ret = loop.run_episode(env, params, hooks, None, key, num_steps)
     if record:
-        traj = jnp.concatenate([obs[None], traj], axis=0)
-    return EpisodeResult(state.success, state.steps, ret, traj)
+        obs0, _ = env.reset(loop.reset_key(key), params)
+        traj = jnp.concatenate([obs0[None], traj], axis=0)
+    return EpisodeResult(state.success, state.steps, ret, traj, metrics)
 
 
 @partial(jax.jit, static_argnums=(0, 2, 4, 5, 6))

@@ -32,9 +32,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mbmarl.algos.registry import Algorithm
 from mbmarl.errors import MbmarlError, require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.qlearn import QState, Transition, init_qstate, q_update
+from mbmarl.rollout import Controller
 
 NEG = -1e9
 
@@ -50,7 +52,6 @@ class BCQConfig:
     target: str = "paper"  # or "double"
     huber: bool = True
     logit_reg: float = 1e-2
-    seed: int = 0
 
     def validate(self):
         checks = {
@@ -73,17 +74,24 @@ def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:
 
 
 def admitted(g_params, obs, tau):
-    """Condition C: G(a|s) / max G(.|s) >= tau, as a boolean mask [..., A]."""
-    if tau <= 0:  # exactly Q-learning, whatever G says
-        return jnp.ones(obs.shape[:-1] + (g_params["layers"][-1]["b"].shape[-1],), bool)
+    """Condition C: G(a|s) / max G(.|s) >= tau, as a boolean mask [..., A]. ``tau`` may be a
+    traced value; tau <= 0 admits every action whatever G says (exactly Q-learning)."""
     logp = jax.nn.log_softmax(apply_mlp(g_params, obs), axis=-1)
-    return logp - logp.max(-1, keepdims=True) >= jnp.log(jnp.maximum(tau, 1e-30))
+    ok = logp - logp.max(-1, keepdims=True) >= jnp.log(jnp.maximum(tau, 1e-30))
+    return ok | (jnp.asarray(tau) <= 0)
 
 
 def bcq_act(q_params, g_params, obs, tau):
     """Eq. 1: the admitted action with the largest Q_bcq."""
     q = apply_mlp(q_params, obs)
     return jnp.argmax(jnp.where(admitted(g_params, obs, tau), q, NEG), axis=-1).astype(jnp.int32)
+
+
+def greedy_controller(q_params, g_params, tau) -> Controller:
+    """One BCQ network acting greedily by eq. 1 on every agent's own observation."""
+    return Controller(
+        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau), s)
+    )
 
 
 def _q_of(p, obs):
@@ -158,3 +166,15 @@ def dataset_transitions(ds) -> Transition:
         next_obs=jnp.asarray(ds["next_obs"]),
         terminal=jnp.asarray(ds["terminals"]),
     )
+
+
+ALGORITHMS = [
+    Algorithm(
+        name="bcq",
+        summary="the single plain BCQ policy: no R&ESN, no filter, no selector (the ablation)",
+        needs=frozenset({"behaviors"}),
+        controller=lambda params, inputs, cfg, env: greedy_controller(
+            inputs["behaviors"]["bcq"], inputs["behaviors"]["g"], inputs["behaviors"]["tau"]
+        ),
+    )
+]

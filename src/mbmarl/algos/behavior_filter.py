@@ -20,15 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl.algos.bcq import admitted, bcq_act
+from mbmarl.algos.bcq import admitted, greedy_controller
 from mbmarl.nets import apply_mlp
-from mbmarl.rollout import Controller, rollout
-
-
-def greedy_controller(q_params, g_params, tau) -> Controller:
-    return Controller(
-        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau), s)
-    )
+from mbmarl.rollout import rollout
 
 
 def evaluate_pool(env, params, q_stack, g_params, tau, key, episodes: int):

@@ -10,13 +10,14 @@ Choices the paper leaves open: epsilon decays linearly from ``eps_start`` to ``e
 buffer holds ``learning_starts`` transitions; buffer capacity ``buffer_size``; batch 64.
 ``policy="random"`` collects with uniform random actions and no learning.
 
-The whole loop is compiled: one ``lax.scan`` over the steps of an episode nested in a scan over
-a chunk of episodes; Python only runs between chunks (progress display).
+The whole loop is compiled (the episode scan and chunked driver of :mod:`mbmarl.loop`, vmapped
+over seeds); Python only runs between chunks (progress display). Seed s draws from its own
+collection stream, ``phase_key(s, "collect")``.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -26,6 +27,7 @@ import numpy as np
 import optax
 
 from mbmarl import buffer as rb
+from mbmarl import loop
 from mbmarl.data import Dataset, sort_rows
 from mbmarl.errors import require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
@@ -46,7 +48,6 @@ class DQNConfig:
     batch_size: int = 64
     learning_starts: int = 1_000
     target_every: int = 100
-    seed: int = 0
     chunk: int = 10  # episodes per compiled call
 
     def validate(self):
@@ -78,23 +79,16 @@ def epsilon(cfg: DQNConfig, t, total_steps):
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
 
 
-def epsilon_greedy(key, q_values, eps):
-    k1, k2 = jax.random.split(key)
-    n, a = q_values.shape
-    explore = jax.random.uniform(k1, (n,)) < eps
-    rand = jax.random.randint(k2, (n,), 0, a)
-    return jnp.where(explore, rand, jnp.argmax(q_values, -1)).astype(jnp.int32)
-
-
 def make_collect(env, params, cfg: DQNConfig):
-    """Return (init(key) -> carry, run_chunk(carry, keys[chunk]) -> (carry, rows))."""
+    """Return (init(key, _) -> carry, run_chunk(carry, keys [C], _) -> (carry, (rows, summary)))."""
     cfg.validate()
     optimizer = optax.adam(cfg.lr)
     n, steps = env.num_agents, int(env.max_steps)
     total = cfg.episodes * steps
     learn = cfg.policy == "dqn"
+    warm = max(cfg.learning_starts, cfg.batch_size)
 
-    def init(key):
+    def init(key, _inputs=None):
         q = init_mlp(key, mlp_sizes(env.obs_dim, cfg.hidden, env.num_actions), env.obs_scale())
         example = Transition(
             jnp.zeros(env.obs_dim),
@@ -107,106 +101,99 @@ def make_collect(env, params, cfg: DQNConfig):
             init_qstate(q, optimizer), rb.init(example, cfg.buffer_size), jnp.zeros((), jnp.int32)
         )
 
-    def env_step(carry_ep, key):
-        carry, obs, state = carry_ep
-        k_act, k_env, k_sample = jax.random.split(key, 3)
+    def act(key, carry, ep, obs):
         if learn:
             eps = epsilon(cfg, carry.t, total)
-            actions = epsilon_greedy(k_act, apply_mlp(carry.qs.params, obs), eps)
-        else:
-            actions = jax.random.randint(k_act, (n,), 0, env.num_actions).astype(jnp.int32)
-        active = ~state.done
-        next_obs, state, rewards, done, info = env.step(k_env, state, actions, params)
-        terminal = info["reached"] | info["failed"]
-        tr = Transition(obs, actions, rewards, next_obs, terminal)
+            return loop.epsilon_greedy(key, apply_mlp(carry.qs.params, obs), eps), ep
+        return jax.random.randint(key, (n,), 0, env.num_actions).astype(jnp.int32), ep
+
+    def learn_step(key, carry, ep, s: loop.Step):
+        terminal = s.info["reached"] | s.info["failed"]
         qs, buf = carry.qs, carry.buf
         if learn:
-            buf = rb.add(buf, tr, active)
-            batch = rb.sample(buf, k_sample, cfg.batch_size)
-
-            def do_update(qs):
-                return q_update(
-                    qs, batch, optimizer, gamma=cfg.gamma, target_every=cfg.target_every
-                )[0]
-
-            qs = jax.lax.cond(
-                buf.size >= max(cfg.learning_starts, cfg.batch_size), do_update, lambda qs: qs, qs
+            buf = rb.add(
+                buf, Transition(s.obs, s.actions, s.rewards, s.next_obs, terminal), s.active
             )
+            batch = rb.sample(buf, key, cfg.batch_size)
+            new_qs = q_update(qs, batch, optimizer, gamma=cfg.gamma, target_every=cfg.target_every)[
+                0
+            ]
+            qs = loop.masked(buf.size >= warm, new_qs, qs)
         row = {
-            "obs": obs,
-            "actions": actions,
-            "rewards": rewards,
-            "next_obs": next_obs,
+            "obs": s.obs,
+            "actions": s.actions,
+            "rewards": s.rewards,
+            "next_obs": s.next_obs,
             "terminals": terminal,
-            "truncations": info["truncated"] & active & ~terminal,
-            "active": active,
+            "truncations": s.info["truncated"] & s.active & ~terminal,
+            "active": s.active,
         }
-        return (CollectCarry(qs, buf, carry.t + 1), next_obs, state), row
+        return CollectCarry(qs, buf, carry.t + 1), ep, row
 
-    def episode(carry, key):
-        k_reset, k_steps = jax.random.split(key)
-        obs, state = env.reset(k_reset, params)
-        (carry, _, state), rows = jax.lax.scan(
-            env_step, (carry, obs, state), jax.random.split(k_steps, steps)
-        )
-        summary = {
-            "returns": rows["rewards"].sum(0),
-            "steps": state.steps,
-            "success": state.success,
-        }
-        return carry, (rows, summary)
+    hooks = loop.Hooks(begin=lambda key, carry, obs: (), act=act, learn=learn_step)
 
-    @jax.jit
-    def run_chunk(carry, keys):
-        return jax.lax.scan(episode, carry, keys)
+    def episode(carry, key, _inputs):
+        carry, _, rows, state, total_r = loop.run_episode(env, params, hooks, carry, key, steps)
+        return carry, (rows, {"returns": total_r, "steps": state.steps, "success": state.success})
 
-    return init, run_chunk
+    return init, loop.episode_chunks(episode)
 
 
-def collect(env, cfg: DQNConfig | None = None, params=None, progress=None, env_spec=None):
-    """Run phase 1; returns (Dataset, final Q-network params).
+def collect(env, cfg: DQNConfig | None = None, seed: int = 0, progress=None):
+    """Run phase 1 for one seed; returns (Dataset, final Q-network params).
 
     ``progress(done_episodes, total, summary)`` is called between compiled chunks."""
+    ((ds, q),) = collect_seeds(env, cfg, [seed], progress)
+    return ds, q
+
+
+def collect_seeds(env, cfg: DQNConfig | None = None, seeds=(0,), progress=None):
+    """Phase 1 for several seeds in one compiled loop: ``[(Dataset, Q params)]`` per seed."""
     cfg = cfg or DQNConfig()
-    if params is None:  # seeds share one compiled loop: the seed only changes the keys
-        init, run_chunk = _cached_collect(env, replace(cfg, seed=0))
-        params = env.default_params()
-    else:
-        init, run_chunk = make_collect(env, params, cfg)
-    k_init, k_run = jax.random.split(jax.random.PRNGKey(cfg.seed))
-    carry = init(k_init)
-    ep_keys = jax.random.split(k_run, cfg.episodes)
-    parts, summaries = [], []
-    for start in range(0, cfg.episodes, cfg.chunk):
-        keys = ep_keys[start : start + cfg.chunk]
-        carry, (rows, summ) = run_chunk(carry, keys)
-        rows, summ = jax.device_get((rows, summ))
-        parts.append(_flatten_rows(rows, start))
-        summaries.append(summ)
+    init, run_chunk = _cached_collect(env, cfg)
+    keys = jnp.stack([loop.phase_key(s, "collect") for s in seeds])
+
+    def keep(out, start):
+        rows, summ = out
+        return [_flatten_rows(loop.unstack(rows, i), start) for i in range(len(seeds))], summ
+
+    def report(done, total, out):
         if progress:
-            progress(start + len(keys), cfg.episodes, summ)
-    arrays = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-    ep = {k: np.concatenate([s[k] for s in summaries]) for k in summaries[0]}
-    arrays = sort_rows(arrays)
+            progress(done, total, loop.unstack(out[1], 0))
+
+    carry, parts = loop.drive(
+        init, run_chunk, keys, cfg.episodes, cfg.chunk, keep=keep, progress=report
+    )
+    summ = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *[p[1] for p in parts])
+    out = []
+    for i, s in enumerate(seeds):
+        arrays = {k: np.concatenate([p[0][i][k] for p in parts]) for k in parts[0][0][i]}
+        ds = _dataset(env, cfg, s, sort_rows(arrays), loop.unstack(summ, i))
+        out.append((ds, loop.unstack(carry.qs.params, i)))
+    return out
+
+
+def _dataset(env, cfg: DQNConfig, seed: int, arrays: dict, ep: dict) -> Dataset:
     arrays["episode_returns"] = ep["returns"].astype(np.float32)
     arrays["episode_steps"] = ep["steps"].astype(np.int32)
     arrays["episode_success"] = ep["success"].astype(bool)
     arrays["episode_avg_reward"] = (
         ep["returns"].sum(1) / np.maximum(ep["steps"].sum(1), 1)
     ).astype(np.float32)
+    spec = getattr(env, "spec", None)
     meta = {
         "env": env.describe(),
-        "env_spec": env_spec,
+        "env_spec": spec.to_dict() if spec is not None else None,
         "num_actions": env.num_actions,
         "obs_scale": env.obs_scale().tolist(),
         "policy": cfg.policy,
         "collector": asdict(cfg),
-        "seed": cfg.seed,
+        "seed": seed,
         "episodes": cfg.episodes,
         "agents": env.num_agents,
         "mean_return": float(ep["returns"].mean()),
     }
-    return Dataset(arrays, meta), carry.qs.params
+    return Dataset(arrays, meta)
 
 
 @lru_cache(maxsize=8)

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mbmarl.algos.registry import Algorithm
 from mbmarl.rollout import Controller
 
 CAST, PROBE, RETURN = 0, 1, 2
@@ -116,4 +117,17 @@ def random_walk(num_actions: int) -> Controller:
     return Controller("random", init, act)
 
 
-SEARCHERS = {"gradient": gradient_ascent, "random": random_walk}
+ALGORITHMS = [
+    Algorithm(
+        name="gradient",
+        summary="density gradient-ascent tracking on the agent's own readings (model-based)",
+        needs=frozenset({"concentration"}),
+        controller=lambda params, inputs, cfg, env: gradient_ascent(env.num_actions),
+    ),
+    Algorithm(
+        name="random",
+        summary="uniform random walk (a reference, not part of the main job)",
+        default=False,
+        controller=lambda params, inputs, cfg, env: random_walk(env.num_actions),
+    ),
+]

@@ -15,7 +15,10 @@ Networks (the paper):
   then the actions in the same order; states divided by ``env.obs_scale()``;
 - critic lr 0.005, actor lr 0.001 (Adam), gamma 0.99.
 
-Communication (:mod:`mbmarl.comm`, failure probability ``p`` of :func:`make_maac`): after every
+Registered as the algorithm ``maac`` (config section ``[maac]``; p from ``[comm]``).
+
+Communication (:mod:`mbmarl.comm`, failure probability ``p = inputs["comm_loss"]``, a runtime
+value): after every
 environment step each agent sends (its new state, the action it just took) to every other agent,
 each directed message lost with probability p (one :func:`comm_step` per step; the last received
 actions are kept in an array ``[receiver, sender, A]`` updated with the same arrival mask as the
@@ -52,11 +55,9 @@ Choices the paper leaves open:
   step is stored, isolated or not (the view is then stale, which is what it has);
 - weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds).
 
-The whole loop is compiled: a ``lax.scan`` over the ``env.max_steps`` steps of an episode inside
-a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure (and jitted), so
-``jax.vmap`` over a leading seed axis of the carry and the episode keys trains several seeds at
-once. p is kept in the carry (``carry.p``), so one compiled ``run_chunk`` serves every p and a
-vmap can batch different p too.
+The whole loop is compiled (:mod:`mbmarl.loop`: blocks of ``train_every`` steps, each followed
+by the update). ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a leading seed axis of
+the carry, the episode keys and the inputs trains several seeds (and several p) at once.
 """
 
 from __future__ import annotations
@@ -70,10 +71,10 @@ import numpy as np
 import optax
 
 from mbmarl import buffer as rb
-from mbmarl.algos.reinforce import train_chunks
+from mbmarl import loop
+from mbmarl.algos.registry import Algorithm
 from mbmarl.comm import CommState, comm_init, comm_step, isolated, selector_inputs
-from mbmarl.errors import MbmarlError, require
-from mbmarl.metrics import episode_metrics
+from mbmarl.errors import require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.rollout import Controller
 
@@ -132,7 +133,6 @@ class MAACCarry(NamedTuple):
     critic_opt: object
     buf: rb.Buffer  # data [n, capacity, ...], pos [n], size [n]
     updates: jax.Array  # [n] int32, updates performed per agent
-    p: jax.Array  # [] float32, the message loss probability (a traced value, not a constant)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -184,10 +184,6 @@ def init_agents(key, env, cfg: MAACConfig):
 # The per-agent update
 
 
-def _masked(do, new, old):
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(do, x, y), new, old)
-
-
 def _soft(tau, new, target):
     return jax.tree_util.tree_map(lambda x, y: tau * x + (1.0 - tau) * y, new, target)
 
@@ -235,7 +231,7 @@ def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
             updates + 1,
         )
         old = (actor, critic, t_actor, t_critic, a_opt, c_opt, updates)
-        return _masked(do, new, old)
+        return loop.masked(do, new, old)
 
     def update(c: MAACCarry, batch: MTransition, do):
         out = jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None))(
@@ -269,39 +265,33 @@ def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
 # Training
 
 
-def _optimizer(lr, max_grad_norm):
-    adam = optax.adam(lr)
-    if max_grad_norm > 0:
-        return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam)
-    return adam
+class EpisodeState(NamedTuple):
+    comm: CommState
+    last_act: jax.Array  # [receiver, sender, A] last received actions
+    noise: jax.Array  # [n, A] Ornstein-Uhlenbeck state
+    sent: jax.Array  # [n, A] the action vectors of the current step
+    active: jax.Array  # [n] active before the last step
 
 
-def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
-    """Return ``(init(key) -> carry, run_chunk(carry, episode_keys [C]) -> (carry, metrics))``.
-
-    ``p``: the probability that each directed message is lost (0: perfect communication). It
-    is kept in the carry (``carry.p``), so one compiled ``run_chunk`` serves every p (replace it
-    with ``carry._replace(p=...)``) and ``jax.vmap`` can sweep p alongside seeds.
+def make_maac(env, env_params, cfg: MAACConfig | None = None):
+    """Return ``(init(key, inputs) -> carry, run_chunk(carry, keys [C], inputs) -> (carry,
+    metrics))`` with ``inputs = {"comm_loss": p}``, the probability that each directed message
+    is lost (0: perfect communication), a traced value: one compiled loop serves every p.
     ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode, stacked (leading C)."""
     cfg = cfg or MAACConfig()
     cfg.validate()
-    if isinstance(p, (int, float)) and not 0.0 <= p <= 1.0:
-        raise MbmarlError(f"communication failure probability must be in [0, 1], got {p}")
     n, d, a = env.num_agents, env.obs_dim, env.num_actions
     steps = int(env.max_steps)
-    actor_opt = _optimizer(cfg.actor_lr, cfg.max_grad_norm)
-    critic_opt = _optimizer(cfg.critic_lr, cfg.max_grad_norm)
+    actor_opt = loop.make_optimizer(cfg.actor_lr, cfg.max_grad_norm)
+    critic_opt = loop.make_optimizer(cfg.critic_lr, cfg.max_grad_norm)
     update = make_update(env, cfg, actor_opt, critic_opt)
     warm = max(cfg.learning_starts, cfg.batch_size)
 
-    @jax.jit
-    def init(key):
+    def init(key, inputs=None):
         actor, critic = init_agents(key, env, cfg)
         example = MTransition(
             jnp.zeros(n * d), jnp.zeros(n * a), jnp.zeros(()), jnp.zeros(n * d), jnp.zeros((), bool)
         )
-        one_buf = rb.init(example, cfg.buffer_size)
-        buf = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), one_buf)
         return MAACCarry(
             actor=actor,
             critic=critic,
@@ -309,74 +299,56 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None, p=0.5):
             target_critic=critic,
             actor_opt=jax.vmap(actor_opt.init)(actor),
             critic_opt=jax.vmap(critic_opt.init)(critic),
-            buf=buf,
+            buf=rb.init_per_agent(example, cfg.buffer_size, n),
             updates=jnp.zeros(n, jnp.int32),
-            p=jnp.asarray(p, jnp.float32),
         )
 
-    def env_step(c, key):
-        carry, obs, state, cs, last_act, noise, _ = c
-        k_noise, k_env, k_comm = jax.random.split(key, 3)
-        out = jax.vmap(actor_forward)(carry.actor, obs)
-        noise = ou_step(k_noise, noise, cfg.ou_theta, cfg.ou_sigma)
-        moves = discrete_move(out, noise)
-        sent = jnp.clip(out + noise, -1.0, 1.0)
-        active = ~state.done
-        next_obs, state, rewards, _, info = env.step(k_env, state, moves, env_params)
-        cs_next = comm_step(k_comm, cs, next_obs, carry.p)
-        last_act = jnp.where(cs_next.received[..., None], sent[None], last_act)
-        tr = MTransition(
-            states=selector_inputs(cs),
-            actions=rotate(last_act),
-            reward=rewards,
-            next_states=selector_inputs(cs_next),
-            terminal=info["reached"] | info["failed"],
+    def hooks(p):
+        def begin(key, carry, obs):
+            zeros = jnp.zeros((n, a))
+            return EpisodeState(
+                comm_init(obs), jnp.zeros((n, n, a)), zeros, zeros, jnp.zeros(n, bool)
+            )
+
+        def act(key, carry, ep, obs):
+            out = jax.vmap(actor_forward)(carry.actor, obs)
+            noise = ou_step(key, ep.noise, cfg.ou_theta, cfg.ou_sigma)
+            sent = jnp.clip(out + noise, -1.0, 1.0)
+            return discrete_move(out, noise), ep._replace(noise=noise, sent=sent)
+
+        def learn(key, carry, ep, s: loop.Step):
+            cs_next = comm_step(key, ep.comm, s.next_obs, p)
+            last_act = jnp.where(cs_next.received[..., None], ep.sent[None], ep.last_act)
+            tr = MTransition(
+                states=selector_inputs(ep.comm),
+                actions=rotate(last_act),
+                reward=s.rewards,
+                next_states=selector_inputs(cs_next),
+                terminal=s.info["reached"] | s.info["failed"],
+            )
+            carry = carry._replace(buf=rb.add_per_agent(carry.buf, tr, s.active))
+            return carry, ep._replace(comm=cs_next, last_act=last_act, active=s.active), None
+
+        def after_block(key, carry, ep):
+            """One update per agent still active and not isolated at the block's last step."""
+            do = ep.active & ~isolated(ep.comm) & (carry.buf.size >= warm)
+            batch = rb.sample_per_agent(carry.buf, key, cfg.batch_size)
+            return jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
+
+        return loop.Hooks(begin, act, learn, after_block=after_block)
+
+    def episode(carry, key, inputs):
+        h = hooks(inputs["comm_loss"])
+        carry, metrics, *_ = loop.run_episode(
+            env, env_params, h, carry, key, steps, block=cfg.train_every
         )
-        carry = carry._replace(buf=jax.vmap(rb.add_one)(carry.buf, tr, active))
-        return (carry, next_obs, state, cs_next, last_act, noise, active), rewards
+        return carry, metrics
 
-    def block(c, keys):
-        """``train_every`` steps, then one update per agent still active and not isolated at
-        the last of them (a fixed structure: under vmap a conditional would run every step)."""
-        c, rewards = jax.lax.scan(env_step, c, keys[1:])
-        carry, obs, state, cs, last_act, noise, active = c
-        do = active & ~isolated(cs) & (carry.buf.size >= warm)
-        batch = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
-            carry.buf, jax.random.split(keys[0], n)
-        )
-        carry = jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
-        return (carry, obs, state, cs, last_act, noise, active), rewards.sum(0)
-
-    blocks = -(-steps // cfg.train_every)  # steps past the limit are no-ops: everyone is done
-
-    def episode(carry: MAACCarry, key):
-        k_reset, k_steps = jax.random.split(key)
-        obs, state = env.reset(k_reset, env_params)
-        c0 = (
-            carry,
-            obs,
-            state,
-            comm_init(obs),
-            jnp.zeros((n, n, a)),
-            jnp.zeros((n, a)),
-            jnp.zeros(n, bool),
-        )
-        keys = jax.random.split(k_steps, blocks * (cfg.train_every + 1))
-        (carry, _, state, *_), rewards = jax.lax.scan(
-            block, c0, keys.reshape(blocks, cfg.train_every + 1, *keys.shape[1:])
-        )
-        return carry, episode_metrics(rewards.sum(0), state)
-
-    @jax.jit
-    def run_chunk(carry, keys):
-        return jax.lax.scan(episode, carry, keys)
-
-    return init, run_chunk
+    return init, loop.episode_chunks(episode)
 
 
-def controller(carry_or_params) -> Controller:
+def controller(actor) -> Controller:
     """Greedy evaluation: each agent moves ``argmax`` of its own actor output (no noise)."""
-    actor = getattr(carry_or_params, "actor", carry_or_params)
 
     def init(key, obs):
         return None
@@ -388,21 +360,14 @@ def controller(carry_or_params) -> Controller:
     return Controller("maac", init, act)
 
 
-def train(
-    env,
-    cfg: MAACConfig | None = None,
-    episodes: int = 200,
-    seed: int = 0,
-    progress=None,
-    chunk: int = 10,
-    p=0.5,
-    env_params=None,
-):
-    """Train ``episodes`` episodes; returns ``(carry, metrics)`` with numpy metrics ``[episodes]``.
-
-    ``progress(done_episodes, total, chunk_metrics)`` is called between compiled chunks."""
-    if episodes < 1 or chunk < 1:
-        raise MbmarlError(f"episodes and chunk must be >= 1, got {episodes}, {chunk}")
-    env_params = env.default_params() if env_params is None else env_params
-    init, run_chunk = make_maac(env, env_params, cfg, p)
-    return train_chunks(init, run_chunk, episodes, seed, progress, chunk)
+ALGORITHMS = [
+    Algorithm(
+        name="maac",
+        summary="multi-agent actor-critic (MADDPG) whose updates need messages",
+        config=MAACConfig,
+        needs=frozenset({"comm"}),
+        make_trainer=make_maac,
+        params=lambda carry: carry.actor,
+        controller=lambda params, inputs, cfg, env: controller(params),
+    )
+]

@@ -34,9 +34,9 @@ to a Monte-Carlo method). Choices the paper leaves open:
 - weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds), observations divided
   by ``env.obs_scale()`` (a fixed, untrained leaf ``scale`` of the parameters).
 
-The whole loop is compiled: a ``lax.scan`` over the ``env.max_steps`` steps of an episode inside
-a scan over a chunk of episodes. ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a
-leading seed axis of the carry and the episode keys trains several seeds at once.
+Registered as the algorithm ``reinforce`` (config section ``[reinforce]``). The whole loop is
+compiled (:mod:`mbmarl.loop`, the update in the episode's end hook). ``init`` and ``run_chunk``
+are pure, so ``jax.vmap`` over a leading seed axis trains several seeds at once.
 """
 
 from __future__ import annotations
@@ -49,8 +49,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl.errors import MbmarlError, require
-from mbmarl.metrics import episode_metrics
+from mbmarl import loop
+from mbmarl.algos.registry import Algorithm
+from mbmarl.errors import require
 from mbmarl.nets import init_mlp
 from mbmarl.rollout import Controller
 
@@ -154,13 +155,6 @@ def reinforce_loss(params, obs, actions, rewards, mask, cfg: ReinforceConfig):
     return loss, {"pg": pg, "value_loss": v_loss, "entropy": entropy}
 
 
-def make_optimizer(cfg: ReinforceConfig) -> optax.GradientTransformation:
-    adam = optax.adam(cfg.lr)
-    if cfg.max_grad_norm > 0:
-        return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
-    return adam
-
-
 def update_agents(params, opt_state, optimizer, obs, actions, rewards, mask, cfg):
     """One Adam step per agent from its own episode; data with a leading agent axis."""
 
@@ -177,59 +171,42 @@ def update_agents(params, opt_state, optimizer, obs, actions, rewards, mask, cfg
 
 
 def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
-    """Return ``(init(key) -> carry, run_chunk(carry, episode_keys [C]) -> (carry, metrics))``.
-
-    ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode, stacked (leading C)."""
+    """Return ``(init(key, _) -> carry, run_chunk(carry, episode_keys [C], _) -> (carry,
+    metrics))``; ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode."""
     cfg = cfg or ReinforceConfig()
     cfg.validate()
-    optimizer = make_optimizer(cfg)
+    optimizer = loop.make_optimizer(cfg.lr, cfg.max_grad_norm)
     steps = int(env.max_steps)
 
-    @jax.jit
-    def init(key):
+    def init(key, inputs=None):
         params = init_agents(key, env, cfg)
         return ReinforceCarry(params, jax.vmap(optimizer.init)(params), jnp.zeros((), jnp.int32))
 
-    def episode(carry: ReinforceCarry, key):
-        k_reset, k_steps = jax.random.split(key)
-        obs, state = env.reset(k_reset, env_params)
+    def act(key, carry, ep, obs):
+        logits, _ = jax.vmap(apply_net)(carry.params, obs)
+        return jax.random.categorical(key, logits).astype(jnp.int32), ep
 
-        def env_step(c, k):
-            obs, state = c
-            k_act, k_env = jax.random.split(k)
-            logits, _ = jax.vmap(apply_net)(carry.params, obs)
-            actions = jax.random.categorical(k_act, logits).astype(jnp.int32)
-            active = ~state.done
-            next_obs, state, rewards, _, _ = env.step(k_env, state, actions, env_params)
-            return (next_obs, state), (obs, actions, rewards, active)
+    def learn(key, carry, ep, s: loop.Step):
+        return carry, ep, (s.obs, s.actions, s.rewards, s.active)
 
-        (_, state), (obs_t, act_t, rew_t, act_mask) = jax.lax.scan(
-            env_step, (obs, state), jax.random.split(k_steps, steps)
-        )
+    def end(key, carry, ep, outs, state):
         agent_major = lambda x: jnp.swapaxes(x, 0, 1)  # [T, n, ...] -> [n, T, ...]
         params, opt_state, _ = update_agents(
-            carry.params,
-            carry.opt_state,
-            optimizer,
-            agent_major(obs_t),
-            agent_major(act_t),
-            agent_major(rew_t),
-            agent_major(act_mask),
-            cfg,
+            carry.params, carry.opt_state, optimizer, *map(agent_major, outs), cfg
         )
-        metrics = episode_metrics(rew_t.sum(0), state)
-        return ReinforceCarry(params, opt_state, carry.episodes + 1), metrics
+        return ReinforceCarry(params, opt_state, carry.episodes + 1), {}
 
-    @jax.jit
-    def run_chunk(carry, keys):
-        return jax.lax.scan(episode, carry, keys)
+    hooks = loop.Hooks(begin=lambda key, carry, obs: (), act=act, learn=learn, end=end)
 
-    return init, run_chunk
+    def episode(carry, key, inputs):
+        carry, metrics, *_ = loop.run_episode(env, env_params, hooks, carry, key, steps)
+        return carry, metrics
+
+    return init, loop.episode_chunks(episode)
 
 
-def controller(carry_or_params) -> Controller:
+def controller(params) -> Controller:
     """Greedy evaluation: each agent takes the argmax of its own policy logits."""
-    params = getattr(carry_or_params, "params", carry_or_params)
 
     def init(key, obs):
         return None
@@ -241,38 +218,13 @@ def controller(carry_or_params) -> Controller:
     return Controller("reinforce", init, act)
 
 
-def train(
-    env,
-    cfg: ReinforceConfig | None = None,
-    episodes: int = 200,
-    seed: int = 0,
-    progress=None,
-    chunk: int = 10,
-    env_params=None,
-):
-    """Train ``episodes`` episodes; returns ``(carry, metrics)`` with numpy metrics ``[episodes]``.
-
-    ``progress(done_episodes, total, chunk_metrics)`` is called between compiled chunks."""
-    if episodes < 1 or chunk < 1:
-        raise MbmarlError(f"episodes and chunk must be >= 1, got {episodes}, {chunk}")
-    env_params = env.default_params() if env_params is None else env_params
-    init, run_chunk = make_reinforce(env, env_params, cfg)
-    return train_chunks(init, run_chunk, episodes, seed, progress, chunk)
-
-
-def train_chunks(init, run_chunk, episodes: int, seed: int, progress=None, chunk: int = 10):
-    """Drive any ``(init, run_chunk)`` pair: the seed's key splits into the init key and the
-    episode keys; chunks of ``chunk`` episodes (the last may be shorter and compiles again)."""
-    k_init, k_run = jax.random.split(jax.random.PRNGKey(seed))
-    carry = init(k_init)
-    ep_keys = jax.random.split(k_run, episodes)
-    parts = []
-    for start in range(0, episodes, chunk):
-        keys = ep_keys[start : start + chunk]
-        carry, m = run_chunk(carry, keys)
-        m = jax.device_get(m)
-        parts.append(m)
-        if progress:
-            progress(start + len(keys), episodes, m)
-    metrics = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in parts[0]}
-    return carry, metrics
+ALGORITHMS = [
+    Algorithm(
+        name="reinforce",
+        summary="decentralized REINFORCE with a value baseline, no communication",
+        config=ReinforceConfig,
+        make_trainer=make_reinforce,
+        params=lambda carry: carry.params,
+        controller=lambda params, inputs, cfg, env: controller(params),
+    )
+]

@@ -1,5 +1,8 @@
 """Phase 3, the behavior selectors (Sect. II-C, Fig. 3, eq. 3): MBMARL online training.
 
+Registered as the algorithm ``mbmarl`` (config section ``[selector]``; the message-loss
+probability p comes from ``[comm]`` as a runtime value, so one compiled loop serves every p).
+
 Each agent has its own selector C_theta, a Q-network over behavior ids whose input is the states
 of all agents as this agent last received them (own current state first, then the others in
 cyclic order; see :mod:`mbmarl.comm`). Every ``switch_interval`` steps the selector picks a
@@ -31,10 +34,11 @@ import numpy as np
 import optax
 
 from mbmarl import buffer as rb
+from mbmarl import loop
 from mbmarl.algos.bcq import bcq_act
+from mbmarl.algos.registry import Algorithm
 from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
 from mbmarl.errors import require
-from mbmarl.metrics import episode_metrics
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.qlearn import QState, init_qstate, max_next, q_update
 from mbmarl.rollout import Controller
@@ -43,7 +47,6 @@ from mbmarl.rollout import Controller
 @dataclass(frozen=True)
 class SelectorConfig:
     switch_interval: int = 10
-    comm_loss: float = 0.5  # p, probability that a message is lost
     hidden: tuple[int, ...] = (256,)
     lr: float = 1e-3
     gamma: float = 0.95
@@ -54,12 +57,10 @@ class SelectorConfig:
     target: str = "sarsa"  # or "max"
     buffer_size: int = 10_000
     batch_size: int = 32
-    seed: int = 0
 
     def validate(self):
         checks = {
             "switch_interval": self.switch_interval >= 1,
-            "comm_loss": 0.0 <= self.comm_loss <= 1.0,
             "lr": self.lr > 0,
             "gamma": 0 <= self.gamma <= 1,
             "eps_start": 0 <= self.eps_start <= 1,
@@ -101,25 +102,29 @@ class PickState(NamedTuple):
 
 
 def behavior_params(behaviors) -> dict:
-    """The arrays of a :class:`BehaviorSet` that acting needs, as a pytree (vmappable)."""
-    return {"q": behaviors.q, "g": behaviors.g}
+    """The arrays of a :class:`BehaviorSet` that acting needs, as a pytree (vmappable): the
+    behaviors ``q``, the shared ``g``, the plain BCQ network ``bcq`` and ``tau``."""
+    return {
+        "q": behaviors.q,
+        "g": behaviors.g,
+        "bcq": behaviors.bcq,
+        "tau": jnp.asarray(behaviors.tau, jnp.float32),
+    }
 
 
-def behavior_actions(beh: dict, tau: float, b, obs):
+def num_behaviors(beh: dict) -> int:
+    return int(jax.tree_util.tree_leaves(beh["q"])[0].shape[0])
+
+
+def behavior_actions(beh: dict, b, obs):
     """Agent i acts with behavior b[i] on its own observation (eq. 1)."""
-    acts = jax.vmap(lambda q: bcq_act(q, beh["g"], obs, tau))(beh["q"])
+    acts = jax.vmap(lambda q: bcq_act(q, beh["g"], obs, beh["tau"]))(beh["q"])
     return jnp.take_along_axis(acts, b[None, :], axis=0)[0]
 
 
 def _choose(key, sel_params, inputs, eps):
     """Per-agent epsilon-greedy over behavior ids, each agent with its own network."""
-    q = jax.vmap(apply_mlp)(sel_params, inputs)  # [n, B]
-    k1, k2 = jax.random.split(key)
-    n, nb = q.shape
-    explore = jax.random.uniform(k1, (n,)) < eps
-    return jnp.where(explore, jax.random.randint(k2, (n,), 0, nb), jnp.argmax(q, -1)).astype(
-        jnp.int32
-    )
+    return loop.epsilon_greedy(key, jax.vmap(apply_mlp)(sel_params, inputs), eps)
 
 
 def pick_init(key, sel_params, obs, eps) -> PickState:
@@ -129,13 +134,14 @@ def pick_init(key, sel_params, obs, eps) -> PickState:
     return PickState(comm, b, inputs, jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32))
 
 
-def pick_next(key, ps: PickState, obs, sel_params, eps, cfg: SelectorConfig) -> PickState:
-    """After a step: the new observations travel over the lossy link, then maybe a new pick."""
+def pick_next(key, ps: PickState, obs, sel_params, eps, p, switch_interval: int) -> PickState:
+    """After a step: the new observations travel over the lossy link (each message lost with
+    probability ``p``), then maybe a new pick."""
     k_comm, k_choose = jax.random.split(key)
-    comm = comm_step(k_comm, ps.comm, obs, cfg.comm_loss)
+    comm = comm_step(k_comm, ps.comm, obs, p)
     inputs = selector_inputs(comm)
     t = ps.t + 1
-    switch = t % cfg.switch_interval == 0
+    switch = t % switch_interval == 0
     b = jnp.where(switch, _choose(k_choose, sel_params, inputs, eps), ps.behavior)
     return PickState(comm, b, inputs, t, ps.picks + switch.astype(jnp.int32))
 
@@ -146,15 +152,15 @@ class MBMARLCarry(NamedTuple):
     picks: jax.Array  # total selections so far (epsilon schedule across episodes)
 
 
-def make_mbmarl(env, env_params, num_behaviors: int, tau: float, cfg: SelectorConfig | None = None):
-    """Return (init(key) -> carry, run_chunk(carry, keys[C], beh) -> (carry, metrics[C])).
+def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
+    """Return (init(key, inputs) -> carry, run_chunk(carry, keys[C], inputs) -> (carry, metrics)).
 
-    ``beh`` is :func:`behavior_params` of the behavior set. Pure and vmappable over a leading
-    seed axis of carry, keys and beh (each seed may have its own behavior set)."""
+    ``inputs``: ``{"behaviors": behavior_params(...), "comm_loss": p}``. Pure and vmappable
+    over a leading seed axis of carry, keys and inputs (each seed its own behavior set and p)."""
     cfg = cfg or SelectorConfig()
     cfg.validate()
     n, steps = env.num_agents, int(env.max_steps)
-    in_dim, nb = n * env.obs_dim, int(num_behaviors)
+    in_dim = n * env.obs_dim
     optimizer = optax.adam(cfg.lr)
     scale = np.tile(env.obs_scale(), n)
     next_value = sarsa_next if cfg.target == "sarsa" else max_next
@@ -166,11 +172,11 @@ def make_mbmarl(env, env_params, num_behaviors: int, tau: float, cfg: SelectorCo
         next_value=next_value,
     )
 
-    def init(key):
-        keys = jax.random.split(key, n)
+    def init(key, inputs):
+        nb = num_behaviors(inputs["behaviors"])
         sel = jax.vmap(
             lambda k: init_qstate(init_mlp(k, mlp_sizes(in_dim, cfg.hidden, nb), scale), optimizer)
-        )(keys)
+        )(jax.random.split(key, n))
         example = SelTransition(
             jnp.zeros(in_dim),
             jnp.zeros((), jnp.int32),
@@ -179,66 +185,49 @@ def make_mbmarl(env, env_params, num_behaviors: int, tau: float, cfg: SelectorCo
             jnp.zeros((), bool),
             jnp.zeros((), jnp.int32),
         )
-        buf = jax.vmap(lambda _: rb.init(example, cfg.buffer_size))(jnp.arange(n))
-        return MBMARLCarry(sel, buf, jnp.zeros((), jnp.int32))
-
-    def env_step(beh, c, key):
-        carry, ps, obs, state, total = c
-        k_env, k_pick, k_sample = jax.random.split(key, 3)
-        active = ~state.done
-        actions = behavior_actions(beh, tau, ps.behavior, obs)
-        obs, state, rewards, _, info = env.step(k_env, state, actions, env_params)
-        eps = selector_epsilon(cfg, carry.picks + ps.picks)
-        ps2 = pick_next(k_pick, ps, obs, carry.sel.params, eps, cfg)
-        tr = SelTransition(
-            ps.inputs,
-            ps.behavior,
-            rewards,
-            ps2.inputs,
-            info["reached"] | info["failed"],
-            ps2.behavior,
+        return MBMARLCarry(
+            sel, rb.init_per_agent(example, cfg.buffer_size, n), jnp.zeros((), jnp.int32)
         )
-        buf = jax.vmap(rb.add_one)(carry.buf, tr, active)
-        batches = jax.vmap(lambda b, k: rb.sample(b, k, cfg.batch_size))(
-            buf, jax.random.split(k_sample, n)
-        )
-        ready = buf.size >= cfg.batch_size
-        new_sel, _ = jax.vmap(update)(carry.sel, batches)
-        sel = jax.tree_util.tree_map(
-            lambda new, old: jnp.where(
-                ready.reshape(ready.shape + (1,) * (new.ndim - 1)), new, old
-            ),
-            new_sel,
-            carry.sel,
-        )
-        return (MBMARLCarry(sel, buf, carry.picks), ps2, obs, state, total + rewards), None
 
-    def episode(beh, carry, key):
-        k_reset, k_pick, k_steps = jax.random.split(key, 3)
-        obs, state = env.reset(k_reset, env_params)
-        eps = selector_epsilon(cfg, carry.picks)
-        ps = pick_init(k_pick, carry.sel.params, obs, eps)
-        (carry, ps, _, state, total), _ = jax.lax.scan(
-            partial(env_step, beh),
-            (carry, ps, obs, state, jnp.zeros(n)),
-            jax.random.split(k_steps, steps),
-        )
-        carry = carry._replace(picks=carry.picks + ps.picks)
-        m = episode_metrics(total, state)
-        m["epsilon"] = selector_epsilon(cfg, carry.picks)
-        return carry, m
+    def hooks(inputs):
+        beh, p = inputs["behaviors"], inputs["comm_loss"]
 
-    def run_chunk(carry, keys, beh):
-        return jax.lax.scan(partial(episode, beh), carry, keys)
+        def begin(key, carry, obs):
+            return pick_init(key, carry.sel.params, obs, selector_epsilon(cfg, carry.picks))
 
-    return init, run_chunk
+        def act(key, carry, ps, obs):
+            return behavior_actions(beh, ps.behavior, obs), ps
+
+        def learn(key, carry, ps, s: loop.Step):
+            k_pick, k_sample = jax.random.split(key)
+            eps = selector_epsilon(cfg, carry.picks + ps.picks)
+            ps2 = pick_next(k_pick, ps, s.next_obs, carry.sel.params, eps, p, cfg.switch_interval)
+            terminal = s.info["reached"] | s.info["failed"]
+            tr = SelTransition(
+                ps.inputs, ps.behavior, s.rewards, ps2.inputs, terminal, ps2.behavior
+            )
+            buf = rb.add_per_agent(carry.buf, tr, s.active)
+            batches = rb.sample_per_agent(buf, k_sample, cfg.batch_size)
+            new_sel, _ = jax.vmap(update)(carry.sel, batches)
+            sel = loop.masked(buf.size >= cfg.batch_size, new_sel, carry.sel)
+            return MBMARLCarry(sel, buf, carry.picks), ps2, None
+
+        def end(key, carry, ps, outs, state):
+            carry = carry._replace(picks=carry.picks + ps.picks)
+            return carry, {"epsilon": selector_epsilon(cfg, carry.picks)}
+
+        return loop.Hooks(begin, act, learn, end=end)
+
+    def episode(carry, key, inputs):
+        carry, metrics, *_ = loop.run_episode(env, env_params, hooks(inputs), carry, key, steps)
+        return carry, metrics
+
+    return init, loop.episode_chunks(episode)
 
 
-def mbmarl_controller(
-    sel_params, beh: dict, tau: float, cfg: SelectorConfig, epsilon: float = 0.0
-) -> Controller:
-    """Trained selectors (greedy by default) picking behaviors over the lossy link;
-    ``beh`` is :func:`behavior_params` of the behavior set."""
+def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0):
+    """Trained selectors (greedy by default) picking behaviors over the lossy link (message
+    loss ``p``); ``beh`` is :func:`behavior_params` of the behavior set."""
 
     def init(key, obs):
         return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
@@ -246,8 +235,28 @@ def mbmarl_controller(
     def act(key, cs, obs):
         ps, started = cs  # obs: the reset state at the first call, then each step's result
         ps = jax.lax.cond(
-            started, lambda: pick_next(key, ps, obs, sel_params, epsilon, cfg), lambda: ps
+            started,
+            lambda: pick_next(key, ps, obs, sel_params, epsilon, p, cfg.switch_interval),
+            lambda: ps,
         )
-        return behavior_actions(beh, tau, ps.behavior, obs), (ps, jnp.ones((), bool))
+        return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
 
     return Controller("mbmarl", init, act)
+
+
+ALGORITHMS = [
+    Algorithm(
+        name="mbmarl",
+        summary="behavior selectors over the offline behaviors (the paper's method)",
+        config=SelectorConfig,
+        section="selector",
+        needs=frozenset({"behaviors", "comm"}),
+        make_trainer=make_mbmarl,
+        params=lambda carry: carry.sel.params,
+        label=lambda cfg: f"mbmarl (interval {cfg.switch_interval})",
+        shortcuts=("switch_interval",),
+        controller=lambda params, inputs, cfg, env: mbmarl_controller(
+            params, inputs["behaviors"], cfg, inputs["comm_loss"]
+        ),
+    )
+]

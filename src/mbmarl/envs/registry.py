@@ -1,66 +1,155 @@
-"""Environments by name, from a JSON-able spec stored in datasets, behavior sets and run folders.
+"""Environments by name, from a frozen :class:`EnvSpec` stored in datasets, behavior sets and
+run folders (as a JSON dict).
 
-A spec: ``{"env": name, "agents": n, "max_steps": T, "field": path or None (default field),
-"field_hash": digest, "step_size": ..., "detection_range": ...}``. Rebuilding checks the field
-file still has the recorded hash, so a run never silently uses a different field.
+A spec names the environment, the number of agents, the step limit and, for the plume
+environment, the field file (absolute path; ``None``: the built-in default field), its hash and
+the step size and detection range. :func:`make_env` builds the environment and attaches the
+spec with the field's hash filled in (``env.spec``); rebuilding from a recorded spec checks that
+the field file still has the recorded hash, so a run never silently uses a different field.
+
+Each environment declares its capabilities: ``"concentration"`` when its observation is
+(position, concentration reading), which the model-based searchers need. The algorithm
+registry checks them before any work starts.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from mbmarl.errors import MbmarlError
 
-ENV_NAMES = ("plume", "grid", "two-region-blue", "two-region-green")
+
+@dataclass(frozen=True)
+class EnvSpec:
+    env: str = "plume"
+    agents: int = 4
+    max_steps: int = 1000
+    field: str | None = None
+    field_hash: str | None = None
+    step_size: float | None = None
+    detection_range: float | None = None
+
+    @property
+    def capabilities(self) -> frozenset:
+        return ENVS[self.env].capabilities
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data, what: str = "environment spec") -> EnvSpec:
+        if isinstance(data, EnvSpec):
+            return data
+        if not isinstance(data, dict):
+            raise MbmarlError(f"{what} must be a mapping, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MbmarlError(f"{what}: unknown key(s) {unknown}")
+        return env_spec(
+            data.get("env", "plume"),
+            data.get("field"),
+            data.get("agents", 4),
+            data.get("max_steps", 1000),
+            data.get("step_size"),
+            data.get("detection_range"),
+            field_hash=data.get("field_hash"),
+        )
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    build: Callable  # (spec) -> env
+    capabilities: frozenset = frozenset()
+    plume_options: bool = False  # takes field, step_size, detection_range
+    single_agent: bool = False
+
+
+def _plume(spec: EnvSpec):
+    from mbmarl.envs.plume import PlumeEnv
+    from mbmarl.fields import resolve_field
+
+    fld = resolve_field(spec.field)
+    if spec.field_hash and spec.field_hash != fld.digest:
+        raise MbmarlError(
+            f"field {spec.field or 'default'} has changed since it was "
+            f"recorded (hash {fld.digest} != {spec.field_hash})"
+        )
+    env = PlumeEnv(
+        fld,
+        spec.agents,
+        max_steps=spec.max_steps,
+        step_size=spec.step_size,
+        detection_range=spec.detection_range,
+    )
+    return env, dataclasses.replace(spec, field_hash=fld.digest)
+
+
+def _grid(spec: EnvSpec):
+    from mbmarl.envs.grid import GridEnv
+
+    return GridEnv(spec.agents, max_steps=spec.max_steps), spec
+
+
+def _two_region(scenario: str):
+    def build(spec: EnvSpec):
+        from mbmarl.envs.two_region import make_two_region_env
+
+        return make_two_region_env(scenario, max_steps=spec.max_steps), spec
+
+    return build
+
+
+CONCENTRATION = frozenset({"concentration"})
+ENVS: dict[str, EnvEntry] = {
+    "plume": EnvEntry(_plume, CONCENTRATION, plume_options=True),
+    "grid": EnvEntry(_grid),
+    "two-region-blue": EnvEntry(_two_region("blue"), CONCENTRATION, single_agent=True),
+    "two-region-green": EnvEntry(_two_region("green"), CONCENTRATION, single_agent=True),
+}
+ENV_NAMES = tuple(ENVS)
 
 
 def env_spec(
-    name="plume", field=None, agents=4, max_steps=1000, step_size=None, detection_range=None
-) -> dict:
-    if name not in ENV_NAMES:
+    name="plume",
+    field=None,
+    agents=4,
+    max_steps=1000,
+    step_size=None,
+    detection_range=None,
+    field_hash=None,
+) -> EnvSpec:
+    """A checked spec (the field path made absolute, so it reloads from any directory)."""
+    if name not in ENVS:
         raise MbmarlError(f"unknown environment {name!r} (choose from {', '.join(ENV_NAMES)})")
-    if field and name != "plume":
+    entry = ENVS[name]
+    if not entry.plume_options and field:
         raise MbmarlError("--field applies to the plume environment only")
-    if name != "plume" and (step_size is not None or detection_range is not None):
+    if not entry.plume_options and (step_size is not None or detection_range is not None):
         raise MbmarlError("--step-size and --detection-range apply to the plume environment only")
-    if name.startswith("two-region") and agents != 1:
+    if entry.single_agent and agents != 1:
         raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
-    spec = {"env": name, "agents": int(agents), "max_steps": int(max_steps)}
-    if name == "plume":
-        spec.update(
-            # absolute, so a dataset or run folder reloads from any working directory
-            field=str(Path(field).resolve()) if field else None,
-            step_size=step_size,
-            detection_range=detection_range,
-        )
-    return spec
+    for what, v in (("agents", agents), ("max_steps", max_steps)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise MbmarlError(f"environment {what} must be an integer >= 1, got {v!r}")
+    return EnvSpec(
+        env=name,
+        agents=int(agents),
+        max_steps=int(max_steps),
+        field=str(Path(field).resolve()) if field else None,
+        field_hash=field_hash if entry.plume_options else None,
+        step_size=step_size,
+        detection_range=detection_range,
+    )
 
 
-def make_env(spec: dict):
-    from mbmarl.envs.grid import GridEnv
-    from mbmarl.envs.plume import PlumeEnv
-    from mbmarl.envs.two_region import make_two_region_env
-    from mbmarl.fields import resolve_field
-
-    name = spec.get("env")
-    if name == "plume":
-        fld = resolve_field(spec.get("field"))
-        if spec.get("field_hash") and spec["field_hash"] != fld.digest:
-            raise MbmarlError(
-                f"field {spec.get('field') or 'default'} has changed since it was "
-                f"recorded (hash {fld.digest} != {spec['field_hash']})"
-            )
-        env = PlumeEnv(
-            fld,
-            spec["agents"],
-            max_steps=spec["max_steps"],
-            step_size=spec.get("step_size"),
-            detection_range=spec.get("detection_range"),
-        )
-        spec["field_hash"] = fld.digest
-        return env
-    if name == "grid":
-        return GridEnv(spec["agents"], max_steps=spec["max_steps"])
-    if name in ("two-region-blue", "two-region-green"):
-        return make_two_region_env(name.removeprefix("two-region-"), max_steps=spec["max_steps"])
-    raise MbmarlError(f"unknown environment {name!r} in spec")
+def make_env(spec):
+    """Build the environment of a spec (an :class:`EnvSpec` or its dict); ``env.spec`` is the
+    spec with the field's hash recorded."""
+    spec = EnvSpec.from_dict(spec)
+    env, spec = ENVS[spec.env].build(spec)
+    env.spec = spec
+    return env

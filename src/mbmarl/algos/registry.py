@@ -1,0 +1,151 @@
+"""The algorithm registry: one record per algorithm, the only place the pipeline learns names.
+
+A record says what the algorithm needs and how to build it:
+
+- ``config``: its config dataclass, a section ``[<section>]`` of the run config (default: the
+  algorithm's name); ``None`` for an algorithm without options;
+- ``needs``: ``"behaviors"`` (phases 1-2 must run first; its inputs get ``"behaviors"``),
+  ``"comm"`` (it talks over the lossy link; its inputs get ``"comm_loss"``, a runtime value),
+  ``"concentration"`` (the environment must offer a concentration reading);
+- ``make_trainer(env, env_params, cfg) -> (init(key, inputs), run_chunk(carry, keys, inputs))``
+  for an algorithm that learns online (``None`` otherwise), and ``params(carry)``: the trained
+  parameters that are saved;
+- ``controller(params, inputs, cfg, env) -> Controller``: how it acts for evaluation
+  (``params`` is ``None`` for an algorithm that does not learn online; ``env`` for static
+  facts such as the number of actions);
+- ``default``: part of ``mbmarl run`` when the config names no algorithms;
+- ``label(section) -> str``: how tables name it with its main setting (default: its name);
+- ``shortcuts``: fields of its section that ``mbmarl run`` offers as flags (``--switch-interval``).
+
+``inputs`` is a dict holding only what ``needs`` asks for, each value a pytree (with a leading
+seed axis where seeds are vmapped). Adding an algorithm: one file that defines its record and
+one entry in :data:`BUILTIN`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mbmarl.errors import MbmarlError
+
+NEEDS = frozenset({"behaviors", "comm", "concentration"})
+
+# modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
+BUILTIN = (
+    "mbmarl.algos.selector",
+    "mbmarl.algos.bcq",
+    "mbmarl.algos.maac",
+    "mbmarl.algos.reinforce",
+    "mbmarl.algos.gradient",
+)
+
+
+@dataclass(frozen=True)
+class Algorithm:
+    name: str
+    summary: str
+    controller: Callable
+    config: type | None = None
+    section: str | None = None
+    needs: frozenset = frozenset()
+    make_trainer: Callable | None = None
+    params: Callable | None = None
+    default: bool = True
+    label: Callable | None = None  # (its config section) -> the name tables show
+    shortcuts: tuple[str, ...] = ()  # fields of its section offered as ``mbmarl run`` flags
+
+    def __post_init__(self):
+        if not self.needs <= NEEDS:
+            raise ValueError(f"{self.name}: unknown needs {sorted(self.needs - NEEDS)}")
+        if (self.make_trainer is None) != (self.params is None):
+            raise ValueError(f"{self.name}: make_trainer and params come together")
+
+    @property
+    def learns_online(self) -> bool:
+        return self.make_trainer is not None
+
+    @property
+    def config_section(self) -> str | None:
+        return None if self.config is None else (self.section or self.name)
+
+    def missing(self, capabilities) -> list[str]:
+        """What this algorithm needs of an environment that it lacks."""
+        return sorted(self.needs & {"concentration"} - set(capabilities))
+
+
+_REGISTRY: dict[str, Algorithm] = {}
+_loaded = False
+
+
+def register(algo: Algorithm) -> Algorithm:
+    _load()
+    if algo.name in _REGISTRY:
+        raise ValueError(f"algorithm {algo.name!r} is registered already")
+    sections = {a.config_section for a in _REGISTRY.values()} - {None}
+    if algo.config_section in sections:
+        raise ValueError(f"config section {algo.config_section!r} is taken")
+    _REGISTRY[algo.name] = algo
+    return algo
+
+
+def unregister(name: str) -> None:
+    _REGISTRY.pop(name, None)
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in BUILTIN:
+        for algo in importlib.import_module(module).ALGORITHMS:
+            _REGISTRY[algo.name] = algo
+
+
+def names() -> tuple[str, ...]:
+    _load()
+    return tuple(_REGISTRY)
+
+
+def algorithms() -> tuple[Algorithm, ...]:
+    _load()
+    return tuple(_REGISTRY.values())
+
+
+def get(name: str) -> Algorithm:
+    _load()
+    if name not in _REGISTRY:
+        raise MbmarlError(f"unknown algorithm {name!r} (choose from {', '.join(_REGISTRY)})")
+    return _REGISTRY[name]
+
+
+def sections() -> dict[str, type]:
+    """``{config section: config class}`` of every registered algorithm with options."""
+    return {a.config_section: a.config for a in algorithms() if a.config is not None}
+
+
+def choose(requested: tuple[str, ...], capabilities, log=None) -> list[Algorithm]:
+    """The algorithms a run trains and evaluates, checked against the environment before any
+    work: explicitly requested ones the environment cannot serve are an error; from the default
+    set they are dropped with a note."""
+    if requested:
+        chosen = [get(n) for n in dict.fromkeys(requested)]
+        for a in chosen:
+            if a.missing(capabilities):
+                raise MbmarlError(
+                    f"algorithm {a.name!r} needs {', '.join(a.missing(capabilities))}, which "
+                    "this environment does not offer"
+                )
+        return chosen
+    chosen = []
+    for a in algorithms():
+        if not a.default:
+            continue
+        if a.missing(capabilities):
+            if log:
+                log(f"note: {a.name} left out: it needs {', '.join(a.missing(capabilities))}")
+            continue
+        chosen.append(a)
+    return chosen

@@ -1,0 +1,37 @@
+"""The ``mbmarl`` command: a thin face over the library API.
+
+Numbers go to stdout (one JSON object with ``--json``); progress and logs go to stderr.
+Any :class:`MbmarlError` becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mbmarl.cli import bench, data, fields, run
+from mbmarl.errors import MbmarlError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mbmarl", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    for module in (fields, run, data, bench):
+        module.add_parsers(sub)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except MbmarlError as exc:
+        print(f"mbmarl: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mbmarl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""``mbmarl bench env | online | bcq``: thin entries to the scripts in the checkout's
+``benchmarks/`` folder (they are not part of the installed package; the BCQ comparison needs
+the optional ``bench`` extra, see ``make bench-bcq``)."""
+
+from __future__ import annotations
+
+import argparse
+import runpy
+import sys
+from pathlib import Path
+
+from mbmarl.errors import MbmarlError
+
+SCRIPTS = {
+    "env": ("bench_env.py", "plume environment agent-steps per second"),
+    "online": ("bench_online.py", "online training agent-steps per second"),
+    "bcq": ("bench_bcq.py", "our discrete BCQ vs d3rlpy's (needs make bench-bcq)"),
+}
+
+
+def benchmarks_dir() -> Path:
+    return Path(__file__).resolve().parents[3] / "benchmarks"
+
+
+def cmd_bench(args) -> int:
+    script = benchmarks_dir() / SCRIPTS[args.bench_command][0]
+    if not script.is_file():
+        raise MbmarlError(f"{script}: benchmarks run from a source checkout (not found)")
+    argv = sys.argv
+    sys.argv = [str(script), *args.rest]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    finally:
+        sys.argv = argv
+    return 0
+
+
+def add_parsers(sub) -> None:
+    be = sub.add_parser("bench", help="benchmarks that print numbers (benchmarks/*.py)")
+    bsub = be.add_subparsers(dest="bench_command", required=True)
+    for name, (script, text) in SCRIPTS.items():
+        p = bsub.add_parser(name, help=text, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"options of benchmarks/{script}")
+        p.set_defaults(func=cmd_bench)

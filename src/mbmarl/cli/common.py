@@ -1,0 +1,103 @@
+"""What every command shares: output (one JSON object with ``--json``, tables otherwise),
+logging to stderr, options generated from config dataclasses, environment options."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import typing
+from pathlib import Path
+
+from mbmarl.errors import MbmarlError
+
+
+def emit(args, payload: dict, human) -> None:
+    if getattr(args, "json", False):
+        print(json.dumps(payload, default=float))
+    else:
+        human(payload)
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def table(title: str, rows: list[tuple[str, object]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for k, v in rows:
+        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(t)
+
+
+def dataclass_args(p: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
+    """One option per field of a config dataclass, defaults from the dataclass."""
+    g = p.add_argument_group(title)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip or dataclasses.is_dataclass(hints[f.name]):
+            continue
+        default = f.default
+        flag = "--" + f.name.replace("_", "-")
+        if isinstance(default, bool):
+            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+        elif isinstance(default, tuple):
+            kind = type(default[0]) if default else float
+            nargs = "+" if kind is int else len(default)
+            g.add_argument(flag, type=kind, nargs=nargs, default=default, metavar="V")
+        elif default is None:
+            g.add_argument(flag, type=int, default=None)
+        else:
+            g.add_argument(flag, type=type(default), default=default)
+
+
+def dataclass_from_args(cls, args, **extra):
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if hasattr(args, f.name) and f.name not in extra:
+            v = getattr(args, f.name)
+            kw[f.name] = tuple(v) if isinstance(v, list) else v
+    return cls(**kw, **extra)
+
+
+def env_args(p, agents: int | None = None) -> None:
+    from mbmarl.envs.registry import ENV_NAMES
+
+    p.add_argument("--env", default="plume", choices=ENV_NAMES)
+    p.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
+    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
+    p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
+    if agents is not None:
+        p.add_argument("--agents", type=int, default=agents)
+
+
+def env_from_args(args):
+    from mbmarl.envs.registry import env_spec, make_env
+
+    return make_env(
+        env_spec(
+            args.env, args.field, args.agents, args.max_steps, args.step_size, args.detection_range
+        )
+    )
+
+
+def check_out_free(out) -> None:
+    p = Path(out)
+    if p.exists() and (not p.is_dir() or any(p.iterdir())):
+        raise MbmarlError(f"{out}: output exists and is not an empty folder")
+
+
+def env_from_meta(meta: dict, what: str):
+    from mbmarl.envs.registry import make_env
+
+    spec = meta.get("env_spec")
+    if not spec:
+        raise MbmarlError(f"{what} records no environment spec; it was not made by mbmarl collect")
+    return make_env(spec)

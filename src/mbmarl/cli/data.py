@@ -1,0 +1,174 @@
+"""Phases 1 and 2 on their own: ``mbmarl collect``, ``offline``, ``export minari``,
+``behaviors plot``."""
+
+from __future__ import annotations
+
+from mbmarl.cli.common import (
+    check_out_free,
+    dataclass_args,
+    dataclass_from_args,
+    emit,
+    env_args,
+    env_from_args,
+    env_from_meta,
+    log,
+    table,
+)
+from mbmarl.errors import MbmarlError
+
+
+def cmd_collect(args) -> int:
+    from mbmarl.algos.dqn import DQNConfig, collect
+    from mbmarl.data import save_dataset
+    from mbmarl.progress import Progress
+
+    check_out_free(args.out)
+    env = env_from_args(args)
+    cfg = dataclass_from_args(DQNConfig, args)
+    cfg.validate()
+    with Progress(cfg.episodes, f"collect ({cfg.policy})") as bar:
+        ds, _ = collect(
+            env,
+            cfg,
+            seed=args.seed,
+            progress=lambda d, t, s: bar.update(d, f"mean return {float(s['returns'].mean()):.1f}"),
+        )
+    save_dataset(ds, args.out)
+    out = {
+        "transitions": len(ds),
+        "episodes": cfg.episodes,
+        "mean_return": ds.meta["mean_return"],
+        "out": str(args.out),
+    }
+    emit(args, out, lambda s: table(f"dataset written to {args.out}", list(s.items())))
+    return 0
+
+
+def cmd_offline(args) -> int:
+    from mbmarl.algos.bcq import BCQConfig
+    from mbmarl.behaviors import save_behaviors
+    from mbmarl.data import load_dataset
+    from mbmarl.offline import OfflineConfig, file_hash, train_offline
+    from mbmarl.progress import Progress
+
+    check_out_free(args.out)
+    ds = load_dataset(args.dataset)
+    env = env_from_meta(ds.meta, f"dataset {args.dataset}")
+    cfg = dataclass_from_args(OfflineConfig, args, bcq=dataclass_from_args(BCQConfig, args))
+    cfg.validate()
+    provenance = {
+        "dataset": str(args.dataset),
+        "dataset_hash": file_hash(f"{args.dataset}/transitions.npz"),
+        "env_spec": env.spec.to_dict(),
+        "collector": ds.meta.get("collector"),
+    }
+    with Progress(cfg.total_epochs + 2, "offline") as bar:
+
+        def progress(stage, done, total, info):
+            if stage == "bcq":
+                bar.update(done, f"epoch {done}: loss {info['loss']:.3g}")
+            else:
+                bar.update(cfg.total_epochs + done, "behavior filter")
+
+        bs = train_offline(ds, env, cfg, progress=progress, provenance=provenance, seed=args.seed)
+    bs.info["env_spec"] = env.spec.to_dict()
+    save_behaviors(bs, args.out)
+    keys = (
+        "behaviors",
+        "pool",
+        "rewards",
+        "klv",
+        "kl_matrix",
+        "mean_pairwise_kl",
+        "bcq_return",
+        "bcq_success_rate",
+        "collection_return",
+    )
+    out = {k: bs.info[k] for k in keys} | {"out": str(args.out)}
+    emit(args, out, lambda s: table(f"behaviors written to {args.out}", list(s.items())))
+    return 0
+
+
+def cmd_export_minari(args) -> int:
+    from mbmarl.data import load_dataset
+    from mbmarl.minari_export import export_minari
+
+    ds = load_dataset(args.dataset)
+    dataset_id = export_minari(ds, args.out, args.id)
+    out = {
+        "dataset_id": dataset_id,
+        "root": str(args.out),
+        "episodes": sum(1 for _ in ds.trajectories()),
+        "transitions": len(ds),
+    }
+    title = "Minari export (load with MINARI_DATASETS_PATH=root)"
+    emit(args, out, lambda s: table(title, list(s.items())))
+    return 0
+
+
+def cmd_behaviors_plot(args) -> int:
+    from mbmarl.behaviors import behavior_action_distributions, load_behaviors
+    from mbmarl.plots import plot_action_distributions
+
+    if args.states < 1:
+        raise MbmarlError(f"--states must be >= 1, got {args.states}")
+    bs = load_behaviors(args.behaviors)
+    env = env_from_meta(bs.info, f"behavior set {args.behaviors}")
+    dist = behavior_action_distributions(bs, env, args.states, args.seed)
+    names = list(getattr(env, "action_names", range(env.num_actions)))
+    if args.out:
+        title = f"{bs.n} behaviors over {args.states} sampled states"
+        plot_action_distributions(dist, names, args.out, title=title)
+        log(f"wrote {args.out}")
+    out = {"states": args.states, "actions": names, "distributions": dist.tolist()}
+
+    def rows(s):
+        return [
+            (f"behavior {i + 1}", " ".join(f"{n}:{p:.2f}" for n, p in zip(names, d, strict=True)))
+            for i, d in enumerate(s["distributions"])
+        ]
+
+    emit(args, out, lambda s: table("action distribution per behavior", rows(s)))
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from mbmarl.algos.bcq import BCQConfig
+    from mbmarl.algos.dqn import DQNConfig
+    from mbmarl.offline import OfflineConfig
+
+    col = sub.add_parser("collect", help="phase 1: collect transitions (DQN or random)")
+    env_args(col, agents=4)
+    col.add_argument("--out", required=True, help="dataset folder to create")
+    col.add_argument("--seed", type=int, default=0)
+    col.add_argument("--json", action="store_true")
+    dataclass_args(col, DQNConfig, "collection (DQN) knobs", skip=("chunk",))
+    col.set_defaults(func=cmd_collect)
+
+    off = sub.add_parser("offline", help="phase 2: BCQ, R&ESN and the behavior filter")
+    off.add_argument("--dataset", required=True)
+    off.add_argument("--out", required=True, help="behavior-set folder to create")
+    off.add_argument("--seed", type=int, default=0)
+    off.add_argument("--json", action="store_true")
+    dataclass_args(off, OfflineConfig, "R&ESN and filter knobs")
+    dataclass_args(off, BCQConfig, "BCQ knobs")
+    off.set_defaults(func=cmd_offline)
+
+    exp = sub.add_parser("export", help="export a dataset to other tools' formats")
+    esub = exp.add_subparsers(dest="export_command", required=True)
+    emin = esub.add_parser("minari", help="Minari (HDF5), one episode per agent-episode")
+    emin.add_argument("--dataset", required=True)
+    emin.add_argument("--out", required=True, help="Minari root folder")
+    emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
+    emin.add_argument("--json", action="store_true")
+    emin.set_defaults(func=cmd_export_minari)
+
+    beh = sub.add_parser("behaviors", help="inspect a behavior set")
+    bhsub = beh.add_subparsers(dest="behaviors_command", required=True)
+    bplot = bhsub.add_parser("plot", help="Fig. 4(a): action distribution of each behavior")
+    bplot.add_argument("behaviors")
+    bplot.add_argument("--out", help="figure file (.png, .pdf, .svg)")
+    bplot.add_argument("--states", type=int, default=20000)
+    bplot.add_argument("--seed", type=int, default=0)
+    bplot.add_argument("--json", action="store_true")
+    bplot.set_defaults(func=cmd_behaviors_plot)

@@ -1,0 +1,77 @@
+"""``mbmarl field generate | stats | plot``."""
+
+from __future__ import annotations
+
+import time
+
+from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
+
+
+def cmd_generate(args) -> int:
+    from mbmarl.fields import save_field
+    from mbmarl.fields.stats import field_stats
+    from mbmarl.fields.synth import PlumeConfig, generate_plume
+
+    t0 = time.perf_counter()
+    log("simulating puffs ...")
+    fld = generate_plume(dataclass_from_args(PlumeConfig, args))
+    log(f"generated {fld.n} points in {time.perf_counter() - t0:.1f} s")
+    save_field(fld, args.out)
+    stats = field_stats(fld)
+    stats.pop("local_maxima_points")
+    stats["out"] = str(args.out)
+    emit(args, stats, lambda s: table(f"field written to {args.out}", list(s.items())))
+    return 0
+
+
+def _stats_for(args):
+    from mbmarl.fields import resolve_field
+    from mbmarl.fields.stats import field_stats
+
+    fld = resolve_field(args.field)
+    return fld, field_stats(fld)
+
+
+def cmd_stats(args) -> int:
+    _, stats = _stats_for(args)
+    if not args.all_maxima:
+        stats.pop("local_maxima_points")
+    rows = lambda s: [(k, v) for k, v in s.items() if k != "local_maxima_points"]
+    emit(args, stats, lambda s: table("field statistics", rows(s)))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import numpy as np
+
+    from mbmarl.fields.stats import local_maxima
+    from mbmarl.plots import plot_field
+
+    fld, _ = _stats_for(args)
+    maxima = local_maxima(fld)
+    maxima = maxima[np.linalg.norm(fld.points[maxima] - fld.source, axis=1) > 2 * fld.spacing]
+    plot_field(fld, args.out, maxima=maxima, n_slices=args.slices)
+    log(f"wrote {args.out}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from mbmarl.fields.synth import PlumeConfig
+
+    fld = sub.add_parser("field", help="generate, describe and plot fields")
+    fsub = fld.add_subparsers(dest="field_command", required=True)
+    gen = fsub.add_parser("generate", help="synthesize a plume field (puff model)")
+    gen.add_argument("--out", required=True, help="output .npz")
+    gen.add_argument("--json", action="store_true")
+    dataclass_args(gen, PlumeConfig, "plume knobs (defaults give the default field)")
+    gen.set_defaults(func=cmd_generate)
+    st = fsub.add_parser("stats", help="field statistics")
+    st.add_argument("--field")
+    st.add_argument("--all-maxima", action="store_true", help="list the local maxima too")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(func=cmd_stats)
+    pl = fsub.add_parser("plot", help="horizontal slices with source and local maxima")
+    pl.add_argument("--field")
+    pl.add_argument("--out", required=True)
+    pl.add_argument("--slices", type=int, default=4)
+    pl.set_defaults(func=cmd_plot)

@@ -1,0 +1,214 @@
+"""``mbmarl run``, ``mbmarl evaluate`` and ``mbmarl baseline``: thin faces over
+:mod:`mbmarl.pipeline` and the algorithm registry."""
+
+from __future__ import annotations
+
+import time
+
+from mbmarl.algos import registry
+from mbmarl.cli.common import emit, env_args, env_from_args, log, table
+from mbmarl.errors import MbmarlError
+
+RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
+    "name": "name",
+    "seeds": "seeds",
+    "seed": "seed",
+    "agents": "agents",
+    "env": "env",
+    "field": "field",
+    "max_steps": "max_steps",
+    "online_episodes": "online_episodes",
+    "eval_trials": "eval_trials",
+    "comm_loss": "comm.loss",
+    "behaviors": "offline.behaviors",
+    "collect_episodes": "collect.episodes",
+}
+
+
+def run_flags() -> dict:
+    flags = dict(RUN_FLAGS)
+    for a in registry.algorithms():
+        for name in a.shortcuts:
+            flags[name] = f"{a.config_section}.{name}"
+    return flags
+
+
+def resolve_run_config(args):
+    from mbmarl import config as C
+    from mbmarl.pipeline import RunConfig
+
+    data = C.load_config_file(args.config) if args.config else {}
+    for flag, key in run_flags().items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            C.merge(data, key.split("."), value)
+    for text in args.set or []:
+        C.merge(data, *C.parse_override(text))
+    cfg = RunConfig.from_dict(data)
+    cfg.validate()
+    return cfg
+
+
+def _fmt(cell) -> str:
+    if not cell or cell.get("mean") is None:
+        return "-"
+    if cell.get("ci95") is None:
+        return f"{cell['mean']:.3g}"
+    return f"{cell['mean']:.3g} ± {cell['ci95']:.2g}"
+
+
+def results_table(summary: dict, title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    for col in ("algorithm", "final avg reward", "success rate", "mean steps to source"):
+        t.add_column(col, justify="left" if col == "algorithm" else "right")
+    for row in summary["algorithms"].values():
+        t.add_row(
+            row["label"],
+            _fmt(row.get("final_avg_reward")),
+            _fmt(row.get("success_rate")),
+            _fmt(row.get("mean_steps")),
+        )
+    Console().print(t)
+
+
+def cmd_run(args) -> int:
+    """The main job: collect -> offline -> online for every algorithm, evaluation."""
+    from mbmarl.pipeline import run
+
+    cfg = resolve_run_config(args)
+    t0 = time.perf_counter()
+    summary = run(
+        cfg,
+        args.runs_dir,
+        args.overwrite,
+        log=lambda m: log(f"[{time.perf_counter() - t0:6.1f} s] {m}"),
+    )
+
+    def human(s):
+        results_table(
+            s,
+            f"{cfg.env}, {cfg.agents} agents, p = {cfg.comm.loss}, {cfg.offline.behaviors} "
+            f"behaviors, {cfg.seeds} seeds (mean ± 95 % CI; success over {cfg.eval_trials} "
+            "greedy episodes per seed)",
+        )
+        print(f"run folder: {s['run_dir']} ({s['seconds']:.0f} s)")
+
+    emit(args, summary, human)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from mbmarl.pipeline import evaluate_run
+
+    out = evaluate_run(args.run, args.trials, log)
+
+    def rows(s):
+        return [
+            (
+                a,
+                f"{v['successes']}/{v['trials']} found, mean steps "
+                f"{'-' if v['mean_steps'] is None else round(v['mean_steps'], 1)}",
+            )
+            for a, v in s.items()
+        ]
+
+    emit(args, out, lambda s: table(f"greedy evaluation of {args.run}", rows(s)))
+    return 0
+
+
+def searchers() -> list[str]:
+    """Algorithms that need neither training nor behaviors: they run on their own."""
+    return [
+        a.name
+        for a in registry.algorithms()
+        if not a.learns_online and not a.needs - {"concentration"}
+    ]
+
+
+def baseline(args):
+    """Run a searcher for ``--trials`` episodes from the evaluation stream of ``--seed`` (the
+    starts ``mbmarl run`` evaluates on); returns (summary dict, env, result)."""
+    import jax
+
+    from mbmarl.loop import phase_key
+    from mbmarl.rollout import run_trials, summarize
+
+    if args.trials < 1:
+        raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
+    algo = registry.get(args.searcher)
+    env = env_from_args(args)
+    missing = algo.missing(env.spec.capabilities)
+    if missing:
+        raise MbmarlError(
+            f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
+        )
+    ctl = algo.controller(None, {}, None, env)
+    t0 = time.perf_counter()
+    key = phase_key(args.seed, "evaluate")
+    record = bool(getattr(args, "plot", None))
+    res = run_trials(env, env.default_params(), ctl, key, args.trials, env.max_steps, record)
+    summary = summarize(jax.device_get(res))
+    log(f"{args.trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
+    return summary, env, res
+
+
+def cmd_baseline(args) -> int:
+    import numpy as np
+
+    summary, env, res = baseline(args)
+    if args.plot:
+        from mbmarl.plots import plot_trajectories
+
+        traj = np.asarray(res.trajectory)[:, :, 0, :3] + env.field.lower
+        ok = np.asarray(res.success)[:, 0]
+        steps = np.asarray(res.steps)[:, 0]
+        plot_trajectories(
+            env.field,
+            [(t[: s + 1], o) for t, s, o in zip(traj, steps, ok, strict=True)],
+            args.plot,
+            title=f"{args.searcher}: {summary['successes']}/{summary['trials']} found the source",
+        )
+        log(f"wrote {args.plot}")
+    emit(args, summary, lambda s: table(f"{args.searcher} searcher", list(s.items())))
+    return 0
+
+
+def add_parsers(sub) -> None:
+    from mbmarl.envs.registry import ENV_NAMES
+
+    bl = sub.add_parser("baseline", help="model-based searchers")
+    bl.add_argument("searcher", choices=searchers())
+    bl.add_argument("--trials", type=int, default=100)
+    bl.add_argument("--seed", type=int, default=0)
+    env_args(bl, agents=1)
+    bl.add_argument("--plot", help="draw trajectories over the field to this file")
+    bl.add_argument("--json", action="store_true")
+    bl.set_defaults(func=cmd_baseline)
+
+    run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
+    run.add_argument("--config", help="YAML, TOML or JSON file with run options")
+    run.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override any option, e.g. --set selector.gamma=0.9 (repeatable)",
+    )
+    run.add_argument("--runs-dir", default="runs")
+    run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    kinds = {"name": str, "env": str, "field": str, "comm_loss": float}
+    for flag in run_flags():
+        kw = {"choices": ENV_NAMES} if flag == "env" else {}
+        run.add_argument(
+            "--" + flag.replace("_", "-"), type=kinds.get(flag, int), default=None, **kw
+        )
+    run.add_argument("--json", action="store_true")
+    run.set_defaults(func=cmd_run)
+
+    ev = sub.add_parser("evaluate", help="greedy evaluation of a run folder's trained agents")
+    ev.add_argument("run")
+    ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(func=cmd_evaluate)

@@ -1,0 +1,113 @@
+"""The run config: the job's own options, the phases' sections and one section per registered
+algorithm (``[selector]`` for MBMARL, ``[maac]``, ``[reinforce]``, ... as each record names it).
+
+A file (TOML, YAML or JSON) mirrors it: top-level keys are options, sections are nested configs.
+The algorithm sections are not fields of :class:`RunConfig` but come from the registry, so a
+new algorithm brings its own section without an edit here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from types import MappingProxyType
+
+from mbmarl import config as C
+from mbmarl.algos import registry
+from mbmarl.algos.dqn import DQNConfig
+from mbmarl.comm import CommConfig
+from mbmarl.envs.registry import EnvSpec, env_spec
+from mbmarl.errors import MbmarlError, require
+from mbmarl.offline import OfflineConfig
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    name: str = "default"
+    env: str = "plume"
+    field: str | None = None
+    agents: int = 4
+    max_steps: int = 1000
+    seeds: int = 3
+    seed: int = 0
+    online_episodes: int = 100
+    eval_trials: int = 100
+    final_fraction: float = 0.2  # "final average reward": mean over the last 20 % of episodes
+    chunk: int = 10  # online episodes per compiled call
+    algorithms: tuple[str, ...] = ()  # empty: every default algorithm the environment serves
+    collect: DQNConfig = dc_field(default_factory=lambda: DQNConfig(episodes=100))
+    offline: OfflineConfig = dc_field(default_factory=OfflineConfig)
+    comm: CommConfig = dc_field(default_factory=CommConfig)
+    sections: MappingProxyType = dc_field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self):
+        known = registry.sections()
+        unknown = sorted(set(self.sections) - set(known))
+        if unknown:
+            raise MbmarlError(f"unknown config section(s) {unknown}")
+        full = {name: self.sections.get(name) or cls() for name, cls in known.items()}
+        object.__setattr__(self, "sections", MappingProxyType(full))
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RunConfig:
+        """Build from nested options (a config file, overrides, a saved ``config.json``)."""
+        data = dict(data)
+        known = registry.sections()
+        sections = {}
+        for name, section_cls in known.items():
+            if name in data:
+                value = data.pop(name)
+                if not isinstance(value, dict):
+                    raise MbmarlError(f"option {name!r} is a section, not a value")
+                sections[name] = C.build(section_cls, value, f"{name}.")
+        if "sections" in data:
+            raise MbmarlError("unknown option 'sections'")
+        return dataclasses.replace(C.build(cls, data), sections=MappingProxyType(sections))
+
+    def to_dict(self) -> dict:
+        """The nested form :meth:`from_dict` reads back (sections at the top level)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        out.pop("sections")
+        out = {
+            k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in out.items()
+        }
+        out.update({k: dataclasses.asdict(v) for k, v in self.sections.items()})
+        return out
+
+    def section(self, algo: registry.Algorithm):
+        """The config of one algorithm (``None`` for an algorithm without options)."""
+        return None if algo.config_section is None else self.sections[algo.config_section]
+
+    def env_spec(self) -> EnvSpec:
+        return env_spec(self.env, self.field, self.agents, self.max_steps)
+
+    def chosen(self, log=None) -> list[registry.Algorithm]:
+        """The algorithms this run trains and evaluates, checked against the environment."""
+        return registry.choose(self.algorithms, self.env_spec().capabilities, log)
+
+    def validate(self):
+        checks = {
+            "seeds": self.seeds >= 1,
+            "online_episodes": self.online_episodes >= 1,
+            "eval_trials": self.eval_trials >= 1,
+            "chunk": self.chunk >= 1,
+            "agents": self.agents >= 1,
+            "max_steps": self.max_steps >= 1,
+            "final_fraction": 0 < self.final_fraction <= 1,
+        }
+        require(checks, "run")
+        if self.name in ("", ".", "..") or "/" in self.name:
+            raise MbmarlError(f"run name {self.name!r} must be a plain folder name")
+        for name in self.algorithms:
+            registry.get(name)
+        self.collect.validate()
+        self.offline.validate()
+        self.comm.validate()
+        for section in self.sections.values():
+            section.validate()
+        self.chosen()  # the environment can serve what was asked for
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.seeds))

@@ -1,0 +1,168 @@
+"""The phases of a run as library functions, each owning its artifacts in the run folder:
+collect -> data sets, offline -> behavior sets, online -> trained parameters, evaluate ->
+results. Every algorithm is reached through the registry; nothing here names one.
+
+Random streams (:func:`mbmarl.loop.phase_key`): seed s collects from ``(s, "collect")``, trains
+offline from ``(s, "offline")``, trains algorithm a online (or runs it for its online curve)
+from ``(s, "online", a)`` and evaluates from ``(s, "evaluate")``: every algorithm of a seed is
+evaluated on the same start positions, none of which the training streams share.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbmarl import loop
+from mbmarl.algos.dqn import collect_seeds
+from mbmarl.algos.registry import Algorithm, get
+from mbmarl.algos.selector import behavior_params
+from mbmarl.behaviors import load_behaviors, save_behaviors
+from mbmarl.data import save_dataset
+from mbmarl.offline import train_offline
+from mbmarl.pipeline.folder import RunFolder
+from mbmarl.rollout import run_seed_trials
+
+
+def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
+    """Phase 1 for every seed at once (one compiled loop); saves each seed's data set."""
+    t0 = time.perf_counter()
+
+    def progress(done, total, s):
+        log(
+            f"collect {done}/{total} x {cfg.seeds} seeds, seed {cfg.seed} mean return "
+            f"{float(np.mean(s['returns'])):.1f}"
+        )
+
+    out = collect_seeds(env, cfg.collect, cfg.seed_list, progress)
+    for s, (ds, _) in zip(cfg.seed_list, out, strict=True):
+        save_dataset(ds, folder.dataset(s))
+    log(f"collected {cfg.seeds} data sets ({time.perf_counter() - t0:.0f} s)")
+    return [ds for ds, _ in out]
+
+
+def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
+    """Phase 2 per seed; saves each seed's behavior set."""
+    sets = []
+    for s, ds in zip(cfg.seed_list, datasets, strict=True):
+        t0 = time.perf_counter()
+        provenance = {"dataset": folder.relative(folder.dataset(s)), "env_spec": env.spec.to_dict()}
+        bs = train_offline(ds, env, cfg.offline, provenance=provenance, seed=s)
+        bs.info["env_spec"] = env.spec.to_dict()
+        save_behaviors(bs, folder.behaviors(s))
+        sets.append(bs)
+        log(
+            f"seed {s}: {len(ds)} transitions, {bs.n} behaviors (mean pairwise KL "
+            f"{bs.info['mean_pairwise_kl']:.3g}), plain BCQ return {bs.info['bcq_return']:.1f} "
+            f"vs collection {bs.info['collection_return']:.1f} "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
+    return sets
+
+
+def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> dict:
+    """What the algorithm's record asks for, stacked over the run's seeds."""
+    inputs = {}
+    if "behaviors" in algo.needs:
+        inputs["behaviors"] = loop.stack([behavior_params(b) for b in behavior_sets])
+    if "comm" in algo.needs:
+        inputs["comm_loss"] = jnp.full(cfg.seeds, cfg.comm.loss, jnp.float32)
+    return inputs
+
+
+@lru_cache(maxsize=16)
+def _trainer(algo: Algorithm, env, section):
+    return algo.make_trainer(env, env.default_params(), section)
+
+
+def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print):
+    """Online training of one learner for all seeds at once; returns (trained parameters
+    stacked over seeds, per-episode metrics ``[K, episodes, ...]``)."""
+    init, run_chunk = _trainer(algo, env, cfg.section(algo))
+    keys = jnp.stack([loop.phase_key(s, "online", algo.name) for s in cfg.seed_list])
+    t0 = time.perf_counter()
+
+    def progress(done, total, _):
+        log(
+            f"{algo.name}: online episode {done}/{total} x {cfg.seeds} seeds "
+            f"({time.perf_counter() - t0:.0f} s)"
+        )
+
+    carries, metrics = loop.drive(
+        init, run_chunk, keys, cfg.online_episodes, cfg.chunk, inputs, progress
+    )
+    return algo.params(carries), metrics
+
+
+@dataclass(frozen=True)
+class ControllerFactory:
+    """Builds one seed's controller from ``{"params", "inputs", "index"}`` (hashable: the
+    compiled evaluation is cached on it)."""
+
+    name: str
+    section: object
+    env: object
+
+    def __call__(self, tree):
+        return get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
+
+
+def controller_of(algo: Algorithm, env, cfg, params, inputs):
+    """``(factory, trees stacked over seeds)`` for :func:`episodes_of`."""
+    trees = {"params": params, "inputs": inputs, "index": jnp.arange(cfg.seeds)}
+    return ControllerFactory(algo.name, cfg.section(algo), env), trees
+
+
+def load_controllers(folder: RunFolder, cfg, env, algos) -> dict:
+    """``{name: (factory, trees)}`` of the given algorithms from the run folder's files."""
+    learners = [a.name for a in algos if a.learns_online]
+    behavior_sets = None
+    if any("behaviors" in a.needs for a in algos):
+        behavior_sets = [load_behaviors(folder.behaviors(s)) for s in cfg.seed_list]
+    saved = [folder.load_params(s, learners) for s in cfg.seed_list]
+    out = {}
+    for a in algos:
+        params = loop.stack([p[a.name] for p in saved]) if a.learns_online else None
+        out[a.name] = controller_of(a, env, cfg, params, algo_inputs(a, cfg, behavior_sets))
+    return out
+
+
+def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | None = None):
+    """Per-episode metrics ``[K, episodes, ...]`` of a controller, seed s drawing from
+    ``phase_key(s, phase, name)``."""
+    factory, trees = controller
+    keys = jnp.stack([loop.phase_key(s, phase, name) for s in seeds])
+    res = run_seed_trials(
+        env, env.default_params(), factory, trees, keys, int(episodes), int(env.max_steps)
+    )
+    return jax.device_get(res.metrics)
+
+
+def evaluate(env, controllers: dict, seeds, trials: int, log=print) -> dict:
+    """Greedy evaluation: ``trials`` episodes per algorithm and seed, the same starts for every
+    algorithm of a seed."""
+    out = {}
+    for name, ctl in controllers.items():
+        m = episodes_of(env, ctl, seeds, trials, "evaluate")
+        rows = []
+        for i, s in enumerate(seeds):
+            found = m["steps_to_find"][i][m["success_any"][i]]
+            rows.append(
+                {
+                    "seed": s,
+                    "trials": trials,
+                    "successes": int(m["success_any"][i].sum()),
+                    "success_rate": float(m["success_any"][i].mean()),
+                    "agent_success_rate": float(np.mean(m["success"][i])),
+                    "mean_steps": float(found.mean()) if len(found) else None,
+                    "avg_reward": float(np.mean(m["avg_reward"][i])),
+                }
+            )
+        out[name] = rows
+        log(f"evaluate {name}: success " + ", ".join(f"{x['successes']}/{trials}" for x in rows))
+    return out

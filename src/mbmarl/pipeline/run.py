@@ -1,0 +1,100 @@
+"""``mbmarl run``: collect -> offline -> online for every chosen algorithm, evaluation, a run
+folder (layout in :mod:`mbmarl.pipeline.folder`); ``mbmarl evaluate``: reload and evaluate.
+
+Per seed s (``seed`` .. ``seed + seeds - 1``): phase 1 collects a data set with the DQN, phase 2
+trains BCQ, R&ESN and the filter on it, phase 3 trains every online learner for
+``online_episodes`` episodes, all seeds at once (vmapped). Algorithms that do not learn online
+(plain BCQ, model-based searchers) are run for the same number of episodes so every algorithm
+has a curve. Then every algorithm is evaluated over ``eval_trials`` episodes per seed with the
+same number of agents (success: any agent finds the source).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mbmarl.algos import registry
+from mbmarl.envs.registry import make_env
+from mbmarl.errors import MbmarlError
+from mbmarl.folders import atomic_folder, write_json
+from mbmarl.loop import unstack
+from mbmarl.pipeline import phases, report
+from mbmarl.pipeline.folder import RunFolder
+
+
+def run(cfg, runs_dir="runs", overwrite=False, log=print) -> dict:
+    """Run the whole job; returns the summary (also written to the run folder)."""
+    cfg.validate()
+    algos = cfg.chosen(log)  # before any work: the environment can serve them
+    out = Path(runs_dir) / cfg.name
+    if out.exists() and not overwrite:
+        raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
+    with atomic_folder(out, overwrite=True) as tmp:
+        summary = _run(cfg, algos, RunFolder(tmp), log)
+    summary["run_dir"] = str(out)
+    return summary
+
+
+def _run(cfg, algos, folder: RunFolder, log) -> dict:
+    t_start = time.perf_counter()
+    env = make_env(cfg.env_spec())
+    folder.write_config(cfg, env.spec)
+    seeds = cfg.seed_list
+
+    datasets, behavior_sets = [], []
+    if any("behaviors" in a.needs for a in algos):
+        datasets = phases.collect_phase(env, cfg, folder, log)
+        behavior_sets = phases.offline_phase(datasets, env, cfg, folder, log)
+
+    online, trained = {}, {}
+    for a in algos:
+        inputs = phases.algo_inputs(a, cfg, behavior_sets)
+        if a.learns_online:
+            trained[a.name], online[a.name] = phases.train_online(a, env, cfg, inputs, log)
+    for i, s in enumerate(seeds):
+        folder.save_params(s, {name: unstack(p, i) for name, p in trained.items()})
+
+    controllers = phases.load_controllers(folder, cfg, env, algos)  # proves the files reload
+    for a in algos:
+        if not a.learns_online:
+            t0 = time.perf_counter()
+            online[a.name] = phases.episodes_of(
+                env, controllers[a.name], seeds, cfg.online_episodes, "online", a.name
+            )
+            log(
+                f"{a.name}: {cfg.online_episodes} episodes x {len(seeds)} seeds "
+                f"({time.perf_counter() - t0:.0f} s)"
+            )
+
+    evaluation = phases.evaluate(env, controllers, seeds, cfg.eval_trials, log)
+    report.write_metrics(folder, online, seeds, evaluation)
+    summary = report.summarize_run(cfg, algos, online, evaluation)
+    summary["seconds"] = time.perf_counter() - t_start
+    curves = [ds["episode_avg_reward"] for ds in datasets]
+    summary["collection_avg_reward"] = (
+        float(np.mean([c.mean() for c in curves])) if curves else None
+    )
+    write_json(folder.summary, summary)
+    report.figures(folder, cfg, algos, online, curves, behavior_sets, env)
+    return summary
+
+
+def evaluate_run(path, trials: int, log=print) -> dict:
+    """Reload a run folder and evaluate its algorithms, with the default model-based searchers
+    the environment serves beside them; pooled counts over seeds."""
+    if trials < 1:
+        raise MbmarlError(f"--trials must be >= 1, got {trials}")
+    folder = RunFolder(path)
+    cfg, spec = folder.read_config()
+    env = make_env(spec)
+    algos = cfg.chosen()
+    for a in registry.algorithms():
+        beside = a.default and not a.learns_online and not a.needs - {"concentration"}
+        if beside and a not in algos and not a.missing(spec.capabilities):
+            algos.append(a)
+    controllers = phases.load_controllers(folder, cfg, env, algos)
+    evaluation = phases.evaluate(env, controllers, cfg.seed_list, trials, log)
+    return report.pooled_evaluation(evaluation)
