@@ -1,14 +1,24 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# The BCQ comparison's own venv: d3rlpy 2.8.1 pins gymnasium 1.0.0, the core takes the newest.
+BENCH_VENV ?= .venv-bench
+BENCH_PY := $(BENCH_VENV)/bin/python
+BENCH_STAMP := $(BENCH_VENV)/.installed
 
-.PHONY: run test bench-bcq clean
+.PHONY: run test bench-env bench-online bench-bcq clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e ".[test]"
 	touch $(STAMP)
+
+$(BENCH_STAMP): pyproject.toml
+	python3 -m venv $(BENCH_VENV)
+	$(BENCH_PY) -m pip install -q --upgrade pip
+	$(BENCH_PY) -m pip install -q -e ".[bench]"
+	touch $(BENCH_STAMP)
 
 run: $(STAMP)
 	$(VENV)/bin/mbmarl run --overwrite
@@ -17,10 +27,18 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 	$(VENV)/bin/pytest
 
-# Optional: installs the 'bench' extra (d3rlpy, CPU torch) into .venv, then compares BCQ speed.
-bench-bcq: $(STAMP)
-	$(PY) -m pip install -q -e ".[test,bench]"
-	$(VENV)/bin/mbmarl bench bcq
+# Plume environment agent-steps per second (benchmarks/bench_env.py).
+bench-env: $(STAMP)
+	$(PY) benchmarks/bench_env.py --json
+
+# Online phase (selector training) agent-steps per second (benchmarks/bench_online.py).
+bench-online: $(STAMP)
+	$(PY) benchmarks/bench_online.py --json
+
+# Optional: our BCQ vs d3rlpy's (benchmarks/bench_bcq.py), in .venv-bench with the 'bench'
+# extra (d3rlpy, CPU torch); .venv is left as it is.
+bench-bcq: $(BENCH_STAMP)
+	$(BENCH_PY) benchmarks/bench_bcq.py --json
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) $(BENCH_VENV) runs .pytest_cache

@@ -1,4 +1,16 @@
-"""``mbmarl bench bcq``: our compiled JAX discrete BCQ against d3rlpy's DiscreteBCQ.
+"""Our compiled JAX discrete BCQ against d3rlpy's DiscreteBCQ: updates per second and the
+evaluated return of both, one row per batch size.
+
+Needs d3rlpy and torch (the optional ``bench`` extra), which live in their own virtualenv
+``.venv-bench`` (d3rlpy pins an older gymnasium than the core). From a source checkout:
+
+    make bench-bcq                                # creates .venv-bench, runs with --json
+    .venv-bench/bin/python benchmarks/bench_bcq.py --json
+    .venv-bench/bin/mbmarl bench bcq --batch-sizes 32 --updates 2000 --transitions 20000
+
+Prints a JSON list of rows (one per batch size) with ``--json``, a table per batch size
+otherwise; progress goes to stderr; errors are one line on stderr and exit code 2. The default
+(20,000 updates, 200,000 transitions, batch sizes 32 and 256) takes a while on CPU.
 
 Both learners see the same data set (collected once, on the default plume env with 4 agents,
 by our DQN collector), the same network, the same initial weights, the same hyperparameters and
@@ -48,7 +60,9 @@ states where d3rlpy's own ``predict`` agrees with our ``bcq_act`` on the exporte
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import json
 import math
 import os
 import sys
@@ -84,7 +98,7 @@ def collect_bench_dataset(env, transitions: int, seed: int = 0, progress=None):
     episodes = max(10, math.ceil(2 * transitions / (env.num_agents * env.max_steps)))
     for _ in range(20):
         t0 = time.perf_counter()
-        ds, _ = collect(env, DQNConfig(episodes=episodes, policy="dqn", seed=seed))
+        ds, _ = collect(env, DQNConfig(episodes=episodes, policy="dqn"), seed=seed)
         _say(
             progress,
             f"collected {len(ds)} transitions in {episodes} DQN episodes "
@@ -145,7 +159,7 @@ def _export(module, obs_scale, torch):
     return {"scale": jnp.asarray(obs_scale, jnp.float32), "layers": layers}
 
 
-def _our_config(batch_size, seed):
+def _our_config(batch_size):
     from mbmarl.algos.bcq import BCQConfig
 
     return BCQConfig(
@@ -158,7 +172,6 @@ def _our_config(batch_size, seed):
         target="double",
         huber=True,
         logit_reg=LOGIT_REG,
-        seed=seed,
     )
 
 
@@ -251,7 +264,7 @@ def bench_bcq(
             import torch
     except ImportError as e:
         raise MbmarlError(
-            "d3rlpy is not installed: run `make bench-bcq` (installs the optional 'bench' extra)"
+            "d3rlpy is not installed: run `make bench-bcq` (the 'bench' extra in .venv-bench)"
         ) from e
     from mbmarl.algos.bcq import bcq_act, dataset_transitions, init_bcq
     from mbmarl.algos.behavior_filter import evaluate_pool, sample_test_states
@@ -283,7 +296,7 @@ def bench_bcq(
     results = []
     for bs in batch_sizes:
         bs = int(bs)
-        cfg = _our_config(bs, seed)
+        cfg = _our_config(bs)
         params0 = init_bcq(k_init, env.obs_dim, env.num_actions, cfg, obs_scale)
 
         _say(progress, f"batch {bs}: ours, {updates} updates")
@@ -373,3 +386,64 @@ def bench_bcq(
         row["total_seconds"] = total
         row["loadavg_1min_start"] = load_start
     return results
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        print(f"mbmarl: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _table(title: str, row: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for k, v in row.items():
+        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(t)
+
+
+def main(argv=None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
+    ap.add_argument("--updates", type=int, default=20000, help="updates per learner")
+    ap.add_argument("--transitions", type=int, default=200_000, help="data set size (at least)")
+    ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--torch-threads", type=int, default=TORCH_THREADS, help="torch intra-op threads"
+    )
+    ap.add_argument("--json", action="store_true", help="print a JSON list of rows on stdout")
+    args = ap.parse_args(argv)
+    if any(b < 1 for b in args.batch_sizes):
+        ap.error("--batch-sizes must be >= 1")
+    try:
+        rows = bench_bcq(
+            tuple(args.batch_sizes),
+            args.updates,
+            args.transitions,
+            args.seed,
+            args.eval_episodes,
+            progress=_log,
+            torch_threads=args.torch_threads,
+        )
+    except MbmarlError as exc:
+        print(f"mbmarl: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if args.json:
+        print(json.dumps(rows, default=float))
+    else:
+        for row in rows:
+            _table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", row)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,93 +1,80 @@
-"""Benchmarks behind ``mbmarl bench``: numbers measured after compilation."""
+"""Online phase throughput: agent-steps per second of MBMARL selector training (phase 3).
+
+Times one compiled chunk of ``--episodes`` full episodes of ``make_mbmarl``'s ``run_chunk`` (the
+environment, the behaviors acting, the lossy communication and every agent's selector update
+after every step), then the same episodes with the behaviors acting alone (no selectors, no
+updates), so ``selector_training_share`` is the part of the time spent on the selectors. The
+behaviors are R&ESN copies of an untrained BCQ network (throughput does not depend on training);
+both loops are compiled before timing.
+
+Run from a source checkout:
+
+    python benchmarks/bench_online.py --json     # or: mbmarl bench online --json
+    python benchmarks/bench_online.py --agents 8 --episodes 4
+
+Prints one JSON object with ``--json`` (a table otherwise); errors are one line on stderr and
+exit code 2.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-
-def bench_env(agents: int = 4096, steps: int = 1000, repeats: int = 3, field=None) -> dict:
-    """Plume env steps under ``lax.scan`` with ``agents`` agents on one field.
-
-    Actions come from a table made before timing, so the number is the environment's own cost
-    (gather, snap, reward), not the random number generator's."""
-    from mbmarl.envs import PlumeEnv
-    from mbmarl.fields import resolve_field
-
-    env = PlumeEnv(resolve_field(field), agents, max_steps=10**9)
-    params = env.default_params()
-    actions = jax.random.randint(jax.random.PRNGKey(0), (steps, agents), 0, env.num_actions)
-    key = jax.random.PRNGKey(1)
-
-    @jax.jit
-    def run(params, actions):
-        _, state = env.reset(key, params)
-
-        def body(carry, a):
-            state, total = carry
-            _, state, r, _, _ = env.step(key, state, a, params)
-            return (state, total + r.sum()), None
-
-        (state, total), _ = jax.lax.scan(body, (state, jnp.zeros(())), actions)
-        return total, state.agent
-
-    jax.block_until_ready(run(params, actions))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(run(params, actions))
-        times.append(time.perf_counter() - t0)
-    best = min(times)
-    return {
-        "agent_steps_per_s": agents * steps / best,
-        "agents": agents,
-        "steps": steps,
-        "seconds": best,
-        "backend": jax.default_backend(),
-        "points": int(params.conc.shape[0]),
-        "repeats_s": np.round(times, 4).tolist(),
-    }
+from mbmarl.errors import MbmarlError
 
 
 def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int = 3) -> dict:
-    """Selector training (MBMARL online) throughput, with the pieces timed apart: the
-    environment alone, behaviors acting (inference) and the full step with selector updates."""
-    from mbmarl.algos.bcq import BCQConfig, bcq_act, init_bcq
+    """Selector training (MBMARL online) throughput with ``agents`` agents on one field
+    (``None``: the built-in default field), against behavior inference alone."""
+    from mbmarl.algos.bcq import BCQConfig, init_bcq
     from mbmarl.algos.resn import replicate_with_noise
-    from mbmarl.algos.selector import SelectorConfig, make_mbmarl
+    from mbmarl.algos.selector import SelectorConfig, behavior_actions, make_mbmarl
+    from mbmarl.comm import CommConfig
     from mbmarl.envs import PlumeEnv
-    from mbmarl.errors import MbmarlError
     from mbmarl.fields import resolve_field
 
-    if agents < 1 or episodes < 1:
-        raise MbmarlError("--agents and --episodes must be >= 1")
+    if agents < 1 or episodes < 1 or behaviors < 1:
+        raise MbmarlError("--agents, --episodes and --behaviors must be >= 1")
     env = PlumeEnv(resolve_field(field), agents)
     params = env.default_params()
     steps = int(env.max_steps)
-    net = init_bcq(
-        jax.random.PRNGKey(0), env.obs_dim, env.num_actions, BCQConfig(), env.obs_scale()
-    )
-    beh = {"q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors), "g": net["g"]}
-    init, run_chunk = make_mbmarl(env, params, behaviors, 0.3, SelectorConfig())
+    bcq_cfg = BCQConfig()
+    net = init_bcq(jax.random.PRNGKey(0), env.obs_dim, env.num_actions, bcq_cfg, env.obs_scale())
+    beh = {
+        "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors),
+        "g": net["g"],
+        "bcq": net["q"],
+        "tau": jnp.asarray(bcq_cfg.tau, jnp.float32),
+    }
+    comm_loss = CommConfig().loss
+    inputs = {"behaviors": beh, "comm_loss": jnp.asarray(comm_loss, jnp.float32)}
+    init, run_chunk = make_mbmarl(env, params, SelectorConfig())
     run_chunk = jax.jit(run_chunk)
     keys = jax.random.split(jax.random.PRNGKey(2), episodes)
-    carry = init(jax.random.PRNGKey(3))
-    jax.block_until_ready(run_chunk(carry, keys, beh))
+    carry = jax.jit(init)(jax.random.PRNGKey(3), inputs)
+    jax.block_until_ready(run_chunk(carry, keys, inputs))
     t0 = time.perf_counter()
-    jax.block_until_ready(run_chunk(carry, keys, beh))
+    jax.block_until_ready(run_chunk(carry, keys, inputs))
     full = time.perf_counter() - t0
 
+    # Each agent holds a behavior of its own (as after the selectors' picks): every behavior
+    # is evaluated on every step, as in training.
+    picks = jnp.arange(agents, dtype=jnp.int32) % behaviors
+
     @jax.jit
-    def inference(keys):
+    def inference(keys, beh):
         def episode(_, key):
             obs, state = env.reset(key, params)
 
             def body(c, k):
                 obs, state = c
-                a = bcq_act(jax.tree_util.tree_map(lambda x: x[0], beh["q"]), beh["g"], obs, 0.3)
+                a = behavior_actions(beh, picks, obs)
                 obs, state, r, _, _ = env.step(k, state, a, params)
                 return (obs, state), r.sum()
 
@@ -95,9 +82,9 @@ def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int 
 
         return jax.lax.scan(episode, None, keys)[1]
 
-    jax.block_until_ready(inference(keys))
+    jax.block_until_ready(inference(keys, beh))
     t0 = time.perf_counter()
-    jax.block_until_ready(inference(keys))
+    jax.block_until_ready(inference(keys, beh))
     infer = time.perf_counter() - t0
     agent_steps = agents * steps * episodes
     return {
@@ -107,6 +94,50 @@ def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int 
         "selector_training_share": max(0.0, 1 - infer / full),
         "agents": agents,
         "episodes": episodes,
+        "behaviors": behaviors,
+        "comm_loss": comm_loss,
         "seconds": full,
+        "inference_seconds": infer,
         "backend": jax.default_backend(),
     }
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        print(f"mbmarl: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _table(title: str, row: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for k, v in row.items():
+        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(t)
+
+
+def main(argv=None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agents", type=int, default=4)
+    ap.add_argument("--episodes", type=int, default=2, help="episodes per timed chunk")
+    ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    args = ap.parse_args(argv)
+    try:
+        out = bench_online(args.agents, args.episodes, args.field)
+    except MbmarlError as exc:
+        print(f"mbmarl: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if args.json:
+        print(json.dumps(out, default=float))
+    else:
+        _table("online phase throughput", out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl import loop
 from mbmarl.algos.dqn import DQNConfig, collect, epsilon
 from mbmarl.data import EPISODE_KEYS, ROW_KEYS, Dataset, load_dataset, save_dataset
 from mbmarl.envs.grid import GridEnv
@@ -40,7 +41,7 @@ def one_chunk_runs(env):
     """Seed 0 twice and seed 1, each as one compiled chunk of all episodes."""
     runs = {}
     for name, seed in (("a", 0), ("b", 0), ("other", 1)):
-        runs[name] = collect(env, DQNConfig(episodes=EPISODES, chunk=EPISODES, seed=seed, **BASE))
+        runs[name] = collect(env, DQNConfig(episodes=EPISODES, chunk=EPISODES, **BASE), seed=seed)
     return runs
 
 
@@ -53,8 +54,8 @@ def short_random():
 
 
 def _init_q(env, seed=0):
-    """The collector's initial Q-network (its init key is the first half of the seed's key)."""
-    k_init, _ = jax.random.split(jax.random.PRNGKey(seed))
+    """The collector's initial Q-network (its init key is the first of its stream's keys)."""
+    k_init, _ = loop.run_keys(loop.phase_key(seed, "collect"), 1)
     return init_mlp(k_init, mlp_sizes(env.obs_dim, BASE["hidden"], env.num_actions),
                     env.obs_scale())
 

@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl.envs import GridEnv, PlumeEnv, make_two_region_env
+from mbmarl.envs import PlumeEnv
+from mbmarl.envs.registry import ENV_NAMES, ENVS, env_spec, make_env
 from mbmarl.fields import load_field
 
 MAX_STEPS = 6
@@ -33,14 +34,17 @@ class Case(NamedTuple):
 
 
 def _make_env(name, small_field, max_steps=MAX_STEPS):
-    if name == "plume":
+    if name == "plume":  # the small field compiles faster than the default one
         return PlumeEnv(small_field, num_agents=3, max_steps=max_steps)
-    if name == "grid":
-        return GridEnv(num_agents=3, size=30, max_steps=max_steps)
-    return make_two_region_env(name.rsplit("-", 1)[1], max_steps=max_steps)
+    agents = 1 if ENVS[name].single_agent else 3
+    return make_env(env_spec(name, agents=agents, max_steps=max_steps))
 
 
-@pytest.fixture(scope="module", params=list(SPECS))
+def test_every_registered_env_has_documented_action_and_obs_sizes():
+    assert set(SPECS) == set(ENV_NAMES)
+
+
+@pytest.fixture(scope="module", params=list(ENV_NAMES))
 def case(request, small_field) -> Case:
     env = _make_env(request.param, small_field)
     return Case(request.param, env, env.default_params(), jax.jit(env.step), jax.jit(env.reset))

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl import loop
 from mbmarl.algos.maac import (
     MAACConfig,
     actor_forward,
@@ -17,9 +18,8 @@ from mbmarl.algos.maac import (
     make_maac,
     ou_step,
     rotate,
-    train,
 )
-from mbmarl.comm import CommState, selector_inputs
+from mbmarl.comm import CommConfig, CommState, selector_inputs
 from mbmarl.envs.grid import GridEnv
 from mbmarl.errors import MbmarlError
 from mbmarl.metrics import METRIC_KEYS
@@ -38,20 +38,33 @@ def env():
 
 @pytest.fixture(scope="module")
 def compiled(env):
-    """One compiled pair serves every p (p lives in the carry)."""
-    return make_maac(env, env.default_params(), SMALL, p=0.0)
+    """One compiled pair serves every p (p is a runtime input, traced under jit)."""
+    init, run_chunk = make_maac(env, env.default_params(), SMALL)
+    return init, jax.jit(run_chunk)
 
 
 @pytest.fixture(scope="module")
 def runs(compiled):
     init, run_chunk = compiled
-    carry0 = init(jax.random.PRNGKey(0))
-    out = {p: run_chunk(carry0._replace(p=jnp.float32(p)), _keys(1)) for p in (0.0, 1.0)}
+    carry0 = init(jax.random.PRNGKey(0), _inputs(0.0))
+    out = {p: run_chunk(carry0, _keys(1), _inputs(p)) for p in (0.0, 1.0)}
     return carry0, out
 
 
 def _keys(seed, count=EPISODES):
     return jax.random.split(jax.random.PRNGKey(seed), count)
+
+
+def _inputs(p):
+    return {"comm_loss": jnp.float32(p)}
+
+
+def _drive(env, cfg, episodes, chunk, p, seed=0):
+    """Train one seed with the loop kit's driver (leading seed axis of 1)."""
+    init, run_chunk = make_maac(env, env.default_params(), cfg)
+    keys = jnp.stack([loop.phase_key(seed, "online", "maac")])
+    inputs = {"comm_loss": jnp.full(1, p, jnp.float32)}
+    return loop.drive(init, run_chunk, keys, episodes, chunk, inputs)
 
 
 def _close(a, b):
@@ -139,7 +152,7 @@ def test_p1_isolated_agents_never_update(runs):
 def test_deterministic(compiled, runs):
     init, run_chunk = compiled
     _, out = runs
-    again = run_chunk(init(jax.random.PRNGKey(0)), _keys(1))
+    again = run_chunk(init(jax.random.PRNGKey(0), _inputs(0.0)), _keys(1), _inputs(0.0))
     jax.tree_util.tree_map(np.testing.assert_array_equal, again, out[0.0])
 
 
@@ -147,13 +160,15 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     """Seeds and p batched together; (the batched carry is stacked from two inits, sparing a
     compile of vmap(init), which is as pure as init)."""
     init, run_chunk = compiled
-    carries = [init(jax.random.PRNGKey(0)),
-               init(jax.random.PRNGKey(7))._replace(p=jnp.float32(0.5))]
+    ps = (0.0, 0.5)
+    carries = [init(jax.random.PRNGKey(0), _inputs(ps[0])),
+               init(jax.random.PRNGKey(7), _inputs(ps[1]))]
     ep_keys = jnp.stack([_keys(1), _keys(8)])
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *carries)
-    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(stacked, ep_keys)
+    inputs = {"comm_loss": jnp.array(ps, jnp.float32)}
+    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(stacked, ep_keys, inputs)
     for s in range(2):
-        carry_s, m_s = run_chunk(carries[s], ep_keys[s])
+        carry_s, m_s = run_chunk(carries[s], ep_keys[s], _inputs(ps[s]))
         _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
     # p = 0.5 with two agents: isolated at about half of the steps, no update there
     eligible = np.asarray(carry_v.buf.size[1]) - SMALL.learning_starts + 1
@@ -163,7 +178,7 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
 
 def test_controller_is_greedy(env, runs):
     carry, _ = runs
-    ctl = controller(carry)
+    ctl = controller(carry.actor)
     obs, _ = env.reset(jax.random.PRNGKey(1), env.default_params())
     actions, _ = ctl.act(jax.random.PRNGKey(2), ctl.init(jax.random.PRNGKey(3), obs), obs)
     out = jax.vmap(actor_forward)(carry.actor, obs)
@@ -176,9 +191,10 @@ def test_train_single_agent_is_never_isolated():
     env = GridEnv(num_agents=1, size=6, max_steps=20)
     cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
                      learning_starts=0, train_every=1)
-    carry, m = train(env, cfg, episodes=2, seed=0, chunk=2, p=1.0)
-    assert m["avg_reward"].shape == (2,) and isinstance(m["avg_reward"], np.ndarray)
-    assert int(carry.updates[0]) > 0
+    carry, m = _drive(env, cfg, episodes=2, chunk=2, p=1.0)
+    assert m["avg_reward"].shape == (1, 2) and isinstance(m["avg_reward"], np.ndarray)
+    assert carry.updates.shape == (1, 1)
+    assert int(carry.updates[0, 0]) > 0
 
 
 def test_bad_parameters(env):
@@ -186,8 +202,12 @@ def test_bad_parameters(env):
         MAACConfig(tau=0.0).validate()
     with pytest.raises(MbmarlError, match="buffer_size"):
         make_maac(env, env.default_params(), MAACConfig(batch_size=10, buffer_size=5))
-    with pytest.raises(MbmarlError, match="probability"):
-        make_maac(env, env.default_params(), SMALL, p=1.5)
+    # p is a runtime input now; the [comm] section rejects an impossible one
+    with pytest.raises(MbmarlError, match="loss"):
+        CommConfig(loss=1.5).validate()
+    with pytest.raises(MbmarlError, match="loss"):
+        CommConfig(loss=-0.1).validate()
+    CommConfig(loss=1.0).validate()
 
 
 def test_train_every_spaces_the_updates():
@@ -198,9 +218,9 @@ def test_train_every_spaces_the_updates():
     env = PlumeEnv(steady_plume(extent=(16, 16, 4), source=(8, 8, 2)), 1, max_steps=20)
     cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
                      learning_starts=0, train_every=3)
-    carry, _ = train(env, cfg, episodes=8, seed=0, chunk=8, p=0.0)
+    carry, _ = _drive(env, cfg, episodes=8, chunk=8, p=0.0)
     every = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
                        learning_starts=0, train_every=1)
-    carry1, _ = train(env, every, episodes=8, seed=0, chunk=8, p=0.0)
-    assert 0 < int(carry.updates[0]) < int(carry1.updates[0])
-    assert int(carry.updates[0]) <= int(carry1.updates[0]) // 3 + 2
+    carry1, _ = _drive(env, every, episodes=8, chunk=8, p=0.0)
+    assert 0 < int(carry.updates[0, 0]) < int(carry1.updates[0, 0])
+    assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2

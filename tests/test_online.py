@@ -18,7 +18,7 @@ from mbmarl.algos.selector import (
     sarsa_next,
     selector_epsilon,
 )
-from mbmarl.comm import comm_init, comm_step, isolated, selector_inputs
+from mbmarl.comm import CommConfig, comm_init, comm_step, isolated, selector_inputs
 from mbmarl.envs import GridEnv
 from mbmarl.errors import MbmarlError
 from mbmarl.nets import apply_mlp, init_mlp
@@ -104,7 +104,9 @@ def test_switch_interval_holds_the_behavior_between_picks():
     ps = pick_init(jax.random.PRNGKey(1), sel, jnp.zeros((n, d)), 1.0)
     seq = [np.asarray(ps.behavior)]
     for t in range(12):
-        ps = pick_next(jax.random.PRNGKey(10 + t), ps, jnp.ones((n, d)) * t, sel, 1.0, cfg)
+        ps = pick_next(
+            jax.random.PRNGKey(10 + t), ps, jnp.ones((n, d)) * t, sel, 1.0, 0.5, cfg.switch_interval
+        )
         seq.append(np.asarray(ps.behavior))
     seq = np.array(seq)
     for start in (0, 4, 8):
@@ -123,7 +125,12 @@ def tiny():
         BCQConfig(hidden=(16,)),
         env.obs_scale(),
     )
-    beh = {"q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], 3), "g": net["g"]}
+    beh = {
+        "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], 3),
+        "g": net["g"],
+        "bcq": net["q"],
+        "tau": jnp.float32(0.3),
+    }
     return env, env.default_params(), beh
 
 
@@ -131,9 +138,9 @@ def test_behavior_actions_gives_each_agent_its_own_behavior(tiny):
     env, params, beh = tiny
     obs, _ = env.reset(jax.random.PRNGKey(0), params)
     all_b = [
-        np.asarray(behavior_actions(beh, 0.3, jnp.full(2, b, jnp.int32), obs)) for b in range(3)
+        np.asarray(behavior_actions(beh, jnp.full(2, b, jnp.int32), obs)) for b in range(3)
     ]
-    mixed = np.asarray(behavior_actions(beh, 0.3, jnp.array([2, 0], jnp.int32), obs))
+    mixed = np.asarray(behavior_actions(beh, jnp.array([2, 0], jnp.int32), obs))
     assert mixed[0] == all_b[2][0] and mixed[1] == all_b[0][1]
 
 
@@ -142,12 +149,13 @@ def test_online_training_is_deterministic_syncs_target_and_learns(tiny):
     cfg = SelectorConfig(
         hidden=(16,), batch_size=8, buffer_size=200, target_every=7, switch_interval=3
     )
-    init, run_chunk = make_mbmarl(env, params, 3, 0.3, cfg)
+    init, run_chunk = make_mbmarl(env, params, cfg)
     run_chunk = jax.jit(run_chunk)
     keys = jax.random.split(jax.random.PRNGKey(5), 3)
-    c0 = init(jax.random.PRNGKey(4))
-    c1, m1 = run_chunk(c0, keys, beh)
-    c2, m2 = run_chunk(init(jax.random.PRNGKey(4)), keys, beh)
+    inputs = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    c0 = init(jax.random.PRNGKey(4), inputs)
+    c1, m1 = run_chunk(c0, keys, inputs)
+    c2, m2 = run_chunk(init(jax.random.PRNGKey(4), inputs), keys, inputs)
     for a, b in zip(
         jax.tree_util.tree_leaves(c1.sel.params),
         jax.tree_util.tree_leaves(c2.sel.params),
@@ -179,16 +187,16 @@ def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(
     n, d = env.num_agents, env.obs_dim
     sel = jax.vmap(lambda k: init_mlp(k, [n * d, 8, 3]))(jax.random.split(jax.random.PRNGKey(0), n))
     for p in (0.0, 1.0):
-        ctl = mbmarl_controller(sel, beh, 0.3, SelectorConfig(comm_loss=p, switch_interval=2))
+        ctl = mbmarl_controller(sel, beh, SelectorConfig(switch_interval=2), p)
         res = rollout(env, params, ctl, jax.random.PRNGKey(3), 10, record=True)
         obs0 = res.trajectory[0]
         # replay the controller to read its view after 10 steps
         key = jax.random.PRNGKey(3)
-        k_reset, k_init, k_run = jax.random.split(key, 3)
+        k_reset, k_init, k_run, _ = jax.random.split(key, 4)  # as mbmarl.loop.run_episode
         obs, state = env.reset(k_reset, params)
         cs = ctl.init(k_init, obs)
         for k in jax.random.split(k_run, 10):
-            k_act, k_env = jax.random.split(k)
+            k_act, k_env, _ = jax.random.split(k, 3)
             a, cs = ctl.act(k_act, cs, obs)
             obs, state, *_ = env.step(k_env, state, a, params)
         view = np.asarray(cs[0].comm.last)
@@ -201,8 +209,9 @@ def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(
 
 
 def test_selector_config_rejects_impossible_values():
+    with pytest.raises(MbmarlError, match="loss"):
+        CommConfig(loss=1.5).validate()
     for kw in (
-        {"comm_loss": 1.5},
         {"switch_interval": 0},
         {"target": "nope"},
         {"batch_size": 64, "buffer_size": 10},

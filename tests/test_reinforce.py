@@ -1,5 +1,5 @@
 """Decentralized REINFORCE: network heads, the loss, compiled training (shapes, determinism,
-vmap over seeds), learning on an easy grid, greedy controller, train()."""
+vmap over seeds), learning on an easy grid, greedy controller, the loop kit's driver."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl import loop
 from mbmarl.algos.reinforce import (
     ReinforceConfig,
     apply_net,
@@ -17,7 +18,6 @@ from mbmarl.algos.reinforce import (
     init_net,
     make_reinforce,
     reinforce_loss,
-    train,
 )
 from mbmarl.envs.grid import GridEnv
 from mbmarl.errors import MbmarlError
@@ -152,7 +152,9 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     init, run_chunk = compiled
     init_keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(7)])
     ep_keys = jnp.stack([_keys(1), _keys(8)])
-    carry_v, m_v = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(init_keys), ep_keys)
+    carry_v, m_v = jax.jit(jax.vmap(lambda c, k: run_chunk(c, k)))(
+        jax.vmap(lambda k: init(k))(init_keys), ep_keys
+    )
     for s in range(2):
         carry_s, m_s = run_chunk(init(init_keys[s]), ep_keys[s])
         _close(jax.tree_util.tree_map(lambda x, s=s: x[s], (carry_v, m_v)), (carry_s, m_s))
@@ -165,7 +167,7 @@ def test_learns_easy_grid():
     init, run_chunk = make_reinforce(env, env.default_params(), ReinforceConfig())
     seeds = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     keys = jnp.stack([_keys(10, 200), _keys(11, 200)])
-    _, m = jax.jit(jax.vmap(run_chunk))(jax.vmap(init)(seeds), keys)
+    _, m = jax.jit(jax.vmap(lambda c, k: run_chunk(c, k)))(jax.vmap(lambda k: init(k))(seeds), keys)
     r = np.asarray(m["avg_reward"])
     first, last = r[:, :50].mean(1), r[:, -50:].mean(1)
     print("first 50", first, "last 50", last)
@@ -175,7 +177,7 @@ def test_learns_easy_grid():
 def test_controller_is_greedy(env, compiled):
     init, _ = compiled
     carry = init(jax.random.PRNGKey(0))
-    ctl = controller(carry)
+    ctl = controller(carry.params)
     obs, _ = env.reset(jax.random.PRNGKey(1), env.default_params())
     actions, _ = ctl.act(jax.random.PRNGKey(2), ctl.init(jax.random.PRNGKey(3), obs), obs)
     logits, _ = jax.vmap(apply_net)(carry.params, obs)
@@ -184,14 +186,18 @@ def test_controller_is_greedy(env, compiled):
     assert res.returns.shape == (AGENTS,)
 
 
-def test_train_chunks_and_progress(env):
+def test_drive_chunks_and_progress(env, compiled):
+    init, run_chunk = compiled
     calls = []
-    carry, m = train(env, SMALL, episodes=4, seed=3, chunk=2,
-                     progress=lambda done, total, part: calls.append((done, total)))
-    assert calls == [(2, 4), (4, 4)]
-    assert isinstance(m["avg_reward"], np.ndarray) and m["avg_reward"].shape == (4,)
-    assert m["success"].shape == (4, AGENTS)
-    assert int(carry.episodes) == 4
+    keys = jnp.stack([loop.phase_key(3, "online", "reinforce")])
+    carry, m = loop.drive(
+        init, run_chunk, keys, 4, 2, None,
+        progress=lambda done, total, part: calls.append((done, total, part["avg_reward"].shape)),
+    )
+    assert calls == [(2, 4, (1, 2)), (4, 4, (1, 2))]
+    assert isinstance(m["avg_reward"], np.ndarray) and m["avg_reward"].shape == (1, 4)
+    assert m["success"].shape == (1, 4, AGENTS)
+    np.testing.assert_array_equal(carry.episodes, [4])
 
 
 def test_bad_config():

@@ -1,12 +1,18 @@
 """``mbmarl run`` end to end on a tiny config, the run folder, ``mbmarl evaluate``, configs."""
 
+import contextlib
+import dataclasses
 import json
+import sys
+import typing
 
 import numpy as np
 import pytest
 
 from mbmarl import cli
 from mbmarl import config as C
+from mbmarl.algos import registry
+from mbmarl.cli.run import resolve_run_config
 from mbmarl.errors import MbmarlError
 from mbmarl.pipeline import RunConfig
 
@@ -70,12 +76,128 @@ TINY = [
 ]
 
 
+# ---- every config field reaches the code ------------------------------------------------------
+
+
+def config_classes() -> dict:
+    """``{dotted prefix: config class}`` of every section a run config holds."""
+    out = {}
+
+    def walk(cls, prefix):
+        out[prefix] = cls
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[f.name]):
+                walk(hints[f.name], f"{prefix}{f.name}.")
+
+    walk(RunConfig, "")
+    for name, cls in registry.sections().items():
+        walk(cls, f"{name}.")
+    return out
+
+
+def leaf_fields() -> dict:
+    """``{dotted option: (config class, field name)}`` for every option that holds a value."""
+    out = {}
+    for prefix, cls in config_classes().items():
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.name != "sections" and not dataclasses.is_dataclass(hints[f.name]):
+                out[prefix + f.name] = (cls, f.name)
+    return out
+
+
+# reads by these functions do not count as use: checking, hashing, copying, printing a config
+NOT_USE = {"validate", "__eq__", "__hash__", "__repr__", "_asdict_inner", "asdict", "to_dict",
+           "replace", "__init__", "__post_init__", "__setattr__"}
+
+
+@contextlib.contextmanager
+def config_reads():
+    """Record every (config class, field) the code reads while the block runs."""
+    reads = set()
+    classes = {cls for cls, _ in leaf_fields().values()}
+    for cls in classes:
+        names = {f.name for f in dataclasses.fields(cls)}
+
+        def spy(self, name, _cls=cls, _names=names):
+            if name in _names and sys._getframe(1).f_code.co_name not in NOT_USE:
+                reads.add((_cls, name))
+            return object.__getattribute__(self, name)
+
+        cls.__getattribute__ = spy
+    try:
+        yield reads
+    finally:
+        for cls in classes:
+            del cls.__getattribute__
+
+
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+def traced_run(tmp_path_factory):
+    """The tiny run, recording which config fields the code reads (caches emptied first, so
+    nothing is skipped because an earlier test built the same program)."""
+    from mbmarl.algos import bcq, dqn
+    from mbmarl.pipeline import phases
+
+    for cached in (bcq.make_bcq_trainer, dqn._cached_collect, phases._trainer):
+        cached.cache_clear()
     root = tmp_path_factory.mktemp("runs")
-    rc = cli.main(["run", *TINY, "--runs-dir", str(root), "--name", "tiny", "--json"])
+    with config_reads() as reads:
+        rc = cli.main(["run", *TINY, "--runs-dir", str(root), "--name", "tiny", "--json"])
     assert rc == 0
-    return root / "tiny"
+    return root / "tiny", reads
+
+
+@pytest.fixture(scope="module")
+def run_dir(traced_run):
+    return traced_run[0]
+
+
+def test_every_config_field_is_read_by_the_run(traced_run):
+    _, reads = traced_run
+    unused = [path for path, key in leaf_fields().items() if key not in reads]
+    assert not unused, f"options nothing reads: {unused}"
+
+
+ALTERNATIVES = {"name": "other", "env": "grid", "field": "leak.npz", "policy": "random",
+                "offline.bcq.target": "double", "selector.target": "max",
+                "algorithms": ["bcq", "maac"], "offline.epochs": 7}
+
+
+def _other_value(path, cls, name):
+    if path in ALTERNATIVES:
+        return ALTERNATIVES[path]
+    if name in ALTERNATIVES:
+        return ALTERNATIVES[name]
+    default = next(f for f in dataclasses.fields(cls) if f.name == name).default
+    if isinstance(default, bool):
+        return not default
+    if isinstance(default, int):
+        return default + 1
+    if isinstance(default, float):
+        return default / 2 if default else 0.5
+    if isinstance(default, tuple):
+        return [max(1, x // 2) for x in default]
+    return "bogus"
+
+
+@pytest.mark.parametrize("path", sorted(leaf_fields()))
+def test_every_option_is_set_through_set_or_rejected_by_name(path):
+    cls, name = leaf_fields()[path]
+    value = _other_value(path, cls, name)
+    args = cli.build_parser().parse_args(["run", "--set", f"{path}={json.dumps(value)}"])
+    try:
+        cfg = resolve_run_config(args)
+    except MbmarlError as exc:
+        assert name in str(exc)
+        return
+    node = cfg
+    *sections, leaf = path.split(".")
+    for part in sections:
+        node = cfg.sections[part] if node is cfg and part in cfg.sections else getattr(node, part)
+    got = getattr(node, leaf)
+    assert (list(got) if isinstance(got, tuple) else got) == value
 
 
 def test_run_folder_holds_everything(run_dir):
@@ -146,7 +268,8 @@ def test_existing_run_folder_is_refused(run_dir, capsys):
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["--set", "selector.comm_loss=2"], "comm_loss"),
+        (["--set", "comm.loss=2"], "loss"),
+        (["--set", "selector.seed=5"], "seed"),
         (["--set", "nonsense=1"], "nonsense"),
         (["--set", "offline.bcq.tau=high"], "tau"),
         (["--seeds", "0"], "seeds"),
@@ -162,17 +285,18 @@ def test_bad_run_options_give_one_line_and_exit_2(args, needle, tmp_path, capsys
 
 def test_config_files_toml_and_yaml_with_overrides(tmp_path):
     (tmp_path / "c.toml").write_text(
-        "seeds = 5\n[selector]\ncomm_loss = 0.2\n[offline.bcq]\ntau = 0.5\n"
+        "seeds = 5\n[comm]\nloss = 0.2\n[offline.bcq]\ntau = 0.5\n[maac]\ntrain_every = 3\n"
     )
     (tmp_path / "c.yaml").write_text(
-        "seeds: 5\nselector:\n  comm_loss: 0.2\noffline:\n  bcq:\n    tau: 0.5\n"
+        "seeds: 5\ncomm:\n  loss: 0.2\noffline:\n  bcq:\n    tau: 0.5\nmaac:\n  train_every: 3\n"
     )
     for name in ("c.toml", "c.yaml"):
         data = C.load_config_file(tmp_path / name)
         C.merge(data, *C.parse_override("selector.switch_interval=20"))
-        cfg = C.build(RunConfig, data)
-        assert cfg.seeds == 5 and cfg.selector.comm_loss == 0.2
-        assert cfg.offline.bcq.tau == 0.5 and cfg.selector.switch_interval == 20
+        cfg = RunConfig.from_dict(data)
+        assert cfg.seeds == 5 and cfg.comm.loss == 0.2 and cfg.sections["maac"].train_every == 3
+        assert cfg.offline.bcq.tau == 0.5 and cfg.sections["selector"].switch_interval == 20
+        assert RunConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
         assert cfg.offline.behaviors == RunConfig().offline.behaviors
 
 
@@ -181,7 +305,7 @@ def test_malformed_config_file_is_an_error(tmp_path):
     with pytest.raises(MbmarlError, match="bad.toml"):
         C.load_config_file(tmp_path / "bad.toml")
     with pytest.raises(MbmarlError, match="must be an integer"):
-        C.build(RunConfig, {"seeds": 2.5})
+        RunConfig.from_dict({"seeds": 2.5})
 
 
 def test_mean_ci_known_answer():

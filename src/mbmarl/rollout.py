@@ -27,7 +27,7 @@ class EpisodeResult(NamedTuple):
     steps: jax.Array  # [..., n] steps taken (to success, for the successful)
     returns: jax.Array  # [..., n]
     trajectory: Any  # [..., T+1, n, obs_dim] observations, or None
-    metrics: dict  # :func:`mbmarl.metrics.episode_metrics`
+    metrics: dict | None = None  # :func:`mbmarl.metrics.episode_metrics`
 
 
 def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:

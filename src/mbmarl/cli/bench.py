@@ -4,7 +4,6 @@ the optional ``bench`` extra, see ``make bench-bcq``)."""
 
 from __future__ import annotations
 
-import argparse
 import runpy
 import sys
 from pathlib import Path
@@ -41,6 +40,7 @@ def add_parsers(sub) -> None:
     be = sub.add_parser("bench", help="benchmarks that print numbers (benchmarks/*.py)")
     bsub = be.add_subparsers(dest="bench_command", required=True)
     for name, (script, text) in SCRIPTS.items():
-        p = bsub.add_parser(name, help=text, add_help=False)
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=f"options of benchmarks/{script}")
-        p.set_defaults(func=cmd_bench)
+        p = bsub.add_parser(
+            name, help=f"{text} (options: benchmarks/{script} --help)", add_help=False
+        )
+        p.set_defaults(func=cmd_bench, rest=[], takes_rest=True)

@@ -1,0 +1,112 @@
+"""Plume environment throughput: agent-steps per second of ``PlumeEnv.step`` under ``lax.scan``.
+
+Many agents step on one field for a fixed number of steps with actions drawn before timing, so
+the number is the environment's own cost (nearest-point lookup, snap, reward), measured after
+compilation; the best of ``--repeats`` timed runs is reported.
+
+Run from a source checkout:
+
+    python benchmarks/bench_env.py --json        # or: mbmarl bench env --json
+    python benchmarks/bench_env.py --agents 256 --steps 100 --field my_field.nc
+
+Prints one JSON object with ``--json`` (a table otherwise); errors are one line on stderr and
+exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mbmarl.errors import MbmarlError
+
+
+def bench_env(agents: int = 4096, steps: int = 1000, repeats: int = 3, field=None) -> dict:
+    """Plume env steps under ``lax.scan`` with ``agents`` agents on one field (``None``: the
+    built-in default field); ``agent_steps_per_s`` is from the fastest of ``repeats`` runs."""
+    from mbmarl.envs import PlumeEnv
+    from mbmarl.fields import resolve_field
+
+    if agents < 1 or steps < 1 or repeats < 1:
+        raise MbmarlError("--agents, --steps and --repeats must be >= 1")
+    env = PlumeEnv(resolve_field(field), agents, max_steps=10**9)
+    params = env.default_params()
+    actions = jax.random.randint(jax.random.PRNGKey(0), (steps, agents), 0, env.num_actions)
+    key = jax.random.PRNGKey(1)
+
+    @jax.jit
+    def run(params, actions):
+        _, state = env.reset(key, params)
+
+        def body(carry, a):
+            state, total = carry
+            _, state, r, _, _ = env.step(key, state, a, params)
+            return (state, total + r.sum()), None
+
+        (state, total), _ = jax.lax.scan(body, (state, jnp.zeros(())), actions)
+        return total, state.agent
+
+    jax.block_until_ready(run(params, actions))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(run(params, actions))
+        times.append(time.perf_counter() - t0)
+    best = min(times)
+    return {
+        "agent_steps_per_s": agents * steps / best,
+        "agents": agents,
+        "steps": steps,
+        "seconds": best,
+        "backend": jax.default_backend(),
+        "points": int(params.conc.shape[0]),
+        "repeats_s": np.round(times, 4).tolist(),
+    }
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        print(f"mbmarl: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def _table(title: str, row: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=title)
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    for k, v in row.items():
+        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
+    Console().print(t)
+
+
+def main(argv=None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--agents", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
+    ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    args = ap.parse_args(argv)
+    try:
+        out = bench_env(args.agents, args.steps, args.repeats, args.field)
+    except MbmarlError as exc:
+        print(f"mbmarl: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    if args.json:
+        print(json.dumps(out, default=float))
+    else:
+        _table("plume env step throughput", out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
