@@ -161,9 +161,10 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     compile of vmap(init), which is as pure as init)."""
     init, run_chunk = compiled
     ps = (0.0, 0.5)
+    # seed 8 keeps both agents of the p = 0.5 run past the warm-up within EPISODES episodes
     carries = [init(jax.random.PRNGKey(0), _inputs(ps[0])),
-               init(jax.random.PRNGKey(7), _inputs(ps[1]))]
-    ep_keys = jnp.stack([_keys(1), _keys(8)])
+               init(jax.random.PRNGKey(8), _inputs(ps[1]))]
+    ep_keys = jnp.stack([_keys(1), _keys(9)])
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *carries)
     inputs = {"comm_loss": jnp.array(ps, jnp.float32)}
     carry_v, m_v = jax.jit(jax.vmap(run_chunk))(stacked, ep_keys, inputs)

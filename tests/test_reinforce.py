@@ -35,7 +35,9 @@ def env():
 
 @pytest.fixture(scope="module")
 def compiled(env):
-    return make_reinforce(env, env.default_params(), SMALL)
+    """One jitted run_chunk for the module (an eager one recompiles its scan on every call)."""
+    init, run_chunk = make_reinforce(env, env.default_params(), SMALL)
+    return init, jax.jit(run_chunk)
 
 
 def _keys(seed, count=EPISODES):
