@@ -26,8 +26,14 @@ from mbmarl.metrics import METRIC_KEYS
 from mbmarl.rollout import rollout
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
-SMALL = MAACConfig(actor_hidden=(16,), critic_hidden=(16, 16), buffer_size=500, batch_size=8,
-                   learning_starts=8, train_every=1)
+SMALL = MAACConfig(
+    actor_hidden=(16,),
+    critic_hidden=(16, 16),
+    buffer_size=500,
+    batch_size=8,
+    learning_starts=8,
+    train_every=1,
+)
 NETS = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt")
 
 
@@ -78,7 +84,9 @@ def test_network_shapes(env):
     d, a, n = env.obs_dim, env.num_actions, AGENTS
     assert [lay["w"].shape for lay in actor["layers"]] == [(n, d, 256), (n, 256, a)]
     assert [lay["w"].shape for lay in critic["layers"]] == [
-        (n, n * (d + a), 256), (n, 256, 256), (n, 256, 1)
+        (n, n * (d + a), 256),
+        (n, 256, 256),
+        (n, 256, 1),
     ]
 
 
@@ -103,8 +111,9 @@ def test_ou_noise():
     np.testing.assert_array_equal(ou_step(jax.random.PRNGKey(0), x, 0.15, 0.0), x)
     y = ou_step(jax.random.PRNGKey(0), jnp.ones((3, 4)), 0.15, 0.0)
     np.testing.assert_allclose(y, 0.85)  # mean reversion towards 0
-    z = jax.lax.fori_loop(0, 60, lambda i, z: ou_step(jax.random.PRNGKey(i), z, 0.15, 0.2),
-                          jnp.zeros((2000, 1)))
+    z = jax.lax.fori_loop(
+        0, 60, lambda i, z: ou_step(jax.random.PRNGKey(i), z, 0.15, 0.2), jnp.zeros((2000, 1))
+    )
     # stationary std sigma / sqrt(1 - (1 - theta)^2) ~ 0.38
     assert 0.33 < float(z.std()) < 0.43
 
@@ -112,8 +121,9 @@ def test_ou_noise():
 def test_views_put_own_entry_first():
     last = jnp.arange(3 * 3 * 2, dtype=jnp.float32).reshape(3, 3, 2)
     np.testing.assert_array_equal(rotate(last), selector_inputs(CommState(last, None)))
-    np.testing.assert_array_equal(rotate(last)[1], np.concatenate([last[1, 1], last[1, 2],
-                                                                   last[1, 0]]))
+    np.testing.assert_array_equal(
+        rotate(last)[1], np.concatenate([last[1, 1], last[1, 2], last[1, 0]])
+    )
 
 
 def test_metrics_shapes(runs):
@@ -144,8 +154,9 @@ def test_p1_isolated_agents_never_update(runs):
     carry, _ = out[1.0]
     np.testing.assert_array_equal(carry.updates, 0)
     for name in NETS:
-        jax.tree_util.tree_map(np.testing.assert_array_equal, getattr(carry, name),
-                               getattr(carry0, name))
+        jax.tree_util.tree_map(
+            np.testing.assert_array_equal, getattr(carry, name), getattr(carry0, name)
+        )
     assert np.all(np.asarray(carry.buf.size) > 0)  # experience is still stored
 
 
@@ -162,8 +173,10 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     init, run_chunk = compiled
     ps = (0.0, 0.5)
     # seed 8 keeps both agents of the p = 0.5 run past the warm-up within EPISODES episodes
-    carries = [init(jax.random.PRNGKey(0), _inputs(ps[0])),
-               init(jax.random.PRNGKey(8), _inputs(ps[1]))]
+    carries = [
+        init(jax.random.PRNGKey(0), _inputs(ps[0])),
+        init(jax.random.PRNGKey(8), _inputs(ps[1])),
+    ]
     ep_keys = jnp.stack([_keys(1), _keys(9)])
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *carries)
     inputs = {"comm_loss": jnp.array(ps, jnp.float32)}
@@ -190,8 +203,14 @@ def test_controller_is_greedy(env, runs):
 
 def test_train_single_agent_is_never_isolated():
     env = GridEnv(num_agents=1, size=6, max_steps=20)
-    cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
-                     learning_starts=0, train_every=1)
+    cfg = MAACConfig(
+        actor_hidden=(8,),
+        critic_hidden=(8, 8),
+        buffer_size=100,
+        batch_size=2,
+        learning_starts=0,
+        train_every=1,
+    )
     carry, m = _drive(env, cfg, episodes=2, chunk=2, p=1.0)
     assert m["avg_reward"].shape == (1, 2) and isinstance(m["avg_reward"], np.ndarray)
     assert carry.updates.shape == (1, 1)
@@ -217,11 +236,23 @@ def test_train_every_spaces_the_updates():
 
     # plume episodes run to the step limit (walls do not end them), so updates are countable
     env = PlumeEnv(steady_plume(extent=(16, 16, 4), source=(8, 8, 2)), 1, max_steps=20)
-    cfg = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
-                     learning_starts=0, train_every=3)
+    cfg = MAACConfig(
+        actor_hidden=(8,),
+        critic_hidden=(8, 8),
+        buffer_size=100,
+        batch_size=2,
+        learning_starts=0,
+        train_every=3,
+    )
     carry, _ = _drive(env, cfg, episodes=8, chunk=8, p=0.0)
-    every = MAACConfig(actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2,
-                       learning_starts=0, train_every=1)
+    every = MAACConfig(
+        actor_hidden=(8,),
+        critic_hidden=(8, 8),
+        buffer_size=100,
+        batch_size=2,
+        learning_starts=0,
+        train_every=1,
+    )
     carry1, _ = _drive(env, every, episodes=8, chunk=8, p=0.0)
     assert 0 < int(carry.updates[0, 0]) < int(carry1.updates[0, 0])
     assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2

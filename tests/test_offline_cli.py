@@ -117,7 +117,7 @@ def test_training_history_and_progress(trained):
     assert [h["epoch"] for h in bs.info["training"]] == list(range(1, epochs + 1))
     assert all(np.isfinite(h["loss"]) for h in bs.info["training"])
     stages = [c[0] for c in calls]
-    assert stages.count("bcq") == epochs and stages.count("filter") == 2
+    assert stages.count("train") == epochs and stages.count("filter") == 2
     assert bs.info["provenance"] == {"dataset": "in-memory"}
 
 

@@ -50,8 +50,7 @@ def _close(a, b):
 
 
 def test_two_heads_on_one_shared_layer(env, compiled):
-    shapes = jax.eval_shape(lambda k: init_agents(k, env, ReinforceConfig()),
-                            jax.random.PRNGKey(0))
+    shapes = jax.eval_shape(lambda k: init_agents(k, env, ReinforceConfig()), jax.random.PRNGKey(0))
     assert set(shapes) == {"scale", "shared", "policy", "value"}
     d, a = env.obs_dim, env.num_actions
     assert shapes["shared"]["w"].shape == (AGENTS, d, 256)
@@ -120,8 +119,9 @@ def test_frozen_steps_are_masked_out():
     g2 = jax.grad(reinforce_loss, has_aux=True)(p, obs2, actions2, rewards2, mask, cfg)[0]
     _close(g_masked, g2)
     # and the same as the 3 active steps alone
-    g3 = jax.grad(reinforce_loss, has_aux=True)(p, obs[:3], actions[:3], rewards[:3], mask[:3],
-                                                cfg)[0]
+    g3 = jax.grad(reinforce_loss, has_aux=True)(
+        p, obs[:3], actions[:3], rewards[:3], mask[:3], cfg
+    )[0]
     _close(g_masked, g3)
 
 
@@ -193,7 +193,12 @@ def test_drive_chunks_and_progress(env, compiled):
     calls = []
     keys = jnp.stack([loop.phase_key(3, "online", "reinforce")])
     carry, m = loop.drive(
-        init, run_chunk, keys, 4, 2, None,
+        init,
+        run_chunk,
+        keys,
+        4,
+        2,
+        None,
         progress=lambda done, total, part: calls.append((done, total, part["avg_reward"].shape)),
     )
     assert calls == [(2, 4, (1, 2)), (4, 4, (1, 2))]

@@ -42,6 +42,16 @@ class BehaviorSet:
     def tau(self) -> float:
         return float(self.info["tau"])
 
+    def arrays(self) -> dict:
+        """What acting needs, as a pytree (stackable over seeds, vmappable): the behaviors
+        ``q``, the shared ``g``, the plain BCQ network ``bcq`` and ``tau``."""
+        return {
+            "q": self.q,
+            "g": self.g,
+            "bcq": self.bcq,
+            "tau": jnp.asarray(self.tau, jnp.float32),
+        }
+
     def behavior(self, i: int) -> dict:
         return jax.tree_util.tree_map(lambda x: x[i], self.q)
 

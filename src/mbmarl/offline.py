@@ -105,7 +105,7 @@ def train_offline(
                 )
             )
         if progress:
-            progress("bcq", epoch, epochs, history[-1])
+            progress("train", epoch, epochs, history[-1])
     pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
     g = qs.params["g"]
     tau = cfg.bcq.tau
@@ -153,6 +153,7 @@ def train_offline(
         "config": asdict(cfg),
         "seed": int(seed),
         "env": env.describe(),
+        "env_spec": env.spec.to_dict() if getattr(env, "spec", None) else None,
         "obs_scale": np.asarray(ds.obs_scale).tolist(),
         "provenance": provenance or {},
     }

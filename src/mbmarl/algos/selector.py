@@ -101,17 +101,6 @@ class PickState(NamedTuple):
     picks: jax.Array  # selections made so far (drives epsilon)
 
 
-def behavior_params(behaviors) -> dict:
-    """The arrays of a :class:`BehaviorSet` that acting needs, as a pytree (vmappable): the
-    behaviors ``q``, the shared ``g``, the plain BCQ network ``bcq`` and ``tau``."""
-    return {
-        "q": behaviors.q,
-        "g": behaviors.g,
-        "bcq": behaviors.bcq,
-        "tau": jnp.asarray(behaviors.tau, jnp.float32),
-    }
-
-
 def num_behaviors(beh: dict) -> int:
     return int(jax.tree_util.tree_leaves(beh["q"])[0].shape[0])
 
@@ -155,7 +144,7 @@ class MBMARLCarry(NamedTuple):
 def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
     """Return (init(key, inputs) -> carry, run_chunk(carry, keys[C], inputs) -> (carry, metrics)).
 
-    ``inputs``: ``{"behaviors": behavior_params(...), "comm_loss": p}``. Pure and vmappable
+    ``inputs``: ``{"behaviors": BehaviorSet.arrays(), "comm_loss": p}``. Pure and vmappable
     over a leading seed axis of carry, keys and inputs (each seed its own behavior set and p)."""
     cfg = cfg or SelectorConfig()
     cfg.validate()
@@ -227,7 +216,7 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 
 def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0):
     """Trained selectors (greedy by default) picking behaviors over the lossy link (message
-    loss ``p``); ``beh`` is :func:`behavior_params` of the behavior set."""
+    loss ``p``); ``beh`` is :meth:`mbmarl.behaviors.BehaviorSet.arrays` of the behavior set."""
 
     def init(key, obs):
         return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)

@@ -65,13 +65,12 @@ def cmd_offline(args) -> int:
     with Progress(cfg.total_epochs + 2, "offline") as bar:
 
         def progress(stage, done, total, info):
-            if stage == "bcq":
+            if stage == "train":
                 bar.update(done, f"epoch {done}: loss {info['loss']:.3g}")
             else:
                 bar.update(cfg.total_epochs + done, "behavior filter")
 
         bs = train_offline(ds, env, cfg, progress=progress, provenance=provenance, seed=args.seed)
-    bs.info["env_spec"] = env.spec.to_dict()
     save_behaviors(bs, args.out)
     keys = (
         "behaviors",

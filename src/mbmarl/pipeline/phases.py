@@ -21,7 +21,6 @@ import numpy as np
 from mbmarl import loop
 from mbmarl.algos.dqn import collect_seeds
 from mbmarl.algos.registry import Algorithm, get
-from mbmarl.algos.selector import behavior_params
 from mbmarl.behaviors import load_behaviors, save_behaviors
 from mbmarl.data import save_dataset
 from mbmarl.offline import train_offline
@@ -53,7 +52,6 @@ def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
         t0 = time.perf_counter()
         provenance = {"dataset": folder.relative(folder.dataset(s)), "env_spec": env.spec.to_dict()}
         bs = train_offline(ds, env, cfg.offline, provenance=provenance, seed=s)
-        bs.info["env_spec"] = env.spec.to_dict()
         save_behaviors(bs, folder.behaviors(s))
         sets.append(bs)
         log(
@@ -69,7 +67,7 @@ def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> dict:
     """What the algorithm's record asks for, stacked over the run's seeds."""
     inputs = {}
     if "behaviors" in algo.needs:
-        inputs["behaviors"] = loop.stack([behavior_params(b) for b in behavior_sets])
+        inputs["behaviors"] = loop.stack([b.arrays() for b in behavior_sets])
     if "comm" in algo.needs:
         inputs["comm_loss"] = jnp.full(cfg.seeds, cfg.comm.loss, jnp.float32)
     return inputs
@@ -97,6 +95,19 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print):
         init, run_chunk, keys, cfg.online_episodes, cfg.chunk, inputs, progress
     )
     return algo.params(carries), metrics
+
+
+def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print) -> dict:
+    """Phase 3 for every online learner; saves each seed's trained parameters. Returns the
+    per-episode metrics ``{name: [K, episodes, ...]}``."""
+    online, trained = {}, {}
+    for a in algos:
+        if a.learns_online:
+            inputs = algo_inputs(a, cfg, behavior_sets)
+            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log)
+    for i, s in enumerate(cfg.seed_list):
+        folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
+    return online
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,6 @@ from mbmarl.algos import registry
 from mbmarl.envs.registry import make_env
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, write_json
-from mbmarl.loop import unstack
 from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import RunFolder
 
@@ -49,13 +48,7 @@ def _run(cfg, algos, folder: RunFolder, log) -> dict:
         datasets = phases.collect_phase(env, cfg, folder, log)
         behavior_sets = phases.offline_phase(datasets, env, cfg, folder, log)
 
-    online, trained = {}, {}
-    for a in algos:
-        inputs = phases.algo_inputs(a, cfg, behavior_sets)
-        if a.learns_online:
-            trained[a.name], online[a.name] = phases.train_online(a, env, cfg, inputs, log)
-    for i, s in enumerate(seeds):
-        folder.save_params(s, {name: unstack(p, i) for name, p in trained.items()})
+    online = phases.online_phase(algos, env, cfg, behavior_sets, folder, log)
 
     controllers = phases.load_controllers(folder, cfg, env, algos)  # proves the files reload
     for a in algos:
