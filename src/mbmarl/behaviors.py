@@ -21,6 +21,7 @@ import numpy as np
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, read_json_dict, write_json
+from mbmarl.nets import apply_mlp
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.behaviors"
@@ -75,7 +76,47 @@ def load_behaviors(path) -> BehaviorSet:
         raise MbmarlError(f"{path}: not a behavior set (needs behaviors.json, behaviors.npz)")
     info = read_json_dict(meta, FORMAT, "behavior set")
     q, g, bcq = load_trees(data, "q", "g", "bcq")
-    return BehaviorSet(q, g, bcq, info)
+    bs = BehaviorSet(q, g, bcq, info)
+    _check(bs, path)
+    return bs
+
+
+def _check(bs: BehaviorSet, path) -> None:
+    """Everything acting relies on: tau in [0, 1], finite weights, MLPs whose shapes agree."""
+    tau = bs.info.get("tau")
+    if isinstance(tau, bool) or not isinstance(tau, int | float) or not 0 <= tau <= 1:
+        raise MbmarlError(f"{path}: tau must be a number in [0, 1], got {tau!r}")
+    for name, tree in (("q", bs.q), ("g", bs.g), ("bcq", bs.bcq)):
+        if not isinstance(tree, dict) or not isinstance(tree.get("layers"), list):
+            raise MbmarlError(f"{path}: behaviors.npz has no MLP {name!r}")
+        for x in jax.tree_util.tree_leaves(tree):
+            if not np.isfinite(np.asarray(x)).all():
+                raise MbmarlError(f"{path}: the weights of {name!r} hold NaN or inf")
+    try:
+        obs = jnp.zeros((1, mlp_in_dim(bs.g)))
+        shapes = {
+            "g": apply_mlp(bs.g, obs).shape,
+            "bcq": apply_mlp(bs.bcq, obs).shape,
+            "q": jax.vmap(lambda q: apply_mlp(q, obs))(bs.q).shape[1:],
+        }
+    except (TypeError, ValueError, KeyError, IndexError) as exc:
+        raise MbmarlError(f"{path}: behavior networks of inconsistent shapes ({exc})") from None
+    if len(set(shapes.values())) != 1:
+        raise MbmarlError(f"{path}: behavior networks of inconsistent shapes {shapes}")
+
+
+def check_fits(bs: BehaviorSet, env, what) -> None:
+    """The behaviors read the environment's observations and give its actions."""
+    d, a = mlp_in_dim(bs.g), int(bs.g["layers"][-1]["b"].shape[-1])
+    if (d, a) != (env.obs_dim, env.num_actions):
+        raise MbmarlError(
+            f"{what}: behaviors for obs {d} / {a} actions do not fit the environment "
+            f"(obs {env.obs_dim}, {env.num_actions} actions)"
+        )
+
+
+def mlp_in_dim(params) -> int:
+    return int(params["layers"][0]["w"].shape[0])
 
 
 def behavior_action_distributions(bs, env, states: int, seed: int = 0):

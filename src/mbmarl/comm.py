@@ -57,4 +57,4 @@ class CommConfig:
     loss: float = 0.5  # p, the probability that each directed message is lost
 
     def validate(self):
-        require({"loss": 0.0 <= self.loss <= 1.0}, "comm")
+        require({"loss": 0.0 <= self.loss <= 1.0}, "comm", obj=self)

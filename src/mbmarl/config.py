@@ -15,13 +15,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
+import types
 import typing
 from pathlib import Path
 
 import yaml
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import INT_LIMIT, MbmarlError
 
 
 def load_config_file(path) -> dict:
@@ -95,9 +97,12 @@ def _coerce(value, kind, default, name):
         args = typing.get_args(kind)
         item = args[0] if args else type(default[0]) if default else float
         return tuple(_scalar(v, item, name) for v in value)
+    optional = origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(kind)
     if value is None:
-        return None
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        if optional:
+            return None
+        raise MbmarlError(f"option {name!r} needs a value (got nothing or null)")
+    if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(kind) if a is not type(None)]
         return _scalar(value, options[0], name)
     return _scalar(value, kind, name)
@@ -111,9 +116,15 @@ def _scalar(value, kind, name):
     if kind in (int, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise MbmarlError(f"option {name!r} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise MbmarlError(f"option {name!r} must be finite, got {value!r}")
         if kind is int and float(value) != int(value):
             raise MbmarlError(f"option {name!r} must be an integer, got {value!r}")
+        if kind is int and abs(value) >= INT_LIMIT:
+            raise MbmarlError(f"option {name!r} must be below 2**31 in size, got {value!r}")
         return kind(value)
     if kind is str:
+        if isinstance(value, dict | list):
+            raise MbmarlError(f"option {name!r} must be a text value, got {value!r}")
         return str(value)
     return value

@@ -70,6 +70,28 @@ class Dataset:
         for k in ("obs", "next_obs", "rewards"):
             if not np.isfinite(self.arrays[k]).all():
                 raise MbmarlError(f"dataset array {k!r} holds NaN or inf")
+        a = self.arrays
+        if a["obs"].ndim != 2 or a["next_obs"].shape != a["obs"].shape or t < 1:
+            raise MbmarlError("dataset obs and next_obs must be [rows, obs_dim] of the same shape")
+        na = self.meta.get("num_actions")
+        if na is not None and (not isinstance(na, int) or isinstance(na, bool) or na < 1):
+            raise MbmarlError(f"dataset num_actions must be a positive integer, got {na!r}")
+        if ((a["actions"] < 0) | (a["actions"] >= self.num_actions)).any():
+            raise MbmarlError(f"dataset actions outside 0..{self.num_actions - 1}")
+        scale = self.meta.get("obs_scale")
+        if scale is not None:
+            scale = np.asarray(scale, dtype=float) if _is_numbers(scale) else None
+            if (
+                scale is None
+                or scale.shape != (self.obs_dim,)
+                or not (np.isfinite(scale).all() and (scale > 0).all())
+            ):
+                raise MbmarlError(
+                    f"dataset obs_scale must be {self.obs_dim} positive finite numbers"
+                )
+        same = (a["episode"][1:] == a["episode"][:-1]) & (a["agent"][1:] == a["agent"][:-1])
+        if not np.array_equal(a["obs"][1:][same], a["next_obs"][:-1][same]):
+            raise MbmarlError("dataset next_obs chain is broken (next_obs[t] != obs[t + 1])")
 
     def __len__(self) -> int:
         return len(self.arrays["actions"])
@@ -96,6 +118,12 @@ class Dataset:
         ends = np.r_[starts[1:], len(key)]
         for s, e in zip(starts, ends, strict=True):
             yield int(self.arrays["episode"][s]), int(self.arrays["agent"][s]), slice(s, e)
+
+
+def _is_numbers(x) -> bool:
+    return isinstance(x, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in x
+    )
 
 
 def sort_rows(arrays: dict) -> dict:

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mbmarl.errors import MbmarlError
 from mbmarl.metrics import episode_metrics
 
 PHASES = {"collect": 1, "offline": 2, "online": 3, "evaluate": 4}
@@ -30,6 +31,8 @@ PHASES = {"collect": 1, "offline": 2, "online": 3, "evaluate": 4}
 
 def phase_key(seed: int, phase: str, name: str | None = None):
     """The key of one (seed, phase[, algorithm]) stream."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
+        raise MbmarlError(f"seed must be an integer in 0..2**31-1, got {seed!r}")
     key = jax.random.fold_in(jax.random.PRNGKey(int(seed)), PHASES[phase])
     if name is not None:
         key = jax.random.fold_in(key, zlib.crc32(name.encode()) & 0x7FFFFFFF)
@@ -160,7 +163,18 @@ def episode_chunks(episode: Callable):
     return run_chunk
 
 
-def drive(init, run_chunk, keys, episodes: int, chunk: int, inputs=None, progress=None, keep=None):
+def drive(
+    init,
+    run_chunk,
+    keys,
+    episodes: int,
+    chunk: int,
+    inputs=None,
+    progress=None,
+    keep=None,
+    resume=None,
+    checkpoint=None,
+):
     """Run ``episodes`` episodes for K seeds at once (``vmap`` over a leading seed axis).
 
     ``keys [K]``: one stream key per seed (:func:`phase_key`); ``inputs``: a pytree with a
@@ -170,24 +184,43 @@ def drive(init, run_chunk, keys, episodes: int, chunk: int, inputs=None, progres
     ``progress(done, total, out)`` runs between chunks.
     Returns ``(carries [K, ...], outputs concatenated along the episode axis 1)``; with
     ``keep(out, first_episode)`` the outputs are instead the list of what ``keep`` returned for
-    each chunk (for outputs that are reduced on the host as they arrive)."""
+    each chunk (for outputs that are reduced on the host as they arrive).
+    ``checkpoint(carries, parts, done)`` runs after every chunk; ``resume=(carries, parts,
+    done)`` continues from what it was given (``done`` a chunk boundary), so a resumed drive
+    computes exactly what an uninterrupted one does."""
     if episodes < 1 or chunk < 1:
         raise ValueError(f"episodes and chunk must be >= 1, got {episodes}, {chunk}")
     split = jax.vmap(lambda k: run_keys(k, episodes))(jnp.asarray(keys))
     k_init, k_eps = split
-    carries = jax.jit(jax.vmap(init))(k_init, inputs)
+    if resume is None:
+        carries, parts, first = jax.jit(jax.vmap(init))(k_init, inputs), [], 0
+    else:
+        carries, parts, first = resume
+        parts = list(parts)
     step = _compiled_chunk(run_chunk)
-    parts = []
-    for start in range(0, episodes, chunk):
+    for start in range(first, episodes, chunk):
         ks = k_eps[:, start : start + chunk]
         carries, out = step(carries, ks, inputs)
         out = jax.device_get(out)
         parts.append(keep(out, start) if keep else out)
+        if checkpoint:
+            checkpoint(carries, parts, start + ks.shape[1])
         if progress:
             progress(start + ks.shape[1], episodes, out)
     if keep:
         return carries, parts
-    return carries, jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+    return carries, join(parts)
+
+
+def join(parts):
+    """Chunk outputs ``[K, C, ...]`` joined along the episode axis."""
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *parts)
+
+
+def init_shapes(init, keys, inputs=None):
+    """The structure of ``vmap(init)``'s carries without computing them (to reload leaves)."""
+    k_init = jax.vmap(lambda k: run_keys(k, 1)[0])(jnp.asarray(keys))
+    return jax.eval_shape(jax.vmap(init), k_init, inputs)
 
 
 _CHUNKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

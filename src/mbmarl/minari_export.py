@@ -91,6 +91,7 @@ from minari.dataset.minari_dataset import parse_dataset_id
 
 from mbmarl.data import ROW_KEYS, Dataset
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable
 from mbmarl.folders import jsonable as _jsonable
 
 ENV_VAR = "MINARI_DATASETS_PATH"
@@ -213,7 +214,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
     n_actions = ds.num_actions
     if a["actions"].min() < 0 or a["actions"].max() >= n_actions:
         raise MbmarlError(f"actions outside 0..{n_actions - 1}")
-    out = Path(out_dir)
+    out = Path(out_dir).absolute()  # Minari joins a relative root onto paths under it again
     if out.exists() and not out.is_dir():
         raise MbmarlError(f"{out}: not a folder")
     target = out / dataset_id
@@ -223,6 +224,8 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
     extra = _encode_extra(a)
     buffers, ep_meta = _episode_buffers(ds)
 
+    check_writable(out / dataset_id)
+    made_root = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-", dir=out))
     try:
@@ -257,6 +260,8 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
         ) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if made_root and not any(out.iterdir()):
+            out.rmdir()  # a failed export leaves no empty root behind
     return dataset_id
 
 
@@ -290,7 +295,7 @@ def _move_into_place(tmp: Path, out: Path, dataset_id: str) -> None:
 def import_minari(dataset_id: str, root) -> Dataset:
     """Read Minari dataset ``dataset_id`` from the root folder ``root`` into a :class:`Dataset`."""
     check_dataset_id(dataset_id)
-    root = Path(root)
+    root = Path(root).absolute()
     if not root.is_dir():
         raise MbmarlError(f"{root}: not a folder")
     try:

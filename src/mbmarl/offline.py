@@ -68,6 +68,7 @@ class OfflineConfig:
             "offline",
             " (pool size must be at least the number of behaviors; "
             f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)",
+            obj=self,
         )
 
 
@@ -107,6 +108,11 @@ def train_offline(
         if progress:
             progress("train", epoch, epochs, history[-1])
     pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
+    if not all_finite(qs.params) or not all_finite(pool_q):
+        raise MbmarlError(
+            "offline training diverged: the networks hold NaN or inf (try a smaller lr or "
+            "noise scale)"
+        )
     g = qs.params["g"]
     tau = cfg.bcq.tau
 
@@ -159,6 +165,10 @@ def train_offline(
     }
     q = jax.tree_util.tree_map(lambda x: x[chosen], pool_q)
     return BehaviorSet(q=q, g=g, bcq=qs.params["q"], info=info)
+
+
+def all_finite(tree) -> bool:
+    return all(bool(np.isfinite(np.asarray(x)).all()) for x in jax.tree_util.tree_leaves(tree))
 
 
 def _mean_offdiag(m: np.ndarray) -> float:

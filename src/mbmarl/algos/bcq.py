@@ -64,7 +64,7 @@ class BCQConfig:
             "logit_reg": self.logit_reg >= 0,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        require(checks, "BCQ")
+        require(checks, "BCQ", obj=self)
 
 
 def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:

@@ -65,7 +65,7 @@ class DQNConfig:
             "chunk": self.chunk >= 1,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        require(checks, "collection")
+        require(checks, "collection", obj=self)
 
 
 class CollectCarry(NamedTuple):

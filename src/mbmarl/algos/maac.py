@@ -111,7 +111,7 @@ class MAACConfig:
             "train_every": self.train_every >= 1,
             "max_grad_norm": self.max_grad_norm >= 0,
         }
-        require(checks, "MAAC")
+        require(checks, "MAAC", obj=self)
 
 
 class MTransition(NamedTuple):

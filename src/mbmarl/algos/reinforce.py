@@ -75,7 +75,7 @@ class ReinforceConfig:
             "entropy_coef": self.entropy_coef >= 0,
             "max_grad_norm": self.max_grad_norm >= 0,
         }
-        require(checks, "REINFORCE")
+        require(checks, "REINFORCE", obj=self)
 
 
 class ReinforceCarry(NamedTuple):

@@ -71,7 +71,7 @@ class SelectorConfig:
             "buffer_size": self.buffer_size >= self.batch_size >= 1,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
-        require(checks, "selector")
+        require(checks, "selector", obj=self)
 
 
 def selector_epsilon(cfg: SelectorConfig, picks):

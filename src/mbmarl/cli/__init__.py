@@ -7,6 +7,7 @@ Any :class:`MbmarlError` becomes one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from mbmarl.cli import bench, data, fields, run
@@ -21,12 +22,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args, rest = parser.parse_known_args(argv)
     if rest and not getattr(args, "takes_rest", False):
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
+    signal.signal(signal.SIGTERM, _interrupt)  # clean up like Ctrl-C: no half-written output
     try:
         return args.func(args)
     except MbmarlError as exc:

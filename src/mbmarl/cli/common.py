@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import typing
 from pathlib import Path
 
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable, dumps
 
 
 def emit(args, payload: dict, human) -> None:
     if getattr(args, "json", False):
-        print(json.dumps(payload, default=float))
+        print(dumps(payload))
     else:
         human(payload)
 
@@ -92,6 +92,7 @@ def check_out_free(out) -> None:
     p = Path(out)
     if p.exists() and (not p.is_dir() or any(p.iterdir())):
         raise MbmarlError(f"{out}: output exists and is not an empty folder")
+    check_writable(p)
 
 
 def env_from_meta(meta: dict, what: str):

@@ -15,6 +15,8 @@ from mbmarl.cli.common import (
     table,
 )
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable
+from mbmarl.limits import check_memory, rows_bytes
 
 
 def cmd_collect(args) -> int:
@@ -26,6 +28,10 @@ def cmd_collect(args) -> int:
     env = env_from_args(args)
     cfg = dataclass_from_args(DQNConfig, args)
     cfg.validate()
+    steps, n = env.max_steps, env.num_agents
+    check_memory(
+        rows_bytes(cfg.episodes, steps, n, env.obs_dim), f"collecting {cfg.episodes} episodes"
+    )
     with Progress(cfg.episodes, f"collect ({cfg.policy})") as bar:
         ds, _ = collect(
             env,
@@ -106,13 +112,17 @@ def cmd_export_minari(args) -> int:
 
 
 def cmd_behaviors_plot(args) -> int:
-    from mbmarl.behaviors import behavior_action_distributions, load_behaviors
+    from mbmarl.behaviors import behavior_action_distributions, check_fits, load_behaviors
     from mbmarl.plots import plot_action_distributions
 
     if args.states < 1:
         raise MbmarlError(f"--states must be >= 1, got {args.states}")
+    if args.out:
+        check_writable(args.out)
     bs = load_behaviors(args.behaviors)
     env = env_from_meta(bs.info, f"behavior set {args.behaviors}")
+    check_fits(bs, env, args.behaviors)
+    check_memory(args.states * (env.obs_dim + bs.n) * 8, f"--states {args.states}")
     dist = behavior_action_distributions(bs, env, args.states, args.seed)
     names = list(getattr(env, "action_names", range(env.num_actions)))
     if args.out:

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
+from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable
 
 
 def cmd_generate(args) -> int:
@@ -12,6 +15,9 @@ def cmd_generate(args) -> int:
     from mbmarl.fields.stats import field_stats
     from mbmarl.fields.synth import PlumeConfig, generate_plume
 
+    if Path(args.out).exists() and not args.overwrite:
+        raise MbmarlError(f"{args.out}: exists (pass --overwrite to replace it)")
+    check_writable(args.out)
     t0 = time.perf_counter()
     log("simulating puffs ...")
     fld = generate_plume(dataclass_from_args(PlumeConfig, args))
@@ -47,6 +53,7 @@ def cmd_plot(args) -> int:
     from mbmarl.fields.stats import local_maxima
     from mbmarl.plots import plot_field
 
+    check_writable(args.out)
     fld, _ = _stats_for(args)
     maxima = local_maxima(fld)
     maxima = maxima[np.linalg.norm(fld.points[maxima] - fld.source, axis=1) > 2 * fld.spacing]
@@ -62,6 +69,7 @@ def add_parsers(sub) -> None:
     fsub = fld.add_subparsers(dest="field_command", required=True)
     gen = fsub.add_parser("generate", help="synthesize a plume field (puff model)")
     gen.add_argument("--out", required=True, help="output .npz")
+    gen.add_argument("--overwrite", action="store_true", help="replace an existing file")
     gen.add_argument("--json", action="store_true")
     dataclass_args(gen, PlumeConfig, "plume knobs (defaults give the default field)")
     gen.set_defaults(func=cmd_generate)

@@ -8,6 +8,8 @@ import time
 from mbmarl.algos import registry
 from mbmarl.cli.common import emit, env_args, env_from_args, log, table
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable
+from mbmarl.limits import check_memory, rows_bytes, trials_bytes
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "name": "name",
@@ -76,23 +78,25 @@ def results_table(summary: dict, title: str) -> None:
 
 def cmd_run(args) -> int:
     """The main job: collect -> offline -> online for every algorithm, evaluation."""
-    from mbmarl.pipeline import run
+    from mbmarl.pipeline import resume, run
 
-    cfg = resolve_run_config(args)
     t0 = time.perf_counter()
-    summary = run(
-        cfg,
-        args.runs_dir,
-        args.overwrite,
-        log=lambda m: log(f"[{time.perf_counter() - t0:6.1f} s] {m}"),
-    )
+    timed = lambda m: log(f"[{time.perf_counter() - t0:6.1f} s] {m}")
+    if args.resume:
+        given = [f for f in run_flags() if getattr(args, f, None) is not None]
+        if given or args.config or args.set:
+            raise MbmarlError("--resume continues with the saved config: drop the other options")
+        summary = resume(args.resume, args.runs_dir, args.overwrite, log=timed)
+    else:
+        cfg = resolve_run_config(args)
+        summary = run(cfg, args.runs_dir, args.overwrite, log=timed)
 
     def human(s):
         results_table(
             s,
-            f"{cfg.env}, {cfg.agents} agents, p = {cfg.comm.loss}, {cfg.offline.behaviors} "
-            f"behaviors, {cfg.seeds} seeds (mean ± 95 % CI; success over {cfg.eval_trials} "
-            "greedy episodes per seed)",
+            f"{s['env']}, {s['agents']} agents, p = {s['comm_loss']}, {s['behaviors']} "
+            f"behaviors, {len(s['seeds'])} seeds (mean ± 95 % CI; success over "
+            f"{s['eval_trials']} greedy episodes per seed)",
         )
         print(f"run folder: {s['run_dir']} ({s['seconds']:.0f} s)")
 
@@ -139,6 +143,8 @@ def baseline(args):
     if args.trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
     algo = registry.get(args.searcher)
+    if getattr(args, "plot", None):
+        check_writable(args.plot)
     env = env_from_args(args)
     missing = algo.missing(env.spec.capabilities)
     if missing:
@@ -146,6 +152,10 @@ def baseline(args):
             f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
         )
     ctl = algo.controller(None, {}, None, env)
+    need = trials_bytes(args.trials, 1, env.num_agents, env.obs_dim)
+    if getattr(args, "plot", None):
+        need += rows_bytes(args.trials, env.max_steps, env.num_agents, env.obs_dim)
+    check_memory(need, f"--trials {args.trials}")
     t0 = time.perf_counter()
     key = phase_key(args.seed, "evaluate")
     record = bool(getattr(args, "plot", None))
@@ -198,6 +208,7 @@ def add_parsers(sub) -> None:
     )
     run.add_argument("--runs-dir", default="runs")
     run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
+    run.add_argument("--resume", metavar="NAME", help="continue the killed run NAME")
     kinds = {"name": str, "env": str, "field": str, "comm_loss": float}
     for flag in run_flags():
         kw = {"choices": ENV_NAMES} if flag == "env" else {}

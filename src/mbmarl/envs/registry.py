@@ -15,11 +15,12 @@ registry checks them before any work starts.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import INT_LIMIT, MbmarlError
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,18 @@ class EnvSpec:
         unknown = sorted(set(data) - known)
         if unknown:
             raise MbmarlError(f"{what}: unknown key(s) {unknown}")
+        kinds = {
+            "env": str,
+            "field": str,
+            "field_hash": str,
+            "step_size": float,
+            "detection_range": float,
+        }
+        for key, kind in kinds.items():
+            v = data.get(key)
+            number = isinstance(v, int | float) and not isinstance(v, bool)
+            if v is not None and not (isinstance(v, str) if kind is str else number):
+                raise MbmarlError(f"{what}: {key} must be {'text' if kind is str else 'a number'}")
         return env_spec(
             data.get("env", "plume"),
             data.get("field"),
@@ -133,8 +146,11 @@ def env_spec(
     if entry.single_agent and agents != 1:
         raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
     for what, v in (("agents", agents), ("max_steps", max_steps)):
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise MbmarlError(f"environment {what} must be an integer >= 1, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v < INT_LIMIT:
+            raise MbmarlError(f"environment {what} must be an integer in 1..2**31-1, got {v!r}")
+    for what, v in (("step_size", step_size), ("detection_range", detection_range)):
+        if v is not None and not math.isfinite(v):
+            raise MbmarlError(f"environment {what} must be finite, got {v!r}")
     return EnvSpec(
         env=name,
         agents=int(agents),

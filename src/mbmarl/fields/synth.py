@@ -65,7 +65,7 @@ class PlumeConfig:
             "threshold": 0 <= self.threshold < 1,
             "n_eddies": self.n_eddies >= 0,
         }
-        require(checks, "plume")
+        require(checks, "plume", obj=self)
         if not all(0 <= s <= e for s, e in zip(self.source, self.extent, strict=True)):
             raise MbmarlError(f"source {self.source} lies outside the box {self.extent}")
 

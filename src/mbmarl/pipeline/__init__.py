@@ -2,6 +2,6 @@
 
 from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.pipeline.run import evaluate_run, run
+from mbmarl.pipeline.run import evaluate_run, resume, run
 
-__all__ = ["RunConfig", "RunFolder", "evaluate_run", "run"]
+__all__ = ["RunConfig", "RunFolder", "evaluate_run", "resume", "run"]

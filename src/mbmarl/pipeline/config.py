@@ -14,6 +14,7 @@ from dataclasses import field as dc_field
 from types import MappingProxyType
 
 from mbmarl import config as C
+from mbmarl import limits
 from mbmarl.algos import registry
 from mbmarl.algos.dqn import DQNConfig
 from mbmarl.comm import CommConfig
@@ -35,6 +36,7 @@ class RunConfig:
     eval_trials: int = 100
     final_fraction: float = 0.2  # "final average reward": mean over the last 20 % of episodes
     chunk: int = 10  # online episodes per compiled call
+    checkpoint_every: int = 10  # online episodes between checkpoints (rounded up to chunks)
     algorithms: tuple[str, ...] = ()  # empty: every default algorithm the environment serves
     collect: DQNConfig = dc_field(default_factory=lambda: DQNConfig(episodes=100))
     offline: OfflineConfig = dc_field(default_factory=OfflineConfig)
@@ -89,14 +91,16 @@ class RunConfig:
     def validate(self):
         checks = {
             "seeds": self.seeds >= 1,
+            "seed": 0 <= self.seed and self.seed + self.seeds <= limits.INT_LIMIT,
             "online_episodes": self.online_episodes >= 1,
             "eval_trials": self.eval_trials >= 1,
             "chunk": self.chunk >= 1,
+            "checkpoint_every": self.checkpoint_every >= 1,
             "agents": self.agents >= 1,
             "max_steps": self.max_steps >= 1,
             "final_fraction": 0 < self.final_fraction <= 1,
         }
-        require(checks, "run")
+        require(checks, "run", obj=self)
         if self.name in ("", ".", "..") or "/" in self.name:
             raise MbmarlError(f"run name {self.name!r} must be a plain folder name")
         for name in self.algorithms:
@@ -106,7 +110,17 @@ class RunConfig:
         self.comm.validate()
         for section in self.sections.values():
             section.validate()
-        self.chosen()  # the environment can serve what was asked for
+        algos = self.chosen()  # the environment can serve what was asked for
+        need = limits.trials_bytes(
+            max(self.eval_trials, self.online_episodes), self.seeds, self.agents
+        )
+        if any("behaviors" in a.needs for a in algos):
+            need += self.seeds * limits.rows_bytes(
+                self.collect.episodes, self.max_steps, self.agents
+            )
+        if any("comm" in a.needs for a in algos):
+            need += self.seeds * limits.joint_input_bytes(self.agents)
+        limits.check_memory(need, "this run")
 
     @property
     def seed_list(self) -> list[int]:

@@ -11,11 +11,11 @@
 
 from __future__ import annotations
 
-import json
+import dataclasses
 from pathlib import Path
 
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import write_json
+from mbmarl.folders import read_json_dict, write_json
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.run"
@@ -45,6 +45,11 @@ class RunFolder:
     def params(self, seed: int) -> Path:
         return self.seed_dir(seed) / "params.npz"
 
+    checkpoints = property(lambda self: self.root / "checkpoints")
+
+    def checkpoint(self, name: str) -> Path:
+        return self.checkpoints / f"{name}.npz"
+
     def relative(self, path: Path) -> str:
         return str(Path(path).relative_to(self.root))
 
@@ -55,22 +60,31 @@ class RunFolder:
             self.config, {"format": FORMAT, "run": cfg.to_dict(), "env_spec": spec.to_dict()}
         )
 
-    def read_config(self):
-        """``(RunConfig, EnvSpec)`` as recorded, validated like a new run's."""
+    def read_config(self, complete: bool = True):
+        """``(RunConfig, EnvSpec)`` as recorded, validated like a new run's (a ``complete``
+        run also has every seed's folder)."""
         from mbmarl.envs.registry import EnvSpec
         from mbmarl.pipeline.config import RunConfig
 
         if not self.config.is_file():
             raise MbmarlError(f"{self.root}: not a run folder (no config.json)")
+        saved = read_json_dict(self.config, FORMAT, "run folder")
+        if not isinstance(saved.get("run"), dict):
+            raise MbmarlError(f"{self.config}: holds no run config")
         try:
-            saved = json.loads(self.config.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise MbmarlError(f"{self.config}: malformed JSON ({exc})") from None
-        if not isinstance(saved, dict) or not isinstance(saved.get("run"), dict):
-            raise MbmarlError(f"{self.config}: not an mbmarl run config")
-        cfg = RunConfig.from_dict(saved["run"])
-        cfg.validate()
-        return cfg, EnvSpec.from_dict(saved.get("env_spec"), f"{self.config}: env_spec")
+            cfg = RunConfig.from_dict(saved["run"])
+            cfg.validate()
+        except MbmarlError as exc:
+            raise MbmarlError(f"{self.config}: {exc}") from None
+        spec = EnvSpec.from_dict(saved.get("env_spec"), f"{self.config}: env_spec")
+        if spec != dataclasses.replace(cfg.env_spec(), field_hash=spec.field_hash):
+            raise MbmarlError(f"{self.config}: env_spec does not match the run config")
+        for s in cfg.seed_list if complete else []:
+            if not self.seed_dir(s).is_dir() and any(
+                a.learns_online or "behaviors" in a.needs for a in cfg.chosen()
+            ):
+                raise MbmarlError(f"{self.root}: seed_{s}/ is missing")
+        return cfg, spec
 
     # ---- trained parameters ----------------------------------------------------------------
 

@@ -10,6 +10,7 @@ evaluated on the same start positions, none of which the training streams share.
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -21,15 +22,21 @@ import numpy as np
 from mbmarl import loop
 from mbmarl.algos.dqn import collect_seeds
 from mbmarl.algos.registry import Algorithm, get
-from mbmarl.behaviors import load_behaviors, save_behaviors
-from mbmarl.data import save_dataset
-from mbmarl.offline import train_offline
+from mbmarl.behaviors import check_fits, load_behaviors, save_behaviors
+from mbmarl.data import load_dataset, save_dataset
+from mbmarl.errors import MbmarlError
+from mbmarl.offline import all_finite, train_offline
+from mbmarl.pipeline import checkpoint
 from mbmarl.pipeline.folder import RunFolder
 from mbmarl.rollout import run_seed_trials
 
 
 def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
-    """Phase 1 for every seed at once (one compiled loop); saves each seed's data set."""
+    """Phase 1 for every seed at once (one compiled loop); saves each seed's data set (a
+    resumed run loads the data sets it saved before)."""
+    if all(folder.dataset(s).is_dir() for s in cfg.seed_list):
+        log("collect: data sets found (resuming)")
+        return [load_dataset(folder.dataset(s)) for s in cfg.seed_list]
     t0 = time.perf_counter()
 
     def progress(done, total, s):
@@ -40,7 +47,8 @@ def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
 
     out = collect_seeds(env, cfg.collect, cfg.seed_list, progress)
     for s, (ds, _) in zip(cfg.seed_list, out, strict=True):
-        save_dataset(ds, folder.dataset(s))
+        if not folder.dataset(s).is_dir():  # a resumed run may have saved some already
+            save_dataset(ds, folder.dataset(s))
     log(f"collected {cfg.seeds} data sets ({time.perf_counter() - t0:.0f} s)")
     return [ds for ds, _ in out]
 
@@ -49,6 +57,9 @@ def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
     """Phase 2 per seed; saves each seed's behavior set."""
     sets = []
     for s, ds in zip(cfg.seed_list, datasets, strict=True):
+        if folder.behaviors(s).is_dir():  # a resumed run
+            sets.append(load_behaviors(folder.behaviors(s)))
+            continue
         t0 = time.perf_counter()
         provenance = {"dataset": folder.relative(folder.dataset(s)), "env_spec": env.spec.to_dict()}
         bs = train_offline(ds, env, cfg.offline, provenance=provenance, seed=s)
@@ -78,12 +89,26 @@ def _trainer(algo: Algorithm, env, section):
     return algo.make_trainer(env, env.default_params(), section)
 
 
-def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print):
+def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None):
     """Online training of one learner for all seeds at once; returns (trained parameters
-    stacked over seeds, per-episode metrics ``[K, episodes, ...]``)."""
+    stacked over seeds, per-episode metrics ``[K, episodes, ...]``). With a run ``folder``
+    it checkpoints every ``cfg.checkpoint_every`` episodes and resumes from a checkpoint."""
     init, run_chunk = _trainer(algo, env, cfg.section(algo))
     keys = jnp.stack([loop.phase_key(s, "online", algo.name) for s in cfg.seed_list])
     t0 = time.perf_counter()
+    path = folder.checkpoint(algo.name) if folder is not None else None
+    resume = None
+    if path is not None and path.is_file():
+        resume = checkpoint.load(path, loop.init_shapes(init, keys, inputs))
+        log(f"{algo.name}: resuming after episode {resume[2]}")
+    saved = [resume[2] if resume else 0]
+
+    def save(carries, parts, done):
+        if path is not None and (
+            done - saved[0] >= cfg.checkpoint_every or done == cfg.online_episodes
+        ):
+            checkpoint.save(path, algo.name, carries, parts, done)
+            saved[0] = done
 
     def progress(done, total, _):
         log(
@@ -92,9 +117,20 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print):
         )
 
     carries, metrics = loop.drive(
-        init, run_chunk, keys, cfg.online_episodes, cfg.chunk, inputs, progress
+        init,
+        run_chunk,
+        keys,
+        cfg.online_episodes,
+        cfg.chunk,
+        inputs,
+        progress,
+        resume=resume,
+        checkpoint=save,
     )
-    return algo.params(carries), metrics
+    params = algo.params(carries)
+    if not all_finite(params):
+        raise MbmarlError(f"{algo.name}: online training diverged (NaN or inf parameters)")
+    return params, metrics
 
 
 def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print) -> dict:
@@ -104,9 +140,10 @@ def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print) -
     for a in algos:
         if a.learns_online:
             inputs = algo_inputs(a, cfg, behavior_sets)
-            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log)
+            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log, folder)
     for i, s in enumerate(cfg.seed_list):
         folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
+    shutil.rmtree(folder.checkpoints, ignore_errors=True)  # the parameters say it all now
     return online
 
 
@@ -135,6 +172,8 @@ def load_controllers(folder: RunFolder, cfg, env, algos) -> dict:
     behavior_sets = None
     if any("behaviors" in a.needs for a in algos):
         behavior_sets = [load_behaviors(folder.behaviors(s)) for s in cfg.seed_list]
+        for s, bs in zip(cfg.seed_list, behavior_sets, strict=True):
+            check_fits(bs, env, folder.behaviors(s))
     saved = [folder.load_params(s, learners) for s in cfg.seed_list]
     out = {}
     for a in algos:

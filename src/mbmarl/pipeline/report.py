@@ -4,12 +4,11 @@ figures. Algorithms appear in the order the run chose them."""
 from __future__ import annotations
 
 import csv
-import json
 
 import numpy as np
 
 from mbmarl.behaviors import behavior_action_distributions
-from mbmarl.folders import write_json
+from mbmarl.folders import dumps, write_json
 from mbmarl.metrics import mean_ci, to_records
 from mbmarl.pipeline.folder import RunFolder
 
@@ -40,6 +39,7 @@ def summarize_run(cfg, algos, online: dict, evaluation: dict) -> dict:
         table[algo.name] = row
     return {
         "algorithms": table,
+        "env": cfg.env,
         "seeds": cfg.seed_list,
         "online_episodes": cfg.online_episodes,
         "eval_trials": cfg.eval_trials,
@@ -85,7 +85,7 @@ def write_metrics(folder: RunFolder, online: dict, seeds, evaluation: dict) -> N
             rows += to_records({k: v[i] for k, v in m.items() if k != "epsilon"}, s, algo)
     with open(folder.online_jsonl, "w") as fh:
         for row in rows:
-            fh.write(json.dumps(row) + "\n")
+            fh.write(dumps(row) + "\n")
     with open(folder.online_csv, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_KEYS + ["success_per_agent"])

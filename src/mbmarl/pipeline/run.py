@@ -19,7 +19,8 @@ import numpy as np
 from mbmarl.algos import registry
 from mbmarl.envs.registry import make_env
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, write_json
+from mbmarl.folders import atomic_folder, name_lock, partial_folders, write_json
+from mbmarl.limits import check_memory, trials_bytes
 from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import RunFolder
 
@@ -29,10 +30,29 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print) -> dict:
     cfg.validate()
     algos = cfg.chosen(log)  # before any work: the environment can serve them
     out = Path(runs_dir) / cfg.name
-    if out.exists() and not overwrite:
-        raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
-    with atomic_folder(out, overwrite=True) as tmp:
-        summary = _run(cfg, algos, RunFolder(tmp), log)
+    with name_lock(runs_dir, cfg.name):
+        if out.exists() and not overwrite:
+            raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
+        with atomic_folder(out, overwrite=True) as tmp:
+            summary = _run(cfg, algos, RunFolder(tmp), log)
+    summary["run_dir"] = str(out)
+    return summary
+
+
+def resume(name: str, runs_dir="runs", overwrite=False, log=print) -> dict:
+    """Continue a run that was killed (its temporary folder is still there) from its saved
+    config, phases and checkpoints; the result is what the uninterrupted run gives."""
+    out = Path(runs_dir) / name
+    with name_lock(runs_dir, name):
+        left = partial_folders(out)
+        if not left:
+            raise MbmarlError(f"{out}: no interrupted run of this name to resume")
+        cfg, _ = RunFolder(left[0]).read_config(complete=False)
+        if out.exists() and not overwrite:
+            raise MbmarlError(f"{out}: run folder exists (pass --overwrite to replace it)")
+        log(f"resuming {out} from {left[0].name}")
+        with atomic_folder(out, overwrite=True, reuse=left[0]) as tmp:
+            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log)
     summary["run_dir"] = str(out)
     return summary
 
@@ -82,6 +102,7 @@ def evaluate_run(path, trials: int, log=print) -> dict:
         raise MbmarlError(f"--trials must be >= 1, got {trials}")
     folder = RunFolder(path)
     cfg, spec = folder.read_config()
+    check_memory(trials_bytes(trials, cfg.seeds, cfg.agents), f"--trials {trials}")
     env = make_env(spec)
     algos = cfg.chosen()
     for a in registry.algorithms():
