@@ -1,5 +1,6 @@
 """A run killed with SIGKILL in the middle of online training resumes (``mbmarl run --resume``)
-and gives exactly the metrics and parameters of an uninterrupted run."""
+and gives exactly the metrics and parameters of an uninterrupted run made in another process:
+so the whole run is also deterministic across processes for every learner."""
 
 from __future__ import annotations
 
@@ -24,7 +25,9 @@ ARGS = [
     "--set", "offline.bcq_eval_episodes=1", "--set", "offline.bcq.batch_size=8",
     "--set", "offline.behaviors=2", "--set", "reinforce.hidden=8",
     "--set", "selector.hidden=[8]", "--set", "selector.batch_size=4",
-    "--set", "algorithms=[bcq, mbmarl, reinforce]",
+    "--set", "maac.actor_hidden=[8]", "--set", "maac.critic_hidden=[8, 8]",
+    "--set", "maac.learning_starts=4", "--set", "maac.batch_size=4", "--set", "maac.train_every=3",
+    "--set", "algorithms=[bcq, mbmarl, maac, reinforce]",
 ]  # fmt: skip
 
 

@@ -257,6 +257,8 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
     for v in out.values():
         assert v["trials"] == 6 and 0 <= v["successes"] <= 6
         assert set(v) >= {"trials", "successes", "success_rate", "mean_steps"}
+    saved = json.loads((run_dir / "metrics/eval.json").read_text())
+    assert {a: v["per_seed"] for a, v in out.items()} == saved  # the same starts, the same runs
 
 
 def test_existing_run_folder_is_refused(run_dir, capsys):

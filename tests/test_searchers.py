@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -133,3 +135,17 @@ def test_summarize_counts_any_agent_and_first_success():
                  "mean_steps": pytest.approx((3 + 5 + 7) / 3)}
     none = summarize(EpisodeResult(success & False, steps, jnp.zeros((4, 2)), None))
     assert none["successes"] == 0 and none["mean_steps"] is None
+
+
+def test_readme_calibration_numbers_hold(default_fld, capsys):
+    """The README's calibration of the default field, pinned (regenerating the field or
+    changing the searcher or the evaluation stream must update the README too)."""
+    from mbmarl import cli
+    from mbmarl.fields.stats import field_stats
+
+    stats = field_stats(default_fld)
+    assert round(stats["near_zero_fraction"], 3) == 0.721
+    assert stats["local_maxima"] == 6
+    assert cli.main(["baseline", "gradient", "--trials", "100", "--seed", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["successes"] == 33 and round(out["mean_steps"], 1) == 81.7

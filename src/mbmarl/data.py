@@ -18,6 +18,7 @@ A behavior acts on one agent's own state, so offline training pools all agents' 
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -142,6 +143,30 @@ def save_dataset(ds: Dataset, out) -> Path:
     return Path(out)
 
 
+MAX_ROW_BYTES = 4096  # far above any row of ours: obs and next_obs of a few numbers, flags
+
+
+def _check_declared_size(data_file: Path, meta: dict) -> None:
+    """Refuse to decompress more than the metadata declares (a small file can hide a huge
+    member)."""
+    declared = meta.get("transitions")
+    if isinstance(declared, bool) or not isinstance(declared, int) or declared < 0:
+        raise MbmarlError(f"{data_file.parent}: metadata declares no transition count")
+    episodes = meta.get("episodes", 0) if isinstance(meta.get("episodes"), int) else 0
+    agents = meta.get("agents", 1) if isinstance(meta.get("agents"), int) else 1
+    bound = (declared + episodes * agents + 1) * MAX_ROW_BYTES
+    try:
+        with zipfile.ZipFile(data_file) as zf:
+            total = sum(i.file_size for i in zf.infolist())
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
+    if total > bound:
+        raise MbmarlError(
+            f"{data_file}: holds {total} bytes uncompressed, more than {declared} declared "
+            "transitions can need"
+        )
+
+
 def load_dataset(path) -> Dataset:
     path = Path(path)
     meta_file, data_file = path / "metadata.json", path / "transitions.npz"
@@ -155,6 +180,7 @@ def load_dataset(path) -> Dataset:
         raise MbmarlError(f"{path}: dataset version must be an integer, got {version!r}")
     if version > VERSION:
         raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
+    _check_declared_size(data_file, meta)
     try:
         with np.load(data_file, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import time
 from dataclasses import asdict, dataclass, field
 
 import jax
@@ -95,10 +94,9 @@ def train_offline(
     epoch_keys = jax.random.split(k_train, epochs)
     noise_keys = jax.random.split(k_noise, epochs)
     for epoch in range(1, epochs + 1):
-        t0 = time.perf_counter()
         qs, metrics = train_epoch(qs, data, epoch_keys[epoch - 1])
         metrics = {k: float(v) for k, v in metrics.items()}
-        history.append({"epoch": epoch, "seconds": time.perf_counter() - t0, **metrics})
+        history.append({"epoch": epoch, **metrics})  # no wall-clock: same seed, same bytes
         if epoch % cfg.resn_every == 0 and sum(_count(p) for p in pool) < cfg.pool_size:
             pool.append(
                 replicate_with_noise(
