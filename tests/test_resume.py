@@ -72,3 +72,19 @@ def test_resume_without_an_interrupted_run_is_one_line(tmp_path, capsys):
     rc = cli.main(["run", "--resume", "x", "--seeds", "2", "--runs-dir", str(tmp_path)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "saved config" in err[0]
+
+
+def test_sigterm_cleans_up_like_ctrl_c(tmp_path):
+    import signal
+    import time
+
+    cmd = [sys.executable, "-m", "mbmarl.cli", *ARGS, "--runs-dir", str(tmp_path), "--name", "t"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not partial_folders(tmp_path / "t") and time.time() < deadline:
+        time.sleep(0.2)
+    assert partial_folders(tmp_path / "t"), "the run never started writing"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert not partial_folders(tmp_path / "t") and not (tmp_path / "t").exists()
