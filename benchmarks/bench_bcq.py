@@ -60,7 +60,6 @@ states where d3rlpy's own ``predict`` agrees with our ``bcq_act`` on the exporte
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -72,6 +71,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbmarl.cli.common import ScriptParser, log, table
 from mbmarl.errors import MbmarlError
 
 TORCH_THREADS = 2
@@ -388,30 +388,8 @@ def bench_bcq(
     return results
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        print(f"mbmarl: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def _table(title: str, row: dict) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=title)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    for k, v in row.items():
-        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(t)
-
-
 def main(argv=None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    ap = ScriptParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     ap.add_argument("--updates", type=int, default=20000, help="updates per learner")
     ap.add_argument("--transitions", type=int, default=200_000, help="data set size (at least)")
@@ -431,7 +409,7 @@ def main(argv=None) -> int:
             args.transitions,
             args.seed,
             args.eval_episodes,
-            progress=_log,
+            progress=log,
             torch_threads=args.torch_threads,
         )
     except MbmarlError as exc:
@@ -441,7 +419,7 @@ def main(argv=None) -> int:
         print(json.dumps(rows, default=float))
     else:
         for row in rows:
-            _table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", row)
+            table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", list(row.items()))
     return 0
 
 

@@ -15,7 +15,6 @@ exit code 2.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -24,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbmarl.cli.common import ScriptParser, table
 from mbmarl.errors import MbmarlError
 
 
@@ -70,26 +70,8 @@ def bench_env(agents: int = 4096, steps: int = 1000, repeats: int = 3, field=Non
     }
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        print(f"mbmarl: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _table(title: str, row: dict) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=title)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    for k, v in row.items():
-        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(t)
-
-
 def main(argv=None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    ap = ScriptParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=4096)
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--repeats", type=int, default=3)
@@ -104,7 +86,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(out, default=float))
     else:
-        _table("plume env step throughput", out)
+        table("plume env step throughput", list(out.items()))
     return 0
 
 

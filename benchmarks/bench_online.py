@@ -18,7 +18,6 @@ exit code 2.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -26,6 +25,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from mbmarl.cli.common import ScriptParser, table
 from mbmarl.errors import MbmarlError
 
 
@@ -102,26 +102,8 @@ def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int 
     }
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        print(f"mbmarl: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
-def _table(title: str, row: dict) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=title)
-    t.add_column("quantity")
-    t.add_column("value", justify="right")
-    for k, v in row.items():
-        t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(t)
-
-
 def main(argv=None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    ap = ScriptParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--episodes", type=int, default=2, help="episodes per timed chunk")
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
@@ -135,7 +117,7 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(out, default=float))
     else:
-        _table("online phase throughput", out)
+        table("online phase throughput", list(out.items()))
     return 0
 
 

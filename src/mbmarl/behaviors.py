@@ -25,6 +25,7 @@ from mbmarl.nets import apply_mlp
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.behaviors"
+PLAIN = "bcq"  # the name of the plain BCQ network in the artifact
 VERSION = 1
 
 
@@ -49,7 +50,7 @@ class BehaviorSet:
         return {
             "q": self.q,
             "g": self.g,
-            "bcq": self.bcq,
+            PLAIN: self.bcq,
             "tau": jnp.asarray(self.tau, jnp.float32),
         }
 
@@ -64,7 +65,7 @@ class BehaviorSet:
 
 def save_behaviors(bs: BehaviorSet, out) -> Path:
     with atomic_folder(out) as tmp:
-        save_trees(tmp / "behaviors.npz", q=bs.q, g=bs.g, bcq=bs.bcq)
+        save_trees(tmp / "behaviors.npz", q=bs.q, g=bs.g, **{PLAIN: bs.bcq})
         write_json(tmp / "behaviors.json", {"format": FORMAT, "version": VERSION, **bs.info})
     return Path(out)
 
@@ -75,7 +76,7 @@ def load_behaviors(path) -> BehaviorSet:
     if not meta.exists() or not data.exists():
         raise MbmarlError(f"{path}: not a behavior set (needs behaviors.json, behaviors.npz)")
     info = read_json_dict(meta, FORMAT, "behavior set")
-    q, g, bcq = load_trees(data, "q", "g", "bcq")
+    q, g, bcq = load_trees(data, "q", "g", PLAIN)
     bs = BehaviorSet(q, g, bcq, info)
     _check(bs, path)
     return bs
@@ -86,7 +87,7 @@ def _check(bs: BehaviorSet, path) -> None:
     tau = bs.info.get("tau")
     if isinstance(tau, bool) or not isinstance(tau, int | float) or not 0 <= tau <= 1:
         raise MbmarlError(f"{path}: tau must be a number in [0, 1], got {tau!r}")
-    for name, tree in (("q", bs.q), ("g", bs.g), ("bcq", bs.bcq)):
+    for name, tree in (("q", bs.q), ("g", bs.g), (PLAIN, bs.bcq)):
         if not isinstance(tree, dict) or not isinstance(tree.get("layers"), list):
             raise MbmarlError(f"{path}: behaviors.npz has no MLP {name!r}")
         for x in jax.tree_util.tree_leaves(tree):
@@ -96,7 +97,7 @@ def _check(bs: BehaviorSet, path) -> None:
         obs = jnp.zeros((1, mlp_in_dim(bs.g)))
         shapes = {
             "g": apply_mlp(bs.g, obs).shape,
-            "bcq": apply_mlp(bs.bcq, obs).shape,
+            PLAIN: apply_mlp(bs.bcq, obs).shape,
             "q": jax.vmap(lambda q: apply_mlp(q, obs))(bs.q).shape[1:],
         }
     except (TypeError, ValueError, KeyError, IndexError) as exc:

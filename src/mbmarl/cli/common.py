@@ -20,6 +20,15 @@ def emit(args, payload: dict, human) -> None:
         human(payload)
 
 
+class ScriptParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one ``mbmarl: error:`` line and exit code 2 (for
+    the scripts in ``benchmarks/``)."""
+
+    def error(self, message):
+        print(f"mbmarl: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
