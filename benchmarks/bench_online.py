@@ -1,123 +1,154 @@
-"""Online phase throughput: agent-steps per second of MBMARL selector training (phase 3).
+"""Online training throughput: agent-steps per second of every online learner, 1 and K seeds.
 
-Times one compiled chunk of ``--episodes`` full episodes of ``make_mbmarl``'s ``run_chunk`` (the
-environment, the behaviors acting, the lossy communication and every agent's selector update
-after every step), then the same episodes with the behaviors acting alone (no selectors, no
-updates), so ``selector_training_share`` is the part of the time spent on the selectors. The
-behaviors are R&ESN copies of an untrained BCQ network (throughput does not depend on training);
-both loops are compiled before timing.
+For each learner of the algorithm registry (MBMARL, MAAC, REINFORCE by default) and each seed
+count, times one compiled chunk of ``--episodes`` full episodes of its ``run_chunk``, vmapped
+over the seeds exactly as ``mbmarl run`` trains (environment, acting, communication, every
+update), after a first call that compiles it. MBMARL's behaviors are R&ESN copies of an
+untrained BCQ network (throughput does not depend on training). Beside them, the matmul
+GFLOP/s of this machine in the same run, as a roofline: a 512 x 512 x 512 float32 product, and
+the small [32, 256] x [256, 256] product that dominates the learners' updates.
 
-Run from a source checkout:
+Counted agent-steps are ``seeds x agents x max_steps x episodes`` (every step of the episode
+scan). Run from a source checkout:
 
     python benchmarks/bench_online.py --json     # or: mbmarl bench online --json
-    python benchmarks/bench_online.py --agents 8 --episodes 4
+    python benchmarks/bench_online.py --seeds 1 10 --algorithms mbmarl maac reinforce --json
 
-Prints one JSON object with ``--json`` (a table otherwise); errors are one line on stderr and
-exit code 2.
+Prints one JSON object ``{"results": [{"algorithm", "seeds", "agent_steps_per_s", ...}],
+"matmul_gflops": ..., ...}`` with ``--json`` (a table otherwise); errors are one line on stderr
+and exit code 2. Only the public registry and loop kit are used, so
+``benchmarks/compare_revisions.py`` can run this same script against an older revision.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-from mbmarl.cli.common import ScriptParser, table
+from mbmarl.cli.common import ScriptParser, log, table
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import dumps
 
 
-def bench_online(agents: int = 4, episodes: int = 2, field=None, behaviors: int = 3) -> dict:
-    """Selector training (MBMARL online) throughput with ``agents`` agents on one field
-    (``None``: the built-in default field), against behavior inference alone."""
+def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
+    a = jax.random.normal(jax.random.PRNGKey(0), (m, k), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (k, n), jnp.float32)
+    f = jax.jit(lambda a, b: (a @ b).sum())
+    jax.block_until_ready(f(a, b))
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(a, b))
+        best = min(best, time.perf_counter() - t0)
+    return 2.0 * m * k * n / best / 1e9
+
+
+def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
     from mbmarl.algos.bcq import BCQConfig, init_bcq
     from mbmarl.algos.resn import replicate_with_noise
-    from mbmarl.algos.selector import SelectorConfig, behavior_actions, make_mbmarl
-    from mbmarl.comm import CommConfig
+
+    inputs = {}
+    if "behaviors" in algo.needs:
+        cfg = BCQConfig()
+        net = init_bcq(jax.random.PRNGKey(0), env.obs_dim, env.num_actions, cfg, env.obs_scale())
+        inputs["behaviors"] = {
+            "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors),
+            "g": net["g"],
+            "bcq": net["q"],
+            "tau": jnp.float32(cfg.tau),
+        }
+    if "comm" in algo.needs:
+        inputs["comm_loss"] = jnp.float32(comm_loss)
+    return inputs
+
+
+def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0.5) -> dict:
+    from mbmarl import loop
+    from mbmarl.algos import registry
+
+    algo = registry.get(name)
+    if not algo.learns_online:
+        raise MbmarlError(f"{name} does not learn online")
+    init, run_chunk = algo.make_trainer(env, env.default_params(), algo.config())
+    one = _inputs(algo, env, behaviors, comm_loss)
+    inputs = jax.tree_util.tree_map(lambda x: jnp.stack([x] * seeds), one)
+    keys = jnp.stack([loop.phase_key(s, "online", name) for s in range(seeds)])
+    k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
+    carry = jax.jit(jax.vmap(init))(k_init, inputs)
+    ep_keys = jax.vmap(lambda k: jax.random.split(k, episodes))(keys)
+    step = jax.jit(jax.vmap(run_chunk))
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(carry, ep_keys, inputs))
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(carry, ep_keys, inputs))
+    seconds = time.perf_counter() - t0
+    agent_steps = seeds * env.num_agents * int(env.max_steps) * episodes
+    return {
+        "algorithm": name,
+        "seeds": seeds,
+        "agent_steps_per_s": agent_steps / seconds,
+        "seconds": seconds,
+        "compile_seconds": compile_s,
+    }
+
+
+def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, field=None):
     from mbmarl.envs import PlumeEnv
     from mbmarl.fields import resolve_field
 
-    if agents < 1 or episodes < 1 or behaviors < 1:
-        raise MbmarlError("--agents, --episodes and --behaviors must be >= 1")
-    env = PlumeEnv(resolve_field(field), agents)
-    params = env.default_params()
-    steps = int(env.max_steps)
-    bcq_cfg = BCQConfig()
-    net = init_bcq(jax.random.PRNGKey(0), env.obs_dim, env.num_actions, bcq_cfg, env.obs_scale())
-    beh = {
-        "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors),
-        "g": net["g"],
-        "bcq": net["q"],
-        "tau": jnp.asarray(bcq_cfg.tau, jnp.float32),
-    }
-    comm_loss = CommConfig().loss
-    inputs = {"behaviors": beh, "comm_loss": jnp.asarray(comm_loss, jnp.float32)}
-    init, run_chunk = make_mbmarl(env, params, SelectorConfig())
-    run_chunk = jax.jit(run_chunk)
-    keys = jax.random.split(jax.random.PRNGKey(2), episodes)
-    carry = jax.jit(init)(jax.random.PRNGKey(3), inputs)
-    jax.block_until_ready(run_chunk(carry, keys, inputs))
-    t0 = time.perf_counter()
-    jax.block_until_ready(run_chunk(carry, keys, inputs))
-    full = time.perf_counter() - t0
-
-    # Each agent holds a behavior of its own (as after the selectors' picks): every behavior
-    # is evaluated on every step, as in training.
-    picks = jnp.arange(agents, dtype=jnp.int32) % behaviors
-
-    @jax.jit
-    def inference(keys, beh):
-        def episode(_, key):
-            obs, state = env.reset(key, params)
-
-            def body(c, k):
-                obs, state = c
-                a = behavior_actions(beh, picks, obs)
-                obs, state, r, _, _ = env.step(k, state, a, params)
-                return (obs, state), r.sum()
-
-            return None, jax.lax.scan(body, (obs, state), jax.random.split(key, steps))[1].sum()
-
-        return jax.lax.scan(episode, None, keys)[1]
-
-    jax.block_until_ready(inference(keys, beh))
-    t0 = time.perf_counter()
-    jax.block_until_ready(inference(keys, beh))
-    infer = time.perf_counter() - t0
-    agent_steps = agents * steps * episodes
+    if agents < 1 or episodes < 1 or max_steps < 1 or min(seed_counts) < 1:
+        raise MbmarlError("--agents, --episodes, --max-steps and --seeds must be >= 1")
+    env = PlumeEnv(resolve_field(field), agents, max_steps=max_steps)
+    results = []
+    for name in algorithms:
+        for k in seed_counts:
+            row = bench_learner(name, env, k, episodes)
+            log(f"{name}, {k} seeds: {row['agent_steps_per_s']:.0f} agent-steps/s")
+            results.append(row)
     return {
-        "agent_steps_per_s": agent_steps / full,
-        "env_steps_per_s": steps * episodes / full,
-        "behavior_inference_agent_steps_per_s": agent_steps / infer,
-        "selector_training_share": max(0.0, 1 - infer / full),
+        "results": results,
+        "matmul_gflops": matmul_gflops(512, 512, 512),
+        "small_matmul_gflops": matmul_gflops(32, 256, 256),
         "agents": agents,
         "episodes": episodes,
-        "behaviors": behaviors,
-        "comm_loss": comm_loss,
-        "seconds": full,
-        "inference_seconds": infer,
+        "max_steps": max_steps,
         "backend": jax.default_backend(),
     }
 
 
 def main(argv=None) -> int:
     ap = ScriptParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--algorithms", nargs="+", default=["mbmarl", "maac", "reinforce"])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10], help="seed counts")
     ap.add_argument("--agents", type=int, default=4)
-    ap.add_argument("--episodes", type=int, default=2, help="episodes per timed chunk")
+    ap.add_argument("--episodes", type=int, default=1, help="episodes per timed chunk")
+    ap.add_argument("--max-steps", type=int, default=1000)
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = ap.parse_args(argv)
     try:
-        out = bench_online(args.agents, args.episodes, args.field)
+        out = bench_online(
+            args.algorithms, args.seeds, args.agents, args.episodes, args.max_steps, args.field
+        )
     except MbmarlError as exc:
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     if args.json:
-        print(json.dumps(out, default=float))
+        print(dumps(out))
     else:
-        table("online phase throughput", list(out.items()))
+        rows = [
+            (f"{r['algorithm']}, {r['seeds']} seeds", r["agent_steps_per_s"])
+            for r in out["results"]
+        ]
+        rows += [
+            ("matmul GFLOP/s (512^3)", out["matmul_gflops"]),
+            ("matmul GFLOP/s (32x256x256)", out["small_matmul_gflops"]),
+        ]
+        table("online training, agent-steps per second", rows)
     return 0
 
 

@@ -127,3 +127,13 @@ def test_bench_env_rejects_zero_repeats(capsys, small_field, tmp_path):
         rc = 1
     _, err = capsys.readouterr()
     assert rc == 2 and len(err.splitlines()) == 1
+
+
+def test_bench_online_json_reports_each_learner_and_seed_count(capsys):
+    res, _ = _run_json(capsys, ["bench", "online", "--algorithms", "reinforce", "--seeds", "1",
+                                "2", "--max-steps", "20", "--json"])
+    assert [(r["algorithm"], r["seeds"]) for r in res["results"]] == [("reinforce", 1),
+                                                                      ("reinforce", 2)]
+    for r in res["results"]:
+        assert r["agent_steps_per_s"] == pytest.approx(r["seeds"] * 4 * 20 / r["seconds"])
+    assert res["matmul_gflops"] > 0 and res["small_matmul_gflops"] > 0
