@@ -33,6 +33,8 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print) -> dict:
     with name_lock(runs_dir, cfg.name):
         if out.exists() and not overwrite:
             raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
+        for left in partial_folders(out):
+            log(f"note: {left} holds an interrupted run of this name (--resume continues it)")
         with atomic_folder(out, overwrite=True) as tmp:
             summary = _run(cfg, algos, RunFolder(tmp), log)
     summary["run_dir"] = str(out)
