@@ -62,13 +62,13 @@ class OfflineConfig:
             "temperature": self.temperature > 0,
             "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
         }
-        require(
-            checks,
-            "offline",
-            " (pool size must be at least the number of behaviors; "
-            f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)",
-            obj=self,
-        )
+        hint = ""
+        if not (checks["pool_size"] and checks["epochs"]):
+            hint = (
+                " (pool size must be at least the number of behaviors; "
+                f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)"
+            )
+        require(checks, "offline", hint, obj=self)
 
 
 def train_offline(
