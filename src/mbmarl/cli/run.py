@@ -210,6 +210,8 @@ def add_parsers(sub) -> None:
     run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     run.add_argument("--resume", metavar="NAME", help="continue the killed run NAME")
     kinds = {"name": str, "env": str, "field": str, "comm_loss": float}
+    for a in registry.algorithms():  # a shortcut takes the type of its field
+        kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})
     for flag in run_flags():
         kw = {"choices": ENV_NAMES} if flag == "env" else {}
         run.add_argument(
