@@ -256,3 +256,38 @@ def test_train_every_spaces_the_updates():
     carry1, _ = _drive(env, every, episodes=8, chunk=8, p=0.0)
     assert 0 < int(carry.updates[0, 0]) < int(carry1.updates[0, 0])
     assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2
+
+
+def test_maac_learns_to_stay_on_a_tiny_grid():
+    """Untrained, the greedy actor walks into the wall (about -10 per episode); after 300
+    episodes it stays on the grid collecting the distance reward, on every seed."""
+    from mbmarl import loop
+    from mbmarl.rollout import run_trials
+
+    env = GridEnv(num_agents=1, size=6, max_steps=20)
+    cfg = MAACConfig(
+        actor_hidden=(32,),
+        critic_hidden=(32, 32),
+        buffer_size=5000,
+        batch_size=32,
+        learning_starts=64,
+        train_every=1,
+    )
+    init, run_chunk = make_maac(env, env.default_params(), cfg)
+    keys = jnp.stack([loop.phase_key(s, "online", "maac") for s in (0, 1)])
+    inputs = {"comm_loss": jnp.zeros(2)}
+    carries, m = loop.drive(init, run_chunk, keys, 300, 50, inputs)
+    assert (m["avg_reward"][:, -50:].mean(1) > m["avg_reward"][:, :50].mean(1) + 2).all()
+    k_init = jax.vmap(lambda k: loop.run_keys(k, 1)[0])(keys)
+    untrained = jax.vmap(init)(k_init, inputs).actor
+
+    def greedy_return(actor):
+        res = run_trials(
+            env, env.default_params(), controller(actor), jax.random.PRNGKey(9), 50, 20
+        )
+        return float(np.mean(res.returns))
+
+    for i in range(2):
+        before = greedy_return(loop.unstack(untrained, i))
+        after = greedy_return(loop.unstack(carries.actor, i))
+        assert after > before + 5, (i, before, after)
