@@ -1,0 +1,68 @@
+"""What both adapters share: an environment by name and keyword options, its spaces, and a
+host-side stepper over the jitted JAX functions with its own key stream.
+
+Keys: ``reset(seed=s)`` starts the stream ``PRNGKey(s)``; every reset and every step splits the
+next key off it (``key, sub = split(key)``), so an episode is reproducible from its seed and the
+JAX episode with the same keys and actions is identical (tested).
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+from gymnasium import spaces
+
+from mbmarl.envs.registry import env_spec, make_env
+from mbmarl.errors import MbmarlError
+
+
+def make(
+    name: str = "plume",
+    agents: int = 1,
+    max_steps: int = 1000,
+    field=None,
+    step_size=None,
+    detection_range=None,
+    scenario: str = "green",
+):
+    """``name``: a registered environment; ``"two-region"`` takes ``scenario`` (blue/green)."""
+    if name == "two-region":
+        if scenario not in ("blue", "green"):
+            raise MbmarlError(f"scenario must be 'blue' or 'green', got {scenario!r}")
+        name = f"two-region-{scenario}"
+    return make_env(env_spec(name, field, agents, max_steps, step_size, detection_range))
+
+
+class Stepper:
+    """Jitted ``reset`` / ``step`` of one environment with a key stream on the host."""
+
+    def __init__(self, env):
+        self.env = env
+        self.params = env.default_params()
+        self._reset = jax.jit(env.reset)
+        self._step = jax.jit(env.step)
+        self.key = jax.random.PRNGKey(np.random.SeedSequence().entropy % (2**31))
+        self.state = None
+        # every observation lies in [0, obs_scale]: positions from the lower corner, readings >= 0
+        high = np.asarray(env.obs_scale(), np.float32)
+        self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+        self.action_space = spaces.Discrete(env.num_actions)
+
+    def _next_key(self):
+        self.key, sub = jax.random.split(self.key)
+        return sub
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.key = jax.random.PRNGKey(int(seed))
+        obs, self.state = self._reset(self._next_key(), self.params)
+        return np.asarray(obs)
+
+    def step(self, actions):
+        obs, self.state, rewards, _, info = self._step(
+            self._next_key(), self.state, np.asarray(actions, np.int32), self.params
+        )
+        info = jax.device_get(info)
+        terminated = np.asarray(info["reached"] | info["failed"])
+        truncated = np.asarray(info["truncated"]) & ~terminated
+        return np.asarray(obs), np.asarray(rewards), terminated, truncated, info

@@ -1,0 +1,61 @@
+"""PettingZoo and Gymnasium views of the JAX environments: their own API tests, and identity
+with the JAX episode under the same keys and actions."""
+
+from __future__ import annotations
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+import mbmarl.adapters.gymnasium  # noqa: F401  (registers the ids)
+from mbmarl.adapters.gymnasium import IDS
+from mbmarl.adapters.pettingzoo import parallel_env
+
+SMALL = {"plume": {"agents": 3, "max_steps": 60}, "grid": {"agents": 3, "max_steps": 60},
+         "two-region": {"max_steps": 60}}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(SMALL))
+def test_pettingzoo_parallel_api(name):
+    parallel_api_test(parallel_env(name, **SMALL[name]), num_cycles=1000)
+
+
+@pytest.mark.parametrize("name", list(SMALL))
+def test_pettingzoo_seed_determinism(name):
+    parallel_seed_test(lambda: parallel_env(name, **SMALL[name]), num_cycles=200)
+
+
+def test_observation_space_is_the_same_object_each_call():
+    env = parallel_env("grid", agents=2)
+    assert env.observation_space("agent_0") is env.observation_space("agent_0")
+
+
+@pytest.mark.parametrize("env_id", list(IDS))
+def test_gymnasium_env_checker(env_id):
+    check_env(gymnasium.make(env_id, max_steps=50).unwrapped, skip_render_check=True)
+
+
+def test_adapter_episode_equals_the_jax_episode():
+    """Same seed, same actions: the PettingZoo episode is the JAX episode, step by step."""
+    env = parallel_env("plume", agents=2, max_steps=40)
+    jenv, params = env._s.env, env._s.env.default_params()
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, jenv.num_actions, (40, 2))
+    obs, _ = env.reset(seed=7)
+    key = jax.random.PRNGKey(7)
+    key, sub = jax.random.split(key)
+    jobs, state = jenv.reset(sub, params)
+    np.testing.assert_array_equal(np.stack([obs["agent_0"], obs["agent_1"]]), jobs)
+    for t in range(40):
+        if not env.agents:
+            break
+        obs, rew, *_ = env.step({a: actions[t, i] for i, a in enumerate(env.possible_agents)})
+        key, sub = jax.random.split(key)
+        jobs, state, jrew, _, _ = jenv.step(sub, state, actions[t], params)
+        for i, a in enumerate(env.possible_agents):
+            if a in obs:
+                np.testing.assert_array_equal(obs[a], np.asarray(jobs[i]))
+                assert rew[a] == float(jrew[i])
