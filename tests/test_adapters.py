@@ -59,3 +59,28 @@ def test_adapter_episode_equals_the_jax_episode():
             if a in obs:
                 np.testing.assert_array_equal(obs[a], np.asarray(jobs[i]))
                 assert rew[a] == float(jrew[i])
+
+
+def test_vector_env_copies_are_the_single_envs_and_autoreset_in_the_same_step():
+    from mbmarl.adapters.gymnasium import MbmarlEnv, MbmarlVectorEnv
+
+    venv = MbmarlVectorEnv(3, "grid", max_steps=6)
+    obs, _ = venv.reset(seed=10)
+    assert obs.shape == (3, 3) and venv.observation_space.contains(obs)
+    singles = [MbmarlEnv("grid", max_steps=6) for _ in range(3)]
+    sobs = np.stack([e.reset(seed=10 + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs, sobs)
+    actions = np.random.default_rng(1).integers(0, 4, (6, 3))
+    for t in range(6):
+        obs, rew, term, trunc, infos = venv.step(actions[t])
+        for i, e in enumerate(singles):
+            o, r, te, tr, _ = e.step(actions[t, i])
+            assert r == rew[i] and te == term[i] and tr == trunc[i]
+            if te or tr:  # same-step autoreset: the last observation moves to infos
+                np.testing.assert_array_equal(infos["final_obs"][i], o)
+                assert infos["_final_obs"][i]
+            else:
+                np.testing.assert_array_equal(obs[i], o)
+        if (term | trunc).any():  # the single envs would need a reset of their own from here
+            break
+    assert venv.metadata["autoreset_mode"].name == "SAME_STEP"

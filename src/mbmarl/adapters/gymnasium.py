@@ -7,12 +7,14 @@
 with ``max_steps=`` for all, e.g. ``gymnasium.make("mbmarl/Plume-v0", field="leak.csv")``.
 One agent: the episode ends (terminated) when it finds the source or, on the grid, leaves it;
 it is truncated at ``max_steps`` (the environment's own limit, so no ``TimeLimit`` wrapper is
-added). ``render()`` is not provided. For several agents use :mod:`mbmarl.adapters.pettingzoo`.
+added). ``render()`` is not provided. For several agents use :mod:`mbmarl.adapters.pettingzoo`;
+for many copies at once, :class:`MbmarlVectorEnv` (one ``vmap`` of the JAX step).
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
+import numpy as np
 
 from mbmarl.adapters.common import Stepper, make
 
@@ -33,6 +35,69 @@ class MbmarlEnv(gym.Env):
     def step(self, action):
         obs, rewards, term, trunc, _ = self._s.step([int(action)])
         return obs[0], float(rewards[0]), bool(term[0]), bool(trunc[0]), {}
+
+
+class MbmarlVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` single-agent copies stepped together by one ``vmap`` of the JAX step.
+
+    Autoreset is ``SAME_STEP``: when a copy's episode ends, ``step`` returns the first
+    observation of its next episode, with the last one in ``infos["final_obs"]`` (masked by
+    ``infos["_final_obs"]``). ``reset(seed=s)`` gives copy i the key stream ``PRNGKey(s + i)``,
+    so copy i's first episode is :class:`MbmarlEnv`'s with ``seed=s + i`` (tested)."""
+
+    metadata = {"render_modes": [], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, num_envs: int = 8, name: str = "plume", **options):
+        import jax
+
+        from mbmarl import loop
+
+        env = make(name, agents=1, **options)
+        self._env, self._params, self._loop = env, env.default_params(), loop
+        self.num_envs = int(num_envs)
+        one = Stepper(env)
+        self.single_observation_space = one.observation_space
+        self.single_action_space = one.action_space
+        self.observation_space = gym.vector.utils.batch_space(one.observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(one.action_space, num_envs)
+        self._split = jax.jit(jax.vmap(jax.random.split))
+        self._reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
+        self._step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+        self._keys = jax.vmap(jax.random.PRNGKey)(np.arange(num_envs))
+        self._state = None
+
+    def _next_keys(self):
+        both = self._split(self._keys)
+        self._keys = both[:, 0]
+        return both[:, 1]
+
+    def reset(self, *, seed=None, options=None):
+        import jax
+
+        if seed is not None:
+            self._keys = jax.vmap(jax.random.PRNGKey)(int(seed) + np.arange(self.num_envs))
+        obs, self._state = self._reset(self._next_keys(), self._params)
+        return np.asarray(obs[:, 0]), {}
+
+    def step(self, actions):
+        import jax
+
+        acts = np.asarray(actions, np.int32).reshape(self.num_envs, 1)
+        obs, state, rewards, _, info = self._step(
+            self._next_keys(), self._state, acts, self._params
+        )
+        info = jax.device_get(info)
+        term = np.asarray(info["reached"] | info["failed"])[:, 0]
+        trunc = np.asarray(info["truncated"]).reshape(self.num_envs) & ~term
+        done = term | trunc
+        final = np.asarray(obs[:, 0])
+        if done.any():
+            new_obs, new_state = self._reset(self._next_keys(), self._params)
+            state = self._loop.masked(done, new_state, state)
+            obs = self._loop.masked(done, new_obs, obs)
+        self._state = state
+        infos = {"final_obs": final, "_final_obs": done} if done.any() else {}
+        return np.asarray(obs[:, 0]), np.asarray(rewards[:, 0]), term, trunc, infos
 
 
 IDS = {"mbmarl/Plume-v0": "plume", "mbmarl/Grid-v0": "grid", "mbmarl/TwoRegion-v0": "two-region"}
