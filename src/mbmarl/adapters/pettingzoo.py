@@ -23,7 +23,7 @@ from mbmarl.errors import MbmarlError
 
 
 class MbmarlParallelEnv(ParallelEnv):
-    metadata = {"name": "mbmarl", "render_modes": []}
+    metadata = {"name": "mbmarl_env", "render_modes": []}
 
     def __init__(self, name: str = "plume", render_mode=None, **options):
         if render_mode is not None:
