@@ -61,7 +61,6 @@ states where d3rlpy's own ``predict`` agrees with our ``bcq_act`` on the exporte
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import os
 import sys
@@ -71,7 +70,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl.cli.common import ScriptParser, log, table
+from mbmarl.cli.common import ScriptParser, log, run_script, table
 from mbmarl.errors import MbmarlError
 
 TORCH_THREADS = 2
@@ -402,8 +401,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if any(b < 1 for b in args.batch_sizes):
         ap.error("--batch-sizes must be >= 1")
-    try:
-        rows = bench_bcq(
+
+    def human(rows):
+        for row in rows:
+            table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", list(row.items()))
+
+    def compute():
+        return bench_bcq(
             tuple(args.batch_sizes),
             args.updates,
             args.transitions,
@@ -412,15 +416,8 @@ def main(argv=None) -> int:
             progress=log,
             torch_threads=args.torch_threads,
         )
-    except MbmarlError as exc:
-        print(f"mbmarl: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    if args.json:
-        print(json.dumps(rows, default=float))
-    else:
-        for row in rows:
-            table(f"BCQ, batch {row['batch_size']}: ours vs d3rlpy", list(row.items()))
-    return 0
+
+    return run_script(args, compute, human)
 
 
 if __name__ == "__main__":

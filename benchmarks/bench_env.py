@@ -15,15 +15,13 @@ exit code 2.
 
 from __future__ import annotations
 
-import json
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl.cli.common import ScriptParser, table
+from mbmarl.cli.common import ScriptParser, run_script, table
 from mbmarl.errors import MbmarlError
 
 
@@ -78,16 +76,11 @@ def main(argv=None) -> int:
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = ap.parse_args(argv)
-    try:
-        out = bench_env(args.agents, args.steps, args.repeats, args.field)
-    except MbmarlError as exc:
-        print(f"mbmarl: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    if args.json:
-        print(json.dumps(out, default=float))
-    else:
-        table("plume env step throughput", list(out.items()))
-    return 0
+    return run_script(
+        args,
+        lambda: bench_env(args.agents, args.steps, args.repeats, args.field),
+        lambda out: table("plume env step throughput", list(out.items())),
+    )
 
 
 if __name__ == "__main__":

@@ -22,15 +22,13 @@ and exit code 2. Only the public registry and loop kit are used, so
 
 from __future__ import annotations
 
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 
-from mbmarl.cli.common import ScriptParser, log, table
+from mbmarl.cli.common import ScriptParser, log, run_script, table
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import dumps
 
 
 def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
@@ -130,16 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = ap.parse_args(argv)
-    try:
-        out = bench_online(
-            args.algorithms, args.seeds, args.agents, args.episodes, args.max_steps, args.field
-        )
-    except MbmarlError as exc:
-        print(f"mbmarl: error: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    if args.json:
-        print(dumps(out))
-    else:
+
+    def human(out):
         rows = [
             (f"{r['algorithm']}, {r['seeds']} seeds", r["agent_steps_per_s"])
             for r in out["results"]
@@ -149,7 +139,14 @@ def main(argv=None) -> int:
             ("matmul GFLOP/s (32x256x256)", out["small_matmul_gflops"]),
         ]
         table("online training, agent-steps per second", rows)
-    return 0
+
+    return run_script(
+        args,
+        lambda: bench_online(
+            args.algorithms, args.seeds, args.agents, args.episodes, args.max_steps, args.field
+        ),
+        human,
+    )
 
 
 if __name__ == "__main__":

@@ -201,16 +201,17 @@ def test_controller_is_greedy(env, runs):
     assert res.returns.shape == (AGENTS,)
 
 
+def _tiny(**kw) -> MAACConfig:
+    """Updates from the first step on a 2-transition batch: every update is countable."""
+    base = dict(
+        actor_hidden=(8,), critic_hidden=(8, 8), buffer_size=100, batch_size=2, learning_starts=0
+    )
+    return MAACConfig(**base, **kw)
+
+
 def test_train_single_agent_is_never_isolated():
     env = GridEnv(num_agents=1, size=6, max_steps=20)
-    cfg = MAACConfig(
-        actor_hidden=(8,),
-        critic_hidden=(8, 8),
-        buffer_size=100,
-        batch_size=2,
-        learning_starts=0,
-        train_every=1,
-    )
+    cfg = _tiny(train_every=1)
     carry, m = _drive(env, cfg, episodes=2, chunk=2, p=1.0)
     assert m["avg_reward"].shape == (1, 2) and isinstance(m["avg_reward"], np.ndarray)
     assert carry.updates.shape == (1, 1)
@@ -236,23 +237,9 @@ def test_train_every_spaces_the_updates():
 
     # plume episodes run to the step limit (walls do not end them), so updates are countable
     env = PlumeEnv(steady_plume(extent=(16, 16, 4), source=(8, 8, 2)), 1, max_steps=20)
-    cfg = MAACConfig(
-        actor_hidden=(8,),
-        critic_hidden=(8, 8),
-        buffer_size=100,
-        batch_size=2,
-        learning_starts=0,
-        train_every=3,
-    )
+    cfg = _tiny(train_every=3)
     carry, _ = _drive(env, cfg, episodes=8, chunk=8, p=0.0)
-    every = MAACConfig(
-        actor_hidden=(8,),
-        critic_hidden=(8, 8),
-        buffer_size=100,
-        batch_size=2,
-        learning_starts=0,
-        train_every=1,
-    )
+    every = _tiny(train_every=1)
     carry1, _ = _drive(env, every, episodes=8, chunk=8, p=0.0)
     assert 0 < int(carry.updates[0, 0]) < int(carry1.updates[0, 0])
     assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2

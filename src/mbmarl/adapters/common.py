@@ -63,6 +63,13 @@ class Stepper:
             self._next_key(), self.state, np.asarray(actions, np.int32), self.params
         )
         info = jax.device_get(info)
-        terminated = np.asarray(info["reached"] | info["failed"])
-        truncated = np.asarray(info["truncated"]) & ~terminated
+        terminated, truncated = ends(info)
         return np.asarray(obs), np.asarray(rewards), terminated, truncated, info
+
+
+def ends(info):
+    """``(terminated, truncated)`` per agent from a step's info (host arrays): found the source
+    or failed, else cut by the step limit."""
+    terminated = np.asarray(info["reached"] | info["failed"])
+    truncated = np.broadcast_to(np.asarray(info["truncated"])[..., None], terminated.shape)
+    return terminated, truncated & ~terminated

@@ -16,7 +16,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from mbmarl.adapters.common import Stepper, make
+from mbmarl.adapters.common import Stepper, ends, make
 
 
 class MbmarlEnv(gym.Env):
@@ -86,9 +86,7 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         obs, state, rewards, _, info = self._step(
             self._next_keys(), self._state, acts, self._params
         )
-        info = jax.device_get(info)
-        term = np.asarray(info["reached"] | info["failed"])[:, 0]
-        trunc = np.asarray(info["truncated"]).reshape(self.num_envs) & ~term
+        term, trunc = (x[:, 0] for x in ends(jax.device_get(info)))
         done = term | trunc
         final = np.asarray(obs[:, 0])
         if done.any():

@@ -164,7 +164,7 @@ def collect_seeds(env, cfg: DQNConfig | None = None, seeds=(0,), progress=None):
     carry, parts = loop.drive(
         init, run_chunk, keys, cfg.episodes, cfg.chunk, keep=keep, progress=report
     )
-    summ = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *[p[1] for p in parts])
+    summ = loop.join([p[1] for p in parts])
     out = []
     for i, s in enumerate(seeds):
         arrays = {k: np.concatenate([p[0][i][k] for p in parts]) for k in parts[0][0][i]}

@@ -67,6 +67,11 @@ class Algorithm:
         return self.make_trainer is not None
 
     @property
+    def standalone(self) -> bool:
+        """Needs neither training nor behaviors (a model-based searcher): runs on its own."""
+        return not self.learns_online and not self.needs - {"concentration"}
+
+    @property
     def config_section(self) -> str | None:
         return None if self.config is None else (self.section or self.name)
 

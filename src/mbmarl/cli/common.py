@@ -29,6 +29,18 @@ class ScriptParser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def run_script(args, compute, human) -> int:
+    """The end of a benchmark script: ``compute()``, then :func:`emit`; an
+    :class:`MbmarlError` is one line on stderr and exit code 2."""
+    try:
+        out = compute()
+    except MbmarlError as exc:
+        print(f"mbmarl: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    emit(args, out, human)
+    return 0
+
+
 def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 

@@ -125,11 +125,7 @@ def cmd_evaluate(args) -> int:
 
 def searchers() -> list[str]:
     """Algorithms that need neither training nor behaviors: they run on their own."""
-    return [
-        a.name
-        for a in registry.algorithms()
-        if not a.learns_online and not a.needs - {"concentration"}
-    ]
+    return [a.name for a in registry.algorithms() if a.standalone]
 
 
 def baseline(args):

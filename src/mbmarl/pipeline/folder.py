@@ -79,10 +79,9 @@ class RunFolder:
         spec = EnvSpec.from_dict(saved.get("env_spec"), f"{self.config}: env_spec")
         if spec != dataclasses.replace(cfg.env_spec(), field_hash=spec.field_hash):
             raise MbmarlError(f"{self.config}: env_spec does not match the run config")
-        for s in cfg.seed_list if complete else []:
-            if not self.seed_dir(s).is_dir() and any(
-                a.learns_online or "behaviors" in a.needs for a in cfg.chosen()
-            ):
+        per_seed = any(a.learns_online or "behaviors" in a.needs for a in cfg.chosen())
+        for s in cfg.seed_list if complete and per_seed else []:
+            if not self.seed_dir(s).is_dir():
                 raise MbmarlError(f"{self.root}: seed_{s}/ is missing")
         return cfg, spec
 

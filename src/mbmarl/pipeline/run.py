@@ -108,7 +108,7 @@ def evaluate_run(path, trials: int, log=print) -> dict:
     env = make_env(spec)
     algos = cfg.chosen()
     for a in registry.algorithms():
-        beside = a.default and not a.learns_online and not a.needs - {"concentration"}
+        beside = a.default and a.standalone
         if beside and a not in algos and not a.missing(spec.capabilities):
             algos.append(a)
     controllers = phases.load_controllers(folder, cfg, env, algos)
