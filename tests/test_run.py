@@ -261,6 +261,33 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
     assert {a: v["per_seed"] for a, v in out.items()} == saved  # the same starts, the same runs
 
 
+def test_trained_run_exports_to_a_bundle_that_flies_like_the_controller(run_dir, tmp_path,
+                                                                          capsys):
+    """run -> export onnx -> deploy simulate. At p = 1 (no message after launch, so the link
+    draws nothing) the robot runtime flies the trained JAX controller's evaluation episodes."""
+    from mbmarl.algos.selector import mbmarl_controller
+    from mbmarl.deploy.bundle import load_trained
+    from mbmarl.loop import phase_key
+    from mbmarl.rollout import run_trials
+
+    out = tmp_path / "bundle"
+    assert cli.main(["export", "onnx", str(run_dir), "--seed", "1", "--out", str(out),
+                     "--json"]) == 0
+    meta = json.loads(capsys.readouterr().out)
+    assert meta["seed"] == 1 and "selector_agent_1.onnx" in meta["files"]
+    assert cli.main(["deploy", "simulate", str(out), "--missions", "4", "--comm-loss", "1",
+                     "--seed", "1", "--json"]) == 0
+    flown = json.loads(capsys.readouterr().out)
+    _, _, env, _, bs, sel, scfg = load_trained(run_dir, seed=1)
+    ctl = mbmarl_controller(sel, bs.arrays(), scfg, 1.0)
+    r = run_trials(env, env.default_params(), ctl, phase_key(1, "evaluate"), 4, env.max_steps)
+    success = np.asarray(r.success)
+    assert flown["successes"] == int(success.any(axis=1).sum())
+    assert flown["agent_success_rate"] == pytest.approx(float(success.mean()))
+    per_step = np.asarray(r.returns).sum(1) / np.maximum(np.asarray(r.steps).sum(1), 1)
+    assert flown["avg_reward"] == pytest.approx(float(per_step.mean()), rel=1e-5)
+
+
 def test_existing_run_folder_is_refused(run_dir, capsys):
     rc = cli.main(["run", *TINY, "--runs-dir", str(run_dir.parent), "--name", "tiny"])
     err = capsys.readouterr().err.strip().splitlines()

@@ -1,6 +1,7 @@
 """``mbmarl bench env | online | bcq``: thin entries to the scripts in the checkout's
 ``benchmarks/`` folder (they are not part of the installed package; the BCQ comparison needs
-the optional ``bench`` extra, see ``make bench-bcq``)."""
+the optional ``bench`` extra, see ``make bench-bcq``). ``mbmarl bench deploy`` is the library's
+own (:mod:`mbmarl.deploy.bench`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import runpy
 import sys
 from pathlib import Path
 
+from mbmarl.cli import deploy
 from mbmarl.errors import MbmarlError
 
 SCRIPTS = {
@@ -44,3 +46,4 @@ def add_parsers(sub) -> None:
             name, help=f"{text} (options: benchmarks/{script} --help)", add_help=False
         )
         p.set_defaults(func=cmd_bench, rest=[], takes_rest=True)
+    deploy.add_bench_parser(bsub)

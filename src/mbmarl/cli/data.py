@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from mbmarl.cli import deploy
 from mbmarl.cli.common import (
     check_out_free,
     dataclass_args,
@@ -163,7 +164,7 @@ def add_parsers(sub) -> None:
     dataclass_args(off, BCQConfig, "BCQ knobs")
     off.set_defaults(func=cmd_offline)
 
-    exp = sub.add_parser("export", help="export a dataset to other tools' formats")
+    exp = sub.add_parser("export", help="export a data set (minari) or a trained run (onnx)")
     esub = exp.add_subparsers(dest="export_command", required=True)
     emin = esub.add_parser("minari", help="Minari (HDF5), one episode per agent-episode")
     emin.add_argument("--dataset", required=True)
@@ -171,6 +172,7 @@ def add_parsers(sub) -> None:
     emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
     emin.add_argument("--json", action="store_true")
     emin.set_defaults(func=cmd_export_minari)
+    deploy.add_export_parser(esub)
 
     beh = sub.add_parser("behaviors", help="inspect a behavior set")
     bhsub = beh.add_subparsers(dest="behaviors_command", required=True)

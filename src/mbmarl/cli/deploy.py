@@ -1,0 +1,130 @@
+"""A trained run on a robot: ``mbmarl export onnx``, ``deploy simulate``, ``bench deploy``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mbmarl.cli.common import emit, log, table
+from mbmarl.errors import MbmarlError
+
+
+def cmd_export_onnx(args) -> int:
+    from mbmarl.deploy.bundle import export_bundle
+
+    if not Path(args.run).is_dir():
+        raise MbmarlError(f"{args.run}: no such run folder")
+    meta = export_bundle(args.run, args.out, args.seed, overwrite=args.overwrite)
+    out = {
+        "bundle": str(args.out),
+        "hash": meta["hash"],
+        "source_run": meta["source_run"],
+        "seed": meta["source_seed"],
+        "agents": meta["num_agents"],
+        "behaviors": meta["num_behaviors"],
+        "switch_interval": meta["switch_interval"],
+        "files": sorted(meta["files"]),
+    }
+    emit(args, out, lambda s: table("ONNX bundle", [(k, v) for k, v in s.items()
+                                                     if k != "files"]))
+    return 0
+
+
+def _positive(name, value):
+    if value is not None and value < 1:
+        raise MbmarlError(f"--{name} must be >= 1, got {value}")
+
+
+def cmd_simulate(args) -> int:
+    from mbmarl.deploy.simulate import bundle_env, fly, load_bundle, summary
+
+    _positive("missions", args.missions)
+    _positive("switch-interval", args.switch_interval)
+    bundle = load_bundle(args.bundle)
+    env = bundle_env(bundle, args.field)
+    p = bundle.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
+    m = fly(bundle, env, args.missions, p, args.seed, args.backend, args.switch_interval,
+            args.epsilon)
+    out = {
+        **summary(m),
+        "runtime": args.backend,
+        "comm_loss": p,
+        "switch_interval": args.switch_interval or bundle.switch_interval,
+        "seconds": m.seconds,
+    }
+    log(f"{args.missions} missions with the {args.backend} runtime in {m.seconds:.1f} s")
+    emit(args, out, lambda s: table("deploy simulate", list(s.items())))
+    return 0
+
+
+def cmd_bench_deploy(args) -> int:
+    from mbmarl.deploy.bench import bench_deploy
+    from mbmarl.deploy.simulate import load_bundle
+
+    _positive("missions", args.missions)
+    _positive("switch-interval", args.switch_interval)
+    _positive("timing-missions", args.timing_missions)
+    if not 0.0 <= args.comm_loss <= 1.0:
+        raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
+    bundle = load_bundle(args.bundle)
+    out = bench_deploy(bundle, args.missions, args.comm_loss, args.switch_interval, args.seed,
+                       args.timing_missions, args.field, log=log)
+
+    def human(s):
+        from rich.console import Console
+        from rich.table import Table
+
+        t = Table(title=f"bench deploy: {s['missions']} missions, {s['agents']} agents, "
+                        f"p {s['comm_loss']}, interval {s['switch_interval']} "
+                        f"(paper: {s['paper']['seconds_per_mission']} s per mission on a TX2)")
+        for col in ("runtime", "success", "per decision (us)", "per mission (s)"):
+            t.add_column(col)
+        for r in s["results"]:
+            ok = f"{r['successes']}/{r['trials']}" if "successes" in r else "-"
+            us = f"{r['decision_us']:.1f}" if "decision_us" in r else "-"
+            t.add_row(r["runtime"], ok, us, f"{r['mission_s']:.4f}")
+        Console().print(t)
+
+    emit(args, out, human)
+    return 0
+
+
+def _bundle_args(p, missions: int) -> None:
+    p.add_argument("bundle", help="folder written by mbmarl export onnx")
+    p.add_argument("--field", help="the bundle's field file where it lies on this machine")
+    p.add_argument("--missions", type=int, default=missions)
+    p.add_argument("--seed", type=int, default=0, help="starts and link losses")
+    p.add_argument("--switch-interval", type=int, default=None,
+                   help="steps between selections (default: the bundle's)")
+    p.add_argument("--json", action="store_true")
+
+
+def add_export_parser(esub) -> None:
+    p = esub.add_parser("onnx", help="a trained run as ONNX models + a numpy-runtime bundle")
+    p.add_argument("run", help="run folder (runs/<name>)")
+    p.add_argument("--out", required=True, help="bundle folder to create")
+    p.add_argument("--seed", type=int, default=None, help="which seed's policies (first)")
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_export_onnx)
+
+
+def add_bench_parser(bsub) -> None:
+    p = bsub.add_parser("deploy", help="the paper's embedded test on an exported bundle")
+    _bundle_args(p, missions=500)
+    p.set_defaults(switch_interval=2)
+    p.add_argument("--comm-loss", type=float, default=0.8)
+    p.add_argument("--timing-missions", type=int, default=10,
+                   help="missions flown one at a time for the per-decision timing")
+    p.set_defaults(func=cmd_bench_deploy)
+
+
+def add_parsers(sub) -> None:
+    dep = sub.add_parser("deploy", help="run an exported bundle")
+    dsub = dep.add_subparsers(dest="deploy_command", required=True)
+    p = dsub.add_parser("simulate", help="missions with the robot runtime against the env")
+    _bundle_args(p, missions=100)
+    p.add_argument("--comm-loss", type=float, default=None,
+                   help="message loss p (default: the p the bundle was trained with)")
+    p.add_argument("--backend", choices=["numpy", "onnxruntime"], default="numpy")
+    p.add_argument("--epsilon", type=float, default=0.0, help="selector exploration")
+    p.set_defaults(func=cmd_simulate)

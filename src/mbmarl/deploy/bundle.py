@@ -1,0 +1,121 @@
+"""``mbmarl export onnx RUN --out BUNDLE``: one seed of a trained run as a deployable bundle.
+
+BUNDLE/bundle.json            what the runtime needs to know (see :func:`export_bundle`), the
+                              sha256 of every file, and one hash over all of it
+BUNDLE/weights.npz            the same networks as plain arrays (:mod:`mbmarl.runtime` reads it)
+BUNDLE/behavior_<k>.onnx      behavior k with BCQ's admission filter inside: obs -> action
+BUNDLE/selector_agent_<i>.onnx  agent i's behavior selector: inputs -> behavior id
+BUNDLE/bcq.onnx               the plain BCQ policy (single-behavior baseline)
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from mbmarl import __version__
+from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
+from mbmarl.errors import MbmarlError
+from mbmarl.folders import atomic_folder, write_json
+from mbmarl.runtime import FORMAT, VERSION, bundle_hash, sha256_file
+
+LEARNER = "mbmarl"
+
+
+def _flat(prefix: str, tree, out: dict) -> dict:
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            _flat(f"{prefix}/{k}", v, out)
+    elif isinstance(tree, list | tuple):
+        for i, v in enumerate(tree):
+            _flat(f"{prefix}/{i}", v, out)
+    else:
+        out[prefix] = np.asarray(tree, np.float32)
+    return out
+
+
+def _take(tree, i: int):
+    import jax
+
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], tree)
+
+
+def load_trained(run, seed: int | None = None):
+    """``(cfg, spec, env, seed, behavior_set, selector params stacked over agents)`` of a run
+    folder; a one-line error when it has no trained selectors."""
+    from mbmarl.algos.registry import get
+    from mbmarl.behaviors import check_fits, load_behaviors
+    from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline.folder import RunFolder
+
+    folder = RunFolder(run)
+    cfg, spec = folder.read_config()
+    if LEARNER not in [a.name for a in cfg.chosen()]:
+        raise MbmarlError(f"{run}: the run did not train MBMARL selectors (algorithms "
+                          f"{[a.name for a in cfg.chosen()]}); nothing to export")
+    seed = cfg.seed_list[0] if seed is None else int(seed)
+    if seed not in cfg.seed_list:
+        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
+    if not folder.params(seed).is_file():
+        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+    env = make_env(spec)
+    bs = load_behaviors(folder.behaviors(seed))
+    check_fits(bs, env, folder.behaviors(seed))
+    sel = folder.load_params(seed, [LEARNER])[LEARNER]
+    if not sel:
+        raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{LEARNER}' parameters")
+    return cfg, spec, env, seed, bs, sel, cfg.section(get(LEARNER))
+
+
+def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) -> dict:
+    """Write the bundle; returns its ``bundle.json`` content."""
+    cfg, spec, env, seed, bs, sel, sel_cfg = load_trained(run, seed)
+    n, nb = env.num_agents, bs.n
+    models = {f"behavior_{k}.onnx": bcq_model(bs.behavior(k), bs.g, bs.tau, f"behavior_{k}")
+              for k in range(nb)}
+    models |= {f"selector_agent_{i}.onnx": selector_model(_take(sel, i), f"selector_agent_{i}")
+               for i in range(n)}
+    models["bcq.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, "bcq")
+    config = Path(run) / "config.json"
+    with atomic_folder(out, overwrite=overwrite) as tmp:
+        for name, model in models.items():
+            onnx.save(model, tmp / name)
+        arrays = _flat("behaviors", bs.q, {})
+        _flat("g", bs.g, arrays)
+        _flat("bcq", bs.bcq, arrays)
+        _flat("selectors", sel, arrays)
+        np.savez(tmp / "weights.npz", **arrays)
+        files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
+                 if p.suffix in (".onnx", ".npz")}
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "mbmarl_version": __version__,
+            "source_run": str(Path(run).resolve()),
+            "source_seed": seed,
+            "source_config_sha256": sha256_file(config),
+            "env_spec": spec.to_dict(),
+            "num_agents": n,
+            "agent_order": [f"agent_{i}" for i in range(n)],
+            "selector_input": "own state first, then agents i+1, i+2, ... (mod n) as last "
+                              "received; each state is the observation below",
+            "obs_dim": int(env.obs_dim),
+            "num_actions": int(env.num_actions),
+            "obs_scale": [float(v) for v in np.asarray(env.obs_scale())],
+            "tau": float(bs.tau),
+            "num_behaviors": nb,
+            "switch_interval": int(sel_cfg.switch_interval),
+            "trained_comm_loss": float(cfg.comm.loss),
+            "onnx_opset": OPSET,
+            "models": {
+                "behaviors": [f"behavior_{k}.onnx" for k in range(nb)],
+                "selectors": [f"selector_agent_{i}.onnx" for i in range(n)],
+                "bcq": "bcq.onnx",
+            },
+            "files": files,
+        }
+        meta["hash"] = bundle_hash(meta)
+        write_json(tmp / "bundle.json", meta)
+    return meta

@@ -1,0 +1,274 @@
+"""ONNX export, the numpy robot runtime, deploy simulate and bench deploy.
+
+The run folder here is made by hand (paper-sized networks, hidden 256, untrained but with G's
+logits spread so the admission filter bites): export, parity and the runtime do not depend on
+training, and a real pipeline run would cost a minute of compiling (test_run.py exports its
+trained tiny run through the CLI)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from mbmarl import cli, loop
+from mbmarl.algos.bcq import admitted, bcq_act
+from mbmarl.algos.selector import SelectorConfig, mbmarl_controller
+from mbmarl.behaviors import BehaviorSet, save_behaviors
+from mbmarl.deploy.bundle import export_bundle
+from mbmarl.deploy.simulate import bundle_env, fly, load_bundle, summary
+from mbmarl.envs.registry import make_env
+from mbmarl.errors import MbmarlError
+from mbmarl.nets import apply_mlp, init_mlp
+from mbmarl.pipeline.config import RunConfig
+from mbmarl.pipeline.folder import RunFolder
+from mbmarl.rollout import run_trials
+from mbmarl.runtime import Agent, Bundle, NumpyModels
+
+AGENTS, BEHAVIORS, INTERVAL = 3, 3, 3
+
+
+def _net(key, sizes, scale, spread=1.0):
+    p = init_mlp(key, sizes, scale)
+    p["layers"][-1]["w"] = p["layers"][-1]["w"] * spread
+    return p
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
+
+
+@pytest.fixture(scope="module")
+def run_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("deploy") / "run"
+    cfg = RunConfig.from_dict({
+        "env": "plume", "agents": AGENTS, "max_steps": 60, "seeds": 1,
+        "algorithms": ["mbmarl"], "selector": {"switch_interval": INTERVAL},
+    })
+    env = make_env(cfg.env_spec())
+    folder = RunFolder(root)
+    folder.write_config(cfg, env.spec)
+    d, a, scale = env.obs_dim, env.num_actions, env.obs_scale()
+    keys = jax.random.split(jax.random.PRNGKey(7), 8)
+    sizes = [d, 256, a]
+    bs = BehaviorSet(
+        q=_stack([_net(keys[k], sizes, scale, 30.0) for k in range(BEHAVIORS)]),
+        g=_net(keys[4], sizes, scale, 20.0),
+        bcq=_net(keys[5], sizes, scale, 30.0),
+        info={"tau": 0.3, "behaviors": BEHAVIORS},
+    )
+    save_behaviors(bs, folder.behaviors(0))
+    sel = _stack([_net(k, [AGENTS * d, 256, BEHAVIORS], np.tile(scale, AGENTS), 10.0)
+                  for k in jax.random.split(keys[6], AGENTS)])
+    folder.save_params(0, {"mbmarl": sel})
+    return root, env, bs, sel
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(run_folder, tmp_path_factory):
+    out = tmp_path_factory.mktemp("bundles") / "b"
+    export_bundle(run_folder[0], out)
+    return out
+
+
+def _states(env, count=10_000, seed=0):
+    hi = np.asarray(env.obs_scale(), np.float32)
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(-0.1, 1.1, (count, env.obs_dim)) * hi).astype(np.float32)
+
+
+def _session(path):
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def test_onnx_models_match_jax_on_10000_states(run_folder, bundle_dir):
+    _, env, bs, sel = run_folder
+    obs = _states(env)
+    nets = [(f"behavior_{k}.onnx", bs.behavior(k)) for k in range(BEHAVIORS)]
+    for name, q in [*nets, ("bcq.onnx", bs.bcq)]:
+        action, qv, ok = _session(bundle_dir / name).run(None, {"obs": obs})
+        jok = np.asarray(admitted(bs.g, obs, bs.tau))
+        assert 0.05 < 1 - jok.mean() < 0.95, "the filter must admit some actions, not all"
+        np.testing.assert_array_equal(ok, jok)
+        np.testing.assert_array_equal(action, np.asarray(bcq_act(q, bs.g, obs, bs.tau)))
+        jq = np.asarray(apply_mlp(q, obs))
+        np.testing.assert_allclose(qv[jok], jq[jok], rtol=1e-5, atol=1e-5)
+        assert (qv[~jok] == -1e9).all()
+    inputs = np.concatenate([_states(env, seed=s) for s in range(AGENTS)], axis=1)
+    for i in range(AGENTS):
+        values, choice = _session(bundle_dir / f"selector_agent_{i}.onnx").run(
+            None, {"inputs": inputs})
+        jv = np.asarray(apply_mlp(jax.tree_util.tree_map(lambda x, i=i: x[i], sel), inputs))
+        np.testing.assert_allclose(values, jv, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(choice, jv.argmax(-1))
+        assert len(np.unique(choice)) > 1
+
+
+@pytest.mark.parametrize("tau", [0.0, 1.0])
+def test_onnx_filter_limits(run_folder, tmp_path, tau):
+    """tau = 0 admits every action (Q-learning); tau = 1 only G's argmax (cloning)."""
+    from mbmarl.deploy.onnx_graphs import bcq_model
+
+    _, env, bs, _ = run_folder
+    path = tmp_path / "m.onnx"
+    path.write_bytes(bcq_model(bs.bcq, bs.g, tau, "m").SerializeToString())
+    obs = _states(env, 2000)
+    action, _, ok = _session(path).run(None, {"obs": obs})
+    q, g = np.asarray(apply_mlp(bs.bcq, obs)), np.asarray(apply_mlp(bs.g, obs))
+    expected = q.argmax(-1) if tau == 0 else g.argmax(-1)
+    np.testing.assert_array_equal(action, expected)
+    assert ok.sum(-1).min() == (env.num_actions if tau == 0 else 1)
+
+
+def test_numpy_runtime_matches_onnx_and_runs_without_jax(bundle_dir, run_folder):
+    _, env, *_ = run_folder
+    bundle = Bundle.load(bundle_dir)
+    obs = _states(env, 2000)
+    for k in range(BEHAVIORS):
+        onnx_action = _session(bundle_dir / f"behavior_{k}.onnx").run(["action"], {"obs": obs})
+        np.testing.assert_array_equal(NumpyModels(bundle).behavior(k, obs), onnx_action[0])
+    script = f"""
+import json, sys
+class Block:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("jax", "jaxlib", "onnxruntime", "onnx"):
+            raise ImportError("blocked: " + name)
+sys.meta_path.insert(0, Block())
+import numpy as np
+from mbmarl.runtime import Agent, Bundle
+b = Bundle.load({str(bundle_dir)!r})
+rng = np.random.default_rng(1)
+states = rng.uniform(0, 1, (40, b.num_agents, b.obs_dim)) * np.array(b.meta["obs_scale"])
+agent = Agent(b, 1)
+acts = [int(agent.start(states[0]))]
+for t in range(1, 40):
+    for j in range(b.num_agents):
+        if (t + j) % 3:  # a lossy link: some messages never come
+            agent.receive(j, states[t, j])
+    acts.append(int(agent.decide(states[t, 1])))
+print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
+                   if m.split(".")[0] in ("jax", "jaxlib", "onnx", "onnxruntime"))}}))
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         check=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    got = json.loads(out.stdout)
+    assert got["mods"] == []
+    # The same loop in this process, through onnxruntime's models: the same actions.
+    from mbmarl.deploy.simulate import OrtModels
+
+    rng = np.random.default_rng(1)
+    states = rng.uniform(0, 1, (40, AGENTS, env.obs_dim)) * np.array(bundle.meta["obs_scale"])
+    agent = Agent(bundle, 1, OrtModels(bundle))
+    acts = [int(agent.start(states[0]))]
+    for t in range(1, 40):
+        for j in range(AGENTS):
+            if (t + j) % 3:
+                agent.receive(j, states[t, j])
+        acts.append(int(agent.decide(states[t, 1])))
+    assert acts == got["acts"]
+    assert len(set(acts)) > 1
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0])
+def test_simulated_missions_are_the_jax_controllers_episodes(bundle_dir, run_folder, p):
+    """With a deterministic link, the runtime flies exactly the compiled controller's episodes
+    (same starts, same moves, same returns), with numpy and with onnxruntime."""
+    _, env, bs, sel = run_folder
+    bundle = load_bundle(bundle_dir)
+    ctl = mbmarl_controller(sel, bs.arrays(), SelectorConfig(switch_interval=INTERVAL), p)
+    r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 6,
+                   env.max_steps)
+    for backend in ("numpy", "onnxruntime"):
+        m = fly(bundle, env, 6, p, seed=0, backend=backend)
+        np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+        np.testing.assert_array_equal(m.success, np.asarray(r.success))
+        np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
+
+
+def test_lost_messages_keep_the_last_state(bundle_dir):
+    bundle = Bundle.load(bundle_dir)
+    agent = Agent(bundle, 0)
+    start = np.arange(AGENTS * 4, dtype=np.float32).reshape(AGENTS, 4)
+    agent.start(start)
+    agent.receive(1, start[1] + 100, arrived=False)
+    agent.receive(2, start[2] + 5)
+    agent.decide(start[0] + 1)
+    np.testing.assert_array_equal(agent.last[1], start[1])
+    np.testing.assert_array_equal(agent.last[2], start[2] + 5)
+    np.testing.assert_array_equal(agent.last[0], start[0] + 1)
+    # The selector's input is own state first, then the others in cyclic order.
+    other = Agent(bundle, 2)
+    other.start(start)
+    assert list(other.order) == [2, 0, 1]
+
+
+def test_cli_simulate_and_bench_deploy(bundle_dir, capsys):
+    rc = cli.main(["deploy", "simulate", str(bundle_dir), "--missions", "5", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["trials"] == 5 and 0 <= out["agent_success_rate"] <= 1
+    assert out["comm_loss"] == 0.5 and out["switch_interval"] == INTERVAL
+    rc = cli.main(["bench", "deploy", str(bundle_dir), "--missions", "4", "--timing-missions",
+                   "1", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["runtimes_agree"] and out["switch_interval"] == 2 and out["comm_loss"] == 0.8
+    rows = {r["runtime"]: r for r in out["results"]}
+    assert set(rows) == {"numpy", "onnxruntime", "jax", "jax-compiled-batch"}
+    for name in ("numpy", "onnxruntime", "jax"):
+        assert rows[name]["decision_us"] > 0 and rows[name]["mission_s"] > 0
+    assert rows["numpy"]["successes"] == rows["onnxruntime"]["successes"]
+
+
+def _broken(bundle_dir, tmp_path, how):
+    b = tmp_path / "broken"
+    shutil.copytree(bundle_dir, b)
+    if how == "missing model":
+        (b / "selector_agent_1.onnx").unlink()
+    elif how == "tampered model":
+        with open(b / "behavior_0.onnx", "ab") as fh:
+            fh.write(b"\0")
+    elif how == "edited settings":
+        meta = json.loads((b / "bundle.json").read_text())
+        meta["tau"] = 0.9
+        (b / "bundle.json").write_text(json.dumps(meta))
+    elif how == "not json":
+        (b / "bundle.json").write_text("{")
+    return b
+
+
+@pytest.mark.parametrize("how, message", [
+    ("missing model", "selector_agent_1.onnx is missing"),
+    ("tampered model", "behavior_0.onnx does not match its hash"),
+    ("edited settings", "bundle.json does not match its hash"),
+    ("not json", "unreadable"),
+])
+def test_bad_bundles_are_one_line_errors(bundle_dir, tmp_path, capsys, how, message):
+    b = _broken(bundle_dir, tmp_path, how)
+    assert cli.main(["deploy", "simulate", str(b), "--missions", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_export_refuses_runs_without_trained_parameters(run_folder, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(run_folder[0], run)
+    (run / "seed_0" / "params.npz").unlink()
+    assert cli.main(["export", "onnx", str(run), "--out", str(tmp_path / "b")]) == 2
+    assert "params.npz is missing" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_field_the_bundle_was_not_trained_for_is_refused(bundle_dir, utm_cloud_csv):
+    bundle = load_bundle(bundle_dir)
+    with pytest.raises(MbmarlError, match="not the field this bundle was trained for"):
+        bundle_env(bundle, utm_cloud_csv[0])
+    assert summary(fly(bundle, bundle_env(bundle), 2, 0.5)).keys() >= {"success_rate"}
