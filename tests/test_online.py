@@ -17,6 +17,7 @@ from mbmarl.algos.selector import (
     pick_next,
     sarsa_next,
     selector_epsilon,
+    settings_of,
 )
 from mbmarl.comm import CommConfig, comm_init, comm_step, isolated, selector_inputs
 from mbmarl.envs import GridEnv
@@ -76,11 +77,12 @@ def test_selector_inputs_put_own_state_first_then_the_others_cyclically():
 
 def test_epsilon_starts_at_0_9_decays_0_001_per_pick_and_stops_at_the_floor():
     cfg = SelectorConfig()
-    assert float(selector_epsilon(cfg, 0)) == pytest.approx(0.9)
-    assert float(selector_epsilon(cfg, 100)) == pytest.approx(0.8)
-    assert float(selector_epsilon(cfg, 850)) == pytest.approx(0.05)
-    assert float(selector_epsilon(cfg, 10_000)) == pytest.approx(cfg.eps_floor)
-    eps = np.asarray(selector_epsilon(cfg, jnp.arange(2000)))
+    st = settings_of(cfg, None)
+    assert float(selector_epsilon(st, 0)) == pytest.approx(0.9)
+    assert float(selector_epsilon(st, 100)) == pytest.approx(0.8)
+    assert float(selector_epsilon(st, 850)) == pytest.approx(0.05)
+    assert float(selector_epsilon(st, 10_000)) == pytest.approx(cfg.eps_floor)
+    eps = np.asarray(selector_epsilon(st, jnp.arange(2000)))
     assert np.all(np.diff(eps) <= 0)
 
 
@@ -168,6 +170,10 @@ def test_online_training_is_deterministic_syncs_target_and_learns(tiny):
     # an agent trains only once its own buffer holds a batch
     size = np.asarray(c1.buf.size)
     assert ((updates > 0) == (size >= cfg.batch_size)).all()
+    # one update per real step once the buffer holds a batch, none after an agent is done
+    assert (size < cfg.buffer_size).all()  # nothing overwritten: size counts every step taken
+    np.testing.assert_array_equal(updates, np.maximum(size - cfg.batch_size + 1, 0))
+    assert (np.asarray(m1["success"]).sum() > 0) or (size < 3 * 30).any()  # some ended early
     changed = np.asarray(c1.sel.params["layers"][0]["w"]) != np.asarray(
         c0.sel.params["layers"][0]["w"]
     )
@@ -218,3 +224,68 @@ def test_selector_config_rejects_impossible_values():
     ):
         with pytest.raises(MbmarlError):
             SelectorConfig(**kw).validate()
+
+
+def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tiny):
+    """Switch interval and epsilon schedule come in inputs["settings"]: two cells on the seed
+    axis of one compiled drive give what two runs with those values compiled in give."""
+    import dataclasses
+
+    from mbmarl import loop
+    from mbmarl.algos import registry
+    from mbmarl.pipeline.phases import _trainer
+
+    env, params, beh = tiny
+    base = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, target_every=7)
+    cells = [dataclasses.replace(base, switch_interval=3, eps_decay=0.01),
+             dataclasses.replace(base, switch_interval=7, eps_start=0.5, eps_floor=0.2)]
+    algo = registry.get("mbmarl")
+    assert _trainer(algo, env, cells[0]) is _trainer(algo, env, cells[1])  # one program
+    init, run_chunk = _trainer(algo, env, cells[0])
+    keys = jnp.stack([jax.random.PRNGKey(11), jax.random.PRNGKey(11)])
+    settings = [{k: jnp.asarray(getattr(c, k)) for k in algo.runtime} for c in cells]
+    inputs = loop.stack([{"behaviors": beh, "comm_loss": jnp.float32(0.5), "settings": st}
+                         for st in settings])
+    swept, m = loop.drive(init, run_chunk, keys, 4, 2, inputs)
+    assert not np.array_equal(m["epsilon"][0], m["epsilon"][1])
+    for i, c in enumerate(cells):
+        alone_init, alone_chunk = make_mbmarl(env, params, c)
+        one = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+        carry, mi = loop.drive(alone_init, alone_chunk, keys[:1], 4, 2, loop.stack([one]))
+        np.testing.assert_allclose(m["epsilon"][i], mi["epsilon"][0], rtol=1e-6)
+        np.testing.assert_array_equal(m["success"][i], mi["success"][0])
+        np.testing.assert_allclose(m["avg_reward"][i], mi["avg_reward"][0], rtol=1e-5)
+        for a, b in zip(jax.tree_util.tree_leaves(loop.unstack(swept.sel.params, i)),
+                        jax.tree_util.tree_leaves(loop.unstack(carry.sel.params, 0)), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_stopping_when_every_agent_is_done_changes_nothing(tiny, monkeypatch):
+    """Episodes stop after the segment in which every agent is done; the trained selectors,
+    buffers, epsilon and metrics are those of running every step to max_steps."""
+    from mbmarl import loop
+
+    env, params, beh = tiny
+    cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, target_every=7,
+                         switch_interval=2, eps_start=0.3)
+    inputs = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    keys = jax.random.split(jax.random.PRNGKey(9), 4)
+    runs = {}
+    for seg in (0, 5):
+        monkeypatch.setattr(loop, "segment", lambda steps, s=seg: s)
+        init, run_chunk = make_mbmarl(env, params, cfg)
+        runs[seg] = jax.jit(run_chunk)(init(jax.random.PRNGKey(4), inputs), keys, inputs)
+    (full, mf), (early, me) = runs[0], runs[5]
+    assert (np.asarray(mf["episode_length"]) < env.max_steps).any()  # some episodes end early
+    for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(early),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    for k in mf:
+        np.testing.assert_array_equal(mf[k], me[k])
+
+
+def test_segment_divides_the_episode_in_whole_blocks():
+    from mbmarl.loop import segment
+
+    assert segment(1000) == 50 and segment(30) == 30 and segment(97) == 1
+    assert segment(1000, block=10) == 50 and segment(25, block=10) == 30  # 3 whole blocks

@@ -140,7 +140,7 @@ def traced_run(tmp_path_factory):
     from mbmarl.algos import bcq, dqn
     from mbmarl.pipeline import phases
 
-    for cached in (bcq.make_bcq_trainer, dqn._cached_collect, phases._trainer):
+    for cached in (bcq.make_bcq_trainer, dqn._cached_collect, phases._cached_trainer):
         cached.cache_clear()
     root = tmp_path_factory.mktemp("runs")
     with config_reads() as reads:

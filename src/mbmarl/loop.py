@@ -111,11 +111,18 @@ class Hooks(NamedTuple):
     end: Callable | None = None
 
 
-def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: int = 1):
+def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: int = 1,
+                stop_early: int = 0):
     """One episode; returns ``(carry, metrics, outs, state, returns [n])``.
 
     ``outs`` has a leading step axis (``blocks * block`` long; steps past ``num_steps`` find
-    every agent done and change nothing)."""
+    every agent done and change nothing).
+
+    ``stop_early = k > 0`` runs the steps in segments of ``k`` (a multiple of ``block`` that
+    divides the episode) and stops after the segment in which every agent is done: there are
+    no steps after the end. The keys are the full-length episode's, so the result is the same
+    as without it for hooks that change nothing once every agent is done; only for hooks whose
+    per-step ``out`` is ``None`` (nothing to stack)."""
     k_reset, k_begin, k_steps, k_end = jax.random.split(key, 4)
     obs, state = env.reset(k_reset, params)
     ep = hooks.begin(k_begin, carry, obs)
@@ -133,17 +140,22 @@ def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: in
 
     c0 = (carry, ep, obs, state, jnp.zeros(env.num_agents, jnp.float32))
     if hooks.after_block is None:
-        c, outs = jax.lax.scan(one_step, c0, jax.random.split(k_steps, num_steps))
+        step_fn, keys = one_step, jax.random.split(k_steps, num_steps)
     else:
         blocks = -(-num_steps // block)
 
-        def one_block(c, ks):
+        def step_fn(c, ks):
             c, outs = jax.lax.scan(one_step, c, ks[1:])
             carry, ep, *rest = c
             return (hooks.after_block(ks[0], carry, ep), ep, *rest), outs
 
         keys = jax.random.split(k_steps, blocks * (block + 1)).reshape(blocks, block + 1, -1)
-        c, outs = jax.lax.scan(one_block, c0, keys)
+    if stop_early:
+        c, outs = _until_done(step_fn, c0, keys, stop_early // (block if hooks.after_block
+                                                                 else 1))
+    else:
+        c, outs = jax.lax.scan(step_fn, c0, keys)
+    if hooks.after_block is not None and outs is not None:
         outs = jax.tree_util.tree_map(lambda x: x.reshape(-1, *x.shape[2:]), outs)
     carry, ep, _, state, total = c
     metrics = episode_metrics(total, state)
@@ -151,6 +163,40 @@ def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: in
         carry, more = hooks.end(k_end, carry, ep, outs, state)
         metrics = {**metrics, **more}
     return carry, metrics, outs, state, total
+
+
+def segment(num_steps: int, block: int = 1, target: int = 50) -> int:
+    """The largest multiple of ``block`` that divides ``num_steps`` and is at most ``target``
+    (at least ``block``): how often :func:`run_episode` checks whether every agent is done. A
+    check costs a select of the whole carry under ``vmap``, so not every step."""
+    blocks = -(-num_steps // block)
+    best = 1
+    for k in range(1, blocks + 1):
+        if blocks % k == 0 and k * block <= max(target, block):
+            best = k
+    return best * block
+
+
+def _until_done(step_fn, c0, keys, per_segment: int):
+    """``lax.scan(step_fn, c0, keys)`` in segments of ``per_segment`` keys, stopping once
+    every agent is done (``state.done``, the carry's 4th entry); ``outs`` must be ``None``."""
+    total = keys.shape[0]
+    if per_segment < 1 or total % per_segment:
+        raise ValueError(f"stop_early segments of {per_segment} do not divide {total} steps")
+    segs = keys.reshape(total // per_segment, per_segment, *keys.shape[1:])
+    _, outs = jax.eval_shape(lambda c, k: jax.lax.scan(step_fn, c, k), c0, segs[0])
+    if jax.tree_util.tree_leaves(outs):
+        raise ValueError("stop_early needs hooks whose per-step out is None")
+
+    def cond(x):
+        i, c = x
+        return (i < segs.shape[0]) & ~c[3].done.all()
+
+    def body(x):
+        i, c = x
+        return i + 1, jax.lax.scan(step_fn, c, segs[i])[0]
+
+    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), c0))[1], None
 
 
 def episode_chunks(episode: Callable):

@@ -15,7 +15,11 @@ A record says what the algorithm needs and how to build it:
   facts such as the number of actions);
 - ``default``: part of ``mbmarl run`` when the config names no algorithms;
 - ``label(section) -> str``: how tables name it with its main setting (default: its name);
-- ``shortcuts``: fields of its section that ``mbmarl run`` offers as flags (``--switch-interval``).
+- ``shortcuts``: fields of its section that ``mbmarl run`` offers as flags (``--switch-interval``);
+- ``runtime``: fields of its section that the trainer and controller read from
+  ``inputs["settings"]`` (one value per seed, traced) instead of compiling them in, so a sweep
+  over them (switch interval, epsilon schedule) is one compiled program with cells on the seed
+  axis; the message-loss probability of ``"comm"`` is always such a value.
 
 ``inputs`` is a dict holding only what ``needs`` asks for, each value a pytree (with a leading
 seed axis where seeds are vmapped). Adding an algorithm: one file that defines its record and
@@ -55,6 +59,7 @@ class Algorithm:
     default: bool = True
     label: Callable | None = None  # (its config section) -> the name tables show
     shortcuts: tuple[str, ...] = ()  # fields of its section offered as ``mbmarl run`` flags
+    runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs["settings"]
 
     def __post_init__(self):
         if not self.needs <= NEEDS:

@@ -8,7 +8,8 @@ of all agents as this agent last received them (own current state first, then th
 cyclic order; see :mod:`mbmarl.comm`). Every ``switch_interval`` steps the selector picks a
 behavior (epsilon-greedy), which then acts (eq. 1) on the agent's own state until the next pick.
 
-Training (after every environment step, each agent on its own transitions): the selector's MDP
+Training (after every environment step the agent takes, each agent on its own transitions;
+an agent that has reached the source or failed stops adding and updating): the selector's MDP
 runs at environment-step granularity with the held behavior as its action, so the transition of
 step t is (input_t, b_t, r_t, input_t+1, b_t+1) with b_t+1 the behavior selected for the next
 step (equal to b_t inside an interval). Eq. 3's target uses the value of the next selected
@@ -74,8 +75,18 @@ class SelectorConfig:
         require(checks, "selector", obj=self)
 
 
-def selector_epsilon(cfg: SelectorConfig, picks):
-    return jnp.maximum(cfg.eps_floor, cfg.eps_start - cfg.eps_decay * picks)
+RUNTIME = ("switch_interval", "eps_start", "eps_decay", "eps_floor")
+
+
+def settings_of(cfg: SelectorConfig, inputs) -> dict:
+    """The runtime settings (:data:`RUNTIME`): ``inputs["settings"]`` where given (one value
+    per seed or sweep cell, traced), the section's values otherwise."""
+    given = (inputs or {}).get("settings", {})
+    return {k: given.get(k, getattr(cfg, k)) for k in RUNTIME}
+
+
+def selector_epsilon(st: dict, picks):
+    return jnp.maximum(st["eps_floor"], st["eps_start"] - st["eps_decay"] * picks)
 
 
 class SelTransition(NamedTuple):
@@ -123,7 +134,7 @@ def pick_init(key, sel_params, obs, eps) -> PickState:
     return PickState(comm, b, inputs, jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32))
 
 
-def pick_next(key, ps: PickState, obs, sel_params, eps, p, switch_interval: int) -> PickState:
+def pick_next(key, ps: PickState, obs, sel_params, eps, p, switch_interval) -> PickState:
     """After a step: the new observations travel over the lossy link (each message lost with
     probability ``p``), then maybe a new pick."""
     k_comm, k_choose = jax.random.split(key)
@@ -179,44 +190,51 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
         )
 
     def hooks(inputs):
-        beh, p = inputs["behaviors"], inputs["comm_loss"]
+        beh, p, st = inputs["behaviors"], inputs["comm_loss"], settings_of(cfg, inputs)
 
         def begin(key, carry, obs):
-            return pick_init(key, carry.sel.params, obs, selector_epsilon(cfg, carry.picks))
+            return pick_init(key, carry.sel.params, obs, selector_epsilon(st, carry.picks))
 
         def act(key, carry, ps, obs):
             return behavior_actions(beh, ps.behavior, obs), ps
 
         def learn(key, carry, ps, s: loop.Step):
             k_pick, k_sample = jax.random.split(key)
-            eps = selector_epsilon(cfg, carry.picks + ps.picks)
-            ps2 = pick_next(k_pick, ps, s.next_obs, carry.sel.params, eps, p, cfg.switch_interval)
+            eps = selector_epsilon(st, carry.picks + ps.picks)
+            ps2 = pick_next(k_pick, ps, s.next_obs, carry.sel.params, eps, p, st["switch_interval"])
             terminal = s.info["reached"] | s.info["failed"]
             tr = SelTransition(
                 ps.inputs, ps.behavior, s.rewards, ps2.inputs, terminal, ps2.behavior
             )
+            ps2 = loop.masked(s.active.any(), ps2, ps)  # after the end: no picks, no messages
             buf = rb.add_per_agent(carry.buf, tr, s.active)
             batches = rb.sample_per_agent(buf, k_sample, cfg.batch_size)
             new_sel, _ = jax.vmap(update)(carry.sel, batches)
-            sel = loop.masked(buf.size >= cfg.batch_size, new_sel, carry.sel)
+            # an agent that is done has no step to learn from: no update (one per real step)
+            sel = loop.masked((buf.size >= cfg.batch_size) & s.active, new_sel, carry.sel)
             return MBMARLCarry(sel, buf, carry.picks), ps2, None
 
         def end(key, carry, ps, outs, state):
             carry = carry._replace(picks=carry.picks + ps.picks)
-            return carry, {"epsilon": selector_epsilon(cfg, carry.picks)}
+            return carry, {"epsilon": selector_epsilon(st, carry.picks)}
 
         return loop.Hooks(begin, act, learn, end=end)
 
     def episode(carry, key, inputs):
-        carry, metrics, *_ = loop.run_episode(env, env_params, hooks(inputs), carry, key, steps)
+        carry, metrics, *_ = loop.run_episode(
+            env, env_params, hooks(inputs), carry, key, steps, stop_early=loop.segment(steps)
+        )
         return carry, metrics
 
     return init, loop.episode_chunks(episode)
 
 
-def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0):
+def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0,
+                      switch_interval=None):
     """Trained selectors (greedy by default) picking behaviors over the lossy link (message
-    loss ``p``); ``beh`` is :meth:`mbmarl.behaviors.BehaviorSet.arrays` of the behavior set."""
+    loss ``p``); ``beh`` is :meth:`mbmarl.behaviors.BehaviorSet.arrays` of the behavior set.
+    ``switch_interval`` (may be traced) overrides the section's."""
+    interval = cfg.switch_interval if switch_interval is None else switch_interval
 
     def init(key, obs):
         return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
@@ -225,7 +243,7 @@ def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: fl
         ps, started = cs  # obs: the reset state at the first call, then each step's result
         ps = jax.lax.cond(
             started,
-            lambda: pick_next(key, ps, obs, sel_params, epsilon, p, cfg.switch_interval),
+            lambda: pick_next(key, ps, obs, sel_params, epsilon, p, interval),
             lambda: ps,
         )
         return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
@@ -244,8 +262,13 @@ ALGORITHMS = [
         params=lambda carry: carry.sel.params,
         label=lambda cfg: f"mbmarl (interval {cfg.switch_interval})",
         shortcuts=("switch_interval",),
+        runtime=RUNTIME,
         controller=lambda params, inputs, cfg, env: mbmarl_controller(
-            params, inputs["behaviors"], cfg, inputs["comm_loss"]
+            params,
+            inputs["behaviors"],
+            cfg,
+            inputs["comm_loss"],
+            switch_interval=settings_of(cfg, inputs)["switch_interval"],
         ),
     )
 ]

@@ -86,10 +86,12 @@ def cmd_run(args) -> int:
         given = [f for f in run_flags() if getattr(args, f, None) is not None]
         if given or args.config or args.set:
             raise MbmarlError("--resume continues with the saved config: drop the other options")
-        summary = resume(args.resume, args.runs_dir, args.overwrite, log=timed)
+        summary = resume(
+            args.resume, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard
+        )
     else:
         cfg = resolve_run_config(args)
-        summary = run(cfg, args.runs_dir, args.overwrite, log=timed)
+        summary = run(cfg, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard)
 
     def human(s):
         results_table(
@@ -205,6 +207,12 @@ def add_parsers(sub) -> None:
     run.add_argument("--runs-dir", default="runs")
     run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     run.add_argument("--resume", metavar="NAME", help="continue the killed run NAME")
+    run.add_argument(
+        "--tensorboard",
+        metavar="DIR",
+        help="also write the online metrics as TensorBoard event files to DIR/<name>/<algorithm>/"
+        "seed<s> (step: online episode; works with --resume)",
+    )
     kinds = {"name": str, "env": str, "field": str, "comm_loss": float}
     for a in registry.algorithms():  # a shortcut takes the type of its field
         kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})

@@ -10,6 +10,7 @@ evaluated on the same start positions, none of which the training streams share.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import time
 from dataclasses import dataclass
@@ -74,25 +75,50 @@ def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
     return sets
 
 
-def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> dict:
-    """What the algorithm's record asks for, stacked over the run's seeds."""
+def cell_inputs(algo: Algorithm, cfg, behavior_set=None) -> dict:
+    """What the algorithm's record asks for, for one seed (or one cell of a sweep): its
+    behaviors, the message-loss probability and its runtime settings (``algo.runtime``)."""
     inputs = {}
     if "behaviors" in algo.needs:
-        inputs["behaviors"] = loop.stack([b.arrays() for b in behavior_sets])
+        inputs["behaviors"] = behavior_set.arrays()
     if "comm" in algo.needs:
-        inputs["comm_loss"] = jnp.full(cfg.seeds, cfg.comm.loss, jnp.float32)
+        inputs["comm_loss"] = jnp.float32(cfg.comm.loss)
+    if algo.runtime:
+        section = cfg.section(algo)
+        inputs["settings"] = {k: jnp.asarray(getattr(section, k)) for k in algo.runtime}
     return inputs
 
 
-@lru_cache(maxsize=16)
+def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> dict:
+    """:func:`cell_inputs` of every seed of the run, stacked."""
+    sets = behavior_sets if "behaviors" in algo.needs else [None] * cfg.seeds
+    return loop.stack([cell_inputs(algo, cfg, b) for b in sets])
+
+
+def compiled_section(algo: Algorithm, section):
+    """The section with its runtime fields at their defaults: those come in ``inputs``, so
+    cells that differ only there share one compiled program."""
+    if not algo.runtime:
+        return section
+    default = type(section)()
+    return dataclasses.replace(section, **{k: getattr(default, k) for k in algo.runtime})
+
+
 def _trainer(algo: Algorithm, env, section):
+    return _cached_trainer(algo, env, compiled_section(algo, section))
+
+
+@lru_cache(maxsize=16)
+def _cached_trainer(algo: Algorithm, env, section):
     return algo.make_trainer(env, env.default_params(), section)
 
 
-def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None):
+def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None, sink=None):
     """Online training of one learner for all seeds at once; returns (trained parameters
     stacked over seeds, per-episode metrics ``[K, episodes, ...]``). With a run ``folder``
-    it checkpoints every ``cfg.checkpoint_every`` episodes and resumes from a checkpoint."""
+    it checkpoints every ``cfg.checkpoint_every`` episodes and resumes from a checkpoint.
+    A ``sink`` (:class:`mbmarl.tensorboard.TensorBoardSink`) gets every chunk's metrics as it
+    arrives (after a resume, first the checkpoint's)."""
     init, run_chunk = _trainer(algo, env, cfg.section(algo))
     keys = jnp.stack([loop.phase_key(s, "online", algo.name) for s in cfg.seed_list])
     t0 = time.perf_counter()
@@ -101,7 +127,10 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None
     if path is not None and path.is_file():
         resume = checkpoint.load(path, loop.init_shapes(init, keys, inputs))
         log(f"{algo.name}: resuming after episode {resume[2]}")
+        if sink is not None:
+            sink.write(algo.name, loop.join(resume[1]), 0)
     saved = [resume[2] if resume else 0]
+    last = [time.perf_counter()]
 
     def save(carries, parts, done):
         if path is not None and (
@@ -110,7 +139,12 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None
             checkpoint.save(path, algo.name, carries, parts, done)
             saved[0] = done
 
-    def progress(done, total, _):
+    def progress(done, total, out):
+        if sink is not None:
+            now = time.perf_counter()
+            first = done - np.shape(out["avg_reward"])[1]
+            sink.write(algo.name, out, first, now - last[0])
+            last[0] = now
         log(
             f"{algo.name}: online episode {done}/{total} x {cfg.seeds} seeds "
             f"({time.perf_counter() - t0:.0f} s)"
@@ -133,14 +167,15 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None
     return params, metrics
 
 
-def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print) -> dict:
+def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print, sink=None) -> dict:
     """Phase 3 for every online learner; saves each seed's trained parameters. Returns the
-    per-episode metrics ``{name: [K, episodes, ...]}``."""
+    per-episode metrics ``{name: [K, episodes, ...]}`` (also handed to ``sink``, if any, as
+    they arrive)."""
     online, trained = {}, {}
     for a in algos:
         if a.learns_online:
             inputs = algo_inputs(a, cfg, behavior_sets)
-            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log, folder)
+            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log, folder, sink)
     for i, s in enumerate(cfg.seed_list):
         folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
     shutil.rmtree(folder.checkpoints, ignore_errors=True)  # the parameters say it all now
@@ -163,7 +198,7 @@ class ControllerFactory:
 def controller_of(algo: Algorithm, env, cfg, params, inputs):
     """``(factory, trees stacked over seeds)`` for :func:`episodes_of`."""
     trees = {"params": params, "inputs": inputs, "index": jnp.arange(cfg.seeds)}
-    return ControllerFactory(algo.name, cfg.section(algo), env), trees
+    return ControllerFactory(algo.name, compiled_section(algo, cfg.section(algo)), env), trees
 
 
 def load_controllers(folder: RunFolder, cfg, env, algos) -> dict:

@@ -12,6 +12,7 @@ same number of agents (success: any agent finds the source).
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -25,25 +26,30 @@ from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import RunFolder
 
 
-def run(cfg, runs_dir="runs", overwrite=False, log=print) -> dict:
-    """Run the whole job; returns the summary (also written to the run folder)."""
+def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None) -> dict:
+    """Run the whole job; returns the summary (also written to the run folder). With
+    ``tensorboard`` (a folder), the online metrics also go to TensorBoard event files under
+    ``<tensorboard>/<name>/<algorithm>/seed<s>`` (:mod:`mbmarl.tensorboard`)."""
     cfg.validate()
     algos = cfg.chosen(log)  # before any work: the environment can serve them
+    board = _board_dir(tensorboard, cfg.name)
     out = Path(runs_dir) / cfg.name
     with name_lock(runs_dir, cfg.name):
         if out.exists() and not overwrite:
             raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
         for left in partial_folders(out):
             log(f"note: {left} holds an interrupted run of this name (--resume continues it)")
-        with atomic_folder(out, overwrite=True) as tmp:
-            summary = _run(cfg, algos, RunFolder(tmp), log)
+        with atomic_folder(out, overwrite=True) as tmp, _sink(board, cfg, False, log) as sink:
+            summary = _run(cfg, algos, RunFolder(tmp), log, sink)
     summary["run_dir"] = str(out)
     return summary
 
 
-def resume(name: str, runs_dir="runs", overwrite=False, log=print) -> dict:
+def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=None) -> dict:
     """Continue a run that was killed (its temporary folder is still there) from its saved
-    config, phases and checkpoints; the result is what the uninterrupted run gives."""
+    config, phases and checkpoints; the result is what the uninterrupted run gives. With
+    ``tensorboard``, only what the event files there lack is written (no episode twice)."""
+    board = _board_dir(tensorboard, name)
     out = Path(runs_dir) / name
     with name_lock(runs_dir, name):
         left = partial_folders(out)
@@ -53,13 +59,42 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print) -> dict:
         if out.exists() and not overwrite:
             raise MbmarlError(f"{out}: run folder exists (pass --overwrite to replace it)")
         log(f"resuming {out} from {left[0].name}")
-        with atomic_folder(out, overwrite=True, reuse=left[0]) as tmp:
-            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log)
+        with (
+            atomic_folder(out, overwrite=True, reuse=left[0]) as tmp,
+            _sink(board, cfg, True, log) as sink,
+        ):
+            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink)
     summary["run_dir"] = str(out)
     return summary
 
 
-def _run(cfg, algos, folder: RunFolder, log) -> dict:
+def _board_dir(tensorboard, name: str):
+    if tensorboard is None:
+        return None
+    from mbmarl.tensorboard import check_dir
+
+    return check_dir(tensorboard, name)
+
+
+@contextmanager
+def _sink(board, cfg, resumed: bool, log):
+    """The TensorBoard sink of a run (``None`` without a folder), closed at the end."""
+    if board is None:
+        yield None
+        return
+    from mbmarl.tensorboard import TensorBoardSink
+
+    sink = TensorBoardSink(board, cfg.seed_list, cfg.agents, cfg.max_steps, resume=resumed)
+    if not resumed and board.is_dir() and any(board.rglob("events.out.tfevents.*")):
+        log(f"note: {board} already holds TensorBoard event files; this run adds its own")
+    log(f"tensorboard: writing online metrics to {board}")
+    try:
+        yield sink
+    finally:
+        sink.close()
+
+
+def _run(cfg, algos, folder: RunFolder, log, sink=None) -> dict:
     t_start = time.perf_counter()
     env = make_env(cfg.env_spec())
     folder.write_config(cfg, env.spec)
@@ -70,7 +105,7 @@ def _run(cfg, algos, folder: RunFolder, log) -> dict:
         datasets = phases.collect_phase(env, cfg, folder, log)
         behavior_sets = phases.offline_phase(datasets, env, cfg, folder, log)
 
-    online = phases.online_phase(algos, env, cfg, behavior_sets, folder, log)
+    online = phases.online_phase(algos, env, cfg, behavior_sets, folder, log, sink)
 
     controllers = phases.load_controllers(folder, cfg, env, algos)  # proves the files reload
     for a in algos:
@@ -79,10 +114,10 @@ def _run(cfg, algos, folder: RunFolder, log) -> dict:
             online[a.name] = phases.episodes_of(
                 env, controllers[a.name], seeds, cfg.online_episodes, "online", a.name
             )
-            log(
-                f"{a.name}: {cfg.online_episodes} episodes x {len(seeds)} seeds "
-                f"({time.perf_counter() - t0:.0f} s)"
-            )
+            seconds = time.perf_counter() - t0
+            if sink is not None:
+                sink.write(a.name, online[a.name], 0, seconds)
+            log(f"{a.name}: {cfg.online_episodes} episodes x {len(seeds)} seeds ({seconds:.0f} s)")
 
     evaluation = phases.evaluate(env, controllers, seeds, cfg.eval_trials, log)
     report.write_metrics(folder, online, seeds, evaluation)
