@@ -6,12 +6,12 @@ BENCH_VENV ?= .venv-bench
 BENCH_PY := $(BENCH_VENV)/bin/python
 BENCH_STAMP := $(BENCH_VENV)/.installed
 
-.PHONY: run test bench-env bench-online bench-bcq clean
+.PHONY: run test bench-env bench-online bench-bcq bench-gpu clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m pip install -q -e ".[test,ray]"
 	touch $(STAMP)
 
 $(BENCH_STAMP): pyproject.toml
@@ -39,6 +39,12 @@ bench-online: $(STAMP)
 # extra (d3rlpy, CPU torch); .venv is left as it is.
 bench-bcq: $(BENCH_STAMP)
 	$(BENCH_PY) benchmarks/bench_bcq.py --json
+
+# All three benchmarks in one call on whatever device JAX sees (made for a GPU machine), one
+# compact JSON line each (benchmarks/gpu.sh; no set-up step: it uses .venv/bin/python if there,
+# else python3 with src/ on the path; PYTHON=... to choose; MBMARL_BENCH_TINY=1 for a smoke run).
+bench-gpu:
+	bash benchmarks/gpu.sh
 
 clean:
 	rm -rf $(VENV) $(BENCH_VENV) runs .pytest_cache

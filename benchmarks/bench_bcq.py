@@ -1,5 +1,6 @@
-"""Our compiled JAX discrete BCQ against d3rlpy's DiscreteBCQ: updates per second and the
-evaluated return of both, one row per batch size.
+"""Our compiled JAX discrete BCQ against d3rlpy's DiscreteBCQ, update-only and end to end.
+
+Updates per second and the evaluated return of both, one row per batch size.
 
 Needs d3rlpy and torch (the optional ``bench`` extra), which live in their own virtualenv
 ``.venv-bench`` (d3rlpy pins an older gymnasium than the core). From a source checkout:
@@ -7,15 +8,43 @@ Needs d3rlpy and torch (the optional ``bench`` extra), which live in their own v
     make bench-bcq                                # creates .venv-bench, runs with --json
     .venv-bench/bin/python benchmarks/bench_bcq.py --json
     .venv-bench/bin/mbmarl bench bcq --batch-sizes 32 --updates 2000 --transitions 20000
+    .venv/bin/python benchmarks/bench_bcq.py --ours-only --json   # no d3rlpy: our side only
 
 Prints a JSON list of rows (one per batch size) with ``--json``, a table per batch size
 otherwise; progress goes to stderr; errors are one line on stderr and exit code 2. The default
 (20,000 updates, 200,000 transitions, batch sizes 32 and 256) takes a while on CPU.
 
+Two measurements per batch size, each with its own freshly trained pair of policies:
+
+- **update-only** (``ours_updates_per_s``, ``d3rlpy_updates_per_s``, ``update_ratio``):
+  exactly ``updates`` updates. Ours runs the production ``train_epoch`` (one compiled
+  ``lax.scan`` over shuffled batches of the whole data set, sampling included) for as many full
+  epochs as fit, then once more on a random subset giving the remaining updates; both
+  executables are compiled ahead of time, so compilation is not timed. d3rlpy runs the loop of
+  ``fit`` without its logger: ``sample_transition_batch`` then ``update``, and only the
+  ``update`` calls are timed (its replay buffer's sampling, a per-transition Python loop, is
+  left out; ``d3rlpy_fit_loop_updates_per_s`` is the same loop with its sampling).
+- **end to end** (``*_end_to_end_*``, ``end_to_end_ratio``): each library's training entry as a
+  user calls it, sampling and every per-epoch cost included, for the same number of updates,
+  ``end_to_end_epochs`` x ``end_to_end_updates_per_epoch`` (= ``len(data) // batch``; by
+  default the whole number of epochs nearest to ``updates``). Ours is
+  :func:`mbmarl.offline.train_offline` (Algorithm 1 with a pool of one, so its R&ESN and
+  filter work is negligible): the clock runs from the call until its last training epoch has
+  reported (its filter and evaluation after training are not timed), cold (its epoch trainer
+  made anew, so tracing and compiling it is timed, as in a fresh ``mbmarl offline``) and again
+  warm (``ours_end_to_end_warm_seconds``, ``end_to_end_ratio_warm``).
+  d3rlpy's is ``algo.fit(dataset, n_steps, n_steps_per_epoch=len(data) // batch)`` with its
+  ``NoopAdapterFactory`` logger and ``show_progress=False`` (no files, no progress bar: the
+  cheapest ``fit``), after a throwaway model has paid torch's first-call costs; building its
+  ``MDPDataset`` is not in it (``d3rlpy_dataset_seconds``), our host-to-device copy of the
+  data set is.
+  ``end_to_end_ratio`` = d3rlpy's seconds / ours (cold).
+
 Both learners see the same data set (collected once, on the default plume env with 4 agents,
-by our DQN collector), the same network, the same initial weights, the same hyperparameters and
-the same number of updates, in the same process; then both greedy policies are evaluated by the
-same compiled rollout with the same keys.
+by our DQN collector), the same network, the same initial weights (those ``train_offline``
+draws for ``--seed``: checked, its ``init_bcq`` call is observed and must equal what d3rlpy is
+loaded with), the same hyperparameters and the same number of updates, in the same process;
+then all four greedy policies are evaluated by the same compiled rollout with the same keys.
 
 What is matched, and how (d3rlpy 2.x ``DiscreteBCQConfig`` against our :class:`BCQConfig`):
 
@@ -41,21 +70,15 @@ What is matched, and how (d3rlpy 2.x ``DiscreteBCQConfig`` against our :class:`B
   ending with a terminal or a truncation). d3rlpy drops the last step of a timed-out episode
   (it only stores observations, so that step has no next observation); we append the final
   ``next_obs`` as one extra observation row to every truncated agent-episode, so d3rlpy holds
-  exactly our transitions (checked: its transition count equals our row count);
-- updates: exactly ``updates`` for both. Ours runs the production ``train_epoch`` (one compiled
-  ``lax.scan`` over shuffled batches of the whole data set) for as many full epochs as fit, then
-  once more on a random subset giving the remaining updates; both executables are compiled
-  ahead of time, so compilation is not timed. d3rlpy runs the loop of ``fit`` without its
-  logger, progress bar, evaluators or model saving: ``sample_transition_batch`` then ``update``.
-  ``d3rlpy_updates_per_s`` times only the ``update`` calls (the data sampling of d3rlpy's
-  replay buffer, a per-transition Python loop, is left out, while ours includes its sampling):
-  the ratio is a lower bound; ``d3rlpy_fit_loop_updates_per_s`` includes its sampling.
+  exactly our transitions (checked: its transition count equals our row count).
 
 Differences left: ours samples batches without replacement within an epoch, d3rlpy with
 replacement (from its own numpy generator), so the two see different batches; d3rlpy admits
 an action when the ratio is > tau, ours when >= tau (a measure-zero difference).
 The greedy rules are otherwise the same; ``d3rlpy_export_agreement`` is the fraction of test
 states where d3rlpy's own ``predict`` agrees with our ``bcq_act`` on the exported weights.
+With ``--ours-only`` (or where d3rlpy is missing, as on a GPU machine: ``benchmarks/gpu.sh``)
+only our side runs and every d3rlpy figure and ratio is ``null``.
 """
 
 from __future__ import annotations
@@ -73,7 +96,10 @@ import numpy as np
 from mbmarl.cli.common import ScriptParser, log, run_script, table
 from mbmarl.errors import MbmarlError
 
-TORCH_THREADS = 2
+# torch intra-op threads. 1, not the machine's 2 cores: on this shared 2-core machine, while
+# anything else runs, torch's OpenMP threads spin-wait on each other and 2 threads collapse
+# (measured at loadavg 3.9: 10 vs 420 d3rlpy updates/s at batch 32, 5 vs 250 at 256).
+TORCH_THREADS = 1
 LOGIT_REG = 0.0  # see the module docstring: the two regularizers differ in form
 TARGET_EVERY = 100
 TAU = 0.3
@@ -207,7 +233,75 @@ def _train_ours(cfg, params0, data, updates, key):
     return qs, seconds
 
 
-def _d3rlpy_algo(d3rlpy, batch_size):
+def _offline_config(cfg, epochs: int):
+    """``train_offline`` with a pool of one: BCQ epochs, one R&ESN copy, a trivial filter."""
+    from mbmarl.offline import OfflineConfig
+
+    return OfflineConfig(
+        bcq=cfg,
+        behaviors=1,
+        resn_every=1,
+        replicas=1,
+        pool_size=1,
+        eval_episodes=1,
+        bcq_eval_episodes=1,
+        test_states=16,
+        epochs=epochs,
+    )
+
+
+def _offline_init(ds, cfg, seed):
+    """The initial weights ``train_offline`` draws for ``seed`` (its ``k_init``)."""
+    from mbmarl import loop
+    from mbmarl.algos.bcq import init_bcq
+
+    k_init = jax.random.split(loop.phase_key(seed, "offline"), 6)[0]
+    return init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg, ds.obs_scale)
+
+
+def _same_tree(a, b) -> bool:
+    la, lb = jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)
+    return len(la) == len(lb) and all(
+        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb, strict=True)
+    )
+
+
+def _train_offline_timed(ds, env, ocfg, seed, params0, cold: bool):
+    """``train_offline`` as a user calls it: (BehaviorSet, seconds to its last training epoch,
+    seconds to its first). ``cold``: its epoch trainer is made anew (its compilation timed)."""
+    import mbmarl.offline as off
+    from mbmarl.algos.bcq import make_bcq_trainer
+
+    marks: dict[int, float] = {}
+    seen = []
+    real_init = off.init_bcq
+
+    def spy_init(*a, **k):  # observe (not change) the initial weights train_offline draws
+        p = real_init(*a, **k)
+        seen.append(p)
+        return p
+
+    def progress(stage, done, total, info):
+        if stage == "train":
+            marks[done] = time.perf_counter()
+
+    if cold:  # a new jitted epoch trainer: train_offline traces and compiles it in the timing
+        make_bcq_trainer.cache_clear()
+    off.init_bcq = spy_init
+    try:
+        t0 = time.perf_counter()
+        bset = off.train_offline(ds, env, ocfg, progress=progress, seed=seed)
+    finally:
+        off.init_bcq = real_init
+    epochs = ocfg.total_epochs
+    if len(seen) != 1 or not _same_tree(seen[0], params0):
+        raise MbmarlError("train_offline did not start from the weights given to d3rlpy")
+    if sorted(marks) != list(range(1, epochs + 1)):
+        raise MbmarlError(f"train_offline reported epochs {sorted(marks)}, not 1..{epochs}")
+    return bset, marks[epochs] - t0, marks[1] - t0
+
+
+def _d3rlpy_algo(d3rlpy, batch_size, device):
     from d3rlpy.models.encoders import VectorEncoderFactory
     from d3rlpy.models.q_functions import MeanQFunctionFactory
     from d3rlpy.optimizers import AdamFactory
@@ -225,7 +319,25 @@ def _d3rlpy_algo(d3rlpy, batch_size):
         target_update_interval=TARGET_EVERY,
         share_encoder=False,
         compile_graph=False,
-    ).create(device="cpu:0")
+    ).create(device=device)
+
+
+def _d3rlpy_from(d3rlpy, torch, dataset, batch_size, params0, seed, device):
+    """A d3rlpy DiscreteBCQ built on ``dataset`` holding our initial weights."""
+    d3rlpy.seed(seed)
+    algo = _d3rlpy_algo(d3rlpy, batch_size, device)
+    algo.build_with_dataset(dataset)
+    mods = algo.impl._modules
+    _load_ours(mods.q_funcs[0], params0["q"], torch)
+    _load_ours(mods.imitator, params0["g"], torch)
+    algo.impl.update_target()
+    algo.set_grad_step(1)  # d3rlpy syncs when grad_step % 100 == 0: after 100, 200, ...
+    return algo
+
+
+def _d3rlpy_policy(algo, obs_scale, torch):
+    mods = algo.impl._modules
+    return _export(mods.q_funcs[0], obs_scale, torch), _export(mods.imitator, obs_scale, torch)
 
 
 def _train_d3rlpy(algo, dataset, batch_size, updates):
@@ -241,6 +353,34 @@ def _train_d3rlpy(algo, dataset, batch_size, updates):
     return t_update, time.perf_counter() - t0, loss
 
 
+def _fit_d3rlpy(d3rlpy, algo, dataset, epochs, per_epoch):
+    """d3rlpy's own ``fit`` (no log files, no progress bar); (seconds, updates run)."""
+    from d3rlpy.logging import NoopAdapterFactory
+
+    start = algo.grad_step
+    t0 = time.perf_counter()
+    algo.fit(
+        dataset,
+        n_steps=epochs * per_epoch,
+        n_steps_per_epoch=per_epoch,
+        experiment_name="mbmarl_bench_bcq",
+        with_timestamp=False,
+        logger_adapter=NoopAdapterFactory(),
+        show_progress=False,
+    )
+    return time.perf_counter() - t0, algo.grad_step - start
+
+
+def _d3rlpy_device(torch, want: str) -> str:
+    if want != "auto":
+        return want
+    return "cuda:0" if torch.cuda.is_available() else "cpu:0"
+
+
+def _ratio(a, b):
+    return None if a is None or b is None else a / b
+
+
 def bench_bcq(
     batch_sizes=(32, 256),
     updates: int = 20000,
@@ -249,136 +389,220 @@ def bench_bcq(
     eval_episodes=20,
     progress=None,
     torch_threads: int = TORCH_THREADS,
+    ours_only: bool = False,
+    max_steps: int = 1000,
+    epochs: int | None = None,
+    d3rlpy_device: str = "auto",
 ) -> list[dict]:
-    """Updates/s and evaluated mean return of our BCQ and d3rlpy's, one dict per batch size.
+    """Update-only and end-to-end updates/s and the evaluated mean returns of our BCQ and
+    d3rlpy's, one dict per batch size (d3rlpy's figures ``None`` with ``ours_only``).
 
-    ``torch_threads`` (default 2, the machine's cores) is torch's intra-op thread count. On a
-    loaded machine torch's OpenMP threads wait on each other and 2 threads can be many times
-    slower than 1 for these small networks: compare ``loadavg_1min`` and try 1."""
-    if updates < 1 or transitions < 1 or eval_episodes < 1 or torch_threads < 1:
-        raise MbmarlError("updates, transitions, eval_episodes and torch_threads must be >= 1")
-    try:
-        with contextlib.redirect_stdout(sys.stderr):
-            import d3rlpy
-            import torch
-    except ImportError as e:
+    ``torch_threads`` (default 1) is torch's intra-op thread count. On a loaded machine torch's
+    OpenMP threads wait on each other and 2 threads can be 40x slower than 1 for these small
+    networks; on a quiet one 2 may be a little faster at batch 256 (compare ``loadavg_1min``).
+    ``epochs``:
+    end-to-end epochs (default: the whole number nearest to ``updates`` / updates per epoch)."""
+    if min(updates, transitions, eval_episodes, torch_threads, max_steps) < 1:
         raise MbmarlError(
-            "d3rlpy is not installed: run `make bench-bcq` (the 'bench' extra in .venv-bench)"
-        ) from e
-    from mbmarl.algos.bcq import bcq_act, dataset_transitions, init_bcq
+            "updates, transitions, eval_episodes, torch_threads and max_steps must be >= 1"
+        )
+    if epochs is not None and epochs < 1:
+        raise MbmarlError("epochs must be >= 1")
+    d3rlpy = torch = device = None
+    if not ours_only:
+        try:
+            with contextlib.redirect_stdout(sys.stderr):
+                import d3rlpy
+                import torch
+        except ImportError as e:
+            raise MbmarlError(
+                "d3rlpy is not installed: run `make bench-bcq` (the 'bench' extra in "
+                ".venv-bench), or pass --ours-only"
+            ) from e
+    from mbmarl.algos.bcq import bcq_act, dataset_transitions
     from mbmarl.algos.behavior_filter import evaluate_pool, sample_test_states
     from mbmarl.envs.plume import PlumeEnv
     from mbmarl.fields import default_field
 
     t_start = time.perf_counter()
-    torch.set_num_threads(int(torch_threads))
+    if torch is not None:
+        torch.set_num_threads(int(torch_threads))
+        device = _d3rlpy_device(torch, d3rlpy_device)
     load_start = os.getloadavg()[0]
-    env = PlumeEnv(default_field(), num_agents=4)
+    env = PlumeEnv(default_field(), num_agents=4, max_steps=max_steps)
     env_params = env.default_params()
     obs_scale = env.obs_scale()
     ds, episodes = collect_bench_dataset(env, transitions, seed, progress)
     data = dataset_transitions(ds)
+    n = len(ds)
 
-    with contextlib.redirect_stdout(sys.stderr):  # d3rlpy logs to stdout; keep it for --json
-        d3rlpy.seed(seed)
-        dataset = d3rlpy.dataset.MDPDataset(
-            *_d3rlpy_arrays(ds, obs_scale),
-            action_space=d3rlpy.ActionSpace.DISCRETE,
-            action_size=env.num_actions,
-        )
-    if dataset.transition_count != len(ds):
-        raise MbmarlError(f"d3rlpy sees {dataset.transition_count} transitions, ours {len(ds)}")
+    dataset = d3_dataset_s = None
+    if d3rlpy is not None:
+        with contextlib.redirect_stdout(sys.stderr):  # d3rlpy logs to stdout; keep it for --json
+            d3rlpy.seed(seed)
+            t0 = time.perf_counter()
+            dataset = d3rlpy.dataset.MDPDataset(
+                *_d3rlpy_arrays(ds, obs_scale),
+                action_space=d3rlpy.ActionSpace.DISCRETE,
+                action_size=env.num_actions,
+            )
+            d3_dataset_s = time.perf_counter() - t0
+        if dataset.transition_count != n:
+            raise MbmarlError(f"d3rlpy sees {dataset.transition_count} transitions, ours {n}")
 
     key = jax.random.PRNGKey(seed)
-    k_init, k_train, k_eval, k_states = jax.random.split(key, 4)
+    _, k_train, k_eval, k_states = jax.random.split(key, 4)
     states = sample_test_states(env, env_params, k_states, 4096)
+
+    def evaluate(q, g):
+        ret, success, _ = evaluate_pool(
+            env,
+            env_params,
+            jax.tree_util.tree_map(lambda x: x[None], q),
+            g,
+            TAU,
+            k_eval,
+            eval_episodes,
+        )
+        return float(ret.mean()), float(success.mean())
+
     results = []
     for bs in batch_sizes:
         bs = int(bs)
         cfg = _our_config(bs)
-        params0 = init_bcq(k_init, env.obs_dim, env.num_actions, cfg, obs_scale)
+        params0 = _offline_init(ds, cfg, seed)
+        per_epoch = n // bs
+        if per_epoch < 1:
+            raise MbmarlError(f"data set of {n} transitions is smaller than one batch of {bs}")
+        e2e_epochs = epochs if epochs is not None else max(1, round(updates / per_epoch))
+        e2e_updates = e2e_epochs * per_epoch
 
-        _say(progress, f"batch {bs}: ours, {updates} updates")
+        # --- update-only ---------------------------------------------------------------
+        _say(progress, f"batch {bs}: ours, {updates} updates (update-only)")
         qs, ours_s = _train_ours(cfg, params0, data, updates, k_train)
-        ours_eval = evaluate_pool(
-            env,
-            env_params,
-            jax.tree_util.tree_map(lambda x: x[None], qs.params["q"]),
-            qs.params["g"],
-            TAU,
-            k_eval,
-            eval_episodes,
-        )
+        ours_ret, ours_succ = evaluate(qs.params["q"], qs.params["g"])
+        ours_ups = updates / ours_s
+        d3 = {}
+        if d3rlpy is not None:
+            _say(
+                progress,
+                f"batch {bs}: d3rlpy, {updates} updates (update-only; ours {ours_ups:.0f}/s)",
+            )
+            with contextlib.redirect_stdout(sys.stderr):
+                warm = _d3rlpy_algo(d3rlpy, bs, device)  # pays torch's first-call costs
+                warm.build_with_dataset(dataset)
+                _train_d3rlpy(warm, dataset, bs, 20)
+                algo = _d3rlpy_from(d3rlpy, torch, dataset, bs, params0, seed, device)
+                d3_update_s, d3_loop_s, d3_loss = _train_d3rlpy(algo, dataset, bs, updates)
+                d3_q, d3_g = _d3rlpy_policy(algo, obs_scale, torch)
+                d3_actions = algo.predict(np.asarray(states) / obs_scale)
+            agree = float(np.mean(np.asarray(bcq_act(d3_q, d3_g, states, TAU)) == d3_actions))
+            d3_ret, d3_succ = evaluate(d3_q, d3_g)
+            d3.update(
+                d3rlpy_updates_per_s=updates / d3_update_s,
+                d3rlpy_update_seconds=d3_update_s,
+                d3rlpy_fit_loop_updates_per_s=updates / d3_loop_s,
+                d3rlpy_fit_loop_seconds=d3_loop_s,
+                d3rlpy_return=d3_ret,
+                d3rlpy_success=d3_succ,
+                d3rlpy_last_loss={k: float(v) for k, v in d3_loss.items()},
+                d3rlpy_export_agreement=agree,
+            )
 
-        _say(
-            progress,
-            f"batch {bs}: d3rlpy, {updates} updates (ours {updates / ours_s:.0f} updates/s)",
-        )
-        with contextlib.redirect_stdout(sys.stderr):
-            warm = _d3rlpy_algo(d3rlpy, bs)  # a throwaway model pays torch's first-call costs
-            warm.build_with_dataset(dataset)
-            _train_d3rlpy(warm, dataset, bs, 20)
-            d3rlpy.seed(seed)
-            algo = _d3rlpy_algo(d3rlpy, bs)
-            algo.build_with_dataset(dataset)
-            mods = algo.impl._modules
-            _load_ours(mods.q_funcs[0], params0["q"], torch)
-            _load_ours(mods.imitator, params0["g"], torch)
-            algo.impl.update_target()
-            algo.set_grad_step(1)  # d3rlpy syncs when grad_step % 100 == 0: after 100, 200, ...
-            d3_update_s, d3_loop_s, d3_loss = _train_d3rlpy(algo, dataset, bs, updates)
-            d3_q = _export(mods.q_funcs[0], obs_scale, torch)
-            d3_g = _export(mods.imitator, obs_scale, torch)
-            d3_actions = algo.predict(np.asarray(states) / obs_scale)
-        agree = float(np.mean(np.asarray(bcq_act(d3_q, d3_g, states, TAU)) == d3_actions))
-        d3_eval = evaluate_pool(
-            env,
-            env_params,
-            jax.tree_util.tree_map(lambda x: x[None], d3_q),
-            d3_g,
-            TAU,
-            k_eval,
-            eval_episodes,
-        )
+        # --- end to end ----------------------------------------------------------------
+        ocfg = _offline_config(cfg, e2e_epochs)
+        _say(progress, f"batch {bs}: ours end to end, train_offline {e2e_epochs} epochs cold")
+        bset, e2e_s, e2e_first = _train_offline_timed(ds, env, ocfg, seed, params0, cold=True)
+        _say(progress, f"batch {bs}: ours end to end, warm ({e2e_s:.2f} s cold)")
+        bset_w, e2e_warm_s, _ = _train_offline_timed(ds, env, ocfg, seed, params0, cold=False)
+        e2e_ret, e2e_succ = evaluate(bset.bcq, bset.g)
+        if d3rlpy is not None:
+            _say(progress, f"batch {bs}: d3rlpy fit, {e2e_updates} updates")
+            with contextlib.redirect_stdout(sys.stderr):
+                algo = _d3rlpy_from(d3rlpy, torch, dataset, bs, params0, seed, device)
+                d3_e2e_s, d3_e2e_updates = _fit_d3rlpy(d3rlpy, algo, dataset, e2e_epochs, per_epoch)
+                d3e_q, d3e_g = _d3rlpy_policy(algo, obs_scale, torch)
+            if d3_e2e_updates != e2e_updates:
+                raise MbmarlError(f"d3rlpy's fit ran {d3_e2e_updates} updates, not {e2e_updates}")
+            d3e_ret, d3e_succ = evaluate(d3e_q, d3e_g)
+            d3.update(
+                d3rlpy_end_to_end_seconds=d3_e2e_s,
+                d3rlpy_end_to_end_updates_per_s=e2e_updates / d3_e2e_s,
+                d3rlpy_end_to_end_return=d3e_ret,
+                d3rlpy_end_to_end_success=d3e_succ,
+            )
 
-        ours_ups, d3_ups = updates / ours_s, updates / d3_update_s
         row = {
             "batch_size": bs,
-            "ours_updates_per_s": ours_ups,
-            "d3rlpy_updates_per_s": d3_ups,
-            "ratio": ours_ups / d3_ups,
-            "ours_return": float(ours_eval[0].mean()),
-            "d3rlpy_return": float(d3_eval[0].mean()),
-            "ours_success": float(ours_eval[1].mean()),
-            "d3rlpy_success": float(d3_eval[1].mean()),
-            "d3rlpy_fit_loop_updates_per_s": updates / d3_loop_s,
-            "ratio_fit_loop": ours_ups / (updates / d3_loop_s),
-            "ours_seconds": ours_s,
-            "d3rlpy_seconds": d3_update_s,
-            "d3rlpy_fit_loop_seconds": d3_loop_s,
-            "d3rlpy_last_loss": {k: float(v) for k, v in d3_loss.items()},
-            "d3rlpy_export_agreement": agree,
+            "update_ratio": _ratio(ours_ups, d3.get("d3rlpy_updates_per_s")),
+            "end_to_end_ratio": _ratio(d3.get("d3rlpy_end_to_end_seconds"), e2e_s),
+            "end_to_end_ratio_warm": _ratio(d3.get("d3rlpy_end_to_end_seconds"), e2e_warm_s),
+            "ratio_fit_loop": _ratio(ours_ups, d3.get("d3rlpy_fit_loop_updates_per_s")),
+            # update-only
             "updates": updates,
-            "transitions": len(ds),
+            "ours_updates_per_s": ours_ups,
+            "ours_update_seconds": ours_s,
+            "d3rlpy_updates_per_s": None,
+            "d3rlpy_update_seconds": None,
+            "d3rlpy_fit_loop_updates_per_s": None,
+            "d3rlpy_fit_loop_seconds": None,
+            "ours_return": ours_ret,
+            "d3rlpy_return": None,
+            "ours_success": ours_succ,
+            "d3rlpy_success": None,
+            # end to end
+            "end_to_end_epochs": e2e_epochs,
+            "end_to_end_updates_per_epoch": per_epoch,
+            "end_to_end_updates": e2e_updates,
+            "ours_end_to_end_seconds": e2e_s,
+            "ours_end_to_end_updates_per_s": e2e_updates / e2e_s,
+            "ours_end_to_end_first_epoch_seconds": e2e_first,
+            "ours_end_to_end_warm_seconds": e2e_warm_s,
+            "ours_end_to_end_warm_updates_per_s": e2e_updates / e2e_warm_s,
+            "ours_end_to_end_repeat_identical": _same_tree(bset.bcq, bset_w.bcq),
+            "d3rlpy_end_to_end_seconds": None,
+            "d3rlpy_end_to_end_updates_per_s": None,
+            "d3rlpy_dataset_seconds": d3_dataset_s,  # building its MDPDataset, not in the above
+            "ours_end_to_end_return": e2e_ret,
+            "d3rlpy_end_to_end_return": None,
+            "ours_end_to_end_success": e2e_succ,
+            "d3rlpy_end_to_end_success": None,
+            "d3rlpy_last_loss": None,
+            "d3rlpy_export_agreement": None,
+            **d3,
+            # context
+            "mode": "ours_only" if d3rlpy is None else "compared",
+            "transitions": n,
             "collect_episodes": episodes,
             "data_mean_return": float(ds.meta["mean_return"]),
+            "max_steps": max_steps,
             "tau": TAU,
             "target_every": TARGET_EVERY,
             "logit_reg": LOGIT_REG,
             "eval_episodes": eval_episodes,
-            "d3rlpy_version": d3rlpy.__version__,
-            "torch_version": torch.__version__,
-            "torch_threads": torch.get_num_threads(),
+            "d3rlpy_version": d3rlpy.__version__ if d3rlpy else None,
+            "torch_version": torch.__version__ if torch else None,
+            "torch_threads": torch.get_num_threads() if torch else None,
+            "d3rlpy_device": device,
             "jax_backend": jax.default_backend(),
+            "jax_devices": [str(d) for d in jax.devices()],
             "loadavg_1min": os.getloadavg()[0],
             "cpu_count": os.cpu_count(),
         }
         results.append(row)
+
+        def fmt(x, spec):
+            return "-" if x is None else format(x, spec)
+
         _say(
             progress,
-            f"batch {bs}: ours {ours_ups:.0f}/s return {row['ours_return']:.1f}; "
-            f"d3rlpy {d3_ups:.0f}/s return {row['d3rlpy_return']:.1f}; "
-            f"ratio {row['ratio']:.1f}",
+            f"batch {bs}: update-only ours {ours_ups:.0f}/s, d3rlpy "
+            f"{fmt(row['d3rlpy_updates_per_s'], '.0f')}/s (x{fmt(row['update_ratio'], '.1f')}); "
+            f"end to end ours {e2e_s:.1f} s, d3rlpy "
+            f"{fmt(row['d3rlpy_end_to_end_seconds'], '.1f')} s "
+            f"(x{fmt(row['end_to_end_ratio'], '.1f')}); returns ours {ours_ret:.1f} / "
+            f"{e2e_ret:.1f}, d3rlpy {fmt(row['d3rlpy_return'], '.1f')} / "
+            f"{fmt(row['d3rlpy_end_to_end_return'], '.1f')}",
         )
     total = time.perf_counter() - t_start
     for row in results:
@@ -392,11 +616,22 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     ap.add_argument("--updates", type=int, default=20000, help="updates per learner")
     ap.add_argument("--transitions", type=int, default=200_000, help="data set size (at least)")
+    ap.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help="end-to-end epochs (default: the whole number nearest to --updates)",
+    )
     ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument("--max-steps", type=int, default=1000, help="episode length of the env")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--torch-threads", type=int, default=TORCH_THREADS, help="torch intra-op threads"
     )
+    ap.add_argument(
+        "--d3rlpy-device", default="auto", help="torch device for d3rlpy (auto: cuda:0 if any)"
+    )
+    ap.add_argument("--ours-only", action="store_true", help="skip d3rlpy (its figures are null)")
     ap.add_argument("--json", action="store_true", help="print a JSON list of rows on stdout")
     args = ap.parse_args(argv)
     if any(b < 1 for b in args.batch_sizes):
@@ -415,6 +650,10 @@ def main(argv=None) -> int:
             args.eval_episodes,
             progress=log,
             torch_threads=args.torch_threads,
+            ours_only=args.ours_only,
+            max_steps=args.max_steps,
+            epochs=args.epochs,
+            d3rlpy_device=args.d3rlpy_device,
         )
 
     return run_script(args, compute, human)

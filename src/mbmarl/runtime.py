@@ -100,13 +100,14 @@ def _unflatten(arrays: dict) -> dict:
         for part in path:
             node = node.setdefault(part, {})
         node[leaf] = val
-    return _listify(tree)
+    return listify(tree)
 
 
-def _listify(node):
+def listify(node):
+    """Dicts keyed '0', '1', ... back to lists (the flat ``a/0/w`` keys of an ``.npz``)."""
     if not isinstance(node, dict):
         return node
-    node = {k: _listify(v) for k, v in node.items()}
+    node = {k: listify(v) for k, v in node.items()}
     if node and all(k.isdigit() for k in node):
         return [node[str(i)] for i in range(len(node))]
     return node

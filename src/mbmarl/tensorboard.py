@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable
 from mbmarl.metrics import METRIC_KEYS
 
 TAGS = {"avg_reward": "episodic_return", "episode_length": "episodic_length",
@@ -47,15 +48,11 @@ def check_dir(root, name: str) -> Path:
     tensorboardX is there; returns ``root/name``."""
     if importlib.util.find_spec("tensorboardX") is None:
         raise MbmarlError("--tensorboard needs tensorboardX (pip install tensorboardX)")
-    root = Path(root)
-    out = root / name
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir():
-        raise MbmarlError(f"--tensorboard {root}: cannot be made, {probe} is a file")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise MbmarlError(f"--tensorboard {root}: cannot be written, {probe} is not writable")
+    out = Path(root) / name
+    try:
+        check_writable(out / "events")
+    except MbmarlError as exc:
+        raise MbmarlError(f"--tensorboard {root}: {exc}") from None
     return out
 
 

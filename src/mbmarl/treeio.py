@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.errors import MbmarlError
+from mbmarl.runtime import listify
 
 
 def flatten(prefix: str, tree, out: dict) -> dict:
@@ -38,16 +39,7 @@ def unflatten(arrays: dict, prefix: str):
         for p in parts[1:-1]:
             node = node.setdefault(p, {})
         node[parts[-1]] = jnp.asarray(val)
-    return _listify(tree)
-
-
-def _listify(node):
-    if not isinstance(node, dict):
-        return node
-    node = {k: _listify(v) for k, v in node.items()}
-    if node and all(k.isdigit() for k in node):
-        return [node[str(i)] for i in range(len(node))]
-    return node
+    return listify(tree)
 
 
 def save_trees(path, **trees) -> Path:

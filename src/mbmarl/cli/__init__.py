@@ -10,14 +10,14 @@ import argparse
 import signal
 import sys
 
-from mbmarl.cli import bench, data, deploy, fields, run
+from mbmarl.cli import bench, data, deploy, fields, reproduce, run
 from mbmarl.errors import MbmarlError
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mbmarl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
-    for module in (fields, run, data, deploy, bench):
+    for module in (fields, run, reproduce, data, deploy, bench):
         module.add_parsers(sub)
     return ap
 

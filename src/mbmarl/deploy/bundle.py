@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import numpy as np
 import onnx
 
@@ -20,25 +21,12 @@ from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, write_json
 from mbmarl.runtime import FORMAT, VERSION, bundle_hash, sha256_file
+from mbmarl.treeio import flatten
 
 LEARNER = "mbmarl"
 
 
-def _flat(prefix: str, tree, out: dict) -> dict:
-    if isinstance(tree, dict):
-        for k, v in tree.items():
-            _flat(f"{prefix}/{k}", v, out)
-    elif isinstance(tree, list | tuple):
-        for i, v in enumerate(tree):
-            _flat(f"{prefix}/{i}", v, out)
-    else:
-        out[prefix] = np.asarray(tree, np.float32)
-    return out
-
-
 def _take(tree, i: int):
-    import jax
-
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], tree)
 
 
@@ -82,11 +70,10 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for name, model in models.items():
             onnx.save(model, tmp / name)
-        arrays = _flat("behaviors", bs.q, {})
-        _flat("g", bs.g, arrays)
-        _flat("bcq", bs.bcq, arrays)
-        _flat("selectors", sel, arrays)
-        np.savez(tmp / "weights.npz", **arrays)
+        arrays = {}
+        for name, tree in (("behaviors", bs.q), ("g", bs.g), ("bcq", bs.bcq), ("selectors", sel)):
+            flatten(name, jax.device_get(tree), arrays)
+        np.savez(tmp / "weights.npz", **{k: v.astype(np.float32) for k, v in arrays.items()})
         files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
                  if p.suffix in (".onnx", ".npz")}
         meta = {

@@ -162,10 +162,20 @@ def env_spec(
     )
 
 
+_BUILT: dict = {}
+
+
 def make_env(spec):
     """Build the environment of a spec (an :class:`EnvSpec` or its dict); ``env.spec`` is the
-    spec with the field's hash recorded."""
+    spec with the field's hash recorded. The same resolved spec (field hash included) gives
+    the same environment object: environments are immutable, and the compiled programs that
+    take one as a static argument are then reused across runs in one process (a sweep)."""
     spec = EnvSpec.from_dict(spec)
     env, spec = ENVS[spec.env].build(spec)
+    if spec in _BUILT:
+        return _BUILT[spec]
     env.spec = spec
+    if len(_BUILT) >= 64:
+        _BUILT.pop(next(iter(_BUILT)))
+    _BUILT[spec] = env
     return env

@@ -94,6 +94,12 @@ def _sink(board, cfg, resumed: bool, log):
         sink.close()
 
 
+def execute(cfg, algos, folder: RunFolder, log=print, sink=None) -> dict:
+    """The whole job in ``folder`` (data sets and behavior sets already there are used as
+    they are); returns the summary. :func:`run` and :func:`resume` wrap it in a run folder."""
+    return _run(cfg, algos, folder, log, sink)
+
+
 def _run(cfg, algos, folder: RunFolder, log, sink=None) -> dict:
     t_start = time.perf_counter()
     env = make_env(cfg.env_spec())

@@ -1,0 +1,32 @@
+"""``mbmarl reproduce``: the paper's experiments, claims and verdicts (:mod:`mbmarl.reproduce`)."""
+
+from __future__ import annotations
+
+from mbmarl.cli.common import emit, log
+
+
+def cmd_reproduce(args) -> int:
+    from mbmarl.reproduce.runner import reproduce
+
+    only = [x.strip() for x in args.only.split(",") if x.strip()] if args.only else None
+    out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log)
+
+    def human(s):
+        print(f"report: {s['out']}/report.md ({s['cells']} cells)")
+        for c in s["claims"]:
+            print(f"  {c['id']}: {c['verdict']}")
+
+    emit(args, out, human)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("reproduce", help="every figure and table of the paper, with CIs")
+    p.add_argument("--scale", default="smoke", help="smoke | quick | paper")
+    p.add_argument("--only", help="comma-separated experiment ids (fig5,fig6,...)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per cell (scale's default)")
+    p.add_argument("--out", default=None, help="output folder (default results/<scale>)")
+    p.add_argument("--backend", default="local", help="local | ray")
+    p.add_argument("--address", default=None, help="Ray cluster address (auto, host:port)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_reproduce)

@@ -1,0 +1,148 @@
+"""One cell of the reproduction: one (configuration, seed), run whole and reduced to numbers.
+
+A cell is keyed by its resolved configuration (every default filled in), its seed, its kind and
+the project's version, so a cell made under any other setting is never reused. A ``run`` cell
+is the main job for one seed (:func:`mbmarl.pipeline.run.execute`); an ``embedded`` cell also
+exports its policies and times them as the paper's embedded test (:mod:`mbmarl.deploy.bench`).
+
+Cells share what the protocol allows and nothing more: the data set of a (environment, agents,
+collection settings, seed) and the behavior set of that data set under given offline settings
+are kept in ``cache/`` and linked into every cell that asks for the same ones.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mbmarl import __version__
+from mbmarl.folders import dumps
+
+
+def digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class Cell:
+    kind: str  # "run" or "embedded"
+    config: dict  # RunConfig options (seeds and seed are set from ``seed``)
+    seed: int
+    extra: dict = field(default_factory=dict)  # e.g. the embedded test's missions
+
+    def resolved(self) -> dict:
+        from mbmarl.pipeline.config import RunConfig
+
+        cfg = RunConfig.from_dict({**self.config, "seed": self.seed, "seeds": 1, "name": "cell"})
+        return cfg.to_dict()
+
+    @property
+    def key(self) -> str:
+        return digest({"version": __version__, "kind": self.kind, "config": self.resolved(),
+                       "seed": self.seed, "extra": self.extra})
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "config": self.config, "seed": self.seed, "extra": self.extra}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Cell:
+        return cls(d["kind"], d["config"], d["seed"], d.get("extra", {}))
+
+
+def _link_cached(cache: Path, key: str, target: Path) -> bool:
+    src = cache / key
+    if src.is_dir():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(src.resolve(), target, target_is_directory=True)
+        return True
+    return False
+
+
+def _store(cache: Path, key: str, src: Path) -> None:
+    dst = cache / key
+    if dst.exists() or not src.is_dir() or src.is_symlink():
+        return
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.part-", dir=cache))
+    shutil.copytree(src, tmp, dirs_exist_ok=True)
+    try:
+        os.replace(tmp, dst)
+    except OSError:  # another worker stored it first
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run_cell(cell: Cell, cache_dir, log=print) -> dict:
+    """Run one cell; returns its result (JSON-able numbers only)."""
+    import numpy as np
+
+    from mbmarl.behaviors import behavior_action_distributions, load_behaviors
+    from mbmarl.data import load_dataset
+    from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline.config import RunConfig
+    from mbmarl.pipeline.folder import RunFolder
+    from mbmarl.pipeline.run import execute
+
+    cfg = RunConfig.from_dict({**cell.config, "seed": cell.seed, "seeds": 1, "name": "cell"})
+    cfg.validate()
+    algos = cfg.chosen()
+    spec = cfg.env_spec().to_dict()
+    cache = Path(cache_dir)
+    data_key = digest({"v": __version__, "env": spec, "collect": cfg.to_dict()["collect"],
+                       "seed": cell.seed})
+    beh_key = digest({"data": data_key, "offline": cfg.to_dict()["offline"]})
+    cache.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="cell-", dir=cache) as tmp:
+        folder = RunFolder(Path(tmp) / "run")
+        s = cell.seed
+        needs_behaviors = any("behaviors" in a.needs for a in algos)
+        if needs_behaviors:
+            _link_cached(cache / "datasets", data_key, folder.dataset(s))
+            _link_cached(cache / "behaviors", beh_key, folder.behaviors(s))
+        summary = execute(cfg, algos, folder, log)
+        summary.pop("seconds", None)  # a cell's result is its numbers, the same on every rerun
+        result = {"summary": summary, "algorithms": {}}
+        online = {}
+        for line in folder.online_jsonl.read_text().splitlines():
+            row = json.loads(line)
+            online.setdefault(row["algo"], []).append(row)
+        evaluation = json.loads(folder.eval_json.read_text())
+        for a in algos:
+            rows = sorted(online.get(a.name, []), key=lambda r: r["episode"])
+            ev = evaluation[a.name][0]
+            result["algorithms"][a.name] = {
+                "final_avg_reward": summary["algorithms"][a.name].get("final_avg_reward",
+                                                                      {}).get("mean"),
+                "curve": [r["avg_reward"] for r in rows],
+                "success_curve": [r["success_any"] for r in rows],
+                **{k: ev[k] for k in ("trials", "successes", "success_rate",
+                                      "agent_success_rate", "mean_steps", "avg_reward")},
+            }
+        if needs_behaviors:
+            ds = load_dataset(folder.dataset(s))
+            result["collection_curve"] = [float(x) for x in np.asarray(ds["episode_avg_reward"])]
+            bs = load_behaviors(folder.behaviors(s))
+            env = make_env(cfg.env_spec())
+            states = int(cell.extra.get("action_states", 2000))
+            dist = behavior_action_distributions(bs, env, states, seed=s)
+            result["action_distribution"] = np.asarray(dist).tolist()
+            _store(cache / "datasets", data_key, folder.dataset(s))
+            _store(cache / "behaviors", beh_key, folder.behaviors(s))
+        if cell.kind == "embedded":
+            result["embedded"] = _embedded(folder, cell, Path(tmp) / "bundle", log)
+    return json.loads(dumps(result))  # strict JSON (no NaN) or an error now, not at report time
+
+
+def _embedded(folder, cell: Cell, out: Path, log) -> dict:
+    from mbmarl.deploy.bench import bench_deploy
+    from mbmarl.deploy.bundle import export_bundle
+    from mbmarl.deploy.simulate import load_bundle
+
+    export_bundle(folder.root, out, cell.seed)
+    e = cell.extra
+    return bench_deploy(load_bundle(out), e["missions"], e["comm_loss"], e["switch_interval"],
+                        cell.seed, e["timing_missions"], log=log)

@@ -1,0 +1,286 @@
+"""The reproduction report: per experiment the numbers (mean and 95 % CI over seeds) and
+figures on the paper's axes, and a verdict on each of the paper's claims C1-C10.
+
+Verdict rule (stated in the report): a claim "A > B" is **reproduced** when Welch's t-test on
+the per-seed values rejects equality at 5 % (two-sided) with A's mean above B's, **not
+reproduced** when it rejects with A's mean below, and **inconclusive** otherwise (or with fewer
+than 2 seeds on a side). A claim made of several comparisons is reproduced when all are, not
+reproduced when any is contradicted, and inconclusive otherwise. "Final reward" is the mean
+average reward per agent per step over the last 20 % of online episodes; success and steps come
+from each cell's greedy evaluation at the cell's own agent count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from mbmarl.metrics import mean_ci
+from mbmarl.reproduce.experiments import EXPERIMENTS, LEFT_OUT
+
+METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps")
+
+
+def _stat(values) -> dict:
+    v = np.array([np.nan if x is None else x for x in values], float)
+    ok = v[~np.isnan(v)]
+    if not len(ok):
+        return {"mean": None, "ci95": None, "n": 0, "per_seed": [None] * len(v)}
+    m, h = mean_ci(ok)
+    return {"mean": float(m), "ci95": float(h), "n": int(len(ok)),
+            "per_seed": [None if np.isnan(x) else float(x) for x in v]}
+
+
+def _curve(curves) -> dict:
+    if not curves:
+        return {}
+    width = min(len(c) for c in curves)
+    m, h = mean_ci(np.array([c[:width] for c in curves], float), axis=0)
+    return {"mean": [float(x) for x in m], "ci95": [float(x) for x in h]}
+
+
+def summarize(experiments: dict, results: dict) -> dict:
+    """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
+    out = {}
+    for exp, conds in experiments.items():
+        table = {}
+        for cond, cells in conds.items():
+            rs = [results[c.key] for c in cells]
+            algos = list(rs[0]["algorithms"])
+            row = {"seeds": [c.seed for c in cells], "algorithms": {}}
+            for a in algos:
+                got = [r["algorithms"][a] for r in rs]
+                row["algorithms"][a] = {m: _stat([g[m] for g in got]) for m in METRICS}
+                row["algorithms"][a]["curve"] = _curve([g["curve"] for g in got])
+            if all("collection_curve" in r for r in rs):
+                row["collection_avg_reward"] = _stat([np.mean(r["collection_curve"]) for r in rs])
+                row["collection_curve"] = _curve([r["collection_curve"] for r in rs])
+            if all("action_distribution" in r for r in rs):
+                dists = [np.asarray(r["action_distribution"]) for r in rs]
+                row["action_distribution"] = dists[0].tolist()  # the first seed's, as Fig. 4(a)
+                row["behavior_tv_distance"] = _stat([_mean_tv(d) for d in dists])
+            if all("embedded" in r for r in rs):
+                row["embedded"] = rs[0]["embedded"]
+            table[cond] = row
+        out[exp] = table
+    return out
+
+
+def _mean_tv(dist) -> float:
+    """Mean pairwise total-variation distance between the behaviors' action distributions."""
+    d = np.asarray(dist)
+    pairs = [0.5 * np.abs(d[i] - d[j]).sum() for i in range(len(d)) for j in range(i + 1, len(d))]
+    return float(np.mean(pairs)) if pairs else 0.0
+
+
+# ---- claims -------------------------------------------------------------------------------
+
+
+def welch(a, b, what: str) -> dict:
+    a = [x for x in a if x is not None]
+    b = [x for x in b if x is not None]
+    row = {"comparison": what, "a_mean": float(np.mean(a)) if a else None,
+           "b_mean": float(np.mean(b)) if b else None, "n": [len(a), len(b)], "p": None}
+    if len(a) < 2 or len(b) < 2:
+        return {**row, "verdict": "inconclusive"}
+    if np.std(a) == 0 and np.std(b) == 0:
+        p = 0.0 if np.mean(a) != np.mean(b) else 1.0
+    else:
+        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+    if p < 0.05:
+        verdict = "reproduced" if np.mean(a) > np.mean(b) else "not reproduced"
+    else:
+        verdict = "inconclusive"
+    return {**row, "p": p, "verdict": verdict}
+
+
+def combine(parts: list[dict]) -> str:
+    verdicts = [p["verdict"] for p in parts]
+    if not verdicts:
+        return "inconclusive"
+    if "not reproduced" in verdicts:
+        return "not reproduced"
+    return "reproduced" if all(v == "reproduced" for v in verdicts) else "inconclusive"
+
+
+def _seeds(summary, exp, cond, algo, metric, sign=1.0):
+    try:
+        vals = summary[exp][cond]["algorithms"][algo][metric]["per_seed"]
+    except KeyError:
+        return []
+    return [None if v is None else sign * v for v in vals]
+
+
+def claims(s: dict) -> list[dict]:
+    out = []
+
+    def claim(cid, text, paper, parts):
+        out.append({"id": cid, "claim": text, "paper": paper, "comparisons": parts,
+                    "verdict": combine(parts)})
+
+    R, S = "final_avg_reward", "mean_steps"
+    if "fig4a" in s:
+        tv = s["fig4a"]["n=4"]["behavior_tv_distance"]
+        vals = tv["per_seed"]
+        part = welch(vals, [0.1] * len(vals), "mean pairwise TV distance vs 0.1")
+        part["rule"] = "the behaviors' action distributions differ by more than 0.1 (TV)"
+        claim("C1", "behaviors act differently", "Fig. 4(a): visibly different", [part])
+    if "fig4b" in s:
+        row = s["fig4b"]["n=4"]
+        coll = row.get("collection_avg_reward", {}).get("per_seed", [])
+        claim("C2", "MBMARL beats the collection DQN", "Fig. 4(b): 0 to +5 vs fluctuating",
+              [welch(_seeds(s, "fig4b", "n=4", "mbmarl", R), coll, "MBMARL vs collection")])
+    if "fig4c" in s:
+        claim("C3", "more behaviors >= fewer (interval 50)", "Fig. 4(c): slightly higher",
+              [welch(_seeds(s, "fig4c", "behaviors=6", "mbmarl", R),
+                     _seeds(s, "fig4c", "behaviors=3", "mbmarl", R), "6 vs 3 behaviors")])
+    if "fig5" in s:
+        parts = []
+        for n in (2, 4, 6):
+            c = f"n={n}"
+            parts.append(welch(_seeds(s, "fig5", c, "mbmarl", R), _seeds(s, "fig5", c, "maac", R),
+                               f"{c}: MBMARL vs MAAC"))
+            parts.append(welch(_seeds(s, "fig5", c, "maac", R),
+                               _seeds(s, "fig5", c, "reinforce", R), f"{c}: MAAC vs REINFORCE"))
+        claim("C4", "MBMARL > MAAC > REINFORCE for 2, 4, 6 agents", "Fig. 5", parts)
+        claim("C5", "MBMARL > BCQ (multi-behavior helps)", "Fig. 5",
+              [welch(_seeds(s, "fig5", f"n={n}", "mbmarl", R),
+                     _seeds(s, "fig5", f"n={n}", "bcq", R), f"n={n}: MBMARL vs BCQ")
+               for n in (2, 4, 6)])
+    if "fig6" in s:
+        def drop(algo):
+            hi = _seeds(s, "fig6", "p=0.2", algo, R)
+            lo = _seeds(s, "fig6", "p=0.8", algo, R)
+            pairs = zip(hi, lo, strict=True)
+            return [None if a is None or b is None else -(a - b) for a, b in pairs]
+
+        claim("C6", "MBMARL less hurt by communication loss than MAAC", "Fig. 6",
+              [welch(drop("mbmarl"), drop("maac"),
+                     "-(reward at p 0.2 - reward at p 0.8): MBMARL vs MAAC")])
+    if "fig7ab" in s or "fig7c" in s:
+        parts = []
+        if "fig7ab" in s:
+            parts.append(welch(_seeds(s, "fig7ab", "interval=2", "mbmarl", R),
+                               _seeds(s, "fig7ab", "interval=50", "mbmarl", R),
+                               "reward: interval 2 vs 50"))
+            parts.append(welch(_seeds(s, "fig7ab", "interval=50", "mbmarl", S),
+                               _seeds(s, "fig7ab", "interval=2", "mbmarl", S),
+                               "steps to source: interval 50 vs 2"))
+        if "fig7c" in s:
+            for b in (3, 4, 5):
+                parts.append(welch(_seeds(s, "fig7c", f"behaviors={b},p=0.8", "mbmarl", S),
+                                   _seeds(s, "fig7c", f"behaviors={b},p=0.2", "mbmarl", S),
+                                   f"steps to source, {b} behaviors: p 0.8 vs 0.2"))
+        claim("C7", "larger interval: less reward, more steps; better link: fewer steps",
+              "Fig. 7(a-c)", parts)
+    if "table_ga" in s:
+        parts = [welch(_seeds(s, "table_ga", "n=4", "mbmarl", m),
+                       _seeds(s, "table_ga", "n=4", "gradient", m), f"{m}: MBMARL vs gradient")
+                 for m in ("success_rate", "agent_success_rate")]
+        claim("C8", "MBMARL finds the source more often than gradient ascent (same agents)",
+              "93/100 vs 27/100 trials; 389 vs 643 steps", parts)
+    if "fig8" in s:
+        parts = []
+        for n in (4, 6):
+            for other in ("maac", "reinforce"):
+                parts.append(welch(_seeds(s, "fig8", f"n={n}", "mbmarl", R),
+                                   _seeds(s, "fig8", f"n={n}", other, R),
+                                   f"n={n}: MBMARL vs {other}"))
+        parts.append(welch(_seeds(s, "fig8", "behaviors=3", "mbmarl", S),
+                           _seeds(s, "fig8", "behaviors=5", "mbmarl", S),
+                           "steps: 3 vs 5 behaviors (fewer with more)"))
+        claim("C9", "environment 2: MBMARL > MAAC, REINFORCE; more behaviors fewer steps",
+              "Fig. 8; 54.7 / 39.8 / 32.4 steps", parts)
+    if "fig10" in s:
+        claim("C10", "multi-behavior escapes the trap where the single behavior fails",
+              "Fig. 10: single behavior trapped by green",
+              [welch(_seeds(s, "fig10", st, "mbmarl", "success_rate"),
+                     _seeds(s, "fig10", st, "bcq", "success_rate"),
+                     f"{st} start: success MBMARL vs BCQ") for st in ("blue", "green")])
+    return out
+
+
+# ---- files --------------------------------------------------------------------------------
+
+
+def _fmt(st) -> str:
+    if not st or st.get("mean") is None:
+        return "-"
+    return f"{st['mean']:.3g} ± {st['ci95']:.2g} (n={st['n']})"
+
+
+def _figures(s: dict, out) -> dict:
+    from mbmarl.plots import plot_action_distributions, plot_curves
+
+    figs = {}
+    fig_dir = out / "figures"
+    for exp, table in s.items():
+        if exp == "embedded":
+            continue
+        if exp == "fig4a":
+            d = table["n=4"].get("action_distribution")
+            if d:
+                names = [f"a{i}" for i in range(len(d[0]))]
+                figs[exp] = plot_action_distributions(d, names, fig_dir / "fig4a.png")
+            continue
+        curves = {}
+        for cond, row in table.items():
+            for a, st in row["algorithms"].items():
+                if st["curve"]:
+                    curves[f"{a} {cond}"] = [st["curve"]["mean"]]
+            if exp == "fig4b" and row.get("collection_curve"):
+                curves[f"collection DQN {cond}"] = [row["collection_curve"]["mean"]]
+        if curves:
+            figs[exp] = plot_curves(curves, fig_dir / f"{exp}.png",
+                                    "average reward per agent per step", EXPERIMENTS[exp][0])
+    return {k: str(v.relative_to(out)) for k, v in figs.items()}
+
+
+def write_report(experiments: dict, results: dict, scale, out) -> dict:
+    from mbmarl.reproduce.runner import write_atomic
+
+    s = summarize(experiments, results)
+    cl = claims(s)
+    figs = _figures(s, out)
+    doc = {"scale": scale.name, "seeds": scale.seeds, "experiments": s, "claims": cl,
+           "left_out": LEFT_OUT, "figures": figs}
+    write_atomic(out / "results.json", doc)
+    lines = [f"# Reproduction report (scale `{scale.name}`)", "",
+             __doc__.split("\n\n", 1)[1].strip(), "", "## Claims", "",
+             "| id | claim | paper | ours | verdict |", "| --- | --- | --- | --- | --- |"]
+    for c in cl:
+        ours = "; ".join(
+            f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (p={p['p']:.2g})"
+            if p["p"] is not None else f"{p['comparison']}: n={p['n']}"
+            for p in c["comparisons"] if p["a_mean"] is not None and p["b_mean"] is not None
+        ) or "-"
+        lines.append(f"| {c['id']} | {c['claim']} | {c['paper']} | {ours} | **{c['verdict']}** |")
+    lines += ["", "## Experiments", ""]
+    for exp, table in s.items():
+        lines += [f"### {exp}: {EXPERIMENTS[exp][0]}", ""]
+        if exp in figs:
+            lines += [f"![{exp}]({figs[exp]})", ""]
+        lines += ["| condition | algorithm | final reward | success (any) | success (per agent) "
+                  "| steps to source |", "| --- | --- | --- | --- | --- | --- |"]
+        for cond, row in table.items():
+            for a, st in row["algorithms"].items():
+                lines.append(f"| {cond} | {a} | " + " | ".join(_fmt(st[m]) for m in METRICS)
+                             + " |")
+            if "collection_avg_reward" in row and exp == "fig4b":
+                lines.append(f"| {cond} | collection DQN | {_fmt(row['collection_avg_reward'])}"
+                             " | | | |")
+            if "embedded" in row:
+                e = row["embedded"]
+                lines += ["", "| runtime | per decision (µs) | per mission (s) | success |",
+                          "| --- | --- | --- | --- |"]
+                for r in e["results"]:
+                    us = f"{r['decision_us']:.1f}" if "decision_us" in r else "-"
+                    ok = f"{r['successes']}/{r['trials']}" if "successes" in r else "-"
+                    lines.append(f"| {r['runtime']} | {us} | {r['mission_s']:.4f} | {ok} |")
+                lines.append(f"\nPaper: {e['paper']['seconds_per_mission']} s per mission on a "
+                             f"{e['paper']['device']}; ours on {e['device']}.")
+        lines.append("")
+    lines += ["## Left out", ""] + [f"- {k}: {v}" for k, v in LEFT_OUT.items()]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return {"out": str(out), "claims": [{"id": c["id"], "verdict": c["verdict"]} for c in cl],
+            "cells": len(results)}

@@ -1,0 +1,147 @@
+"""``mbmarl reproduce``: plan the cells, run those not yet done (here or on Ray), report.
+
+OUT/reproduce.json   the project version and scale this folder was made with
+OUT/cells/<key>.json one finished cell (written atomically the moment it finishes)
+OUT/cache/           data sets and behavior sets shared between cells (not results)
+OUT/results.json     experiments and claims; OUT/report.md, OUT/figures/*.png
+
+Rerunning the same command skips finished cells, so a killed run loses only the cells in
+flight, and the report of a resumed run is the uninterrupted run's.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from mbmarl import __version__
+from mbmarl.errors import MbmarlError
+from mbmarl.folders import check_writable, dumps, name_lock, read_json_dict
+from mbmarl.reproduce.cells import Cell, run_cell
+from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
+
+FORMAT = "mbmarl.reproduce"
+CELL = "mbmarl.reproduce.cell"
+
+
+def write_atomic(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
+    tmp.write_text(dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def check_request(scale: str, only, out: Path, seeds) -> None:
+    if scale not in SCALES:
+        raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
+    unknown = [e for e in only or [] if e not in EXPERIMENTS]
+    if unknown:
+        raise MbmarlError(f"unknown experiment id(s) {unknown} (choose from "
+                          f"{', '.join(EXPERIMENTS)})")
+    if seeds is not None and seeds < 1:
+        raise MbmarlError(f"--seeds must be >= 1, got {seeds}")
+    check_writable(out)
+    manifest = out / "reproduce.json"
+    if manifest.is_file():
+        m = read_json_dict(manifest, FORMAT, "reproduction folder")
+        if m.get("version") != __version__ or m.get("scale") != scale:
+            raise MbmarlError(f"{out}: holds cells of mbmarl {m.get('version')} at scale "
+                              f"{m.get('scale')!r}, not {__version__} at {scale!r}; choose "
+                              f"another --out")
+    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise MbmarlError(f"{out}: exists and is not a reproduction folder")
+
+
+def connect_ray(address):
+    try:
+        import ray
+    except ImportError:
+        raise MbmarlError("--backend ray needs Ray (pip install 'mbmarl[ray]')") from None
+    if address and address != "auto":
+        _check_reachable(address)
+    try:
+        if address:
+            ray.init(address=address, logging_level="ERROR", log_to_driver=False)
+        else:
+            ray.init(logging_level="ERROR", log_to_driver=False, include_dashboard=False)
+    except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError...
+        raise MbmarlError(f"--address {address}: cannot reach a Ray cluster "
+                          f"({exc.__class__.__name__})") from None
+    return ray
+
+
+def _check_reachable(address: str) -> None:
+    """Ray retries an unreachable head for a long while: look first (5 s)."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+    except (OSError, ValueError):
+        raise MbmarlError(f"--address {address}: cannot reach a Ray cluster there") from None
+
+
+def _quiet(msg):
+    pass
+
+
+def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
+              backend: str = "local", address=None, log=print) -> dict:
+    out = Path(out if out is not None else f"results/{scale}")
+    check_request(scale, only, out, seeds)
+    if backend not in ("local", "ray"):
+        raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
+    sc = SCALES[scale]
+    experiments = plan(sc, only, seeds)
+    cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
+    done_dir = out / "cells"
+    ray = connect_ray(address) if backend == "ray" else None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with name_lock(out.parent, out.name):
+        write_atomic(out / "reproduce.json", {"format": FORMAT, "version": __version__,
+                                              "scale": scale})
+        todo = [c for k, c in cells.items() if not (done_dir / f"{k}.json").is_file()]
+        log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
+            f"{len(todo)} to run (about {len(todo) * sc.est_cell_s / 60:.0f} min on a 2-core "
+            f"CPU)")
+        t0 = time.perf_counter()
+
+        def finished(i, cell, result):
+            write_atomic(done_dir / f"{cell.key}.json", {"format": CELL, "cell": cell.to_dict(),
+                                                          "result": result})
+            elapsed = time.perf_counter() - t0
+            eta = elapsed / i * (len(todo) - i)
+            log(f"cells {len(cells) - len(todo) + i}/{len(cells)} ({elapsed:.0f} s, about "
+                f"{eta:.0f} s left)")
+
+        if ray is None:
+            for i, cell in enumerate(todo, 1):
+                finished(i, cell, run_cell(cell, out / "cache", _quiet))
+        else:
+            _run_on_ray(ray, todo, out, finished)
+        results = {k: read_json_dict(done_dir / f"{k}.json", CELL, "reproduction cell")["result"]
+                   for k in cells}
+    from mbmarl.reproduce.report import write_report
+
+    return write_report(experiments, results, sc, out)
+
+
+def _run_on_ray(ray, todo, out, finished):
+    cache = str((out / "cache").resolve())
+    task = ray.remote(lambda d, c: run_cell(Cell.from_dict(d), c, _quiet))
+    pending = {task.remote(cell.to_dict(), cache): cell for cell in todo}
+    i = 0
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(ready[0])
+            i += 1
+            finished(i, cell, ray.get(ready[0]))
+    finally:
+        ray.shutdown()
+
+
+def main_log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)

@@ -1,0 +1,126 @@
+"""mbmarl reproduce at smoke scale: report and claims, resume after kill -9 to the identical
+results.json, Ray gives what local gives, bad requests are one line before any work.
+
+The experiment used is fig10 (two cells, one agent: the cheapest to compile); every experiment's
+cell plan is checked without running it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mbmarl import cli
+from mbmarl.reproduce.cells import Cell
+from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
+from mbmarl.reproduce.report import combine, welch
+
+ONLY = ["--scale", "smoke", "--only", "fig10"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rep") / "a"
+    assert cli.main(["reproduce", *ONLY, "--out", str(out), "--json"]) == 0
+    return out
+
+
+def test_report_rules_on_the_claims_and_keeps_every_cell(uninterrupted):
+    res = json.loads((uninterrupted / "results.json").read_text())
+    assert set(res["experiments"]) == {"fig10"}
+    assert set(res["experiments"]["fig10"]) == {"blue", "green"}
+    algos = res["experiments"]["fig10"]["blue"]["algorithms"]
+    assert set(algos) == {"mbmarl", "bcq"}
+    assert algos["mbmarl"]["success_rate"]["n"] == 1
+    assert [c["id"] for c in res["claims"]] == ["C10"]
+    assert res["claims"][0]["verdict"] == "inconclusive"  # one seed decides nothing
+    assert len(list((uninterrupted / "cells").glob("*.json"))) == 2
+    report = (uninterrupted / "report.md").read_text()
+    assert "| C10 |" in report and "fig9" in report and "Welch" in report
+
+
+def test_killed_run_resumes_to_the_identical_results(uninterrupted, tmp_path):
+    out = tmp_path / "b"
+    cmd = [sys.executable, "-m", "mbmarl.cli", "reproduce", *ONLY, "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    deadline = time.time() + 300
+    while time.time() < deadline and not list((out / "cells").glob("*.json")):
+        assert proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert len(list((out / "cells").glob("*.json"))) == 1  # the finished cell survived
+    assert not (out / "results.json").exists()
+    assert cli.main(["reproduce", *ONLY, "--out", str(out), "--json"]) == 0
+    a = json.loads((uninterrupted / "results.json").read_text())
+    b = json.loads((out / "results.json").read_text())
+    assert a == b
+
+
+def test_ray_backend_gives_the_local_results(uninterrupted, tmp_path):
+    """On a local Ray instance (started by the command; a fresh process, as a user runs it)."""
+    pytest.importorskip("ray")
+    out = tmp_path / "r"
+    cmd = [sys.executable, "-m", "mbmarl.cli", "reproduce", *ONLY, "--out", str(out),
+           "--backend", "ray"]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600,
+                   env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    a = json.loads((uninterrupted / "results.json").read_text())
+    b = json.loads((out / "results.json").read_text())
+    assert a == b
+
+
+def test_every_experiment_plans_its_cells_and_shares_identical_ones():
+    sc = SCALES["smoke"]
+    p = plan(sc)
+    assert set(p) == set(EXPERIMENTS)
+    keys = {e: {c.key for cs in conds.values() for c in cs} for e, conds in p.items()}
+    assert keys["fig4a"] <= keys["fig5"]  # Fig. 4(a)/(b) read the 4-agent Fig. 5 cells
+    assert len(p["fig7c"]) == 9 and len(p["fig5"]) == 3
+    quick = plan(SCALES["quick"], ["fig6"])
+    assert all(len(cs) >= 5 for cs in quick["fig6"].values())
+    assert all(len(cs) >= 10 for cs in plan(SCALES["paper"], ["fig6"])["fig6"].values())
+
+
+def test_a_cell_key_changes_with_any_setting_and_not_with_spelling():
+    a = Cell("run", {"agents": 4, "comm": {"loss": 0.5}}, 0)
+    assert a.key == Cell("run", {"comm": {"loss": 0.5}}, 0).key  # 4 agents is the default
+    assert a.key != Cell("run", {"agents": 4, "comm": {"loss": 0.2}}, 0).key
+    assert a.key != Cell("run", {"agents": 4}, 1).key
+
+
+def test_welch_verdicts():
+    assert welch([1, 1.1, 0.9], [0, 0.1, -0.1], "a>b")["verdict"] == "reproduced"
+    assert welch([0, 0.1, -0.1], [1, 1.1, 0.9], "a>b")["verdict"] == "not reproduced"
+    assert welch([0, 1, 2], [0.5, 1.5, 0.2], "a>b")["verdict"] == "inconclusive"
+    assert welch([1], [0], "a>b")["verdict"] == "inconclusive"
+    parts = [{"verdict": "reproduced"}, {"verdict": "inconclusive"}]
+    assert combine(parts) == "inconclusive"
+    assert combine([*parts, {"verdict": "not reproduced"}]) == "not reproduced"
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--scale", "huge"], "unknown scale"),
+    (["--only", "fig5,fig99"], "unknown experiment"),
+    (["--seeds", "0"], "--seeds"),
+    (["--backend", "ray", "--address", "127.0.0.1:1"], "Ray"),
+    (["--backend", "ray", "--address", "auto"], "Ray"),
+])
+def test_bad_requests_are_one_line_and_write_nothing(tmp_path, capsys, args, needle):
+    out = tmp_path / "x"
+    assert cli.main(["reproduce", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_out_made_under_another_scale_is_refused(uninterrupted, capsys):
+    assert cli.main(["reproduce", "--scale", "quick", "--only", "fig10", "--out",
+                     str(uninterrupted)]) == 2
+    assert "at scale 'smoke'" in capsys.readouterr().err
