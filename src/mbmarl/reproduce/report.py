@@ -281,6 +281,8 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
                              f"{e['paper']['device']}; ours on {e['device']}.")
         lines.append("")
     lines += ["## Left out", ""] + [f"- {k}: {v}" for k, v in LEFT_OUT.items()]
-    (out / "report.md").write_text("\n".join(lines) + "\n")
+    tmp = out / ".report.md.part"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(out / "report.md")
     return {"out": str(out), "claims": [{"id": c["id"], "verdict": c["verdict"]} for c in cl],
             "cells": len(results)}

@@ -12,7 +12,6 @@ flight, and the report of a resumed run is the uninterrupted run's.
 from __future__ import annotations
 
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -141,7 +140,3 @@ def _run_on_ray(ray, todo, out, finished):
             finished(i, cell, ray.get(ready[0]))
     finally:
         ray.shutdown()
-
-
-def main_log(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
