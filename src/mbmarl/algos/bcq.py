@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.errors import MbmarlError, require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
@@ -170,7 +171,7 @@ def dataset_transitions(ds) -> Transition:
 
 ALGORITHMS = [
     Algorithm(
-        name="bcq",
+        name=registry.BCQ,
         summary="the single plain BCQ policy: no R&ESN, no filter, no selector (the ablation)",
         needs=frozenset({"behaviors"}),
         controller=lambda params, inputs, cfg, env: greedy_controller(

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.rollout import Controller
 
@@ -119,7 +120,7 @@ def random_walk(num_actions: int) -> Controller:
 
 ALGORITHMS = [
     Algorithm(
-        name="gradient",
+        name=registry.GRADIENT,
         summary="density gradient-ascent tracking on the agent's own readings (model-based)",
         needs=frozenset({"concentration"}),
         controller=lambda params, inputs, cfg, env: gradient_ascent(env.num_actions),

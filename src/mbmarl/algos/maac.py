@@ -72,6 +72,7 @@ import optax
 
 from mbmarl import buffer as rb
 from mbmarl import loop
+from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.comm import CommState, comm_init, comm_step, isolated, selector_inputs
 from mbmarl.errors import require
@@ -362,7 +363,7 @@ def controller(actor) -> Controller:
 
 ALGORITHMS = [
     Algorithm(
-        name="maac",
+        name=registry.MAAC,
         summary="multi-agent actor-critic (MADDPG) whose updates need messages",
         config=MAACConfig,
         needs=frozenset({"comm"}),

@@ -36,6 +36,10 @@ from mbmarl.errors import MbmarlError
 
 NEEDS = frozenset({"behaviors", "comm", "concentration"})
 
+# The built-in algorithms' names: their records use these, and so does every module that must
+# name one (the reproduction's experiments and claims, the export of MBMARL's selectors).
+MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "gradient"
+
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
     "mbmarl.algos.selector",

@@ -50,6 +50,7 @@ import numpy as np
 import optax
 
 from mbmarl import loop
+from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.errors import require
 from mbmarl.nets import init_mlp
@@ -220,7 +221,7 @@ def controller(params) -> Controller:
 
 ALGORITHMS = [
     Algorithm(
-        name="reinforce",
+        name=registry.REINFORCE,
         summary="decentralized REINFORCE with a value baseline, no communication",
         config=ReinforceConfig,
         make_trainer=make_reinforce,

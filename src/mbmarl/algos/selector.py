@@ -36,6 +36,7 @@ import optax
 
 from mbmarl import buffer as rb
 from mbmarl import loop
+from mbmarl.algos import registry
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.algos.registry import Algorithm
 from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
@@ -253,7 +254,7 @@ def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: fl
 
 ALGORITHMS = [
     Algorithm(
-        name="mbmarl",
+        name=registry.MBMARL,
         summary="behavior selectors over the offline behaviors (the paper's method)",
         config=SelectorConfig,
         section="selector",

@@ -17,13 +17,14 @@ import numpy as np
 import onnx
 
 from mbmarl import __version__
+from mbmarl.algos.registry import MBMARL
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, write_json
 from mbmarl.runtime import FORMAT, VERSION, bundle_hash, sha256_file
 from mbmarl.treeio import flatten
 
-LEARNER = "mbmarl"
+LEARNER = MBMARL
 
 
 def _take(tree, i: int):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.reproduce.cells import Cell
 
 
@@ -43,11 +44,11 @@ _TINY = {
     "collect": {"episodes": 4, "hidden": [16], "batch_size": 8, "learning_starts": 16},
     "offline": {"pool_size": 6, "replicas": 2, "resn_every": 1, "eval_episodes": 2,
                 "test_states": 50, "bcq_eval_episodes": 2,
-                "bcq": {"hidden": [16], "batch_size": 16}},
+                BCQ: {"hidden": [16], "batch_size": 16}},
     "selector": {"hidden": [16], "batch_size": 8},
-    "maac": {"actor_hidden": [8], "critic_hidden": [8, 8], "learning_starts": 8,
+    MAAC: {"actor_hidden": [8], "critic_hidden": [8, 8], "learning_starts": 8,
              "batch_size": 8, "train_every": 2},
-    "reinforce": {"hidden": 16},
+    REINFORCE: {"hidden": 16},
 }
 
 SCALES = {
@@ -59,7 +60,7 @@ SCALES = {
                                  "collect": {"episodes": 2000}}, 100, 500, 10, 20000, 3000.0),
 }
 
-ALL4 = ["mbmarl", "bcq", "maac", "reinforce"]
+ALL4 = [MBMARL, BCQ, MAAC, REINFORCE]
 
 
 def _merge(a: dict, b: dict) -> dict:
@@ -92,7 +93,7 @@ fig4b = fig4a
 
 def fig4c(scale, seeds):
     return {f"behaviors={b}": _cells(scale, seeds, behaviors=b, interval=50,
-                                     algorithms=["mbmarl"]) for b in (3, 4, 5, 6)}
+                                     algorithms=[MBMARL]) for b in (3, 4, 5, 6)}
 
 
 def fig5(scale, seeds):
@@ -100,42 +101,42 @@ def fig5(scale, seeds):
 
 
 def fig6(scale, seeds):
-    return {f"p={p}": _cells(scale, seeds, p=p, interval=20, algorithms=["mbmarl", "maac"])
+    return {f"p={p}": _cells(scale, seeds, p=p, interval=20, algorithms=[MBMARL, MAAC])
             for p in (0.8, 0.5, 0.2)}
 
 
 def fig7ab(scale, seeds):
-    return {f"interval={k}": _cells(scale, seeds, interval=k, algorithms=["mbmarl"])
+    return {f"interval={k}": _cells(scale, seeds, interval=k, algorithms=[MBMARL])
             for k in (2, 5, 10, 20, 50)}
 
 
 def fig7c(scale, seeds):
     return {f"behaviors={b},p={p}": _cells(scale, seeds, behaviors=b, p=p,
-                                           algorithms=["mbmarl"])
+                                           algorithms=[MBMARL])
             for b in (3, 4, 5) for p in (0.2, 0.5, 0.8)}
 
 
 def table_ga(scale, seeds):
-    return {"n=4": _cells(scale, seeds, behaviors=4, algorithms=["mbmarl", "gradient"],
+    return {"n=4": _cells(scale, seeds, behaviors=4, algorithms=[MBMARL, GRADIENT],
                           eval_trials=scale.ga_trials)}
 
 
 def fig8(scale, seeds):
     grid = {"env": "grid", "interval": 20, "max_steps": scale.base.get("max_steps", 1000)}
-    out = {f"n={n}": _cells(scale, seeds, agents=n, algorithms=["mbmarl", "maac", "reinforce"],
+    out = {f"n={n}": _cells(scale, seeds, agents=n, algorithms=[MBMARL, MAAC, REINFORCE],
                             **grid) for n in (4, 6)}
-    out |= {f"behaviors={b}": _cells(scale, seeds, behaviors=b, algorithms=["mbmarl"], **grid)
+    out |= {f"behaviors={b}": _cells(scale, seeds, behaviors=b, algorithms=[MBMARL], **grid)
             for b in (3, 4, 5)}
     return out
 
 
 def fig10(scale, seeds):
     return {start: _cells(scale, seeds, env=f"two-region-{start}", agents=1,
-                          algorithms=["mbmarl", "bcq"]) for start in ("blue", "green")}
+                          algorithms=[MBMARL, BCQ]) for start in ("blue", "green")}
 
 
 def embedded(scale, seeds):
-    cfg = config(scale, agents=6, p=0.8, interval=2, algorithms=["mbmarl"])
+    cfg = config(scale, agents=6, p=0.8, interval=2, algorithms=[MBMARL])
     extra = {"missions": scale.embedded_missions, "comm_loss": 0.8, "switch_interval": 2,
              "timing_missions": scale.timing_missions, "action_states": scale.action_states}
     return {"n=6": [Cell("embedded", cfg, seeds[0], extra)]}  # a timing: one seed is enough

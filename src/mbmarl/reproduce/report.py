@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.metrics import mean_ci
 from mbmarl.reproduce.experiments import EXPERIMENTS, LEFT_OUT
 
@@ -129,23 +130,23 @@ def claims(s: dict) -> list[dict]:
         row = s["fig4b"]["n=4"]
         coll = row.get("collection_avg_reward", {}).get("per_seed", [])
         claim("C2", "MBMARL beats the collection DQN", "Fig. 4(b): 0 to +5 vs fluctuating",
-              [welch(_seeds(s, "fig4b", "n=4", "mbmarl", R), coll, "MBMARL vs collection")])
+              [welch(_seeds(s, "fig4b", "n=4", MBMARL, R), coll, "MBMARL vs collection")])
     if "fig4c" in s:
         claim("C3", "more behaviors >= fewer (interval 50)", "Fig. 4(c): slightly higher",
-              [welch(_seeds(s, "fig4c", "behaviors=6", "mbmarl", R),
-                     _seeds(s, "fig4c", "behaviors=3", "mbmarl", R), "6 vs 3 behaviors")])
+              [welch(_seeds(s, "fig4c", "behaviors=6", MBMARL, R),
+                     _seeds(s, "fig4c", "behaviors=3", MBMARL, R), "6 vs 3 behaviors")])
     if "fig5" in s:
         parts = []
         for n in (2, 4, 6):
             c = f"n={n}"
-            parts.append(welch(_seeds(s, "fig5", c, "mbmarl", R), _seeds(s, "fig5", c, "maac", R),
+            parts.append(welch(_seeds(s, "fig5", c, MBMARL, R), _seeds(s, "fig5", c, MAAC, R),
                                f"{c}: MBMARL vs MAAC"))
-            parts.append(welch(_seeds(s, "fig5", c, "maac", R),
-                               _seeds(s, "fig5", c, "reinforce", R), f"{c}: MAAC vs REINFORCE"))
+            parts.append(welch(_seeds(s, "fig5", c, MAAC, R),
+                               _seeds(s, "fig5", c, REINFORCE, R), f"{c}: MAAC vs REINFORCE"))
         claim("C4", "MBMARL > MAAC > REINFORCE for 2, 4, 6 agents", "Fig. 5", parts)
         claim("C5", "MBMARL > BCQ (multi-behavior helps)", "Fig. 5",
-              [welch(_seeds(s, "fig5", f"n={n}", "mbmarl", R),
-                     _seeds(s, "fig5", f"n={n}", "bcq", R), f"n={n}: MBMARL vs BCQ")
+              [welch(_seeds(s, "fig5", f"n={n}", MBMARL, R),
+                     _seeds(s, "fig5", f"n={n}", BCQ, R), f"n={n}: MBMARL vs BCQ")
                for n in (2, 4, 6)])
     if "fig6" in s:
         def drop(algo):
@@ -155,47 +156,47 @@ def claims(s: dict) -> list[dict]:
             return [None if a is None or b is None else -(a - b) for a, b in pairs]
 
         claim("C6", "MBMARL less hurt by communication loss than MAAC", "Fig. 6",
-              [welch(drop("mbmarl"), drop("maac"),
+              [welch(drop(MBMARL), drop(MAAC),
                      "-(reward at p 0.2 - reward at p 0.8): MBMARL vs MAAC")])
     if "fig7ab" in s or "fig7c" in s:
         parts = []
         if "fig7ab" in s:
-            parts.append(welch(_seeds(s, "fig7ab", "interval=2", "mbmarl", R),
-                               _seeds(s, "fig7ab", "interval=50", "mbmarl", R),
+            parts.append(welch(_seeds(s, "fig7ab", "interval=2", MBMARL, R),
+                               _seeds(s, "fig7ab", "interval=50", MBMARL, R),
                                "reward: interval 2 vs 50"))
-            parts.append(welch(_seeds(s, "fig7ab", "interval=50", "mbmarl", S),
-                               _seeds(s, "fig7ab", "interval=2", "mbmarl", S),
+            parts.append(welch(_seeds(s, "fig7ab", "interval=50", MBMARL, S),
+                               _seeds(s, "fig7ab", "interval=2", MBMARL, S),
                                "steps to source: interval 50 vs 2"))
         if "fig7c" in s:
             for b in (3, 4, 5):
-                parts.append(welch(_seeds(s, "fig7c", f"behaviors={b},p=0.8", "mbmarl", S),
-                                   _seeds(s, "fig7c", f"behaviors={b},p=0.2", "mbmarl", S),
+                parts.append(welch(_seeds(s, "fig7c", f"behaviors={b},p=0.8", MBMARL, S),
+                                   _seeds(s, "fig7c", f"behaviors={b},p=0.2", MBMARL, S),
                                    f"steps to source, {b} behaviors: p 0.8 vs 0.2"))
         claim("C7", "larger interval: less reward, more steps; better link: fewer steps",
               "Fig. 7(a-c)", parts)
     if "table_ga" in s:
-        parts = [welch(_seeds(s, "table_ga", "n=4", "mbmarl", m),
-                       _seeds(s, "table_ga", "n=4", "gradient", m), f"{m}: MBMARL vs gradient")
+        parts = [welch(_seeds(s, "table_ga", "n=4", MBMARL, m),
+                       _seeds(s, "table_ga", "n=4", GRADIENT, m), f"{m}: MBMARL vs gradient")
                  for m in ("success_rate", "agent_success_rate")]
         claim("C8", "MBMARL finds the source more often than gradient ascent (same agents)",
               "93/100 vs 27/100 trials; 389 vs 643 steps", parts)
     if "fig8" in s:
         parts = []
         for n in (4, 6):
-            for other in ("maac", "reinforce"):
-                parts.append(welch(_seeds(s, "fig8", f"n={n}", "mbmarl", R),
+            for other in (MAAC, REINFORCE):
+                parts.append(welch(_seeds(s, "fig8", f"n={n}", MBMARL, R),
                                    _seeds(s, "fig8", f"n={n}", other, R),
                                    f"n={n}: MBMARL vs {other}"))
-        parts.append(welch(_seeds(s, "fig8", "behaviors=3", "mbmarl", S),
-                           _seeds(s, "fig8", "behaviors=5", "mbmarl", S),
+        parts.append(welch(_seeds(s, "fig8", "behaviors=3", MBMARL, S),
+                           _seeds(s, "fig8", "behaviors=5", MBMARL, S),
                            "steps: 3 vs 5 behaviors (fewer with more)"))
         claim("C9", "environment 2: MBMARL > MAAC, REINFORCE; more behaviors fewer steps",
               "Fig. 8; 54.7 / 39.8 / 32.4 steps", parts)
     if "fig10" in s:
         claim("C10", "multi-behavior escapes the trap where the single behavior fails",
               "Fig. 10: single behavior trapped by green",
-              [welch(_seeds(s, "fig10", st, "mbmarl", "success_rate"),
-                     _seeds(s, "fig10", st, "bcq", "success_rate"),
+              [welch(_seeds(s, "fig10", st, MBMARL, "success_rate"),
+                     _seeds(s, "fig10", st, BCQ, "success_rate"),
                      f"{st} start: success MBMARL vs BCQ") for st in ("blue", "green")])
     return out
 
