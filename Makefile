@@ -25,7 +25,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -n 2 --dist loadfile
 
 # Plume environment agent-steps per second (benchmarks/bench_env.py).
 bench-env: $(STAMP)

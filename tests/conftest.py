@@ -10,6 +10,8 @@ import pytest
 
 from mbmarl.fields import Field, default_field, steady_plume
 
+SMOKE_FIG10 = ["--scale", "smoke", "--only", "fig10"]  # the reproduction tests' small request
+
 
 @pytest.fixture(scope="session")
 def small_field() -> Field:
@@ -76,3 +78,13 @@ def utm_cloud_csv(write_csv):
     conc = np.exp(-((rel - blob) ** 2).sum(axis=1) / (2 * 12.0**2))
     path = write_csv("utm_cloud.csv", ["x", "y", "z", "c"], np.column_stack([points, conc]))
     return path, points, conc
+
+
+@pytest.fixture(scope="session")
+def smoke_fig10(tmp_path_factory) -> Path:
+    """``mbmarl reproduce --scale smoke --only fig10`` run uninterrupted on the local backend."""
+    from mbmarl import cli
+
+    out = tmp_path_factory.mktemp("rep") / "a"
+    assert cli.main(["reproduce", *SMOKE_FIG10, "--out", str(out), "--json"]) == 0
+    return out

@@ -103,11 +103,13 @@ def test_chosen_are_the_most_diverse_of_the_kept(trained):
     info = bs.info
     kept = info["reward_filter_kept"]
     pool_kl = np.asarray(info["pool_kl_matrix"])
-    assert pool_kl.shape == (len(kept), len(kept))
-    local, klv = select_diverse(pool_kl, N_BEHAVIORS)
+    assert pool_kl.shape == (POOL, POOL)
+    kept_kl = pool_kl[np.ix_(kept, kept)]
+    local, klv = select_diverse(kept_kl, N_BEHAVIORS)
     assert [kept[i] for i in local] == info["chosen"]
     np.testing.assert_allclose(info["klv"], klv[local])
-    np.testing.assert_allclose(info["kl_matrix"], pool_kl[np.ix_(local, local)])
+    np.testing.assert_allclose(info["pool_klv"], klv)
+    np.testing.assert_allclose(info["kl_matrix"], kept_kl[np.ix_(local, local)])
 
 
 def test_training_history_and_progress(trained):

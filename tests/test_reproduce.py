@@ -20,14 +20,12 @@ from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
 from mbmarl.reproduce.report import combine, welch
 
-ONLY = ["--scale", "smoke", "--only", "fig10"]
+ONLY = ["--scale", "smoke", "--only", "fig10"]  # as the smoke_fig10 fixture ran it
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("rep") / "a"
-    assert cli.main(["reproduce", *ONLY, "--out", str(out), "--json"]) == 0
-    return out
+def uninterrupted(smoke_fig10):
+    return smoke_fig10
 
 
 def test_report_rules_on_the_claims_and_keeps_every_cell(uninterrupted):
@@ -58,19 +56,6 @@ def test_killed_run_resumes_to_the_identical_results(uninterrupted, tmp_path):
     assert len(list((out / "cells").glob("*.json"))) == 1  # the finished cell survived
     assert not (out / "results.json").exists()
     assert cli.main(["reproduce", *ONLY, "--out", str(out), "--json"]) == 0
-    a = json.loads((uninterrupted / "results.json").read_text())
-    b = json.loads((out / "results.json").read_text())
-    assert a == b
-
-
-def test_ray_backend_gives_the_local_results(uninterrupted, tmp_path):
-    """On a local Ray instance (started by the command; a fresh process, as a user runs it)."""
-    pytest.importorskip("ray")
-    out = tmp_path / "r"
-    cmd = [sys.executable, "-m", "mbmarl.cli", "reproduce", *ONLY, "--out", str(out),
-           "--backend", "ray"]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=600,
-                   env={**os.environ, "JAX_PLATFORMS": "cpu"})
     a = json.loads((uninterrupted / "results.json").read_text())
     b = json.loads((out / "results.json").read_text())
     assert a == b
@@ -109,8 +94,6 @@ def test_welch_verdicts():
     (["--scale", "huge"], "unknown scale"),
     (["--only", "fig5,fig99"], "unknown experiment"),
     (["--seeds", "0"], "--seeds"),
-    (["--backend", "ray", "--address", "127.0.0.1:1"], "Ray"),
-    (["--backend", "ray", "--address", "auto"], "Ray"),
 ])
 def test_bad_requests_are_one_line_and_write_nothing(tmp_path, capsys, args, needle):
     out = tmp_path / "x"

@@ -255,3 +255,70 @@ def test_sample_test_states_plume_is_deterministic():
     assert a.shape == (100, env.obs_dim)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a, sample_test_states(env, params, jax.random.PRNGKey(2), 100))
+
+
+def _kl_of(kl):
+    return lambda kept: kl[np.ix_(kept, kept)]
+
+
+def test_choose_paper_is_reward_filter_then_largest_klv():
+    rng = np.random.default_rng(3)
+    scores, kl = rng.normal(size=8), rng.uniform(size=(8, 8))
+    chosen, kept, klv = bf.choose(scores, _kl_of(kl), 3, "paper")
+    np.testing.assert_array_equal(kept, reward_filter(scores, 3))
+    local, want_klv = select_diverse(kl[np.ix_(kept, kept)], 3)
+    np.testing.assert_array_equal(chosen, kept[local])
+    np.testing.assert_allclose(klv, want_klv)
+
+
+def test_choose_top_takes_the_best_scores_whatever_the_kl():
+    scores = np.array([0.1, 0.9, 0.5, 0.8, 0.2])
+    kl = np.ones((5, 5))
+    kl[0] = kl[:, 0] = 100.0  # the worst model is by far the most different
+    chosen, _, _ = bf.choose(scores, _kl_of(kl), 2, "top")
+    assert chosen.tolist() == [1, 3]
+
+
+def test_choose_diverse_good_never_takes_a_model_outside_the_margin():
+    scores = np.array([1.0, 0.95, 0.5, 0.4, 0.1, 0.0])
+    kl = np.ones((6, 6))
+    kl[2:, :] = kl[:, 2:] = 50.0  # the bad models are the diverse ones
+    chosen, kept, _ = bf.choose(scores, _kl_of(kl), 2, "diverse-good", margin=0.1)
+    assert kept.tolist() == [0, 1] and chosen.tolist() == [0, 1]
+    paper, kept, _ = bf.choose(scores, _kl_of(kl), 2, "paper")
+    assert kept.tolist() == [0, 1, 2] and 2 in paper  # above the median, the most different
+    # fewer good models than behaviors: the n best stay
+    chosen, kept, _ = bf.choose(scores, _kl_of(kl), 4, "diverse-good", margin=0.01)
+    assert kept.tolist() == [0, 1, 2, 3] and len(chosen) == 4
+
+
+def test_success_score_ranks_by_success_then_speed():
+    # [P=3, episodes=2, n=2]; model 1 succeeds most, model 2 as often as 0 but faster
+    success = np.array([[[1, 0], [0, 0]], [[1, 1], [1, 0]], [[1, 0], [0, 0]]], bool)
+    steps = np.array([[[90, 100], [100, 100]], [[50, 50], [50, 100]],
+                      [[10, 100], [100, 100]]])
+    returns = np.zeros(success.shape)
+    s = bf.pool_scores(returns, success, steps, 100, "success")
+    assert np.argsort(-s).tolist() == [1, 2, 0]
+    np.testing.assert_allclose(s, [0.25, 0.75, 0.25], atol=1e-5)
+    r = bf.pool_scores(returns + np.arange(3)[:, None, None], success, steps, 100, "reward")
+    np.testing.assert_allclose(r, [0, 1, 2])
+
+
+def test_calibrated_noise_hits_the_target_agreement_and_falls_with_the_scale():
+    p = init_bcq(jax.random.PRNGKey(0), 4, 6, BCQConfig(hidden=(32, 32)), np.ones(4))
+    states = jax.random.normal(jax.random.PRNGKey(1), (400, 4))
+    key = jax.random.PRNGKey(2)
+
+    def agreement(scale):
+        copies = replicate_with_noise(key, p["q"], 3, scale)
+        return float(resn.action_agreement(copies, p["q"], p["g"], states, 0.3))
+
+    assert agreement(0.0) == 1.0
+    assert agreement(0.05) > agreement(0.5) > agreement(5.0)
+    scales = []
+    for target in (0.4, 0.8):
+        s = resn.calibrated_scale(key, p["q"], 3, p["g"], states, 0.3, target)
+        assert abs(agreement(s) - target) < 0.02
+        scales.append(s)
+    assert scales[0] > scales[1]  # less agreement needs more noise

@@ -225,6 +225,13 @@ def test_summary_has_every_algorithm_with_cis(run_dir):
         assert len(row["final_avg_reward"]["per_seed"]) == 2
         assert 0.0 <= row["success_rate"]["mean"] <= 1.0
         assert row["final_avg_reward"]["ci95"] >= 0
+        # the protocol: greedy and with epsilon on actions, the same numbers for both
+        assert row["explore"]["epsilon"] == s["eval_epsilon"] == 0.05
+        for key in ("success_rate", "agent_success_rate", "mean_steps", "median_steps",
+                    "revisit_fraction"):
+            assert len(row[key]["per_seed"]) == len(row["explore"][key]["per_seed"]) == 2
+        assert row["agent_success_rate"]["mean"] <= row["success_rate"]["mean"] + 1e-9
+        assert 0 <= row["revisit_fraction"]["mean"] <= 1
 
 
 def test_online_metrics_rows_per_algorithm_seed_episode(run_dir):
@@ -259,6 +266,11 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
         assert set(v) >= {"trials", "successes", "success_rate", "mean_steps"}
     saved = json.loads((run_dir / "metrics/eval.json").read_text())
     assert {a: v["per_seed"] for a, v in out.items()} == saved  # the same starts, the same runs
+    rc = cli.main(["evaluate", str(run_dir), "--trials", "3", "--epsilon", "0", "--json"])
+    greedy = json.loads(capsys.readouterr().out)
+    assert rc == 0 and all("explore" not in v for v in greedy.values())
+    assert {a: v["successes"] for a, v in greedy.items()} == {
+        a: v["successes"] for a, v in out.items()}
 
 
 def test_trained_run_exports_to_a_bundle_that_flies_like_the_controller(run_dir, tmp_path,

@@ -96,8 +96,10 @@ def test_scalars_are_the_runs_own_metrics_per_episode(tb_run):
             # the learner: one value per compiled chunk of 2 episodes; the searcher: one call
             assert [s for s, _ in sps] == ([3] if algo == "random" else [1, 3])
             assert all(v > 0 for _, v in sps)
+            # a controller's episodes (not a learner's) also count its revisits
+            extra = {"charts/revisit_fraction"} if algo == "random" else set()
             assert set(ev) == {"charts/episodic_return", "charts/success",
-                               "charts/episodic_length", "charts/SPS"}  # fmt: skip
+                               "charts/episodic_length", "charts/SPS"} | extra  # fmt: skip
 
 
 @pytest.mark.parametrize("bad", ["file", "file/below"])

@@ -2,5 +2,5 @@
 
 from mbmarl.errors import MbmarlError
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 __all__ = ["MbmarlError", "__version__"]

@@ -46,13 +46,22 @@ class BehaviorSet:
 
     def arrays(self) -> dict:
         """What acting needs, as a pytree (stackable over seeds, vmappable): the behaviors
-        ``q``, the shared ``g``, the plain BCQ network ``bcq`` and ``tau``."""
+        ``q``, the shared ``g``, the plain BCQ network ``bcq``, ``tau`` and each behavior's
+        filter ``score``."""
         return {
             "q": self.q,
             "g": self.g,
             PLAIN: self.bcq,
             "tau": jnp.asarray(self.tau, jnp.float32),
+            "score": jnp.asarray(self.scores, jnp.float32),
         }
+
+    @property
+    def scores(self) -> list[float]:
+        """The filter's score of each behavior (the paper's: mean per-agent return); zeros for
+        a set made without the filter."""
+        got = self.info.get("scores") or self.info.get("rewards")
+        return [float(x) for x in got] if got else [0.0] * self.n
 
     def behavior(self, i: int) -> dict:
         return jax.tree_util.tree_map(lambda x: x[i], self.q)

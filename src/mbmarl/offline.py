@@ -20,7 +20,7 @@ import numpy as np
 from mbmarl import loop
 from mbmarl.algos import behavior_filter as bf
 from mbmarl.algos.bcq import BCQConfig, dataset_transitions, init_bcq, make_bcq_trainer
-from mbmarl.algos.resn import replicate_with_noise
+from mbmarl.algos.resn import action_agreement, calibrated_scale, replicate_with_noise
 from mbmarl.behaviors import BehaviorSet
 from mbmarl.errors import MbmarlError, require
 
@@ -33,10 +33,18 @@ class OfflineConfig:
     replicas: int = 4  # k, models per R&ESN
     pool_size: int = 12
     noise_scale: float = 1.0
+    # ours: instead of noise_scale, the scale at which the copies agree with BCQ's action on
+    # this fraction of the test states, found anew at every R&ESN (None: the paper's scale)
+    noise_agreement: float | None = None
     eval_episodes: int = 10
     bcq_eval_episodes: int = 100  # plain BCQ's evaluation, compared with the data's policy
     test_states: int = 2000
     temperature: float = 1.0
+    # ours, for the ablations (the paper's filter is "paper" scored by "reward"); see
+    # mbmarl.algos.behavior_filter
+    filter: str = "paper"  # or "top", "diverse-good"
+    score: str = "reward"  # or "success"
+    filter_margin: float = 0.1  # "diverse-good": kept within this of the best score
     epochs: int | None = None  # BCQ epochs; default: just enough to fill the pool
 
     @property
@@ -56,10 +64,14 @@ class OfflineConfig:
             "replicas": self.replicas >= 1,
             "pool_size": self.pool_size >= self.behaviors,
             "noise_scale": self.noise_scale >= 0,
+            "noise_agreement": self.noise_agreement is None or 0 < self.noise_agreement < 1,
             "eval_episodes": self.eval_episodes >= 1,
             "bcq_eval_episodes": self.bcq_eval_episodes >= 1,
             "test_states": self.test_states >= 1,
             "temperature": self.temperature > 0,
+            "filter": self.filter in bf.FILTERS,
+            "score": self.score in bf.SCORES,
+            "filter_margin": self.filter_margin >= 0,
             "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
         }
         hint = ""
@@ -89,7 +101,8 @@ def train_offline(
     init, train_epoch = make_bcq_trainer(cfg.bcq)
     qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
     data = dataset_transitions(ds)
-    pool, history = [], []
+    states = bf.sample_test_states(env, params, k_states, cfg.test_states)
+    pool, history, noise_scales, agreement = [], [], [], []
     epochs = cfg.total_epochs
     epoch_keys = jax.random.split(k_train, epochs)
     noise_keys = jax.random.split(k_noise, epochs)
@@ -98,11 +111,17 @@ def train_offline(
         metrics = {k: float(v) for k, v in metrics.items()}
         history.append({"epoch": epoch, **metrics})  # no wall-clock: same seed, same bytes
         if epoch % cfg.resn_every == 0 and sum(_count(p) for p in pool) < cfg.pool_size:
-            pool.append(
-                replicate_with_noise(
-                    noise_keys[epoch - 1], qs.params["q"], cfg.replicas, cfg.noise_scale
-                )
-            )
+            scale = cfg.noise_scale
+            if cfg.noise_agreement is not None:
+                scale = calibrated_scale(noise_keys[epoch - 1], qs.params["q"], cfg.replicas,
+                                         qs.params["g"], states, cfg.bcq.tau,
+                                         cfg.noise_agreement)
+            copies = replicate_with_noise(noise_keys[epoch - 1], qs.params["q"], cfg.replicas,
+                                          scale)
+            noise_scales.append(float(scale))
+            agreement.append(float(action_agreement(copies, qs.params["q"], qs.params["g"],
+                                                    states, cfg.bcq.tau)))
+            pool.append(copies)
         if progress:
             progress("train", epoch, epochs, history[-1])
     pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
@@ -114,16 +133,17 @@ def train_offline(
     g = qs.params["g"]
     tau = cfg.bcq.tau
 
-    returns, success, _ = bf.evaluate_pool(env, params, pool_q, g, tau, k_eval, cfg.eval_episodes)
+    returns, success, steps = bf.evaluate_pool(
+        env, params, pool_q, g, tau, k_eval, cfg.eval_episodes
+    )
     rewards = returns.mean(axis=(1, 2))
+    scores = bf.pool_scores(returns, success, steps, int(env.max_steps), cfg.score)
     if progress:
         progress("filter", 1, 2, {"pool_rewards": rewards.tolist()})
-    kept = bf.reward_filter(rewards, cfg.behaviors)
-    states = bf.sample_test_states(env, params, k_states, cfg.test_states)
-    kept_q = jax.tree_util.tree_map(lambda x: x[kept], pool_q)
-    kl = bf.kl_matrix(bf.action_distributions(kept_q, g, states, tau, cfg.temperature))
-    chosen_local, klv = bf.select_diverse(kl, cfg.behaviors)
-    chosen = kept[chosen_local]
+    kl = bf.kl_matrix(bf.action_distributions(pool_q, g, states, tau, cfg.temperature))
+    chosen, kept, klv = bf.choose(
+        scores, lambda k: kl[np.ix_(k, k)], cfg.behaviors, cfg.filter, cfg.filter_margin
+    )
     if progress:
         progress("filter", 2, 2, {"chosen": chosen.tolist()})
     bcq_returns, bcq_success, _ = bf.evaluate_pool(
@@ -142,17 +162,21 @@ def train_offline(
         "pool": int(cfg.pool_size),
         "chosen": chosen.tolist(),
         "rewards": rewards[chosen].tolist(),
-        "klv": klv[chosen_local].tolist(),
-        "kl_matrix": kl[np.ix_(chosen_local, chosen_local)].tolist(),
-        "mean_pairwise_kl": _mean_offdiag(kl[np.ix_(chosen_local, chosen_local)]),
+        "scores": scores[chosen].tolist(),
+        "klv": klv[np.searchsorted(kept, chosen)].tolist(),
+        "kl_matrix": kl[np.ix_(chosen, chosen)].tolist(),
+        "mean_pairwise_kl": _mean_offdiag(kl[np.ix_(chosen, chosen)]),
         "bcq_return": float(bcq_returns.mean()),
         "bcq_success_rate": float(bcq_success.mean()),
         "collection_return": float(collection.mean()) if collection is not None else None,
         "pool_rewards": rewards.tolist(),
         "pool_success_rate": success.mean(axis=(1, 2)).tolist(),
-        "reward_filter_kept": kept.tolist(),
-        "pool_kl_matrix": kl.tolist(),
-        "pool_klv": klv.tolist(),
+        "pool_scores": scores.tolist(),
+        "noise_scales": noise_scales,  # one per R&ESN
+        "noise_agreement": agreement,  # per R&ESN: copies acting as the BCQ they copy
+        "reward_filter_kept": kept.tolist(),  # what the score step kept (all filters)
+        "pool_kl_matrix": kl.tolist(),  # every pool model's
+        "pool_klv": klv.tolist(),  # KLV of the kept, in the order of reward_filter_kept
         "training": history,
         "config": asdict(cfg),
         "seed": int(seed),

@@ -30,22 +30,77 @@ class EpisodeResult(NamedTuple):
     metrics: dict | None = None  # :func:`mbmarl.metrics.episode_metrics`
 
 
+REVISIT_WINDOW = 4  # a new observation equal to one of the last 4: a loop of 1 to 4 steps
+
+
+class Watch(NamedTuple):
+    """What evaluation keeps beside the controller's state: the last observations of each agent
+    and how many of its steps went back to one of them."""
+
+    recent: jax.Array  # [REVISIT_WINDOW, n, D], newest first (NaN: nothing yet)
+    revisits: jax.Array  # [n] steps whose new observation repeats a recent one
+    active: jax.Array  # [n] steps taken while not done
+
+
+def watch_init(obs) -> Watch:
+    recent = jnp.full((REVISIT_WINDOW, *obs.shape), jnp.nan, obs.dtype).at[0].set(obs)
+    zeros = jnp.zeros(obs.shape[0], jnp.int32)
+    return Watch(recent, zeros, zeros)
+
+
+def watch_step(w: Watch, s: loop.Step) -> Watch:
+    # Memoryless policies on a static field loop when they see an observation again; the
+    # observation (position and reading) stands for the position, for every environment.
+    again = jnp.all(w.recent == s.next_obs[None], axis=-1).any(axis=0) & s.active
+    recent = jnp.concatenate([s.next_obs[None], w.recent[:-1]], axis=0)
+    return Watch(recent, w.revisits + again, w.active + s.active)
+
+
+def with_exploration(controller: Controller, epsilon: float, num_actions: int) -> Controller:
+    """The controller with each agent's action replaced by a uniform one with probability
+    ``epsilon`` (the evaluation protocol's small fixed exploration; ``0`` returns it as is)."""
+    if epsilon <= 0:
+        return controller
+
+    def act(key, cs, obs):
+        k_ctl, k_coin, k_rand = jax.random.split(key, 3)
+        actions, cs = controller.act(k_ctl, cs, obs)
+        n = actions.shape[0]
+        coin = jax.random.uniform(k_coin, (n,)) < epsilon
+        rand = jax.random.randint(k_rand, (n,), 0, num_actions)
+        return jnp.where(coin, rand, actions).astype(actions.dtype), cs
+
+    return Controller(controller.name, controller.init, act)
+
+
 def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:
-    """A controller as the loop kit's hooks (it learns nothing; optionally records the obs)."""
+    """A controller as the loop kit's hooks: it learns nothing, its episode adds the fraction
+    of steps that revisit a recent observation (``revisit_fraction``), optionally records the
+    observations."""
+
+    def begin(key, carry, obs):
+        return controller.init(key, obs), watch_init(obs)
+
+    def act(key, carry, ep, obs):
+        actions, cs = controller.act(key, ep[0], obs)
+        return actions, (cs, ep[1])
 
     def learn(key, carry, ep, s: loop.Step):
-        return carry, ep, (s.next_obs if record else None)
+        return carry, (ep[0], watch_step(ep[1], s)), (s.next_obs if record else None)
 
-    return loop.Hooks(
-        begin=lambda key, carry, obs: controller.init(key, obs),
-        act=lambda key, carry, ep, obs: controller.act(key, ep, obs),
-        learn=learn,
-    )
+    def end(key, carry, ep, outs, state):
+        w = ep[1]
+        return carry, {"revisit_fraction": w.revisits.sum() / jnp.maximum(w.active.sum(), 1)}
+
+    return loop.Hooks(begin=begin, act=act, learn=learn, end=end)
 
 
 def rollout(env, params, controller: Controller, key, num_steps: int, record: bool = False):
     hooks = controller_hooks(controller, record)
-    _, metrics, traj, state, ret = loop.run_episode(env, params, hooks, None, key, num_steps)
+    stop = 0 if record else loop.segment(num_steps)  # no steps after the end (nothing stacked)
+    _, metrics, traj, state, ret = loop.run_episode(
+        env, params, hooks, None, key, num_steps, stop_early=stop
+    )
     if record:
         obs0, _ = env.reset(loop.reset_key(key), params)
         traj = jnp.concatenate([obs0[None], traj], axis=0)

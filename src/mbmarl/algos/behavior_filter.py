@@ -10,6 +10,14 @@
    mixed with ``smoothing`` of the uniform distribution so every KL is finite.
    KL_ij = mean over states of sum_a O_j (log O_j - log O_i) (the paper's formula, KL(O_j||O_i)),
    KLV_i = sum over j != i of KL_ij; the n models with the largest KLV are the behaviors.
+
+That is ``filter = "paper"``. Ours, for the ablations (:func:`choose`):
+- ``"top"``: the n best by score, no diversity;
+- ``"diverse-good"``: keep the models within ``margin`` of the best score (at least the n
+  best), then the n largest KLV among those: diverse, but only among the good.
+The score is the paper's reward (``score = "reward"``) or ``"success"``: the fraction of
+agent-episodes that found the source, ties broken by fewer steps (reward can be gamed by loops
+that gain more than they lose).
 """
 
 from __future__ import annotations
@@ -81,3 +89,33 @@ def select_diverse(kl: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(indices of the n largest KLV, KLV of every model)."""
     klv = kl.sum(axis=1) - np.diag(kl)
     return np.sort(np.argsort(-klv, kind="stable")[:n]), klv
+
+
+FILTERS = ("paper", "top", "diverse-good")
+SCORES = ("reward", "success")
+
+
+def pool_scores(returns, success, steps, max_steps: int, score: str) -> np.ndarray:
+    """One number per pool model from :func:`evaluate_pool`'s ``[P, episodes, n]`` arrays."""
+    if score == "reward":
+        return returns.mean(axis=(1, 2))
+    found = success.mean(axis=(1, 2))
+    # ties broken by speed, by less than one agent-episode's worth of success
+    mean_steps = np.where(success, steps, max_steps).mean(axis=(1, 2))
+    return found - 1e-6 * mean_steps / max(max_steps, 1)
+
+
+def choose(scores: np.ndarray, kl_of, n: int, filter: str = "paper", margin: float = 0.1):
+    """``(chosen pool indices, kept after the score step, KLV of the kept)``; ``kl_of(kept)``
+    is the KL matrix of the kept models."""
+    order = np.argsort(-scores, kind="stable")
+    if filter == "top":
+        kept = np.sort(order[:n])
+        return kept, kept, np.zeros(len(kept))
+    if filter == "paper":
+        kept = reward_filter(scores, n)
+    else:
+        good = np.flatnonzero(scores >= scores.max() - margin)
+        kept = np.array(sorted(set(good.tolist()) | set(order[:n].tolist())))
+    local, klv = select_diverse(kl_of(kept), n)
+    return kept[local], kept, klv

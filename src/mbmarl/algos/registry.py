@@ -16,6 +16,8 @@ A record says what the algorithm needs and how to build it:
 - ``default``: part of ``mbmarl run`` when the config names no algorithms;
 - ``label(section) -> str``: how tables name it with its main setting (default: its name);
 - ``shortcuts``: fields of its section that ``mbmarl run`` offers as flags (``--switch-interval``);
+- ``borrows``: it reads the section of the algorithm that owns it instead of its own (the
+  ablations of MBMARL read ``[selector]``, so they switch at the same interval);
 - ``runtime``: fields of its section that the trainer and controller read from
   ``inputs["settings"]`` (one value per seed, traced) instead of compiling them in, so a sweep
   over them (switch interval, epsilon schedule) is one compiled program with cells on the seed
@@ -39,6 +41,7 @@ NEEDS = frozenset({"behaviors", "comm", "concentration"})
 # The built-in algorithms' names: their records use these, and so does every module that must
 # name one (the reproduction's experiments and claims, the export of MBMARL's selectors).
 MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "gradient"
+RANDOM_SWITCH, BEST_BEHAVIOR = "random-switch", "best-behavior"  # MBMARL's ablations
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -47,6 +50,7 @@ BUILTIN = (
     "mbmarl.algos.maac",
     "mbmarl.algos.reinforce",
     "mbmarl.algos.gradient",
+    "mbmarl.algos.switching",
 )
 
 
@@ -64,6 +68,7 @@ class Algorithm:
     label: Callable | None = None  # (its config section) -> the name tables show
     shortcuts: tuple[str, ...] = ()  # fields of its section offered as ``mbmarl run`` flags
     runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs["settings"]
+    borrows: bool = False  # reads another algorithm's section (an ablation of that algorithm)
 
     def __post_init__(self):
         if not self.needs <= NEEDS:
@@ -97,8 +102,11 @@ def register(algo: Algorithm) -> Algorithm:
     _load()
     if algo.name in _REGISTRY:
         raise ValueError(f"algorithm {algo.name!r} is registered already")
-    sections = {a.config_section for a in _REGISTRY.values()} - {None}
-    if algo.config_section in sections:
+    sections = {a.config_section for a in _REGISTRY.values() if not a.borrows} - {None}
+    if algo.borrows and algo.config_section not in sections:
+        raise ValueError(f"{algo.name} borrows section {algo.config_section!r}, which no "
+                         "algorithm owns")
+    if not algo.borrows and algo.config_section in sections:
         raise ValueError(f"config section {algo.config_section!r} is taken")
     _REGISTRY[algo.name] = algo
     return algo
@@ -137,7 +145,8 @@ def get(name: str) -> Algorithm:
 
 def sections() -> dict[str, type]:
     """``{config section: config class}`` of every registered algorithm with options."""
-    return {a.config_section: a.config for a in algorithms() if a.config is not None}
+    return {a.config_section: a.config for a in algorithms()
+            if a.config is not None and not a.borrows}
 
 
 def choose(requested: tuple[str, ...], capabilities, log=None) -> list[Algorithm]:

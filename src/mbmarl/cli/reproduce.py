@@ -9,12 +9,15 @@ def cmd_reproduce(args) -> int:
     from mbmarl.reproduce.runner import reproduce
 
     only = [x.strip() for x in args.only.split(",") if x.strip()] if args.only else None
-    out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log)
+    out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log,
+                    args.study)
 
     def human(s):
         print(f"report: {s['out']}/report.md ({s['cells']} cells)")
-        for c in s["claims"]:
+        for c in s.get("claims", []):
             print(f"  {c['id']}: {c['verdict']}")
+        for q in s.get("answers", []):
+            print(f"  {q}")
 
     emit(args, out, human)
     return 0
@@ -23,9 +26,13 @@ def cmd_reproduce(args) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("reproduce", help="every figure and table of the paper, with CIs")
     p.add_argument("--scale", default="smoke", help="smoke | quick | paper")
+    p.add_argument("--study", default="paper",
+                   help="paper (its figures and claims) | science (our ablations: selector, "
+                   "filter, noise, data, epochs; 10 seeds at quick)")
     p.add_argument("--only", help="comma-separated experiment ids (fig5,fig6,...)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (scale's default)")
-    p.add_argument("--out", default=None, help="output folder (default results/<scale>)")
+    p.add_argument("--out", default=None,
+                   help="output folder (default results/<scale>, results/science-<scale>)")
     p.add_argument("--backend", default="local", help="local | ray")
     p.add_argument("--address", default=None, help="Ray cluster address (auto, host:port)")
     p.add_argument("--json", action="store_true")

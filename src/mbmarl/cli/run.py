@@ -64,15 +64,26 @@ def results_table(summary: dict, title: str) -> None:
     from rich.table import Table
 
     t = Table(title=title)
-    for col in ("algorithm", "final avg reward", "success rate", "mean steps to source"):
+    eps = summary.get("eval_epsilon") or 0
+    cols = ["algorithm", "final avg reward", "success (any)", "success (per agent)",
+            "mean steps", "revisits"]
+    if eps:
+        cols += [f"ε {eps}: any", f"ε {eps}: per agent"]
+    for col in cols:
         t.add_column(col, justify="left" if col == "algorithm" else "right")
     for row in summary["algorithms"].values():
-        t.add_row(
+        wild = row.get("explore", {})
+        cells = [
             row["label"],
             _fmt(row.get("final_avg_reward")),
             _fmt(row.get("success_rate")),
+            _fmt(row.get("agent_success_rate")),
             _fmt(row.get("mean_steps")),
-        )
+            _fmt(row.get("revisit_fraction")),
+        ]
+        if eps:
+            cells += [_fmt(wild.get("success_rate")), _fmt(wild.get("agent_success_rate"))]
+        t.add_row(*cells)
     Console().print(t)
 
 
@@ -98,7 +109,8 @@ def cmd_run(args) -> int:
             s,
             f"{s['env']}, {s['agents']} agents, p = {s['comm_loss']}, {s['behaviors']} "
             f"behaviors, {len(s['seeds'])} seeds (mean ± 95 % CI; success over "
-            f"{s['eval_trials']} greedy episodes per seed)",
+            f"{s['eval_trials']} episodes per seed, greedy and with ε on actions; revisits: "
+            "fraction of steps back to one of the last 4 observations)",
         )
         print(f"run folder: {s['run_dir']} ({s['seconds']:.0f} s)")
 
@@ -109,19 +121,23 @@ def cmd_run(args) -> int:
 def cmd_evaluate(args) -> int:
     from mbmarl.pipeline import evaluate_run
 
-    out = evaluate_run(args.run, args.trials, log)
+    out = evaluate_run(args.run, args.trials, log, args.epsilon)
+
+    def line(v):
+        steps = "-" if v["mean_steps"] is None else round(v["mean_steps"], 1)
+        return (f"{v['successes']}/{v['trials']} found (per agent "
+                f"{v['agent_success_rate']:.3f}), mean steps {steps}, revisits "
+                f"{v['revisit_fraction']:.2f}")
 
     def rows(s):
-        return [
-            (
-                a,
-                f"{v['successes']}/{v['trials']} found, mean steps "
-                f"{'-' if v['mean_steps'] is None else round(v['mean_steps'], 1)}",
-            )
-            for a, v in s.items()
-        ]
+        out = []
+        for a, v in s.items():
+            out.append((a, line(v)))
+            if "explore" in v:
+                out.append((f"{a}, ε {v['explore']['epsilon']}", line(v["explore"])))
+        return out
 
-    emit(args, out, lambda s: table(f"greedy evaluation of {args.run}", rows(s)))
+    emit(args, out, lambda s: table(f"evaluation of {args.run}", rows(s)))
     return 0
 
 
@@ -224,8 +240,13 @@ def add_parsers(sub) -> None:
     run.add_argument("--json", action="store_true")
     run.set_defaults(func=cmd_run)
 
-    ev = sub.add_parser("evaluate", help="greedy evaluation of a run folder's trained agents")
+    ev = sub.add_parser(
+        "evaluate", help="evaluate a run folder's trained agents (greedy and with ε on actions)"
+    )
     ev.add_argument("run")
     ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("--epsilon", type=float, default=None,
+                    help="the protocol's exploration on actions (default: the run's "
+                    "eval_epsilon, 0.05); 0 evaluates greedy only")
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(func=cmd_evaluate)

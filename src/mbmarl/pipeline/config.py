@@ -34,6 +34,8 @@ class RunConfig:
     seed: int = 0
     online_episodes: int = 100
     eval_trials: int = 100
+    # the protocol's second evaluation: each action uniform with this probability (0: greedy only)
+    eval_epsilon: float = 0.05
     final_fraction: float = 0.2  # "final average reward": mean over the last 20 % of episodes
     chunk: int = 10  # online episodes per compiled call
     checkpoint_every: int = 10  # online episodes between checkpoints (rounded up to chunks)
@@ -94,6 +96,7 @@ class RunConfig:
             "seed": 0 <= self.seed and self.seed + self.seeds <= limits.INT_LIMIT,
             "online_episodes": self.online_episodes >= 1,
             "eval_trials": self.eval_trials >= 1,
+            "eval_epsilon": 0 <= self.eval_epsilon <= 1,
             "chunk": self.chunk >= 1,
             "checkpoint_every": self.checkpoint_every >= 1,
             "agents": self.agents >= 1,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import jax
@@ -29,7 +29,7 @@ from mbmarl.errors import MbmarlError
 from mbmarl.offline import all_finite, train_offline
 from mbmarl.pipeline import checkpoint
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.rollout import run_seed_trials
+from mbmarl.rollout import run_seed_trials, with_exploration
 
 
 def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
@@ -190,9 +190,11 @@ class ControllerFactory:
     name: str
     section: object
     env: object
+    explore: float = 0.0  # the evaluation protocol's epsilon on actions
 
     def __call__(self, tree):
-        return get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
+        ctl = get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
+        return with_exploration(ctl, self.explore, self.env.num_actions)
 
 
 def controller_of(algo: Algorithm, env, cfg, params, inputs):
@@ -228,26 +230,45 @@ def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | N
     return jax.device_get(res.metrics)
 
 
-def evaluate(env, controllers: dict, seeds, trials: int, log=print) -> dict:
-    """Greedy evaluation: ``trials`` episodes per algorithm and seed, the same starts for every
-    algorithm of a seed."""
+def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
+             log=print) -> dict:
+    """The evaluation protocol, the same for every controller: ``trials`` episodes per seed,
+    the same starts for every algorithm of a seed, greedy and (``epsilon > 0``) again with each
+    action replaced by a uniform one with probability ``epsilon`` (under ``"explore"``)."""
     out = {}
     for name, ctl in controllers.items():
-        m = episodes_of(env, ctl, seeds, trials, "evaluate")
-        rows = []
-        for i, s in enumerate(seeds):
-            found = m["steps_to_find"][i][m["success_any"][i]]
-            rows.append(
-                {
-                    "seed": s,
-                    "trials": trials,
-                    "successes": int(m["success_any"][i].sum()),
-                    "success_rate": float(m["success_any"][i].mean()),
-                    "agent_success_rate": float(np.mean(m["success"][i])),
-                    "mean_steps": float(found.mean()) if len(found) else None,
-                    "avg_reward": float(np.mean(m["avg_reward"][i])),
-                }
-            )
+        rows = _protocol_rows(env, ctl, seeds, trials)
+        if epsilon > 0:
+            factory, trees = ctl
+            wild = _protocol_rows(env, (replace(factory, explore=float(epsilon)), trees),
+                                  seeds, trials)
+            for row, w in zip(rows, wild, strict=True):
+                row["explore"] = {"epsilon": float(epsilon), **w}
         out[name] = rows
-        log(f"evaluate {name}: success " + ", ".join(f"{x['successes']}/{trials}" for x in rows))
+        found = ", ".join(f"{x['successes']}/{trials}" for x in rows)
+        if epsilon > 0:
+            found += f" (epsilon {epsilon}: " + ", ".join(
+                f"{x['explore']['successes']}/{trials}" for x in rows) + ")"
+        log(f"evaluate {name}: success {found}")
     return out
+
+
+def _protocol_rows(env, ctl, seeds, trials: int) -> list[dict]:
+    m = episodes_of(env, ctl, seeds, trials, "evaluate")
+    rows = []
+    for i, s in enumerate(seeds):
+        found = m["steps_to_find"][i][m["success_any"][i]]
+        rows.append(
+            {
+                "seed": s,
+                "trials": trials,
+                "successes": int(m["success_any"][i].sum()),
+                "success_rate": float(m["success_any"][i].mean()),
+                "agent_success_rate": float(np.mean(m["success"][i])),
+                "mean_steps": float(found.mean()) if len(found) else None,
+                "median_steps": float(np.median(found)) if len(found) else None,
+                "avg_reward": float(np.mean(m["avg_reward"][i])),
+                "revisit_fraction": float(np.mean(m["revisit_fraction"][i])),
+            }
+        )
+    return rows

@@ -34,8 +34,11 @@ def summarize_run(cfg, algos, online: dict, evaluation: dict) -> dict:
             row["final_avg_reward"] = _cell(r[:, -last:].mean(axis=1))
             m, h = mean_ci(online[algo.name]["success_any"].mean(axis=1))
             row["online_success_rate"] = {"mean": float(m), "ci95": float(h)}
-        for key in ("success_rate", "mean_steps", "agent_success_rate"):
-            row[key] = _cell([e[key] for e in evaluation[algo.name]])
+        rows = evaluation[algo.name]
+        row.update(protocol_cells(rows))
+        if "explore" in rows[0]:
+            row["explore"] = {"epsilon": rows[0]["explore"]["epsilon"],
+                              **protocol_cells([r["explore"] for r in rows])}
         table[algo.name] = row
     return {
         "algorithms": table,
@@ -43,26 +46,45 @@ def summarize_run(cfg, algos, online: dict, evaluation: dict) -> dict:
         "seeds": cfg.seed_list,
         "online_episodes": cfg.online_episodes,
         "eval_trials": cfg.eval_trials,
+        "eval_epsilon": cfg.eval_epsilon,
         "agents": cfg.agents,
         "comm_loss": cfg.comm.loss,
         "behaviors": cfg.offline.behaviors,
     }
 
 
+PROTOCOL_KEYS = ("success_rate", "agent_success_rate", "mean_steps", "median_steps",
+                 "revisit_fraction")
+
+
+def protocol_cells(rows) -> dict:
+    """Mean and 95 % CI over seeds of every number of the evaluation protocol."""
+    return {key: _cell([r.get(key) for r in rows]) for key in PROTOCOL_KEYS}
+
+
+def _pooled(rows) -> dict:
+    trials = sum(r["trials"] for r in rows)
+    k = sum(r["successes"] for r in rows)
+    steps = [r["mean_steps"] * r["successes"] for r in rows if r["successes"]]
+    return {
+        "trials": trials,
+        "successes": k,
+        "success_rate": k / trials,
+        "agent_success_rate": float(np.mean([r["agent_success_rate"] for r in rows])),
+        "mean_steps": float(np.sum(steps) / k) if k else None,
+        "revisit_fraction": float(np.mean([r["revisit_fraction"] for r in rows])),
+    }
+
+
 def pooled_evaluation(evaluation: dict) -> dict:
-    """Counts over all seeds per algorithm (what ``mbmarl evaluate`` prints)."""
+    """Counts over all seeds per algorithm (what ``mbmarl evaluate`` prints), greedy and,
+    where run, with the protocol's exploration (``explore``)."""
     out = {}
     for algo, rows in evaluation.items():
-        trials = sum(r["trials"] for r in rows)
-        k = sum(r["successes"] for r in rows)
-        steps = [r["mean_steps"] * r["successes"] for r in rows if r["successes"]]
-        out[algo] = {
-            "trials": trials,
-            "successes": k,
-            "success_rate": k / trials,
-            "mean_steps": float(np.sum(steps) / k) if k else None,
-            "per_seed": rows,
-        }
+        out[algo] = {**_pooled(rows), "per_seed": rows}
+        if "explore" in rows[0]:
+            out[algo]["explore"] = {"epsilon": rows[0]["explore"]["epsilon"],
+                                    **_pooled([r["explore"] for r in rows])}
     return out
 
 

@@ -125,7 +125,9 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None) -> dict:
                 sink.write(a.name, online[a.name], 0, seconds)
             log(f"{a.name}: {cfg.online_episodes} episodes x {len(seeds)} seeds ({seconds:.0f} s)")
 
-    evaluation = phases.evaluate(env, controllers, seeds, cfg.eval_trials, log)
+    evaluation = phases.evaluate(
+        env, controllers, seeds, cfg.eval_trials, cfg.eval_epsilon, log
+    )
     report.write_metrics(folder, online, seeds, evaluation)
     summary = report.summarize_run(cfg, algos, online, evaluation)
     summary["seconds"] = time.perf_counter() - t_start
@@ -138,11 +140,13 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None) -> dict:
     return summary
 
 
-def evaluate_run(path, trials: int, log=print) -> dict:
+def evaluate_run(path, trials: int, log=print, epsilon: float | None = None) -> dict:
     """Reload a run folder and evaluate its algorithms, with the default model-based searchers
     the environment serves beside them; pooled counts over seeds."""
     if trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {trials}")
+    if epsilon is not None and not 0 <= epsilon <= 1:
+        raise MbmarlError(f"--epsilon must be in [0, 1], got {epsilon}")
     folder = RunFolder(path)
     cfg, spec = folder.read_config()
     check_memory(trials_bytes(trials, cfg.seeds, cfg.agents), f"--trials {trials}")
@@ -153,5 +157,6 @@ def evaluate_run(path, trials: int, log=print) -> dict:
         if beside and a not in algos and not a.missing(spec.capabilities):
             algos.append(a)
     controllers = phases.load_controllers(folder, cfg, env, algos)
-    evaluation = phases.evaluate(env, controllers, cfg.seed_list, trials, log)
+    eps = cfg.eval_epsilon if epsilon is None else epsilon
+    evaluation = phases.evaluate(env, controllers, cfg.seed_list, trials, eps, log)
     return report.pooled_evaluation(evaluation)

@@ -119,13 +119,18 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
                                                                       {}).get("mean"),
                 "curve": [r["avg_reward"] for r in rows],
                 "success_curve": [r["success_any"] for r in rows],
-                **{k: ev[k] for k in ("trials", "successes", "success_rate",
-                                      "agent_success_rate", "mean_steps", "avg_reward")},
+                **{k: ev.get(k) for k in ("trials", "successes", "success_rate",
+                                          "agent_success_rate", "mean_steps", "median_steps",
+                                          "avg_reward", "revisit_fraction")},
+                "explore": ev.get("explore"),  # the protocol's epsilon evaluation
             }
         if needs_behaviors:
             ds = load_dataset(folder.dataset(s))
             result["collection_curve"] = [float(x) for x in np.asarray(ds["episode_avg_reward"])]
             bs = load_behaviors(folder.behaviors(s))
+            result["behaviors"] = {k: bs.info.get(k) for k in (
+                "chosen", "rewards", "scores", "pool_rewards", "pool_success_rate",
+                "noise_scales", "noise_agreement", "bcq_success_rate", "mean_pairwise_kl")}
             env = make_env(cfg.env_spec())
             states = int(cell.extra.get("action_states", 2000))
             dist = behavior_action_distributions(bs, env, states, seed=s)

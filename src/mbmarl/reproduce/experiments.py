@@ -160,9 +160,24 @@ LEFT_OUT = {"fig9": "needs Unreal Engine 4.26 and AirSim (BlueROV emulation): no
                     "here"}
 
 
-def plan(scale: Scale, only=None, seeds: int | None = None) -> dict:
+STUDIES = ("paper", "science")  # the paper's experiments; ours (mbmarl.reproduce.science)
+
+
+def study_experiments(study: str) -> dict:
+    if study == "science":
+        from mbmarl.reproduce import science
+
+        return science.EXPERIMENTS
+    return EXPERIMENTS
+
+
+def plan(scale: Scale, only=None, seeds: int | None = None, study: str = "paper") -> dict:
     """``{experiment: {condition: [Cell, ...]}}`` for the chosen experiments."""
-    k = scale.seeds if seeds is None else seeds
-    seed_list = list(range(k))
-    ids = list(EXPERIMENTS) if not only else only
-    return {e: EXPERIMENTS[e][1](scale, seed_list) for e in ids}
+    table = study_experiments(study)
+    if seeds is None:
+        from mbmarl.reproduce import science
+
+        seeds = scale.seeds if study == "paper" else science.SEEDS[scale.name]
+    seed_list = list(range(seeds))
+    ids = list(table) if not only else only
+    return {e: table[e][1](scale, seed_list) for e in ids}

@@ -19,7 +19,7 @@ from mbmarl import __version__
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import check_writable, dumps, name_lock, read_json_dict
 from mbmarl.reproduce.cells import Cell, run_cell
-from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
+from mbmarl.reproduce.experiments import SCALES, STUDIES, plan, study_experiments
 
 FORMAT = "mbmarl.reproduce"
 CELL = "mbmarl.reproduce.cell"
@@ -32,23 +32,27 @@ def write_atomic(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def check_request(scale: str, only, out: Path, seeds) -> None:
+def check_request(scale: str, only, out: Path, seeds, study: str = "paper") -> None:
     if scale not in SCALES:
         raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
-    unknown = [e for e in only or [] if e not in EXPERIMENTS]
+    if study not in STUDIES:
+        raise MbmarlError(f"unknown study {study!r} (choose from {', '.join(STUDIES)})")
+    table = study_experiments(study)
+    unknown = [e for e in only or [] if e not in table]
     if unknown:
         raise MbmarlError(f"unknown experiment id(s) {unknown} (choose from "
-                          f"{', '.join(EXPERIMENTS)})")
+                          f"{', '.join(table)})")
     if seeds is not None and seeds < 1:
         raise MbmarlError(f"--seeds must be >= 1, got {seeds}")
     check_writable(out)
     manifest = out / "reproduce.json"
     if manifest.is_file():
         m = read_json_dict(manifest, FORMAT, "reproduction folder")
-        if m.get("version") != __version__ or m.get("scale") != scale:
-            raise MbmarlError(f"{out}: holds cells of mbmarl {m.get('version')} at scale "
-                              f"{m.get('scale')!r}, not {__version__} at {scale!r}; choose "
-                              f"another --out")
+        made = (m.get("version"), m.get("scale"), m.get("study", "paper"))
+        if made != (__version__, scale, study):
+            raise MbmarlError(f"{out}: holds cells of mbmarl {made[0]} at scale {made[1]!r} "
+                              f"(study {made[2]}), not {__version__} at {scale!r} (study "
+                              f"{study}); choose another --out")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise MbmarlError(f"{out}: exists and is not a reproduction folder")
 
@@ -87,20 +91,21 @@ def _quiet(msg):
 
 
 def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
-              backend: str = "local", address=None, log=print) -> dict:
-    out = Path(out if out is not None else f"results/{scale}")
-    check_request(scale, only, out, seeds)
+              backend: str = "local", address=None, log=print, study: str = "paper") -> dict:
+    default = f"results/{scale}" if study == "paper" else f"results/{study}-{scale}"
+    out = Path(out if out is not None else default)
+    check_request(scale, only, out, seeds, study)
     if backend not in ("local", "ray"):
         raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
     sc = SCALES[scale]
-    experiments = plan(sc, only, seeds)
+    experiments = plan(sc, only, seeds, study)
     cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
     done_dir = out / "cells"
     ray = connect_ray(address) if backend == "ray" else None
     out.parent.mkdir(parents=True, exist_ok=True)
     with name_lock(out.parent, out.name):
         write_atomic(out / "reproduce.json", {"format": FORMAT, "version": __version__,
-                                              "scale": scale})
+                                              "scale": scale, "study": study})
         todo = [c for k, c in cells.items() if not (done_dir / f"{k}.json").is_file()]
         log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
             f"{len(todo)} to run (about {len(todo) * sc.est_cell_s / 60:.0f} min on a 2-core "
@@ -122,7 +127,10 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
             _run_on_ray(ray, todo, out, finished)
         results = {k: read_json_dict(done_dir / f"{k}.json", CELL, "reproduction cell")["result"]
                    for k in cells}
-    from mbmarl.reproduce.report import write_report
+    if study == "science":
+        from mbmarl.reproduce.science_report import write_report
+    else:
+        from mbmarl.reproduce.report import write_report
 
     return write_report(experiments, results, sc, out)
 

@@ -1,0 +1,75 @@
+"""The science study (``mbmarl reproduce --study science``): why MBMARL loses on our default
+field, question by question, every controller under the same evaluation protocol.
+
+Every cell is an ordinary run (4 agents, p 0.5, interval 10, 3 behaviors, the default field)
+that trains MBMARL and evaluates, at the same agent count and on the same starts, MBMARL, its
+two ablations (uniform random switching among the same behaviors; the single behavior the
+filter scored highest), plain BCQ and gradient ascent, each greedy and with epsilon 0.05 on
+actions. The questions, one table each:
+
+- ``selector``: does the learned selector beat random switching and the best single behavior?
+- ``filter``: the paper's filter (above-median reward, then largest KLV) against the top n by
+  score and "diverse among the good" (within a margin of the best, then largest KLV), scored
+  by the paper's reward or by success;
+- ``noise``: R&ESN noise scale 0.03 / 0.1 / 0.3 / 1 (the paper) and a scale calibrated at every
+  R&ESN so that the copies agree with BCQ's action on 80 % of the test states;
+- ``data``: how success depends on the number of collection episodes;
+- ``epochs``: BCQ trained past the point where the pool is full.
+
+Each question's first condition is the base (the paper's filter, noise 1, the scale's data),
+the same cells as ``selector``; the answers compare every other condition with it.
+"""
+
+from __future__ import annotations
+
+from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.reproduce.cells import Cell
+from mbmarl.reproduce.experiments import config
+
+CONTROLLERS = [MBMARL, RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT]
+SEEDS = {"smoke": 1, "quick": 10, "paper": 10}  # at least 10 where it is meant to decide
+
+
+def _cells(scale, seeds, **more) -> list[Cell]:
+    cfg = config(scale, algorithms=CONTROLLERS, **more)
+    return [Cell("run", cfg, s, {}) for s in seeds]
+
+
+def selector(scale, seeds):
+    return {"base": _cells(scale, seeds)}
+
+
+def filter_(scale, seeds):
+    return {"paper (reward)": _cells(scale, seeds),
+            "top (reward)": _cells(scale, seeds, offline={"filter": "top"}),
+            "top (success)": _cells(scale, seeds, offline={"filter": "top", "score": "success"}),
+            "diverse-good (success)": _cells(scale, seeds, offline={
+                "filter": "diverse-good", "score": "success", "filter_margin": 0.1})}
+
+
+def noise(scale, seeds):
+    out = {"scale 1 (paper)": _cells(scale, seeds)}
+    out |= {f"scale {s}": _cells(scale, seeds, offline={"noise_scale": s})
+            for s in (0.3, 0.1, 0.03)}
+    out["agreement 0.8"] = _cells(scale, seeds, offline={"noise_agreement": 0.8})
+    return out
+
+
+def data(scale, seeds):
+    base = scale.base.get("collect", {}).get("episodes", 100)
+    return {f"{base} episodes": _cells(scale, seeds),
+            f"{base * 3} episodes": _cells(scale, seeds, collect={"episodes": base * 3})}
+
+
+def epochs(scale, seeds):
+    return {"until the pool is full": _cells(scale, seeds),
+            "18 epochs": _cells(scale, seeds, offline={"epochs": 18})}
+
+
+EXPERIMENTS = {
+    "selector": ("learned selector vs random switching vs the best single behavior", selector),
+    "filter": ("which behavior filter", filter_),
+    "noise": ("which R&ESN noise", noise),
+    "data": ("success vs the size of the offline data set", data),
+    "epochs": ("BCQ epochs", epochs),
+}

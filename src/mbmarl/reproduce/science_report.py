@@ -1,0 +1,155 @@
+"""The science study's report: one table per question, every controller under the same
+protocol (greedy and with epsilon on actions, per-agent and any-agent success, steps to the
+source among the successes, revisits), mean and 95 % CI over seeds.
+
+Answer rule (stated in the report): "A beats B" when Welch's t-test on the per-seed per-agent
+success rates rejects equality at 5 % (two-sided) with A's mean above; "B beats A" when it
+rejects the other way; "no difference shown" otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbmarl.algos.registry import BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.reproduce.report import _fmt, _stat, welch
+from mbmarl.reproduce.science import EXPERIMENTS
+
+METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
+           "revisit_fraction")
+SHOWN = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
+         ("mean_steps", "mean steps"), ("revisit_fraction", "revisits"))
+
+
+def summarize(experiments: dict, results: dict) -> dict:
+    out = {}
+    for exp, conds in experiments.items():
+        table = {}
+        for cond, cells in conds.items():
+            rs = [results[c.key] for c in cells]
+            row = {"seeds": [c.seed for c in cells], "algorithms": {}}
+            for a in rs[0]["algorithms"]:
+                got = [r["algorithms"][a] for r in rs]
+                st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
+                if all(g.get("explore") for g in got):
+                    st["explore"] = {m: _stat([g["explore"].get(m) for g in got])
+                                     for m in METRICS}
+                    st["explore"]["epsilon"] = got[0]["explore"]["epsilon"]
+                row["algorithms"][a] = st
+            beh = [r.get("behaviors") or {} for r in rs]
+            row["bcq_success_rate"] = _stat([b.get("bcq_success_rate") for b in beh])
+            row["noise_agreement"] = _stat([np.mean(b["noise_agreement"]) if b.get(
+                "noise_agreement") else None for b in beh])
+            table[cond] = row
+        out[exp] = table
+    return out
+
+
+def _seeds(row, algo, explore: bool):
+    st = row["algorithms"].get(algo, {})
+    st = st.get("explore", {}) if explore else st
+    return st.get("agent_success_rate", {}).get("per_seed", [])
+
+
+def _say(w: dict, a: str, b: str) -> str:
+    if w["p"] is None or w["verdict"] == "inconclusive":
+        return f"no difference shown between {a} and {b}"
+    return f"{a} beats {b}" if w["verdict"] == "reproduced" else f"{b} beats {a}"
+
+
+def answers(s: dict) -> list[dict]:
+    """Per question: the comparisons that answer it (per-agent success, greedy and epsilon)."""
+    out = []
+    for explore in (True, False):
+        how = "epsilon" if explore else "greedy"
+        if "selector" in s:
+            row = s["selector"]["base"]
+            for other in (RANDOM_SWITCH, BEST_BEHAVIOR, GRADIENT):
+                w = welch(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
+                          f"{MBMARL} vs {other} ({how})")
+                out.append({"question": "selector", **w, "answer": _say(w, MBMARL, other)})
+        for exp in ("filter", "noise", "data", "epochs"):
+            if exp not in s:
+                continue
+            conds = list(s[exp])
+            base = conds[0]  # the study lists the base condition first
+            for algo in (MBMARL, RANDOM_SWITCH):
+                for cond in conds:
+                    if cond == base:
+                        continue
+                    w = welch(_seeds(s[exp][cond], algo, explore),
+                              _seeds(s[exp][base], algo, explore),
+                              f"{algo}: {cond} vs {base} ({how})")
+                    out.append({"question": exp, **w,
+                                "answer": _say(w, f"{cond}", f"{base}") + f" for {algo}"})
+    return out
+
+
+def _figure(exp: str, table: dict, out):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conds = list(table)
+    algos = list(table[conds[0]]["algorithms"])
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    width = 0.8 / len(algos)
+    for ax, explore in zip(axes, (False, True), strict=True):
+        for j, a in enumerate(algos):
+            st = [table[c]["algorithms"][a] for c in conds]
+            st = [x.get("explore", {}) if explore else x for x in st]
+            m = [x.get("agent_success_rate", {}).get("mean") or 0 for x in st]
+            h = [x.get("agent_success_rate", {}).get("ci95") or 0 for x in st]
+            ax.bar(np.arange(len(conds)) + j * width, m, width, yerr=h, label=a, capsize=2)
+        ax.set_xticks(np.arange(len(conds)) + 0.4 - width / 2, conds, rotation=15, fontsize=8)
+        ax.set_title("with epsilon on actions" if explore else "greedy")
+    axes[0].set_ylabel("success per agent (mean, 95 % CI)")
+    axes[1].legend(fontsize=7)
+    fig.suptitle(f"{exp}: {EXPERIMENTS[exp][0]}")
+    fig.tight_layout()
+    path = out / "figures" / f"{exp}.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(experiments: dict, results: dict, scale, out) -> dict:
+    from mbmarl.reproduce import science
+    from mbmarl.reproduce.runner import write_atomic
+
+    s = summarize(experiments, results)
+    ans = answers(s)
+    figs = {e: str(_figure(e, t, out).relative_to(out)) for e, t in s.items()}
+    doc = {"study": "science", "scale": scale.name, "experiments": s, "answers": ans,
+           "figures": figs}
+    write_atomic(out / "results.json", doc)
+    lines = [f"# Science study (scale `{scale.name}`)", "", science.__doc__.strip(), "",
+             __doc__.split("\n\n", 1)[1].strip(), ""]
+    lines += ["## Answers", "", "| question | comparison | A | B | p | answer |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    for a in ans:
+        am = "-" if a["a_mean"] is None else f"{a['a_mean']:.3g}"
+        bm = "-" if a["b_mean"] is None else f"{a['b_mean']:.3g}"
+        p = "-" if a["p"] is None else f"{a['p']:.2g}"
+        lines.append(f"| {a['question']} | {a['comparison']} | {am} | {bm} | {p} | "
+                     f"{a['answer']} |")
+    for exp, table in s.items():
+        lines += ["", f"## {exp}: {EXPERIMENTS[exp][0]}", "", f"![{exp}]({figs[exp]})", ""]
+        eps = next((st["explore"]["epsilon"] for row in table.values()
+                    for st in row["algorithms"].values() if "explore" in st), None)
+        head = [n for _, n in SHOWN] + [f"ε {eps}: {n}" for _, n in SHOWN[:2]]
+        lines += ["| condition | controller | " + " | ".join(head) + " |",
+                  "| --- | --- | " + " | ".join("---" for _ in head) + " |"]
+        for cond, row in table.items():
+            for a, st in row["algorithms"].items():
+                cells = [_fmt(st[m]) for m, _ in SHOWN]
+                cells += [_fmt(st.get("explore", {}).get(m)) for m, _ in SHOWN[:2]]
+                lines.append(f"| {cond} | {a} | " + " | ".join(cells) + " |")
+        lines.append("")
+    tmp = out / ".report.md.part"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(out / "report.md")
+    return {"out": str(out), "cells": len(results),
+            "answers": [f"{a['comparison']}: {a['answer']}" for a in ans]}

@@ -1,0 +1,97 @@
+"""The science study: its plan (the questions share the base cells and each condition changes
+only its own option) and its report on made-up cells with known answers."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from mbmarl import __version__, cli
+from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.reproduce import science
+from mbmarl.reproduce.experiments import SCALES, plan
+from mbmarl.reproduce.science_report import write_report
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def test_plan_shares_the_base_and_changes_one_option_per_condition():
+    p = plan(SCALES["quick"], study="science")
+    assert list(p) == list(science.EXPERIMENTS)
+    base = p["selector"]["base"]
+    assert len(base) == 10 and [c.seed for c in base] == list(range(10))
+    assert base[0].config["algorithms"] == [MBMARL, RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT]
+    keys = {c.key for c in base}
+    want = {"filter": {"offline.filter", "offline.score", "offline.filter_margin"},
+            "noise": {"offline.noise_scale", "offline.noise_agreement"},
+            "data": {"collect.episodes"}, "epochs": {"offline.epochs"}}
+    ref = _flat(base[0].resolved())
+    for exp, conds in p.items():
+        first = list(conds.values())[0]
+        assert {c.key for c in first} == keys  # every question starts from the base cells
+        for cells in list(conds.values())[1:]:
+            changed = {k for k, v in _flat(cells[0].resolved()).items() if ref[k] != v}
+            assert changed and changed <= want[exp], (exp, changed)
+            assert not {c.key for c in cells} & keys
+
+
+def _result(mbmarl, rand, seed):
+    def algo(x):
+        return {"agent_success_rate": x, "success_rate": min(1.0, 2 * x), "mean_steps": 100.0,
+                "median_steps": 90.0, "revisit_fraction": 0.5,
+                "explore": {"epsilon": 0.05, "agent_success_rate": x + 0.1,
+                            "success_rate": min(1.0, 2 * x + 0.1), "mean_steps": 80.0,
+                            "median_steps": 70.0, "revisit_fraction": 0.2}}
+
+    jitter = 0.01 * (seed % 3)
+    return {"algorithms": {MBMARL: algo(mbmarl + jitter), RANDOM_SWITCH: algo(rand + jitter),
+                           BEST_BEHAVIOR: algo(rand + jitter), GRADIENT: algo(0.3 + jitter)},
+            "behaviors": {"bcq_success_rate": 0.1, "noise_agreement": [0.5, 0.6]}}
+
+
+def test_report_answers_by_welch_on_per_agent_success(tmp_path):
+    sc = SCALES["quick"]
+    exps = plan(sc, only=["selector", "noise"], seeds=4, study="science")
+    results = {}
+    for conds in exps.values():
+        for cond, cells in conds.items():
+            for c in cells:
+                # random switching clearly beats the selector; noise 0.1 clearly helps it
+                boost = 0.3 if cond == "scale 0.1" else 0.0
+                results[c.key] = _result(0.1, 0.4 + boost, c.seed)
+    summary = write_report(exps, results, sc, tmp_path)
+    doc = json.loads((tmp_path / "results.json").read_text())
+    ans = {a["comparison"]: a["answer"] for a in doc["answers"]}
+    assert ans["mbmarl vs random-switch (epsilon)"] == "random-switch beats mbmarl"
+    assert ans["random-switch: scale 0.1 vs scale 1 (paper) (greedy)"].startswith(
+        "scale 0.1 beats scale 1 (paper)")
+    assert ans["random-switch: scale 0.3 vs scale 1 (paper) (greedy)"].startswith(
+        "no difference shown")
+    row = doc["experiments"]["selector"]["base"]["algorithms"][MBMARL]
+    assert row["agent_success_rate"]["n"] == 4
+    np.testing.assert_allclose(row["explore"]["agent_success_rate"]["mean"],
+                               row["agent_success_rate"]["mean"] + 0.1)
+    report = (tmp_path / "report.md").read_text()
+    assert "## noise" in report and "Welch" in report and "figures/noise.png" in report
+    assert (tmp_path / "figures/selector.png").is_file()
+    assert summary["cells"] == len(results)
+
+
+def test_unknown_study_and_another_studys_folder_are_refused(tmp_path, capsys):
+    out = tmp_path / "x"
+    assert cli.main(["reproduce", "--study", "bogus", "--out", str(out)]) == 2
+    assert "unknown study" in capsys.readouterr().err and not out.exists()
+    out.mkdir()
+    (out / "reproduce.json").write_text(json.dumps(
+        {"format": "mbmarl.reproduce", "version": __version__, "scale": "smoke", "study": "paper"}))
+    assert cli.main(["reproduce", "--study", "science", "--out", str(out)]) == 2
+    assert "study paper" in capsys.readouterr().err
