@@ -42,6 +42,7 @@ NEEDS = frozenset({"behaviors", "comm", "concentration"})
 # name one (the reproduction's experiments and claims, the export of MBMARL's selectors).
 MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "gradient"
 RANDOM_SWITCH, BEST_BEHAVIOR = "random-switch", "best-behavior"  # MBMARL's ablations
+INFOTAXIS = "infotaxis"
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -51,6 +52,7 @@ BUILTIN = (
     "mbmarl.algos.reinforce",
     "mbmarl.algos.gradient",
     "mbmarl.algos.switching",
+    "mbmarl.algos.infotaxis",
 )
 
 
@@ -69,6 +71,7 @@ class Algorithm:
     shortcuts: tuple[str, ...] = ()  # fields of its section offered as ``mbmarl run`` flags
     runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs["settings"]
     borrows: bool = False  # reads another algorithm's section (an ablation of that algorithm)
+    memory: Callable | None = None  # (env, its section, trials) -> bytes its evaluation needs
 
     def __post_init__(self):
         if not self.needs <= NEEDS:
@@ -82,8 +85,9 @@ class Algorithm:
 
     @property
     def standalone(self) -> bool:
-        """Needs neither training nor behaviors (a model-based searcher): runs on its own."""
-        return not self.learns_online and not self.needs - {"concentration"}
+        """Needs neither training nor behaviors (a model-based searcher, which may talk over
+        the link): runs on its own."""
+        return not self.learns_online and not self.needs - {"concentration", "comm"}
 
     @property
     def config_section(self) -> str | None:

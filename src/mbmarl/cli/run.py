@@ -165,8 +165,24 @@ def baseline(args):
         raise MbmarlError(
             f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
         )
-    ctl = algo.controller(None, {}, None, env)
+    section = None
+    if algo.config is not None:
+        from mbmarl import config as C
+
+        data = {}
+        for text in getattr(args, "set", None) or []:
+            C.merge(data, *C.parse_override(text))
+        section = C.build(algo.config, data, f"{algo.config_section}.")
+        section.validate()
+    elif getattr(args, "set", None):
+        raise MbmarlError(f"{algo.name} has no options to --set")
+    if not 0 <= args.comm_loss <= 1:
+        raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
+    inputs = {"comm_loss": args.comm_loss} if "comm" in algo.needs else {}
     need = trials_bytes(args.trials, 1, env.num_agents, env.obs_dim)
+    if algo.memory is not None:
+        need += algo.memory(env, section, args.trials)
+    ctl = algo.controller(None, inputs, section, env)
     if getattr(args, "plot", None):
         need += rows_bytes(args.trials, env.max_steps, env.num_agents, env.obs_dim)
     check_memory(need, f"--trials {args.trials}")
@@ -208,6 +224,10 @@ def add_parsers(sub) -> None:
     bl.add_argument("--trials", type=int, default=100)
     bl.add_argument("--seed", type=int, default=0)
     env_args(bl, agents=1)
+    bl.add_argument("--comm-loss", type=float, default=0.5,
+                    help="message loss p for searchers that talk (infotaxis)")
+    bl.add_argument("--set", action="append", metavar="KEY=VALUE",
+                    help="an option of the searcher's section, e.g. space_aware=true")
     bl.add_argument("--plot", help="draw trajectories over the field to this file")
     bl.add_argument("--json", action="store_true")
     bl.set_defaults(func=cmd_baseline)

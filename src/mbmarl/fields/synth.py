@@ -204,7 +204,9 @@ def steady_plume(
         points,
         conc / conc.max(),
         name="steady-plume",
-        meta={"generator": "steady-advection-diffusion"},
+        # the physics a model-based searcher may know (never the source)
+        meta={"generator": "steady-advection-diffusion", "current": float(current),
+              "diffusivity": float(diffusivity)},
     )
 
 
