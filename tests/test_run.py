@@ -216,6 +216,7 @@ def test_run_folder_holds_everything(run_dir):
     ):
         assert (run_dir / rel).is_file(), rel
     assert not list(run_dir.parent.glob("*.part"))
+    assert json.loads((run_dir / "config.json").read_text())["preset"] == "paper"
 
 
 def test_summary_has_every_algorithm_with_cis(run_dir):
@@ -315,6 +316,10 @@ def test_existing_run_folder_is_refused(run_dir, capsys):
         (["--set", "offline.bcq.tau=high"], "tau"),
         (["--seeds", "0"], "seeds"),
         (["--set", "algorithms=[mbmarl, magic]"], "magic"),
+        (["--preset", "bogus"], "unknown preset"),
+        (["--set", "eval_epsilon=1.5"], "eval_epsilon"),
+        (["--set", "offline.filter=best"], "filter"),
+        (["--set", "offline.noise_agreement=1"], "noise_agreement"),
     ],
 )
 def test_bad_run_options_give_one_line_and_exit_2(args, needle, tmp_path, capsys):
@@ -355,3 +360,23 @@ def test_mean_ci_known_answer():
     m, h = mean_ci(np.array([1.0, 2.0, 3.0]))
     assert m == pytest.approx(2.0)
     assert h == pytest.approx(4.302652729911275 * 1.0 / np.sqrt(3))
+
+
+def test_a_preset_applies_first_and_everything_else_overrides_it(tmp_path, monkeypatch):
+    from mbmarl import presets
+    from mbmarl.cli import build_parser
+    from mbmarl.cli.run import resolve_run_config
+
+    monkeypatch.setitem(presets.PRESETS, "mine", presets.Preset(
+        {"seeds": 2, "comm": {"loss": 0.3}, "offline": {"noise_scale": 0.1}}, "a test preset"))
+    (tmp_path / "c.yaml").write_text("comm:\n  loss: 0.7\n")
+
+    def resolve(*argv):
+        return resolve_run_config(build_parser().parse_args(["run", *argv]))
+
+    cfg = resolve("--preset", "mine")
+    assert (cfg.seeds, cfg.comm.loss, cfg.offline.noise_scale) == (2, 0.3, 0.1)
+    cfg = resolve("--preset", "mine", "--config", str(tmp_path / "c.yaml"), "--set", "seeds=4")
+    assert (cfg.seeds, cfg.comm.loss, cfg.offline.noise_scale) == (4, 0.7, 0.1)
+    assert resolve().to_dict() == RunConfig().to_dict()  # paper: the defaults, exactly
+    assert presets.preset_values("paper") == {}

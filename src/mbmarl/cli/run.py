@@ -38,8 +38,11 @@ def run_flags() -> dict:
 def resolve_run_config(args):
     from mbmarl import config as C
     from mbmarl.pipeline import RunConfig
+    from mbmarl.presets import preset_values
 
-    data = C.load_config_file(args.config) if args.config else {}
+    data = preset_values(getattr(args, "preset", None) or "paper")
+    for path, value in _leaves(C.load_config_file(args.config) if args.config else {}):
+        C.merge(data, path, value)
     for flag, key in run_flags().items():
         value = getattr(args, flag, None)
         if value is not None:
@@ -49,6 +52,14 @@ def resolve_run_config(args):
     cfg = RunConfig.from_dict(data)
     cfg.validate()
     return cfg
+
+
+def _leaves(d: dict, prefix=()):
+    for k, v in d.items():
+        if isinstance(v, dict):  # a section: its values, one by one (an empty one sets nothing)
+            yield from _leaves(v, (*prefix, k))
+        else:
+            yield [*prefix, k], v
 
 
 def _fmt(cell) -> str:
@@ -95,14 +106,15 @@ def cmd_run(args) -> int:
     timed = lambda m: log(f"[{time.perf_counter() - t0:6.1f} s] {m}")
     if args.resume:
         given = [f for f in run_flags() if getattr(args, f, None) is not None]
-        if given or args.config or args.set:
+        if given or args.config or args.set or args.preset:
             raise MbmarlError("--resume continues with the saved config: drop the other options")
         summary = resume(
             args.resume, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard
         )
     else:
         cfg = resolve_run_config(args)
-        summary = run(cfg, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard)
+        summary = run(cfg, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard,
+                      preset=args.preset or "paper")
 
     def human(s):
         results_table(
@@ -233,6 +245,9 @@ def add_parsers(sub) -> None:
     bl.set_defaults(func=cmd_baseline)
 
     run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
+    run.add_argument("--preset", default=None,
+                     help="named configuration applied first (default: paper, the paper's "
+                     "values); --config, the flags and --set override it")
     run.add_argument("--config", help="YAML, TOML or JSON file with run options")
     run.add_argument(
         "--set",

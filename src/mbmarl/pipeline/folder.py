@@ -55,10 +55,18 @@ class RunFolder:
 
     # ---- config ----------------------------------------------------------------------------
 
-    def write_config(self, cfg, spec) -> None:
-        write_json(
-            self.config, {"format": FORMAT, "run": cfg.to_dict(), "env_spec": spec.to_dict()}
-        )
+    def write_config(self, cfg, spec, preset: str | None = None) -> None:
+        doc = {"format": FORMAT, "run": cfg.to_dict(), "env_spec": spec.to_dict()}
+        if preset is not None:
+            doc["preset"] = preset  # what the values were resolved from (they are in "run")
+        write_json(self.config, doc)
+
+    def preset(self) -> str | None:
+        """The preset named in config.json, if any."""
+        try:
+            return read_json_dict(self.config, FORMAT, "run folder").get("preset")
+        except MbmarlError:
+            return None
 
     def read_config(self, complete: bool = True):
         """``(RunConfig, EnvSpec)`` as recorded, validated like a new run's (a ``complete``

@@ -26,8 +26,10 @@ from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import RunFolder
 
 
-def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None) -> dict:
-    """Run the whole job; returns the summary (also written to the run folder). With
+def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
+        preset: str | None = None) -> dict:
+    """Run the whole job; returns the summary (also written to the run folder); ``preset``
+    names the preset the config was resolved from (recorded in config.json). With
     ``tensorboard`` (a folder), the online metrics also go to TensorBoard event files under
     ``<tensorboard>/<name>/<algorithm>/seed<s>`` (:mod:`mbmarl.tensorboard`)."""
     cfg.validate()
@@ -40,7 +42,7 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None) -> d
         for left in partial_folders(out):
             log(f"note: {left} holds an interrupted run of this name (--resume continues it)")
         with atomic_folder(out, overwrite=True) as tmp, _sink(board, cfg, False, log) as sink:
-            summary = _run(cfg, algos, RunFolder(tmp), log, sink)
+            summary = _run(cfg, algos, RunFolder(tmp), log, sink, preset)
     summary["run_dir"] = str(out)
     return summary
 
@@ -56,6 +58,7 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
         if not left:
             raise MbmarlError(f"{out}: no interrupted run of this name to resume")
         cfg, _ = RunFolder(left[0]).read_config(complete=False)
+        preset = RunFolder(left[0]).preset()
         if out.exists() and not overwrite:
             raise MbmarlError(f"{out}: run folder exists (pass --overwrite to replace it)")
         log(f"resuming {out} from {left[0].name}")
@@ -63,7 +66,7 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
             atomic_folder(out, overwrite=True, reuse=left[0]) as tmp,
             _sink(board, cfg, True, log) as sink,
         ):
-            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink)
+            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink, preset)
     summary["run_dir"] = str(out)
     return summary
 
@@ -100,10 +103,10 @@ def execute(cfg, algos, folder: RunFolder, log=print, sink=None) -> dict:
     return _run(cfg, algos, folder, log, sink)
 
 
-def _run(cfg, algos, folder: RunFolder, log, sink=None) -> dict:
+def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     t_start = time.perf_counter()
     env = make_env(cfg.env_spec())
-    folder.write_config(cfg, env.spec)
+    folder.write_config(cfg, env.spec, preset)
     seeds = cfg.seed_list
 
     datasets, behavior_sets = [], []
