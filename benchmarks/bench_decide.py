@@ -1,0 +1,85 @@
+"""Time per decision of the controllers on the default field: how long one agent waits for its
+next move, infotaxis (its belief at two resolutions) against gradient ascent and the learned
+controllers (a trained run's MBMARL selectors and plain BCQ, when ``--run`` names one).
+
+Each controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
+observations from reset (after a warm-up call); the number is wall time per call over the
+agent count. On a robot each agent decides alone, so per agent is the figure that matters.
+
+    python benchmarks/bench_decide.py --json [--run runs/default] [--agents 4] [--calls 200]
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+
+from mbmarl.cli.common import ScriptParser, run_script, table
+
+
+def _time(ctl, obs, calls: int) -> float:
+    act = jax.jit(ctl.act)
+    cs = ctl.init(jax.random.PRNGKey(0), obs)
+    a, cs = act(jax.random.PRNGKey(1), cs, obs)
+    jax.block_until_ready(a)
+    t0 = time.perf_counter()
+    for i in range(calls):
+        a, cs = act(jax.random.PRNGKey(i), cs, obs)
+    jax.block_until_ready(a)
+    return (time.perf_counter() - t0) / calls
+
+
+def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
+    from mbmarl.algos.gradient import gradient_ascent
+    from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_controller
+    from mbmarl.envs import PlumeEnv
+    from mbmarl.fields import default_field
+
+    env = PlumeEnv(default_field(), agents)
+    obs, _ = env.reset(jax.random.PRNGKey(0), env.default_params())
+    ctls = {"gradient": gradient_ascent(env.num_actions)}
+    for spacing in (2.0, 4.0):
+        m = build_model(env, InfotaxisConfig(belief_spacing=spacing))
+        ctls[f"infotaxis ({m.cells.shape[0]} cells, {spacing:g} m)"] = infotaxis_controller(m, 0.5)
+    if run:
+        from mbmarl.pipeline import phases
+        from mbmarl.pipeline.folder import RunFolder
+
+        folder = RunFolder(run)
+        cfg, spec = folder.read_config()
+        from mbmarl.envs.registry import make_env
+
+        renv = make_env(spec)
+        algos = [a for a in cfg.chosen() if a.name in ("mbmarl", "bcq")]
+        for name, (factory, trees) in phases.load_controllers(folder, cfg, renv, algos).items():
+            tree = jax.tree_util.tree_map(lambda x: x[0], trees)
+            ctls[f"{name} (run {run})"] = factory(tree)
+        obs_run, _ = renv.reset(jax.random.PRNGKey(0), renv.default_params())
+    rows = []
+    for name, ctl in ctls.items():
+        o = obs_run if "(run " in name else obs
+        per_call = _time(ctl, o, calls)
+        rows.append({"controller": name, "agents": int(o.shape[0]),
+                     "per_agent_decision_us": 1e6 * per_call / o.shape[0]})
+    return {"device": jax.devices()[0].device_kind, "calls": calls, "results": rows}
+
+
+def main(argv=None) -> int:
+    p = ScriptParser(description=__doc__.splitlines()[0])
+    p.add_argument("--agents", type=int, default=4)
+    p.add_argument("--calls", type=int, default=200)
+    p.add_argument("--run", default=None, help="a run folder: also time its MBMARL and BCQ")
+    p.add_argument("--json", action="store_true")
+
+    args = p.parse_args(argv)
+
+    def human(o):
+        table("time per decision (µs per agent)",
+              [(r["controller"], f"{r['per_agent_decision_us']:.1f}") for r in o["results"]])
+
+    return run_script(args, lambda: bench_decide(args.agents, args.calls, args.run), human)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
