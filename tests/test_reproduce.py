@@ -78,6 +78,12 @@ def test_a_cell_key_changes_with_any_setting_and_not_with_spelling():
     assert a.key == Cell("run", {"comm": {"loss": 0.5}}, 0).key  # 4 agents is the default
     assert a.key != Cell("run", {"agents": 4, "comm": {"loss": 0.2}}, 0).key
     assert a.key != Cell("run", {"agents": 4}, 1).key
+    # an algorithm's section matters to the cells that run it, and only to those
+    bcq = {"algorithms": ["bcq"]}
+    assert Cell("run", bcq, 0).key == Cell("run", {**bcq, "maac": {"actor_lr": 0.1}}, 0).key
+    assert Cell("run", bcq, 0).key != Cell("run", {**bcq, "offline": {"behaviors": 4}}, 0).key
+    maac = {"algorithms": ["maac"]}
+    assert Cell("run", maac, 0).key != Cell("run", {**maac, "maac": {"actor_lr": 0.1}}, 0).key
 
 
 def test_welch_verdicts():

@@ -36,10 +36,15 @@ class Cell:
     extra: dict = field(default_factory=dict)  # e.g. the embedded test's missions
 
     def resolved(self) -> dict:
+        """The resolved configuration, less the sections of algorithms the cell does not run
+        (they cannot change its result, and a new algorithm must not orphan finished cells)."""
+        from mbmarl.algos import registry
         from mbmarl.pipeline.config import RunConfig
 
         cfg = RunConfig.from_dict({**self.config, "seed": self.seed, "seeds": 1, "name": "cell"})
-        return cfg.to_dict()
+        used = {a.config_section for a in cfg.chosen()}
+        return {k: v for k, v in cfg.to_dict().items()
+                if k not in registry.sections() or k in used}
 
     @property
     def key(self) -> str:

@@ -14,7 +14,10 @@ actions. The questions, one table each:
 - ``noise``: R&ESN noise scale 0.03 / 0.1 / 0.3 / 1 (the paper) and a scale calibrated at every
   R&ESN so that the copies agree with BCQ's action on 80 % of the test states;
 - ``data``: how success depends on the number of collection episodes;
-- ``epochs``: BCQ trained past the point where the pool is full.
+- ``epochs``: BCQ trained past the point where the pool is full;
+- ``fields``: every preset (``paper``, and ours) unchanged on the default field, on another
+  seed of its generator with other knobs, and on a user-style survey CSV (an irregular, offset
+  point cloud), made by ``results/science/fields/make_fields.sh``.
 
 Each question's first condition is the base (the paper's filter, noise 1, the scale's data),
 the same cells as ``selector``; the answers compare every other condition with it.
@@ -66,10 +69,31 @@ def epochs(scale, seeds):
             "18 epochs": _cells(scale, seeds, offline={"epochs": 18})}
 
 
+FIELDS = {  # the default field and two it was not tuned on (results/science/fields/)
+    "default": None,
+    "plume-b": "results/science/fields/plume-b.npz",
+    "survey-c": "results/science/fields/survey-c.csv",
+}
+
+
+def fields(scale, seeds):
+    """Every preset (the paper's and ours) unchanged on every field."""
+    from mbmarl.presets import PRESETS, preset_values
+
+    out = {}
+    for name in PRESETS:
+        for label, path in FIELDS.items():
+            more = {"field": path} if path else {}
+            out[f"{name} @ {label}"] = _cells(scale, seeds, **{**preset_values(name), **more})
+    return out
+
+
 EXPERIMENTS = {
     "selector": ("learned selector vs random switching vs the best single behavior", selector),
     "filter": ("which behavior filter", filter_),
     "noise": ("which R&ESN noise", noise),
     "data": ("success vs the size of the offline data set", data),
     "epochs": ("BCQ epochs", epochs),
+    "fields": ("every preset on the default field and on two fields it was not tuned on",
+               fields),
 }

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbmarl.algos.registry import BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
 from mbmarl.reproduce.report import _fmt, _stat, welch
 from mbmarl.reproduce.science import EXPERIMENTS
 
@@ -68,6 +68,14 @@ def answers(s: dict) -> list[dict]:
                 w = welch(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
                           f"{MBMARL} vs {other} ({how})")
                 out.append({"question": "selector", **w, "answer": _say(w, MBMARL, other)})
+        if "fields" in s:
+            for cond, row in s["fields"].items():
+                for method in (MBMARL, RANDOM_SWITCH):
+                    for other in (GRADIENT, BCQ):
+                        w = welch(_seeds(row, method, explore), _seeds(row, other, explore),
+                                  f"{cond}: {method} vs {other} ({how})")
+                        out.append({"question": "fields", **w,
+                                    "answer": _say(w, method, other)})
         for exp in ("filter", "noise", "data", "epochs"):
             if exp not in s:
                 continue
