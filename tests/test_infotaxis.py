@@ -102,3 +102,17 @@ def test_a_field_without_knobs_uses_the_defaults_and_says_so(make_grid_field, ca
                                              threshold=0.01))
     assert float(given.current) == pytest.approx(0.2)
     assert float(jnp.exp(given.log_tau)) == pytest.approx(0.01)
+
+
+def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):
+    """The pipeline builds controllers inside jit (the environment's params are traced)."""
+    from mbmarl.algos import registry
+    from mbmarl.pipeline import phases
+
+    env = PlumeEnv(small_field, num_agents=2, max_steps=20)
+    algo = registry.get("infotaxis")
+    inputs = {"comm_loss": jnp.array([0.5, 0.5])}
+    factory = phases.ControllerFactory(algo.name, InfotaxisConfig(), env)
+    trees = {"params": None, "inputs": inputs, "index": jnp.arange(2)}
+    m = phases.episodes_of(env, (factory, trees), [0, 1], 3, "evaluate")
+    assert np.asarray(m["success"]).shape == (2, 3, 2)

@@ -154,8 +154,9 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     edges = np.linspace(math.log(knobs["threshold"]), 0.0, cfg.bins + 1)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     h = knobs["heading"]
-    return Model(f32(cells), f32(np.asarray(p.moves) * float(p.step_size)), f32(p.upper),
-                 f32(p.detection_range), f32(p.step_size), f32(0.5 * fld.spacing),
+    # p's arrays may be traced (a controller is built inside the compiled evaluation)
+    return Model(f32(cells), p.moves * p.step_size, p.upper,
+                 p.detection_range, p.step_size, f32(0.5 * fld.spacing),
                  f32([math.cos(h), math.sin(h), 0.0]), f32(knobs["current"]),
                  f32(knobs["diffusivity"]), f32(math.log(knobs["threshold"])), f32(cfg.sigma),
                  f32(edges), p)
