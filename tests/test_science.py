@@ -33,7 +33,8 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
     keys = {c.key for c in base}
     want = {"filter": {"offline.filter", "offline.score", "offline.filter_margin"},
             "noise": {"offline.noise_scale", "offline.noise_agreement"},
-            "data": {"collect.episodes"}, "epochs": {"offline.epochs"}, "fields": {"field"}}
+            "data": {"collect.episodes"}, "epochs": {"offline.epochs"},
+            "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"}}
     ref = _flat(base[0].resolved())
     for exp, conds in p.items():
         first = list(conds.values())[0]

@@ -22,6 +22,12 @@ class Preset(NamedTuple):
 
 PRESETS: dict[str, Preset] = {
     "paper": Preset({}, "the paper's hyperparameters exactly (the defaults)"),
+    # ours: the science study's best single changes combined (results/science/report.md):
+    # R&ESN noise at 0.1 of the paper's scale (the "noise" question) and the filter keeping the
+    # n pool models that found the source most often (the "filter" question)
+    "robust": Preset({"offline": {"noise_scale": 0.1, "filter": "top", "score": "success"}},
+                     "ours: R&ESN noise scale 0.1, the filter keeps the n most successful pool "
+                     "models (the science study's best noise and filter, combined)"),
 }
 
 

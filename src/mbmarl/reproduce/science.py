@@ -81,8 +81,8 @@ def fields(scale, seeds):
     from mbmarl.presets import PRESETS, preset_values
 
     out = {}
-    for name in PRESETS:
-        for label, path in FIELDS.items():
+    for label, path in FIELDS.items():
+        for name in PRESETS:
             more = {"field": path} if path else {}
             out[f"{name} @ {label}"] = _cells(scale, seeds, **{**preset_values(name), **more})
     return out
