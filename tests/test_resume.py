@@ -28,6 +28,7 @@ ARGS = [
     "--set", "maac.actor_hidden=[8]", "--set", "maac.critic_hidden=[8, 8]",
     "--set", "maac.learning_starts=4", "--set", "maac.batch_size=4", "--set", "maac.train_every=3",
     "--set", "algorithms=[bcq, mbmarl, maac, reinforce]",
+    "--set", "eval_epsilon=0",  # greedy only: the evaluation protocol is tested in test_run
 ]  # fmt: skip
 
 

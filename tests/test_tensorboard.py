@@ -21,6 +21,7 @@ TINY = [  # an online learner and a searcher that does not learn: no collection,
     "run", "--env", "grid", "--agents", "2", "--max-steps", "15", "--seeds", "2", "--seed", "3",
     "--online-episodes", "4", "--eval-trials", "2", "--set", "chunk=2",
     "--set", "reinforce.hidden=8", "--set", "algorithms=[reinforce, random]",
+    "--set", "eval_epsilon=0",  # greedy only: the evaluation protocol is tested in test_run
 ]  # fmt: skip
 ALGOS = ("random", "reinforce")
 

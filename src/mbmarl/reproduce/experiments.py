@@ -39,8 +39,8 @@ class Scale:
     est_cell_s: float  # rough seconds per 4-agent cell on this project's 2-core CPU
 
 
-_TINY = {
-    "max_steps": 30, "online_episodes": 4, "eval_trials": 4, "chunk": 2,
+_TINY = {  # greedy evaluation only: the smoke scale checks the machinery, in minutes
+    "max_steps": 30, "online_episodes": 4, "eval_trials": 4, "chunk": 2, "eval_epsilon": 0.0,
     "collect": {"episodes": 4, "hidden": [16], "batch_size": 8, "learning_starts": 16},
     "offline": {"pool_size": 6, "replicas": 2, "resn_every": 1, "eval_episodes": 2,
                 "test_states": 50, "bcq_eval_episodes": 2,
