@@ -88,14 +88,3 @@ def smoke_fig10(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("rep") / "a"
     assert cli.main(["reproduce", *SMOKE_FIG10, "--out", str(out), "--json"]) == 0
     return out
-
-
-# The longest files first: ``make test`` hands whole files to two workers in collection order,
-# so a long file collected last would run alone at the end.
-LONGEST_FIRST = ("test_reproduce_ray.py", "test_run.py", "test_resume.py", "test_reproduce.py",
-                 "test_tensorboard.py", "test_benchmarks.py", "test_maac.py", "test_infotaxis.py")
-
-
-def pytest_collection_modifyitems(config, items):
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order kept
