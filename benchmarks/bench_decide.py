@@ -51,7 +51,9 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
         from mbmarl.envs.registry import make_env
 
         renv = make_env(spec)
-        algos = [a for a in cfg.chosen() if a.name in ("mbmarl", "bcq")]
+        from mbmarl.algos.registry import BCQ, MBMARL
+
+        algos = [a for a in cfg.chosen() if a.name in (MBMARL, BCQ)]
         for name, (factory, trees) in phases.load_controllers(folder, cfg, renv, algos).items():
             tree = jax.tree_util.tree_map(lambda x: x[0], trees)
             ctls[f"{name} (run {run})"] = factory(tree)
