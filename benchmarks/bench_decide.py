@@ -38,7 +38,9 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
 
     env = PlumeEnv(default_field(), agents)
     obs, _ = env.reset(jax.random.PRNGKey(0), env.default_params())
-    ctls = {"gradient": gradient_ascent(env.num_actions)}
+    from mbmarl.algos.registry import BCQ, GRADIENT, MBMARL
+
+    ctls = {GRADIENT: gradient_ascent(env.num_actions)}
     for spacing in (2.0, 4.0):
         m = build_model(env, InfotaxisConfig(belief_spacing=spacing))
         ctls[f"infotaxis ({m.cells.shape[0]} cells, {spacing:g} m)"] = infotaxis_controller(m, 0.5)
@@ -51,8 +53,6 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
         from mbmarl.envs.registry import make_env
 
         renv = make_env(spec)
-        from mbmarl.algos.registry import BCQ, MBMARL
-
         algos = [a for a in cfg.chosen() if a.name in (MBMARL, BCQ)]
         for name, (factory, trees) in phases.load_controllers(folder, cfg, renv, algos).items():
             tree = jax.tree_util.tree_map(lambda x: x[0], trees)

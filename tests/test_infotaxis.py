@@ -15,6 +15,7 @@ from mbmarl.algos.infotaxis import (
     build_model,
     infotaxis_controller,
 )
+from mbmarl.algos.registry import INFOTAXIS
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.rollout import run_trials
 
@@ -86,7 +87,7 @@ def test_p0_shares_every_reading(small_field):
     ("bins=0", "bins"),
 ])
 def test_bad_physics_or_belief_is_one_line_exit_2(opt, needle, capsys):
-    assert cli.main(["baseline", "infotaxis", "--trials", "2", "--set", opt]) == 2
+    assert cli.main(["baseline", INFOTAXIS, "--trials", "2", "--set", opt]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
 
@@ -110,7 +111,7 @@ def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):
     from mbmarl.pipeline import phases
 
     env = PlumeEnv(small_field, num_agents=2, max_steps=20)
-    algo = registry.get("infotaxis")
+    algo = registry.get(INFOTAXIS)
     inputs = {"comm_loss": jnp.array([0.5, 0.5])}
     factory = phases.ControllerFactory(algo.name, InfotaxisConfig(), env)
     trees = {"params": None, "inputs": inputs, "index": jnp.arange(2)}

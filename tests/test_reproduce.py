@@ -16,6 +16,7 @@ import time
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.registry import BCQ, MAAC
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
 from mbmarl.reproduce.report import combine, welch
@@ -79,11 +80,11 @@ def test_a_cell_key_changes_with_any_setting_and_not_with_spelling():
     assert a.key != Cell("run", {"agents": 4, "comm": {"loss": 0.2}}, 0).key
     assert a.key != Cell("run", {"agents": 4}, 1).key
     # an algorithm's section matters to the cells that run it, and only to those
-    bcq = {"algorithms": ["bcq"]}
-    assert Cell("run", bcq, 0).key == Cell("run", {**bcq, "maac": {"actor_lr": 0.1}}, 0).key
+    bcq = {"algorithms": [BCQ]}
+    assert Cell("run", bcq, 0).key == Cell("run", {**bcq, MAAC: {"actor_lr": 0.1}}, 0).key
     assert Cell("run", bcq, 0).key != Cell("run", {**bcq, "offline": {"behaviors": 4}}, 0).key
-    maac = {"algorithms": ["maac"]}
-    assert Cell("run", maac, 0).key != Cell("run", {**maac, "maac": {"actor_lr": 0.1}}, 0).key
+    maac = {"algorithms": [MAAC]}
+    assert Cell("run", maac, 0).key != Cell("run", {**maac, MAAC: {"actor_lr": 0.1}}, 0).key
 
 
 def test_welch_verdicts():

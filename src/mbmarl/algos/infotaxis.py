@@ -89,7 +89,7 @@ class InfotaxisConfig:
             "heading": ok(self.heading, lambda v: True),
             "diffusivity": ok(self.diffusivity, lambda v: v > 0),
             "threshold": ok(self.threshold, lambda v: 0 < v < 1),
-        }, "infotaxis", obj=self)
+        }, registry.INFOTAXIS, obj=self)
 
 
 def field_knobs(fld) -> tuple[dict, bool]:
