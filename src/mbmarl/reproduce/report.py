@@ -40,31 +40,41 @@ def _curve(curves) -> dict:
     return {"mean": [float(x) for x in m], "ci95": [float(x) for x in h]}
 
 
-def summarize(experiments: dict, results: dict) -> dict:
-    """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
+def tables(experiments: dict, results: dict, algo_stats, more) -> dict:
+    """``{exp: {cond: {"seeds", "algorithms": {algo: algo_stats(its per-seed results)},
+    **more(the condition's cell results)}}}``: the walk every report's summary makes."""
     out = {}
     for exp, conds in experiments.items():
         table = {}
         for cond, cells in conds.items():
             rs = [results[c.key] for c in cells]
-            algos = list(rs[0]["algorithms"])
-            row = {"seeds": [c.seed for c in cells], "algorithms": {}}
-            for a in algos:
-                got = [r["algorithms"][a] for r in rs]
-                row["algorithms"][a] = {m: _stat([g[m] for g in got]) for m in METRICS}
-                row["algorithms"][a]["curve"] = _curve([g["curve"] for g in got])
-            if all("collection_curve" in r for r in rs):
-                row["collection_avg_reward"] = _stat([np.mean(r["collection_curve"]) for r in rs])
-                row["collection_curve"] = _curve([r["collection_curve"] for r in rs])
-            if all("action_distribution" in r for r in rs):
-                dists = [np.asarray(r["action_distribution"]) for r in rs]
-                row["action_distribution"] = dists[0].tolist()  # the first seed's, as Fig. 4(a)
-                row["behavior_tv_distance"] = _stat([_mean_tv(d) for d in dists])
-            if all("embedded" in r for r in rs):
-                row["embedded"] = rs[0]["embedded"]
-            table[cond] = row
+            algos = {a: algo_stats([r["algorithms"][a] for r in rs]) for a in rs[0]["algorithms"]}
+            table[cond] = {"seeds": [c.seed for c in cells], "algorithms": algos, **more(rs)}
         out[exp] = table
     return out
+
+
+def summarize(experiments: dict, results: dict) -> dict:
+    """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
+
+    def algo_stats(got):
+        return {**{m: _stat([g[m] for g in got]) for m in METRICS},
+                "curve": _curve([g["curve"] for g in got])}
+
+    def more(rs):
+        row = {}
+        if all("collection_curve" in r for r in rs):
+            row["collection_avg_reward"] = _stat([np.mean(r["collection_curve"]) for r in rs])
+            row["collection_curve"] = _curve([r["collection_curve"] for r in rs])
+        if all("action_distribution" in r for r in rs):
+            dists = [np.asarray(r["action_distribution"]) for r in rs]
+            row["action_distribution"] = dists[0].tolist()  # the first seed's, as Fig. 4(a)
+            row["behavior_tv_distance"] = _stat([_mean_tv(d) for d in dists])
+        if all("embedded" in r for r in rs):
+            row["embedded"] = rs[0]["embedded"]
+        return row
+
+    return tables(experiments, results, algo_stats, more)
 
 
 def _mean_tv(dist) -> float:

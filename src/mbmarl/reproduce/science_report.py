@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
-from mbmarl.reproduce.report import _fmt, _stat, welch
+from mbmarl.reproduce.report import _fmt, _stat, tables, welch
 from mbmarl.reproduce.science import EXPERIMENTS
 
 METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
@@ -22,27 +22,21 @@ SHOWN = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
 
 
 def summarize(experiments: dict, results: dict) -> dict:
-    out = {}
-    for exp, conds in experiments.items():
-        table = {}
-        for cond, cells in conds.items():
-            rs = [results[c.key] for c in cells]
-            row = {"seeds": [c.seed for c in cells], "algorithms": {}}
-            for a in rs[0]["algorithms"]:
-                got = [r["algorithms"][a] for r in rs]
-                st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
-                if all(g.get("explore") for g in got):
-                    st["explore"] = {m: _stat([g["explore"].get(m) for g in got])
-                                     for m in METRICS}
-                    st["explore"]["epsilon"] = got[0]["explore"]["epsilon"]
-                row["algorithms"][a] = st
-            beh = [r.get("behaviors") or {} for r in rs]
-            row["bcq_success_rate"] = _stat([b.get("bcq_success_rate") for b in beh])
-            row["noise_agreement"] = _stat([np.mean(b["noise_agreement"]) if b.get(
-                "noise_agreement") else None for b in beh])
-            table[cond] = row
-        out[exp] = table
-    return out
+    def algo_stats(got):
+        st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
+        if all(g.get("explore") for g in got):
+            st["explore"] = {m: _stat([g["explore"].get(m) for g in got]) for m in METRICS}
+            st["explore"]["epsilon"] = got[0]["explore"]["epsilon"]
+        return st
+
+    def more(rs):
+        beh = [r.get("behaviors") or {} for r in rs]
+        agreement = [np.mean(b["noise_agreement"]) if b.get("noise_agreement") else None
+                     for b in beh]
+        return {"bcq_success_rate": _stat([b.get("bcq_success_rate") for b in beh]),
+                "noise_agreement": _stat(agreement)}
+
+    return tables(experiments, results, algo_stats, more)
 
 
 def _seeds(row, algo, explore: bool):
