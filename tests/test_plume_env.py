@@ -116,6 +116,19 @@ def test_leaving_the_box_with_a_long_step_ends_at_the_wall(flat_field):
     assert not dones.any()
 
 
+def test_the_stay_wall_rule_keeps_the_agent_where_it_was(flat_field):
+    """The paper's "go back into the boundary" read as "back to where it came from": the -100
+    stays, the position does not change; a move inside the box is the same under both rules."""
+    env = _env(flat_field, 4, step_size=3 * SPACING, wall="stay")
+    starts = [(2, 4), (12, 4), (4, 8), (4, 4)]
+    obs, rewards, dones, _ = _step_from(env, starts, [MX, PX, PY, PX])
+    np.testing.assert_array_equal(rewards[:3], [-100.0, -100.0, -100.0])
+    np.testing.assert_allclose(obs[:, :2], [(2, 4), (12, 4), (4, 8), (10, 4)], atol=1e-5)
+    assert not dones.any()
+    with pytest.raises(MbmarlError, match="wall rule"):
+        _env(flat_field, 1, wall="bounce")
+
+
 def test_leaving_the_box_in_3d(small_field):
     env = _env(small_field, 3)
     top = float(small_field.extent[2])

@@ -195,3 +195,23 @@ def test_phase_keys_differ_by_seed_phase_and_name():
     ]
     raw = {tuple(np.asarray(jax.random.key_data(k)).ravel().tolist()) for k in keys}
     assert len(raw) == len(keys)
+
+
+def test_the_wall_rule_is_recorded_only_when_it_is_not_the_papers(tmp_path):
+    """Specs and run configs made before the rule existed keep their exact form (and so every
+    reproduction cell its key); "clip" is the paper's rule spelled out, not a new setting."""
+    from mbmarl.envs.registry import EnvSpec, env_spec, make_env
+    from mbmarl.pipeline.config import RunConfig
+
+    assert "wall" not in env_spec("plume").to_dict()
+    assert env_spec("plume", wall="clip") == env_spec("plume")
+    stay = env_spec("plume", agents=1, wall="stay")
+    assert EnvSpec.from_dict(stay.to_dict()) == stay and make_env(stay).wall == "stay"
+    assert make_env(env_spec("plume", agents=1)).wall == "clip"
+    assert "wall" not in RunConfig().to_dict() and "wall" not in RunConfig(wall="clip").to_dict()
+    cfg = RunConfig.from_dict({"wall": "stay", "agents": 1})
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg and cfg.env_spec().wall == "stay"
+    for bad, msg in (({"name": "grid", "wall": "stay"}, "plume environment only"),
+                     ({"wall": "bounce"}, "unknown wall rule")):
+        with pytest.raises(MbmarlError, match=msg):
+            env_spec(**bad)

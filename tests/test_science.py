@@ -96,3 +96,14 @@ def test_unknown_study_and_another_studys_folder_are_refused(tmp_path, capsys):
         {"format": "mbmarl.reproduce", "version": __version__, "scale": "smoke", "study": "paper"}))
     assert cli.main(["reproduce", "--study", "science", "--out", str(out)]) == 2
     assert "study paper" in capsys.readouterr().err
+
+
+def test_the_committed_study_cells_are_found_under_todays_keys():
+    """An option added later must not orphan the committed results (``report.md`` is remade
+    from them): every base cell of the study is still found under the key the code gives it."""
+    from pathlib import Path
+
+    cells = Path(__file__).resolve().parents[1] / "results" / "science" / "cells"
+    base = plan(SCALES["quick"], study="science")["selector"]["base"]
+    missing = [c.seed for c in base if not (cells / f"{c.key}.json").is_file()]
+    assert not missing, f"no committed cell for seeds {missing} (a key changed)"

@@ -95,6 +95,8 @@ def env_args(p, agents: int | None = None) -> None:
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
     p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
+    p.add_argument("--wall", default=None, help="a move out of the box: clip (the paper's "
+                   "reading, default) puts the agent on the wall, stay keeps it where it was")
     if agents is not None:
         p.add_argument("--agents", type=int, default=agents)
 
@@ -104,7 +106,8 @@ def env_from_args(args):
 
     return make_env(
         env_spec(
-            args.env, args.field, args.agents, args.max_steps, args.step_size, args.detection_range
+            args.env, args.field, args.agents, args.max_steps, args.step_size,
+            args.detection_range, wall=args.wall,
         )
     )
 

@@ -18,6 +18,7 @@ RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "agents": "agents",
     "env": "env",
     "field": "field",
+    "wall": "wall",
     "max_steps": "max_steps",
     "online_episodes": "online_episodes",
     "eval_trials": "eval_trials",
@@ -264,7 +265,7 @@ def add_parsers(sub) -> None:
         help="also write the online metrics as TensorBoard event files to DIR/<name>/<algorithm>/"
         "seed<s> (step: online episode; works with --resume)",
     )
-    kinds = {"name": str, "env": str, "field": str, "comm_loss": float}
+    kinds = {"name": str, "env": str, "field": str, "wall": str, "comm_loss": float}
     for a in registry.algorithms():  # a shortcut takes the type of its field
         kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})
     for flag in run_flags():

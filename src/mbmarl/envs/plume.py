@@ -8,8 +8,13 @@ Choices the paper leaves open (also in the README):
 - moves are +-step along each axis the field extends along (6 in 3D, 4 on a flat field),
   ``step_size`` defaults to the field spacing (median nearest-neighbour distance);
 - after a move the agent snaps to the nearest field point (O(1) lookup table, see fields.field);
-- a move whose target leaves the bounding box gives -100; the target is clipped to the box
-  ("put back inside") and snapped, so the agent ends on the nearest point at the wall;
+- a move whose target leaves the bounding box gives -100 and the agent "will go back into the
+  boundary". The paper does not say where to; ``wall`` picks the reading:
+  ``"clip"`` (default, the rule of every result before 0.3): the target is clipped to the box
+  and snapped, so the agent ends on the nearest point at the wall, a point a memoryless policy
+  may never have seen, from which the same move leaves again (a -100-per-step trap);
+  ``"stay"``: the agent stays on the point it moved from, so any repetition is its own choice
+  from a state it knows;
 - the source is found when the target point (default: the highest-concentration point) lies
   within ``detection_range`` (default 2 x spacing) of the agent's point: +100 and that agent is
   done. Otherwise +5 if the concentration rose, -5 if it fell or stayed equal.
@@ -31,6 +36,7 @@ from mbmarl.errors import MbmarlError
 from mbmarl.fields.field import Field, Lookup, build_lookup
 
 _UNIT = np.eye(3)
+WALLS = ("clip", "stay")  # what a move out of the box does; see the module docstring
 
 
 class PlumeParams(NamedTuple):
@@ -75,11 +81,15 @@ class PlumeEnv(MultiAgentEnv):
         start_center=None,
         start_radius: float = np.inf,
         lookup: Lookup | None = None,
+        wall: str = "clip",
     ):
         if num_agents < 1:
             raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
         if max_steps < 1:
             raise MbmarlError(f"max_steps must be >= 1, got {max_steps}")
+        if wall not in WALLS:
+            raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
+        self.wall = wall
         self.field = fld
         self.num_agents = int(num_agents)
         self.axes = fld.active_axes
@@ -144,6 +154,8 @@ class PlumeEnv(MultiAgentEnv):
         tol = 1e-4 * params.step_size
         out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
         new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
+        if self.wall == "stay":
+            new_idx = jnp.where(out, idx, new_idx)
         gap = params.points[new_idx] - params.target
         found = (gap * gap).sum(-1) <= params.detection_range**2
         rose = params.conc[new_idx] > params.conc[idx]

@@ -3,7 +3,7 @@ run folders (as a JSON dict).
 
 A spec names the environment, the number of agents, the step limit and, for the plume
 environment, the field file (absolute path; ``None``: the built-in default field), its hash and
-the step size and detection range. :func:`make_env` builds the environment and attaches the
+the step size, detection range and wall rule. :func:`make_env` builds the environment and attaches the
 spec with the field's hash filled in (``env.spec``); rebuilding from a recorded spec checks that
 the field file still has the recorded hash, so a run never silently uses a different field.
 
@@ -32,13 +32,19 @@ class EnvSpec:
     field_hash: str | None = None
     step_size: float | None = None
     detection_range: float | None = None
+    wall: str | None = None  # None: the paper's rule, "clip" (see mbmarl.envs.plume.WALLS)
 
     @property
     def capabilities(self) -> frozenset:
         return ENVS[self.env].capabilities
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        # the wall rule came after 0.2.0: written only when set, so every spec recorded before
+        # it (datasets, run folders, reproduction cells and their keys) stays what it was
+        out = dataclasses.asdict(self)
+        if out["wall"] is None:
+            del out["wall"]
+        return out
 
     @classmethod
     def from_dict(cls, data, what: str = "environment spec") -> EnvSpec:
@@ -56,6 +62,7 @@ class EnvSpec:
             "field_hash": str,
             "step_size": float,
             "detection_range": float,
+            "wall": str,
         }
         for key, kind in kinds.items():
             v = data.get(key)
@@ -70,6 +77,7 @@ class EnvSpec:
             data.get("step_size"),
             data.get("detection_range"),
             field_hash=data.get("field_hash"),
+            wall=data.get("wall"),
         )
 
 
@@ -77,7 +85,7 @@ class EnvSpec:
 class EnvEntry:
     build: Callable  # (spec) -> env
     capabilities: frozenset = frozenset()
-    plume_options: bool = False  # takes field, step_size, detection_range
+    plume_options: bool = False  # takes field, step_size, detection_range, wall
     single_agent: bool = False
 
 
@@ -97,6 +105,7 @@ def _plume(spec: EnvSpec):
         max_steps=spec.max_steps,
         step_size=spec.step_size,
         detection_range=spec.detection_range,
+        wall=spec.wall or "clip",
     )
     return env, dataclasses.replace(spec, field_hash=fld.digest)
 
@@ -134,6 +143,7 @@ def env_spec(
     step_size=None,
     detection_range=None,
     field_hash=None,
+    wall=None,
 ) -> EnvSpec:
     """A checked spec (the field path made absolute, so it reloads from any directory)."""
     if name not in ENVS:
@@ -143,6 +153,13 @@ def env_spec(
         raise MbmarlError("--field applies to the plume environment only")
     if not entry.plume_options and (step_size is not None or detection_range is not None):
         raise MbmarlError("--step-size and --detection-range apply to the plume environment only")
+    if wall is not None:
+        from mbmarl.envs.plume import WALLS
+
+        if not entry.plume_options:
+            raise MbmarlError("--wall applies to the plume environment only")
+        if wall not in WALLS:
+            raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
     if entry.single_agent and agents != 1:
         raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
     for what, v in (("agents", agents), ("max_steps", max_steps)):
@@ -159,6 +176,7 @@ def env_spec(
         field_hash=field_hash if entry.plume_options else None,
         step_size=step_size,
         detection_range=detection_range,
+        wall=None if wall == "clip" else wall,  # the paper's rule is recorded as no rule
     )
 
 

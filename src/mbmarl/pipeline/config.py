@@ -28,6 +28,7 @@ class RunConfig:
     name: str = "default"
     env: str = "plume"
     field: str | None = None
+    wall: str | None = None  # the plume's rule for a move out of the box; None: the paper's
     agents: int = 4
     max_steps: int = 1000
     seeds: int = 3
@@ -46,6 +47,8 @@ class RunConfig:
     sections: MappingProxyType = dc_field(default_factory=lambda: MappingProxyType({}))
 
     def __post_init__(self):
+        if self.wall == "clip":  # the paper's rule has one spelling, so one key per setting
+            object.__setattr__(self, "wall", None)
         known = registry.sections()
         unknown = sorted(set(self.sections) - set(known))
         if unknown:
@@ -73,6 +76,8 @@ class RunConfig:
         """The nested form :meth:`from_dict` reads back (sections at the top level)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out.pop("sections")
+        if out["wall"] is None:  # came after 0.2.0: absent unless set (see EnvSpec.to_dict)
+            del out["wall"]
         out = {
             k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in out.items()
         }
@@ -84,7 +89,7 @@ class RunConfig:
         return None if algo.config_section is None else self.sections[algo.config_section]
 
     def env_spec(self) -> EnvSpec:
-        return env_spec(self.env, self.field, self.agents, self.max_steps)
+        return env_spec(self.env, self.field, self.agents, self.max_steps, wall=self.wall)
 
     def chosen(self, log=None) -> list[registry.Algorithm]:
         """The algorithms this run trains and evaluates, checked against the environment."""
