@@ -34,15 +34,18 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
     want = {"filter": {"offline.filter", "offline.score", "offline.filter_margin"},
             "noise": {"offline.noise_scale", "offline.noise_agreement"},
             "data": {"collect.episodes"}, "epochs": {"offline.epochs"},
-            "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"}}
-    ref = _flat(base[0].resolved())
+            "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"},
+            "robust": {"selector.switch_interval", "collect.episodes"}}
+    ours = p["fields"]["robust @ default"]  # the preset's candidates start from the preset
     for exp, conds in p.items():
         first = list(conds.values())[0]
-        assert {c.key for c in first} == keys  # every question starts from the base cells
+        start = ours if exp == "robust" else base  # every other question from the base cells
+        assert {c.key for c in first} == {c.key for c in start}
+        ref = _flat(start[0].resolved())
         for cells in list(conds.values())[1:]:
             changed = {k for k, v in _flat(cells[0].resolved()).items() if ref[k] != v}
             assert changed and changed <= want[exp], (exp, changed)
-            assert not {c.key for c in cells} & keys
+            assert not {c.key for c in cells} & {c.key for c in start}
 
 
 def _result(mbmarl, rand, seed):
@@ -61,7 +64,7 @@ def _result(mbmarl, rand, seed):
 
 def test_report_answers_by_welch_on_per_agent_success(tmp_path):
     sc = SCALES["quick"]
-    exps = plan(sc, only=["selector", "noise"], seeds=4, study="science")
+    exps = plan(sc, only=["selector", "noise", "robust"], seeds=4, study="science")
     results = {}
     for conds in exps.values():
         for cond, cells in conds.items():
@@ -77,6 +80,10 @@ def test_report_answers_by_welch_on_per_agent_success(tmp_path):
         "scale 0.1 beats scale 1 (paper)")
     assert ans["random-switch: scale 0.3 vs scale 1 (paper) (greedy)"].startswith(
         "no difference shown")
+    # against the baselines the answer also rules on the preset target (CIs apart)
+    assert ans["robust: random-switch vs gradient (greedy)"] == (
+        "random-switch beats gradient; 95 % CIs apart")
+    assert ans["robust: mbmarl vs bcq (greedy)"].endswith("too few seeds for CIs")  # no BCQ
     row = doc["experiments"]["selector"]["base"]["algorithms"][MBMARL]
     assert row["agent_success_rate"]["n"] == 4
     np.testing.assert_allclose(row["explore"]["agent_success_rate"]["mean"],

@@ -15,6 +15,8 @@ actions. The questions, one table each:
   R&ESN so that the copies agree with BCQ's action on 80 % of the test states;
 - ``data``: how success depends on the number of collection episodes;
 - ``epochs``: BCQ trained past the point where the pool is full;
+- ``robust``: candidates for our preset (``robust`` and it with a shorter switch interval or
+  three times the data), each against plain BCQ and gradient ascent on the default field;
 - ``fields``: every preset (``paper``, and ours) unchanged on the default field, on another
   seed of its generator with other knobs, and on a user-style survey CSV (an irregular, offset
   point cloud), made by ``results/science/fields/make_fields.sh``.
@@ -69,6 +71,21 @@ def epochs(scale, seeds):
             "18 epochs": _cells(scale, seeds, offline={"epochs": 18})}
 
 
+def robust(scale, seeds):
+    """Our preset and its candidate successors; every condition changes the preset only."""
+    from mbmarl.presets import preset_values
+
+    base = scale.base.get("collect", {}).get("episodes", 100)
+    ours = preset_values("robust")
+    out = {"robust": _cells(scale, seeds, **ours)}
+    for interval in (5, 2):
+        out[f"robust, interval {interval}"] = _cells(
+            scale, seeds, **ours, selector={"switch_interval": interval})
+    out[f"robust, {base * 3} episodes"] = _cells(
+        scale, seeds, **ours, collect={"episodes": base * 3})
+    return out
+
+
 FIELDS = {  # the default field and two it was not tuned on (results/science/fields/)
     "default": None,
     "plume-b": "results/science/fields/plume-b.npz",
@@ -94,6 +111,7 @@ EXPERIMENTS = {
     "noise": ("which R&ESN noise", noise),
     "data": ("success vs the size of the offline data set", data),
     "epochs": ("BCQ epochs", epochs),
+    "robust": ("candidates for our preset, against plain BCQ and gradient ascent", robust),
     "fields": ("every preset on the default field and on two fields it was not tuned on",
                fields),
 }

@@ -4,7 +4,8 @@ source among the successes, revisits), mean and 95 % CI over seeds.
 
 Answer rule (stated in the report): "A beats B" when Welch's t-test on the per-seed per-agent
 success rates rejects equality at 5 % (two-sided) with A's mean above; "B beats A" when it
-rejects the other way; "no difference shown" otherwise.
+rejects the other way; "no difference shown" otherwise. Against the baselines (``fields``,
+``robust``) the answer also says whether the two 95 % CIs are apart, the preset's target.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.metrics import mean_ci
 from mbmarl.reproduce.report import _fmt, _stat, tables, welch
 from mbmarl.reproduce.science import EXPERIMENTS
 
@@ -51,6 +53,14 @@ def _say(w: dict, a: str, b: str) -> str:
     return f"{a} beats {b}" if w["verdict"] == "reproduced" else f"{b} beats {a}"
 
 
+def _apart(a, b) -> str:
+    """Whether the 95 % CIs of two per-seed samples are apart (the preset target's rule)."""
+    if len(a) < 2 or len(b) < 2:
+        return "too few seeds for CIs"
+    (ma, ha), (mb, hb) = mean_ci(a), mean_ci(b)
+    return "95 % CIs apart" if ma - ha > mb + hb or mb - hb > ma + ha else "95 % CIs overlap"
+
+
 def answers(s: dict) -> list[dict]:
     """Per question: the comparisons that answer it (per-agent success, greedy and epsilon)."""
     out = []
@@ -62,14 +72,14 @@ def answers(s: dict) -> list[dict]:
                 w = welch(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
                           f"{MBMARL} vs {other} ({how})")
                 out.append({"question": "selector", **w, "answer": _say(w, MBMARL, other)})
-        if "fields" in s:
-            for cond, row in s["fields"].items():
+        for exp in ("robust", "fields"):
+            for cond, row in s.get(exp, {}).items():
                 for method in (MBMARL, RANDOM_SWITCH):
                     for other in (GRADIENT, BCQ):
-                        w = welch(_seeds(row, method, explore), _seeds(row, other, explore),
-                                  f"{cond}: {method} vs {other} ({how})")
-                        out.append({"question": "fields", **w,
-                                    "answer": _say(w, method, other)})
+                        a, b = _seeds(row, method, explore), _seeds(row, other, explore)
+                        w = welch(a, b, f"{cond}: {method} vs {other} ({how})")
+                        out.append({"question": exp, **w,
+                                    "answer": f"{_say(w, method, other)}; {_apart(a, b)}"})
         for exp in ("filter", "noise", "data", "epochs"):
             if exp not in s:
                 continue
