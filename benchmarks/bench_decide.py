@@ -43,7 +43,7 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
     ctls = {GRADIENT: gradient_ascent(env.num_actions)}
     for spacing in (2.0, 4.0):
         m = build_model(env, InfotaxisConfig(belief_spacing=spacing))
-        ctls[f"infotaxis ({m.cells.shape[0]} cells, {spacing:g} m)"] = infotaxis_controller(m, 0.5)
+        ctls[f"infotaxis ({m.cells.shape[1]} cells, {spacing:g} m)"] = infotaxis_controller(m, 0.5)
     if run:
         from mbmarl.pipeline import phases
         from mbmarl.pipeline.folder import RunFolder

@@ -98,7 +98,7 @@ def test_a_field_without_knobs_uses_the_defaults_and_says_so(make_grid_field, ca
     _say_defaults.cache_clear()  # it says so once per field name
     m = build_model(env, InfotaxisConfig())
     assert "no plume knobs" in capsys.readouterr().err
-    assert float(m.diffusivity) == 1.0 and m.cells.shape == (6 * 6 * 2, 3)
+    assert float(m.diffusivity) == 1.0 and m.cells.shape == (3, 6 * 6 * 2)
     given = build_model(env, InfotaxisConfig(current=0.2, heading=0.0, diffusivity=0.5,
                                              threshold=0.01))
     assert float(given.current) == pytest.approx(0.2)

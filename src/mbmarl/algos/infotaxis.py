@@ -114,7 +114,9 @@ def _say_defaults(name: str) -> None:
 
 
 class Model(NamedTuple):
-    cells: jax.Array  # [C, 3] candidate source positions (the box's relative coordinates)
+    # cells are stored by axis ([3, C], not [C, 3]): XLA on a CPU vectorizes one long axis, and
+    # a reduction over a trailing axis of 3 made every belief operation ~40x slower
+    cells: jax.Array  # [3, C] candidate source positions (the box's relative coordinates)
     moves: jax.Array  # [A, 3] displacement of each action
     upper: jax.Array  # [3]
     detect: jax.Array  # detection range
@@ -149,7 +151,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     if count > MAX_CELLS:
         raise MbmarlError(f"infotaxis: a belief of {count:,} cells at spacing {spacing:g} is too "
                           f"large (limit {MAX_CELLS:,}); raise infotaxis.belief_spacing")
-    cells = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
     p = env.default_params()
     edges = np.linspace(math.log(knobs["threshold"]), 0.0, cfg.bins + 1)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
@@ -162,11 +164,21 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
                  f32(edges), p)
 
 
+def _gap(m: Model, x):
+    """``(dx, dy, dz)``, each ``[C]``: from every candidate cell to the point ``x [3]``."""
+    return x[0] - m.cells[0], x[1] - m.cells[1], x[2] - m.cells[2]
+
+
+def _near(m: Model, x):
+    dx, dy, dz = _gap(m, x)
+    return dx * dx + dy * dy + dz * dz <= m.detect**2
+
+
 def log_mean_conc(m: Model, x):
-    """``[..., C]`` log of the model's normalized mean concentration at ``x [..., 3]``."""
-    d = x[..., None, :] - m.cells
-    r = jnp.maximum(jnp.sqrt((d * d).sum(-1)), m.r_min)
-    along = (d * m.wind).sum(-1)
+    """``[C]`` log of the model's normalized mean concentration at ``x [3]``."""
+    dx, dy, dz = _gap(m, x)
+    r = jnp.maximum(jnp.sqrt(dx * dx + dy * dy + dz * dz), m.r_min)
+    along = dx * m.wind[0] + dy * m.wind[1] + dz * m.wind[2]
     return jnp.maximum(-m.current * (r - along) / (2 * m.diffusivity) + jnp.log(m.r_min / r),
                        -80.0)
 
@@ -185,9 +197,7 @@ def normalize(logb):
 
 def rule_out(m: Model, logb, x):
     """Not found from ``x``: the cells within the detection range have probability 0."""
-    gap = m.cells - x
-    near = (gap * gap).sum(-1) <= m.detect**2
-    return normalize(jnp.where(near, NEG, logb))
+    return normalize(jnp.where(_near(m, x), NEG, logb))
 
 
 def entropy(logb):
@@ -195,42 +205,51 @@ def entropy(logb):
     return -(b * jnp.where(b > 0, logb, 0.0)).sum(-1)
 
 
-def outcome_logprobs(m: Model, x):
-    """``[O, C]`` log P(outcome | source), outcome 0 below the threshold, then the bins."""
-    mu = log_mean_conc(m, x)
-    z = (m.edges[:, None] - mu) / m.sigma
-    cdf = norm.cdf(z)  # [bins + 1, C]
-    below = norm.logcdf(z[0])
-    mid = jnp.log(jnp.maximum(cdf[1:-1] - cdf[:-2], 1e-30)) if m.edges.shape[0] > 2 else None
-    top = norm.logsf(z[-2]) if m.edges.shape[0] > 1 else None
-    parts = [below[None]] + ([mid] if mid is not None else []) + [top[None]]
-    return jnp.concatenate(parts, 0)
+def outcome_probs(m: Model, x):
+    """``[O, C]`` P(outcome | source), outcome 0 below the threshold, then the bins."""
+    cdf = norm.cdf((m.edges[:, None] - log_mean_conc(m, x)) / m.sigma)  # [bins + 1, C]
+    return jnp.concatenate([cdf[:1], jnp.diff(cdf, axis=0), 1.0 - cdf[-1:]], 0)
+
+
+def _spread(weights, logb):
+    """Per row of ``weights [..., C]`` (unnormalized, >= 0): total mass Z and the entropy of
+    weights / Z in nats, computed without normalizing (``logb``: log of the belief part)."""
+    z = weights.sum(-1)
+    safe = jnp.maximum(z, 1e-30)
+    s = (weights * jnp.where(weights > 0, logb, 0.0)).sum(-1)
+    return z, jnp.where(z > 0, jnp.log(safe) - s / safe, 0.0)
 
 
 def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     """The action minimizing the expected entropy (or space-aware objective) after it. A
     move to a point whose reading the agent already has brings no new reading, only the
-    not-found evidence there; exact ties are broken at random."""
+    not-found evidence there; exact ties are broken at random. The posterior of an outcome o
+    is b(s) P(o | s) / Z_o with Z_o its probability, so each outcome's entropy is
+    log Z_o - sum_s b P log(b P) / Z_o: no posterior is formed (nor any exponential)."""
     targets = jnp.clip(x + m.moves, 0.0, m.upper)  # [A, 3]
     known = visited[snap(m.env_params, targets)]  # [A]
+    b = jnp.exp(logb)
 
     def score(xa, seen):
-        gap = m.cells - xa
-        near = (gap * gap).sum(-1) <= m.detect**2
-        rest = jnp.where(near, NEG, logb)  # [C], unnormalized: the not-found branch
-        joint = rest[None] + outcome_logprobs(m, xa)  # [O, C]
-        log_po = logsumexp(joint, axis=-1)  # [O]
-        post = jnp.where(seen, rest - logsumexp(rest), joint - log_po[:, None])
-        weight = jnp.where(seen, jax.nn.one_hot(0, log_po.shape[0]) * jnp.exp(logsumexp(rest)),
-                           jnp.exp(log_po))  # sums to 1 - P(found by this move)
-        h = entropy(post)  # [O] nats
+        near = _near(m, xa)
+        rest = jnp.where(near, 0.0, b)  # [C], unnormalized: the not-found branch
+        lrest = jnp.where(near, 0.0, logb)
+        po = outcome_probs(m, xa)  # [O, C]
+        joint = rest[None] * po
+        log_po = jnp.log(jnp.maximum(po, 1e-30))
+        weight, h = _spread(joint, lrest[None] + log_po)  # [O]: sums to 1 - P(found)
+        w_seen, h_seen = _spread(rest, lrest)
         if space_aware:
-            dist = jnp.abs(m.cells - xa).sum(-1) / m.step
-            mean_d = (jnp.exp(post) * dist).sum(-1)
-            val = jnp.log2(mean_d + 2.0 ** (h / math.log(2) - 1) + 0.5)
+            dx, dy, dz = _gap(m, xa)
+            dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
+            safe = jnp.maximum(weight, 1e-30)
+            val = jnp.log2((joint * dist).sum(-1) / safe + 2.0 ** (h / math.log(2) - 1) + 0.5)
+            val_seen = jnp.log2((rest * dist).sum() / jnp.maximum(w_seen, 1e-30)
+                                + 2.0 ** (h_seen / math.log(2) - 1) + 0.5)
         else:
-            val = h
-        return (weight * val).sum()  # finding the source leaves 0 (either objective)
+            val, val_seen = h, h_seen
+        # finding the source leaves 0 (either objective)
+        return jnp.where(seen, w_seen * val_seen, (weight * val).sum())
 
     vals = jax.vmap(score)(targets, known)
     return jnp.argmin(vals + 1e-6 * jax.random.uniform(key, vals.shape)).astype(jnp.int32)
@@ -261,7 +280,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
 
     def init(key, obs):
         n = obs.shape[0]
-        c = m.cells.shape[0]
+        c = m.cells.shape[1]
         logb = jnp.full((n, c), -jnp.log(c), jnp.float32)
         points = m.env_params.points.shape[0]
         return InfoState(logb, jnp.full((n, n, 3), jnp.nan, jnp.float32),
