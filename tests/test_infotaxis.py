@@ -103,6 +103,11 @@ def test_a_field_without_knobs_uses_the_defaults_and_says_so(make_grid_field, ca
                                              threshold=0.01))
     assert float(given.current) == pytest.approx(0.2)
     assert float(jnp.exp(given.log_tau)) == pytest.approx(0.01)
+    # a belief coarsened by 2 spacings is the grid of twice the spacing in metres: 3 x 3 x 1
+    coarse = build_model(env, InfotaxisConfig(belief_coarsening=2.0)).cells
+    np.testing.assert_array_equal(
+        coarse, build_model(env, InfotaxisConfig(belief_spacing=2 * fld.spacing)).cells)
+    assert coarse.shape == (3, 3 * 3 * 1)
 
 
 def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):

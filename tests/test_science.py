@@ -8,7 +8,14 @@ import json
 import numpy as np
 
 from mbmarl import __version__, cli
-from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.algos.registry import (
+    BCQ,
+    BEST_BEHAVIOR,
+    GRADIENT,
+    INFOTAXIS,
+    MBMARL,
+    RANDOM_SWITCH,
+)
 from mbmarl.reproduce import science
 from mbmarl.reproduce.experiments import SCALES, plan
 from mbmarl.reproduce.science_report import write_report
@@ -37,6 +44,9 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
             "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"},
             "robust": {"selector.switch_interval", "collect.episodes"}}
     ours = p["fields"]["robust @ default"]  # the preset's candidates start from the preset
+    info = [c for cells in p.pop("infotaxis").values() for c in cells]  # trains nothing
+    assert {tuple(c.config["algorithms"]) for c in info} == {(INFOTAXIS, GRADIENT)}
+    assert {c.config["agents"] for c in info} == {1, 4} and len({c.key for c in info}) == 150
     for exp, conds in p.items():
         first = list(conds.values())[0]
         start = ours if exp == "robust" else base  # every other question from the base cells

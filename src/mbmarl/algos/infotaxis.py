@@ -2,9 +2,9 @@
 paper's lossy link: the model-based searcher of the field's state of the art.
 
 **Belief.** Each agent keeps a distribution over the source position on a grid of candidate
-cells covering the field's box (``belief_spacing``, default the field spacing, on which the
-steady field's model is exact; coarser is faster, at the price of a source between cells; a
-flat axis has one cell). It starts uniform and is updated by Bayes after every reading, in log
+cells covering the field's box (``belief_spacing`` in metres, or ``belief_coarsening`` field
+spacings, default one, on which the steady field's model is exact; coarser is faster, about
+8x per doubling in 3D, at the price of a source between cells; a flat axis has one cell). It starts uniform and is updated by Bayes after every reading, in log
 space.
 
 **Observation model** (what the searcher may know: the current, the turbulent diffusivity and
@@ -68,7 +68,8 @@ NEG = -1e30  # log of a probability that is zero (finite, so that sums stay fini
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
-    belief_spacing: float | None = None  # metres; default: the field spacing
+    belief_spacing: float | None = None  # metres; default: belief_coarsening x field spacing
+    belief_coarsening: float = 1.0  # belief cell in field spacings, where no belief_spacing
     sigma: float = 1.0  # spread of log concentration around the model
     bins: int = 4  # outcome bins of a reading above the threshold, for planning
     space_aware: bool = False
@@ -83,6 +84,7 @@ class InfotaxisConfig:
 
         require({
             "belief_spacing": ok(self.belief_spacing, lambda v: v > 0),
+            "belief_coarsening": ok(self.belief_coarsening, lambda v: v > 0),
             "sigma": math.isfinite(self.sigma) and self.sigma > 0,
             "bins": self.bins >= 1,
             "current": ok(self.current, lambda v: v >= 0),
@@ -145,7 +147,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     if not known and len(given) < len(DEFAULT_KNOBS):
         _say_defaults(fld.name)
     knobs |= given
-    spacing = cfg.belief_spacing or fld.spacing
+    spacing = cfg.belief_spacing or cfg.belief_coarsening * fld.spacing
     axes = cell_axes(fld.extent, spacing)
     count = int(np.prod([len(a) for a in axes]))
     if count > MAX_CELLS:
@@ -304,7 +306,7 @@ def normalize_rows(logb):
 def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
     """Episodes vmapped over trials: beliefs and the planning arrays per agent and trial."""
     cfg = cfg or InfotaxisConfig()
-    spacing = cfg.belief_spacing or env.field.spacing
+    spacing = cfg.belief_spacing or cfg.belief_coarsening * env.field.spacing
     cells = int(np.prod([len(a) for a in cell_axes(env.field.extent, spacing)]))
     points = env.field.points.shape[0]
     per_agent = cells * 4 * (2 + env.num_actions * (cfg.bins + 3)) + points

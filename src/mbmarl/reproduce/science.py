@@ -17,6 +17,9 @@ actions. The questions, one table each:
 - ``epochs``: BCQ trained past the point where the pool is full;
 - ``robust``: candidates for our preset (``robust`` and it with a shorter switch interval or
   three times the data), each against plain BCQ and gradient ascent on the default field;
+- ``infotaxis``: the model-based state of the art beside gradient ascent on every field, one
+  agent and four (p 0, 0.5, 1), and space-aware; MBMARL's presets on the same fields are the
+  ``fields`` cells;
 - ``fields``: every preset (``paper``, and ours) unchanged on the default field, on another
   seed of its generator with other knobs, and on a user-style survey CSV (an irregular, offset
   point cloud), made by ``results/science/fields/make_fields.sh``.
@@ -27,7 +30,14 @@ the same cells as ``selector``; the answers compare every other condition with i
 
 from __future__ import annotations
 
-from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.algos.registry import (
+    BCQ,
+    BEST_BEHAVIOR,
+    GRADIENT,
+    INFOTAXIS,
+    MBMARL,
+    RANDOM_SWITCH,
+)
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import config
 
@@ -105,6 +115,27 @@ def fields(scale, seeds):
     return out
 
 
+INFOTAXIS_TRIALS = 5  # per seed: a belief per agent makes infotaxis ~1000x slower per step
+INFOTAXIS_COARSENING = 2.0  # belief cells of 2 field spacings: ~8x fewer cells in 3D
+
+
+def infotaxis(scale, seeds):
+    """Infotaxis and gradient ascent on the same starts; no training, so no data set."""
+    trials = min(INFOTAXIS_TRIALS, scale.base.get("eval_trials", INFOTAXIS_TRIALS))
+    setups = {"1 agent": (1, 0.5, False), "4 agents, p 0": (4, 0.0, False),
+              "4 agents, p 0.5": (4, 0.5, False), "4 agents, p 1": (4, 1.0, False),
+              "space-aware, 4 agents, p 0.5": (4, 0.5, True)}
+    out = {}
+    for label, path in FIELDS.items():
+        for name, (agents, p, aware) in setups.items():
+            more = {"field": path} if path else {}
+            info = {"belief_coarsening": INFOTAXIS_COARSENING, "space_aware": aware}
+            cfg = config(scale, agents=agents, p=p, algorithms=[INFOTAXIS, GRADIENT],
+                         eval_trials=trials, infotaxis=info, **more)
+            out[f"{name} @ {label}"] = [Cell("run", cfg, s, {}) for s in seeds]
+    return out
+
+
 EXPERIMENTS = {
     "selector": ("learned selector vs random switching vs the best single behavior", selector),
     "filter": ("which behavior filter", filter_),
@@ -112,6 +143,8 @@ EXPERIMENTS = {
     "data": ("success vs the size of the offline data set", data),
     "epochs": ("BCQ epochs", epochs),
     "robust": ("candidates for our preset, against plain BCQ and gradient ascent", robust),
+    "infotaxis": ("infotaxis (single, cooperative over the lossy link, space-aware) and "
+                  "gradient ascent on every field", infotaxis),
     "fields": ("every preset on the default field and on two fields it was not tuned on",
                fields),
 }
