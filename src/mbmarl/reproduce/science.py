@@ -115,12 +115,13 @@ def fields(scale, seeds):
     return out
 
 
-INFOTAXIS_TRIALS = 5  # per seed: a belief per agent makes infotaxis ~1000x slower per step
-INFOTAXIS_COARSENING = 2.0  # belief cells of 2 field spacings: ~8x fewer cells in 3D
+INFOTAXIS_TRIALS = 4  # per seed: a belief per agent makes infotaxis ~1000x slower per step
+INFOTAXIS_COARSENING = 3.0  # belief cells of 3 field spacings: ~27x fewer cells in 3D
 
 
 def infotaxis(scale, seeds):
-    """Infotaxis and gradient ascent on the same starts; no training, so no data set."""
+    """Infotaxis and gradient ascent on the same starts; no training, so no data set, and one
+    "online" episode (a searcher that does not learn has its reward curve from those)."""
     trials = min(INFOTAXIS_TRIALS, scale.base.get("eval_trials", INFOTAXIS_TRIALS))
     setups = {"1 agent": (1, 0.5, False), "4 agents, p 0": (4, 0.0, False),
               "4 agents, p 0.5": (4, 0.5, False), "4 agents, p 1": (4, 1.0, False),
@@ -131,7 +132,7 @@ def infotaxis(scale, seeds):
             more = {"field": path} if path else {}
             info = {"belief_coarsening": INFOTAXIS_COARSENING, "space_aware": aware}
             cfg = config(scale, agents=agents, p=p, algorithms=[INFOTAXIS, GRADIENT],
-                         eval_trials=trials, infotaxis=info, **more)
+                         eval_trials=trials, online_episodes=1, infotaxis=info, **more)
             out[f"{name} @ {label}"] = [Cell("run", cfg, s, {}) for s in seeds]
     return out
 
