@@ -208,9 +208,13 @@ def entropy(logb):
 
 
 def outcome_probs(m: Model, x):
-    """``[O, C]`` P(outcome | source), outcome 0 below the threshold, then the bins."""
-    cdf = norm.cdf((m.edges[:, None] - log_mean_conc(m, x)) / m.sigma)  # [bins + 1, C]
-    return jnp.concatenate([cdf[:1], jnp.diff(cdf, axis=0), 1.0 - cdf[-1:]], 0)
+    """``[O, C]`` P(outcome | source), outcome 0 below the threshold, then the bins. The
+    normal CDF from ``erf`` (absolute error ~1e-7, which only outcomes that weigh nothing in
+    an entropy notice): jax's tail-exact ``norm.cdf`` made it 5x slower on a CPU."""
+    z = (m.edges[:, None] - log_mean_conc(m, x)) / m.sigma  # [bins + 1, C]
+    cdf = 0.5 * (1.0 + jax.lax.erf(z * (1.0 / math.sqrt(2.0))))
+    probs = jnp.concatenate([cdf[:1], jnp.diff(cdf, axis=0), 1.0 - cdf[-1:]], 0)
+    return jnp.maximum(probs, 0.0)
 
 
 def _spread(weights, logb):
