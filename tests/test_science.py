@@ -44,6 +44,9 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
             "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"},
             "robust": {"selector.switch_interval", "collect.episodes"}}
     ours = p["fields"]["robust @ default"]  # the preset's candidates start from the preset
+    (second,) = p.pop("target").values()  # the preset at twice the seeds, a second look
+    assert [c.seed for c in second] == list(range(20))
+    assert {c.key for c in second[:10]} == {c.key for c in p["fields"]["robust @ default"]}
     info = [c for cells in p.pop("infotaxis").values() for c in cells]  # trains nothing
     assert {tuple(c.config["algorithms"]) for c in info} == {(INFOTAXIS, GRADIENT)}
     assert {c.config["agents"] for c in info} == {1, 4} and len({c.key for c in info}) == 150

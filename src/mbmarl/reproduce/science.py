@@ -17,6 +17,8 @@ actions. The questions, one table each:
 - ``epochs``: BCQ trained past the point where the pool is full;
 - ``robust``: candidates for our preset (``robust`` and it with a shorter switch interval or
   three times the data), each against plain BCQ and gradient ascent on the default field;
+- ``target``: our preset against plain BCQ and gradient ascent at twice the seeds, a second
+  look taken because at 10 seeds the CIs overlapped (reported beside the first);
 - ``infotaxis``: the model-based state of the art beside gradient ascent on every field, one
   agent and four (p 0, 0.5, 1), and space-aware; MBMARL's presets on the same fields are the
   ``fields`` cells;
@@ -115,6 +117,15 @@ def fields(scale, seeds):
     return out
 
 
+def target(scale, seeds):
+    """The preset's target (CIs apart from plain BCQ's and gradient ascent's) at twice the
+    study's seeds; the first half are the ``robust`` cells."""
+    from mbmarl.presets import preset_values
+
+    more = list(range(2 * len(seeds)))
+    return {f"robust, {len(more)} seeds": _cells(scale, more, **preset_values("robust"))}
+
+
 INFOTAXIS_TRIALS = 4  # per seed: a belief per agent makes infotaxis ~1000x slower per step
 INFOTAXIS_COARSENING = 3.0  # belief cells of 3 field spacings: ~27x fewer cells in 3D
 
@@ -144,6 +155,7 @@ EXPERIMENTS = {
     "data": ("success vs the size of the offline data set", data),
     "epochs": ("BCQ epochs", epochs),
     "robust": ("candidates for our preset, against plain BCQ and gradient ascent", robust),
+    "target": ("our preset against plain BCQ and gradient ascent at twice the seeds", target),
     "infotaxis": ("infotaxis (single, cooperative over the lossy link, space-aware) and "
                   "gradient ascent on every field", infotaxis),
     "fields": ("every preset on the default field and on two fields it was not tuned on",

@@ -5,7 +5,7 @@ source among the successes, revisits), mean and 95 % CI over seeds.
 Answer rule (stated in the report): "A beats B" when Welch's t-test on the per-seed per-agent
 success rates rejects equality at 5 % (two-sided) with A's mean above; "B beats A" when it
 rejects the other way; "no difference shown" otherwise. Against the baselines (``fields``,
-``robust``) the answer also says whether the two 95 % CIs are apart, the preset's target.
+``robust``, ``target``) the answer also says whether the two 95 % CIs are apart, the preset's target.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def answers(s: dict) -> list[dict]:
                 w = welch(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
                           f"{MBMARL} vs {other} ({how})")
                 out.append({"question": "selector", **w, "answer": _say(w, MBMARL, other)})
-        for exp in ("robust", "fields"):
+        for exp in ("robust", "target", "fields"):
             for cond, row in s.get(exp, {}).items():
                 for method in (MBMARL, RANDOM_SWITCH):
                     for other in (GRADIENT, BCQ):
