@@ -85,7 +85,9 @@ def answers(s: dict) -> list[dict]:
                 continue
             conds = list(s[exp])
             base = conds[0]  # the study lists the base condition first
-            for algo in (MBMARL, RANDOM_SWITCH):
+            # the data and the epochs change plain BCQ too (the filter and the noise do not)
+            algos = (MBMARL, RANDOM_SWITCH) + ((BCQ,) if exp in ("data", "epochs") else ())
+            for algo in algos:
                 for cond in conds:
                     if cond == base:
                         continue
