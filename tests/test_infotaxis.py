@@ -122,3 +122,33 @@ def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):
     trees = {"params": None, "inputs": inputs, "index": jnp.arange(2)}
     m = phases.episodes_of(env, (factory, trees), [0, 1], 3, "evaluate")
     assert np.asarray(m["success"]).shape == (2, 3, 2)
+
+
+def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_path,
+                                                                monkeypatch):
+    """The final belief (what ``baseline infotaxis --plot`` draws) is a distribution, and
+    where the search succeeded its peak lies at the source."""
+    m = build_model(steady_env)
+    res = run_trials(steady_env, steady_env.default_params(), infotaxis_controller(m, 0.5),
+                     jax.random.PRNGKey(1), 3, 300, True)
+    logb = np.asarray(res.metrics["controller_state"].logb)  # [trials, agents, cells]
+    assert logb.shape == (3, 1, m.cells.shape[1])
+    np.testing.assert_allclose(np.exp(logb).sum(-1), 1.0, atol=1e-4)
+    fld = steady_env.field
+    peak = np.asarray(m.cells).T[logb[:, 0].argmax(-1)] + fld.lower
+    ok = np.asarray(res.success)[:, 0]
+    assert ok.any()
+    gap = np.linalg.norm(peak[ok] - fld.source, axis=-1)
+    assert np.all(gap <= 3 * fld.spacing), gap
+    from mbmarl import plots
+
+    drawn = {}
+    real = plots.plot_trajectories
+    monkeypatch.setattr(plots, "plot_trajectories",
+                        lambda *a, **kw: drawn.update(kw) or real(*a, **kw))
+    out = tmp_path / "paths.png"
+    assert cli.main(["baseline", INFOTAXIS, "--trials", "1", "--max-steps", "5",
+                     "--set", "belief_coarsening=4", "--plot", str(out)]) == 0
+    assert out.stat().st_size > 0
+    cells, probs, _ = drawn["belief"]
+    assert cells.shape == (probs.shape[0], 3) and np.isclose(probs.sum(), 1.0)

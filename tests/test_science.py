@@ -37,7 +37,6 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
     base = p["selector"]["base"]
     assert len(base) == 10 and [c.seed for c in base] == list(range(10))
     assert base[0].config["algorithms"] == [MBMARL, RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT]
-    keys = {c.key for c in base}
     want = {"filter": {"offline.filter", "offline.score", "offline.filter_margin"},
             "noise": {"offline.noise_scale", "offline.noise_agreement"},
             "data": {"collect.episodes"}, "epochs": {"offline.epochs"},

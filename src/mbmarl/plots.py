@@ -89,10 +89,12 @@ def plot_field(fld, out, maxima=(), n_slices=4, trajectories=None, title=None):
     return save_figure(fig, out)
 
 
-def plot_trajectories(fld, trajectories, out, title=None):
+def plot_trajectories(fld, trajectories, out, title=None, belief=None):
     """Top view: maximum concentration over depth, with each searcher's path (x, y).
 
-    ``trajectories``: ``[(positions [T, 3], success), ...]`` in the field's coordinates."""
+    ``trajectories``: ``[(positions [T, 3], success), ...]`` in the field's coordinates.
+    ``belief``: ``(cells [C, 3] in the field's coordinates, probabilities [C], label)``, drawn
+    as contours of its top view (summed over depth) over the field."""
     fig, ax = plt.subplots(figsize=(6.5, 6))
     xy = np.round(fld.points[:, :2], 9)
     keys, inv = np.unique(xy, axis=0, return_inverse=True)
@@ -102,6 +104,8 @@ def plot_trajectories(fld, trajectories, out, title=None):
     for traj, ok in trajectories:
         ax.plot(traj[:, 0], traj[:, 1], lw=0.8, alpha=0.8, c="tab:orange" if ok else "0.85")
         ax.scatter([traj[0, 0]], [traj[0, 1]], s=8, c="tab:orange" if ok else "0.85")
+    if belief is not None:
+        _belief_contours(ax, *belief)
     ax.scatter([fld.source[0]], [fld.source[1]], marker="*", c="red", s=200, label="source")
     ax.plot([], [], c="tab:orange", label="found the source")
     ax.plot([], [], c="0.85", label="did not")
@@ -112,6 +116,18 @@ def plot_trajectories(fld, trajectories, out, title=None):
     fig.colorbar(sc, ax=ax, label="log10(max over z of c / max)", shrink=0.8)
     ax.set_title(title or fld.name)
     return save_figure(fig, out)
+
+
+def _belief_contours(ax, cells, probs, label):
+    xs, ys = np.unique(cells[:, 0]), np.unique(cells[:, 1])
+    grid = np.zeros((len(ys), len(xs)))
+    np.add.at(grid, (np.searchsorted(ys, cells[:, 1]), np.searchsorted(xs, cells[:, 0])), probs)
+    if len(xs) < 2 or len(ys) < 2 or grid.max() <= 0:
+        return
+    levels = grid.max() * np.array([0.05, 0.25, 0.5, 0.9])
+    ax.contour(xs, ys, grid, levels=levels, colors="tab:blue", linewidths=0.9)
+    ax.plot([], [], c="tab:blue", label=label)
+    ax.scatter(*cells[np.argmax(probs), :2], marker="x", c="tab:blue", s=60)
 
 
 def plot_action_distributions(dist, action_names, out, title=None):

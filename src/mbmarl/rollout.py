@@ -76,7 +76,7 @@ def with_exploration(controller: Controller, epsilon: float, num_actions: int) -
 def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:
     """A controller as the loop kit's hooks: it learns nothing, its episode adds the fraction
     of steps that revisit a recent observation (``revisit_fraction``), optionally records the
-    observations."""
+    observations and keeps the controller's final state (``metrics["controller_state"]``)."""
 
     def begin(key, carry, obs):
         return controller.init(key, obs), watch_init(obs)
@@ -90,7 +90,10 @@ def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks
 
     def end(key, carry, ep, outs, state):
         w = ep[1]
-        return carry, {"revisit_fraction": w.revisits.sum() / jnp.maximum(w.active.sum(), 1)}
+        more = {"revisit_fraction": w.revisits.sum() / jnp.maximum(w.active.sum(), 1)}
+        if record:  # what a plot may show beside the path (infotaxis: the final beliefs)
+            more["controller_state"] = ep[0]
+        return carry, more
 
     return loop.Hooks(begin=begin, act=act, learn=learn, end=end)
 

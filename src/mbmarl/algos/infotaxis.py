@@ -4,8 +4,8 @@ paper's lossy link: the model-based searcher of the field's state of the art.
 **Belief.** Each agent keeps a distribution over the source position on a grid of candidate
 cells covering the field's box (``belief_spacing`` in metres, or ``belief_coarsening`` field
 spacings, default one, on which the steady field's model is exact; coarser is faster, about
-8x per doubling in 3D, at the price of a source between cells; a flat axis has one cell). It starts uniform and is updated by Bayes after every reading, in log
-space.
+8x per doubling in 3D, at the price of a source between cells; a flat axis has one cell).
+It starts uniform and is updated by Bayes after every reading, in log space.
 
 **Observation model** (what the searcher may know: the current, the turbulent diffusivity and
 the sensor threshold, never the source). The mean plume of a point source at s in a uniform

@@ -178,17 +178,7 @@ def baseline(args):
         raise MbmarlError(
             f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
         )
-    section = None
-    if algo.config is not None:
-        from mbmarl import config as C
-
-        data = {}
-        for text in getattr(args, "set", None) or []:
-            C.merge(data, *C.parse_override(text))
-        section = C.build(algo.config, data, f"{algo.config_section}.")
-        section.validate()
-    elif getattr(args, "set", None):
-        raise MbmarlError(f"{algo.name} has no options to --set")
+    section = _baseline_section(args, algo)
     if not 0 <= args.comm_loss <= 1:
         raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
     inputs = {"comm_loss": args.comm_loss} if "comm" in algo.needs else {}
@@ -208,6 +198,22 @@ def baseline(args):
     return summary, env, res
 
 
+def _baseline_section(args, algo):
+    """The searcher's options from ``--set`` (``None`` for a searcher without options)."""
+    if algo.config is None:
+        if getattr(args, "set", None):
+            raise MbmarlError(f"{algo.name} has no options to --set")
+        return None
+    from mbmarl import config as C
+
+    data = {}
+    for text in getattr(args, "set", None) or []:
+        C.merge(data, *C.parse_override(text))
+    section = C.build(algo.config, data, f"{algo.config_section}.")
+    section.validate()
+    return section
+
+
 def cmd_baseline(args) -> int:
     import numpy as np
 
@@ -223,10 +229,27 @@ def cmd_baseline(args) -> int:
             [(t[: s + 1], o) for t, s, o in zip(traj, steps, ok, strict=True)],
             args.plot,
             title=f"{args.searcher}: {summary['successes']}/{summary['trials']} found the source",
+            belief=_final_belief(args, env, res),
         )
         log(f"wrote {args.plot}")
     emit(args, summary, lambda s: table(f"{args.searcher} searcher", list(s.items())))
     return 0
+
+
+def _final_belief(args, env, res):
+    """Infotaxis: the first trial's first agent's belief at the end of its episode."""
+    import numpy as np
+
+    cs = (res.metrics or {}).get("controller_state")
+    if args.searcher != registry.INFOTAXIS or cs is None or not hasattr(cs, "logb"):
+        return None
+    from mbmarl.algos.infotaxis import InfotaxisConfig, build_model
+
+    cfg = _baseline_section(args, registry.get(args.searcher)) or InfotaxisConfig()
+    cells = np.asarray(build_model(env, cfg).cells).T + env.field.lower
+    logb = np.asarray(cs.logb)[0, 0]
+    return cells, np.exp(logb - logb.max()) / np.exp(logb - logb.max()).sum(), \
+        "final belief (trial 1, agent 1)"
 
 
 def add_parsers(sub) -> None:

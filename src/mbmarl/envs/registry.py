@@ -3,9 +3,10 @@ run folders (as a JSON dict).
 
 A spec names the environment, the number of agents, the step limit and, for the plume
 environment, the field file (absolute path; ``None``: the built-in default field), its hash and
-the step size, detection range and wall rule. :func:`make_env` builds the environment and attaches the
-spec with the field's hash filled in (``env.spec``); rebuilding from a recorded spec checks that
-the field file still has the recorded hash, so a run never silently uses a different field.
+the step size, detection range and wall rule. :func:`make_env` builds the environment and
+attaches the spec with the field's hash filled in (``env.spec``); rebuilding from a recorded
+spec checks that the field file still has the recorded hash, so a run never silently uses a
+different field.
 
 Each environment declares its capabilities: ``"concentration"`` when its observation is
 (position, concentration reading), which the model-based searchers need. The algorithm

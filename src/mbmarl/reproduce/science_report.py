@@ -5,7 +5,8 @@ source among the successes, revisits), mean and 95 % CI over seeds.
 Answer rule (stated in the report): "A beats B" when Welch's t-test on the per-seed per-agent
 success rates rejects equality at 5 % (two-sided) with A's mean above; "B beats A" when it
 rejects the other way; "no difference shown" otherwise. Against the baselines (``fields``,
-``robust``, ``target``) the answer also says whether the two 95 % CIs are apart, the preset's target.
+``robust``, ``target``) the answer also says whether the two 95 % CIs are apart (the preset's
+target).
 """
 
 from __future__ import annotations
