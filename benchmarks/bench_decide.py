@@ -1,6 +1,7 @@
 """Time per decision of the controllers on the default field: how long one agent waits for its
-next move, infotaxis (its belief at two resolutions) against gradient ascent and the learned
+next move, infotaxis (its belief at three resolutions) against gradient ascent and the learned
 controllers (a trained run's MBMARL selectors and plain BCQ, when ``--run`` names one).
+Infotaxis is timed with beliefs of 1, 2 and 3 field spacings (3: the science study's).
 
 Each controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
 observations from reset (after a warm-up call); the number is wall time per call over the
@@ -41,9 +42,10 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
     from mbmarl.algos.registry import BCQ, GRADIENT, MBMARL
 
     ctls = {GRADIENT: gradient_ascent(env.num_actions)}
-    for spacing in (2.0, 4.0):
-        m = build_model(env, InfotaxisConfig(belief_spacing=spacing))
-        ctls[f"infotaxis ({m.cells.shape[1]} cells, {spacing:g} m)"] = infotaxis_controller(m, 0.5)
+    for coarse in (1.0, 2.0, 3.0):  # 3: the science study's belief
+        m = build_model(env, InfotaxisConfig(belief_coarsening=coarse))
+        name = f"infotaxis ({m.cells.shape[1]} cells, {coarse:g} spacings)"
+        ctls[name] = infotaxis_controller(m, 0.5)
     if run:
         from mbmarl.pipeline import phases
         from mbmarl.pipeline.folder import RunFolder
