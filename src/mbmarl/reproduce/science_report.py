@@ -108,7 +108,9 @@ def _figure(exp: str, table: dict, out):
 
     conds = list(table)
     algos = list(table[conds[0]]["algorithms"])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    many = len(conds) > 6  # long condition names: one panel above the other, labels slanted
+    fig, axes = (plt.subplots(2, 1, figsize=(max(11, 0.8 * len(conds)), 8.5), sharey=True)
+                 if many else plt.subplots(1, 2, figsize=(11, 3.8), sharey=True))
     width = 0.8 / len(algos)
     for ax, explore in zip(axes, (False, True), strict=True):
         for j, a in enumerate(algos):
@@ -117,9 +119,11 @@ def _figure(exp: str, table: dict, out):
             m = [x.get("agent_success_rate", {}).get("mean") or 0 for x in st]
             h = [x.get("agent_success_rate", {}).get("ci95") or 0 for x in st]
             ax.bar(np.arange(len(conds)) + j * width, m, width, yerr=h, label=a, capsize=2)
-        ax.set_xticks(np.arange(len(conds)) + 0.4 - width / 2, conds, rotation=15, fontsize=8)
+        ax.set_xticks(np.arange(len(conds)) + 0.4 - width / 2, conds, fontsize=8,
+                      rotation=30 if many else 15, ha="right" if many else "center")
         ax.set_title("with epsilon on actions" if explore else "greedy")
-    axes[0].set_ylabel("success per agent (mean, 95 % CI)")
+    for ax in axes[: 2 if many else 1]:
+        ax.set_ylabel("success per agent (mean, 95 % CI)")
     axes[1].legend(fontsize=7)
     fig.suptitle(f"{exp}: {EXPERIMENTS[exp][0]}")
     fig.tight_layout()
