@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl import interrupts
 from mbmarl.errors import MbmarlError
 
 
@@ -64,6 +65,7 @@ def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None):
         (tmp / MARK).touch()
     try:
         yield tmp
+        interrupts.check()  # an interrupted process never commits its output
         (tmp / MARK).unlink()
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

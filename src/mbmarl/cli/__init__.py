@@ -7,9 +7,11 @@ Any :class:`MbmarlError` becomes one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 
+from mbmarl import interrupts
 from mbmarl.cli import bench, data, deploy, fields, reproduce, run
 from mbmarl.errors import MbmarlError
 
@@ -22,8 +24,16 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
+def entry() -> None:
+    """The console script and ``python -m mbmarl.cli``. An interrupted command leaves with
+    ``os._exit`` once its own cleanup is done: the interpreter's teardown while XLA's threads
+    are still compiling or running crashed it (SIGSEGV instead of exit code 130)."""
+    rc = main()
+    if rc == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(rc)
 
 
 def main(argv=None) -> int:
@@ -32,16 +42,25 @@ def main(argv=None) -> int:
     if rest and not getattr(args, "takes_rest", False):
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     args.rest = rest
-    signal.signal(signal.SIGTERM, _interrupt)  # clean up like Ctrl-C: no half-written output
+    # clean up like Ctrl-C: no half-written output (and never an interrupt lost, see interrupts)
+    interrupts.clear()
+    before = {s: signal.signal(s, interrupts.handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        return args.func(args)
+        rc = args.func(args)
+        interrupts.check()
+        return rc
     except MbmarlError as exc:
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        interrupts.clear()
         print("mbmarl: interrupted", file=sys.stderr)
         return 130
+    finally:
+        for s, h in before.items():
+            if h is not None:
+                signal.signal(s, h)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -1,7 +1,5 @@
 """``python -m mbmarl.cli``."""
 
-import sys
+from mbmarl.cli import entry
 
-from mbmarl.cli import main
-
-sys.exit(main())
+entry()

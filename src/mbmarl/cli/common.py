@@ -9,6 +9,7 @@ import sys
 import typing
 from pathlib import Path
 
+from mbmarl import interrupts
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import check_writable, dumps
 
@@ -42,6 +43,7 @@ def run_script(args, compute, human) -> int:
 
 
 def log(msg: str) -> None:
+    interrupts.check()  # a progress line is a safe point to deliver a swallowed interrupt
     print(msg, file=sys.stderr, flush=True)
 
 
