@@ -152,7 +152,8 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     count = int(np.prod([len(a) for a in axes]))
     if count > MAX_CELLS:
         raise MbmarlError(f"infotaxis: a belief of {count:,} cells at spacing {spacing:g} is too "
-                          f"large (limit {MAX_CELLS:,}); raise infotaxis.belief_spacing")
+                          f"large (limit {MAX_CELLS:,}); raise infotaxis.belief_coarsening or "
+                          "belief_spacing")
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
     p = env.default_params()
     edges = np.linspace(math.log(knobs["threshold"]), 0.0, cfg.bins + 1)
