@@ -156,7 +156,7 @@ EXPERIMENTS = {
     "epochs": ("BCQ epochs", epochs),
     "robust": ("candidates for our preset, against plain BCQ and gradient ascent", robust),
     "target": ("our preset against plain BCQ and gradient ascent at twice the seeds", target),
-    "infotaxis": ("infotaxis (single, cooperative over the lossy link, space-aware) and "
+    INFOTAXIS: ("infotaxis (single, cooperative over the lossy link, space-aware) and "
                   "gradient ascent on every field", infotaxis),
     "fields": ("every preset on the default field and on two fields it was not tuned on",
                fields),
