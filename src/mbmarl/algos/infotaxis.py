@@ -203,11 +203,6 @@ def rule_out(m: Model, logb, x):
     return normalize(jnp.where(_near(m, x), NEG, logb))
 
 
-def entropy(logb):
-    b = jnp.exp(logb)
-    return -(b * jnp.where(b > 0, logb, 0.0)).sum(-1)
-
-
 def outcome_probs(m: Model, x):
     """``[O, C]`` P(outcome | source), outcome 0 below the threshold, then the bins. The
     normal CDF from ``erf`` (absolute error ~1e-7, which only outcomes that weigh nothing in
@@ -249,10 +244,12 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
         if space_aware:
             dx, dy, dz = _gap(m, xa)
             dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
-            safe = jnp.maximum(weight, 1e-30)
-            val = jnp.log2((joint * dist).sum(-1) / safe + 2.0 ** (h / math.log(2) - 1) + 0.5)
-            val_seen = jnp.log2((rest * dist).sum() / jnp.maximum(w_seen, 1e-30)
-                                + 2.0 ** (h_seen / math.log(2) - 1) + 0.5)
+
+            def aware(w, z, h):  # log2(mean distance + 2^(H - 1) + 1/2), H in bits
+                mean_d = (w * dist).sum(-1) / jnp.maximum(z, 1e-30)
+                return jnp.log2(mean_d + 2.0 ** (h / math.log(2) - 1) + 0.5)
+
+            val, val_seen = aware(joint, weight, h), aware(rest, w_seen, h_seen)
         else:
             val, val_seen = h, h_seen
         # finding the source leaves 0 (either objective)

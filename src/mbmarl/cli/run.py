@@ -161,7 +161,8 @@ def searchers() -> list[str]:
 
 def baseline(args):
     """Run a searcher for ``--trials`` episodes from the evaluation stream of ``--seed`` (the
-    starts ``mbmarl run`` evaluates on); returns (summary dict, env, result)."""
+    starts ``mbmarl run`` evaluates on); returns (summary dict, env, result, the searcher's
+    options)."""
     import jax
 
     from mbmarl.loop import phase_key
@@ -195,7 +196,7 @@ def baseline(args):
     res = run_trials(env, env.default_params(), ctl, key, args.trials, env.max_steps, record)
     summary = summarize(jax.device_get(res))
     log(f"{args.trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
-    return summary, env, res
+    return summary, env, res, section
 
 
 def _baseline_section(args, algo):
@@ -217,7 +218,7 @@ def _baseline_section(args, algo):
 def cmd_baseline(args) -> int:
     import numpy as np
 
-    summary, env, res = baseline(args)
+    summary, env, res, section = baseline(args)
     if args.plot:
         from mbmarl.plots import plot_trajectories
 
@@ -229,27 +230,25 @@ def cmd_baseline(args) -> int:
             [(t[: s + 1], o) for t, s, o in zip(traj, steps, ok, strict=True)],
             args.plot,
             title=f"{args.searcher}: {summary['successes']}/{summary['trials']} found the source",
-            belief=_final_belief(args, env, res),
+            belief=_final_belief(args, env, res, section),
         )
         log(f"wrote {args.plot}")
     emit(args, summary, lambda s: table(f"{args.searcher} searcher", list(s.items())))
     return 0
 
 
-def _final_belief(args, env, res):
+def _final_belief(args, env, res, section):
     """Infotaxis: the first trial's first agent's belief at the end of its episode."""
     import numpy as np
 
     cs = (res.metrics or {}).get("controller_state")
     if args.searcher != registry.INFOTAXIS or cs is None or not hasattr(cs, "logb"):
         return None
-    from mbmarl.algos.infotaxis import InfotaxisConfig, build_model
+    from mbmarl.algos.infotaxis import build_model
 
-    cfg = _baseline_section(args, registry.get(args.searcher)) or InfotaxisConfig()
-    cells = np.asarray(build_model(env, cfg).cells).T + env.field.lower
-    logb = np.asarray(cs.logb)[0, 0]
-    return cells, np.exp(logb - logb.max()) / np.exp(logb - logb.max()).sum(), \
-        "final belief (trial 1, agent 1)"
+    cells = np.asarray(build_model(env, section).cells).T + env.field.lower
+    b = np.exp(np.asarray(cs.logb)[0, 0].astype(np.float64))
+    return cells, b / b.sum(), "final belief (trial 1, agent 1)"
 
 
 def add_parsers(sub) -> None:

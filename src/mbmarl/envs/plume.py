@@ -39,6 +39,11 @@ _UNIT = np.eye(3)
 WALLS = ("clip", "stay")  # what a move out of the box does; see the module docstring
 
 
+def check_wall(wall: str) -> None:
+    if wall not in WALLS:
+        raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
+
+
 class PlumeParams(NamedTuple):
     points: jax.Array  # [N, 3] relative to the field's lower corner
     conc: jax.Array  # [N]
@@ -87,8 +92,7 @@ class PlumeEnv(MultiAgentEnv):
             raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
         if max_steps < 1:
             raise MbmarlError(f"max_steps must be >= 1, got {max_steps}")
-        if wall not in WALLS:
-            raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
+        check_wall(wall)
         self.wall = wall
         self.field = fld
         self.num_agents = int(num_agents)

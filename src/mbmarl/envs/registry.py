@@ -155,12 +155,11 @@ def env_spec(
     if not entry.plume_options and (step_size is not None or detection_range is not None):
         raise MbmarlError("--step-size and --detection-range apply to the plume environment only")
     if wall is not None:
-        from mbmarl.envs.plume import WALLS
+        from mbmarl.envs.plume import check_wall
 
         if not entry.plume_options:
             raise MbmarlError("--wall applies to the plume environment only")
-        if wall not in WALLS:
-            raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
+        check_wall(wall)
     if entry.single_agent and agents != 1:
         raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
     for what, v in (("agents", agents), ("max_steps", max_steps)):

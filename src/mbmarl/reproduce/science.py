@@ -47,8 +47,8 @@ CONTROLLERS = [MBMARL, RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT]
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}  # at least 10 where it is meant to decide
 
 
-def _cells(scale, seeds, **more) -> list[Cell]:
-    cfg = config(scale, algorithms=CONTROLLERS, **more)
+def _cells(scale, seeds, algorithms=CONTROLLERS, **more) -> list[Cell]:
+    cfg = config(scale, algorithms=algorithms, **more)
     return [Cell("run", cfg, s, {}) for s in seeds]
 
 
@@ -142,9 +142,9 @@ def infotaxis(scale, seeds):
         for name, (agents, p, aware) in setups.items():
             more = {"field": path} if path else {}
             info = {"belief_coarsening": INFOTAXIS_COARSENING, "space_aware": aware}
-            cfg = config(scale, agents=agents, p=p, algorithms=[INFOTAXIS, GRADIENT],
-                         eval_trials=trials, online_episodes=1, infotaxis=info, **more)
-            out[f"{name} @ {label}"] = [Cell("run", cfg, s, {}) for s in seeds]
+            out[f"{name} @ {label}"] = _cells(
+                scale, seeds, algorithms=[INFOTAXIS, GRADIENT], agents=agents, p=p,
+                eval_trials=trials, online_episodes=1, infotaxis=info, **more)
     return out
 
 
