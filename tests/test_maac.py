@@ -3,6 +3,8 @@ determinism, vmap over seeds), isolated agents never update, greedy controller."
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -278,3 +280,20 @@ def test_maac_learns_to_stay_on_a_tiny_grid():
         before = greedy_return(loop.unstack(untrained, i))
         after = greedy_return(loop.unstack(carries.actor, i))
         assert after > before + 5, (i, before, after)
+
+
+def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
+    """Episodes stop after the segment in which every agent is done; networks, buffers and
+    metrics are those of running every block to max_steps."""
+    cfg = replace(SMALL, train_every=3)
+    runs = {}
+    for seg in (0, 6):
+        monkeypatch.setattr(loop, "segment", lambda steps, block=1, s=seg: s)
+        init, run_chunk = make_maac(env, env.default_params(), cfg)
+        runs[seg] = jax.jit(run_chunk)(init(jax.random.PRNGKey(2), _inputs(0.5)), _keys(3, 6),
+                                       _inputs(0.5))
+    (full, mf), (early, me) = runs[0], runs[6]
+    assert (np.asarray(mf["episode_length"]) < MAX_STEPS - 6).any()  # some episodes end early
+    jax.tree_util.tree_map(np.testing.assert_array_equal, full, early)
+    for k in mf:
+        np.testing.assert_array_equal(mf[k], me[k])

@@ -56,8 +56,10 @@ Choices the paper leaves open:
 - weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds).
 
 The whole loop is compiled (:mod:`mbmarl.loop`: blocks of ``train_every`` steps, each followed
-by the update). ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a leading seed axis of
-the carry, the episode keys and the inputs trains several seeds (and several p) at once.
+by the update); an episode stops after the segment of blocks in which every agent is done (no
+steps, messages or updates after the end; the same result as running to ``max_steps``).
+``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a leading seed axis of the carry, the
+episode keys and the inputs trains several seeds (and several p) at once.
 """
 
 from __future__ import annotations
@@ -341,7 +343,8 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
     def episode(carry, key, inputs):
         h = hooks(inputs["comm_loss"])
         carry, metrics, *_ = loop.run_episode(
-            env, env_params, h, carry, key, steps, block=cfg.train_every
+            env, env_params, h, carry, key, steps, block=cfg.train_every,
+            stop_early=loop.segment(steps, cfg.train_every),
         )
         return carry, metrics
 
