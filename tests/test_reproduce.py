@@ -16,10 +16,10 @@ import time
 import pytest
 
 from mbmarl import cli
-from mbmarl.algos.registry import BCQ, MAAC
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
-from mbmarl.reproduce.report import combine, welch
+from mbmarl.reproduce.report import claims, combine, welch
 
 ONLY = ["--scale", "smoke", "--only", "fig10"]  # as the smoke_fig10 fixture ran it
 
@@ -95,6 +95,26 @@ def test_welch_verdicts():
     parts = [{"verdict": "reproduced"}, {"verdict": "inconclusive"}]
     assert combine(parts) == "inconclusive"
     assert combine([*parts, {"verdict": "not reproduced"}]) == "not reproduced"
+
+
+def test_success_claims_are_ruled_greedy_and_with_epsilon():
+    """C8 holds only when it holds under both evaluations of the protocol: here MBMARL wins
+    greedy and loses with epsilon, so the claim is not reproduced."""
+
+    def algo(greedy, eps):
+        stat = lambda v: {"per_seed": v}  # noqa: E731
+        return {"success_rate": stat(greedy), "agent_success_rate": stat(greedy),
+                "explore": {"success_rate": stat(eps), "agent_success_rate": stat(eps)}}
+
+    s = {"table_ga": {"n=4": {"algorithms": {
+        MBMARL: algo([0.9, 0.95, 0.92], [0.1, 0.12, 0.11]),
+        GRADIENT: algo([0.2, 0.25, 0.22], [0.5, 0.55, 0.52]),
+    }}}}
+    (c8,) = claims(s)
+    verdicts = {p["comparison"]: p["verdict"] for p in c8["comparisons"]}
+    assert verdicts["success_rate: MBMARL vs gradient"] == "reproduced"
+    assert verdicts["success_rate (eps): MBMARL vs gradient"] == "not reproduced"
+    assert c8["verdict"] == "not reproduced"
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -7,7 +7,9 @@ reproduced** when it rejects with A's mean below, and **inconclusive** otherwise
 than 2 seeds on a side). A claim made of several comparisons is reproduced when all are, not
 reproduced when any is contradicted, and inconclusive otherwise. "Final reward" is the mean
 average reward per agent per step over the last 20 % of online episodes; success and steps come
-from each cell's greedy evaluation at the cell's own agent count.
+from each cell's evaluation at the cell's own agent count, under the project's protocol: greedy,
+and again with epsilon on actions (columns marked eps). The success claims (C8, C10) are ruled
+on both; a claim holds when it holds under both.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from mbmarl.metrics import mean_ci
 from mbmarl.reproduce.experiments import EXPERIMENTS, LEFT_OUT
 
 METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps")
+EXPLORE_METRICS = ("success_rate", "agent_success_rate", "mean_steps")
 
 
 def _stat(values) -> dict:
@@ -30,6 +33,15 @@ def _stat(values) -> dict:
     m, h = mean_ci(ok)
     return {"mean": float(m), "ci95": float(h), "n": int(len(ok)),
             "per_seed": [None if np.isnan(x) else float(x) for x in v]}
+
+
+def explore_stats(got, metrics) -> dict | None:
+    """The stats of the protocol's epsilon evaluation (``result["explore"]``) where every
+    seed has one; its ``epsilon`` beside them."""
+    if not got or not all(g.get("explore") for g in got):
+        return None
+    st = {m: _stat([g["explore"].get(m) for g in got]) for m in metrics}
+    return {**st, "epsilon": got[0]["explore"]["epsilon"]}
 
 
 def _curve(curves) -> dict:
@@ -58,8 +70,10 @@ def summarize(experiments: dict, results: dict) -> dict:
     """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
 
     def algo_stats(got):
-        return {**{m: _stat([g[m] for g in got]) for m in METRICS},
-                "curve": _curve([g["curve"] for g in got])}
+        st = {**{m: _stat([g[m] for g in got]) for m in METRICS},
+              "curve": _curve([g["curve"] for g in got])}
+        explore = explore_stats(got, EXPLORE_METRICS)
+        return {**st, "explore": explore} if explore else st
 
     def more(rs):
         row = {}
@@ -114,10 +128,11 @@ def combine(parts: list[dict]) -> str:
     return "reproduced" if all(v == "reproduced" for v in verdicts) else "inconclusive"
 
 
-def _seeds(summary, exp, cond, algo, metric, sign=1.0):
+def _seeds(summary, exp, cond, algo, metric, sign=1.0, explore=False):
     try:
-        vals = summary[exp][cond]["algorithms"][algo][metric]["per_seed"]
-    except KeyError:
+        st = summary[exp][cond]["algorithms"][algo]
+        vals = (st["explore"] if explore else st)[metric]["per_seed"]
+    except (KeyError, TypeError):
         return []
     return [None if v is None else sign * v for v in vals]
 
@@ -185,9 +200,10 @@ def claims(s: dict) -> list[dict]:
         claim("C7", "larger interval: less reward, more steps; better link: fewer steps",
               "Fig. 7(a-c)", parts)
     if "table_ga" in s:
-        parts = [welch(_seeds(s, "table_ga", "n=4", MBMARL, m),
-                       _seeds(s, "table_ga", "n=4", GRADIENT, m), f"{m}: MBMARL vs gradient")
-                 for m in ("success_rate", "agent_success_rate")]
+        parts = [welch(_seeds(s, "table_ga", "n=4", MBMARL, m, explore=e),
+                       _seeds(s, "table_ga", "n=4", GRADIENT, m, explore=e),
+                       f"{m}{' (eps)' if e else ''}: MBMARL vs gradient")
+                 for e in (False, True) for m in ("success_rate", "agent_success_rate")]
         claim("C8", "MBMARL finds the source more often than gradient ascent (same agents)",
               "93/100 vs 27/100 trials; 389 vs 643 steps", parts)
     if "fig8" in s:
@@ -205,9 +221,10 @@ def claims(s: dict) -> list[dict]:
     if "fig10" in s:
         claim("C10", "multi-behavior escapes the trap where the single behavior fails",
               "Fig. 10: single behavior trapped by green",
-              [welch(_seeds(s, "fig10", st, MBMARL, "success_rate"),
-                     _seeds(s, "fig10", st, BCQ, "success_rate"),
-                     f"{st} start: success MBMARL vs BCQ") for st in ("blue", "green")])
+              [welch(_seeds(s, "fig10", st, MBMARL, "success_rate", explore=e),
+                     _seeds(s, "fig10", st, BCQ, "success_rate", explore=e),
+                     f"{st} start: success{' (eps)' if e else ''} MBMARL vs BCQ")
+               for e in (False, True) for st in ("blue", "green")])
     return out
 
 
@@ -272,14 +289,17 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
         if exp in figs:
             lines += [f"![{exp}]({figs[exp]})", ""]
         lines += ["| condition | algorithm | final reward | success (any) | success (per agent) "
-                  "| steps to source |", "| --- | --- | --- | --- | --- | --- |"]
+                  "| steps to source | eps: success (any) | eps: success (per agent) "
+                  "| eps: steps |", "| --- " * 9 + "|"]
         for cond, row in table.items():
             for a, st in row["algorithms"].items():
+                eps = st.get("explore") or {}
                 lines.append(f"| {cond} | {a} | " + " | ".join(_fmt(st[m]) for m in METRICS)
+                             + " | " + " | ".join(_fmt(eps.get(m)) for m in EXPLORE_METRICS)
                              + " |")
             if "collection_avg_reward" in row and exp == "fig4b":
                 lines.append(f"| {cond} | collection DQN | {_fmt(row['collection_avg_reward'])}"
-                             " | | | |")
+                             " | | | | | | |")
             if "embedded" in row:
                 e = row["embedded"]
                 lines += ["", "| runtime | per decision (µs) | per mission (s) | success |",

@@ -15,7 +15,7 @@ import numpy as np
 
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
 from mbmarl.metrics import mean_ci
-from mbmarl.reproduce.report import _fmt, _stat, tables, welch
+from mbmarl.reproduce.report import _fmt, _stat, explore_stats, tables, welch
 from mbmarl.reproduce.science import EXPERIMENTS
 
 METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
@@ -27,10 +27,8 @@ SHOWN = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
 def summarize(experiments: dict, results: dict) -> dict:
     def algo_stats(got):
         st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
-        if all(g.get("explore") for g in got):
-            st["explore"] = {m: _stat([g["explore"].get(m) for g in got]) for m in METRICS}
-            st["explore"]["epsilon"] = got[0]["explore"]["epsilon"]
-        return st
+        explore = explore_stats(got, METRICS)
+        return {**st, "explore": explore} if explore else st
 
     def more(rs):
         beh = [r.get("behaviors") or {} for r in rs]
