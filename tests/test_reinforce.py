@@ -212,3 +212,19 @@ def test_bad_config():
         ReinforceConfig(lr=0.0).validate()
     with pytest.raises(MbmarlError, match="gamma"):
         make_reinforce(GridEnv(num_agents=1, size=6), None, ReinforceConfig(gamma=1.5))
+
+
+def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
+    """Episodes stop after the segment in which every agent is done; the zero rows of the
+    steps not run are masked out of the loss, so the networks are those of running to
+    max_steps."""
+    runs = {}
+    for seg in (0, 5):
+        monkeypatch.setattr(loop, "segment", lambda steps, block=1, s=seg: s)
+        init, run_chunk = make_reinforce(env, env.default_params(), SMALL)
+        runs[seg] = jax.jit(run_chunk)(init(jax.random.PRNGKey(1)), _keys(4, 8))
+    (full, mf), (early, me) = runs[0], runs[5]
+    assert (np.asarray(mf["episode_length"]) < MAX_STEPS - 5).any()  # some episodes end early
+    jax.tree_util.tree_map(np.testing.assert_array_equal, full, early)
+    for k in mf:
+        np.testing.assert_array_equal(mf[k], me[k])

@@ -121,8 +121,9 @@ def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: in
     ``stop_early = k > 0`` runs the steps in segments of ``k`` (a multiple of ``block`` that
     divides the episode) and stops after the segment in which every agent is done: there are
     no steps after the end. The keys are the full-length episode's, so the result is the same
-    as without it for hooks that change nothing once every agent is done; only for hooks whose
-    per-step ``out`` is ``None`` (nothing to stack)."""
+    as without it for hooks that change nothing once every agent is done. The ``outs`` of the
+    segments never run are zeros (so a ``Step.active`` stacked there reads False): hooks that
+    stack per-step outs must ignore what is not active, as REINFORCE's masked loss does."""
     k_reset, k_begin, k_steps, k_end = jax.random.split(key, 4)
     obs, state = env.reset(k_reset, params)
     ep = hooks.begin(k_begin, carry, obs)
@@ -151,8 +152,8 @@ def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: in
 
         keys = jax.random.split(k_steps, blocks * (block + 1)).reshape(blocks, block + 1, -1)
     if stop_early:
-        c, outs = _until_done(step_fn, c0, keys, stop_early // (block if hooks.after_block
-                                                                 else 1))
+        per_segment = stop_early // (block if hooks.after_block else 1)
+        c, outs = _until_done(step_fn, c0, keys, per_segment)
     else:
         c, outs = jax.lax.scan(step_fn, c0, keys)
     if hooks.after_block is not None and outs is not None:
@@ -179,24 +180,27 @@ def segment(num_steps: int, block: int = 1, target: int = 50) -> int:
 
 def _until_done(step_fn, c0, keys, per_segment: int):
     """``lax.scan(step_fn, c0, keys)`` in segments of ``per_segment`` keys, stopping once
-    every agent is done (``state.done``, the carry's 4th entry); ``outs`` must be ``None``."""
+    every agent is done (``state.done``, the carry's 4th entry); the ``outs`` of segments not
+    run stay zero."""
     total = keys.shape[0]
     if per_segment < 1 or total % per_segment:
         raise ValueError(f"stop_early segments of {per_segment} do not divide {total} steps")
     segs = keys.reshape(total // per_segment, per_segment, *keys.shape[1:])
-    _, outs = jax.eval_shape(lambda c, k: jax.lax.scan(step_fn, c, k), c0, segs[0])
-    if jax.tree_util.tree_leaves(outs):
-        raise ValueError("stop_early needs hooks whose per-step out is None")
+    _, shapes = jax.eval_shape(lambda c, k: jax.lax.scan(step_fn, c, k), c0, segs[0])
+    outs0 = jax.tree_util.tree_map(lambda x: jnp.zeros((segs.shape[0], *x.shape), x.dtype),
+                                   shapes)
 
     def cond(x):
-        i, c = x
+        i, c, _ = x
         return (i < segs.shape[0]) & ~c[3].done.all()
 
     def body(x):
-        i, c = x
-        return i + 1, jax.lax.scan(step_fn, c, segs[i])[0]
+        i, c, outs = x
+        c, o = jax.lax.scan(step_fn, c, segs[i])
+        return i + 1, c, jax.tree_util.tree_map(lambda b, v: b.at[i].set(v), outs, o)
 
-    return jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), c0))[1], None
+    _, c, outs = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), c0, outs0))
+    return c, jax.tree_util.tree_map(lambda b: b.reshape(total, *b.shape[2:]), outs)
 
 
 def episode_chunks(episode: Callable):
