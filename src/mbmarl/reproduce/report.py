@@ -14,6 +14,8 @@ on both; a claim holds when it holds under both.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy import stats
 
@@ -111,7 +113,9 @@ def welch(a, b, what: str) -> dict:
     if np.std(a) == 0 and np.std(b) == 0:
         p = 0.0 if np.mean(a) != np.mean(b) else 1.0
     else:
-        p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+        with warnings.catch_warnings():  # nearly equal samples: the p-value says so already
+            warnings.simplefilter("ignore", RuntimeWarning)
+            p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
     if p < 0.05:
         verdict = "reproduced" if np.mean(a) > np.mean(b) else "not reproduced"
     else:
@@ -231,6 +235,14 @@ def claims(s: dict) -> list[dict]:
 # ---- files --------------------------------------------------------------------------------
 
 
+def _compared(p: dict) -> str:
+    if p["a_mean"] is None or p["b_mean"] is None:
+        return f"{p['comparison']}: no values (n = {p['n'][0]} vs {p['n'][1]} seeds)"
+    if p["p"] is None:
+        return f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (n={p['n']})"
+    return f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (p={p['p']:.2g})"
+
+
 def _fmt(st) -> str:
     if not st or st.get("mean") is None:
         return "-"
@@ -277,11 +289,7 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
              __doc__.split("\n\n", 1)[1].strip(), "", "## Claims", "",
              "| id | claim | paper | ours | verdict |", "| --- | --- | --- | --- | --- |"]
     for c in cl:
-        ours = "; ".join(
-            f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (p={p['p']:.2g})"
-            if p["p"] is not None else f"{p['comparison']}: n={p['n']}"
-            for p in c["comparisons"] if p["a_mean"] is not None and p["b_mean"] is not None
-        ) or "-"
+        ours = "; ".join(_compared(p) for p in c["comparisons"]) or "-"
         lines.append(f"| {c['id']} | {c['claim']} | {c['paper']} | {ours} | **{c['verdict']}** |")
     lines += ["", "## Experiments", ""]
     for exp, table in s.items():
