@@ -77,7 +77,8 @@ def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0
     k_init = jax.vmap(lambda k: jax.random.split(k)[0])(keys)
     carry = jax.jit(jax.vmap(init))(k_init, inputs)
     ep_keys = jax.vmap(lambda k: jax.random.split(k, episodes))(keys)
-    step = jax.jit(jax.vmap(run_chunk))
+    # as the driver vmaps it (older revisions, without the named axis, as they did)
+    step = jax.jit(jax.vmap(run_chunk, axis_name=getattr(loop, "SEED_AXIS", None)))
     t0 = time.perf_counter()
     jax.block_until_ready(step(carry, ep_keys, inputs))
     compile_s = time.perf_counter() - t0

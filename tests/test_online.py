@@ -284,6 +284,26 @@ def test_stopping_when_every_agent_is_done_changes_nothing(tiny, monkeypatch):
         np.testing.assert_array_equal(mf[k], me[k])
 
 
+def test_seeds_stopping_together_under_the_named_axis_change_nothing(tiny):
+    """Vmapped over the named seed axis (as the driver runs), the episode loop stops when every
+    seed is done and a seed that finished first runs on: the same result as each seed's own
+    stop (vmap without the name)."""
+    from mbmarl import loop
+
+    env, params, beh = tiny
+    cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, switch_interval=2)
+    one = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    inputs = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), one)
+    init, run_chunk = make_mbmarl(env, params, cfg)
+    carry = jax.vmap(init)(jax.random.split(jax.random.PRNGKey(4)), inputs)
+    keys = jnp.stack([jax.random.split(jax.random.PRNGKey(s), 3) for s in (9, 10)])
+    named = jax.jit(jax.vmap(run_chunk, axis_name=loop.SEED_AXIS))(carry, keys, inputs)
+    own = jax.jit(jax.vmap(run_chunk))(carry, keys, inputs)
+    lengths = np.asarray(own[1]["episode_length"])
+    assert (lengths[0] != lengths[1]).any()  # the seeds' episodes end at different steps
+    jax.tree_util.tree_map(np.testing.assert_array_equal, named, own)
+
+
 def test_segment_divides_the_episode_in_whole_blocks():
     from mbmarl.loop import segment
 

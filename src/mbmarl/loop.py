@@ -28,6 +28,13 @@ from mbmarl.metrics import episode_metrics
 
 PHASES = {"collect": 1, "offline": 2, "online": 3, "evaluate": 4}
 
+# The name of the seed axis that ``run_chunk`` is vmapped over (``jax.vmap(run_chunk,
+# axis_name=SEED_AXIS)``, as :func:`drive` does): an episode that stops early then stops when
+# every seed is done, one decision for all seeds. Without it, ``vmap`` turns each seed's own
+# stop into a select of the whole carry (replay buffers included) after every segment, which
+# costs more than the steps it saves.
+SEED_AXIS = "seeds"
+
 
 def phase_key(seed: int, phase: str, name: str | None = None):
     """The key of one (seed, phase[, algorithm]) stream."""
@@ -192,7 +199,7 @@ def _until_done(step_fn, c0, keys, per_segment: int):
 
     def cond(x):
         i, c, _ = x
-        return (i < segs.shape[0]) & ~c[3].done.all()
+        return (i < segs.shape[0]) & ~_every_seed_done(c[3].done.all())
 
     def body(x):
         i, c, outs = x
@@ -201,6 +208,16 @@ def _until_done(step_fn, c0, keys, per_segment: int):
 
     _, c, outs = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), c0, outs0))
     return c, jax.tree_util.tree_map(lambda b: b.reshape(total, *b.shape[2:]), outs)
+
+
+def _every_seed_done(done):
+    """``done`` for this seed, or for every seed where the caller is vmapped over
+    :data:`SEED_AXIS` (then unbatched: the loop needs no per-seed select). Seeds that finish
+    first run on, which changes nothing: the hooks that stop early do nothing once done."""
+    try:
+        return jax.lax.pmin(done.astype(jnp.int32), SEED_AXIS) > 0
+    except NameError:  # not under a named seed vmap
+        return done
 
 
 def episode_chunks(episode: Callable):
@@ -279,7 +296,7 @@ _CHUNKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 def _compiled_chunk(run_chunk):
     """One jitted, seed-vmapped program per ``run_chunk`` (so repeated drives reuse it)."""
     if run_chunk not in _CHUNKS:
-        _CHUNKS[run_chunk] = jax.jit(jax.vmap(run_chunk))
+        _CHUNKS[run_chunk] = jax.jit(jax.vmap(run_chunk, axis_name=SEED_AXIS))
     return _CHUNKS[run_chunk]
 
 
