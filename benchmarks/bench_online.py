@@ -13,6 +13,7 @@ scan). Run from a source checkout:
 
     python benchmarks/bench_online.py --json     # or: mbmarl bench online --json
     python benchmarks/bench_online.py --seeds 1 10 --algorithms mbmarl maac reinforce --json
+    python benchmarks/bench_online.py --algorithms mbmarl --set mbmarl.batch_size=1  # a part's cost
 
 Prints one JSON object ``{"results": [{"algorithm", "seeds", "agent_steps_per_s", ...}],
 "matmul_gflops": ..., ...}`` with ``--json`` (a table otherwise); errors are one line on stderr
@@ -63,14 +64,31 @@ def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
     return inputs
 
 
-def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0.5) -> dict:
+def learner_configs(algorithms, sets) -> dict:
+    """``{name: config}`` with ``--set NAME.FIELD=VALUE`` overrides (YAML values) applied."""
+    from mbmarl.algos import registry
+    from mbmarl.config import build, merge, parse_override
+
+    data = {name: {} for name in algorithms}
+    for text in sets:
+        path, value = parse_override(text)
+        if len(path) < 2 or path[0] not in data:
+            raise MbmarlError(f"--set {text}: must name one of the benchmarked learners "
+                              f"({', '.join(algorithms)}) then a field, e.g. mbmarl.batch_size=1")
+        merge(data[path[0]], path[1:], value)
+    return {n: build(registry.get(n).config, d, f"{n}.") for n, d in data.items()}
+
+
+def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0.5,
+                  config=None) -> dict:
     from mbmarl import loop
     from mbmarl.algos import registry
 
     algo = registry.get(name)
     if not algo.learns_online:
         raise MbmarlError(f"{name} does not learn online")
-    init, run_chunk = algo.make_trainer(env, env.default_params(), algo.config())
+    cfg = algo.config() if config is None else config
+    init, run_chunk = algo.make_trainer(env, env.default_params(), cfg)
     one = _inputs(algo, env, behaviors, comm_loss)
     inputs = jax.tree_util.tree_map(lambda x: jnp.stack([x] * seeds), one)
     keys = jnp.stack([loop.phase_key(s, "online", name) for s in range(seeds)])
@@ -95,17 +113,19 @@ def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0
     }
 
 
-def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, field=None):
+def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, field=None,
+                 sets=()):
     from mbmarl.envs import PlumeEnv
     from mbmarl.fields import resolve_field
 
     if agents < 1 or episodes < 1 or max_steps < 1 or min(seed_counts) < 1:
         raise MbmarlError("--agents, --episodes, --max-steps and --seeds must be >= 1")
+    configs = learner_configs(algorithms, sets)
     env = PlumeEnv(resolve_field(field), agents, max_steps=max_steps)
     results = []
     for name in algorithms:
         for k in seed_counts:
-            row = bench_learner(name, env, k, episodes)
+            row = bench_learner(name, env, k, episodes, config=configs[name])
             log(f"{name}, {k} seeds: {row['agent_steps_per_s']:.0f} agent-steps/s")
             results.append(row)
     return {
@@ -116,6 +136,7 @@ def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, 
         "episodes": episodes,
         "max_steps": max_steps,
         "backend": jax.default_backend(),
+        **({"set": list(sets)} if sets else {}),
     }
 
 
@@ -127,6 +148,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=1, help="episodes per timed chunk")
     ap.add_argument("--max-steps", type=int, default=1000)
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
+    ap.add_argument("--set", action="append", default=[], metavar="LEARNER.FIELD=VALUE",
+                    help="override a learner's config (repeatable), e.g. mbmarl.batch_size=1")
     ap.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     args = ap.parse_args(argv)
 
@@ -144,7 +167,8 @@ def main(argv=None) -> int:
     return run_script(
         args,
         lambda: bench_online(
-            args.algorithms, args.seeds, args.agents, args.episodes, args.max_steps, args.field
+            args.algorithms, args.seeds, args.agents, args.episodes, args.max_steps, args.field,
+            args.set,
         ),
         human,
     )

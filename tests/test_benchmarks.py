@@ -114,3 +114,19 @@ def test_gpu_sh_rejects_unknown_arguments():
     )
     assert proc.returncode == 2
     assert proc.stdout == "" and "unknown argument --bogus" in proc.stderr
+
+
+def test_bench_online_set_overrides_a_learner_and_rejects_others():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from bench_online import learner_configs
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    from mbmarl.errors import MbmarlError
+
+    cfgs = learner_configs(["mbmarl", "maac"], ["mbmarl.batch_size=1", "mbmarl.hidden=[8]"])
+    assert cfgs["mbmarl"].batch_size == 1 and tuple(cfgs["mbmarl"].hidden) == (8,)
+    assert cfgs["maac"] == type(cfgs["maac"])()  # untouched
+    for bad in ("reinforce.lr=1", "mbmarl", "mbmarl.no_such_field=1"):
+        with pytest.raises(MbmarlError):
+            learner_configs(["mbmarl", "maac"], [bad])

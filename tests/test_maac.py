@@ -225,6 +225,8 @@ def test_bad_parameters(env):
         MAACConfig(tau=0.0).validate()
     with pytest.raises(MbmarlError, match="buffer_size"):
         make_maac(env, env.default_params(), MAACConfig(batch_size=10, buffer_size=5))
+    with pytest.raises(MbmarlError, match="batch_size"):
+        MAACConfig(batch_size=0).validate()
     # p is a runtime input now; the [comm] section rejects an impossible one
     with pytest.raises(MbmarlError, match="loss"):
         CommConfig(loss=1.5).validate()

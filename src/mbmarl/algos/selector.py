@@ -70,7 +70,8 @@ class SelectorConfig:
             "eps_floor": 0 <= self.eps_floor <= 1,
             "target_every": self.target_every >= 1,
             "target": self.target in ("sarsa", "max"),
-            "buffer_size": self.buffer_size >= self.batch_size >= 1,
+            "batch_size": self.batch_size >= 1,
+            "buffer_size": self.buffer_size >= self.batch_size,
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "selector", obj=self)
