@@ -48,6 +48,7 @@ def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
 def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
     from mbmarl.algos.bcq import BCQConfig, init_bcq
     from mbmarl.algos.resn import replicate_with_noise
+    from mbmarl.behaviors import PLAIN
 
     inputs = {}
     if "behaviors" in algo.needs:
@@ -56,7 +57,7 @@ def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
         inputs["behaviors"] = {
             "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], behaviors),
             "g": net["g"],
-            "bcq": net["q"],
+            PLAIN: net["q"],
             "tau": jnp.float32(cfg.tau),
         }
     if "comm" in algo.needs:
@@ -142,7 +143,11 @@ def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, 
 
 def main(argv=None) -> int:
     ap = ScriptParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--algorithms", nargs="+", default=["mbmarl", "maac", "reinforce"])
+    from mbmarl.algos import registry
+
+    online = [a.name for a in registry.algorithms() if a.learns_online]
+    ap.add_argument("--algorithms", nargs="+", default=online, help="default: every online "
+                    f"learner of the registry ({', '.join(online)})")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10], help="seed counts")
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--episodes", type=int, default=1, help="episodes per timed chunk")

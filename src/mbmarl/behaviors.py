@@ -19,13 +19,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.algos.bcq import bcq_act
+from mbmarl.algos.registry import BCQ
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, read_json_dict, write_json
 from mbmarl.nets import apply_mlp
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.behaviors"
-PLAIN = "bcq"  # the name of the plain BCQ network in the artifact
+PLAIN = BCQ  # the plain BCQ network's key in the artifact: the algorithm's name
 VERSION = 1
 
 

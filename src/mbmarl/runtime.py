@@ -36,6 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.algos.registry import BCQ
+
 FORMAT = "mbmarl.bundle"
 VERSION = 1
 NEG = np.float32(-1e9)  # the masked value of a non-admitted action, as in training
@@ -136,7 +138,7 @@ class Bundle:
         self.switch_interval = int(meta["switch_interval"])
         nb = int(meta["num_behaviors"])
         self.g = weights["g"]
-        self.bcq = weights["bcq"]
+        self.bcq = weights[BCQ]
         self.behaviors = [_index(weights["behaviors"], k) for k in range(nb)]
         self.selectors = [_index(weights["selectors"], i) for i in range(self.num_agents)]
 
@@ -167,7 +169,7 @@ class Bundle:
             raise BundleError(f"{root / 'weights.npz'}: unreadable "
                               f"({exc.__class__.__name__})") from None
         weights = _unflatten(arrays)
-        missing = {"g", "bcq", "behaviors", "selectors"} - set(weights)
+        missing = {"g", BCQ, "behaviors", "selectors"} - set(weights)
         if missing:
             raise BundleError(f"{root / 'weights.npz'}: missing {sorted(missing)}")
         try:

@@ -17,7 +17,7 @@ from mbmarl.errors import MbmarlError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="mbmarl", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog=__name__.split(".")[0], description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     for module in (fields, run, reproduce, data, deploy, bench):
         module.add_parsers(sub)

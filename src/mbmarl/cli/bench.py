@@ -9,13 +9,14 @@ import runpy
 import sys
 from pathlib import Path
 
+from mbmarl.algos.registry import BCQ
 from mbmarl.cli import deploy
 from mbmarl.errors import MbmarlError
 
 SCRIPTS = {
     "env": ("bench_env.py", "plume environment agent-steps per second"),
     "online": ("bench_online.py", "online training agent-steps per second"),
-    "bcq": ("bench_bcq.py", "our discrete BCQ vs d3rlpy's (needs make bench-bcq)"),
+    BCQ: ("bench_bcq.py", "our discrete BCQ vs d3rlpy's (needs make bench-bcq)"),
 }
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import onnx
 
 from mbmarl import __version__
-from mbmarl.algos.registry import MBMARL
+from mbmarl.algos.registry import BCQ, MBMARL
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import atomic_folder, write_json
@@ -66,13 +66,13 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
               for k in range(nb)}
     models |= {f"selector_agent_{i}.onnx": selector_model(_take(sel, i), f"selector_agent_{i}")
                for i in range(n)}
-    models["bcq.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, "bcq")
+    models[f"{BCQ}.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, BCQ)
     config = Path(run) / "config.json"
     with atomic_folder(out, overwrite=overwrite) as tmp:
         for name, model in models.items():
             onnx.save(model, tmp / name)
         arrays = {}
-        for name, tree in (("behaviors", bs.q), ("g", bs.g), ("bcq", bs.bcq), ("selectors", sel)):
+        for name, tree in (("behaviors", bs.q), ("g", bs.g), (BCQ, bs.bcq), ("selectors", sel)):
             flatten(name, jax.device_get(tree), arrays)
         np.savez(tmp / "weights.npz", **{k: v.astype(np.float32) for k, v in arrays.items()})
         files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
@@ -100,7 +100,7 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
             "models": {
                 "behaviors": [f"behavior_{k}.onnx" for k in range(nb)],
                 "selectors": [f"selector_agent_{i}.onnx" for i in range(n)],
-                "bcq": "bcq.onnx",
+                BCQ: f"{BCQ}.onnx",
             },
             "files": files,
         }

@@ -56,7 +56,7 @@ class _Graph:
         m = helper.make_model(
             graph,
             opset_imports=[helper.make_opsetid("", OPSET)],
-            producer_name="mbmarl",
+            producer_name=__name__.split(".")[0],  # the package
             doc_string=doc,
         )
         m.ir_version = 8  # readable by onnxruntime releases back to 1.10

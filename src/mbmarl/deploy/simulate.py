@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from mbmarl import loop
+from mbmarl.algos.registry import BCQ
 from mbmarl.errors import MbmarlError
 from mbmarl.runtime import Agent, Bundle, BundleError, NumpyModels
 
@@ -47,7 +48,7 @@ class OrtModels:
 
         self.behaviors = [session(m) for m in models["behaviors"]]
         self.selectors = [session(m) for m in models["selectors"]]
-        self.bcq = session(models["bcq"])
+        self.bcq = session(models[BCQ])
 
     @staticmethod
     def _run(sess, output, x):
