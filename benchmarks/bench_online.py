@@ -142,10 +142,10 @@ def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, 
 
 
 def main(argv=None) -> int:
-    ap = ScriptParser(description=__doc__.splitlines()[0])
     from mbmarl.algos import registry
 
     online = [a.name for a in registry.algorithms() if a.learns_online]
+    ap = ScriptParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algorithms", nargs="+", default=online, help="default: every online "
                     f"learner of the registry ({', '.join(online)})")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10], help="seed counts")

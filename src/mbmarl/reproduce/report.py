@@ -136,7 +136,7 @@ def _seeds(summary, exp, cond, algo, metric, sign=1.0, explore=False):
     try:
         st = summary[exp][cond]["algorithms"][algo]
         vals = (st["explore"] if explore else st)[metric]["per_seed"]
-    except (KeyError, TypeError):
+    except KeyError:
         return []
     return [None if v is None else sign * v for v in vals]
 
