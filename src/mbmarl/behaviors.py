@@ -100,9 +100,23 @@ def _check(bs: BehaviorSet, path) -> None:
     for name, tree in (("q", bs.q), ("g", bs.g), (PLAIN, bs.bcq)):
         if not isinstance(tree, dict) or not isinstance(tree.get("layers"), list):
             raise MbmarlError(f"{path}: behaviors.npz has no MLP {name!r}")
+        _check_mlp(tree, name, 1 if name == "q" else 0, path)
         for x in jax.tree_util.tree_leaves(tree):
             if not np.isfinite(np.asarray(x)).all():
                 raise MbmarlError(f"{path}: the weights of {name!r} hold NaN or inf")
+    n = bs.n
+    if n < 1:
+        raise MbmarlError(f"{path}: behaviors.npz holds no behaviors (q has 0 networks)")
+    for key in ("scores", "rewards", "chosen"):
+        got = bs.info.get(key)
+        if got is None:
+            continue
+        if not isinstance(got, list) or len(got) != n or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            for v in got
+        ):
+            raise MbmarlError(f"{path}: behaviors.json {key} must be {n} finite numbers (one "
+                              f"per behavior), got {repr(got)[:60]}")
     try:
         obs = jnp.zeros((1, mlp_in_dim(bs.g)))
         shapes = {
@@ -114,6 +128,39 @@ def _check(bs: BehaviorSet, path) -> None:
         raise MbmarlError(f"{path}: behavior networks of inconsistent shapes ({exc})") from None
     if len(set(shapes.values())) != 1:
         raise MbmarlError(f"{path}: behavior networks of inconsistent shapes {shapes}")
+
+
+def _check_mlp(tree: dict, name: str, lead: int, path) -> None:
+    """``tree["layers"]``: a non-empty list of ``{"w": [..., i, o], "b": [..., o]}`` (``lead``
+    leading stacking axes, the same on every array), each layer's ``i`` the last's ``o``."""
+    layers = tree["layers"]
+    if not layers:
+        raise MbmarlError(f"{path}: MLP {name!r} has no layers")
+    stack, width = None, None
+    for i, layer in enumerate(layers):
+        if not isinstance(layer, dict) or set(layer) != {"w", "b"}:
+            got = sorted(layer) if isinstance(layer, dict) else type(layer).__name__
+            raise MbmarlError(f"{path}: MLP {name!r} layer {i} must hold w and b, has {got}")
+        w, b = layer["w"], layer["b"]
+        if w.ndim != lead + 2 or b.ndim != lead + 1:
+            raise MbmarlError(f"{path}: MLP {name!r} layer {i} has w {list(w.shape)}, b "
+                              f"{list(b.shape)}: not a layer" + (" stack" if lead else ""))
+        if stack is None:
+            stack = w.shape[:lead]
+        if w.shape[:lead] != stack or b.shape[:lead] != stack or b.shape[-1] != w.shape[-1]:
+            raise MbmarlError(f"{path}: MLP {name!r} layer {i}: w {list(w.shape)} and b "
+                              f"{list(b.shape)} do not agree")
+        if width is not None and w.shape[-2] != width:
+            raise MbmarlError(f"{path}: MLP {name!r} layer {i} takes {w.shape[-2]} inputs, "
+                              f"the layer before gives {width}")
+        width = w.shape[-1]
+        if min(w.shape[lead:]) < 1:
+            raise MbmarlError(f"{path}: MLP {name!r} layer {i} is empty {list(w.shape)}")
+    scale = tree.get("scale")
+    want = [*stack, layers[0]["w"].shape[-2]]
+    if not hasattr(scale, "shape") or list(scale.shape) != want:
+        got = list(scale.shape) if hasattr(scale, "shape") else scale
+        raise MbmarlError(f"{path}: MLP {name!r} needs an input scale {want}, has {got}")
 
 
 def check_fits(bs: BehaviorSet, env, what) -> None:

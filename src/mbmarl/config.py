@@ -23,41 +23,59 @@ from pathlib import Path
 
 import yaml
 
+from mbmarl import bounded
 from mbmarl.errors import INT_LIMIT, MbmarlError
 
 
 def load_config_file(path) -> dict:
+    """A config file (TOML, YAML or JSON), refused in one line when over the bounds of
+    :mod:`mbmarl.bounded` (size, nesting, integer digits, YAML anchors and aliases)."""
     path = Path(path)
     if not path.is_file():
         raise MbmarlError(f"{path}: no such config file")
-    text = path.read_text(encoding="utf-8", errors="replace")
+    suffix = path.suffix.lower()
+    parse = {".toml": bounded.loads_toml, ".yaml": bounded.loads_yaml,
+             ".yml": bounded.loads_yaml, ".json": bounded.loads_json}.get(suffix)
+    if parse is None:
+        raise MbmarlError(f"{path}: config must be .toml, .yaml, .yml or .json")
     try:
-        if path.suffix.lower() == ".toml":
-            data = tomllib.loads(text)
-        elif path.suffix.lower() in (".yaml", ".yml"):
-            data = yaml.safe_load(text) or {}
-        elif path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            raise MbmarlError(f"{path}: config must be .toml, .yaml, .yml or .json")
+        text = bounded.read_text(path, bounded.MAX_CONFIG_BYTES)
+    except UnicodeDecodeError:
+        raise MbmarlError(f"{path}: malformed config (not UTF-8 text)") from None
+    try:
+        data = parse(text)
+    except bounded.Refused as exc:
+        raise MbmarlError(f"{path}: config refused: {exc}") from None
     except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError) as exc:
         msg = str(exc).splitlines()[0]
         raise MbmarlError(f"{path}: malformed config ({msg})") from None
+    if suffix in (".yaml", ".yml") and data is None:
+        data = {}
     if not isinstance(data, dict):
         raise MbmarlError(f"{path}: a config file must hold a mapping of options")
     return data
 
 
 def parse_override(text: str) -> tuple[list[str], object]:
-    """``selector.comm_loss=0.2`` -> (["selector", "comm_loss"], 0.2) (values parsed as YAML)."""
+    """``selector.comm_loss=0.2`` -> (["selector", "comm_loss"], 0.2) (values parsed as YAML,
+    within the bounds of config files; text that is not YAML stays text)."""
     if "=" not in text:
         raise MbmarlError(f"override {text!r} must look like key=value")
     key, value = text.split("=", 1)
+    path = key.strip().split(".")
+    shown = key.strip()[:80]
+    if len(path) > bounded.MAX_DEPTH:
+        raise MbmarlError(f"override {shown}: key nested more than {bounded.MAX_DEPTH} deep")
+    if len(value) > bounded.MAX_CONFIG_BYTES:
+        raise MbmarlError(f"override {shown}: value longer than the maximum of "
+                          f"{bounded.MAX_CONFIG_BYTES >> 20} MiB")
     try:
-        parsed = yaml.safe_load(value)
+        parsed = bounded.loads_yaml(value)
+    except bounded.Refused as exc:
+        raise MbmarlError(f"override {shown}: value refused: {exc}") from None
     except yaml.YAMLError:
         parsed = value
-    return key.strip().split("."), parsed
+    return path, parsed
 
 
 def merge(base: dict, path: list[str], value) -> dict:
@@ -112,19 +130,44 @@ def _scalar(value, kind, name):
     if kind is bool:
         if isinstance(value, bool):
             return value
-        raise MbmarlError(f"option {name!r} must be true or false, got {value!r}")
+        raise MbmarlError(f"option {name!r} must be true or false, got {_short(value)}")
     if kind in (int, float):
+        if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as text
+            value = _number(value)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise MbmarlError(f"option {name!r} must be a number, got {value!r}")
+            raise MbmarlError(f"option {name!r} must be a number, got {_short(value)}")
         if not math.isfinite(value):
-            raise MbmarlError(f"option {name!r} must be finite, got {value!r}")
+            raise MbmarlError(f"option {name!r} must be finite, got {_short(value)}")
         if kind is int and float(value) != int(value):
-            raise MbmarlError(f"option {name!r} must be an integer, got {value!r}")
+            raise MbmarlError(f"option {name!r} must be an integer, got {_short(value)}")
         if kind is int and abs(value) >= INT_LIMIT:
-            raise MbmarlError(f"option {name!r} must be below 2**31 in size, got {value!r}")
+            raise MbmarlError(
+                f"option {name!r} must be below 2**31 in size, got {_short(value)}"
+            )
         return kind(value)
     if kind is str:
         if isinstance(value, dict | list):
-            raise MbmarlError(f"option {name!r} must be a text value, got {value!r}")
+            raise MbmarlError(f"option {name!r} must be a text value, got {_short(value)}")
         return str(value)
     return value
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else f"{text[:60]}... ({len(text)} characters)"
+
+
+def _number(text: str):
+    """A number written as text in any notation Python reads (``1e-4``, ``1_000``, ``.5``);
+    the text itself where it is none (the caller refuses it)."""
+    s = text.strip()
+    if not s or len(s) > bounded.MAX_DIGITS:
+        return text
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    try:
+        return float(s)
+    except ValueError:
+        return text

@@ -18,14 +18,14 @@ A behavior acts on one agent's own state, so offline training pools all agents' 
 
 from __future__ import annotations
 
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from mbmarl.errors import MbmarlError
+from mbmarl.errors import INT_LIMIT, MbmarlError
 from mbmarl.folders import atomic_folder, read_json_dict, write_json
+from mbmarl.limits import check_memory, npz_members
 
 FORMAT = "mbmarl.dataset"
 VERSION = 1
@@ -63,7 +63,9 @@ class Dataset:
         for k in ROW_KEYS:
             if k not in self.arrays:
                 raise MbmarlError(f"dataset is missing array {k!r}")
+            _check_row_array(k, self.arrays[k])
             self.arrays[k] = np.asarray(self.arrays[k], DTYPES[k])
+        _check_episode_arrays(self.arrays)
         t = len(self.arrays["actions"])
         bad = [k for k in ROW_KEYS if len(self.arrays[k]) != t]
         if bad:
@@ -121,6 +123,52 @@ class Dataset:
             yield int(self.arrays["episode"][s]), int(self.arrays["agent"][s]), slice(s, e)
 
 
+INT_KEYS = ("actions", "agent", "episode", "step")
+FLAG_KEYS = ("terminals", "truncations")
+EPISODE_NDIM = {"episode_returns": 2, "episode_steps": 2, "episode_success": 2,
+                "episode_avg_reward": 1}
+
+
+def _check_row_array(k: str, x) -> None:
+    """Before conversion to its dtype: numbers, of the documented shape, integers whole and
+    within int32 (indices not negative), flags 0 or 1."""
+    x = np.asarray(x)
+    if x.dtype.kind not in "biuf":
+        raise MbmarlError(f"dataset array {k!r} must hold numbers, got dtype {x.dtype}")
+    ndim = 2 if k in ("obs", "next_obs") else 1
+    if x.ndim != ndim:
+        want = "[rows, obs_dim]" if ndim == 2 else "[rows]"
+        raise MbmarlError(f"dataset array {k!r} must be {want}, got shape {list(x.shape)}")
+    if k not in INT_KEYS and k not in FLAG_KEYS or x.size == 0:
+        return
+    if x.dtype.kind == "f" and not (np.isfinite(x).all() and (x == np.round(x)).all()):
+        raise MbmarlError(f"dataset array {k!r} must hold whole numbers")
+    lo, hi = (0, 1) if k in FLAG_KEYS else (-INT_LIMIT if k == "actions" else 0, INT_LIMIT - 1)
+    if x.dtype.kind != "b" and (x.min() < lo or x.max() > hi):
+        raise MbmarlError(f"dataset array {k!r} holds values outside {lo}..{hi}")
+
+
+def _check_episode_arrays(arrays: dict) -> None:
+    """The per-episode arrays that are present: numbers, ``[E, n]`` (``episode_avg_reward``
+    ``[E]``) with one E, finite."""
+    shapes = {}
+    for k, ndim in EPISODE_NDIM.items():
+        if k not in arrays:
+            continue
+        x = np.asarray(arrays[k])
+        if x.dtype.kind not in "biuf" or x.ndim != ndim:
+            want = "[episodes, agents]" if ndim == 2 else "[episodes]"
+            raise MbmarlError(
+                f"dataset array {k!r} must be numbers {want}, got {x.dtype} {list(x.shape)}"
+            )
+        if not np.isfinite(x).all():
+            raise MbmarlError(f"dataset array {k!r} holds NaN or inf")
+        shapes[k] = x.shape
+    if len({s[0] for s in shapes.values()}) > 1 or len({s for s in shapes.values()
+                                                          if len(s) == 2}) > 1:
+        raise MbmarlError(f"dataset episode arrays disagree in shape: {shapes}")
+
+
 def _is_numbers(x) -> bool:
     return isinstance(x, list) and all(
         isinstance(v, int | float) and not isinstance(v, bool) for v in x
@@ -150,21 +198,29 @@ def _check_declared_size(data_file: Path, meta: dict) -> None:
     """Refuse to decompress more than the metadata declares (a small file can hide a huge
     member)."""
     declared = meta.get("transitions")
-    if isinstance(declared, bool) or not isinstance(declared, int) or declared < 0:
+    if not _is_count(declared):
         raise MbmarlError(f"{data_file.parent}: metadata declares no transition count")
-    episodes = meta.get("episodes", 0) if isinstance(meta.get("episodes"), int) else 0
-    agents = meta.get("agents", 1) if isinstance(meta.get("agents"), int) else 1
+    for k in ("episodes", "agents"):
+        if k in meta and not _is_count(meta[k]):
+            raise MbmarlError(f"{data_file.parent}: metadata {k} must be a count, got "
+                              f"{repr(meta[k])[:40]}")
+    episodes = meta.get("episodes", 0)
+    agents = meta.get("agents", 1)
     bound = (declared + episodes * agents + 1) * MAX_ROW_BYTES
-    try:
-        with zipfile.ZipFile(data_file) as zf:
-            total = sum(i.file_size for i in zf.infolist())
-    except (zipfile.BadZipFile, OSError) as exc:
+    try:  # what the zip and the npy headers declare (np.load allocates that much)
+        total = sum(max(m.file_size, m.nbytes) for m in npz_members(data_file))
+    except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     if total > bound:
         raise MbmarlError(
             f"{data_file}: holds {total} bytes uncompressed, more than {declared} declared "
             "transitions can need"
         )
+    check_memory(total, f"{data_file}")
+
+
+def _is_count(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and 0 <= x < INT_LIMIT
 
 
 def load_dataset(path) -> Dataset:
@@ -186,4 +242,12 @@ def load_dataset(path) -> Dataset:
             arrays = {k: npz[k] for k in npz.files}
     except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
-    return Dataset(arrays, meta)
+    try:
+        ds = Dataset(arrays, meta)
+    except MbmarlError as exc:
+        raise MbmarlError(f"{path}: {exc}") from None
+    if len(ds) != meta["transitions"]:
+        raise MbmarlError(
+            f"{path}: holds {len(ds)} transitions, metadata declares {meta['transitions']}"
+        )
+    return ds

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from contextlib import contextmanager
@@ -28,6 +29,71 @@ def check_writable(out) -> None:
         raise MbmarlError(f"{out}: cannot be created, {probe} is not writable")
 
 
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=-]{0,127}")
+
+
+def safe_name(text, what: str) -> str:
+    """``text`` if it is one path component of safe characters (letters, digits, ``_.+=-``, at
+    most 128, not starting with a dot), else one line naming the rule: a name from the user
+    becomes a file or folder name, so it must not reach outside the folder it is put in."""
+    if not isinstance(text, str) or not NAME_PATTERN.fullmatch(text):
+        shown = text if not isinstance(text, str) or len(text) <= 40 else text[:40] + "..."
+        raise MbmarlError(
+            f"{what} {shown!r} must be a plain name: letters, digits and _ . + = - "
+            "(not starting with '.' or '-'), at most 128 characters"
+        )
+    return text
+
+
+def inside(root, *parts) -> Path:
+    """``root/parts...`` resolved, refused unless it stays inside ``root`` (links followed)."""
+    base = Path(root).resolve()
+    path = base.joinpath(*parts).resolve()
+    if path != base and base not in path.parents:
+        raise MbmarlError(f"{Path(root)}: a member points outside this folder")
+    return path
+
+
+def artifact_format(folder) -> str | None:
+    """The ``format`` of the mbmarl artifact ``folder`` is (its top-level JSON files are read,
+    small ones only), or ``None`` when it is not recognisably ours."""
+    folder = Path(folder)
+    if folder.is_symlink() or not folder.is_dir():
+        return None
+    for p in sorted(folder.glob("*.json")):
+        try:
+            if p.is_symlink() or not p.is_file() or p.stat().st_size > 1 << 20:
+                continue
+            meta = json.loads(p.read_text())
+        except (OSError, ValueError, RecursionError):
+            continue
+        fmt = meta.get("format") if isinstance(meta, dict) else None
+        if isinstance(fmt, str) and fmt.startswith("mbmarl."):
+            return fmt
+    return None
+
+
+def check_folder_out(out, overwrite: bool = False, kind: str | None = None) -> None:
+    """Fail before any work if the folder ``out`` cannot be written: not a link or a file, not
+    a non-empty folder unless ``overwrite``, and then only a folder that is an artifact of ours
+    of the same ``kind`` (its ``format``): ``--overwrite`` never deletes a user's folder, a
+    seed folder, or the run an export reads from."""
+    out = Path(out)
+    if out.is_symlink():
+        raise MbmarlError(f"{out}: is a symbolic link; give the folder it points to")
+    if out.exists() and not out.is_dir():
+        raise MbmarlError(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise MbmarlError(f"{out}: output folder exists and is not empty")
+        found = artifact_format(out)
+        if found is None or (kind is not None and found != kind):
+            what = f"a {found} folder" if found else "not a folder mbmarl wrote"
+            want = f" ({kind})" if kind else ""
+            raise MbmarlError(f"{out}: --overwrite refused, it is {what}{want}")
+    check_writable(out)
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -46,19 +112,22 @@ def partial_folders(out) -> list[Path]:
 
 
 @contextmanager
-def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None):
+def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None,
+                  kind: str | None = None):
     """Yield a temporary sibling folder that replaces ``out`` only when the block succeeds, so
     a half-written artifact never appears. ``out`` must not exist or be empty, unless
-    ``overwrite`` (then it is replaced whole at the end). The temporary folder is new and
-    unique to this call (``.<name>.part-XXXX``), so it never touches a folder it did not make;
-    ``reuse`` continues one that a killed process left (:func:`partial_folders`)."""
+    ``overwrite`` (then it is replaced whole at the end, and only if it is an artifact of ours
+    of ``kind``: :func:`check_folder_out`). The temporary folder is new and unique to this call
+    (``.<name>.part-XXXX``, marked), so it never touches a folder it did not make. ``reuse``
+    continues one that a killed process left (:func:`partial_folders`); a reused folder is
+    resumable work, so an error or interrupt leaves it as it is instead of removing it."""
     out = Path(out)
-    if not overwrite and out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise MbmarlError(f"{out}: output folder exists and is not empty")
-    check_writable(out)
+    check_folder_out(out, overwrite, kind)
     out.parent.mkdir(parents=True, exist_ok=True)
     if reuse is not None:
         tmp = Path(reuse)
+        if tmp.is_symlink() or not (tmp / MARK).is_file() or tmp.parent != out.parent:
+            raise MbmarlError(f"{tmp}: not an interrupted folder of {out.name}")
     else:
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=out.parent))
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the artifact is not
@@ -66,15 +135,49 @@ def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None):
     try:
         yield tmp
         interrupts.check()  # an interrupted process never commits its output
+        check_folder_out(out, overwrite, kind)  # what is there now may differ from the start
         (tmp / MARK).unlink()
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if reuse is None:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
     if out.is_dir():
         shutil.rmtree(out)
-    elif out.exists():
-        out.unlink()
     os.replace(tmp, out)
+
+
+def check_file_out(out, overwrite: bool = False) -> None:
+    """Fail before any work if the file ``out`` cannot be written: not a folder (or a link to
+    one), not an existing file unless ``overwrite``, and its folder creatable."""
+    out = Path(out)
+    if out.is_dir():
+        raise MbmarlError(f"{out}: is a folder; give a file name")
+    if out.is_symlink() and not out.exists():
+        raise MbmarlError(f"{out}: is a dangling symbolic link")
+    if out.exists() and not overwrite:
+        raise MbmarlError(f"{out}: exists (pass --overwrite to replace it)")
+    check_writable(out)
+
+
+@contextmanager
+def atomic_file(out, overwrite: bool = False):
+    """Yield a new, unique temporary path beside the file ``out`` (``.<name>.part-XXXX<suffix>``,
+    never a name a user's file could already have) that replaces ``out`` only when the block
+    succeeds; on any error or interrupt the temporary file is removed and ``out`` is untouched."""
+    out = Path(out)
+    check_file_out(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.part-", suffix=out.suffix, dir=out.parent)
+    os.close(fd)
+    tmp = Path(tmp)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the artifact is not
+    try:
+        yield tmp
+        interrupts.check()
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 @contextmanager
@@ -84,18 +187,24 @@ def name_lock(folder, name: str):
     import fcntl
 
     folder = Path(folder)
+    if name in ("", ".", "..") or "/" in name or "\0" in name:
+        raise MbmarlError(f"{name!r}: not a plain name")
     check_writable(folder / name)
     folder.mkdir(parents=True, exist_ok=True)
-    fh = open(folder / f".{name}.lock", "w")
+    path = folder / f".{name}.lock"
+    try:  # never truncated, never through a link: the lock may only ever be a file of ours
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as exc:
+        raise MbmarlError(f"{path}: cannot be used as a lock ({exc.strerror})") from None
     try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
-        fh.close()
+        os.close(fd)
         raise MbmarlError(f"{folder / name}: another process is writing this run now") from None
     try:
         yield
     finally:
-        fh.close()
+        os.close(fd)
 
 
 def jsonable(x):
@@ -137,16 +246,13 @@ def write_json(path, obj) -> None:
 
 
 def read_json_dict(path, fmt: str, what: str) -> dict:
-    """Read an artifact's JSON and check its ``format``; errors name the file."""
+    """Read an artifact's JSON and check its ``format``; errors name the file. Bounded
+    (:func:`mbmarl.bounded.load_json_file`: size, nesting, integer digits)."""
+    from mbmarl.bounded import load_json_file
+
     path = Path(path)
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise MbmarlError(f"{path}: malformed JSON ({exc})") from None
-    except OSError as exc:
-        why = exc.strerror or exc.__class__.__name__
-        raise MbmarlError(f"{path}: unreadable ({why})") from None
+    meta = load_json_file(path)
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise MbmarlError(f"{path.parent}: not an mbmarl {what} (format {got!r})")
+        raise MbmarlError(f"{path.parent}: not an mbmarl {what} (format {repr(got)[:80]})")
     return meta

@@ -81,6 +81,25 @@ class OfflineConfig:
                 f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)"
             )
         require(checks, "offline", hint, obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(), "the offline phase (pool_size, replicas, "
+                     "test_states, eval_episodes, bcq)")
+
+    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, **_) -> float:
+        """BCQ's training, the pool of Q-networks, the test states and their action
+        distributions, the KL matrix and one model's evaluation episodes at a time."""
+        from mbmarl import limits
+
+        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
+        sizes = [d, *self.bcq.hidden, a]
+        pool = self.pool_size + self.replicas
+        states = float(self.test_states)
+        episodes = max(self.eval_episodes, self.bcq_eval_episodes)
+        return (self.bcq.memory_bytes(obs_dim=d, num_actions=a)
+                + pool * limits.mlp_bytes(sizes, 1)
+                + states * (d + 2 * pool * a) * 4 + limits.batch_bytes(states, sizes)
+                + 8.0 * pool * pool + limits.trials_bytes(episodes, 1, agents, d))
 
 
 def train_offline(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -12,17 +11,29 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mbmarl.errors import MbmarlError  # noqa: E402
+from mbmarl.folders import atomic_file, check_file_out  # noqa: E402
+
+FORMATS = (".png", ".pdf", ".svg")
+
+
+def check_figure_out(out) -> None:
+    """Fail before any work if ``out`` cannot be a figure: its format, a folder in its place,
+    a folder above it that cannot be made (an existing figure is replaced)."""
+    out = Path(out)
+    if out.suffix.lower() not in FORMATS:
+        raise MbmarlError(f"{out}: figure must be .png, .pdf or .svg")
+    check_file_out(out, overwrite=True)
 
 
 def save_figure(fig, out) -> Path:
+    """Write ``fig`` to ``out`` atomically, through a new, unique temporary file beside it."""
     out = Path(out)
-    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise MbmarlError(f"{out}: figure must be .png, .pdf or .svg")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(".part-" + out.name)
-    fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:].lower())
-    plt.close(fig)
-    os.replace(tmp, out)
+    try:
+        check_figure_out(out)
+        with atomic_file(out, overwrite=True) as tmp:
+            fig.savefig(tmp, dpi=120, bbox_inches="tight", format=out.suffix[1:].lower())
+    finally:
+        plt.close(fig)
     return out
 
 

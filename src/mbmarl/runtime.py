@@ -126,8 +126,135 @@ def _index(tree, i: int):
 # ---- the bundle ------------------------------------------------------------------------------
 
 
+MAX_META_BYTES = 16 << 20  # bundle.json: a few kB in practice
+MAX_MEMBER_BYTES = 1 << 30  # any one file of a bundle, and weights.npz once inflated
+MAX_AGENTS = 4096  # far above any team; bounds the per-agent work a bundle.json can ask for
+_HEX = frozenset("0123456789abcdef")
+
+
+def _shown(name) -> str:
+    """A name from bundle.json as an error shows it: quoted, escaped, at most 80 characters."""
+    text = repr(name)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _illegal(meta_path: Path, name) -> BundleError:
+    # one message whatever lies (or does not lie) at that path: it reveals nothing outside
+    return BundleError(f"{meta_path}: {_shown(name)} is not a file of this bundle (a bundle "
+                       "names only plain files inside its own folder)")
+
+
+def member_path(root, name) -> Path:
+    """The path of a bundle member: ``name`` must be a single plain file name (no folder, no
+    ``..``, not absolute) whose resolved path stays in the bundle folder (no link out of it);
+    anything else is a :class:`BundleError` that does not look at what lies there."""
+    root = Path(root)
+    meta_path = root / "bundle.json"
+    if (not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name
+            or len(name) > 255 or any(ord(c) < 32 or ord(c) == 127 for c in name)
+            or name != name.strip() or Path(name).is_absolute()):
+        raise _illegal(meta_path, name)
+    try:
+        inside = (root / name).resolve().parent == root.resolve()
+    except (OSError, RuntimeError, ValueError):  # a link loop, an unreadable folder
+        inside = False
+    if not inside:
+        raise _illegal(meta_path, name)
+    return root / name
+
+
+def _file_list(meta_path: Path, meta: dict) -> dict:
+    files = meta.get("files")
+    if not isinstance(files, dict) or "weights.npz" not in files:
+        raise BundleError(f"{meta_path}: no file list with weights.npz")
+    for name, digest in files.items():
+        member_path(meta_path.parent, name)
+        if not (isinstance(digest, str) and len(digest) == 64 and set(digest) <= _HEX):
+            raise BundleError(f"{meta_path}: {name}: not a sha256 digest in the file list")
+    return files
+
+
+def model_names(meta: dict) -> list:
+    """Every model file ``models`` names (behaviors, selectors, the plain BCQ policy)."""
+    models = meta.get("models")
+    if not isinstance(models, dict):
+        return [models]
+    out = []
+    for value in models.values():
+        out.extend(value if isinstance(value, list) else [value])
+    return out
+
+
+def _check_models(meta_path: Path, meta: dict, files: dict) -> None:
+    """``models`` names the right number of models, each one a verified file of the bundle."""
+    models = meta.get("models")
+    shape = {"behaviors": meta["num_behaviors"], "selectors": meta["num_agents"], BCQ: None}
+    if not isinstance(models, dict) or set(models) != set(shape):
+        raise BundleError(f"{meta_path}: models must list {sorted(shape)}")
+    for key, count in shape.items():
+        value = models[key]
+        if count is not None and (not isinstance(value, list) or len(value) != count):
+            raise BundleError(f"{meta_path}: models.{key} must list {count} model files")
+    for name in model_names(meta):
+        if not isinstance(name, str) or name not in files:
+            raise BundleError(f"{meta_path}: model {_shown(name)} is not in the bundle's "
+                              "verified file list")
+
+
+def _check_numbers(meta_path: Path, meta: dict) -> None:
+    def whole(key, lo, hi):
+        v = meta.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise BundleError(f"{meta_path}: {key} must be a whole number in [{lo}, {hi}], "
+                              f"got {_shown(v)}")
+
+    whole("num_agents", 1, MAX_AGENTS)
+    whole("obs_dim", 1, 1 << 16)
+    whole("num_actions", 1, 1 << 16)
+    whole("num_behaviors", 1, MAX_AGENTS)
+    whole("switch_interval", 1, 2**31 - 1)
+    for key in ("tau", "trained_comm_loss"):
+        v = meta.get(key)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+            raise BundleError(f"{meta_path}: {key} must be a number in [0, 1], got "
+                              f"{_shown(v)}")
+    scale = meta.get("obs_scale")
+    if (not isinstance(scale, list) or len(scale) != meta["obs_dim"]
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in scale)):
+        raise BundleError(f"{meta_path}: obs_scale must list obs_dim numbers")
+
+
+def _check_net(params, d_in: int, d_out: int, what: str) -> None:
+    """An MLP tree of the shapes :func:`mlp` needs, all finite (else a ``ValueError``)."""
+    if not isinstance(params, dict) or set(params) != {"scale", "layers"}:
+        raise ValueError(f"{what}: not a network (scale, layers)")
+    layers = params["layers"]
+    if not isinstance(layers, list) or not layers:
+        raise ValueError(f"{what}: no layers")
+    if np.shape(params["scale"]) != (d_in,):
+        raise ValueError(f"{what}: input scale of shape {np.shape(params['scale'])}, "
+                         f"expected ({d_in},)")
+    width = d_in
+    for i, layer in enumerate(layers):
+        if not isinstance(layer, dict) or set(layer) != {"w", "b"}:
+            raise ValueError(f"{what}: layer {i} is not (w, b)")
+        w, b = np.shape(layer["w"]), np.shape(layer["b"])
+        if len(w) != 2 or w[0] != width or b != (w[1],):
+            raise ValueError(f"{what}: layer {i} of shapes {w}, {b} after width {width}")
+        width = w[1]
+        if not (np.isfinite(layer["w"]).all() and np.isfinite(layer["b"]).all()):
+            raise ValueError(f"{what}: layer {i} holds NaN or inf")
+    if width != d_out:
+        raise ValueError(f"{what}: {width} outputs, expected {d_out}")
+    if not (np.isfinite(params["scale"]).all() and (np.asarray(params["scale"]) != 0).all()):
+        raise ValueError(f"{what}: input scale must be finite and non-zero")
+
+
 class Bundle:
-    """A verified bundle: ``meta`` (bundle.json) and the weights as numpy trees."""
+    """A verified bundle: ``meta`` (bundle.json) and the weights as numpy trees.
+
+    A bundle is closed: it reads only the files its (hashed) ``files`` list names, each a plain
+    file inside the bundle folder, and every model ``models`` names must be one of them."""
 
     def __init__(self, root, meta: dict, weights: dict):
         self.root = Path(root)
@@ -136,11 +263,33 @@ class Bundle:
         self.num_agents = int(meta["num_agents"])
         self.obs_dim = int(meta["obs_dim"])
         self.switch_interval = int(meta["switch_interval"])
-        nb = int(meta["num_behaviors"])
+        self.verified = False
+        nb, na, d, n = (int(meta["num_behaviors"]), int(meta["num_actions"]), self.obs_dim,
+                        self.num_agents)
         self.g = weights["g"]
         self.bcq = weights[BCQ]
         self.behaviors = [_index(weights["behaviors"], k) for k in range(nb)]
         self.selectors = [_index(weights["selectors"], i) for i in range(self.num_agents)]
+        _check_net(self.g, d, na, "g")
+        _check_net(self.bcq, d, na, BCQ)
+        for k, q in enumerate(self.behaviors):
+            _check_net(q, d, na, f"behavior {k}")
+        for i, sel in enumerate(self.selectors):
+            _check_net(sel, n * d, nb, f"selector {i}")
+
+    def read(self, name: str) -> bytes:
+        """A member's bytes, checked against its hash in the file list (when the bundle was
+        verified), so what is used is what was verified."""
+        files = self.meta["files"]
+        meta_path = self.root / "bundle.json"
+        if name not in files:
+            raise BundleError(f"{meta_path}: {_shown(name)} is not in the bundle's verified "
+                              "file list")
+        path = member_path(self.root, name)
+        data = _read_member(path, name)
+        if self.verified and hashlib.sha256(data).hexdigest() != files[name]:
+            raise BundleError(f"{self.root}: {name} does not match its hash in bundle.json")
+        return data
 
     @classmethod
     def load(cls, path, verify: bool = True) -> Bundle:
@@ -148,44 +297,104 @@ class Bundle:
         meta_path = root / "bundle.json"
         if not meta_path.is_file():
             raise BundleError(f"{root}: not a bundle (no bundle.json)")
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise BundleError(f"{meta_path}: unreadable ({exc.__class__.__name__})") from None
+        member_path(root, "bundle.json")  # not a link out of the folder
+        meta = _read_meta(meta_path)
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise BundleError(f"{meta_path}: not an {FORMAT} file")
         if meta.get("version") != VERSION:
-            raise BundleError(f"{meta_path}: bundle version {meta.get('version')!r}, "
+            raise BundleError(f"{meta_path}: bundle version {_shown(meta.get('version'))}, "
                               f"this runtime reads version {VERSION}")
-        files = meta.get("files")
-        if not isinstance(files, dict) or "weights.npz" not in files:
-            raise BundleError(f"{meta_path}: no file list with weights.npz")
+        if verify and meta.get("hash") != bundle_hash(meta):
+            raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
+        files = _file_list(meta_path, meta)
+        _check_numbers(meta_path, meta)
+        _check_models(meta_path, meta, files)
         if verify:
             verify_files(root, meta)
+        weights_path = root / "weights.npz"
+        data = _read_member(member_path(root, "weights.npz"), "weights.npz")
+        if verify and hashlib.sha256(data).hexdigest() != files["weights.npz"]:
+            raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
+        arrays = _read_weights(weights_path, data)
         try:
-            with np.load(root / "weights.npz", allow_pickle=False) as npz:
-                arrays = {k: np.asarray(npz[k], np.float32) for k in npz.files}
-        except Exception as exc:  # zip and npy errors come in many types
-            raise BundleError(f"{root / 'weights.npz'}: unreadable "
-                              f"({exc.__class__.__name__})") from None
-        weights = _unflatten(arrays)
+            weights = _unflatten(arrays)
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
         missing = {"g", BCQ, "behaviors", "selectors"} - set(weights)
         if missing:
-            raise BundleError(f"{root / 'weights.npz'}: missing {sorted(missing)}")
+            raise BundleError(f"{weights_path}: missing {sorted(missing)}")
         try:
-            return cls(root, meta, weights)
+            bundle = cls(root, meta, weights)
         except (KeyError, IndexError, TypeError, ValueError) as exc:
             raise BundleError(f"{meta_path}: inconsistent with weights.npz ({exc})") from None
+        bundle.verified = verify
+        return bundle
+
+
+def _read_meta(meta_path: Path):
+    try:
+        if meta_path.stat().st_size > MAX_META_BYTES:
+            raise BundleError(f"{meta_path}: larger than {MAX_META_BYTES >> 20} MiB; not a "
+                              "bundle.json")
+        return json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise BundleError(f"{meta_path}: unreadable ({exc.__class__.__name__})") from None
+
+
+def _read_member(path: Path, name: str) -> bytes:
+    if not path.is_file():  # also no FIFO or device that would block or never end
+        raise BundleError(f"{path.parent}: {name} is missing")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_MEMBER_BYTES + 1)
+    except OSError as exc:
+        raise BundleError(f"{path}: unreadable ({exc.strerror or exc.__class__.__name__})"
+                          ) from None
+    if len(data) > MAX_MEMBER_BYTES:
+        raise BundleError(f"{path}: larger than {MAX_MEMBER_BYTES >> 20} MiB, the most a "
+                          "bundle file may be")
+    return data
+
+
+def _read_weights(path: Path, data: bytes) -> dict:
+    """weights.npz's arrays, refused before inflating when it declares more than a bundle may
+    hold (a small file can hide a huge member)."""
+    import io
+
+    from mbmarl.limits import npz_members
+
+    try:
+        members = npz_members(io.BytesIO(data))
+        total = sum(max(m.file_size, m.nbytes) for m in members)
+        if total > MAX_MEMBER_BYTES:
+            raise BundleError(f"{path}: declares {total:,} bytes uncompressed, more than the "
+                              f"{MAX_MEMBER_BYTES:,} a bundle's weights may take")
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            return {k: np.asarray(npz[k], np.float32) for k in npz.files}
+    except BundleError:
+        raise
+    except Exception as exc:  # zip and npy errors come in many types
+        raise BundleError(f"{path}: unreadable ({exc.__class__.__name__})") from None
 
 
 def verify_files(root: Path, meta: dict) -> None:
+    """Every listed file against its sha256 (``meta`` already checked: its hash, and every
+    name a plain file inside the bundle)."""
     if meta.get("hash") != bundle_hash(meta):
         raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
     for name, digest in meta["files"].items():
-        path = root / name
+        path = member_path(root, name)
         if not path.is_file():
             raise BundleError(f"{root}: {name} is missing")
-        if sha256_file(path) != digest:
+        try:
+            if path.stat().st_size > MAX_MEMBER_BYTES:
+                raise BundleError(f"{path}: larger than {MAX_MEMBER_BYTES >> 20} MiB, the most "
+                                  "a bundle file may be")
+            ok = sha256_file(path) == digest
+        except OSError as exc:
+            raise BundleError(f"{path}: unreadable ({exc.strerror or exc.__class__.__name__})"
+                              ) from None
+        if not ok:
             raise BundleError(f"{root}: {name} does not match its hash in bundle.json")
 
 

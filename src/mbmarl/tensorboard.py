@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable
+from mbmarl.folders import check_writable, safe_name
 from mbmarl.metrics import METRIC_KEYS
 
 TAGS = {"avg_reward": "episodic_return", "episode_length": "episodic_length",
@@ -48,6 +48,7 @@ def check_dir(root, name: str) -> Path:
     tensorboardX is there; returns ``root/name``."""
     if importlib.util.find_spec("tensorboardX") is None:
         raise MbmarlError("--tensorboard needs tensorboardX (pip install tensorboardX)")
+    safe_name(name, "run name")
     out = Path(root) / name
     try:
         check_writable(out / "events")

@@ -29,7 +29,9 @@ def flatten(prefix: str, tree, out: dict) -> dict:
     return out
 
 
-def unflatten(arrays: dict, prefix: str):
+def unflatten(arrays: dict, prefix: str, where=""):
+    """The pytree under ``prefix``; keys that clash (``a/0`` and ``a/0/w``) or lists with a
+    missing item (``layers/0``, ``layers/2``) are refused, naming ``where``."""
     tree: dict = {}
     for key, val in arrays.items():
         parts = key.split("/")
@@ -38,8 +40,28 @@ def unflatten(arrays: dict, prefix: str):
         node = tree
         for p in parts[1:-1]:
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise MbmarlError(f"{where}: array {key!r} lies under another array")
+        if not isinstance(node, dict) or parts[-1] in node:
+            raise MbmarlError(f"{where}: array {key!r} clashes with another")
         node[parts[-1]] = jnp.asarray(val)
+    _check_lists(tree, prefix, where)
     return listify(tree)
+
+
+def _check_lists(node, path: str, where) -> None:
+    """A mapping keyed by digits is a list: its keys must be exactly 0, 1, ..., k - 1."""
+    stack = [(node, path)]
+    while stack:
+        node, path = stack.pop()
+        if not isinstance(node, dict):
+            continue
+        keys = list(node)
+        if keys and all(k.isdigit() for k in keys):
+            if sorted(keys) != [str(i) for i in range(len(keys))]:
+                raise MbmarlError(f"{where}: {path} is a list with items missing "
+                                  f"(has {sorted(keys, key=lambda k: (len(k), k))[:10]})")
+        stack.extend((v, f"{path}/{k}") for k, v in node.items())
 
 
 def save_trees(path, **trees) -> Path:
@@ -55,6 +77,18 @@ def save_trees(path, **trees) -> Path:
 
 
 def load_trees(path, *names):
+    """The named pytrees of the ``.npz`` at ``path``: its arrays must be numbers (no text or
+    objects) and their size fit in memory, checked before they are decompressed."""
+    from mbmarl.limits import check_memory, npz_members
+
+    path = Path(path)
+    try:  # what the zip and the npy headers declare (np.load allocates that much)
+        total = sum(max(m.file_size, m.nbytes) for m in npz_members(path))
+    except FileNotFoundError:
+        raise MbmarlError(f"{path}: no such file") from None
+    except Exception as exc:  # zip and npy errors come in many types
+        raise MbmarlError(f"{path}: unreadable ({exc.__class__.__name__})") from None
+    check_memory(total, f"{path}")
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
@@ -62,4 +96,7 @@ def load_trees(path, *names):
         raise MbmarlError(f"{path}: no such file") from None
     except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{path}: unreadable ({exc.__class__.__name__})") from None
-    return tuple(unflatten(arrays, n) for n in names)
+    for k, v in arrays.items():
+        if v.dtype.kind not in "biuf":
+            raise MbmarlError(f"{path}: array {k!r} must hold numbers, got dtype {v.dtype}")
+    return tuple(unflatten(arrays, n, path) for n in names)

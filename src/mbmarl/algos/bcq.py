@@ -66,6 +66,17 @@ class BCQConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "BCQ", obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(), "BCQ (hidden, batch_size)")
+
+    def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
+        """Q and G (with targets and Adam states) and one update's activations."""
+        from mbmarl import limits
+
+        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
+        sizes = [d, *self.hidden, a]
+        return 2 * (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes))
 
 
 def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:

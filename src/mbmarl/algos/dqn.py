@@ -67,6 +67,19 @@ class DQNConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "collection", obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(), "the collection DQN (hidden, buffer_size, batch_size)")
+
+    def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
+        """The Q-network (with its target and Adam states), one update's activations and the
+        replay buffer (the collected rows: :func:`mbmarl.limits.rows_bytes`)."""
+        from mbmarl import limits
+
+        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
+        sizes = [d, *self.hidden, a]
+        return (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes)
+                + limits.buffer_bytes(self.buffer_size, 2 * d + 3))
 
 
 class CollectCarry(NamedTuple):

@@ -116,6 +116,24 @@ class MAACConfig:
             "max_grad_norm": self.max_grad_norm >= 0,
         }
         require(checks, "MAAC", obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(),
+                     "MAAC (actor_hidden, critic_hidden, buffer_size, batch_size)")
+
+    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, **_) -> float:
+        """Per agent: actor and critic (with targets and Adam states), one update's
+        activations and a replay buffer of joint transitions."""
+        from mbmarl import limits
+
+        n = agents
+        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
+        actor = [d, *self.actor_hidden, a]
+        critic = [n * (d + a), *self.critic_hidden, 1]
+        per_agent = (limits.mlp_bytes(actor) + limits.mlp_bytes(critic)
+                     + limits.batch_bytes(self.batch_size, actor + critic)
+                     + limits.buffer_bytes(self.buffer_size, 2 * n * d + n * a + 2))
+        return float(n) * per_agent
 
 
 class MTransition(NamedTuple):

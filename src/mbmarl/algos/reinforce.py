@@ -77,6 +77,18 @@ class ReinforceConfig:
             "max_grad_norm": self.max_grad_norm >= 0,
         }
         require(checks, "REINFORCE", obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(), "REINFORCE (hidden)")
+
+    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=1000, **_) -> float:
+        """Per agent: the network (with Adam states) and an episode's activations."""
+        from mbmarl import limits
+
+        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
+        h = int(self.hidden)
+        net = limits.mlp_bytes([d, h], 3) + limits.mlp_bytes([h, a + 1], 3)
+        return float(agents) * (net + limits.batch_bytes(steps, [d, h, a + 1]))
 
 
 class ReinforceCarry(NamedTuple):

@@ -75,6 +75,20 @@ class SelectorConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "selector", obj=self)
+        from mbmarl.limits import check_memory
+
+        check_memory(self.memory_bytes(), "the selector (hidden, buffer_size, batch_size)")
+
+    def memory_bytes(self, obs_dim=None, agents=1, behaviors=3, **_) -> float:
+        """Per agent: a Q-network over all agents' states (with its target and Adam states),
+        one update's activations and a replay buffer."""
+        from mbmarl import limits
+
+        d = agents * (obs_dim or limits.OBS_DIM)
+        sizes = [d, *self.hidden, behaviors]
+        per_agent = (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes)
+                     + limits.buffer_bytes(self.buffer_size, 2 * d + 4))
+        return float(agents) * per_agent
 
 
 RUNTIME = ("switch_interval", "eps_start", "eps_decay", "eps_floor")

@@ -7,17 +7,23 @@ Any :class:`MbmarlError` becomes one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import signal
 import sys
 
 from mbmarl import interrupts
 from mbmarl.cli import bench, data, deploy, fields, reproduce, run
+from mbmarl.cli.common import ScriptParser
 from mbmarl.errors import MbmarlError
+
+# what the machine, not the input, can make fail at any write: reported, not a traceback
+SYSTEM_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
+                 errno.ENAMETOOLONG, errno.EMFILE, errno.EIO}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog=__name__.split(".")[0], description=__doc__.splitlines()[0])
+    ap = ScriptParser(prog=__name__.split(".")[0], description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     for module in (fields, run, reproduce, data, deploy, bench):
         module.add_parsers(sub)
@@ -37,25 +43,34 @@ def entry() -> None:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args, rest = parser.parse_known_args(argv)
-    if rest and not getattr(args, "takes_rest", False):
-        parser.error(f"unrecognized arguments: {' '.join(rest)}")
-    args.rest = rest
-    # clean up like Ctrl-C: no half-written output (and never an interrupt lost, see interrupts)
+    # first of all (building the parser imports JAX, seconds): an interrupt at any time cleans
+    # up like Ctrl-C, no half-written output (and never an interrupt lost, see interrupts)
     interrupts.clear()
     before = {s: signal.signal(s, interrupts.handler) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
+        parser = build_parser()
+        args, rest = parser.parse_known_args(argv)
+        if rest and not getattr(args, "takes_rest", False):
+            parser.error(f"unrecognized arguments: {' '.join(rest)}")
+        args.rest = rest
         rc = args.func(args)
         interrupts.check()
         return rc
     except MbmarlError as exc:
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         return 2
+    except SystemExit as exc:  # argparse: --help (0), or its one-line error (2)
+        return exc.code if isinstance(exc.code, int) else 0
     except KeyboardInterrupt:
         interrupts.clear()
         print("mbmarl: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a full disk, a folder taken away: the system's words, one line
+        if exc.errno not in SYSTEM_ERRORS:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"mbmarl: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     finally:
         for s, h in before.items():
             if h is not None:

@@ -7,11 +7,10 @@ import argparse
 import dataclasses
 import sys
 import typing
-from pathlib import Path
 
 from mbmarl import interrupts
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable, dumps
+from mbmarl.folders import check_folder_out, dumps
 
 
 def emit(args, payload: dict, human) -> None:
@@ -22,11 +21,12 @@ def emit(args, payload: dict, human) -> None:
 
 
 class ScriptParser(argparse.ArgumentParser):
-    """An argument parser whose errors are one ``mbmarl: error:`` line and exit code 2 (for
-    the scripts in ``benchmarks/``)."""
+    """An argument parser whose errors are one ``mbmarl: error:`` line naming the command and
+    exit code 2, without argparse's usage block (``--help`` still prints it): the ``mbmarl``
+    command and its subcommands, and the scripts in ``benchmarks/``."""
 
     def error(self, message):
-        print(f"mbmarl: error: {message}", file=sys.stderr)
+        print(f"mbmarl: error: {self.prog}: {message} (see --help)", file=sys.stderr)
         raise SystemExit(2)
 
 
@@ -115,10 +115,7 @@ def env_from_args(args):
 
 
 def check_out_free(out) -> None:
-    p = Path(out)
-    if p.exists() and (not p.is_dir() or any(p.iterdir())):
-        raise MbmarlError(f"{out}: output exists and is not an empty folder")
-    check_writable(p)
+    check_folder_out(out)
 
 
 def env_from_meta(meta: dict, what: str):

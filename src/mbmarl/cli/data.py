@@ -30,8 +30,10 @@ def cmd_collect(args) -> int:
     cfg = dataclass_from_args(DQNConfig, args)
     cfg.validate()
     steps, n = env.max_steps, env.num_agents
+    dims = {"obs_dim": env.obs_dim, "num_actions": env.num_actions, "agents": n}
     check_memory(
-        rows_bytes(cfg.episodes, steps, n, env.obs_dim), f"collecting {cfg.episodes} episodes"
+        rows_bytes(cfg.episodes, steps, n, env.obs_dim) + cfg.memory_bytes(**dims),
+        f"collecting {cfg.episodes} episodes (with the DQN's network and buffer)",
     )
     with Progress(cfg.episodes, f"collect ({cfg.policy})") as bar:
         ds, _ = collect(
@@ -63,6 +65,8 @@ def cmd_offline(args) -> int:
     env = env_from_meta(ds.meta, f"dataset {args.dataset}")
     cfg = dataclass_from_args(OfflineConfig, args, bcq=dataclass_from_args(BCQConfig, args))
     cfg.validate()
+    dims = {"obs_dim": env.obs_dim, "num_actions": env.num_actions, "agents": env.num_agents}
+    check_memory(cfg.memory_bytes(**dims), "the offline phase (its networks, pool and tests)")
     provenance = {
         "dataset": str(args.dataset),
         "dataset_hash": file_hash(f"{args.dataset}/transitions.npz"),

@@ -35,11 +35,19 @@ def _positive(name, value):
 
 
 def cmd_simulate(args) -> int:
-    from mbmarl.deploy.simulate import bundle_env, fly, load_bundle, summary
+    from mbmarl.deploy.simulate import (
+        bundle_env,
+        bundle_spec,
+        check_missions,
+        fly,
+        load_bundle,
+        summary,
+    )
 
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
     bundle = load_bundle(args.bundle)
+    check_missions(bundle, args.missions, bundle_spec(bundle).max_steps)  # before any work
     env = bundle_env(bundle, args.field)
     p = bundle.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
     m = fly(bundle, env, args.missions, p, args.seed, args.backend, args.switch_interval,
@@ -58,7 +66,7 @@ def cmd_simulate(args) -> int:
 
 def cmd_bench_deploy(args) -> int:
     from mbmarl.deploy.bench import bench_deploy
-    from mbmarl.deploy.simulate import load_bundle
+    from mbmarl.deploy.simulate import bundle_spec, check_missions, load_bundle
 
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
@@ -66,6 +74,7 @@ def cmd_bench_deploy(args) -> int:
     if not 0.0 <= args.comm_loss <= 1.0:
         raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
     bundle = load_bundle(args.bundle)
+    check_missions(bundle, args.missions, bundle_spec(bundle).max_steps)  # before any work
     out = bench_deploy(bundle, args.missions, args.comm_loss, args.switch_interval, args.seed,
                        args.timing_missions, args.field, log=log)
 

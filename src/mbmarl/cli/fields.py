@@ -3,26 +3,25 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable
+from mbmarl.folders import check_file_out
 
 
 def cmd_generate(args) -> int:
     from mbmarl.fields import save_field
     from mbmarl.fields.stats import field_stats
-    from mbmarl.fields.synth import PlumeConfig, generate_plume
+    from mbmarl.fields.synth import PlumeConfig, check_plume_size, generate_plume
 
-    if Path(args.out).exists() and not args.overwrite:
-        raise MbmarlError(f"{args.out}: exists (pass --overwrite to replace it)")
-    check_writable(args.out)
+    check_file_out(args.out, args.overwrite)  # before any work: not a folder, not a file
+    cfg = dataclass_from_args(PlumeConfig, args)
+    cfg.validate()
+    check_plume_size(cfg)
     t0 = time.perf_counter()
     log("simulating puffs ...")
-    fld = generate_plume(dataclass_from_args(PlumeConfig, args))
+    fld = generate_plume(cfg)
     log(f"generated {fld.n} points in {time.perf_counter() - t0:.1f} s")
-    save_field(fld, args.out)
+    save_field(fld, args.out, overwrite=args.overwrite)
     stats = field_stats(fld)
     stats.pop("local_maxima_points")
     stats["out"] = str(args.out)
@@ -51,9 +50,9 @@ def cmd_plot(args) -> int:
     import numpy as np
 
     from mbmarl.fields.stats import local_maxima
-    from mbmarl.plots import plot_field
+    from mbmarl.plots import check_figure_out, plot_field
 
-    check_writable(args.out)
+    check_figure_out(args.out)  # before any work
     fld, _ = _stats_for(args)
     maxima = local_maxima(fld)
     maxima = maxima[np.linalg.norm(fld.points[maxima] - fld.source, axis=1) > 2 * fld.spacing]

@@ -8,7 +8,9 @@ from mbmarl.cli.common import emit, log
 def cmd_reproduce(args) -> int:
     from mbmarl.reproduce.runner import reproduce
 
-    only = [x.strip() for x in args.only.split(",") if x.strip()] if args.only else None
+    only = None  # every experiment; an empty selection (``--only ,``) is refused, not that
+    if args.only is not None:
+        only = [x.strip() for x in args.only.split(",") if x.strip()]
     out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log,
                     args.study)
 

@@ -105,7 +105,7 @@ def cmd_run(args) -> int:
 
     t0 = time.perf_counter()
     timed = lambda m: log(f"[{time.perf_counter() - t0:6.1f} s] {m}")
-    if args.resume:
+    if args.resume is not None:
         given = [f for f in run_flags() if getattr(args, f, None) is not None]
         if given or args.config or args.set or args.preset:
             raise MbmarlError("--resume continues with the saved config: drop the other options")

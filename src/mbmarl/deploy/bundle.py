@@ -20,7 +20,7 @@ from mbmarl import __version__
 from mbmarl.algos.registry import BCQ, MBMARL
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, write_json
+from mbmarl.folders import atomic_folder, check_folder_out, write_json
 from mbmarl.runtime import FORMAT, VERSION, bundle_hash, sha256_file
 from mbmarl.treeio import flatten
 
@@ -59,7 +59,9 @@ def load_trained(run, seed: int | None = None):
 
 
 def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) -> dict:
-    """Write the bundle; returns its ``bundle.json`` content."""
+    """Write the bundle; returns its ``bundle.json`` content. ``overwrite`` replaces only a
+    bundle, never the run it reads from nor a folder that is not ours."""
+    check_folder_out(out, overwrite, kind=FORMAT)  # before any work
     cfg, spec, env, seed, bs, sel, sel_cfg = load_trained(run, seed)
     n, nb = env.num_agents, bs.n
     models = {f"behavior_{k}.onnx": bcq_model(bs.behavior(k), bs.g, bs.tau, f"behavior_{k}")
@@ -68,7 +70,7 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
                for i in range(n)}
     models[f"{BCQ}.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, BCQ)
     config = Path(run) / "config.json"
-    with atomic_folder(out, overwrite=overwrite) as tmp:
+    with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
         for name, model in models.items():
             onnx.save(model, tmp / name)
         arrays = {}

@@ -33,28 +33,68 @@ def load_bundle(path) -> Bundle:
         raise MbmarlError(str(exc)) from None
 
 
+def _no_external_data(bundle: Bundle, name: str, data: bytes) -> None:
+    """A bundle's model holds its weights inside: a tensor stored in an external file would
+    make onnxruntime read a path the bundle does not verify."""
+    import onnx
+    from onnx.external_data_helper import _get_all_tensors, uses_external_data
+
+    try:
+        model = onnx.load_model_from_string(data)
+        external = any(uses_external_data(t) for t in _get_all_tensors(model))
+    except Exception as exc:  # protobuf's decode errors come in several types
+        raise MbmarlError(f"{bundle.root}: {name}: not an ONNX model "
+                          f"({exc.__class__.__name__})") from None
+    if external:
+        raise MbmarlError(f"{bundle.root}: {name}: refers to external data files (a bundle's "
+                          "models hold their weights inside)")
+
+
 class OrtModels:
-    """The bundle's ONNX models in onnxruntime, with :class:`NumpyModels`' calls."""
+    """The bundle's ONNX models in onnxruntime, with :class:`NumpyModels`' calls. Each model is
+    read once, checked against its hash, and handed to onnxruntime as bytes: what runs is what
+    was verified."""
 
     def __init__(self, bundle: Bundle):
         import onnxruntime as ort
 
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1  # one small robot core; also fair to the numpy runtime
-        root, models = bundle.root, bundle.meta["models"]
+        models = bundle.meta["models"]
+        d, n = bundle.obs_dim, bundle.num_agents
 
-        def session(name):
-            return ort.InferenceSession(str(root / name), opts, providers=["CPUExecutionProvider"])
+        def session(name, inputs, output):
+            try:
+                data = bundle.read(name)
+            except BundleError as exc:
+                raise MbmarlError(str(exc)) from None
+            _no_external_data(bundle, name, data)
+            try:
+                sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+            except Exception as exc:  # onnxruntime's errors come in several types
+                raise MbmarlError(f"{bundle.root}: {name}: onnxruntime cannot load it "
+                                  f"({exc.__class__.__name__})") from None
+            ins = sess.get_inputs()
+            if (len(ins) != 1 or ins[0].shape[-1:] != [inputs]
+                    or output not in [o.name for o in sess.get_outputs()]):
+                raise MbmarlError(f"{bundle.root}: {name}: not a model of [N, {inputs}] "
+                                  f"inputs with an output {output!r}")
+            self._names[id(sess)] = name
+            return sess
 
-        self.behaviors = [session(m) for m in models["behaviors"]]
-        self.selectors = [session(m) for m in models["selectors"]]
-        self.bcq = session(models[BCQ])
+        self.root, self._names = bundle.root, {}
+        self.behaviors = [session(m, d, "action") for m in models["behaviors"]]
+        self.selectors = [session(m, n * d, "values") for m in models["selectors"]]
+        self.bcq = session(models[BCQ], d, "action")
 
-    @staticmethod
-    def _run(sess, output, x):
+    def _run(self, sess, output, x):
         x = np.asarray(x, np.float32)
-        out = sess.run([output], {sess.get_inputs()[0].name: x.reshape(-1, x.shape[-1])})[0]
-        return out.reshape((*x.shape[:-1], *out.shape[1:]))
+        try:
+            out = sess.run([output], {sess.get_inputs()[0].name: x.reshape(-1, x.shape[-1])})[0]
+            return out.reshape((*x.shape[:-1], *out.shape[1:]))
+        except Exception as exc:  # onnxruntime's errors come in several types
+            raise MbmarlError(f"{self.root}: {self._names.get(id(sess))}: onnxruntime failed "
+                              f"({exc.__class__.__name__})") from None
 
     def behavior(self, k: int, obs):
         return self._run(self.behaviors[k], "action", obs)
@@ -66,12 +106,19 @@ class OrtModels:
 BACKENDS = {"numpy": NumpyModels, "onnxruntime": OrtModels}
 
 
+def bundle_spec(bundle: Bundle):
+    """The environment spec the bundle records (a one-line error when malformed)."""
+    from mbmarl.envs.registry import EnvSpec
+
+    return EnvSpec.from_dict(bundle.meta.get("env_spec"), f"{bundle.root}: env_spec")
+
+
 def bundle_env(bundle: Bundle, field=None):
     """The environment the bundle was trained for; ``field`` points at the same field file
     where it lies on this machine (its hash must match the recorded one)."""
-    from mbmarl.envs.registry import EnvSpec, make_env
+    from mbmarl.envs.registry import make_env
 
-    spec = EnvSpec.from_dict(bundle.meta.get("env_spec"), f"{bundle.root}: env_spec")
+    spec = bundle_spec(bundle)
     if field is not None:
         if spec.env != "plume":
             raise MbmarlError(f"--field: the bundle's environment {spec.env!r} has no field")
@@ -83,9 +130,25 @@ def bundle_env(bundle: Bundle, field=None):
             raise MbmarlError(f"{field or spec.field or 'default field'}: not the field this "
                               f"bundle was trained for (hash {spec.field_hash})") from None
         raise
-    if env.num_agents != bundle.num_agents or env.obs_dim != bundle.obs_dim:
+    if (env.num_agents != bundle.num_agents or env.obs_dim != bundle.obs_dim
+            or env.num_actions != int(bundle.meta["num_actions"])):
         raise MbmarlError(f"{bundle.root}: bundle does not fit its own environment spec")
     return env
+
+
+def check_missions(bundle: Bundle, missions: int, steps: int) -> None:
+    """Refuse, before any work, a number of missions flown at once that cannot fit in memory
+    (the estimate and the limit in one line)."""
+    from mbmarl.limits import check_memory, missions_bytes
+
+    if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
+        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
+    missions = int(missions)
+    nets = [*bundle.behaviors, *bundle.selectors, bundle.g]
+    hidden = max(np.shape(layer["w"])[1] for net in nets for layer in net["layers"])
+    n = bundle.num_agents
+    check_memory(missions_bytes(missions, n, int(steps), bundle.obs_dim, hidden),
+                 f"{missions:,} missions of {n} agents over {int(steps):,} steps")
 
 
 def mission_keys(seed: int, missions: int):
@@ -108,8 +171,8 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
     """``missions`` missions at once; every agent a runtime :class:`Agent`."""
     if not 0.0 <= comm_loss <= 1.0:
         raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
-    if missions < 1:
-        raise MbmarlError(f"missions must be >= 1, got {missions}")
+    check_missions(bundle, missions, int(env.max_steps))
+    loop.phase_key(seed, "evaluate")  # a seed it cannot use, before any work
     params, n, horizon = env.default_params(), env.num_agents, int(env.max_steps)
     models = (BACKENDS[backend] if isinstance(backend, str) else backend)(bundle)
     rng = np.random.default_rng(seed)

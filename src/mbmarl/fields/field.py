@@ -12,6 +12,8 @@ from scipy.spatial import cKDTree
 from mbmarl.errors import FieldError
 
 FLAT_TOL = 1e-9  # an axis whose extent is below this (relative) is flat: the field is 2D
+MAX_POINTS = 10_000_000  # points of one field (the default field has 28,611)
+MAX_RESOLVED_CELLS = 1e12  # cells of the field's own spacing its box may hold (see below)
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,6 +41,9 @@ class Field:
             raise FieldError(f"{len(points)} points but {len(conc)} concentrations")
         if len(points) < 2:
             raise FieldError(f"a field needs at least two points, got {len(points)}")
+        if len(points) > MAX_POINTS:
+            raise FieldError(f"{len(points):,} points, more than a field may have "
+                             f"({MAX_POINTS:,})")
         for label, arr in (("coordinates", points), ("concentrations", conc)):
             bad = ~np.isfinite(arr)
             if bad.any():
@@ -50,7 +55,25 @@ class Field:
             raise FieldError("all points coincide")
         if np.all(conc == conc[0]):
             raise FieldError(f"all concentrations are equal ({conc[0]:.6g}): nothing to search")
-        return cls(points=points, conc=conc, name=name, meta=dict(meta or {}))
+        fld = cls(points=points, conc=conc, name=name, meta=dict(meta or {}))
+        fld.check_extent()
+        return fld
+
+    def check_extent(self) -> None:
+        """Refuse a box absurdly large for the spacing of its points (an outlier coordinate:
+        one point at 1e15 among points a metre apart). The lookup grid covers the whole box,
+        so it would either need more cells than any memory holds or cells so coarse that
+        every snap lands on the same few points."""
+        spacing = self.spacing
+        ext = self.extent
+        cells = 1.0
+        for ax in self.active_axes:
+            cells *= float(ext[ax]) / spacing + 1.0
+        if cells > MAX_RESOLVED_CELLS:
+            raise FieldError(
+                f"coordinates span [{', '.join(f'{e:.3g}' for e in ext)}] but neighbouring points "
+                f"lie {spacing:.3g} apart: a grid at that resolution would need {cells:.3g} "
+                f"cells (limit {MAX_RESOLVED_CELLS:.0e}); is a coordinate an outlier?")
 
     @property
     def n(self) -> int:
@@ -141,13 +164,12 @@ def build_lookup(fld: Field, cell: float | None = None, max_cells: int = 4_000_0
     edge = float(cell) if cell else fld.spacing / 2.0
     if edge <= 0:
         raise FieldError("lookup cell size must be positive")
-    while True:
-        shape = np.ones(3, dtype=np.int64)
-        for ax in active:
-            shape[ax] = int(np.floor(extent[ax] / edge)) + 1
-        if shape.prod() <= max_cells:
+    while True:  # Python integers: a product of numpy int64 wraps round for a huge box
+        dims = [int(np.floor(extent[ax] / edge)) + 1 if ax in active else 1 for ax in range(3)]
+        if dims[0] * dims[1] * dims[2] <= max_cells:
             break
         edge *= 1.25
+    shape = np.asarray(dims, dtype=np.int64)
     cells = np.full(3, edge)
     axes = [
         (np.arange(shape[i]) + 0.5) * cells[i] if i in active else np.zeros(1) for i in range(3)

@@ -1,6 +1,9 @@
 """Loading and saving fields: CSV (x, y, z, c), NPZ, gridded NetCDF (through xarray).
 
-Every failure raises :class:`FieldError` whose message names the file and the problem.
+Every failure raises :class:`FieldError` whose message names the file and the problem. Sizes
+are checked before anything is read whole: an NPZ by what its zip directory and npy headers
+declare (a small file can inflate to gigabytes), a CSV by its size, line length and row count,
+a NetCDF by its variable's shape; a field holds at most ``MAX_POINTS`` points.
 """
 
 from __future__ import annotations
@@ -8,14 +11,19 @@ from __future__ import annotations
 import csv
 import json
 import os
+from array import array
 from pathlib import Path
 
 import numpy as np
 
 from mbmarl.errors import FieldError
-from mbmarl.fields.field import Field
+from mbmarl.fields.field import MAX_POINTS, Field
 
 CONC_NAMES = ("c", "conc", "concentration")
+MAX_LINE = 1 << 20  # characters of one CSV line
+MAX_CSV_BYTES = MAX_POINTS * 256  # a CSV of MAX_POINTS rows of long numbers
+# x, y, z and c as float64 and the generator's metadata: all a field's NPZ needs to hold
+MAX_NPZ_BYTES = MAX_POINTS * 4 * 8 + (16 << 20)
 
 
 def load_field(path: str | os.PathLike) -> Field:
@@ -45,51 +53,99 @@ def load_field(path: str | os.PathLike) -> Field:
         raise FieldError(f"{path}: malformed CSV ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FieldError(f"{path}: unreadable ({exc.__class__.__name__}: {exc})") from None
+    except MemoryError:
+        raise FieldError(f"{path}: too large to load into this machine's memory") from None
 
 
-def save_field(fld: Field, path: str | os.PathLike) -> Path:
-    """NPZ with points, c and the generator's metadata; written atomically."""
+def save_field(fld: Field, path: str | os.PathLike, overwrite: bool = True) -> Path:
+    """NPZ with points, c and the generator's metadata; written atomically through a new,
+    unique temporary file (never a name a user's file could have); an existing ``path`` is
+    replaced only with ``overwrite``."""
+    from mbmarl.folders import atomic_file
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "wb") as fh:
+    with atomic_file(path, overwrite=overwrite) as tmp, open(tmp, "wb") as fh:
+        # through the handle: np.savez would append .npz to a name without it
         np.savez_compressed(
             fh, points=fld.points, c=fld.conc, meta=np.array(json.dumps(fld.meta, default=str))
         )
-    os.replace(tmp, path)
     return path
 
 
+def _lines(fh):
+    """The file's lines, refusing one longer than ``MAX_LINE`` before reading it whole."""
+    while line := fh.readline(MAX_LINE + 1):
+        if len(line) > MAX_LINE and not line.endswith(("\n", "\r")):
+            raise FieldError(f"a line longer than {MAX_LINE:,} characters; not a field CSV")
+        yield line
+
+
 def _read_csv(path: Path):
+    size = path.stat().st_size
+    if size > MAX_CSV_BYTES:
+        raise FieldError(f"{size:,} bytes, more than a field CSV of at most {MAX_POINTS:,} "
+                         f"points can need ({MAX_CSV_BYTES:,})")
     with open(path, newline="", encoding="utf-8-sig") as fh:  # -sig: Excel's byte-order mark
-        rows = list(csv.reader(fh))
-    rows = [r for r in rows if any(cell.strip() for cell in r)]
-    if not rows:
-        raise FieldError("empty file")
-    header = [h.strip().lower() for h in rows[0]]
-    cname = next((n for n in CONC_NAMES if n in header), None)
-    missing = [n for n in ("x", "y") if n not in header] + ([] if cname else ["c"])
-    if missing:
-        raise FieldError(f"missing column(s) {', '.join(missing)} (header has {rows[0]})")
-    cols = [header.index("x"), header.index("y")]
-    cols += [header.index("z")] if "z" in header else []
-    cols += [header.index(cname)]
-    data = np.empty((len(rows) - 1, len(cols)))
-    for i, row in enumerate(rows[1:], start=2):
-        if len(row) < len(header):
-            raise FieldError(f"line {i} has {len(row)} fields, header has {len(header)}")
-        for j, col in enumerate(cols):
-            try:
-                data[i - 2, j] = float(row[col])
-            except ValueError:
-                raise FieldError(f"non-numeric value {row[col]!r} on line {i}") from None
+        reader = csv.reader(_lines(fh))
+        rows = (r for r in reader if any(cell.strip() for cell in r))
+        first = next(rows, None)
+        if first is None:
+            raise FieldError("empty file")
+        header = [h.strip().lower() for h in first]
+        cname = next((n for n in CONC_NAMES if n in header), None)
+        missing = [n for n in ("x", "y") if n not in header] + ([] if cname else ["c"])
+        if missing:
+            raise FieldError(f"missing column(s) {', '.join(missing)} (header has {first})")
+        cols = [header.index("x"), header.index("y")]
+        cols += [header.index("z")] if "z" in header else []
+        cols += [header.index(cname)]
+        values = array("d")
+        count = 0
+        for row in rows:
+            i = reader.line_num
+            count += 1
+            if count > MAX_POINTS:
+                raise FieldError(f"more than {MAX_POINTS:,} points, the most a field may have")
+            if len(row) < len(header):
+                raise FieldError(f"line {i} has {len(row)} fields, header has {len(header)}")
+            for col in cols:
+                try:
+                    values.append(float(row[col]))
+                except ValueError:
+                    raise FieldError(f"non-numeric value {row[col]!r} on line {i}") from None
+    data = np.frombuffer(values, dtype=np.float64).reshape(-1, len(cols)).copy()
     return data[:, :-1], data[:, -1]
 
 
+def _check_npz_size(path: Path) -> None:
+    """Refuse an NPZ by what it declares, before decompressing any of it."""
+    from mbmarl.limits import npz_members
+
+    try:
+        members = npz_members(path)
+    except ValueError as exc:
+        raise FieldError(f"not a valid NPZ file ({exc})") from None
+    except Exception as exc:  # zipfile.BadZipFile and friends
+        raise FieldError(f"not a valid NPZ file ({exc.__class__.__name__})") from None
+    declared = sum(m.file_size for m in members)
+    arrays = sum(m.nbytes for m in members)
+    if max(declared, arrays) > MAX_NPZ_BYTES:
+        what = "its zip members" if declared >= arrays else "its arrays' headers"
+        raise FieldError(f"{max(declared, arrays):,} bytes uncompressed (as {what} declare), "
+                         f"more than a field of at most {MAX_POINTS:,} points can need "
+                         f"({MAX_NPZ_BYTES:,}); refused before decompressing")
+    for m in members:
+        if m.shape is not None and m.nbytes // 8 > 3 * MAX_POINTS:
+            raise FieldError(f"array {m.name} of shape {list(m.shape)}, more than a field of "
+                             f"at most {MAX_POINTS:,} points holds")
+
+
 def _read_npz(path: Path):
+    _check_npz_size(path)
     try:
         with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
+            wanted = {"points", "x", "y", "z", "meta", *CONC_NAMES}
+            arrays = {k: npz[k] for k in npz.files if k in wanted}
     except ValueError as exc:
         raise FieldError(f"not a valid NPZ file ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
@@ -99,21 +155,23 @@ def _read_npz(path: Path):
         raise FieldError(f"missing array c (has {sorted(arrays)})")
     try:
         saved = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         saved = {}
     if "points" in arrays:
         points = arrays["points"]
     elif "x" in arrays and "y" in arrays:
         cols = [arrays["x"], arrays["y"]] + ([arrays["z"]] if "z" in arrays else [])
+        if not all(_numeric(np.asarray(c).dtype) for c in cols):
+            raise FieldError("non-numeric points")
         try:
             points = np.stack([np.asarray(c, dtype=np.float64).reshape(-1) for c in cols], axis=1)
         except ValueError as exc:
             raise FieldError(f"x, y, z arrays do not line up ({exc})") from None
     else:
         raise FieldError(f"missing array points (or x, y) (has {sorted(arrays)})")
-    if not np.issubdtype(np.asarray(points).dtype, np.number):
+    if not _numeric(np.asarray(points).dtype):
         raise FieldError("non-numeric points")
-    if not np.issubdtype(np.asarray(arrays[cname]).dtype, np.number):
+    if not _numeric(np.asarray(arrays[cname]).dtype):
         raise FieldError("non-numeric concentrations")
     return points, arrays[cname], saved if isinstance(saved, dict) else {}
 
@@ -122,7 +180,9 @@ def _read_netcdf(path: Path):
     import xarray as xr
 
     try:
-        ds = xr.open_dataset(path)
+        # no default indexes: xarray would read every dimension coordinate at once, before
+        # the sizes below are checked
+        ds = xr.open_dataset(path, create_default_indexes=False)
     except Exception as exc:  # xarray raises many types for a bad file
         raise FieldError(f"not a readable NetCDF file ({exc.__class__.__name__})") from None
     with ds:
@@ -135,10 +195,29 @@ def _read_netcdf(path: Path):
         missing = [d for d in ("x", "y") if d not in dims]
         if missing or not set(dims) <= {"x", "y", "z"}:
             raise FieldError(f"variable {cname} must be gridded over dims x, y[, z]; has {dims}")
+        if da.size > MAX_POINTS or max(da.shape, default=0) > MAX_POINTS:
+            raise FieldError(f"variable {cname} of shape {list(da.shape)}: {da.size:,} points, "
+                             f"more than a field may have ({MAX_POINTS:,})")
+        if not _numeric(da.dtype):
+            raise FieldError(f"variable {cname} is not numeric (dtype {da.dtype})")
         order = [d for d in ("x", "y", "z") if d in dims]
         da = da.transpose(*order)
-        coords = [np.asarray(da[d].values, dtype=np.float64) for d in order]
+        try:
+            coords = [np.asarray(da[d].values) for d in order]
+            bad = [d for d, c in zip(order, coords, strict=True) if not _numeric(c.dtype)]
+            if bad:
+                raise FieldError(f"coordinate {bad[0]} is not numeric "
+                                 f"(dtype {coords[order.index(bad[0])].dtype})")
+            coords = [c.astype(np.float64) for c in coords]
+            values = np.asarray(da.values).astype(np.float64).reshape(-1)
+        except FieldError:
+            raise
+        except Exception as exc:  # xarray, h5py and numpy raise many types for bad data
+            raise FieldError(f"unreadable variable {cname} ({exc.__class__.__name__})") from None
         mesh = np.meshgrid(*coords, indexing="ij")
         points = np.stack([m.reshape(-1) for m in mesh], axis=1)
-        values = np.asarray(da.values, dtype=np.float64).reshape(-1)
     return points, values
+
+
+def _numeric(dtype) -> bool:
+    return np.issubdtype(dtype, np.integer) or np.issubdtype(dtype, np.floating)

@@ -168,10 +168,35 @@ def puff_concentration(axes, snapshots, block=2048) -> np.ndarray:
     return out.reshape(-1)
 
 
+MAX_PUFF_STEPS = 10_000_000  # duration / dt (the default field takes 900)
+
+
+def check_plume_size(cfg: PlumeConfig, block: int = 2048) -> None:
+    """Refuse, before any work, a plume whose grid, time steps or puffs cannot fit: the grid's
+    point count against the field limit, then the memory the puff sum needs."""
+    from mbmarl.fields.field import MAX_POINTS
+    from mbmarl.limits import check_memory
+
+    dims = [float(np.floor(e / cfg.spacing)) + 1 if e > 0 else 1.0 for e in cfg.extent]
+    points = dims[0] * dims[1] * dims[2]
+    if points > MAX_POINTS:
+        raise MbmarlError(f"a plume grid of extent {list(cfg.extent)} at spacing {cfg.spacing:g} "
+                          f"has {points:.3g} points, more than a field may have ({MAX_POINTS:,})")
+    steps = cfg.duration / cfg.dt
+    if steps > MAX_PUFF_STEPS:
+        raise MbmarlError(f"a plume of duration {cfg.duration:g} s at dt {cfg.dt:g} s takes "
+                          f"{steps:.3g} steps, more than {MAX_PUFF_STEPS:,}")
+    puffs = (cfg.duration // cfg.release_interval + 1) * cfg.average_snapshots
+    need = 8.0 * (dims[0] * dims[1] * min(block, puffs) * 2 + points * 6 + puffs * 8
+                  + block * sum(dims))
+    check_memory(need, f"a plume of {points:,.0f} points and {puffs:,.0f} puff snapshots")
+
+
 def generate_plume(cfg: PlumeConfig | None = None) -> Field:
     """The synthetic gas leak; deterministic for ``cfg.seed``. Concentrations scaled to max 1."""
     cfg = cfg or PlumeConfig()
     cfg.validate()
+    check_plume_size(cfg)
     points, axes = grid_points(cfg.extent, cfg.spacing)
     conc = puff_concentration(axes, simulate_puffs(cfg))
     if conc.max() <= 0:

@@ -20,6 +20,7 @@ from mbmarl.algos.dqn import DQNConfig
 from mbmarl.comm import CommConfig
 from mbmarl.envs.registry import EnvSpec, env_spec
 from mbmarl.errors import MbmarlError, require
+from mbmarl.folders import safe_name
 from mbmarl.offline import OfflineConfig
 
 
@@ -109,8 +110,7 @@ class RunConfig:
             "final_fraction": 0 < self.final_fraction <= 1,
         }
         require(checks, "run", obj=self)
-        if self.name in ("", ".", "..") or "/" in self.name:
-            raise MbmarlError(f"run name {self.name!r} must be a plain folder name")
+        safe_name(self.name, "run name")
         for name in self.algorithms:
             registry.get(name)
         self.collect.validate()
@@ -128,6 +128,16 @@ class RunConfig:
             )
         if any("comm" in a.needs for a in algos):
             need += self.seeds * limits.joint_input_bytes(self.agents)
+        # every size knob: networks, replay buffers, pools, for every seed at once
+        dims = {"agents": self.agents, "steps": self.max_steps,
+                "behaviors": self.offline.behaviors}
+        if any("behaviors" in a.needs for a in algos):
+            need += self.seeds * self.collect.memory_bytes(**dims)
+            need += self.offline.memory_bytes(**dims)
+        for name in {a.config_section for a in algos} - {None}:
+            estimate = getattr(self.sections.get(name), "memory_bytes", None)
+            if estimate is not None:
+                need += self.seeds * estimate(**dims)
         limits.check_memory(need, "this run")
 
     @property

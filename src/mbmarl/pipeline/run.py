@@ -20,10 +20,10 @@ import numpy as np
 from mbmarl.algos import registry
 from mbmarl.envs.registry import make_env
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, name_lock, partial_folders, write_json
+from mbmarl.folders import atomic_folder, name_lock, partial_folders, safe_name, write_json
 from mbmarl.limits import check_memory, trials_bytes
 from mbmarl.pipeline import phases, report
-from mbmarl.pipeline.folder import RunFolder
+from mbmarl.pipeline.folder import FORMAT, RunFolder
 
 
 def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
@@ -41,7 +41,10 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
             raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
         for left in partial_folders(out):
             log(f"note: {left} holds an interrupted run of this name (--resume continues it)")
-        with atomic_folder(out, overwrite=True) as tmp, _sink(board, cfg, False, log) as sink:
+        with (
+            atomic_folder(out, overwrite=True, kind=FORMAT) as tmp,
+            _sink(board, cfg, False, log) as sink,
+        ):
             summary = _run(cfg, algos, RunFolder(tmp), log, sink, preset)
     summary["run_dir"] = str(out)
     return summary
@@ -51,6 +54,7 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
     """Continue a run that was killed (its temporary folder is still there) from its saved
     config, phases and checkpoints; the result is what the uninterrupted run gives. With
     ``tensorboard``, only what the event files there lack is written (no episode twice)."""
+    safe_name(name, "run name")
     board = _board_dir(tensorboard, name)
     out = Path(runs_dir) / name
     with name_lock(runs_dir, name):
@@ -62,11 +66,14 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
         if out.exists() and not overwrite:
             raise MbmarlError(f"{out}: run folder exists (pass --overwrite to replace it)")
         log(f"resuming {out} from {left[0].name}")
-        with (
-            atomic_folder(out, overwrite=True, reuse=left[0]) as tmp,
-            _sink(board, cfg, True, log) as sink,
-        ):
-            summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink, preset)
+        try:
+            with (
+                atomic_folder(out, overwrite=True, reuse=left[0], kind=FORMAT) as tmp,
+                _sink(board, cfg, True, log) as sink,
+            ):
+                summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink, preset)
+        except MbmarlError as exc:  # atomic_folder keeps a reused folder: say so
+            raise MbmarlError(f"{exc} ({left[0].name} is kept as it was)") from None
     summary["run_dir"] = str(out)
     return summary
 

@@ -11,13 +11,14 @@ flight, and the report of a resumed run is the uninterrupted run's.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
 
 from mbmarl import __version__
 from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable, dumps, name_lock, read_json_dict
+from mbmarl.folders import check_writable, dumps, name_lock, read_json_dict, safe_name
 from mbmarl.reproduce.cells import Cell, run_cell
 from mbmarl.reproduce.experiments import SCALES, STUDIES, plan, study_experiments
 
@@ -38,6 +39,9 @@ def check_request(scale: str, only, out: Path, seeds, study: str = "paper") -> N
     if study not in STUDIES:
         raise MbmarlError(f"unknown study {study!r} (choose from {', '.join(STUDIES)})")
     table = study_experiments(study)
+    if only is not None and not list(only):
+        raise MbmarlError(f"--only names no experiment (give comma-separated ids from "
+                          f"{', '.join(table)})")
     unknown = [e for e in only or [] if e not in table]
     if unknown:
         raise MbmarlError(f"unknown experiment id(s) {unknown} (choose from "
@@ -100,13 +104,20 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
     sc = SCALES[scale]
     experiments = plan(sc, only, seeds, study)
     cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
+    for k in cells:  # a key names a file under cells/: one plain path component
+        safe_name(k, "reproduction cell key")
     done_dir = out / "cells"
     ray = connect_ray(address) if backend == "ray" else None
     out.parent.mkdir(parents=True, exist_ok=True)
     with name_lock(out.parent, out.name):
         write_atomic(out / "reproduce.json", {"format": FORMAT, "version": __version__,
                                               "scale": scale, "study": study})
-        todo = [c for k, c in cells.items() if not (done_dir / f"{k}.json").is_file()]
+        results = {}
+        for k, c in cells.items():
+            got = finished_result(done_dir / f"{k}.json", c, log)
+            if got is not None:
+                results[k] = got
+        todo = [c for k, c in cells.items() if k not in results]
         log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
             f"{len(todo)} to run (about {len(todo) * sc.est_cell_s / 60:.0f} min on a 2-core "
             f"CPU)")
@@ -115,6 +126,7 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
         def finished(i, cell, result):
             write_atomic(done_dir / f"{cell.key}.json", {"format": CELL, "cell": cell.to_dict(),
                                                           "result": result})
+            results[cell.key] = result
             elapsed = time.perf_counter() - t0
             eta = elapsed / i * (len(todo) - i)
             log(f"cells {len(cells) - len(todo) + i}/{len(cells)} ({elapsed:.0f} s, about "
@@ -125,14 +137,79 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
                 finished(i, cell, run_cell(cell, out / "cache", _quiet))
         else:
             _run_on_ray(ray, todo, out, finished)
-        results = {k: read_json_dict(done_dir / f"{k}.json", CELL, "reproduction cell")["result"]
-                   for k in cells}
+        missing = [k for k in cells if k not in results]
+        if missing:
+            raise MbmarlError(f"{out}: cells {missing[:3]} gave no result")
     if study == "science":
         from mbmarl.reproduce.science_report import write_report
     else:
         from mbmarl.reproduce.report import write_report
 
     return write_report(experiments, results, sc, out)
+
+
+def finished_result(path: Path, cell: Cell, log) -> dict | None:
+    """The result of a finished cell's file, or ``None`` where there is none yet or it is
+    damaged (malformed, truncated, without a result, of another cell, of wrong types): a
+    damaged cell is rerun (one log line says so) and its file replaced when it finishes."""
+    if not path.exists() and not path.is_symlink():
+        return None
+    if not path.is_file():
+        raise MbmarlError(f"{path}: a cell's result must be a file; move this away")
+    try:
+        doc = read_json_dict(path, CELL, "reproduction cell")
+        why = cell_damage(doc, cell)
+    except MbmarlError as exc:
+        why = str(exc).removeprefix(f"{path}: ").removeprefix(f"{path.parent}: ")
+    if why is None:
+        return doc["result"]
+    log(f"{path}: damaged ({why}): rerunning the cell")
+    return None
+
+
+def _is_num(x) -> bool:
+    return x is None or isinstance(x, int | float)  # None: a NaN, as strict JSON writes it
+
+
+def _numbers(x, depth: int = 1) -> bool:
+    if depth == 0:
+        return _is_num(x)
+    return isinstance(x, list) and all(_numbers(v, depth - 1) for v in x)
+
+
+def cell_damage(doc: dict, cell: Cell) -> str | None:
+    """What is wrong with a cell file's ``doc`` (``None``: nothing): the structure
+    :func:`mbmarl.reproduce.cells.run_cell` writes and the reports read."""
+    if doc.get("cell") != json.loads(dumps(cell.to_dict())):
+        return "made for another cell"
+    r = doc.get("result")
+    if not isinstance(r, dict):
+        return "no result"
+    if not isinstance(r.get("summary"), dict) or not isinstance(r.get("algorithms"), dict):
+        return "result without summary or algorithms"
+    wanted = cell.config.get("algorithms")
+    if wanted is not None and set(r["algorithms"]) != set(wanted):
+        return f"results of algorithms {sorted(r['algorithms'])[:6]}, not {sorted(wanted)}"
+    for name, a in r["algorithms"].items():
+        if not isinstance(a, dict) or not _numbers(a.get("curve")) or not _numbers(
+            a.get("success_curve")
+        ):
+            return f"algorithm {name!r} without its curves"
+        scalars = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps")
+        if not all(_is_num(a.get(k)) for k in scalars):
+            return f"algorithm {name!r} with a result that is not a number"
+        if a.get("explore") is not None and not isinstance(a["explore"], dict):
+            return f"algorithm {name!r} with a malformed explore evaluation"
+    checks = {"collection_curve": lambda v: _numbers(v),
+              "action_distribution": lambda v: _numbers(v, 2),
+              "behaviors": lambda v: isinstance(v, dict),
+              "embedded": lambda v: isinstance(v, dict)}
+    for k, ok in checks.items():
+        if k in r and not ok(r[k]):
+            return f"malformed {k}"
+    if cell.kind == "embedded" and "embedded" not in r:
+        return "no embedded test"
+    return None
 
 
 def _run_on_ray(ray, todo, out, finished):
