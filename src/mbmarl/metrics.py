@@ -3,7 +3,8 @@
 Per episode: the average reward per agent per step (the paper's y-axis: total reward of all
 agents / total agent-steps taken while not done), whether the source was found by any agent and
 by each agent, the steps until the first agent found it (NaN when none did), the episode length
-(steps until every agent was done, or the step limit).
+(steps until every agent was done, or the step limit) and each agent's steps (until it found the
+source, else the steps it ran: what time to the source with failures counted needs).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-METRIC_KEYS = ("avg_reward", "success_any", "success", "steps_to_find", "episode_length")
+METRIC_KEYS = ("avg_reward", "success_any", "success", "steps_to_find", "episode_length",
+               "agent_steps")
 
 
 def episode_metrics(total_reward, state) -> dict:
@@ -27,6 +29,7 @@ def episode_metrics(total_reward, state) -> dict:
         "success": state.success,
         "steps_to_find": jnp.where(state.success.any(), first, -1),
         "episode_length": state.steps.max(),
+        "agent_steps": state.steps,
     }
 
 

@@ -46,6 +46,9 @@ class OfflineConfig:
     score: str = "reward"  # or "success"
     filter_margin: float = 0.1  # "diverse-good": kept within this of the best score
     epochs: int | None = None  # BCQ epochs; default: just enough to fill the pool
+    # ours: batches per BCQ epoch (None: one pass over the data set, the paper's epoch), so
+    # that data sets of any size get the same number of updates
+    epoch_batches: int | None = None
 
     @property
     def pool_epochs(self) -> int:
@@ -73,6 +76,7 @@ class OfflineConfig:
             "score": self.score in bf.SCORES,
             "filter_margin": self.filter_margin >= 0,
             "epochs": self.epochs is None or self.epochs >= self.pool_epochs,
+            "epoch_batches": self.epoch_batches is None or 1 <= self.epoch_batches < 2**24,
         }
         hint = ""
         if not (checks["pool_size"] and checks["epochs"]):
@@ -117,7 +121,7 @@ def train_offline(
     params = env.default_params()
     key = loop.phase_key(seed, "offline")
     k_init, k_train, k_noise, k_eval, k_states, k_bcq = jax.random.split(key, 6)
-    init, train_epoch = make_bcq_trainer(cfg.bcq)
+    init, train_epoch = make_bcq_trainer(cfg.bcq, cfg.epoch_batches)
     qs = init(init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg.bcq, ds.obs_scale))
     data = dataset_transitions(ds)
     states = bf.sample_test_states(env, params, k_states, cfg.test_states)

@@ -132,10 +132,13 @@ def imitation_loss(logit_reg):
 
 
 @lru_cache(maxsize=16)
-def make_bcq_trainer(cfg: BCQConfig):
+def make_bcq_trainer(cfg: BCQConfig, epoch_batches: int | None = None):
     """Return (init(params) -> QState, train_epoch(qs, data, key) -> (qs, metrics)).
 
-    ``data`` is a :class:`Transition` of device arrays holding the whole data set."""
+    ``data`` is a :class:`Transition` of device arrays holding the whole data set. An epoch is
+    one pass over the shuffled data set (the paper), or with ``epoch_batches`` that many
+    batches drawn from consecutive shuffles of it (ours: the same number of updates whatever
+    the data set's size, to tell the data's effect from the updates')."""
     cfg.validate()
     optimizer = optax.adam(cfg.lr)
     update = partial(
@@ -158,7 +161,15 @@ def make_bcq_trainer(cfg: BCQConfig):
         nb = n // cfg.batch_size
         if nb < 1:
             raise MbmarlError(f"data set of {n} transitions is smaller than one batch")
-        perm = jax.random.permutation(key, n)[: nb * cfg.batch_size].reshape(nb, cfg.batch_size)
+        if epoch_batches is None:
+            perm = jax.random.permutation(key, n)[: nb * cfg.batch_size]
+        else:
+            nb = epoch_batches
+            passes = -(-nb * cfg.batch_size // n)
+            keys = jax.random.split(key, passes)
+            perm = jax.vmap(lambda k: jax.random.permutation(k, n))(keys).reshape(-1)
+            perm = perm[: nb * cfg.batch_size]
+        perm = perm.reshape(nb, cfg.batch_size)
 
         def body(qs, idx):
             batch = jax.tree_util.tree_map(lambda x: x[idx], data)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from mbmarl.cli.common import emit, log
+from mbmarl.errors import MbmarlError
+from mbmarl.reproduce.budget import check_budgets
 
 
 def cmd_reproduce(args) -> int:
@@ -11,8 +13,16 @@ def cmd_reproduce(args) -> int:
     only = None  # every experiment; an empty selection (``--only ,``) is refused, not that
     if args.only is not None:
         only = [x.strip() for x in args.only.split(",") if x.strip()]
+    budgets = None
+    if args.budgets is not None:
+        try:
+            budgets = [int(x) for x in args.budgets.split(",") if x.strip()]
+        except ValueError:
+            raise MbmarlError(f"--budgets {args.budgets!r}: give comma-separated whole "
+                              "numbers of online episodes (60,250,500)") from None
+        budgets = check_budgets(budgets)
     out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log,
-                    args.study)
+                    args.study, args.first_seed, budgets)
 
     def human(s):
         print(f"report: {s['out']}/report.md ({s['cells']} cells)")
@@ -30,9 +40,16 @@ def add_parsers(sub) -> None:
     p.add_argument("--scale", default="smoke", help="smoke | quick | paper")
     p.add_argument("--study", default="paper",
                    help="paper (its figures and claims) | science (our ablations: selector, "
-                   "filter, noise, data, epochs; 10 seeds at quick)")
+                   "filter, noise, data, epochs; 10 seeds at quick) | budget (the paper's "
+                   "training budget, results/budget/PLAN.md)")
     p.add_argument("--only", help="comma-separated experiment ids (fig5,fig6,...)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (scale's default)")
+    p.add_argument("--first-seed", type=int, default=None,
+                   help="the first seed (default 0; the budget study's 100, after every seed "
+                   "an earlier study used)")
+    p.add_argument("--budgets", default=None,
+                   help="--study budget: online episodes at which MBMARL is evaluated "
+                   "(default 60,250,500,1000,2000 at quick and paper)")
     p.add_argument("--out", default=None,
                    help="output folder (default results/<scale>, results/science-<scale>)")
     p.add_argument("--backend", default="local", help="local | ray")

@@ -38,6 +38,9 @@ class RunConfig:
     eval_trials: int = 100
     # the protocol's second evaluation: each action uniform with this probability (0: greedy only)
     eval_epsilon: float = 0.05
+    # ours: online episodes after which the protocol also evaluates the online learners, at
+    # checkpoints of the one run (metrics/milestones.json); the final evaluation is always made
+    eval_at: tuple[int, ...] = ()
     final_fraction: float = 0.2  # "final average reward": mean over the last 20 % of episodes
     chunk: int = 10  # online episodes per compiled call
     checkpoint_every: int = 10  # online episodes between checkpoints (rounded up to chunks)
@@ -110,6 +113,7 @@ class RunConfig:
             "final_fraction": 0 < self.final_fraction <= 1,
         }
         require(checks, "run", obj=self)
+        self._check_eval_at()
         safe_name(self.name, "run name")
         for name in self.algorithms:
             registry.get(name)
@@ -139,6 +143,17 @@ class RunConfig:
             if estimate is not None:
                 need += self.seeds * estimate(**dims)
         limits.check_memory(need, "this run")
+
+    def _check_eval_at(self):
+        at = list(self.eval_at)
+        if any(not 1 <= e < self.online_episodes for e in at):
+            raise MbmarlError(f"eval_at {at}: every value must be between 1 and online_episodes "
+                              f"- 1 = {self.online_episodes - 1} (the last is always evaluated)")
+        if any(b <= a for a, b in zip(at, at[1:], strict=False)):
+            raise MbmarlError(f"eval_at {at} must be increasing")
+        if any(e % self.chunk for e in at):
+            raise MbmarlError(f"eval_at {at}: every value must be a multiple of chunk "
+                              f"{self.chunk} (evaluations happen between compiled chunks)")
 
     @property
     def seed_list(self) -> list[int]:

@@ -4,6 +4,7 @@
 <run>/summary.json           the results table (mean and 95 % CI over seeds)
 <run>/metrics/online.jsonl   one row per (algorithm, seed, online episode); online.csv
 <run>/metrics/eval.json      evaluation per algorithm and seed
+<run>/metrics/milestones.json  with ``eval_at``: the evaluation at those online episodes
 <run>/seed_<s>/dataset/      phase 1 data set        seed_<s>/behaviors/   phase 2
 <run>/seed_<s>/params.npz    each online learner's trained parameters, under its name
 <run>/figures/*.png          online curves with 95 % bands, Fig. 4(a), Fig. 4(b)
@@ -12,6 +13,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 
 from mbmarl.errors import MbmarlError
@@ -19,6 +21,7 @@ from mbmarl.folders import read_json_dict, write_json
 from mbmarl.treeio import load_trees, save_trees
 
 FORMAT = "mbmarl.run"
+MILESTONES = "mbmarl.milestones"
 
 
 class RunFolder:
@@ -30,6 +33,7 @@ class RunFolder:
     metrics = property(lambda self: self.root / "metrics")
     eval_json = property(lambda self: self.metrics / "eval.json")
     online_jsonl = property(lambda self: self.metrics / "online.jsonl")
+    milestones_json = property(lambda self: self.metrics / "milestones.json")
     online_csv = property(lambda self: self.metrics / "online.csv")
     figures = property(lambda self: self.root / "figures")
 
@@ -92,6 +96,25 @@ class RunFolder:
             if not self.seed_dir(s).is_dir():
                 raise MbmarlError(f"{self.root}: seed_{s}/ is missing")
         return cfg, spec
+
+    # ---- evaluations at checkpoints of the online phase (``eval_at``) ----------------------
+
+    def read_milestones(self) -> dict:
+        """``{algo: {episodes: [protocol row per seed]}}`` made so far (empty: none)."""
+        if not self.milestones_json.is_file():
+            return {}
+        doc = read_json_dict(self.milestones_json, MILESTONES, "milestones file")
+        got = doc.get("milestones")
+        if not isinstance(got, dict) or not all(isinstance(v, dict) for v in got.values()):
+            raise MbmarlError(f"{self.milestones_json}: damaged (no milestones mapping)")
+        return got
+
+    def write_milestones(self, milestones: dict) -> None:
+        path = self.milestones_json
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.part")  # inside our own run folder
+        write_json(tmp, {"format": MILESTONES, "milestones": milestones})
+        os.replace(tmp, path)  # a kill leaves the old file or the new, never half of one
 
     # ---- trained parameters ----------------------------------------------------------------
 

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl import loop
+from mbmarl import loop, stats
 from mbmarl.algos.dqn import collect_seeds
 from mbmarl.algos.registry import Algorithm, get
 from mbmarl.behaviors import check_fits, load_behaviors, save_behaviors
@@ -113,12 +113,14 @@ def _cached_trainer(algo: Algorithm, env, section):
     return algo.make_trainer(env, env.default_params(), section)
 
 
-def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None, sink=None):
+def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None, sink=None,
+                 milestone=None):
     """Online training of one learner for all seeds at once; returns (trained parameters
     stacked over seeds, per-episode metrics ``[K, episodes, ...]``). With a run ``folder``
     it checkpoints every ``cfg.checkpoint_every`` episodes and resumes from a checkpoint.
     A ``sink`` (:class:`mbmarl.tensorboard.TensorBoardSink`) gets every chunk's metrics as it
-    arrives (after a resume, first the checkpoint's)."""
+    arrives (after a resume, first the checkpoint's). ``milestone(carries, done)`` runs after
+    every chunk, before its checkpoint (so a milestone is never skipped by a resume)."""
     init, run_chunk = _trainer(algo, env, cfg.section(algo))
     keys = jnp.stack([loop.phase_key(s, "online", algo.name) for s in cfg.seed_list])
     t0 = time.perf_counter()
@@ -133,6 +135,8 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None
     last = [time.perf_counter()]
 
     def save(carries, parts, done):
+        if milestone is not None:
+            milestone(carries, done)
         if path is not None and (
             done - saved[0] >= cfg.checkpoint_every or done == cfg.online_episodes
         ):
@@ -175,11 +179,31 @@ def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print, s
     for a in algos:
         if a.learns_online:
             inputs = algo_inputs(a, cfg, behavior_sets)
-            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log, folder, sink)
+            at = milestone_hook(a, env, cfg, inputs, folder, log) if cfg.eval_at else None
+            trained[a.name], online[a.name] = train_online(a, env, cfg, inputs, log, folder, sink,
+                                                           at)
     for i, s in enumerate(cfg.seed_list):
         folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
     shutil.rmtree(folder.checkpoints, ignore_errors=True)  # the parameters say it all now
     return online
+
+
+def milestone_hook(algo: Algorithm, env, cfg, inputs, folder: RunFolder, log):
+    """Evaluates ``algo`` by the protocol at every episode count of ``cfg.eval_at`` (from the
+    parameters of that moment of the one run) into ``metrics/milestones.json``; a resumed run
+    keeps the milestones it made before."""
+    done_before = folder.read_milestones()
+
+    def hook(carries, done):
+        if done not in cfg.eval_at or str(done) in done_before.get(algo.name, {}):
+            return
+        ctl = controller_of(algo, env, cfg, algo.params(carries), inputs)
+        rows = evaluate(env, {algo.name: ctl}, cfg.seed_list, cfg.eval_trials, cfg.eval_epsilon,
+                        lambda m: log(f"after {done} online episodes: {m}"))[algo.name]
+        done_before.setdefault(algo.name, {})[str(done)] = rows
+        folder.write_milestones(done_before)
+
+    return hook
 
 
 @dataclass(frozen=True)
@@ -255,9 +279,11 @@ def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
 
 def _protocol_rows(env, ctl, seeds, trials: int) -> list[dict]:
     m = episodes_of(env, ctl, seeds, trials, "evaluate")
+    limit = int(env.max_steps)
     rows = []
     for i, s in enumerate(seeds):
         found = m["steps_to_find"][i][m["success_any"][i]]
+        first = np.where(m["success_any"][i], m["steps_to_find"][i], limit)
         rows.append(
             {
                 "seed": s,
@@ -267,6 +293,11 @@ def _protocol_rows(env, ctl, seeds, trials: int) -> list[dict]:
                 "agent_success_rate": float(np.mean(m["success"][i])),
                 "mean_steps": float(found.mean()) if len(found) else None,
                 "median_steps": float(np.median(found)) if len(found) else None,
+                # failures counted at the step limit (mbmarl.stats): per agent, and the first
+                "censored_steps": stats.censored_steps(m["success"][i], m["agent_steps"][i],
+                                                       limit),
+                "first_censored_steps": float(first.mean()),
+                "survival": stats.survival(m["success"][i], m["agent_steps"][i], limit)["f"],
                 "avg_reward": float(np.mean(m["avg_reward"][i])),
                 "revisit_fraction": float(np.mean(m["revisit_fraction"][i])),
             }

@@ -54,7 +54,7 @@ def summarize_run(cfg, algos, online: dict, evaluation: dict) -> dict:
 
 
 PROTOCOL_KEYS = ("success_rate", "agent_success_rate", "mean_steps", "median_steps",
-                 "revisit_fraction")
+                 "censored_steps", "first_censored_steps", "revisit_fraction")
 
 
 def protocol_cells(rows) -> dict:
@@ -72,6 +72,8 @@ def _pooled(rows) -> dict:
         "success_rate": k / trials,
         "agent_success_rate": float(np.mean([r["agent_success_rate"] for r in rows])),
         "mean_steps": float(np.sum(steps) / k) if k else None,
+        **{key: float(np.mean([r[key] for r in rows]))  # every seed has as many trials
+           for key in ("censored_steps", "first_censored_steps") if key in rows[0]},
         "revisit_fraction": float(np.mean([r["revisit_fraction"] for r in rows])),
     }
 

@@ -23,6 +23,23 @@ from pathlib import Path
 from mbmarl import __version__
 from mbmarl.folders import dumps
 
+# Options added after cells were committed, left out of a cell's key while at their default,
+# so that adding an option does not orphan the finished cells of every study.
+ADDED_LATER = (("eval_at",), ("offline", "epoch_batches"))
+
+
+def _drop_added_at_default(resolved: dict) -> dict:
+    from mbmarl.pipeline.config import RunConfig
+
+    default = RunConfig().to_dict()
+    for path in ADDED_LATER:
+        node, base = resolved, default
+        for k in path[:-1]:
+            node, base = node.get(k, {}), base.get(k, {})
+        if path[-1] in node and node[path[-1]] == base.get(path[-1]):
+            del node[path[-1]]
+    return resolved
+
 
 def digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:20]
@@ -43,8 +60,8 @@ class Cell:
 
         cfg = RunConfig.from_dict({**self.config, "seed": self.seed, "seeds": 1, "name": "cell"})
         used = {a.config_section for a in cfg.chosen()}
-        return {k: v for k, v in cfg.to_dict().items()
-                if k not in registry.sections() or k in used}
+        return _drop_added_at_default({k: v for k, v in cfg.to_dict().items()
+                                       if k not in registry.sections() or k in used})
 
     @property
     def key(self) -> str:
@@ -116,6 +133,7 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
             row = json.loads(line)
             online.setdefault(row["algo"], []).append(row)
         evaluation = json.loads(folder.eval_json.read_text())
+        milestones = folder.read_milestones()
         for a in algos:
             rows = sorted(online.get(a.name, []), key=lambda r: r["episode"])
             ev = evaluation[a.name][0]
@@ -126,9 +144,13 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
                 "success_curve": [r["success_any"] for r in rows],
                 **{k: ev.get(k) for k in ("trials", "successes", "success_rate",
                                           "agent_success_rate", "mean_steps", "median_steps",
-                                          "avg_reward", "revisit_fraction")},
+                                          "avg_reward", "revisit_fraction", "censored_steps",
+                                          "first_censored_steps", "survival")},
                 "explore": ev.get("explore"),  # the protocol's epsilon evaluation
             }
+            if a.name in milestones:  # eval_at: {episodes: that moment's protocol row}
+                result["algorithms"][a.name]["milestones"] = {
+                    k: v[0] for k, v in milestones[a.name].items()}
         if needs_behaviors:
             ds = load_dataset(folder.dataset(s))
             result["collection_curve"] = [float(x) for x in np.asarray(ds["episode_avg_reward"])]

@@ -160,7 +160,7 @@ LEFT_OUT = {"fig9": "needs Unreal Engine 4.26 and AirSim (BlueROV emulation): no
                     "here"}
 
 
-STUDIES = ("paper", "science")  # the paper's experiments; ours (mbmarl.reproduce.science)
+STUDIES = ("paper", "science", "budget")  # the paper's; ours (science, budget)
 
 
 def study_experiments(study: str) -> dict:
@@ -168,16 +168,35 @@ def study_experiments(study: str) -> dict:
         from mbmarl.reproduce import science
 
         return science.EXPERIMENTS
+    if study == "budget":
+        from mbmarl.reproduce import budget
+
+        return budget.EXPERIMENTS
     return EXPERIMENTS
 
 
-def plan(scale: Scale, only=None, seeds: int | None = None, study: str = "paper") -> dict:
+def study_seeds(scale: Scale, study: str, seeds: int | None = None,
+                first: int | None = None) -> list[int]:
+    """The seeds of a study's cells: ``seeds`` of them from ``first`` (defaults: the study's);
+    the budget study refuses seeds an earlier study used or tuned on."""
+    from mbmarl.reproduce import budget, science
+
+    count = {"paper": scale.seeds, "science": science.SEEDS[scale.name],
+             "budget": budget.SEEDS[scale.name]}[study] if seeds is None else seeds
+    if first is None:
+        first = budget.FIRST_SEED if study == "budget" else 0
+    out = list(range(first, first + count))
+    if study == "budget":
+        budget.check_seeds(out)
+    return out
+
+
+def plan(scale: Scale, only=None, seeds: int | None = None, study: str = "paper",
+         first_seed: int | None = None, budgets=None) -> dict:
     """``{experiment: {condition: [Cell, ...]}}`` for the chosen experiments."""
     table = study_experiments(study)
-    if seeds is None:
-        from mbmarl.reproduce import science
-
-        seeds = scale.seeds if study == "paper" else science.SEEDS[scale.name]
-    seed_list = list(range(seeds))
+    seed_list = study_seeds(scale, study, seeds, first_seed)
     ids = list(table) if not only else only
+    if study == "budget":
+        return {e: table[e][1](scale, seed_list, budgets) for e in ids}
     return {e: table[e][1](scale, seed_list) for e in ids}

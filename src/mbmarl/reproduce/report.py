@@ -1,30 +1,37 @@
 """The reproduction report: per experiment the numbers (mean and 95 % CI over seeds) and
 figures on the paper's axes, and a verdict on each of the paper's claims C1-C10.
 
-Verdict rule (stated in the report): a claim "A > B" is **reproduced** when Welch's t-test on
-the per-seed values rejects equality at 5 % (two-sided) with A's mean above B's, **not
-reproduced** when it rejects with A's mean below, and **inconclusive** otherwise (or with fewer
-than 2 seeds on a side). A claim made of several comparisons is reproduced when all are, not
-reproduced when any is contradicted, and inconclusive otherwise. "Final reward" is the mean
-average reward per agent per step over the last 20 % of online episodes; success and steps come
-from each cell's evaluation at the cell's own agent count, under the project's protocol: greedy,
-and again with epsilon on actions (columns marked eps). The success claims (C8, C10) are ruled
-on both; a claim holds when it holds under both.
+Verdict rule (stated in the report): every comparison is between cells that share their seeds
+(seed i's cells share its data set, behaviors and evaluation starts wherever their settings
+allow), so it is a **paired t-test** over the per-seed values (the Wilcoxon signed-rank p
+beside it); C3 is a trend over 3-6 behaviors (per-seed slope, one-sample t) and C1 a one-sample
+t against 0.1. The comparisons of all ten claims form one family: each is ruled on its
+**Holm-adjusted p** (raw p beside it). A comparison "A > B" is **reproduced** when the adjusted
+p < 0.05 with A's mean above B's, **not reproduced** when A's mean is below, and
+**inconclusive** otherwise (or with fewer than 2 seeds). A claim made of several comparisons is
+reproduced when all are, not reproduced when any is contradicted, and inconclusive otherwise.
+"Final reward" is the mean average reward per agent per step over the last 20 % of online
+episodes (for the collection DQN in C2, over the last 20 % of its episodes: the same window).
+Steps to the source count a trial where no agent found it at the step limit ("steps, failures
+at limit"); the mean over successes alone is shown beside it. Success and steps come from each
+cell's evaluation at the cell's own agent count, under the project's protocol: greedy, and
+again with epsilon on actions (columns marked eps). The success claims (C8, C10) are ruled on
+both; a claim holds when it holds under both.
 """
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
-from scipy import stats
 
+from mbmarl import stats
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.metrics import mean_ci
 from mbmarl.reproduce.experiments import EXPERIMENTS, LEFT_OUT
 
-METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps")
-EXPLORE_METRICS = ("success_rate", "agent_success_rate", "mean_steps")
+METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps",
+           "first_censored_steps")
+EXPLORE_METRICS = ("success_rate", "agent_success_rate", "mean_steps", "first_censored_steps")
+FINAL_FRACTION = 0.2
 
 
 def _stat(values) -> dict:
@@ -35,6 +42,18 @@ def _stat(values) -> dict:
     m, h = mean_ci(ok)
     return {"mean": float(m), "ci95": float(h), "n": int(len(ok)),
             "per_seed": [None if np.isnan(x) else float(x) for x in v]}
+
+
+def with_censored(g: dict, limit: int) -> dict:
+    """``g`` with ``first_censored_steps`` (trials without a success counted at the step
+    limit), derived from its counts where a cell made before that number existed lacks it."""
+    if g.get("first_censored_steps") is not None or not g.get("trials"):
+        return g
+    k, n = g.get("successes"), g["trials"]
+    if k is None:
+        return g
+    found = (g.get("mean_steps") or 0.0) * k
+    return {**g, "first_censored_steps": (found + limit * (n - k)) / n}
 
 
 def explore_stats(got, metrics) -> dict | None:
@@ -62,7 +81,18 @@ def tables(experiments: dict, results: dict, algo_stats, more) -> dict:
         table = {}
         for cond, cells in conds.items():
             rs = [results[c.key] for c in cells]
-            algos = {a: algo_stats([r["algorithms"][a] for r in rs]) for a in rs[0]["algorithms"]}
+            limit = int(cells[0].config.get("max_steps", 1000))
+
+            def got(a, rs=rs, limit=limit):
+                out = []
+                for r in rs:
+                    g = with_censored(r["algorithms"][a], limit)
+                    if g.get("explore"):
+                        g = {**g, "explore": with_censored(g["explore"], limit)}
+                    out.append(g)
+                return out
+
+            algos = {a: algo_stats(got(a)) for a in rs[0]["algorithms"]}
             table[cond] = {"seeds": [c.seed for c in cells], "algorithms": algos, **more(rs)}
         out[exp] = table
     return out
@@ -81,6 +111,7 @@ def summarize(experiments: dict, results: dict) -> dict:
         row = {}
         if all("collection_curve" in r for r in rs):
             row["collection_avg_reward"] = _stat([np.mean(r["collection_curve"]) for r in rs])
+            row["collection_final_reward"] = _stat([_last(r["collection_curve"]) for r in rs])
             row["collection_curve"] = _curve([r["collection_curve"] for r in rs])
         if all("action_distribution" in r for r in rs):
             dists = [np.asarray(r["action_distribution"]) for r in rs]
@@ -93,6 +124,12 @@ def summarize(experiments: dict, results: dict) -> dict:
     return tables(experiments, results, algo_stats, more)
 
 
+def _last(curve, fraction: float = FINAL_FRACTION) -> float:
+    """The mean over the last ``fraction`` of a curve's episodes (the final reward's window)."""
+    c = np.asarray(curve, float)
+    return float(c[int(np.floor(len(c) * (1 - fraction))):].mean())
+
+
 def _mean_tv(dist) -> float:
     """Mean pairwise total-variation distance between the behaviors' action distributions."""
     d = np.asarray(dist)
@@ -103,24 +140,16 @@ def _mean_tv(dist) -> float:
 # ---- claims -------------------------------------------------------------------------------
 
 
+def paired(a, b, what: str) -> dict:
+    """A comparison of two per-seed samples of the same seeds (verdict set by :func:`claims`
+    from the family's Holm-adjusted p)."""
+    return stats.paired(a, b, what)
+
+
 def welch(a, b, what: str) -> dict:
-    a = [x for x in a if x is not None]
-    b = [x for x in b if x is not None]
-    row = {"comparison": what, "a_mean": float(np.mean(a)) if a else None,
-           "b_mean": float(np.mean(b)) if b else None, "n": [len(a), len(b)], "p": None}
-    if len(a) < 2 or len(b) < 2:
-        return {**row, "verdict": "inconclusive"}
-    if np.std(a) == 0 and np.std(b) == 0:
-        p = 0.0 if np.mean(a) != np.mean(b) else 1.0
-    else:
-        with warnings.catch_warnings():  # nearly equal samples: the p-value says so already
-            warnings.simplefilter("ignore", RuntimeWarning)
-            p = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-    if p < 0.05:
-        verdict = "reproduced" if np.mean(a) > np.mean(b) else "not reproduced"
-    else:
-        verdict = "inconclusive"
-    return {**row, "p": p, "verdict": verdict}
+    """Welch's unpaired test, ruled alone (for samples that share no seeds)."""
+    row = stats.welch(a, b, what)
+    return {**row, "verdict": stats.verdict(row["a_mean"], row["b_mean"], row["p"])}
 
 
 def combine(parts: list[dict]) -> str:
@@ -142,40 +171,44 @@ def _seeds(summary, exp, cond, algo, metric, sign=1.0, explore=False):
 
 
 def claims(s: dict) -> list[dict]:
+    """C1-C10 as lists of comparisons, ruled together (one family: Holm over all of them)."""
     out = []
 
     def claim(cid, text, paper, parts):
-        out.append({"id": cid, "claim": text, "paper": paper, "comparisons": parts,
-                    "verdict": combine(parts)})
+        out.append({"id": cid, "claim": text, "paper": paper, "comparisons": parts})
 
-    R, S = "final_avg_reward", "mean_steps"
+    R, S = "final_avg_reward", "first_censored_steps"
     if "fig4a" in s:
         tv = s["fig4a"]["n=4"]["behavior_tv_distance"]
         vals = tv["per_seed"]
-        part = welch(vals, [0.1] * len(vals), "mean pairwise TV distance vs 0.1")
+        part = {**paired(vals, [0.1] * len(vals), "mean pairwise TV distance vs 0.1"),
+                "test": "one-sample t vs 0.1"}
         part["rule"] = "the behaviors' action distributions differ by more than 0.1 (TV)"
         claim("C1", "behaviors act differently", "Fig. 4(a): visibly different", [part])
     if "fig4b" in s:
         row = s["fig4b"]["n=4"]
-        coll = row.get("collection_avg_reward", {}).get("per_seed", [])
+        coll = row.get("collection_final_reward", {}).get("per_seed", [])
         claim("C2", "MBMARL beats the collection DQN", "Fig. 4(b): 0 to +5 vs fluctuating",
-              [welch(_seeds(s, "fig4b", "n=4", MBMARL, R), coll, "MBMARL vs collection")])
+              [paired(_seeds(s, "fig4b", "n=4", MBMARL, R), coll,
+                      "MBMARL vs collection, both over their last 20 % of episodes")])
     if "fig4c" in s:
+        levels = [b for b in (3, 4, 5, 6) if f"behaviors={b}" in s["fig4c"]]
         claim("C3", "more behaviors >= fewer (interval 50)", "Fig. 4(c): slightly higher",
-              [welch(_seeds(s, "fig4c", "behaviors=6", MBMARL, R),
-                     _seeds(s, "fig4c", "behaviors=3", MBMARL, R), "6 vs 3 behaviors")])
+              [stats.trend(levels, [_seeds(s, "fig4c", f"behaviors={b}", MBMARL, R)
+                                    for b in levels],
+                           f"final reward's trend over {levels[0]}-{levels[-1]} behaviors "
+                           "(slope per behavior)")])
     if "fig5" in s:
         parts = []
         for n in (2, 4, 6):
             c = f"n={n}"
-            parts.append(welch(_seeds(s, "fig5", c, MBMARL, R), _seeds(s, "fig5", c, MAAC, R),
-                               f"{c}: MBMARL vs MAAC"))
-            parts.append(welch(_seeds(s, "fig5", c, MAAC, R),
-                               _seeds(s, "fig5", c, REINFORCE, R), f"{c}: MAAC vs REINFORCE"))
+            for a, b in ((MBMARL, MAAC), (MAAC, REINFORCE), (MBMARL, REINFORCE)):
+                parts.append(paired(_seeds(s, "fig5", c, a, R), _seeds(s, "fig5", c, b, R),
+                                    f"{c}: {a} vs {b}"))
         claim("C4", "MBMARL > MAAC > REINFORCE for 2, 4, 6 agents", "Fig. 5", parts)
         claim("C5", "MBMARL > BCQ (multi-behavior helps)", "Fig. 5",
-              [welch(_seeds(s, "fig5", f"n={n}", MBMARL, R),
-                     _seeds(s, "fig5", f"n={n}", BCQ, R), f"n={n}: MBMARL vs BCQ")
+              [paired(_seeds(s, "fig5", f"n={n}", MBMARL, R),
+                      _seeds(s, "fig5", f"n={n}", BCQ, R), f"n={n}: MBMARL vs BCQ")
                for n in (2, 4, 6)])
     if "fig6" in s:
         def drop(algo):
@@ -185,28 +218,29 @@ def claims(s: dict) -> list[dict]:
             return [None if a is None or b is None else -(a - b) for a, b in pairs]
 
         claim("C6", "MBMARL less hurt by communication loss than MAAC", "Fig. 6",
-              [welch(drop(MBMARL), drop(MAAC),
-                     "-(reward at p 0.2 - reward at p 0.8): MBMARL vs MAAC")])
+              [paired(drop(MBMARL), drop(MAAC),
+                      "-(reward at p 0.2 - reward at p 0.8): MBMARL vs MAAC")])
     if "fig7ab" in s or "fig7c" in s:
         parts = []
         if "fig7ab" in s:
-            parts.append(welch(_seeds(s, "fig7ab", "interval=2", MBMARL, R),
-                               _seeds(s, "fig7ab", "interval=50", MBMARL, R),
-                               "reward: interval 2 vs 50"))
-            parts.append(welch(_seeds(s, "fig7ab", "interval=50", MBMARL, S),
-                               _seeds(s, "fig7ab", "interval=2", MBMARL, S),
-                               "steps to source: interval 50 vs 2"))
+            parts.append(paired(_seeds(s, "fig7ab", "interval=2", MBMARL, R),
+                                _seeds(s, "fig7ab", "interval=50", MBMARL, R),
+                                "reward: interval 2 vs 50"))
+            parts.append(paired(_seeds(s, "fig7ab", "interval=50", MBMARL, S),
+                                _seeds(s, "fig7ab", "interval=2", MBMARL, S),
+                                "steps to source (failures at limit): interval 50 vs 2"))
         if "fig7c" in s:
             for b in (3, 4, 5):
-                parts.append(welch(_seeds(s, "fig7c", f"behaviors={b},p=0.8", MBMARL, S),
-                                   _seeds(s, "fig7c", f"behaviors={b},p=0.2", MBMARL, S),
-                                   f"steps to source, {b} behaviors: p 0.8 vs 0.2"))
+                parts.append(paired(_seeds(s, "fig7c", f"behaviors={b},p=0.8", MBMARL, S),
+                                    _seeds(s, "fig7c", f"behaviors={b},p=0.2", MBMARL, S),
+                                    f"steps to source (failures at limit), {b} behaviors: "
+                                    "p 0.8 vs 0.2"))
         claim("C7", "larger interval: less reward, more steps; better link: fewer steps",
               "Fig. 7(a-c)", parts)
     if "table_ga" in s:
-        parts = [welch(_seeds(s, "table_ga", "n=4", MBMARL, m, explore=e),
-                       _seeds(s, "table_ga", "n=4", GRADIENT, m, explore=e),
-                       f"{m}{' (eps)' if e else ''}: MBMARL vs gradient")
+        parts = [paired(_seeds(s, "table_ga", "n=4", MBMARL, m, explore=e),
+                        _seeds(s, "table_ga", "n=4", GRADIENT, m, explore=e),
+                        f"{m}{' (eps)' if e else ''}: MBMARL vs gradient")
                  for e in (False, True) for m in ("success_rate", "agent_success_rate")]
         claim("C8", "MBMARL finds the source more often than gradient ascent (same agents)",
               "93/100 vs 27/100 trials; 389 vs 643 steps", parts)
@@ -214,21 +248,26 @@ def claims(s: dict) -> list[dict]:
         parts = []
         for n in (4, 6):
             for other in (MAAC, REINFORCE):
-                parts.append(welch(_seeds(s, "fig8", f"n={n}", MBMARL, R),
-                                   _seeds(s, "fig8", f"n={n}", other, R),
-                                   f"n={n}: MBMARL vs {other}"))
-        parts.append(welch(_seeds(s, "fig8", "behaviors=3", MBMARL, S),
-                           _seeds(s, "fig8", "behaviors=5", MBMARL, S),
-                           "steps: 3 vs 5 behaviors (fewer with more)"))
+                parts.append(paired(_seeds(s, "fig8", f"n={n}", MBMARL, R),
+                                    _seeds(s, "fig8", f"n={n}", other, R),
+                                    f"n={n}: MBMARL vs {other}"))
+        parts.append(paired(_seeds(s, "fig8", "behaviors=3", MBMARL, S),
+                            _seeds(s, "fig8", "behaviors=5", MBMARL, S),
+                            "steps (failures at limit): 3 vs 5 behaviors (fewer with more)"))
         claim("C9", "environment 2: MBMARL > MAAC, REINFORCE; more behaviors fewer steps",
               "Fig. 8; 54.7 / 39.8 / 32.4 steps", parts)
     if "fig10" in s:
         claim("C10", "multi-behavior escapes the trap where the single behavior fails",
               "Fig. 10: single behavior trapped by green",
-              [welch(_seeds(s, "fig10", st, MBMARL, "success_rate", explore=e),
-                     _seeds(s, "fig10", st, BCQ, "success_rate", explore=e),
-                     f"{st} start: success{' (eps)' if e else ''} MBMARL vs BCQ")
+              [paired(_seeds(s, "fig10", st, MBMARL, "success_rate", explore=e),
+                      _seeds(s, "fig10", st, BCQ, "success_rate", explore=e),
+                      f"{st} start: success{' (eps)' if e else ''} MBMARL vs BCQ")
                for e in (False, True) for st in ("blue", "green")])
+    flat = [p for c in out for p in c["comparisons"]]
+    ruled = iter(stats.rule_family(flat))
+    for c in out:
+        c["comparisons"] = [next(ruled) for _ in c["comparisons"]]
+        c["verdict"] = combine(c["comparisons"])
     return out
 
 
@@ -236,11 +275,14 @@ def claims(s: dict) -> list[dict]:
 
 
 def _compared(p: dict) -> str:
+    n = p["n"] if isinstance(p["n"], list) else [p["n"], p["n"]]
     if p["a_mean"] is None or p["b_mean"] is None:
-        return f"{p['comparison']}: no values (n = {p['n'][0]} vs {p['n'][1]} seeds)"
+        return f"{p['comparison']}: no values (n = {n[0]} vs {n[1]} seeds)"
     if p["p"] is None:
-        return f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (n={p['n']})"
-    return f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (p={p['p']:.2g})"
+        return f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} (n={n})"
+    holm = "" if p.get("p_holm") is None else f", Holm p={p['p_holm']:.2g}"
+    return (f"{p['comparison']}: {p['a_mean']:.3g} vs {p['b_mean']:.3g} ({p['test']}, "
+            f"p={p['p']:.2g}{holm})")
 
 
 def _fmt(st) -> str:
@@ -297,8 +339,9 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
         if exp in figs:
             lines += [f"![{exp}]({figs[exp]})", ""]
         lines += ["| condition | algorithm | final reward | success (any) | success (per agent) "
-                  "| steps to source | eps: success (any) | eps: success (per agent) "
-                  "| eps: steps |", "| --- " * 9 + "|"]
+                  "| steps (successes only) | steps (failures at limit) | eps: success (any) "
+                  "| eps: success (per agent) | eps: steps (successes only) "
+                  "| eps: steps (failures at limit) |", "| --- " * 11 + "|"]
         for cond, row in table.items():
             for a, st in row["algorithms"].items():
                 eps = st.get("explore") or {}
@@ -306,8 +349,9 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
                              + " | " + " | ".join(_fmt(eps.get(m)) for m in EXPLORE_METRICS)
                              + " |")
             if "collection_avg_reward" in row and exp == "fig4b":
-                lines.append(f"| {cond} | collection DQN | {_fmt(row['collection_avg_reward'])}"
-                             " | | | | | | |")
+                lines.append(f"| {cond} | collection DQN (mean over all episodes; last 20 %: "
+                             f"{_fmt(row['collection_final_reward'])}) | "
+                             f"{_fmt(row['collection_avg_reward'])} | | | | | | | | |")
             if "embedded" in row:
                 e = row["embedded"]
                 lines += ["", "| runtime | per decision (µs) | per mission (s) | success |",

@@ -33,7 +33,8 @@ def write_atomic(path: Path, obj) -> None:
     os.replace(tmp, path)
 
 
-def check_request(scale: str, only, out: Path, seeds, study: str = "paper") -> None:
+def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
+                  first_seed=None, budgets=None) -> None:
     if scale not in SCALES:
         raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
     if study not in STUDIES:
@@ -48,6 +49,10 @@ def check_request(scale: str, only, out: Path, seeds, study: str = "paper") -> N
                           f"{', '.join(table)})")
     if seeds is not None and seeds < 1:
         raise MbmarlError(f"--seeds must be >= 1, got {seeds}")
+    if first_seed is not None and not 0 <= first_seed < 2**30:
+        raise MbmarlError(f"--first-seed must be between 0 and 2**30, got {first_seed}")
+    if budgets is not None and study != "budget":
+        raise MbmarlError("--budgets is for --study budget")
     check_writable(out)
     manifest = out / "reproduce.json"
     if manifest.is_file():
@@ -95,14 +100,15 @@ def _quiet(msg):
 
 
 def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
-              backend: str = "local", address=None, log=print, study: str = "paper") -> dict:
+              backend: str = "local", address=None, log=print, study: str = "paper",
+              first_seed=None, budgets=None) -> dict:
     default = f"results/{scale}" if study == "paper" else f"results/{study}-{scale}"
     out = Path(out if out is not None else default)
-    check_request(scale, only, out, seeds, study)
+    check_request(scale, only, out, seeds, study, first_seed, budgets)
     if backend not in ("local", "ray"):
         raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
     sc = SCALES[scale]
-    experiments = plan(sc, only, seeds, study)
+    experiments = plan(sc, only, seeds, study, first_seed, budgets)
     cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
     for k in cells:  # a key names a file under cells/: one plain path component
         safe_name(k, "reproduction cell key")
@@ -142,6 +148,8 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
             raise MbmarlError(f"{out}: cells {missing[:3]} gave no result")
     if study == "science":
         from mbmarl.reproduce.science_report import write_report
+    elif study == "budget":
+        from mbmarl.reproduce.budget_report import write_report
     else:
         from mbmarl.reproduce.report import write_report
 

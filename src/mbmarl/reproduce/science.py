@@ -19,6 +19,8 @@ actions. The questions, one table each:
   three times the data), each against plain BCQ and gradient ascent on the default field;
 - ``target``: our preset against plain BCQ and gradient ascent at twice the seeds, a second
   look taken because at 10 seeds the CIs overlapped (reported beside the first);
+- ``fresh``: our preset against plain BCQ and gradient ascent on seeds 200-209, which no
+  choice was made on (the ``target`` cells reuse the seeds the preset was chosen on);
 - ``infotaxis``: the model-based state of the art beside gradient ascent on every field, one
   agent and four (p 0, 0.5, 1), and space-aware; MBMARL's presets on the same fields are the
   ``fields`` cells;
@@ -126,6 +128,19 @@ def target(scale, seeds):
     return {f"robust, {len(more)} seeds": _cells(scale, more, **preset_values("robust"))}
 
 
+FRESH_FIRST_SEED = 200  # after every seed our preset was chosen (0-9) or looked at (10-19) on
+
+
+def fresh(scale, seeds):
+    """Our preset against plain BCQ and gradient ascent on seeds disjoint from every seed it
+    was chosen or judged on (planned in results/budget/PLAN.md, family C)."""
+    from mbmarl.presets import preset_values
+
+    more = list(range(FRESH_FIRST_SEED, FRESH_FIRST_SEED + len(seeds)))
+    return {f"robust, seeds {more[0]}-{more[-1]}": _cells(scale, more,
+                                                          **preset_values("robust"))}
+
+
 INFOTAXIS_TRIALS = 4  # per seed: a belief per agent makes infotaxis ~1000x slower per step
 INFOTAXIS_COARSENING = 3.0  # belief cells of 3 field spacings: ~27x fewer cells in 3D
 
@@ -156,6 +171,8 @@ EXPERIMENTS = {
     "epochs": ("BCQ epochs", epochs),
     "robust": ("candidates for our preset, against plain BCQ and gradient ascent", robust),
     "target": ("our preset against plain BCQ and gradient ascent at twice the seeds", target),
+    "fresh": ("our preset against plain BCQ and gradient ascent on fresh seeds (200-209)",
+              fresh),
     INFOTAXIS: ("infotaxis (single, cooperative over the lossy link, space-aware) and "
                   "gradient ascent on every field", infotaxis),
     "fields": ("every preset on the default field and on two fields it was not tuned on",

@@ -1,27 +1,34 @@
 """The science study's report: one table per question, every controller under the same
 protocol (greedy and with epsilon on actions, per-agent and any-agent success, steps to the
-source among the successes, revisits), mean and 95 % CI over seeds.
+source among the successes and with failures counted at the step limit, revisits), mean and
+95 % CI over seeds.
 
-Answer rule (stated in the report): "A beats B" when Welch's t-test on the per-seed per-agent
-success rates rejects equality at 5 % (two-sided) with A's mean above; "B beats A" when it
-rejects the other way; "no difference shown" otherwise. Against the baselines (``fields``,
-``robust``, ``target``) the answer also says whether the two 95 % CIs are apart (the preset's
-target).
+Answer rule (stated in the report): every comparison is between cells of the same seeds (a
+seed's controllers share its data set, behaviors and evaluation starts; a question's
+conditions run on the same seeds), so it is a **paired t-test** on the per-seed per-agent
+success rates (the Wilcoxon signed-rank p beside it). Each question's comparisons (greedy and
+epsilon together) form a family, ruled on **Holm-adjusted** p-values (the raw p beside them):
+"A beats B" when the adjusted p < 0.05 with A's mean above; "B beats A" the other way; "no
+difference shown" otherwise. Against the baselines (``fields``, ``robust``, ``target``,
+``fresh``) the answer also says whether the two 95 % CIs are apart (the preset's target).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from mbmarl import stats
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
 from mbmarl.metrics import mean_ci
-from mbmarl.reproduce.report import _fmt, _stat, explore_stats, tables, welch
+from mbmarl.reproduce.report import _fmt, _stat, explore_stats, tables
 from mbmarl.reproduce.science import EXPERIMENTS
 
 METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
-           "revisit_fraction")
+           "first_censored_steps", "revisit_fraction")
 SHOWN = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
-         ("mean_steps", "mean steps"), ("revisit_fraction", "revisits"))
+         ("mean_steps", "mean steps (successes)"),
+         ("first_censored_steps", "mean steps (failures at limit)"),
+         ("revisit_fraction", "revisits"))
 
 
 def summarize(experiments: dict, results: dict) -> dict:
@@ -61,24 +68,24 @@ def _apart(a, b) -> str:
 
 
 def answers(s: dict) -> list[dict]:
-    """Per question: the comparisons that answer it (per-agent success, greedy and epsilon)."""
-    out = []
+    """Per question: the comparisons that answer it (per-agent success, greedy and epsilon),
+    paired over seeds, Holm within the question."""
+    rows = []  # (question, comparison row, how to phrase it)
     for explore in (True, False):
         how = "epsilon" if explore else "greedy"
         if "selector" in s:
             row = s["selector"]["base"]
             for other in (RANDOM_SWITCH, BEST_BEHAVIOR, GRADIENT):
-                w = welch(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
-                          f"{MBMARL} vs {other} ({how})")
-                out.append({"question": "selector", **w, "answer": _say(w, MBMARL, other)})
-        for exp in ("robust", "target", "fields"):
+                w = stats.paired(_seeds(row, MBMARL, explore), _seeds(row, other, explore),
+                                 f"{MBMARL} vs {other} ({how})")
+                rows.append(("selector", w, (MBMARL, other, None)))
+        for exp in ("robust", "target", "fresh", "fields"):
             for cond, row in s.get(exp, {}).items():
                 for method in (MBMARL, RANDOM_SWITCH):
                     for other in (GRADIENT, BCQ):
                         a, b = _seeds(row, method, explore), _seeds(row, other, explore)
-                        w = welch(a, b, f"{cond}: {method} vs {other} ({how})")
-                        out.append({"question": exp, **w,
-                                    "answer": f"{_say(w, method, other)}; {_apart(a, b)}"})
+                        w = stats.paired(a, b, f"{cond}: {method} vs {other} ({how})")
+                        rows.append((exp, w, (method, other, _apart(a, b))))
         for exp in ("filter", "noise", "data", "epochs"):
             if exp not in s:
                 continue
@@ -90,11 +97,19 @@ def answers(s: dict) -> list[dict]:
                 for cond in conds:
                     if cond == base:
                         continue
-                    w = welch(_seeds(s[exp][cond], algo, explore),
-                              _seeds(s[exp][base], algo, explore),
-                              f"{algo}: {cond} vs {base} ({how})")
-                    out.append({"question": exp, **w,
-                                "answer": _say(w, f"{cond}", f"{base}") + f" for {algo}"})
+                    w = stats.paired(_seeds(s[exp][cond], algo, explore),
+                                     _seeds(s[exp][base], algo, explore),
+                                     f"{algo}: {cond} vs {base} ({how})")
+                    rows.append((exp, w, (cond, base, f"for {algo}")))
+    out = []
+    for q in dict.fromkeys(r[0] for r in rows):
+        mine = [r for r in rows if r[0] == q]
+        ruled = stats.rule_family([w for _, w, _ in mine])
+        for (_, _, (a, b, more)), w in zip(mine, ruled, strict=True):
+            said = _say(w, a, b)
+            if more:
+                said += f"; {more}" if not more.startswith("for ") else f" {more}"
+            out.append({"question": q, **w, "answer": said})
     return out
 
 
@@ -144,14 +159,19 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     write_atomic(out / "results.json", doc)
     lines = [f"# Science study (scale `{scale.name}`)", "", science.__doc__.strip(), "",
              __doc__.split("\n\n", 1)[1].strip(), ""]
-    lines += ["## Answers", "", "| question | comparison | A | B | p | answer |",
-              "| --- | --- | --- | --- | --- | --- |"]
+    lines += ["## Answers", "",
+              "| question | comparison | A | B | wins/losses | paired t p | Wilcoxon p | "
+              "Holm p | answer |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def num(x):
+        return "-" if x is None else f"{x:.2g}"
+
     for a in ans:
         am = "-" if a["a_mean"] is None else f"{a['a_mean']:.3g}"
         bm = "-" if a["b_mean"] is None else f"{a['b_mean']:.3g}"
-        p = "-" if a["p"] is None else f"{a['p']:.2g}"
-        lines.append(f"| {a['question']} | {a['comparison']} | {am} | {bm} | {p} | "
-                     f"{a['answer']} |")
+        lines.append(f"| {a['question']} | {a['comparison']} | {am} | {bm} | "
+                     f"{a['wins']}/{a['losses']} | {num(a['p'])} | {num(a['p_wilcoxon'])} | "
+                     f"{num(a['p_holm'])} | {a['answer']} |")
     for exp, table in s.items():
         lines += ["", f"## {exp}: {EXPERIMENTS[exp][0]}", "", f"![{exp}]({figs[exp]})", ""]
         eps = next((st["explore"]["epsilon"] for row in table.values()
