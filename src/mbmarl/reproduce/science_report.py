@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from mbmarl import stats
-from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MBMARL, RANDOM_SWITCH
+from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
 from mbmarl.metrics import mean_ci
 from mbmarl.reproduce.report import _fmt, _stat, explore_stats, tables
 from mbmarl.reproduce.science import EXPERIMENTS
@@ -86,6 +86,10 @@ def answers(s: dict) -> list[dict]:
                         a, b = _seeds(row, method, explore), _seeds(row, other, explore)
                         w = stats.paired(a, b, f"{cond}: {method} vs {other} ({how})")
                         rows.append((exp, w, (method, other, _apart(a, b))))
+        for cond, row in s.get(INFOTAXIS, {}).items():  # same starts, within the cell
+            w = stats.paired(_seeds(row, INFOTAXIS, explore), _seeds(row, GRADIENT, explore),
+                             f"{cond}: {INFOTAXIS} vs {GRADIENT} ({how})")
+            rows.append((INFOTAXIS, w, (INFOTAXIS, GRADIENT, None)))
         for exp in ("filter", "noise", "data", "epochs"):
             if exp not in s:
                 continue
