@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
+import os
 
-import numpy as np
-import pytest
+# One persistent XLA compilation cache for the whole test run, shared by both xdist workers and
+# by the CLI subprocesses the tests start (they inherit the environment): many tests compile
+# the same tiny programs, and a clean clone starts with an empty cache. Set before JAX loads.
+_CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache",
+                      "jax")  # fmt: skip
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 
-from mbmarl.fields import Field, default_field, steady_plume
+import csv  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from mbmarl.fields import Field, default_field, steady_plume  # noqa: E402
 
 SMOKE_FIG10 = ["--scale", "smoke", "--only", "fig10"]  # the reproduction tests' small request
 

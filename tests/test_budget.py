@@ -18,16 +18,10 @@ from mbmarl.reproduce import budget, budget_report
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import SCALES, plan
 
+# REINFORCE learns online and needs no data set: the cheapest run with an online learner
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "12", "--seeds", "1",
-        "--online-episodes", "4", "--eval-trials", "3", "--collect-episodes", "3",
-        "--set", "algorithms=[mbmarl]", "--set", "chunk=2", "--set", "collect.hidden=[8]",
-        "--set", "collect.batch_size=4", "--set", "collect.learning_starts=4",
-        "--set", "offline.bcq.hidden=[8]", "--set", "offline.bcq.batch_size=8",
-        "--set", "offline.pool_size=3", "--set", "offline.replicas=3",
-        "--set", "offline.resn_every=1", "--set", "offline.eval_episodes=1",
-        "--set", "offline.test_states=20", "--set", "offline.bcq_eval_episodes=1",
-        "--set", "offline.behaviors=2", "--set", "selector.hidden=[8]",
-        "--set", "selector.batch_size=4"]  # fmt: skip
+        "--online-episodes", "4", "--eval-trials", "3", "--set", "algorithms=[reinforce]",
+        "--set", "chunk=2", "--set", "reinforce.hidden=8"]  # fmt: skip
 
 
 def _run(tmp_path, name, *more):
@@ -46,7 +40,7 @@ def test_checkpoint_evaluations_do_not_disturb_the_run(tmp_path):
         at / "metrics/online.jsonl").read_text()
     doc = json.loads((at / "metrics/milestones.json").read_text())
     assert doc["format"] == "mbmarl.milestones"
-    (row,) = doc["milestones"]["mbmarl"]["2"]
+    (row,) = doc["milestones"]["reinforce"]["2"]
     assert row["trials"] == 3 and len(row["survival"]) == 21
     assert row["survival"][0] == 1.0 and row["survival"][-1] == pytest.approx(
         1 - row["agent_success_rate"])

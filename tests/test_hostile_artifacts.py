@@ -1,6 +1,7 @@
 """Hostile artifacts: a tampered data set, behavior set or metadata JSON is refused in one line
-before it is used (exit 2, no traceback, nothing written or deleted); a damaged reproduction
-cell is rerun, not fatal; an empty ``--only`` and an unsafe cell key are refused."""
+before it is used (exit 2, no traceback, nothing written or deleted); an empty ``--only`` and
+an unsafe cell key are refused. (A damaged reproduction cell is rerun, not fatal: in
+``test_reproduce.py``, beside the smoke cells it damages.)"""
 
 from __future__ import annotations
 
@@ -203,73 +204,3 @@ def test_an_unsafe_cell_key_is_refused(key, tmp_path, monkeypatch, capsys):
     assert cli.main(["reproduce", "--scale", "smoke", "--only", "fig10", "--out", str(out)]) == 2
     assert "cell key" in one_error_line(capsys)
     assert not out.exists() and list(tmp_path.iterdir()) == []
-
-
-def _no_result(d):
-    d.pop("result")
-
-
-def test_a_cell_without_result_is_rerun(smoke_fig10, tmp_path, capsys):
-    out = tmp_path / "a"
-    shutil.copytree(smoke_fig10, out, symlinks=True)
-    cell, other = sorted((out / "cells").glob("*.json"))
-    kept = other.stat().st_mtime_ns
-    _json(cell, _no_result)
-    capsys.readouterr()
-    rc = cli.main(["reproduce", "--scale", "smoke", "--only", "fig10", "--out", str(out),
-                   "--json"])
-    err = capsys.readouterr().err
-    assert rc == 0, err
-    assert "Traceback" not in err
-    reruns = [line for line in err.splitlines() if "rerunning" in line]
-    assert len(reruns) == 1 and cell.name in reruns[0], err
-    assert "1 done, 1 to run" in err
-    assert "result" in json.loads(cell.read_text())  # the cell is whole again
-    assert other.stat().st_mtime_ns == kept  # the sound cell is not rerun
-    a = json.loads((smoke_fig10 / "results.json").read_text())
-    b = json.loads((out / "results.json").read_text())
-    assert a == b
-
-
-def _wrong_types(d):
-    d["result"]["algorithms"] = {"mbmarl": {"curve": "up"}, "bcq": []}
-
-
-def _other_cell(d):
-    d["cell"]["seed"] = 7
-
-
-DAMAGE = {  # what a killed disk, an editor or a stranger can leave (each: rerun, not fatal)
-    "without result": lambda p: _json(p, _no_result),
-    "truncated": lambda p: p.write_text(p.read_text()[: len(p.read_text()) // 2]),
-    "not UTF-8": lambda p: p.write_bytes(b"\xff\xfe" + p.read_bytes()),
-    "a list": lambda p: p.write_text("[]"),
-    "wrong format": lambda p: _json(p, lambda d: d.update(format="other")),
-    "wrong types": lambda p: _json(p, _wrong_types),
-    "result of other algorithms": lambda p: _json(
-        p, lambda d: d["result"]["algorithms"].pop("bcq")),
-    "another cell's": lambda p: _json(p, _other_cell),
-    "curve of text": lambda p: _json(
-        p, lambda d: d["result"]["algorithms"]["bcq"].update(curve=["a"])),
-    "100000 deep": lambda p: p.write_text("[" * DEEP + "]" * DEEP),
-}
-
-
-@pytest.mark.parametrize("damage", list(DAMAGE))
-def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
-    """Every damage makes the cell's file read as not done (so it is rerun, as above), with
-    one log line naming the file; the sound file reads as done."""
-    from mbmarl.reproduce.experiments import SCALES, plan
-    from mbmarl.reproduce.runner import finished_result
-
-    (cells,) = plan(SCALES["smoke"], ["fig10"]).values()
-    by_key = {c.key: c for cs in cells.values() for c in cs}
-    path = tmp_path / "c.json"
-    src = sorted((smoke_fig10 / "cells").glob("*.json"))[0]
-    shutil.copy(src, path)
-    cell = by_key[src.stem]
-    logged = []
-    assert finished_result(path, cell, logged.append) is not None and logged == []
-    DAMAGE[damage](path)
-    assert finished_result(path, cell, logged.append) is None
-    assert len(logged) == 1 and str(path) in logged[0] and "rerunning" in logged[0], logged

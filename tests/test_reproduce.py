@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -40,7 +41,8 @@ def test_report_rules_on_the_claims_and_keeps_every_cell(uninterrupted):
     assert res["claims"][0]["verdict"] == "inconclusive"  # one seed decides nothing
     assert len(list((uninterrupted / "cells").glob("*.json"))) == 2
     report = (uninterrupted / "report.md").read_text()
-    assert "| C10 |" in report and "fig9" in report and "Welch" in report
+    assert "| C10 |" in report and "fig9" in report and "paired t-test" in report
+    assert "Holm" in report
 
 
 def test_killed_run_resumes_to_the_identical_results(uninterrupted, tmp_path):
@@ -134,3 +136,106 @@ def test_out_made_under_another_scale_is_refused(uninterrupted, capsys):
     assert cli.main(["reproduce", "--scale", "quick", "--only", "fig10", "--out",
                      str(uninterrupted)]) == 2
     assert "at scale 'smoke'" in capsys.readouterr().err
+
+
+# ---- a damaged cell is rerun, not fatal (hostile input, issue 25) ----------------------------
+
+DEEP = 100_000
+
+
+def _json(path, edit):
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+
+
+def _no_result(d):
+    d.pop("result")
+
+
+def test_a_cell_without_result_is_rerun(smoke_fig10, tmp_path, capsys):
+    out = tmp_path / "a"
+    shutil.copytree(smoke_fig10, out, symlinks=True)
+    cell, other = sorted((out / "cells").glob("*.json"))
+    kept = other.stat().st_mtime_ns
+    _json(cell, _no_result)
+    capsys.readouterr()
+    rc = cli.main(["reproduce", "--scale", "smoke", "--only", "fig10", "--out", str(out),
+                   "--json"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "Traceback" not in err
+    reruns = [line for line in err.splitlines() if "rerunning" in line]
+    assert len(reruns) == 1 and cell.name in reruns[0], err
+    assert "1 done, 1 to run" in err
+    assert "result" in json.loads(cell.read_text())  # the cell is whole again
+    assert other.stat().st_mtime_ns == kept  # the sound cell is not rerun
+    a = json.loads((smoke_fig10 / "results.json").read_text())
+    b = json.loads((out / "results.json").read_text())
+    assert a == b
+
+
+def _wrong_types(d):
+    d["result"]["algorithms"] = {"mbmarl": {"curve": "up"}, "bcq": []}
+
+
+def _other_cell(d):
+    d["cell"]["seed"] = 7
+
+
+DAMAGE = {  # what a killed disk, an editor or a stranger can leave (each: rerun, not fatal)
+    "without result": lambda p: _json(p, _no_result),
+    "truncated": lambda p: p.write_text(p.read_text()[: len(p.read_text()) // 2]),
+    "not UTF-8": lambda p: p.write_bytes(b"\xff\xfe" + p.read_bytes()),
+    "a list": lambda p: p.write_text("[]"),
+    "wrong format": lambda p: _json(p, lambda d: d.update(format="other")),
+    "wrong types": lambda p: _json(p, _wrong_types),
+    "result of other algorithms": lambda p: _json(
+        p, lambda d: d["result"]["algorithms"].pop("bcq")),
+    "another cell's": lambda p: _json(p, _other_cell),
+    "curve of text": lambda p: _json(
+        p, lambda d: d["result"]["algorithms"]["bcq"].update(curve=["a"])),
+    "100000 deep": lambda p: p.write_text("[" * DEEP + "]" * DEEP),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
+    """Every damage makes the cell's file read as not done (so it is rerun, as above), with
+    one log line naming the file; the sound file reads as done."""
+    from mbmarl.reproduce.experiments import SCALES, plan
+    from mbmarl.reproduce.runner import finished_result
+
+    (cells,) = plan(SCALES["smoke"], ["fig10"]).values()
+    by_key = {c.key: c for cs in cells.values() for c in cs}
+    path = tmp_path / "c.json"
+    src = sorted((smoke_fig10 / "cells").glob("*.json"))[0]
+    shutil.copy(src, path)
+    cell = by_key[src.stem]
+    logged = []
+    assert finished_result(path, cell, logged.append) is not None and logged == []
+    DAMAGE[damage](path)
+    assert finished_result(path, cell, logged.append) is None
+    assert len(logged) == 1 and str(path) in logged[0] and "rerunning" in logged[0], logged
+
+
+def test_c2_compares_both_sides_on_the_last_fifth_and_claims_share_one_holm_family():
+    from mbmarl.reproduce.report import _last
+
+    assert _last([0.0] * 8 + [10.0, 10.0]) == 10.0  # the last 20 % of 10 episodes
+    per = {"per_seed": [-1.0, -1.1, -0.9]}
+    s = {"fig4b": {"n=4": {"algorithms": {MBMARL: {"final_avg_reward": per}},
+                           "collection_avg_reward": {"per_seed": [-5.0, -5.2, -4.9]},
+                           "collection_final_reward": {"per_seed": [0.5, 0.6, 0.4]}}},
+         "fig4c": {f"behaviors={b}": {"algorithms": {MBMARL: {"final_avg_reward": {
+             "per_seed": [b * 1.0, b * 2.0, b * 3.0]}}}} for b in (3, 4, 5, 6)}}
+    c2, c3 = claims(s)
+    (part,) = c2["comparisons"]
+    assert part["b_mean"] == pytest.approx(0.5)  # the DQN's last fifth, not its whole mean
+    assert part["test"] == "paired t" and c2["verdict"] == "not reproduced"
+    (trend,) = c3["comparisons"]
+    assert trend["slope"] == pytest.approx(2.0) and trend["test"].startswith("per-seed slope")
+    from mbmarl.stats import holm
+
+    assert [part["p_holm"], trend["p_holm"]] == pytest.approx(holm([part["p"], trend["p"]]))
+    assert part["p_holm"] > part["p"]  # two claims: the correction bites

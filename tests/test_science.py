@@ -43,6 +43,9 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
             "fields": {"field", "offline.noise_scale", "offline.filter", "offline.score"},
             "robust": {"selector.switch_interval", "collect.episodes"}}
     ours = p["fields"]["robust @ default"]  # the preset's candidates start from the preset
+    (fresh,) = p.pop("fresh").values()  # the preset on seeds it was neither chosen nor judged on
+    assert [c.seed for c in fresh] == list(range(200, 210))
+    assert all(c.config == ours[0].config for c in fresh)
     (second,) = p.pop("target").values()  # the preset at twice the seeds, a second look
     assert [c.seed for c in second] == list(range(20))
     assert {c.key for c in second[:10]} == {c.key for c in p["fields"]["robust @ default"]}
@@ -74,7 +77,7 @@ def _result(mbmarl, rand, seed):
             "behaviors": {"bcq_success_rate": 0.1, "noise_agreement": [0.5, 0.6]}}
 
 
-def test_report_answers_by_welch_on_per_agent_success(tmp_path):
+def test_report_answers_by_paired_tests_with_holm_on_per_agent_success(tmp_path):
     sc = SCALES["quick"]
     exps = plan(sc, only=["selector", "noise", "robust"], seeds=4, study="science")
     results = {}
@@ -101,7 +104,10 @@ def test_report_answers_by_welch_on_per_agent_success(tmp_path):
     np.testing.assert_allclose(row["explore"]["agent_success_rate"]["mean"],
                                row["agent_success_rate"]["mean"] + 0.1)
     report = (tmp_path / "report.md").read_text()
-    assert "## noise" in report and "Welch" in report and "figures/noise.png" in report
+    assert "## noise" in report and "paired t-test" in report and "figures/noise.png" in report
+    assert "Holm p" in report
+    a = next(a for a in doc["answers"] if a["comparison"] == "mbmarl vs random-switch (epsilon)")
+    assert a["test"] == "paired t" and a["p_holm"] is not None and a["losses"] == 4
     assert (tmp_path / "figures/selector.png").is_file()
     assert summary["cells"] == len(results)
 

@@ -70,6 +70,8 @@ def paired(a, b, what: str = "") -> dict:
     pair with ``None`` on either side is dropped), the Wilcoxon signed-rank p beside it, and
     how many seeds A won, lost and tied."""
     a, b = _clean(a), _clean(b)
+    if not len(a) or not len(b):  # one side has no values at all (a controller not run)
+        a, b = (np.full(max(len(a), len(b)), np.nan),) * 2
     if len(a) != len(b):
         raise ValueError(f"paired samples must have one value per seed each: {len(a)} vs {len(b)}")
     keep = ~(np.isnan(a) | np.isnan(b))

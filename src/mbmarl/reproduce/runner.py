@@ -124,9 +124,9 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
             if got is not None:
                 results[k] = got
         todo = [c for k, c in cells.items() if k not in results]
+        est = sum(cell_estimate(sc, c) for c in todo)
         log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
-            f"{len(todo)} to run (about {len(todo) * sc.est_cell_s / 60:.0f} min on a 2-core "
-            f"CPU)")
+            f"{len(todo)} to run (about {est / 60:.0f} min on a 2-core CPU)")
         t0 = time.perf_counter()
 
         def finished(i, cell, result):
@@ -154,6 +154,17 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
         from mbmarl.reproduce.report import write_report
 
     return write_report(experiments, results, sc, out)
+
+
+def cell_estimate(sc, cell: Cell) -> float:
+    """Rough seconds for one cell: the scale's figure, half of it fixed and half growing with
+    the cell's online and collection episodes (the budget study's cells run up to 33 times the
+    scale's)."""
+    base_on = sc.base.get("online_episodes", 100)
+    base_col = sc.base.get("collect", {}).get("episodes", 100)
+    on = cell.config.get("online_episodes", base_on) / base_on
+    col = cell.config.get("collect", {}).get("episodes", base_col) / base_col
+    return sc.est_cell_s * (0.5 + 0.5 * max(on, col, 1.0))
 
 
 def finished_result(path: Path, cell: Cell, log) -> dict | None:
