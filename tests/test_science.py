@@ -66,7 +66,7 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
 def _result(mbmarl, rand, seed):
     def algo(x):
         return {"agent_success_rate": x, "success_rate": min(1.0, 2 * x), "mean_steps": 100.0,
-                "median_steps": 90.0, "revisit_fraction": 0.5,
+                "median_steps": 90.0, "revisit_fraction": 0.5, "survival": [1.0, 1.0 - x],
                 "explore": {"epsilon": 0.05, "agent_success_rate": x + 0.1,
                             "success_rate": min(1.0, 2 * x + 0.1), "mean_steps": 80.0,
                             "median_steps": 70.0, "revisit_fraction": 0.2}}
@@ -109,6 +109,11 @@ def test_report_answers_by_paired_tests_with_holm_on_per_agent_success(tmp_path)
     a = next(a for a in doc["answers"] if a["comparison"] == "mbmarl vs random-switch (epsilon)")
     assert a["test"] == "paired t" and a["p_holm"] is not None and a["losses"] == 4
     assert (tmp_path / "figures/selector.png").is_file()
+    f = doc["experiments"]["selector"]["base"]["algorithms"][MBMARL]["survival"]
+    want = 1 - np.mean([0.1 + 0.01 * (seed % 3) for seed in range(4)])  # _result's jitter
+    assert f["mean"][0] == 1.0 and np.isclose(f["mean"][1], want)
+    assert (tmp_path / "figures/selector-survival.png").is_file()
+    assert "figures/selector-survival.png" in report
     assert summary["cells"] == len(results)
 
 

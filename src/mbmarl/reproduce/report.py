@@ -56,6 +56,46 @@ def with_censored(g: dict, limit: int) -> dict:
     return {**g, "first_censored_steps": (found + limit * (n - k)) / n}
 
 
+def survival_stats(got) -> dict | None:
+    """Mean and 95 % CI over seeds of f(t) (greedy), where every seed's result has it (cells
+    made before f(t) existed do not)."""
+    curves = [g.get("survival") for g in got]
+    if not curves or not all(curves):
+        return None
+    m, h = mean_ci(np.array(curves, float), axis=0)
+    return {"mean": [float(x) for x in m], "ci95": [float(x) for x in h]}
+
+
+def plot_survival(table: dict, limit: int, path, title: str):
+    """f(t) of every controller of every condition that has it; ``None`` if none has."""
+    rows = [(f"{a} ({cond})" if len(table) > 1 else a, st["survival"])
+            for cond, row in table.items() for a, st in row["algorithms"].items()
+            if st.get("survival")]
+    if not rows:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for label, f in rows:
+        m, h = np.array(f["mean"]), np.array(f["ci95"])
+        t = np.linspace(0, limit, len(m))
+        ax.plot(t, m, label=label)
+        ax.fill_between(t, m - h, m + h, alpha=0.15)
+    ax.set_xlabel("step t")
+    ax.set_ylabel("f(t): agents not yet at the source (greedy)")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def explore_stats(got, metrics) -> dict | None:
     """The stats of the protocol's epsilon evaluation (``result["explore"]``) where every
     seed has one; its ``epsilon`` beside them."""
@@ -102,10 +142,12 @@ def summarize(experiments: dict, results: dict) -> dict:
     """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
 
     def algo_stats(got):
-        st = {**{m: _stat([g[m] for g in got]) for m in METRICS},
+        st = {**{m: _stat([g.get(m) for g in got]) for m in METRICS},
               "curve": _curve([g["curve"] for g in got])}
         explore = explore_stats(got, EXPLORE_METRICS)
-        return {**st, "explore": explore} if explore else st
+        f = survival_stats(got)
+        return {**st, **({"explore": explore} if explore else {}),
+                **({"survival": f} if f else {})}
 
     def more(rs):
         row = {}
@@ -291,10 +333,11 @@ def _fmt(st) -> str:
     return f"{st['mean']:.3g} ± {st['ci95']:.2g} (n={st['n']})"
 
 
-def _figures(s: dict, out) -> dict:
+def _figures(s: dict, out, limits=None) -> dict:
     from mbmarl.plots import plot_action_distributions, plot_curves
 
     figs = {}
+    limits = limits or {}
     fig_dir = out / "figures"
     for exp, table in s.items():
         if exp == "embedded":
@@ -315,6 +358,10 @@ def _figures(s: dict, out) -> dict:
         if curves:
             figs[exp] = plot_curves(curves, fig_dir / f"{exp}.png",
                                     "average reward per agent per step", EXPERIMENTS[exp][0])
+        f = plot_survival(table, limits.get(exp, 1000), fig_dir / f"{exp}-survival.png",
+                          f"{exp}: f(t)")
+        if f is not None:  # cells made before f(t) existed have none
+            figs[f"{exp}-survival"] = f
     return {k: str(v.relative_to(out)) for k, v in figs.items()}
 
 
@@ -323,7 +370,9 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
 
     s = summarize(experiments, results)
     cl = claims(s)
-    figs = _figures(s, out)
+    limits = {e: int(next(iter(c.values()))[0].config.get("max_steps", 1000))
+              for e, c in experiments.items()}
+    figs = _figures(s, out, limits)
     doc = {"scale": scale.name, "seeds": scale.seeds, "experiments": s, "claims": cl,
            "left_out": LEFT_OUT, "figures": figs}
     write_atomic(out / "results.json", doc)
@@ -338,6 +387,8 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
         lines += [f"### {exp}: {EXPERIMENTS[exp][0]}", ""]
         if exp in figs:
             lines += [f"![{exp}]({figs[exp]})", ""]
+        if f"{exp}-survival" in figs:
+            lines += [f"![{exp} f(t)]({figs[exp + '-survival']})", ""]
         lines += ["| condition | algorithm | final reward | success (any) | success (per agent) "
                   "| steps (successes only) | steps (failures at limit) | eps: success (any) "
                   "| eps: success (per agent) | eps: steps (successes only) "

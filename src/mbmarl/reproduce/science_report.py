@@ -20,7 +20,14 @@ import numpy as np
 from mbmarl import stats
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
 from mbmarl.metrics import mean_ci
-from mbmarl.reproduce.report import _fmt, _stat, explore_stats, tables
+from mbmarl.reproduce.report import (
+    _fmt,
+    _stat,
+    explore_stats,
+    plot_survival,
+    survival_stats,
+    tables,
+)
 from mbmarl.reproduce.science import EXPERIMENTS
 
 METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
@@ -35,7 +42,9 @@ def summarize(experiments: dict, results: dict) -> dict:
     def algo_stats(got):
         st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
         explore = explore_stats(got, METRICS)
-        return {**st, "explore": explore} if explore else st
+        f = survival_stats(got)
+        return {**st, **({"explore": explore} if explore else {}),
+                **({"survival": f} if f else {})}
 
     def more(rs):
         beh = [r.get("behaviors") or {} for r in rs]
@@ -81,7 +90,8 @@ def answers(s: dict) -> list[dict]:
                 rows.append(("selector", w, (MBMARL, other, None)))
         for exp in ("robust", "target", "fresh", "fields"):
             for cond, row in s.get(exp, {}).items():
-                for method in (MBMARL, RANDOM_SWITCH):
+                # fresh: the planned family C (results/budget/PLAN.md) is MBMARL's four tests
+                for method in (MBMARL,) if exp == "fresh" else (MBMARL, RANDOM_SWITCH):
                     for other in (GRADIENT, BCQ):
                         a, b = _seeds(row, method, explore), _seeds(row, other, explore)
                         w = stats.paired(a, b, f"{cond}: {method} vs {other} ({how})")
@@ -158,6 +168,11 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     s = summarize(experiments, results)
     ans = answers(s)
     figs = {e: str(_figure(e, t, out).relative_to(out)) for e, t in s.items()}
+    for e, t in s.items():  # f(t) where the cells have it
+        limit = int(next(iter(experiments[e].values()))[0].config.get("max_steps", 1000))
+        f = plot_survival(t, limit, out / "figures" / f"{e}-survival.png", f"{e}: f(t)")
+        if f is not None:
+            figs[f"{e}-survival"] = str(f.relative_to(out))
     doc = {"study": "science", "scale": scale.name, "experiments": s, "answers": ans,
            "figures": figs}
     write_atomic(out / "results.json", doc)
@@ -178,6 +193,10 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
                      f"{num(a['p_holm'])} | {a['answer']} |")
     for exp, table in s.items():
         lines += ["", f"## {exp}: {EXPERIMENTS[exp][0]}", "", f"![{exp}]({figs[exp]})", ""]
+        if f"{exp}-survival" in figs:
+            lines += ["f(t), the fraction of agents not yet at the source by step t (greedy; a "
+                      "failed agent never leaves it):", "",
+                      f"![{exp} f(t)]({figs[exp + '-survival']})", ""]
         eps = next((st["explore"]["epsilon"] for row in table.values()
                     for st in row["algorithms"].values() if "explore" in st), None)
         head = [n for _, n in SHOWN] + [f"ε {eps}: {n}" for _, n in SHOWN[:2]]
