@@ -171,3 +171,33 @@ def test_budget_seed_rules():
     with pytest.raises(Exception, match="were used"):
         budget.check_seeds([19, 20])
     budget.check_seeds([20, 21])
+
+
+def test_a_partial_report_pairs_only_the_seeds_both_sides_have(tmp_path):
+    """MAAC finished for two of three seeds: A5 pairs those two; the verdicts say partial."""
+    scale = SCALES["smoke"]
+    cfg = {"online_episodes": 10, "max_steps": 30}
+    online = [Cell("run", cfg, s) for s in (100, 101, 102)]
+    maac = [Cell("run", {**cfg, "algorithms": ["maac"]}, s) for s in (100, 102)]
+    mb = {100: 0.5, 101: 0.9, 102: 0.7}
+    results = {c.key: {"algorithms": {"mbmarl": _algo(mb[c.seed]), "bcq": _algo(0.1)}}
+               for c in online}
+    results |= {c.key: {"algorithms": {"maac": _algo(0.2 + 0.01 * c.seed)}} for c in maac}
+    experiments = {"online": {"10 episodes": online}, "maac": {"10 episodes": maac}}
+    budget_report.write_report(experiments, results, scale, tmp_path, missing=["101: maac"])
+    doc = json.loads((tmp_path / "results.json").read_text())
+    a5 = next(h for h in doc["hypotheses"] if h["id"] == "A5" and h["protocol"] == "greedy")
+    assert a5["seeds"] == [100, 102]
+    assert a5["p"] == pytest.approx(stats.paired([0.5, 0.7], [1.2, 1.22])["p"])
+    assert all(h["verdict"].endswith("(partial)") for h in doc["hypotheses"])
+    assert doc["missing_cells"] == ["101: maac"]
+    assert "Partial report" in (tmp_path / "report.md").read_text()
+
+
+def test_report_only_is_for_the_budget_study_and_needs_a_folder(tmp_path, capsys):
+    assert cli.main(["reproduce", "--report-only", "--out", str(tmp_path / "x")]) == 2
+    assert "--report-only is for --study budget" in capsys.readouterr().err
+    assert cli.main(["reproduce", "--study", "budget", "--report-only", "--out",
+                     str(tmp_path / "x")]) == 2
+    assert "no reproduction folder" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -22,7 +22,7 @@ def cmd_reproduce(args) -> int:
                               "numbers of online episodes (60,250,500)") from None
         budgets = check_budgets(budgets)
     out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log,
-                    args.study, args.first_seed, budgets)
+                    args.study, args.first_seed, budgets, args.report_only)
 
     def human(s):
         print(f"report: {s['out']}/report.md ({s['cells']} cells)")
@@ -50,6 +50,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--budgets", default=None,
                    help="--study budget: online episodes at which MBMARL is evaluated "
                    "(default 60,250,500,1000,2000 at quick and paper)")
+    p.add_argument("--report-only", action="store_true",
+                   help="--study budget: run no cell, report on the cells finished so far")
     p.add_argument("--out", default=None,
                    help="output folder (default results/<scale>, results/science-<scale>)")
     p.add_argument("--backend", default="local", help="local | ray")

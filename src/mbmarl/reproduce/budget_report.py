@@ -38,7 +38,7 @@ def _final_reward(curve, episodes: int, fraction: float = 0.2):
 
 def budget_rows(cells, results, algo: str) -> dict:
     """``{episodes: [per-seed result of that moment]}`` of an online learner's cells (its
-    milestones and its final evaluation), in seed order."""
+    milestones and its final evaluation), in the cells' order (each row names its seed)."""
     out: dict[int, list] = {}
     for c in cells:
         r = results[c.key]["algorithms"][algo]
@@ -46,13 +46,13 @@ def budget_rows(cells, results, algo: str) -> dict:
         moments = {int(k): v for k, v in (r.get("milestones") or {}).items()}
         moments[final] = r
         for ep, row in moments.items():
-            out.setdefault(ep, []).append({**row, "final_avg_reward": _final_reward(
-                r["curve"], ep)})
+            out.setdefault(ep, []).append({**row, "seed": c.seed, "final_avg_reward":
+                                           _final_reward(r["curve"], ep)})
     return dict(sorted(out.items()))
 
 
-def _stats_of(rows) -> dict:
-    out = {}
+def _stats_of(rows, seeds) -> dict:
+    out = {"seeds": list(seeds)}
     for proto, explore in PROTOCOLS:
         got = [_row(r, explore) for r in rows]
         out[proto] = {m: _stat([g.get(m) for g in got]) for m, _ in METRICS}
@@ -69,14 +69,16 @@ def summarize(experiments: dict, results: dict) -> dict:
                 episodes = int(cond.split()[0])
                 for algo in results[cells[0].key]["algorithms"]:
                     rows = [results[c.key]["algorithms"][algo] for c in cells]
-                    s["collection"].setdefault(algo, {})[episodes] = _stats_of(rows)
+                    s["collection"].setdefault(algo, {})[episodes] = _stats_of(
+                        rows, [c.seed for c in cells])
                 continue
             for algo in results[cells[0].key]["algorithms"]:
                 rows = [results[c.key]["algorithms"][algo] for c in cells]
                 if algo in FLAT:
-                    s["controllers"][algo] = {"any": _stats_of(rows)}
+                    s["controllers"][algo] = {"any": _stats_of(rows, [c.seed for c in cells])}
                 else:
-                    s["controllers"][algo] = {ep: _stats_of(rs) for ep, rs in
+                    s["controllers"][algo] = {ep: _stats_of(rs, [r["seed"] for r in rs])
+                                              for ep, rs in
                                               budget_rows(cells, results, algo).items()}
                 f = [r.get("survival") for r in rows]
                 if all(f):
@@ -86,9 +88,25 @@ def summarize(experiments: dict, results: dict) -> dict:
 
 
 def _per_seed(s, algo, budget, proto, metric="agent_success_rate", where="controllers"):
+    """``{seed: value}`` of a controller at a budget (``None``: no such cells)."""
     table = s[where].get(algo, {})
     st = table.get("any") or table.get(budget)
-    return None if st is None else st[proto][metric]["per_seed"]
+    if st is None:
+        return None
+    return dict(zip(st["seeds"], st[proto][metric]["per_seed"], strict=True))
+
+
+def _pair(a: dict, b: dict, what: str) -> dict:
+    """The paired test over the seeds both sides have (a report on finished cells only may
+    have more seeds on one side)."""
+    seeds = sorted(set(a) & set(b))
+    return {**stats.paired([a[k] for k in seeds], [b[k] for k in seeds], what), "seeds": seeds}
+
+
+def _trend(levels, per_level: list[dict], what: str) -> dict:
+    seeds = sorted(set.intersection(*(set(d) for d in per_level)))
+    return {**stats.trend(levels, [[d[k] for k in seeds] for d in per_level], what),
+            "seeds": seeds}
 
 
 def hypotheses(s: dict) -> list[dict]:
@@ -103,18 +121,18 @@ def hypotheses(s: dict) -> list[dict]:
                                ("A4", GRADIENT)):
                 b = _per_seed(s, other, None, proto)
                 if b is not None:
-                    fam_a.append({"id": hid, "protocol": proto, **stats.paired(
+                    fam_a.append({"id": hid, "protocol": proto, **_pair(
                         _per_seed(s, MBMARL, top, proto), b,
                         f"MBMARL at {top} episodes vs {other}")})
             maac = s["controllers"].get(MAAC, {})
             shared = sorted(set(budgets) & {k for k in maac if isinstance(k, int)})
             if shared:
                 at = shared[-1]
-                fam_a.append({"id": "A5", "protocol": proto, **stats.paired(
+                fam_a.append({"id": "A5", "protocol": proto, **_pair(
                     _per_seed(s, MBMARL, at, proto), _per_seed(s, MAAC, at, proto),
                     f"MBMARL vs MAAC, both at {at} episodes")})
             if len(budgets) >= 2:
-                fam_a.append({"id": "A6", "protocol": proto, **stats.trend(
+                fam_a.append({"id": "A6", "protocol": proto, **_trend(
                     [math.log10(b) for b in budgets],
                     [_per_seed(s, MBMARL, b, proto) for b in budgets],
                     f"MBMARL's trend over {budgets[0]}-{budgets[-1]} online episodes "
@@ -123,9 +141,9 @@ def hypotheses(s: dict) -> list[dict]:
         for hid, algo in (("B1", BCQ), ("B2", MBMARL)):
             levels = sorted(col.get(algo, {}))
             if len(levels) >= 2:
-                fam_b.append({"id": hid, "protocol": proto, **stats.trend(
+                fam_b.append({"id": hid, "protocol": proto, **_trend(
                     [math.log10(e) for e in levels],
-                    [col[algo][e][proto]["agent_success_rate"]["per_seed"] for e in levels],
+                    [_per_seed(s, algo, e, proto, where="collection") for e in levels],
                     f"{algo}'s trend over {levels[0]}-{levels[-1]} collection episodes at "
                     "fixed updates (slope per decade)")})
     out = []
@@ -217,24 +235,32 @@ def _survival_figure(s: dict, limit: int, out):
     return path
 
 
-def write_report(experiments: dict, results: dict, scale, out) -> dict:
+def write_report(experiments: dict, results: dict, scale, out, missing=None) -> dict:
     from mbmarl.reproduce import budget
     from mbmarl.reproduce.runner import write_atomic
 
     s = summarize(experiments, results)
     hyp = hypotheses(s)
+    if missing:  # nothing is decided before the plan's cells are all in
+        hyp = [{**h, "verdict": f"{h['verdict']} (partial)"} for h in hyp]
     figs = {"budget": str(_figure(s, out).relative_to(out))}
     limit = next(iter(experiments.values()))
     limit = next(iter(limit.values()))[0].config.get("max_steps", 1000)
     if s["survival"]:
         figs["survival"] = str(_survival_figure(s, limit, out).relative_to(out))
     doc = {"study": "budget", "scale": scale.name, "plan": "PLAN.md", "summary": s,
-           "hypotheses": hyp, "figures": figs}
+           "hypotheses": hyp, "figures": figs, "missing_cells": missing or []}
     write_atomic(out / "results.json", doc)
     lines = [f"# Budget study (scale `{scale.name}`)", "", budget.__doc__.strip(), "",
              "Ruled by [PLAN.md](PLAN.md), committed before any cell ran. Verdicts use the "
              "paired t-test's Holm-adjusted p within each family; the Wilcoxon signed-rank p "
-             "is beside it. Anything not in the plan is exploratory.", "",
+             "is beside it. Anything not in the plan is exploratory.", ""]
+    if missing:
+        lines += [f"**Partial report**: {len(missing)} planned cells have not run yet "
+                  "(seed: setting): " + "; ".join(missing) + ". Every number below is over "
+                  "the finished cells only; a hypothesis is decided only by the full plan.",
+                  ""]
+    lines += [
              "## Hypotheses", "",
              "| id | protocol | comparison | test | A | B | wins/losses | p | Wilcoxon p | "
              "Holm p | verdict |", "| " + " | ".join("---" for _ in range(11)) + " |"]

@@ -34,7 +34,7 @@ def write_atomic(path: Path, obj) -> None:
 
 
 def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
-                  first_seed=None, budgets=None) -> None:
+                  first_seed=None, budgets=None, report_only: bool = False) -> None:
     if scale not in SCALES:
         raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
     if study not in STUDIES:
@@ -53,6 +53,11 @@ def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
         raise MbmarlError(f"--first-seed must be between 0 and 2**30, got {first_seed}")
     if budgets is not None and study != "budget":
         raise MbmarlError("--budgets is for --study budget")
+    if report_only and study != "budget":  # only its report pairs cells by seed
+        raise MbmarlError("--report-only is for --study budget (the other reports need every "
+                          "cell)")
+    if report_only and not (out / "reproduce.json").is_file():
+        raise MbmarlError(f"{out}: no reproduction folder to report on")
     check_writable(out)
     manifest = out / "reproduce.json"
     if manifest.is_file():
@@ -101,10 +106,12 @@ def _quiet(msg):
 
 def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
               backend: str = "local", address=None, log=print, study: str = "paper",
-              first_seed=None, budgets=None) -> dict:
+              first_seed=None, budgets=None, report_only: bool = False) -> dict:
+    """Run the study's missing cells, then write its report; with ``report_only`` (the budget
+    study) run nothing and report on the cells finished so far, naming the missing ones."""
     default = f"results/{scale}" if study == "paper" else f"results/{study}-{scale}"
     out = Path(out if out is not None else default)
-    check_request(scale, only, out, seeds, study, first_seed, budgets)
+    check_request(scale, only, out, seeds, study, first_seed, budgets, report_only)
     if backend not in ("local", "ray"):
         raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
     sc = SCALES[scale]
@@ -124,6 +131,8 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
             if got is not None:
                 results[k] = got
         todo = [c for k, c in cells.items() if k not in results]
+        if report_only:
+            return _report_done(experiments, results, todo, sc, out, log)
         est = sum(cell_estimate(sc, c) for c in todo)
         log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
             f"{len(todo)} to run (about {est / 60:.0f} min on a 2-core CPU)")
@@ -154,6 +163,22 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
         from mbmarl.reproduce.report import write_report
 
     return write_report(experiments, results, sc, out)
+
+
+def _report_done(experiments, results, todo, sc, out, log) -> dict:
+    from mbmarl.reproduce.budget_report import write_report
+
+    done = {e: {k: [c for c in cs if c.key in results] for k, cs in conds.items()}
+            for e, conds in experiments.items()}
+    done = {e: {k: cs for k, cs in conds.items() if cs} for e, conds in done.items()}
+    done = {e: conds for e, conds in done.items() if conds}
+    if not done:
+        raise MbmarlError(f"{out}: no finished cell to report on")
+    log(f"report on {len(results)} finished cells; {len(todo)} not run yet")
+    missing = [f"{c.seed}: {c.config.get('online_episodes')} online, "
+               f"{c.config.get('collect', {}).get('episodes')} collection episodes"
+               for c in todo]
+    return write_report(done, results, sc, out, missing=missing)
 
 
 def cell_estimate(sc, cell: Cell) -> float:
