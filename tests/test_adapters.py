@@ -84,3 +84,71 @@ def test_vector_env_copies_are_the_single_envs_and_autoreset_in_the_same_step():
         if (term | trunc).any():  # the single envs would need a reset of their own from here
             break
     assert venv.metadata["autoreset_mode"].name == "SAME_STEP"
+
+
+# ---- adapters that check and report (issue 24) -----------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [99, -1, 1.5, "a", np.nan, [0, 1]])
+def test_gymnasium_refuses_an_action_outside_the_space(bad):
+    from mbmarl.errors import MbmarlError
+
+    env = gymnasium.make("mbmarl/Grid-v0", max_steps=20)
+    env.reset(seed=0)
+    with pytest.raises(MbmarlError, match="action must"):
+        env.step(bad)
+
+
+def test_gymnasium_reports_success_and_gives_writable_observations():
+    env = gymnasium.make("mbmarl/Grid-v0", max_steps=20)
+    obs, _ = env.reset(seed=0)
+    obs[0] = 1.0  # a writable copy, as torch wants
+    found = False
+    for t in range(20):
+        obs, _, term, trunc, info = env.step(t % 4)
+        assert set(info) >= {"is_success", "found_source"}
+        assert obs.flags.writeable
+        found |= info["is_success"]
+        if term or trunc:
+            break
+    assert isinstance(found, bool)
+
+
+def test_gymnasium_ids_are_single_agent_and_do_not_render():
+    from mbmarl.errors import MbmarlError
+
+    with pytest.raises(MbmarlError, match="single-agent"):
+        gymnasium.make("mbmarl/Plume-v0", agents=2)
+    with pytest.raises(MbmarlError, match="render_mode must be None"):
+        gymnasium.make("mbmarl/Grid-v0", render_mode="rgb_array")
+
+
+def test_make_vec_reaches_the_jax_vector_env():
+    from mbmarl.adapters.gymnasium import MbmarlVectorEnv
+    from mbmarl.errors import MbmarlError
+
+    v = gymnasium.make_vec("mbmarl/Grid-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                           max_steps=20)
+    assert isinstance(v, MbmarlVectorEnv) and v.num_envs == 3
+    obs, _ = v.reset(seed=0)
+    assert obs.shape[0] == 3 and obs.flags.writeable
+    _, _, _, _, infos = v.step(np.array([0, 1, 2]))
+    assert infos["is_success"].shape == (3,)
+    with pytest.raises(MbmarlError, match="actions must be 3 integers"):
+        v.step(np.array([0, 1, 9]))
+
+
+@pytest.mark.parametrize("actions, why", [
+    ({"agent_0": 0}, "no action for live agent"),
+    ({"agent_0": 0, "agent_1": 17}, "must be in 0..3"),
+    ({"agent_0": 0, "agent_1": 0, "agent_7": 1}, "unknown agent"),
+])  # fmt: skip
+def test_pettingzoo_refuses_bad_action_dicts_and_reports_success(actions, why):
+    from mbmarl.errors import MbmarlError
+
+    env = parallel_env("grid", agents=2, max_steps=20)
+    env.reset(seed=0)
+    with pytest.raises(MbmarlError, match=why):
+        env.step(actions)
+    *_, infos = env.step({"agent_0": 0, "agent_1": 1})
+    assert infos["agent_0"]["is_success"] in (True, False)

@@ -56,7 +56,7 @@ class Stepper:
         if seed is not None:
             self.key = jax.random.PRNGKey(int(seed))
         obs, self.state = self._reset(self._next_key(), self.params)
-        return np.asarray(obs)
+        return np.array(obs)  # a writable copy (a JAX array's view is read-only)
 
     def step(self, actions):
         obs, self.state, rewards, _, info = self._step(
@@ -64,7 +64,29 @@ class Stepper:
         )
         info = jax.device_get(info)
         terminated, truncated = ends(info)
-        return np.asarray(obs), np.asarray(rewards), terminated, truncated, info
+        return np.array(obs), np.asarray(rewards), terminated, truncated, info
+
+
+def check_action(action, n: int, who: str = "action") -> int:
+    """An action of ``Discrete(n)`` as an int, or one :class:`MbmarlError` line: a JAX step
+    would silently clip 99 or -1 to a legal move."""
+    a = np.asarray(action)
+    if a.size != 1 or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and
+                                                    not float(a.ravel()[0]).is_integer()):
+        raise MbmarlError(f"{who} must be one integer in 0..{n - 1}, got {action!r}")
+    v = int(a.ravel()[0])
+    if not 0 <= v < n:
+        raise MbmarlError(f"{who} must be in 0..{n - 1}, got {v}")
+    return v
+
+
+def agent_infos(info) -> list[dict]:
+    """Per agent: ``is_success`` (found the source: what Stable-Baselines3 tracks) and
+    ``found_source``, ``failed`` (left the grid), ``steps``."""
+    reached = np.asarray(info["reached"]).reshape(-1)
+    failed = np.asarray(info["failed"]).reshape(-1)
+    return [{"is_success": bool(r), "found_source": bool(r), "failed": bool(f)}
+            for r, f in zip(reached, failed, strict=True)]
 
 
 def ends(info):

@@ -7,8 +7,13 @@
 with ``max_steps=`` for all, e.g. ``gymnasium.make("mbmarl/Plume-v0", field="leak.csv")``.
 One agent: the episode ends (terminated) when it finds the source or, on the grid, leaves it;
 it is truncated at ``max_steps`` (the environment's own limit, so no ``TimeLimit`` wrapper is
-added). ``render()`` is not provided. For several agents use :mod:`mbmarl.adapters.pettingzoo`;
-for many copies at once, :class:`MbmarlVectorEnv` (one ``vmap`` of the JAX step).
+added). The ids are **single-agent** (``agents`` is not an option here): for several agents use
+:mod:`mbmarl.adapters.pettingzoo`; for many copies at once, :class:`MbmarlVectorEnv` (one
+``vmap`` of the JAX step, also reached by ``gymnasium.make_vec(id, num_envs,
+vectorization_mode="vector_entry_point")``). ``info["is_success"]`` says whether the agent found
+the source (Stable-Baselines3 reads it). An action outside ``Discrete(n)`` is refused with
+:class:`~mbmarl.errors.MbmarlError`. ``render()`` is not provided: ``render_mode`` must be
+``None`` (as in the PettingZoo adapter).
 """
 
 from __future__ import annotations
@@ -16,13 +21,23 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from mbmarl.adapters.common import Stepper, ends, make
+from mbmarl.adapters.common import Stepper, agent_infos, check_action, ends, make
+from mbmarl.errors import MbmarlError
+
+
+def _single_agent(render_mode, options):
+    if render_mode is not None:
+        raise MbmarlError("mbmarl environments do not render (render_mode must be None)")
+    if "agents" in options:
+        raise MbmarlError("the mbmarl Gymnasium ids are single-agent; for several agents use "
+                          "mbmarl.adapters.pettingzoo.parallel_env(name, agents=N)")
 
 
 class MbmarlEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, name: str = "plume", render_mode=None, **options):
+        _single_agent(render_mode, options)
         self._s = Stepper(make(name, agents=1, **options))
         self.observation_space = self._s.observation_space
         self.action_space = self._s.action_space
@@ -33,8 +48,9 @@ class MbmarlEnv(gym.Env):
         return self._s.reset(seed)[0], {}
 
     def step(self, action):
-        obs, rewards, term, trunc, _ = self._s.step([int(action)])
-        return obs[0], float(rewards[0]), bool(term[0]), bool(trunc[0]), {}
+        a = check_action(action, self._s.env.num_actions)
+        obs, rewards, term, trunc, info = self._s.step([a])
+        return obs[0], float(rewards[0]), bool(term[0]), bool(trunc[0]), agent_infos(info)[0]
 
 
 class MbmarlVectorEnv(gym.vector.VectorEnv):
@@ -47,11 +63,14 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs: int = 8, name: str = "plume", **options):
+    def __init__(self, num_envs: int = 8, name: str = "plume", render_mode=None, **options):
         import jax
 
         from mbmarl import loop
 
+        _single_agent(render_mode, options)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise MbmarlError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         env = make(name, agents=1, **options)
         self._env, self._params, self._loop = env, env.default_params(), loop
         self.num_envs = int(num_envs)
@@ -77,29 +96,41 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         if seed is not None:
             self._keys = jax.vmap(jax.random.PRNGKey)(int(seed) + np.arange(self.num_envs))
         obs, self._state = self._reset(self._next_keys(), self._params)
-        return np.asarray(obs[:, 0]), {}
+        return np.array(obs[:, 0]), {}
 
     def step(self, actions):
         import jax
 
-        acts = np.asarray(actions, np.int32).reshape(self.num_envs, 1)
+        acts = np.asarray(actions)
+        if acts.shape != (self.num_envs,) or acts.dtype.kind not in "iu" or (
+            acts.size and (acts.min() < 0 or acts.max() >= self._env.num_actions)
+        ):
+            raise MbmarlError(f"actions must be {self.num_envs} integers in 0.."
+                              f"{self._env.num_actions - 1}, got shape {acts.shape} dtype "
+                              f"{acts.dtype}")
+        acts = acts.astype(np.int32).reshape(self.num_envs, 1)
         obs, state, rewards, _, info = self._step(
             self._next_keys(), self._state, acts, self._params
         )
-        term, trunc = (x[:, 0] for x in ends(jax.device_get(info)))
+        info = jax.device_get(info)
+        term, trunc = (x[:, 0] for x in ends(info))
         done = term | trunc
-        final = np.asarray(obs[:, 0])
+        final = np.array(obs[:, 0])
         if done.any():
             new_obs, new_state = self._reset(self._next_keys(), self._params)
             state = self._loop.masked(done, new_state, state)
             obs = self._loop.masked(done, new_obs, obs)
         self._state = state
-        infos = {"final_obs": final, "_final_obs": done} if done.any() else {}
-        return np.asarray(obs[:, 0]), np.asarray(rewards[:, 0]), term, trunc, infos
+        success = np.asarray(info["reached"])[:, 0]
+        infos = {"is_success": success, "_is_success": np.ones(self.num_envs, bool)}
+        if done.any():
+            infos |= {"final_obs": final, "_final_obs": done}
+        return np.array(obs[:, 0]), np.asarray(rewards[:, 0]), term, trunc, infos
 
 
 IDS = {"mbmarl/Plume-v0": "plume", "mbmarl/Grid-v0": "grid", "mbmarl/TwoRegion-v0": "two-region"}
 
 for _id, _name in IDS.items():
     if _id not in gym.registry:
-        gym.register(_id, entry_point=MbmarlEnv, kwargs={"name": _name}, disable_env_checker=True)
+        gym.register(_id, entry_point=MbmarlEnv, vector_entry_point=MbmarlVectorEnv,
+                     kwargs={"name": _name}, disable_env_checker=True)

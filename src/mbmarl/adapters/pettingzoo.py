@@ -9,7 +9,11 @@ Agents are ``agent_0 .. agent_{n-1}``; an agent that found the source (or, on th
 it) is terminated, every agent is truncated at ``max_steps``, and a finished agent leaves
 ``env.agents`` (the JAX step keeps it frozen). Observations are the environment's own
 (``(x, y, z, c)`` on a plume field, ``(x, y, v)`` on the grid) as ``Box(0, obs_scale)``; actions
-``Discrete(num_actions)``. ``render()`` is not provided (``render_mode`` must be ``None``): use
+``Discrete(num_actions)``; every live agent needs an action in range (an unknown agent, a missing
+one or an action out of range is refused with :class:`~mbmarl.errors.MbmarlError`; a finished
+agent's action is ignored), and ``infos[agent]["is_success"]`` says whether it found the
+source. With SuperSuit's vector wrappers, add ``supersuit.black_death_v3`` first (it keeps
+finished agents in the arrays). ``render()`` is not provided (``render_mode`` must be ``None``): use
 ``mbmarl field plot`` or :func:`mbmarl.plots.plot_trajectories` on recorded positions.
 """
 
@@ -18,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from mbmarl.adapters.common import Stepper, make
+from mbmarl.adapters.common import Stepper, agent_infos, check_action, make
 from mbmarl.errors import MbmarlError
 
 
@@ -49,18 +53,27 @@ class MbmarlParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             return {}, {}, {}, {}, {}
+        unknown = [k for k in actions if k not in self.possible_agents]
+        if unknown:
+            raise MbmarlError(f"unknown agent(s) {unknown[:3]} (the agents are "
+                              f"{self.possible_agents[0]}..{self.possible_agents[-1]})")
+        missing = [ag for ag in self.agents if ag not in actions]
+        if missing:  # the JAX step needs an action for every live agent: none is guessed
+            raise MbmarlError(f"no action for live agent(s) {missing[:3]}")
         a = np.zeros(len(self.possible_agents), np.int32)
         for i, agent in enumerate(self.possible_agents):
-            if agent in actions and agent in self.agents:
-                a[i] = int(actions[agent])
-        obs, rewards, term, trunc, _ = self._s.step(a)
+            if agent in self.agents:  # a finished agent's action is ignored: it is frozen
+                a[i] = check_action(actions[agent], self._s.env.num_actions,
+                                    f"action of {agent}")
+        obs, rewards, term, trunc, info = self._s.step(a)
+        per = agent_infos(info)
         live = [(i, ag) for i, ag in enumerate(self.possible_agents) if ag in self.agents]
         out = (
             {ag: obs[i] for i, ag in live},
             {ag: float(rewards[i]) for i, ag in live},
             {ag: bool(term[i]) for i, ag in live},
             {ag: bool(trunc[i]) for i, ag in live},
-            {ag: {} for _, ag in live},
+            {ag: per[i] for i, ag in live},
         )
         self.agents = [ag for i, ag in live if not (term[i] or trunc[i])]
         return out
