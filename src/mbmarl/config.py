@@ -14,6 +14,7 @@ Unknown keys and wrong types are errors that name the key.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import tomllib
@@ -88,15 +89,20 @@ def merge(base: dict, path: list[str], value) -> dict:
     return base
 
 
-def build(cls, data: dict, where: str = ""):
-    """Instantiate dataclass ``cls`` from nested ``data`` (missing keys keep defaults)."""
+def build(cls, data: dict, where: str = "", more=(), hidden=()):
+    """Instantiate dataclass ``cls`` from nested ``data`` (missing keys keep defaults). An
+    unknown key is refused naming the nearest valid one; ``more`` are valid names handled
+    elsewhere (the registry's sections), ``hidden`` fields no user sets."""
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in hidden}
     kw = {}
     for key, value in data.items():
         name = f"{where}{key}"
         if key not in fields:
-            raise MbmarlError(f"unknown option {name!r} (valid: {', '.join(fields)})")
+            valid = [*fields, *more]
+            near = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.6)
+            hint = f"did you mean '{where}{near[0]}'? " if near else ""
+            raise MbmarlError(f"unknown option {name!r} ({hint}valid: {', '.join(valid)})")
         kind = hints[key]
         if dataclasses.is_dataclass(kind):
             if not isinstance(value, dict):

@@ -10,10 +10,12 @@ from mbmarl.folders import check_file_out
 
 def cmd_generate(args) -> int:
     from mbmarl.fields import save_field
+    from mbmarl.fields.io import check_field_suffix
     from mbmarl.fields.stats import field_stats
     from mbmarl.fields.synth import PlumeConfig, check_plume_size, generate_plume
 
     check_file_out(args.out, args.overwrite)  # before any work: not a folder, not a file
+    check_field_suffix(args.out)  # the suffix names the format written
     cfg = dataclass_from_args(PlumeConfig, args)
     cfg.validate()
     check_plume_size(cfg)

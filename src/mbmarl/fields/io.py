@@ -57,18 +57,37 @@ def load_field(path: str | os.PathLike) -> Field:
         raise FieldError(f"{path}: too large to load into this machine's memory") from None
 
 
+def check_field_suffix(path) -> str:
+    """The suffix of a field to write (``.npz`` or ``.csv``), or one :class:`FieldError` line."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".npz", ".csv"):
+        raise FieldError(f"{path}: a field is written as .npz or .csv (got "
+                         f"'{suffix or 'no suffix'}'; NetCDF is read, not written)")
+    return suffix
+
+
 def save_field(fld: Field, path: str | os.PathLike, overwrite: bool = True) -> Path:
-    """NPZ with points, c and the generator's metadata; written atomically through a new,
-    unique temporary file (never a name a user's file could have); an existing ``path`` is
-    replaced only with ``overwrite``."""
+    """The format the suffix names: ``.npz`` (points, c and the generator's metadata) or
+    ``.csv`` (``x,y[,z],c``, what :func:`load_field` reads back); any other suffix is refused
+    (a ``.csv`` holding an NPZ would not load). Written atomically through a new, unique
+    temporary file (never a name a user's file could have); an existing ``path`` is replaced
+    only with ``overwrite``."""
     from mbmarl.folders import atomic_file
 
     path = Path(path)
+    suffix = check_field_suffix(path)
     with atomic_file(path, overwrite=overwrite) as tmp, open(tmp, "wb") as fh:
-        # through the handle: np.savez would append .npz to a name without it
-        np.savez_compressed(
-            fh, points=fld.points, c=fld.conc, meta=np.array(json.dumps(fld.meta, default=str))
-        )
+        if suffix == ".csv":
+            names = ["x", "y", "z"][: fld.points.shape[1]] + ["c"]
+            table = np.column_stack([fld.points, fld.conc])
+            np.savetxt(fh, table, delimiter=",", header=",".join(names), comments="",
+                       fmt="%.9g")
+        else:  # through the handle: np.savez would append .npz to a name without it
+            np.savez_compressed(
+                fh, points=fld.points, c=fld.conc,
+                meta=np.array(json.dumps(fld.meta, default=str)),
+            )
     return path
 
 

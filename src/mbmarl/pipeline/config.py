@@ -74,7 +74,8 @@ class RunConfig:
                 sections[name] = C.build(section_cls, value, f"{name}.")
         if "sections" in data:
             raise MbmarlError("unknown option 'sections'")
-        return dataclasses.replace(C.build(cls, data), sections=MappingProxyType(sections))
+        return dataclasses.replace(C.build(cls, data, more=known, hidden=("sections",)),
+                                   sections=MappingProxyType(sections))
 
     def to_dict(self) -> dict:
         """The nested form :meth:`from_dict` reads back (sections at the top level)."""

@@ -16,9 +16,10 @@ from mbmarl.pipeline.folder import RunFolder
 def _cell(values) -> dict:
     vals = np.array([np.nan if v is None else v for v in values], float)
     m, h = mean_ci(vals)
+    n = int((~np.isnan(vals)).sum())
     return {
         "mean": None if np.isnan(m) else float(m),
-        "ci95": None if np.isnan(h) else float(h),
+        "ci95": None if np.isnan(h) or n < 2 else float(h),  # over one seed: undefined
         "per_seed": [None if np.isnan(v) else float(v) for v in vals],
     }
 

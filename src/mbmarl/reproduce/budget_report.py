@@ -155,6 +155,8 @@ def hypotheses(s: dict) -> list[dict]:
 def _fmt(st) -> str:
     if not st or st.get("mean") is None:
         return "-"
+    if st.get("ci95") is None:  # one seed: no CI
+        return f"{st['mean']:.3f} (n {st['n']})"
     return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
 
 

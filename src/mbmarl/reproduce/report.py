@@ -40,7 +40,7 @@ def _stat(values) -> dict:
     if not len(ok):
         return {"mean": None, "ci95": None, "n": 0, "per_seed": [None] * len(v)}
     m, h = mean_ci(ok)
-    return {"mean": float(m), "ci95": float(h), "n": int(len(ok)),
+    return {"mean": float(m), "ci95": float(h) if len(ok) >= 2 else None, "n": int(len(ok)),
             "per_seed": [None if np.isnan(x) else float(x) for x in v]}
 
 
@@ -330,6 +330,8 @@ def _compared(p: dict) -> str:
 def _fmt(st) -> str:
     if not st or st.get("mean") is None:
         return "-"
+    if st.get("ci95") is None:  # one seed: no CI
+        return f"{st['mean']:.3g} (n={st['n']})"
     return f"{st['mean']:.3g} ± {st['ci95']:.2g} (n={st['n']})"
 
 

@@ -1,0 +1,57 @@
+"""What a new user meets first (issue 24): typos answered with the nearest name, a field
+written in the format its suffix names, no confidence interval over one seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbmarl import cli
+from mbmarl.errors import MbmarlError
+from mbmarl.fields import load_field, save_field
+from mbmarl.pipeline import RunConfig
+
+
+@pytest.mark.parametrize("data, near", [
+    ({"selectr": {"hidden": [8]}}, "did you mean 'selector'?"),
+    ({"selector": {"hiden": [8]}}, "did you mean 'selector.hidden'?"),
+    ({"agnets": 2}, "did you mean 'agents'?"),
+])  # fmt: skip
+def test_an_unknown_option_names_the_nearest(data, near):
+    with pytest.raises(MbmarlError, match="unknown option") as exc:
+        RunConfig.from_dict(data)
+    assert near in str(exc.value)
+    assert "sections" not in str(exc.value)  # an internal field, not a user's option
+
+
+def test_the_valid_names_list_the_registry_sections():
+    with pytest.raises(MbmarlError) as exc:
+        RunConfig.from_dict({"zzz": 1})
+    assert "selector" in str(exc.value) and "did you mean" not in str(exc.value)
+
+
+def test_a_field_is_written_as_its_suffix_says(small_field, tmp_path):
+    back = load_field(save_field(small_field, tmp_path / "leak.csv"))
+    np.testing.assert_allclose(back.points, small_field.points, rtol=1e-8)
+    np.testing.assert_allclose(back.conc, small_field.conc, rtol=1e-8)
+    with pytest.raises(MbmarlError, match="written as .npz or .csv"):
+        save_field(small_field, tmp_path / "leak.bin")
+    assert not (tmp_path / "leak.bin").exists()
+
+
+def test_field_generate_refuses_a_suffix_before_any_work(tmp_path, capsys):
+    out = tmp_path / "leak.nc"
+    assert cli.main(["field", "generate", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "NetCDF is read, not written" in err[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_confidence_interval_over_one_seed():
+    from mbmarl.pipeline.report import _cell
+    from mbmarl.reproduce.report import _fmt, _stat
+
+    assert _cell([0.5])["ci95"] is None and _cell([0.5, 0.7])["ci95"] > 0
+    one = _stat([0.5])
+    assert one["ci95"] is None and _fmt(one) == "0.5 (n=1)"
+    assert "±" in _fmt(_stat([0.5, 0.7]))
