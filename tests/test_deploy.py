@@ -272,3 +272,27 @@ def test_a_field_the_bundle_was_not_trained_for_is_refused(bundle_dir, utm_cloud
     with pytest.raises(MbmarlError, match="not the field this bundle was trained for"):
         bundle_env(bundle, utm_cloud_csv[0])
     assert summary(fly(bundle, bundle_env(bundle), 2, 0.5)).keys() >= {"success_rate"}
+
+
+def test_the_runtime_checks_its_inputs_and_returns_ints(bundle_dir):
+    """A NaN reading, a wrong shape or an unknown sender is one BundleError line; one mission's
+    actions are Python ints (issue 24)."""
+    from mbmarl.runtime import Agent, Bundle, BundleError
+
+    bundle = Bundle.load(bundle_dir)
+    n, d = bundle.num_agents, bundle.obs_dim
+    agent = Agent(bundle, 0)
+    first = agent.start(np.zeros((n, d)))
+    assert type(first) is int
+    assert type(agent.decide(np.ones(d))) is int
+    with pytest.raises(BundleError, match="NaN or inf"):
+        agent.decide(np.full(d, np.nan))
+    with pytest.raises(BundleError, match="must have shape"):
+        agent.decide(np.ones(d + 1))
+    with pytest.raises(BundleError, match="sender must be an agent index"):
+        agent.receive(n + 3, np.ones(d))
+    with pytest.raises(BundleError, match="NaN or inf"):
+        agent.start(np.full((n, d), np.inf))
+    batch = Agent(bundle, 0)
+    acts = batch.start(np.zeros((5, n, d)))
+    assert acts.shape == (5,) and acts.dtype == np.int64

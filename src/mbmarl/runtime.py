@@ -431,12 +431,25 @@ class Agent:
         self.rng = rng if rng is not None else np.random.default_rng()
         self.order = (self.index + np.arange(n)) % n  # own state first, then i+1, i+2, ...
 
+    def _state(self, state, what: str):
+        """``state [..., obs_dim]`` as float32, finite, of this agent's batch shape."""
+        x = np.asarray(state, np.float32)
+        want = self.last.shape[:-2] + (self.bundle.obs_dim,)
+        if x.shape != want:
+            raise BundleError(f"{what} must have shape {want}, got {x.shape}")
+        if not np.isfinite(x).all():
+            raise BundleError(f"{what} holds NaN or inf")
+        return x
+
     def start(self, states):
-        """``states [..., n, obs_dim]``: every agent's launch state. Returns the first action."""
+        """``states [..., n, obs_dim]``: every agent's launch state. Returns the first action
+        (a Python int for one mission, an int64 array for a batch)."""
         states = np.asarray(states, np.float32)
         if states.shape[-2:] != (self.bundle.num_agents, self.bundle.obs_dim):
             raise BundleError(f"start states must end in ({self.bundle.num_agents}, "
                               f"{self.bundle.obs_dim}), got {states.shape}")
+        if not np.isfinite(states).all():
+            raise BundleError("start states hold NaN or inf")
         self.last = states.copy()
         self.t = 0
         self.behavior = self._pick()
@@ -444,15 +457,21 @@ class Agent:
 
     def receive(self, sender: int, state, arrived=True) -> None:
         """A message from ``sender``; with a batch, ``arrived [...]`` says where it came."""
+        n = self.bundle.num_agents
+        if isinstance(sender, bool) or not isinstance(sender, int | np.integer) or not (
+            0 <= sender < n
+        ):
+            raise BundleError(f"sender must be an agent index in 0..{n - 1}, got {sender!r}")
         if sender == self.index:
             return
-        state = np.asarray(state, np.float32)
+        state = self._state(state, f"the state received from agent {sender}")
         keep = np.asarray(arrived, bool)[..., None]
         self.last[..., sender, :] = np.where(keep, state, self.last[..., sender, :])
 
     def decide(self, own_state):
-        """The agent's own new reading; returns its next action."""
-        self.last[..., self.index, :] = np.asarray(own_state, np.float32)
+        """The agent's own new reading; returns its next action (a Python int for one mission,
+        an int64 array for a batch)."""
+        self.last[..., self.index, :] = self._state(own_state, "own state")
         self.t += 1
         if self.t % self.interval == 0:
             self.behavior = self._pick()
@@ -471,7 +490,7 @@ class Agent:
     def _act(self, obs):
         b = self.behavior
         if b.ndim == 0:
-            return np.asarray(self.models.behavior(int(b), obs), np.int64)
+            return int(self.models.behavior(int(b), obs))
         out = np.zeros(b.shape, np.int64)
         for k in np.unique(b):
             where = b == k
