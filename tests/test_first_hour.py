@@ -55,3 +55,14 @@ def test_no_confidence_interval_over_one_seed():
     one = _stat([0.5])
     assert one["ci95"] is None and _fmt(one) == "0.5 (n=1)"
     assert "±" in _fmt(_stat([0.5, 0.7]))
+
+
+def test_every_run_and_baseline_option_has_help_text():
+    from mbmarl.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name in ("run", "baseline", "evaluate"):
+        bare = [a.option_strings or [a.dest] for a in sub.choices[name]._actions
+                if not a.help and a.dest != "help"]
+        assert not bare, (name, bare)

@@ -92,15 +92,16 @@ def dataclass_from_args(cls, args, **extra):
 def env_args(p, agents: int | None = None) -> None:
     from mbmarl.envs.registry import ENV_NAMES
 
-    p.add_argument("--env", default="plume", choices=ENV_NAMES)
+    p.add_argument("--env", default="plume", choices=ENV_NAMES, help="the world (default plume)")
     p.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
-    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--max-steps", type=int, default=1000, help="steps per episode (default 1000)")
     p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
     p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
     p.add_argument("--wall", default=None, help="a move out of the box: clip (the paper's "
                    "reading, default) puts the agent on the wall, stay keeps it where it was")
     if agents is not None:
-        p.add_argument("--agents", type=int, default=agents)
+        p.add_argument("--agents", type=int, default=agents,
+                       help=f"number of agents (default {agents})")
 
 
 def env_from_args(args):

@@ -28,6 +28,24 @@ RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
 }
 
 
+FLAG_HELP = {  # what each shortcut sets (the config key, and its default, are in --help too)
+    "name": "the run folder's name under --runs-dir (default: default)",
+    "seeds": "how many seeds, trained together (default 3)",
+    "seed": "the first seed (default 0)",
+    "agents": "number of agents (default 4)",
+    "env": "the world",
+    "field": "a field file for the plume world (.csv, .npz, .nc; default: the built-in one)",
+    "wall": "the plume's rule for a move out of the box (default: the paper's, clip)",
+    "max_steps": "steps per episode (default 1000)",
+    "online_episodes": "online training episodes (default 100; the paper: 2000)",
+    "eval_trials": "evaluation episodes per seed (default 100)",
+    "comm_loss": "message-loss probability p of the link (default 0.5)",
+    "behaviors": "number of behaviors the filter keeps (default 3)",
+    "collect_episodes": "episodes of the collection DQN (default 100)",
+    "switch_interval": "steps between the selector's picks of a behavior (default 10)",
+}
+
+
 def run_flags() -> dict:
     flags = dict(RUN_FLAGS)
     for a in registry.algorithms():
@@ -255,16 +273,16 @@ def add_parsers(sub) -> None:
     from mbmarl.envs.registry import ENV_NAMES
 
     bl = sub.add_parser("baseline", help="model-based searchers")
-    bl.add_argument("searcher", choices=searchers())
-    bl.add_argument("--trials", type=int, default=100)
-    bl.add_argument("--seed", type=int, default=0)
+    bl.add_argument("searcher", choices=searchers(), help="the model-based searcher to run")
+    bl.add_argument("--trials", type=int, default=100, help="episodes (default 100)")
+    bl.add_argument("--seed", type=int, default=0, help="the evaluation stream's seed")
     env_args(bl, agents=1)
     bl.add_argument("--comm-loss", type=float, default=0.5,
                     help="message loss p for searchers that talk (infotaxis)")
     bl.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="an option of the searcher's section, e.g. space_aware=true")
     bl.add_argument("--plot", help="draw trajectories over the field to this file")
-    bl.add_argument("--json", action="store_true")
+    bl.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     bl.set_defaults(func=cmd_baseline)
 
     run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
@@ -278,7 +296,7 @@ def add_parsers(sub) -> None:
         metavar="KEY=VALUE",
         help="override any option, e.g. --set selector.gamma=0.9 (repeatable)",
     )
-    run.add_argument("--runs-dir", default="runs")
+    run.add_argument("--runs-dir", default="runs", help="where run folders go (default: runs)")
     run.add_argument("--overwrite", action="store_true", help="replace an existing run folder")
     run.add_argument("--resume", metavar="NAME", help="continue the killed run NAME")
     run.add_argument(
@@ -290,21 +308,23 @@ def add_parsers(sub) -> None:
     kinds = {"name": str, "env": str, "field": str, "wall": str, "comm_loss": float}
     for a in registry.algorithms():  # a shortcut takes the type of its field
         kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})
-    for flag in run_flags():
+    for flag, key in run_flags().items():
         kw = {"choices": ENV_NAMES} if flag == "env" else {}
+        text = FLAG_HELP.get(flag, f"the option {key} (see docs/ or the section's help)")
         run.add_argument(
-            "--" + flag.replace("_", "-"), type=kinds.get(flag, int), default=None, **kw
+            "--" + flag.replace("_", "-"), type=kinds.get(flag, int), default=None,
+            help=f"{text} [{key}]", **kw
         )
-    run.add_argument("--json", action="store_true")
+    run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     run.set_defaults(func=cmd_run)
 
     ev = sub.add_parser(
         "evaluate", help="evaluate a run folder's trained agents (greedy and with ε on actions)"
     )
-    ev.add_argument("run")
-    ev.add_argument("--trials", type=int, default=100)
+    ev.add_argument("run", help="a run folder")
+    ev.add_argument("--trials", type=int, default=100, help="episodes per seed (default 100)")
     ev.add_argument("--epsilon", type=float, default=None,
                     help="the protocol's exploration on actions (default: the run's "
                     "eval_epsilon, 0.05); 0 evaluates greedy only")
-    ev.add_argument("--json", action="store_true")
+    ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     ev.set_defaults(func=cmd_evaluate)
