@@ -296,3 +296,24 @@ def test_the_runtime_checks_its_inputs_and_returns_ints(bundle_dir):
     batch = Agent(bundle, 0)
     acts = batch.start(np.zeros((5, n, d)))
     assert acts.shape == (5,) and acts.dtype == np.int64
+
+
+def _python_blocks(path):
+    import re
+
+    return re.findall(r"```python\n(.*?)```", path.read_text(), re.S)
+
+
+def test_every_python_block_of_the_readme_and_docs_runs(bundle_dir, tmp_path, monkeypatch):
+    """The README's and docs' Python snippets run as written (issue 24), from a folder holding
+    the bundle they name (a small one: the snippets read its sizes)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    blocks = [b for p in [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+              for b in _python_blocks(p)]
+    assert len(blocks) >= 3
+    (tmp_path / "six-bundle").symlink_to(bundle_dir, target_is_directory=True)
+    monkeypatch.chdir(tmp_path)
+    for code in blocks:
+        exec(compile(code, "<README block>", "exec"), {"__name__": "readme"})
