@@ -317,3 +317,29 @@ def test_every_python_block_of_the_readme_and_docs_runs(bundle_dir, tmp_path, mo
     monkeypatch.chdir(tmp_path)
     for code in blocks:
         exec(compile(code, "<README block>", "exec"), {"__name__": "readme"})
+
+
+def test_a_model_runs_from_its_documented_metadata_alone(bundle_dir):
+    """Plain onnxruntime, names from the model's metadata_props only (issue 24)."""
+    import onnxruntime as ort
+
+    from mbmarl import __version__
+
+    sess = ort.InferenceSession(str(bundle_dir / "behavior_0.onnx"),
+                                providers=["CPUExecutionProvider"])
+    meta = sess.get_modelmeta()
+    props = meta.custom_metadata_map
+    assert meta.producer_name == "mbmarl" and meta.version is not None
+    assert float(props["masking_value"]) == -1e9 and 0 <= float(props["tau"]) <= 1
+    scale = [float(x) for x in props["obs_scale"].split(",")]
+    (name,) = props["inputs"].split(",")
+    outs = props["outputs"].split(",")
+    got = dict(zip(outs, sess.run(outs, {name: np.zeros((2, len(scale)), np.float32)}),
+                   strict=True))
+    assert got["action"].shape == (2,)
+    sel = ort.InferenceSession(str(bundle_dir / "selector_agent_0.onnx"),
+                               providers=["CPUExecutionProvider"])
+    assert "own state first" in sel.get_modelmeta().custom_metadata_map["input_order"]
+    import onnx
+
+    assert onnx.load(str(bundle_dir / "bcq.onnx")).producer_version == __version__

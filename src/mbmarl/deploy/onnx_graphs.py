@@ -46,7 +46,8 @@ class _Graph:
                 h = self.op("Relu", h)
         return h
 
-    def model(self, inputs, outputs: dict, doc: str) -> onnx.ModelProto:
+    def model(self, inputs, outputs: dict, doc: str, props: dict | None = None
+              ) -> onnx.ModelProto:
         nodes = list(self.nodes)
         outs = []
         for name, (src, dtype, shape) in outputs.items():
@@ -57,11 +58,23 @@ class _Graph:
             graph,
             opset_imports=[helper.make_opsetid("", OPSET)],
             producer_name=__name__.split(".")[0],  # the package
+            producer_version=_version(),
             doc_string=doc,
         )
+        # what a plain onnxruntime user needs, readable without our code (metadata_props)
+        meta = {"inputs": ",".join(i.name for i in inputs), "outputs": ",".join(outputs),
+                "input_scaling": "inside the graph (divide by the scale): feed raw observations",
+                **(props or {})}
+        helper.set_model_props(m, {k: str(v) for k, v in meta.items()})
         m.ir_version = 8  # readable by onnxruntime releases back to 1.10
         onnx.checker.check_model(m, full_check=True)
         return m
+
+
+def _version() -> str:
+    from mbmarl import __version__
+
+    return __version__
 
 
 def _np(tree):
@@ -91,7 +104,10 @@ def bcq_model(q: dict, g: dict, tau: float, name: str) -> onnx.ModelProto:
         "q": (masked, TensorProto.FLOAT, ["N", a]),
         "admitted": (ok, TensorProto.BOOL, ["N", a]),
     }
-    return gr.model([obs], outputs, f"BCQ policy (eq. 1), tau={tau}: obs [N, {d}] -> action")
+    props = {"tau": tau, "masking_value": NEG, "obs_scale": ",".join(f"{x:g}" for x in q["scale"]),
+             "action": "argmax of q where admitted (G(a|s) / max G >= tau), first on ties"}
+    return gr.model([obs], outputs, f"BCQ policy (eq. 1), tau={tau}: obs [N, {d}] -> action",
+                    props)
 
 
 def selector_model(params: dict, name: str) -> onnx.ModelProto:
@@ -107,4 +123,7 @@ def selector_model(params: dict, name: str) -> onnx.ModelProto:
         "values": (values, TensorProto.FLOAT, ["N", nb]),
         "behavior": (choice, TensorProto.INT64, ["N"]),
     }
-    return gr.model([inputs], outputs, f"behavior selector: inputs [N, {d}] -> behavior id")
+    props = {"input_order": "own state first, then agents i+1, i+2, ... cyclically",
+             "input_scale": ",".join(f"{x:g}" for x in params["scale"])}
+    return gr.model([inputs], outputs, f"behavior selector: inputs [N, {d}] -> behavior id",
+                    props)
