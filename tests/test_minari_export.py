@@ -160,3 +160,51 @@ def test_failed_export_leaves_nothing(ds, tmp_path):
 def test_import_missing_raises(tmp_path):
     with pytest.raises(MbmarlError, match="no Minari dataset"):
         import_minari("mbmarl/missing-v0", tmp_path)
+
+
+def _grid_dataset(tmp_path):
+    from mbmarl import cli
+    from mbmarl.data import load_dataset
+
+    out = tmp_path / "data"
+    assert cli.main(["collect", "--env", "grid", "--agents", "2", "--max-steps", "10",
+                     "--episodes", "2", "--hidden", "8", "--batch-size", "4",
+                     "--learning-starts", "4", "--out", str(out)]) == 0
+    return load_dataset(out)
+
+
+def test_spaces_dtype_and_env_spec_are_the_adapters(tmp_path, monkeypatch):
+    """Minari's spaces equal the Gymnasium adapter's, actions have the space's dtype, and
+    recover_environment() gives the adapter's environment (issue 24)."""
+    import mbmarl.adapters.gymnasium  # noqa: F401
+
+    ds = _grid_dataset(tmp_path)
+    dataset_id = export_minari(ds, tmp_path / "m")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "m"))
+    data = minari.load_dataset(dataset_id)
+    env = gym.make("mbmarl/Grid-v0", max_steps=10)
+    assert data.observation_space == env.observation_space
+    assert data.action_space == env.action_space
+    ep = next(data.iterate_episodes())
+    assert ep.actions.dtype == data.action_space.dtype == np.int64
+    back = data.recover_environment()
+    assert back.spec.id == "mbmarl/Grid-v0" and back.spec.kwargs["max_steps"] == 10
+    obs, _ = back.reset(seed=0)
+    assert back.observation_space.contains(obs)
+    again = import_minari(dataset_id, tmp_path / "m")
+    assert again.arrays["actions"].dtype == np.int32  # mbmarl's own dtype on the way back
+
+
+def test_overwrite_replaces_only_an_mbmarl_export(ds, tmp_path):
+    first = export_minari(ds, tmp_path)
+    with pytest.raises(MbmarlError, match="--overwrite"):
+        export_minari(ds, tmp_path)
+    assert export_minari(ds, tmp_path, overwrite=True) == first
+    assert len(import_minari(first, tmp_path)) == len(ds)
+    other = tmp_path / "someone" / "else-v0"
+    (other / "data").mkdir(parents=True)
+    (other / "data" / "metadata.json").write_text("{}")
+    with pytest.raises(MbmarlError, match="not a Minari dataset mbmarl wrote"):
+        export_minari(ds, tmp_path, "someone/else-v0", overwrite=True)
+    assert (other / "data" / "metadata.json").read_text() == "{}"
+    assert not list(tmp_path.glob(".mbmarl-minari-*"))

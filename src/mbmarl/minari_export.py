@@ -35,9 +35,15 @@ Minari's schema is single-agent, so a multi-agent collection is stored flattened
   of an episode to be terminal or truncated (``create_dataset_from_buffers`` does not check), so
   an agent-episode that ends with neither flag (which mbmarl collection never writes) is stored
   as it is rather than marked truncated; the round trip stays exact.
-- Spaces: ``observation_space = Box(-inf, inf, (D,), float32)``,
-  ``action_space = Discrete(ds.num_actions)``. No environment spec is stored (the plume
-  environments are not Gymnasium-registered), so ``recover_environment`` is unavailable.
+- Spaces: the Gymnasium adapter's (:mod:`mbmarl.adapters.gymnasium`):
+  ``observation_space = Box(0, obs_scale, (D,), float32)`` (``Box(-inf, inf)`` for a dataset
+  without ``obs_scale`` or with observations outside it), ``action_space =
+  Discrete(ds.num_actions)``; actions are stored as int64, the space's dtype, and come back
+  as mbmarl's int32 on import. The environment spec is the adapter's single-agent id
+  (``mbmarl/Plume-v0``, ``mbmarl/Grid-v0``, ``mbmarl/TwoRegion-v0``) with the dataset's field,
+  step limit and sizes as kwargs, so ``dataset.recover_environment()`` gives one agent's view
+  of the environment the data came from (each Minari episode is one agent's). A dataset whose
+  environment spec is unknown is stored without one.
 - Dataset metadata (the ``metadata.json`` next to ``main_data.hdf5``): ``description`` is a
   human-readable summary; ``algorithm_name`` is ``meta["policy"]`` when present;
   ``mbmarl_format`` is ``"mbmarl.minari"`` and ``mbmarl_layout`` is ``1``; ``mbmarl_meta`` holds
@@ -155,7 +161,7 @@ def _episode_buffers(ds: Dataset) -> tuple[list[EpisodeBuffer], list[dict]]:
         buffers.append(
             EpisodeBuffer(
                 observations=np.concatenate([obs, nxt[-1:]]),
-                actions=a["actions"][sl].copy(),
+                actions=a["actions"][sl].astype(np.int64),  # Discrete's dtype
                 rewards=a["rewards"][sl].copy(),
                 terminations=a["terminals"][sl].copy(),
                 truncations=a["truncations"][sl].copy(),
@@ -199,11 +205,51 @@ def _description(ds: Dataset) -> str:
     )
 
 
-def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
+def _spaces(ds: Dataset):
+    obs = ds.arrays["obs"]
+    scale = ds.meta.get("obs_scale")
+    low, high = np.full(ds.obs_dim, -np.inf, np.float32), np.full(ds.obs_dim, np.inf, np.float32)
+    if scale is not None:
+        s = np.asarray(scale, np.float32)
+        both = np.concatenate([obs, ds.arrays["next_obs"]])
+        if (both >= 0).all() and (both <= s).all():
+            low, high = np.zeros(ds.obs_dim, np.float32), s
+    return gym.spaces.Box(low, high, (ds.obs_dim,), np.float32), gym.spaces.Discrete(
+        ds.num_actions)
+
+
+def _env_spec(ds: Dataset):
+    """The Gymnasium adapter's spec for the dataset's environment (``None``: unknown)."""
+    import dataclasses
+
+    import mbmarl.adapters.gymnasium  # noqa: F401  (registers the ids)
+
+    spec = ds.meta.get("env_spec")
+    if not isinstance(spec, dict) or not isinstance(spec.get("env"), str):
+        return None
+    name = spec["env"]
+    kwargs = {"max_steps": spec.get("max_steps", 1000)}
+    for k in ("field", "step_size", "detection_range"):
+        if spec.get(k) is not None:
+            kwargs[k] = spec[k]
+    if name.startswith("two-region-"):
+        gym_id, kwargs["scenario"] = "mbmarl/TwoRegion-v0", name.removeprefix("two-region-")
+    else:
+        gym_id = {"plume": "mbmarl/Plume-v0", "grid": "mbmarl/Grid-v0"}.get(name)
+    if gym_id is None:
+        return None
+    base = gym.spec(gym_id)
+    return dataclasses.replace(base, kwargs={**base.kwargs, **kwargs})
+
+
+def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
+                  overwrite: bool = False) -> str:
     """Write ``ds`` as Minari dataset ``dataset_id`` under the root folder ``out_dir``.
 
     Returns the dataset id; load it with ``minari.load_dataset(id)`` when
-    ``MINARI_DATASETS_PATH=out_dir``. See the module docstring for the layout.
+    ``MINARI_DATASETS_PATH=out_dir``. See the module docstring for the layout. With
+    ``overwrite`` an existing mbmarl export of the same id is replaced (only once the new one
+    is complete); a Minari dataset that mbmarl did not write is never replaced.
     """
     dataset_id = check_dataset_id(default_dataset_id(ds.meta) if dataset_id is None else dataset_id)
     if len(ds) == 0:
@@ -218,8 +264,11 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
     if out.exists() and not out.is_dir():
         raise MbmarlError(f"{out}: not a folder")
     target = out / dataset_id
-    if target.exists():
-        raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists")
+    if target.exists() and not overwrite:
+        raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists (--overwrite "
+                          "replaces an mbmarl export)")
+    if target.exists() or target.is_symlink():
+        _check_ours(target, dataset_id)
     meta_json = json.dumps(ds.meta, default=_jsonable)
     extra = _encode_extra(a)
     buffers, ep_meta = _episode_buffers(ds)
@@ -232,11 +281,13 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
         with _datasets_root(tmp), warnings.catch_warnings():
             # Minari warns for every unset optional field (author, code_permalink, ...).
             warnings.filterwarnings("ignore", category=UserWarning, module=r"minari(\.|$)")
+            obs_space, act_space = _spaces(ds)
             mds = minari.create_dataset_from_buffers(
                 dataset_id,
                 buffers,
-                observation_space=gym.spaces.Box(-np.inf, np.inf, (ds.obs_dim,), np.float32),
-                action_space=gym.spaces.Discrete(n_actions),
+                env=_env_spec(ds),
+                observation_space=obs_space,
+                action_space=act_space,
                 algorithm_name=str(ds.meta.get("policy", "unknown")),
                 description=_description(ds),
                 jpeg_encoding=False,
@@ -250,7 +301,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
                     "mbmarl_arrays": extra,
                 }
             )
-        _move_into_place(tmp, out, dataset_id)
+        _move_into_place(tmp, out, dataset_id, replace=overwrite)
     except MbmarlError:
         raise
     except Exception as exc:  # h5py, OS and Minari errors come in many types
@@ -265,7 +316,19 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None) -> str:
     return dataset_id
 
 
-def _move_into_place(tmp: Path, out: Path, dataset_id: str) -> None:
+def _check_ours(target: Path, dataset_id: str) -> None:
+    """Refuse to replace anything but a Minari dataset that mbmarl wrote."""
+    meta = target / "data" / "metadata.json"
+    try:
+        doc = json.loads(meta.read_text()) if meta.is_file() and not target.is_symlink() else {}
+    except (OSError, ValueError):
+        doc = {}
+    if doc.get("mbmarl_format") != FORMAT:
+        raise MbmarlError(f"{target}: not a Minari dataset mbmarl wrote; --overwrite refused "
+                          "(it is left as it was)")
+
+
+def _move_into_place(tmp: Path, out: Path, dataset_id: str, replace: bool = False) -> None:
     """Create missing namespace folders (with Minari's metadata file), then rename the dataset."""
     namespace = parse_dataset_id(dataset_id)[0]
     parts = namespace.split("/") if namespace else []
@@ -283,8 +346,14 @@ def _move_into_place(tmp: Path, out: Path, dataset_id: str) -> None:
             if not (dst / _NAMESPACE_FILE).exists() and src_meta.exists():
                 shutil.copyfile(src_meta, dst / _NAMESPACE_FILE)
         target = out / dataset_id
-        if target.exists():
+        if target.exists() and not replace:
             raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists")
+        if target.exists():  # checked as ours before any work; swapped in, then the old removed
+            old = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-old-", dir=out))
+            os.rename(target, old / "d")
+            os.rename(tmp / dataset_id, target)
+            shutil.rmtree(old, ignore_errors=True)
+            return
         os.rename(tmp / dataset_id, target)
     except BaseException:
         for d in reversed(created):

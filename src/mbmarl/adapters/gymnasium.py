@@ -132,5 +132,7 @@ IDS = {"mbmarl/Plume-v0": "plume", "mbmarl/Grid-v0": "grid", "mbmarl/TwoRegion-v
 
 for _id, _name in IDS.items():
     if _id not in gym.registry:
-        gym.register(_id, entry_point=MbmarlEnv, vector_entry_point=MbmarlVectorEnv,
+        # entry points by name, so a spec serialises (Minari stores it)
+        gym.register(_id, entry_point=f"{__name__}:MbmarlEnv",
+                     vector_entry_point=f"{__name__}:MbmarlVectorEnv",
                      kwargs={"name": _name}, disable_env_checker=True)

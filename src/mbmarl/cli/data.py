@@ -104,7 +104,7 @@ def cmd_export_minari(args) -> int:
     from mbmarl.minari_export import export_minari
 
     ds = load_dataset(args.dataset)
-    dataset_id = export_minari(ds, args.out, args.id)
+    dataset_id = export_minari(ds, args.out, args.id, overwrite=args.overwrite)
     out = {
         "dataset_id": dataset_id,
         "root": str(args.out),
@@ -174,6 +174,8 @@ def add_parsers(sub) -> None:
     emin.add_argument("--dataset", required=True)
     emin.add_argument("--out", required=True, help="Minari root folder")
     emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
+    emin.add_argument("--overwrite", action="store_true",
+                      help="replace an earlier mbmarl export of the same id")
     emin.add_argument("--json", action="store_true")
     emin.set_defaults(func=cmd_export_minari)
     deploy.add_export_parser(esub)
