@@ -214,7 +214,7 @@ def test_cli_simulate_and_bench_deploy(bundle_dir, capsys):
     rc = cli.main(["deploy", "simulate", str(bundle_dir), "--missions", "5", "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["trials"] == 5 and 0 <= out["agent_success_rate"] <= 1
+    assert out["missions"] == out["trials"] == 5 and 0 <= out["agent_success_rate"] <= 1
     assert out["comm_loss"] == 0.5 and out["switch_interval"] == INTERVAL
     rc = cli.main(["bench", "deploy", str(bundle_dir), "--missions", "4", "--timing-missions",
                    "1", "--json"])

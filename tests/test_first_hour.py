@@ -66,3 +66,48 @@ def test_every_run_and_baseline_option_has_help_text():
         bare = [a.option_strings or [a.dest] for a in sub.choices[name]._actions
                 if not a.help and a.dest != "help"]
         assert not bare, (name, bare)
+
+
+def test_tables_are_not_cut_when_stdout_is_not_a_terminal(capsys):
+    from mbmarl.cli.common import table
+
+    long = "x" * 150
+    table("t", [("quantity " + long, 1.0)])
+    assert long in capsys.readouterr().out  # rich cuts at 80 columns without a terminal
+
+
+def test_curve_figures_say_they_are_smoothed(tmp_path, monkeypatch):
+    import matplotlib.axes
+
+    from mbmarl.plots import plot_curves
+
+    labels = []
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_ylabel",
+                        lambda self, text, *a, **k: labels.append(text))
+    plot_curves({"a": [np.arange(30.0)]}, tmp_path / "c.png", "reward", "t", window=10)
+    assert labels == ["reward\n(10-episode moving average)"]
+
+
+def test_the_smoke_preset_is_a_valid_tiny_run_and_leaves_the_paper_preset_alone():
+    from mbmarl.presets import preset_values
+
+    cfg = RunConfig.from_dict(preset_values("smoke"))
+    cfg.validate()
+    assert cfg.agents == 2 and cfg.max_steps == 50 and cfg.seeds == 1
+    assert preset_values("paper") == {}  # the paper's values are the defaults, untouched
+
+
+def test_the_command_keeps_a_compilation_cache_unless_told_not_to(monkeypatch, tmp_path):
+
+    import mbmarl.cli as cli_mod
+
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    cli_mod._compile_cache()
+    import os
+
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "mbmarl" / "jax")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+    monkeypatch.setenv("MBMARL_COMPILE_CACHE", "0")
+    cli_mod._compile_cache()
+    assert "JAX_COMPILATION_CACHE_DIR" not in os.environ

@@ -170,7 +170,7 @@ def plot_curves(curves: dict, out, ylabel: str, title: str, window: int = 10):
         ax.plot(x, mean, label=label)
         ax.fill_between(x, mean - half, mean + half, alpha=0.2)
     ax.set_xlabel("episode")
-    ax.set_ylabel(ylabel)
+    ax.set_ylabel(f"{ylabel}\n({window}-episode moving average)" if window > 1 else ylabel)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)

@@ -28,6 +28,21 @@ PRESETS: dict[str, Preset] = {
     "robust": Preset({"offline": {"noise_scale": 0.1, "filter": "top", "score": "success"}},
                      "ours: R&ESN noise scale 0.1, the filter keeps the n most successful pool "
                      "models (the science study's best noise and filter, combined)"),
+    # ours: the whole pipeline in seconds of work after compiling, to see that it runs (the
+    # numbers mean nothing): 2 agents, 50-step episodes, tiny networks, one seed
+    "smoke": Preset({"agents": 2, "max_steps": 50, "seeds": 1, "online_episodes": 4,
+                     "eval_trials": 4, "chunk": 2, "checkpoint_every": 2,
+                     "collect": {"episodes": 4, "hidden": [16], "batch_size": 8,
+                                 "learning_starts": 16},
+                     "offline": {"pool_size": 4, "replicas": 2, "resn_every": 1,
+                                 "eval_episodes": 2, "test_states": 50, "bcq_eval_episodes": 2,
+                                 "bcq": {"hidden": [16], "batch_size": 16}},
+                     "selector": {"hidden": [16], "batch_size": 8},
+                     "maac": {"actor_hidden": [8], "critic_hidden": [8, 8],
+                              "learning_starts": 8, "batch_size": 8, "train_every": 2},
+                     "reinforce": {"hidden": 16}},
+                    "ours, not a method: the whole pipeline on tiny settings in seconds of work "
+                    "after compiling (the numbers mean nothing)"),
 }
 
 

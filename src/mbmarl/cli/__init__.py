@@ -12,10 +12,24 @@ import os
 import signal
 import sys
 
-from mbmarl import interrupts
-from mbmarl.cli import bench, data, deploy, fields, reproduce, run
-from mbmarl.cli.common import ScriptParser
-from mbmarl.errors import MbmarlError
+
+def _compile_cache() -> None:
+    """XLA's persistent compilation cache for the command (a second run of the same settings
+    skips most compiling): ``$XDG_CACHE_HOME/mbmarl/jax`` (default ``~/.cache``), unless
+    ``JAX_COMPILATION_CACHE_DIR`` names another or ``MBMARL_COMPILE_CACHE=0``. Set before JAX
+    loads."""
+    if os.environ.get("MBMARL_COMPILE_CACHE", "1") == "0":
+        return
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(base, "mbmarl", "jax"))
+
+
+_compile_cache()
+
+from mbmarl import interrupts  # noqa: E402
+from mbmarl.cli import bench, data, deploy, fields, reproduce, run  # noqa: E402
+from mbmarl.cli.common import ScriptParser  # noqa: E402
+from mbmarl.errors import MbmarlError  # noqa: E402
 
 # what the machine, not the input, can make fail at any write: reported, not a traceback
 SYSTEM_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,

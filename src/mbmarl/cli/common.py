@@ -47,8 +47,17 @@ def log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def table(title: str, rows: list[tuple[str, object]]) -> None:
+def console():
+    """rich's console, at the terminal's width, or wide enough for any of our tables when
+    stdout is a file or a pipe (rich would otherwise cut them at 80 columns)."""
+    import sys
+
     from rich.console import Console
+
+    return Console() if sys.stdout.isatty() else Console(width=240)
+
+
+def table(title: str, rows: list[tuple[str, object]]) -> None:
     from rich.table import Table
 
     t = Table(title=title)
@@ -56,7 +65,7 @@ def table(title: str, rows: list[tuple[str, object]]) -> None:
     t.add_column("value", justify="right")
     for k, v in rows:
         t.add_row(k, f"{v:.4g}" if isinstance(v, float) else str(v))
-    Console().print(t)
+    console().print(t)
 
 
 def dataclass_args(p: argparse.ArgumentParser, cls, title: str, skip=()) -> None:

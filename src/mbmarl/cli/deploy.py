@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mbmarl.cli.common import emit, log, table
+from mbmarl.cli.common import console, emit, log, table
 from mbmarl.errors import MbmarlError
 
 
@@ -79,7 +79,6 @@ def cmd_bench_deploy(args) -> int:
                        args.timing_missions, args.field, log=log)
 
     def human(s):
-        from rich.console import Console
         from rich.table import Table
 
         t = Table(title=f"bench deploy: {s['missions']} missions, {s['agents']} agents, "
@@ -91,7 +90,7 @@ def cmd_bench_deploy(args) -> int:
             ok = f"{r['successes']}/{r['trials']}" if "successes" in r else "-"
             us = f"{r['decision_us']:.1f}" if "decision_us" in r else "-"
             t.add_row(r["runtime"], ok, us, f"{r['mission_s']:.4f}")
-        Console().print(t)
+        console().print(t)
 
     emit(args, out, human)
     return 0

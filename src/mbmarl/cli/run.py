@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
-from mbmarl.cli.common import emit, env_args, env_from_args, log, table
+from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
 from mbmarl.errors import MbmarlError
 from mbmarl.folders import check_writable
 from mbmarl.limits import check_memory, rows_bytes, trials_bytes
@@ -90,7 +90,6 @@ def _fmt(cell) -> str:
 
 
 def results_table(summary: dict, title: str) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     t = Table(title=title)
@@ -114,7 +113,7 @@ def results_table(summary: dict, title: str) -> None:
         if eps:
             cells += [_fmt(wild.get("success_rate")), _fmt(wild.get("agent_success_rate"))]
         t.add_row(*cells)
-    Console().print(t)
+    console().print(t)
 
 
 def cmd_run(args) -> int:

@@ -215,12 +215,14 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
 
 
 def summary(m: Missions) -> dict:
-    """The keys of ``mbmarl baseline``: any-agent and per-agent success, steps to the source
-    of the first successful agent (mean and median over successful missions)."""
+    """The keys of ``mbmarl baseline`` (``trials``, kept for that) and ``missions`` (the same
+    count, by its name here): any-agent and per-agent success, steps to the source of the
+    first successful agent (mean and median over successful missions)."""
     any_ok = m.success.any(axis=1)
     first = np.where(m.success, m.steps, np.iinfo(np.int32).max).min(axis=1)[any_ok]
     agent_steps = np.maximum(m.steps.sum(axis=1), 1)
     return {
+        "missions": int(len(any_ok)),
         "trials": int(len(any_ok)),
         "successes": int(any_ok.sum()),
         "success_rate": float(any_ok.mean()),

@@ -107,13 +107,16 @@ FIELDS = {  # the default field and two it was not tuned on (results/science/fie
 }
 
 
+FIELD_PRESETS = ("paper", "robust")  # the methods' presets ("smoke" only checks the machinery)
+
+
 def fields(scale, seeds):
     """Every preset (the paper's and ours) unchanged on every field."""
-    from mbmarl.presets import PRESETS, preset_values
+    from mbmarl.presets import preset_values
 
     out = {}
     for label, path in FIELDS.items():
-        for name in PRESETS:
+        for name in FIELD_PRESETS:
             more = {"field": path} if path else {}
             out[f"{name} @ {label}"] = _cells(scale, seeds, **{**preset_values(name), **more})
     return out
