@@ -208,10 +208,17 @@ def test_field_generate_overwrite_semantics_kept(cwd, capsys):
     assert sorted(p.name for p in cwd.iterdir()) == ["f.npz"]
 
 
-def test_field_generate_without_npz_suffix_writes_that_name(cwd, capsys):
-    assert cli.main(["field", "generate", "--out", "plain", *SMALL_PLUME]) == 0
-    assert sorted(p.name for p in cwd.iterdir()) == ["plain"]
-    assert np.load(cwd / "plain")["c"].size > 0
+def test_field_generate_writes_the_format_its_suffix_names(cwd, capsys):
+    """No suffix is refused before work (it used to write an NPZ that no reader takes); .csv
+    is written as CSV, never an NPZ under a .csv name (issue 24)."""
+    assert cli.main(["field", "generate", "--out", "plain", *SMALL_PLUME]) == 2
+    assert "written as .npz or .csv" in capsys.readouterr().err
+    assert list(cwd.iterdir()) == []
+    assert cli.main(["field", "generate", "--out", "leak.csv", *SMALL_PLUME]) == 0
+    assert (cwd / "leak.csv").read_text().startswith("x,y,z,c\n")
+    from mbmarl.fields import load_field
+
+    assert load_field(cwd / "leak.csv").n > 0
 
 
 @pytest.mark.parametrize("overwrite", [[], ["--overwrite"]], ids=["plain", "overwrite"])

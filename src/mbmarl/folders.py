@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -240,9 +241,22 @@ def dumps(obj, **kw) -> str:
 
 
 def write_json(path, obj) -> None:
+    """``obj`` as strict JSON at ``path``, atomically: a signal during the write (a resumed
+    run rewrites its config.json first thing) leaves the old file or the new, never an empty
+    one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(dumps(obj, indent=2))
+    text = dumps(obj, indent=2)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.part-", dir=path.parent)
+    try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the file is not
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def read_json_dict(path, fmt: str, what: str) -> dict:
