@@ -95,7 +95,7 @@ def results_table(summary: dict, title: str) -> None:
     t = Table(title=title)
     eps = summary.get("eval_epsilon") or 0
     cols = ["algorithm", "final avg reward", "success (any)", "success (per agent)",
-            "mean steps", "revisits"]
+            "mean steps (successes)", "steps (failures at limit)", "revisits"]
     if eps:
         cols += [f"ε {eps}: any", f"ε {eps}: per agent"]
     for col in cols:
@@ -108,6 +108,7 @@ def results_table(summary: dict, title: str) -> None:
             _fmt(row.get("success_rate")),
             _fmt(row.get("agent_success_rate")),
             _fmt(row.get("mean_steps")),
+            _fmt(row.get("first_censored_steps")),
             _fmt(row.get("revisit_fraction")),
         ]
         if eps:
