@@ -138,8 +138,8 @@ def test_summarize_counts_any_agent_and_first_success():
 
 
 def test_readme_calibration_numbers_hold(default_fld, capsys):
-    """The README's calibration of the default field, pinned (regenerating the field or
-    changing the searcher or the evaluation stream must update the README too)."""
+    """The calibration of the default field in docs/worlds.md, pinned (regenerating the field or
+    changing the searcher or the evaluation stream must update that page too)."""
     from mbmarl import cli
     from mbmarl.fields.stats import field_stats
 

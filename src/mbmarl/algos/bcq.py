@@ -18,7 +18,7 @@ implementation's 1e-2 regularizer). The target network is loaded from Q every 10
 paper gives no value for BCQ). Both defaults were chosen on measurements: with the squared loss
 and a sync every 100 updates, Q-values grew to several hundred and greedy policies pushed into
 the walls (mean return -10 to -50, <= 10 % success on a 100-episode DQN data set); with Huber and
-1000, the same data gave +10 to +70 and up to 45 % success (see the README).
+1000, the same data gave +10 to +70 and up to 45 % success (see docs/pipeline.md).
 Training is compiled per epoch (one ``lax.scan`` over the shuffled batches of the whole data set:
 "for each epoch, we train the whole data set D once").
 """

@@ -4,7 +4,7 @@ State of an agent: the index of the field point it sits on. Observation: (x, y, 
 point, x/y/z in the field's units measured from the field's lower corner (so float32 keeps full
 precision for offset coordinates such as UTM metres).
 
-Choices the paper leaves open (also in the README):
+Choices the paper leaves open (also in docs/worlds.md):
 - moves are +-step along each axis the field extends along (6 in 3D, 4 on a flat field),
   ``step_size`` defaults to the field spacing (median nearest-neighbour distance);
 - after a move the agent snaps to the nearest field point (O(1) lookup table, see fields.field);
