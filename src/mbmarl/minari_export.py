@@ -222,7 +222,7 @@ def _env_spec(ds: Dataset):
     """The Gymnasium adapter's spec for the dataset's environment (``None``: unknown)."""
     import dataclasses
 
-    import mbmarl.adapters.gymnasium  # noqa: F401  (registers the ids)
+    from mbmarl.adapters.gymnasium import IDS  # importing it registers the ids
 
     spec = ds.meta.get("env_spec")
     if not isinstance(spec, dict) or not isinstance(spec.get("env"), str):
@@ -233,9 +233,8 @@ def _env_spec(ds: Dataset):
         if spec.get(k) is not None:
             kwargs[k] = spec[k]
     if name.startswith("two-region-"):
-        gym_id, kwargs["scenario"] = "mbmarl/TwoRegion-v0", name.removeprefix("two-region-")
-    else:
-        gym_id = {"plume": "mbmarl/Plume-v0", "grid": "mbmarl/Grid-v0"}.get(name)
+        name, kwargs["scenario"] = "two-region", name.removeprefix("two-region-")
+    gym_id = {env: i for i, env in IDS.items()}.get(name)
     if gym_id is None:
         return None
     base = gym.spec(gym_id)

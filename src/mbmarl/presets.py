@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from mbmarl.algos.registry import BCQ, MAAC, REINFORCE
 from mbmarl.errors import MbmarlError
 
 
@@ -36,11 +37,11 @@ PRESETS: dict[str, Preset] = {
                                  "learning_starts": 16},
                      "offline": {"pool_size": 4, "replicas": 2, "resn_every": 1,
                                  "eval_episodes": 2, "test_states": 50, "bcq_eval_episodes": 2,
-                                 "bcq": {"hidden": [16], "batch_size": 16}},
+                                 BCQ: {"hidden": [16], "batch_size": 16}},
                      "selector": {"hidden": [16], "batch_size": 8},
-                     "maac": {"actor_hidden": [8], "critic_hidden": [8, 8],
+                     MAAC: {"actor_hidden": [8], "critic_hidden": [8, 8],
                               "learning_starts": 8, "batch_size": 8, "train_every": 2},
-                     "reinforce": {"hidden": 16}},
+                     REINFORCE: {"hidden": 16}},
                     "ours, not a method: the whole pipeline on tiny settings in seconds of work "
                     "after compiling (the numbers mean nothing)"),
 }

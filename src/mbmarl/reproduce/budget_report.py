@@ -164,6 +164,15 @@ def _p(x) -> str:
     return "-" if x is None else f"{x:.2g}"
 
 
+def _band(ax, label, table, stat):
+    """Mean and 95 % band of ``stat(table[episodes])`` over the table's budgets."""
+    eps = sorted(k for k in table if isinstance(k, int))
+    m = np.array([stat(table[e])["mean"] or np.nan for e in eps])
+    h = np.array([stat(table[e])["ci95"] or 0 for e in eps])
+    ax.plot(eps, m, "o-", label=label)
+    ax.fill_between(eps, m - h, m + h, alpha=0.2)
+
+
 def _figure(s: dict, out):
     import matplotlib
 
@@ -182,11 +191,7 @@ def _figure(s: dict, out):
                 ax.axhline(st["mean"], ls="--", lw=1, label=f"{algo} (no online training)",
                            color=f"C{list(s['controllers']).index(algo)}")
                 continue
-            eps = sorted(table)
-            m = np.array([table[e][proto]["agent_success_rate"]["mean"] or np.nan for e in eps])
-            h = np.array([table[e][proto]["agent_success_rate"]["ci95"] or 0 for e in eps])
-            ax.plot(eps, m, "o-", label=algo)
-            ax.fill_between(eps, m - h, m + h, alpha=0.2)
+            _band(ax, algo, table, lambda st, proto=proto: st[proto]["agent_success_rate"])
         ax.set_xscale("log")
         ax.set_xlim(*lims)
         ax.set_xlabel("online episodes")
@@ -194,13 +199,8 @@ def _figure(s: dict, out):
         ax.set_title(proto)
     ax = axes[2]
     for algo, table in s["controllers"].items():
-        eps = sorted(k for k in table if isinstance(k, int))
-        if not eps:
-            continue
-        m = np.array([table[e]["final_avg_reward"]["mean"] or np.nan for e in eps])
-        h = np.array([table[e]["final_avg_reward"]["ci95"] or 0 for e in eps])
-        ax.plot(eps, m, "o-", label=algo)
-        ax.fill_between(eps, m - h, m + h, alpha=0.2)
+        if any(isinstance(k, int) for k in table):
+            _band(ax, algo, table, lambda st: st["final_avg_reward"])
     ax.set_xscale("log")
     ax.set_xlim(*lims)
     ax.set_xlabel("online episodes")
