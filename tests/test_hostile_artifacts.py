@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import one_error_line, snapshot
 
 from mbmarl import bounded, cli, limits
 from mbmarl.reproduce import cells as cells_mod
@@ -35,18 +36,6 @@ def made(tmp_path_factory):
     return root
 
 
-def snapshot(folder: Path) -> dict:
-    return {
-        str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns, p.is_dir())
-        for p in sorted(folder.rglob("*"))
-    }
-
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("mbmarl: error:"), err
-    assert "Traceback" not in err[0]
-    return err[0]
 
 
 def _npz(path: Path, edit):
@@ -190,7 +179,7 @@ def test_the_untampered_artifacts_load(made):
 
 
 @pytest.mark.parametrize("only", [",", " ", "", " , ,"])
-def test_an_empty_only_is_refused(only, tmp_path, capsys):
+def test_an_empty_only_isrefused(only, tmp_path, capsys):
     out = tmp_path / "x"
     assert cli.main(["reproduce", "--only", only, "--out", str(out)]) == 2
     assert "--only names no experiment" in one_error_line(capsys)
@@ -198,7 +187,7 @@ def test_an_empty_only_is_refused(only, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("key", ["../evil", "a/b", ".hidden", "", "x" * 300])
-def test_an_unsafe_cell_key_is_refused(key, tmp_path, monkeypatch, capsys):
+def test_an_unsafe_cell_key_isrefused(key, tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(cells_mod.Cell, "key", property(lambda self: key))
     out = tmp_path / "x"
     assert cli.main(["reproduce", "--scale", "smoke", "--only", "fig10", "--out", str(out)]) == 2

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import onnx
 import pytest
+from hostile import refused
 
 from mbmarl import cli
 from mbmarl.behaviors import BehaviorSet, save_behaviors
@@ -30,13 +31,6 @@ from mbmarl.runtime import bundle_hash
 
 AGENTS, BEHAVIORS = 2, 2
 
-
-def snapshot(folder: Path) -> dict:
-    """Every entry under ``folder`` (links as links): size, mtime, whether a folder."""
-    return {
-        str(p.relative_to(folder)): (p.lstat().st_size, p.lstat().st_mtime_ns, p.is_dir())
-        for p in sorted(folder.rglob("*"))
-    }
 
 
 @pytest.fixture(scope="module")
@@ -86,19 +80,6 @@ def _edit(bundle: Path, edit) -> None:
     (bundle / "bundle.json").write_text(json.dumps(meta))
 
 
-def _refused(argv, folder: Path, capsys, *needles) -> str:
-    before = snapshot(folder)
-    rc = cli.main(argv)
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert rc == 2, captured.err
-    assert len(lines) == 1 and lines[0].startswith("mbmarl: error:"), lines
-    assert "Traceback" not in captured.err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    assert snapshot(folder) == before
-    return lines[0]
-
 
 SIM_ORT = ["deploy", "simulate", "b", "--missions", "2", "--backend", "onnxruntime"]
 
@@ -108,23 +89,23 @@ def test_a_valid_bundle_still_flies(work, capsys):
     assert json.loads(capsys.readouterr().out)["trials"] == 2
 
 
-def test_model_at_an_absolute_path_is_refused(work, capsys):
+def test_model_at_an_absolute_path_isrefused(work, capsys):
     evil = work / "evil.onnx"
     shutil.copy(work / "b" / "behavior_0.onnx", evil)  # a working model: the old bug ran it
     _edit(work / "b", lambda m: m["models"].update(behaviors=[str(evil), "behavior_1.onnx"]))
-    _refused(SIM_ORT, work, capsys, "not in the bundle's verified file list", "bundle.json")
+    refused(SIM_ORT, work, capsys, "not in the bundle's verified file list", "bundle.json")
 
 
-def test_model_outside_by_dotdot_is_refused(work, capsys):
+def test_model_outside_by_dotdot_isrefused(work, capsys):
     shutil.copy(work / "b" / "behavior_0.onnx", work / "x.onnx")
     _edit(work / "b", lambda m: m["models"].update(behaviors=["../x.onnx", "behavior_1.onnx"]))
-    _refused(SIM_ORT, work, capsys, "not in the bundle's verified file list")
+    refused(SIM_ORT, work, capsys, "not in the bundle's verified file list")
 
 
-def test_model_inside_but_not_listed_is_refused(work, capsys):
+def test_model_inside_but_not_listed_isrefused(work, capsys):
     shutil.copy(work / "b" / "behavior_0.onnx", work / "b" / "extra.onnx")
     _edit(work / "b", lambda m: m["models"].update(behaviors=["extra.onnx", "behavior_1.onnx"]))
-    _refused(SIM_ORT, work, capsys, "extra.onnx", "not in the bundle's verified file list")
+    refused(SIM_ORT, work, capsys, "extra.onnx", "not in the bundle's verified file list")
 
 
 @pytest.mark.parametrize("name", ["../outside.onnx", "/ABS/outside.onnx", "sub/../../outside.onnx"])
@@ -151,7 +132,7 @@ def test_files_entry_outside_the_bundle_is_refused_alike(work, capsys, name):
         _edit(work / "b", point_at(digest))
         if state == "missing":
             outside.unlink()
-        line = _refused(SIM_ORT, work, capsys, "is not a file of this bundle")
+        line = refused(SIM_ORT, work, capsys, "is not a file of this bundle")
         lines.append(line)
         if state == "missing":
             shutil.copy(work / "b" / "behavior_0.onnx", outside)
@@ -165,24 +146,24 @@ def test_member_that_links_out_of_the_bundle_is_refused_alike(work, capsys):
     (work / "b" / "link.onnx").symlink_to(outside)
     _edit(work / "b", lambda m: (m["files"].update({"link.onnx": _sha(outside)}),
                                  m["models"]["behaviors"].__setitem__(0, "link.onnx")))
-    there = _refused(SIM_ORT, work, capsys, "'link.onnx' is not a file of this bundle")
+    there = refused(SIM_ORT, work, capsys, "'link.onnx' is not a file of this bundle")
     outside.unlink()  # a dangling link: the same line
-    assert _refused(SIM_ORT, work, capsys) == there
+    assert refused(SIM_ORT, work, capsys) == there
 
 
-def test_bundle_json_that_links_out_is_refused(work, capsys):
+def test_bundle_json_that_links_out_isrefused(work, capsys):
     real = work / "elsewhere.json"
     shutil.move(work / "b" / "bundle.json", real)
     (work / "b" / "bundle.json").symlink_to(real)
-    _refused(SIM_ORT, work, capsys, "is not a file of this bundle")
+    refused(SIM_ORT, work, capsys, "is not a file of this bundle")
 
 
 def test_legal_missing_member_still_says_missing(work, capsys):
     (work / "b" / "behavior_1.onnx").unlink()
-    _refused(SIM_ORT, work, capsys, "behavior_1.onnx is missing")
+    refused(SIM_ORT, work, capsys, "behavior_1.onnx is missing")
 
 
-def test_model_with_external_data_is_refused(work, capsys):
+def test_model_with_external_data_isrefused(work, capsys):
     """A listed model whose weights live in an external file would make onnxruntime read a
     path the bundle does not verify."""
     path = work / "b" / "behavior_0.onnx"
@@ -196,10 +177,10 @@ def test_model_with_external_data_is_refused(work, capsys):
     (work / "secret.bin").write_bytes(b"\0" * 4096)
     path.write_bytes(model.SerializeToString())
     _edit(work / "b", lambda m: m["files"].update({"behavior_0.onnx": _sha(path)}))
-    _refused(SIM_ORT, work, capsys, "behavior_0.onnx", "external data")
+    refused(SIM_ORT, work, capsys, "behavior_0.onnx", "external data")
 
 
-def test_weights_that_declare_a_huge_array_are_refused(work, capsys):
+def test_weights_that_declare_a_huge_array_arerefused(work, capsys):
     """weights.npz whose npy header declares 40 GB in a few bytes (hash recomputed)."""
     path = work / "b" / "weights.npz"
     with zipfile.ZipFile(path, "a") as zf, zf.open("padding.npy", "w") as fh:
@@ -207,11 +188,11 @@ def test_weights_that_declare_a_huge_array_are_refused(work, capsys):
             fh, {"descr": "<f4", "fortran_order": False, "shape": (10**10,)})
         fh.write(b"\0" * 64)
     _edit(work / "b", lambda m: m["files"].update({"weights.npz": _sha(path)}))
-    _refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys,
+    refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys,
              "weights.npz", "uncompressed")
 
 
-def test_weights_of_the_wrong_shape_are_refused(work, capsys):
+def test_weights_of_the_wrong_shape_arerefused(work, capsys):
     """A consistent, hashed bundle whose selector does not take n x obs_dim inputs."""
     path = work / "b" / "weights.npz"
     with np.load(path) as z:
@@ -220,7 +201,7 @@ def test_weights_of_the_wrong_shape_are_refused(work, capsys):
     arrays["selectors/scale"] = arrays["selectors/scale"][:, :-1]
     np.savez(path, **arrays)
     _edit(work / "b", lambda m: m["files"].update({"weights.npz": _sha(path)}))
-    _refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys, "selector 0")
+    refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys, "selector 0")
 
 
 @pytest.mark.parametrize("argv", [
@@ -238,7 +219,7 @@ def test_huge_missions_refused_by_the_memory_estimate(work, capsys, monkeypatch,
     monkeypatch.setattr(simulate, "fly", no_work)
     monkeypatch.setattr(simulate, "bundle_env", no_work)
     monkeypatch.setattr(bench, "bench_deploy", no_work)
-    _refused(argv, work, capsys, "1,000,000,000 missions", "GiB of memory", "limit")
+    refused(argv, work, capsys, "1,000,000,000 missions", "GiB of memory", "limit")
 
 
 @pytest.mark.parametrize("edit, needle", [
@@ -249,4 +230,4 @@ def test_huge_missions_refused_by_the_memory_estimate(work, capsys, monkeypatch,
 ], ids=["agents", "tau", "models", "digest"])
 def test_malformed_settings_are_one_line(work, capsys, edit, needle):
     _edit(work / "b", edit)
-    _refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys, needle)
+    refused(["deploy", "simulate", "b", "--missions", "2"], work, capsys, needle)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import refused
 
 from mbmarl import cli
 from mbmarl.fields import Field, build_lookup
@@ -21,26 +22,6 @@ SMALL_PLUME = ["--extent", "20", "20", "4", "--source", "4", "10", "1", "--durat
                "--average-window", "50"]
 
 
-def snapshot(folder: Path) -> dict:
-    """Every entry under ``folder`` (links as links): size, mtime, whether a folder."""
-    return {
-        str(p.relative_to(folder)): (p.lstat().st_size, p.lstat().st_mtime_ns, p.is_dir())
-        for p in sorted(folder.rglob("*"))
-    }
-
-
-def _refused(argv, folder: Path, capsys, *needles) -> str:
-    before = snapshot(folder)
-    rc = cli.main(argv)
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert rc == 2, captured.err
-    assert len(lines) == 1 and lines[0].startswith("mbmarl: error:"), lines
-    assert "Traceback" not in captured.err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
-    assert snapshot(folder) == before
-    return lines[0]
 
 
 def _grid(n=6):
@@ -94,11 +75,11 @@ def test_npz_that_inflates_to_gigabytes_is_refused_before_decompressing(bomb, cw
         raise AssertionError("np.load called on a decompression bomb")
 
     monkeypatch.setattr(np, "load", no_load)
-    _refused(["field", "stats", "--field", "bomb.npz"], cwd, capsys, "bomb.npz",
+    refused(["field", "stats", "--field", "bomb.npz"], cwd, capsys, "bomb.npz",
              "bytes uncompressed", "before decompressing")
 
 
-def test_npz_whose_header_declares_a_huge_array_is_refused(cwd, capsys):
+def test_npz_whose_header_declares_a_huge_array_isrefused(cwd, capsys):
     """A few bytes that np.load would answer with a 40 GB allocation (shape in the header)."""
     pts, conc = _grid()
     with zipfile.ZipFile(cwd / "liar.npz", "w") as zf:
@@ -108,15 +89,15 @@ def test_npz_whose_header_declares_a_huge_array_is_refused(cwd, capsys):
             np.lib.format.write_array_header_1_0(
                 fh, {"descr": "<f8", "fortran_order": False, "shape": (5 * 10**9,)})
             fh.write(conc.tobytes())
-    _refused(["field", "stats", "--field", "liar.npz"], cwd, capsys, "liar.npz", "headers")
+    refused(["field", "stats", "--field", "liar.npz"], cwd, capsys, "liar.npz", "headers")
 
 
-def test_csv_over_the_point_limit_is_refused(cwd, capsys, monkeypatch):
+def test_csv_over_the_point_limit_isrefused(cwd, capsys, monkeypatch):
     import mbmarl.fields.io as fio
 
     monkeypatch.setattr(fio, "MAX_POINTS", 100)
     _write_csv(cwd / "many.csv", *_grid(5))  # 125 points
-    _refused(["field", "stats", "--field", "many.csv"], cwd, capsys, "many.csv",
+    refused(["field", "stats", "--field", "many.csv"], cwd, capsys, "many.csv",
              "more than 100 points")
 
 
@@ -125,26 +106,26 @@ def test_csv_over_the_size_limit_is_refused_before_reading(cwd, capsys, monkeypa
 
     monkeypatch.setattr(fio, "MAX_CSV_BYTES", 1000)
     _write_csv(cwd / "big.csv", *_grid(5))
-    _refused(["field", "stats", "--field", "big.csv"], cwd, capsys, "big.csv", "bytes")
+    refused(["field", "stats", "--field", "big.csv"], cwd, capsys, "big.csv", "bytes")
 
 
-def test_csv_with_an_endless_line_is_refused(cwd, capsys):
+def test_csv_with_an_endless_line_isrefused(cwd, capsys):
     (cwd / "line.csv").write_text("x,y,z,c\n" + "1" * (3 << 20) + "\n")
-    _refused(["field", "stats", "--field", "line.csv"], cwd, capsys, "line.csv", "longer than")
+    refused(["field", "stats", "--field", "line.csv"], cwd, capsys, "line.csv", "longer than")
 
 
-def test_netcdf_over_the_point_limit_is_refused(cwd, capsys, monkeypatch):
+def test_netcdf_over_the_point_limit_isrefused(cwd, capsys, monkeypatch):
     import mbmarl.fields.io as fio
 
     monkeypatch.setattr(fio, "MAX_POINTS", 100)
     c = np.random.default_rng(0).uniform(size=(20, 20))
     xr.Dataset({"c": (("x", "y"), c)}, coords={"x": np.arange(20.0), "y": np.arange(20.0)}
                ).to_netcdf(cwd / "big.nc")
-    _refused(["field", "stats", "--field", "big.nc"], cwd, capsys, "big.nc", "400 points")
+    refused(["field", "stats", "--field", "big.nc"], cwd, capsys, "big.nc", "400 points")
 
 
 def test_field_generate_of_a_huge_grid_is_refused_before_work(cwd, capsys):
-    _refused(["field", "generate", "--out", "f.npz", "--extent", "1e9", "1e9", "1e9"], cwd,
+    refused(["field", "generate", "--out", "f.npz", "--extent", "1e9", "1e9", "1e9"], cwd,
              capsys, "points, more than a field may have")
 
 
@@ -153,11 +134,11 @@ def test_field_generate_of_a_huge_grid_is_refused_before_work(cwd, capsys):
 
 @pytest.mark.parametrize("outlier", [(1e15, 0.0, 0.0), (1e15, 1e15, 1e15)],
                          ids=["one-axis", "all-axes"])
-def test_one_outlier_coordinate_is_refused(cwd, capsys, outlier):
+def test_one_outlier_coordinate_isrefused(cwd, capsys, outlier):
     pts, conc = _grid()
     pts[0] = outlier
     _write_csv(cwd / "outlier.csv", pts, conc)
-    _refused(["field", "stats", "--field", "outlier.csv"], cwd, capsys, "outlier.csv",
+    refused(["field", "stats", "--field", "outlier.csv"], cwd, capsys, "outlier.csv",
              "1e+15", "outlier")
 
 
@@ -179,14 +160,14 @@ def test_netcdf_with_a_text_concentration_is_one_line(cwd, capsys):
     c = np.array([["a", "b", "c"], ["d", "e", "f"]], dtype=object)
     xr.Dataset({"c": (("x", "y"), c)}, coords={"x": [0.0, 1.0], "y": [0.0, 1.0, 2.0]}
                ).to_netcdf(cwd / "text.nc")
-    _refused(["field", "stats", "--field", "text.nc"], cwd, capsys, "text.nc", "not numeric")
+    refused(["field", "stats", "--field", "text.nc"], cwd, capsys, "text.nc", "not numeric")
 
 
 def test_netcdf_with_a_text_coordinate_is_one_line(cwd, capsys):
     c = np.random.default_rng(0).uniform(size=(2, 3))
     xr.Dataset({"c": (("x", "y"), c)}, coords={"x": ["a", "b"], "y": [0.0, 1.0, 2.0]}
                ).to_netcdf(cwd / "textx.nc")
-    _refused(["field", "stats", "--field", "textx.nc"], cwd, capsys, "textx.nc", "not numeric")
+    refused(["field", "stats", "--field", "textx.nc"], cwd, capsys, "textx.nc", "not numeric")
 
 
 # ---- (d) outputs through unique temporary names -----------------------------------------------
@@ -202,7 +183,7 @@ def test_field_generate_keeps_a_users_part_file(cwd, capsys):
 
 def test_field_generate_overwrite_semantics_kept(cwd, capsys):
     (cwd / "f.npz").write_text("old")
-    _refused(["field", "generate", "--out", "f.npz", *SMALL_PLUME], cwd, capsys, "exists")
+    refused(["field", "generate", "--out", "f.npz", *SMALL_PLUME], cwd, capsys, "exists")
     assert cli.main(["field", "generate", "--out", "f.npz", "--overwrite", *SMALL_PLUME]) == 0
     assert np.load(cwd / "f.npz")["c"].size > 0
     assert sorted(p.name for p in cwd.iterdir()) == ["f.npz"]
@@ -232,14 +213,14 @@ def test_field_generate_into_a_folder_is_refused_before_work(cwd, capsys, monkey
     monkeypatch.setattr(synth, "generate_plume", no_work)
     (cwd / "out.npz").mkdir()
     (cwd / "out.npz" / "mine.txt").write_text("keep")
-    _refused(["field", "generate", "--out", "out.npz", *overwrite], cwd, capsys, "out.npz",
+    refused(["field", "generate", "--out", "out.npz", *overwrite], cwd, capsys, "out.npz",
              "is a folder")
 
 
 def test_field_plot_into_a_folder_is_refused_before_work(cwd, capsys):
     _write_csv(cwd / "f.csv", *_grid(4))
     (cwd / "fig.png").mkdir()
-    _refused(["field", "plot", "--field", "f.csv", "--out", "fig.png"], cwd, capsys,
+    refused(["field", "plot", "--field", "f.csv", "--out", "fig.png"], cwd, capsys,
              "fig.png", "is a folder")
 
 

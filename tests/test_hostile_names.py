@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 
 import pytest
+from hostile import one_error_line
 
 from mbmarl import cli
 from mbmarl.errors import MbmarlError
@@ -22,12 +23,6 @@ def tree(folder):
     return {str(p.relative_to(folder)): (p.read_bytes() if p.is_file() else None)
             for p in sorted(folder.rglob("*"))}
 
-
-def one_error_line(capsys) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("mbmarl: error:"), err
-    assert "Traceback" not in err[0]
-    return err[0]
 
 
 @pytest.fixture

@@ -4,9 +4,8 @@ line (exit 2, no traceback, nothing written); numbers are read in every notation
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
+from hostile import snapshot
 
 from mbmarl import bounded, cli, limits
 from mbmarl.cli.run import resolve_run_config
@@ -21,12 +20,6 @@ LAUGHS = "a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]\n" + "".join(
     for i in range(8)
 )  # 9**9 strings from 500 bytes
 
-
-def snapshot(folder: Path) -> dict:
-    return {
-        str(p.relative_to(folder)): (p.stat().st_size, p.stat().st_mtime_ns, p.is_dir())
-        for p in sorted(folder.rglob("*"))
-    }
 
 
 @pytest.fixture(autouse=True)
