@@ -1,5 +1,7 @@
-"""Infotaxis: it finds the source where its model is exact, its beliefs stay distributions,
-p = 1 makes the cooperative searchers independent, and bad physics is refused."""
+"""Infotaxis: it finds the source where its model is exact, its joint belief concentrates on
+the true source and the true plume, a repeated position adds nothing, its beliefs stay
+distributions, p = 1 makes the cooperative searchers independent and p = 0 shares every
+record, the oracle's knobs are read only when named, and bad physics or priors are refused."""
 
 from __future__ import annotations
 
@@ -9,11 +11,14 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos import plume_belief as pb
 from mbmarl.algos.infotaxis import (
     InfotaxisConfig,
     _say_defaults,
     build_model,
+    fresh_records,
     infotaxis_controller,
+    source_belief,
 )
 from mbmarl.algos.registry import INFOTAXIS
 from mbmarl.envs.plume import PlumeEnv
@@ -25,8 +30,12 @@ def steady_env(steady_field):
     return PlumeEnv(steady_field, num_agents=1, max_steps=300)
 
 
+ORACLE = InfotaxisConfig(model="known")  # the field's own physics
+SMALL = InfotaxisConfig(hypotheses=4)  # an inferred model small enough for a test
+
+
 def test_single_agent_finds_the_steady_source_from_random_starts(steady_env):
-    m = build_model(steady_env)  # the field's own physics, belief on the field's points
+    m = build_model(steady_env, ORACLE)  # belief on the field's points
     res = run_trials(steady_env, steady_env.default_params(), infotaxis_controller(m, 0.5),
                      jax.random.PRNGKey(0), 40, 300)
     assert float(np.asarray(res.success).mean()) >= 0.95
@@ -50,34 +59,41 @@ def _fly(env, ctl, key, steps):
 
 def test_beliefs_are_distributions_after_every_update(small_field):
     env = PlumeEnv(small_field, num_agents=3, max_steps=40)
-    ctl = infotaxis_controller(build_model(env), 0.3)
+    ctl = infotaxis_controller(build_model(env, SMALL), 0.3)
     for _, _, cs in _fly(env, ctl, jax.random.PRNGKey(1), 12):
-        b = np.exp(np.asarray(cs.logb, np.float64))
-        assert np.all(np.isfinite(b)) and np.all(b >= 0)
-        np.testing.assert_allclose(b.sum(axis=1), 1.0, atol=1e-4)
+        b = np.exp(np.asarray(cs.logb, np.float64))  # [agents, K, C]
+        assert b.shape[1] == 4 and np.all(np.isfinite(b)) and np.all(b >= 0)
+        np.testing.assert_allclose(b.sum(axis=(1, 2)), 1.0, atol=1e-4)
 
 
 def test_p1_cooperation_is_independent_searchers(small_field):
     env = PlumeEnv(small_field, num_agents=3, max_steps=40)
-    m = build_model(env)
+    m = build_model(env, SMALL)
     together = _fly(env, infotaxis_controller(m, 1.0), jax.random.PRNGKey(2), 15)
     alone = infotaxis_controller(m, 1.0)
     for j in range(3):
         cs = alone.init(jax.random.PRNGKey(0), together[0][0][j : j + 1])
         for obs, a, cs_all in together:
             mine, cs = alone.act(jax.random.PRNGKey(5), cs, obs[j : j + 1])
+            # the same records, summed in another order (float32): equal to rounding
             np.testing.assert_allclose(np.asarray(cs.logb[0]), np.asarray(cs_all.logb[j]),
-                                       atol=1e-5)
+                                       rtol=1e-5, atol=1e-5)
             assert int(mine[0]) == int(a[j])
 
 
 def test_p0_shares_every_reading(small_field):
     env = PlumeEnv(small_field, num_agents=3, max_steps=40)
-    ctl = infotaxis_controller(build_model(env), 0.0)
-    obs, _, cs = _fly(env, ctl, jax.random.PRNGKey(3), 6)[-1]
-    heard = np.asarray(cs.heard)
-    # every agent has fused every sender's latest reading
-    np.testing.assert_array_equal(heard, np.broadcast_to(np.asarray(obs[:, :3]), heard.shape))
+    ctl = infotaxis_controller(build_model(env, SMALL), 0.0)
+    flight = _fly(env, ctl, jax.random.PRNGKey(3), 6)
+    visited = np.asarray(flight[-1][2].visited)
+    # every agent has fused every sender's reading at every place it has been, and the same
+    # records make the same belief in every agent (the update commutes)
+    from mbmarl.envs.plume import snap
+
+    for obs, _, _ in flight:
+        idx = np.asarray(snap(env.default_params(), obs[:, :3]))
+        assert visited[:, idx].all()
+    assert visited.sum(1).min() == visited.sum(1).max()
 
 
 @pytest.mark.parametrize("opt, needle", [
@@ -96,13 +112,14 @@ def test_a_field_without_knobs_uses_the_defaults_and_says_so(make_grid_field, ca
     fld = make_grid_field((6, 6, 2), conc=lambda i, j, k: np.exp(-((i - 3) ** 2 + j**2)))
     env = PlumeEnv(fld, num_agents=1, max_steps=10)
     _say_defaults.cache_clear()  # it says so once per field name
-    m = build_model(env, InfotaxisConfig())
+    m = build_model(env, ORACLE)
     assert "no plume knobs" in capsys.readouterr().err
-    assert float(m.diffusivity) == 1.0 and m.cells.shape == (3, 6 * 6 * 2)
-    given = build_model(env, InfotaxisConfig(current=0.2, heading=0.0, diffusivity=0.5,
-                                             threshold=0.01))
-    assert float(given.current) == pytest.approx(0.2)
-    assert float(jnp.exp(given.log_tau)) == pytest.approx(0.01)
+    assert float(m.plume.decay[0]) == pytest.approx(0.1 / 2) and m.cells.shape == (3, 6 * 6 * 2)
+    given = build_model(env, InfotaxisConfig(model="known", current=0.2, heading=0.0,
+                                             diffusivity=0.5, threshold=0.01))
+    assert float(given.plume.decay[0]) == pytest.approx(0.2 / 1.0)
+    assert float(jnp.exp(given.plume.log_tau[0])) == pytest.approx(0.01)
+    assert capsys.readouterr().err == ""  # every knob given: no defaults to announce
     # a belief coarsened by 2 spacings is the grid of twice the spacing in metres: 3 x 3 x 1
     coarse = build_model(env, InfotaxisConfig(belief_coarsening=2.0)).cells
     np.testing.assert_array_equal(
@@ -128,18 +145,18 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
                                                                 monkeypatch):
     """The final belief (what ``baseline infotaxis --plot`` draws) is a distribution, and
     where the search succeeded its peak lies at the source."""
-    m = build_model(steady_env)
+    m = build_model(steady_env, ORACLE)
     res = run_trials(steady_env, steady_env.default_params(), infotaxis_controller(m, 0.5),
                      jax.random.PRNGKey(1), 3, 300, True)
-    logb = np.asarray(res.metrics["controller_state"].logb)  # [trials, agents, cells]
-    assert logb.shape == (3, 1, m.cells.shape[1])
+    logb = np.asarray(source_belief(res.metrics["controller_state"].logb))
+    assert logb.shape == (3, 1, m.cells.shape[1])  # [trials, agents, cells]
     np.testing.assert_allclose(np.exp(logb).sum(-1), 1.0, atol=1e-4)
     fld = steady_env.field
     peak = np.asarray(m.cells).T[logb[:, 0].argmax(-1)] + fld.lower
     ok = np.asarray(res.success)[:, 0]
     assert ok.any()
     gap = np.linalg.norm(peak[ok] - fld.source, axis=-1)
-    assert np.all(gap <= 3 * fld.spacing), gap
+    assert np.all(gap <= 4 * fld.spacing), gap  # the detection range (2) and two cells
     from mbmarl import plots
 
     drawn = {}
@@ -148,7 +165,129 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
                         lambda *a, **kw: drawn.update(kw) or real(*a, **kw))
     out = tmp_path / "paths.png"
     assert cli.main(["baseline", INFOTAXIS, "--trials", "1", "--max-steps", "5",
-                     "--set", "belief_coarsening=4", "--plot", str(out)]) == 0
+                     "--set", "belief_coarsening=4", "--set", "hypotheses=2", "--plot", str(out)]) == 0
     assert out.stat().st_size > 0
     cells, probs, _ = drawn["belief"]
     assert cells.shape == (probs.shape[0], 3) and np.isclose(probs.sum(), 1.0)
+
+
+def _with_physics(m, phys, cfg=InfotaxisConfig()):
+    """``m`` with the hypotheses ``phys`` instead of those drawn from the prior."""
+    r_min = float(m.plume.r_min)
+    return m._replace(plume=pb.plume(np.asarray(m.cells), r_min, phys, cfg.sigma, cfg.outlier,
+                                     cfg.bins))
+
+
+def test_the_joint_belief_finds_the_true_source_and_the_true_plume(make_grid_field):
+    """Readings made by one of five hypotheses' plumes (a flat 15 x 15 field, source known
+    only to the test): the posterior puts most of its mass on that hypothesis and on the
+    cells around the source."""
+    true = 2
+    phys = pb.Physics(current=np.array([0.0, 0.05, 0.1, 0.2, 0.1]),
+                      heading=np.array([0.0, 0.0, 0.5, 0.0, -2.0]),
+                      diffusivity=np.full(5, 0.25), release=np.ones(5),
+                      threshold=np.full(5, 1e-3))
+    fld = make_grid_field((15, 15, 1), spacing=1.0, conc=lambda i, j, k: i + j + 1.0)
+    env = PlumeEnv(fld, num_agents=1, max_steps=10)
+    m = _with_physics(build_model(env, ORACLE), phys)
+    source = np.array([4.0, 7.0, 0.0])
+    cells = np.asarray(m.cells).T
+    at_source = pb.plume(source[:, None], float(m.plume.r_min), phys, 1.0, 0.05, 4)
+    conc = np.array([float(jnp.exp(pb.log_mean_conc(at_source, jnp.asarray(c))[true, 0]))
+                     for c in cells])  # the true plume's reading at every cell
+    conc = np.where(conc >= 1e-3, conc, 0.0)
+    logb = jnp.full((5, cells.shape[0]), -np.log(5 * cells.shape[0]))
+    rng = np.random.default_rng(0)
+    for c in rng.choice(cells.shape[0], 40, replace=False):
+        logb = logb + pb.log_likelihood(m.plume, jnp.asarray(cells[c], jnp.float32),
+                                        jnp.float32(conc[c]))
+    post = np.exp(np.asarray(logb - jax.scipy.special.logsumexp(logb), np.float64))
+    assert post.sum(1).argmax() == true and post.sum(1)[true] > 0.9
+    near = np.linalg.norm(cells - source, axis=1) <= 1.5
+    assert post.sum(0)[near].sum() > 0.9
+
+
+def test_a_repeated_position_adds_nothing(small_field):
+    """A -> B -> A: the second reading at A is not fused again (nor is the same reading
+    heard from a second agent on the same point)."""
+    env = PlumeEnv(small_field, num_agents=1, max_steps=10)
+    ctl = infotaxis_controller(build_model(env, SMALL), 0.5)
+    pts = np.asarray(env.default_params().points)
+    a, b = pts[100], pts[101]
+    conc = np.asarray(small_field.conc)
+
+    def obs(i, x):
+        return jnp.asarray([[*x, conc[i]]], jnp.float32)
+
+    key = jax.random.PRNGKey(0)
+    cs = ctl.init(key, obs(100, a))
+    _, cs = ctl.act(key, cs, obs(100, a))
+    _, cs = ctl.act(key, cs, obs(101, b))
+    _, again = ctl.act(key, cs, obs(100, a))
+    np.testing.assert_allclose(np.asarray(again.logb), np.asarray(cs.logb), atol=1e-6)
+    # two senders on one point, one receiver that has neither: one record fused
+    arrived = jnp.ones((2, 2), bool)
+    use = fresh_records(arrived, jnp.array([7, 7]), jnp.zeros((2, 10), bool))
+    assert np.asarray(use).sum(1).tolist() == [1, 1]
+    # a point already fused is not fused again, whoever sends it
+    seen = jnp.zeros((2, 10), bool).at[0, 7].set(True)
+    assert np.asarray(fresh_records(arrived, jnp.array([7, 3]), seen)).tolist() == [
+        [False, True], [True, True]]
+
+
+def test_one_surprising_reading_cannot_rule_out_a_cell(small_field):
+    """The outlier mixture bounds what one reading takes from any cell; without it (outlier
+    0) a detection far from where a hypothesis puts the plume is a verdict."""
+    env = PlumeEnv(small_field, num_agents=1, max_steps=10)
+    x, y = jnp.asarray([0.0, 0.0, 0.0]), jnp.float32(0.9)  # a strong reading at a corner
+    robust = build_model(env, InfotaxisConfig(model="known"))
+    brittle = build_model(env, InfotaxisConfig(model="known", outlier=0.0))
+    spread = lambda m: float(np.ptp(np.asarray(pb.log_likelihood(m.plume, x, y))))  # noqa: E731
+    # at most log(max density / (eps x background)) ~ 4.7 nats with eps 0.05; 16 without
+    assert spread(robust) < 5 and spread(brittle) > 12
+
+
+def test_the_oracle_reads_the_generators_knobs_only_when_named(small_field):
+    """Two fields that differ only in the knobs their metadata carries: the inferred model
+    is the same on both (it never reads them); the oracle's differs."""
+    import dataclasses
+
+    other = dataclasses.replace(small_field, meta={**small_field.meta, "current": 0.5})
+    m = [build_model(PlumeEnv(f, num_agents=1, max_steps=5), c)
+         for c in (SMALL, ORACLE) for f in (small_field, other)]
+    np.testing.assert_array_equal(np.asarray(m[0].plume.decay), np.asarray(m[1].plume.decay))
+    assert float(m[2].plume.decay[0]) != float(m[3].plume.decay[0])
+    assert m[0].plume.decay.shape == (4,) and m[2].plume.decay.shape == (1,)
+    # a knob the user gives is held fixed in every hypothesis
+    fixed = build_model(PlumeEnv(small_field, num_agents=1, max_steps=5),
+                        InfotaxisConfig(hypotheses=6, heading=0.3))
+    np.testing.assert_allclose(np.asarray(fixed.plume.wind[:, 0]), np.cos(0.3), atol=1e-6)
+
+
+def test_hypotheses_spread_over_the_prior_box_deterministically():
+    prior = InfotaxisConfig(prior_current=(0.0, 0.2)).prior()
+    a, b = pb.draw(prior, 27), pb.draw(prior, 27)
+    np.testing.assert_array_equal(a.current, b.current)
+    assert a.current.min() >= 0 and a.current.max() <= 0.2
+    assert len(np.unique(np.round(a.heading, 6))) == 27  # every knob stratified
+    lo, hi = prior["diffusivity"]
+    assert lo <= a.diffusivity.min() and a.diffusivity.max() <= hi
+    centre = pb.draw(prior, 1)
+    assert float(centre.diffusivity[0]) == pytest.approx(np.sqrt(lo * hi))
+
+
+@pytest.mark.parametrize("opt, needle", [
+    ("prior_current=[0.3, 0.1]", "excludes every hypothesis"),
+    ("prior_diffusivity=[-1, 2]", "positive"),
+    ("prior_release=[.nan, 2]", "finite"),
+    ("hypotheses=0", "hypotheses"),
+    ("hypotheses=2000", "too large"),
+    ("model=truth", "model"),
+])
+def test_bad_priors_are_one_line_exit_2(opt, needle, capsys, tmp_path):
+    out = tmp_path / "paths.png"
+    assert cli.main(["baseline", INFOTAXIS, "--trials", "2", "--set", opt,
+                     "--plot", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()

@@ -1,44 +1,47 @@
 """Infotaxis (Vergassola, Villermaux & Shraiman, Nature 2007), single and cooperative over the
-paper's lossy link: the model-based searcher of the field's state of the art.
+paper's lossy link, on a belief that infers the plume with its source: the model-based
+searcher of the field's state of the art, honest about what a user knows.
 
-**Belief.** Each agent keeps a distribution over the source position on a grid of candidate
-cells covering the field's box (``belief_spacing`` in metres, or ``belief_coarsening`` field
-spacings, default one, on which the steady field's model is exact; coarser is faster, about
-8x per doubling in 3D, at the price of a source between cells; a flat axis has one cell).
-It starts uniform and is updated by Bayes after every reading, in log space.
+**Belief.** Each agent keeps a joint distribution over the source cell and K hypotheses of
+the plume's physics (:mod:`mbmarl.algos.plume_belief`: current, heading, diffusivity,
+release, threshold), on a grid of candidate cells covering the field's box
+(``belief_spacing`` in metres, or ``belief_coarsening`` field spacings; coarser is faster,
+about 8x per doubling in 3D, at the price of a source between cells; a flat axis has one
+cell). It starts uniform and is updated by Bayes after every reading, in log space, with a
+likelihood that survives a wrong model (an outlier mixture; the module above says why). Not
+having found the source is evidence too: the cells within the detection range of the agent's
+own position are ruled out under every hypothesis.
 
-**Observation model** (what the searcher may know: the current, the turbulent diffusivity and
-the sensor threshold, never the source). The mean plume of a point source at s in a uniform
-current U along heading theta with diffusivity D (steady advection-diffusion),
-``c(x | s) = exp(-U (r - d.u) / 2D) / r`` with d = x - s, r = max(|d|, spacing / 2), scaled by
-r_min so that its maximum is 1, like the fields (normalized to their maximum). A reading y is
-the concentration the sensor reports: a positive value above the threshold tau or 0 below it.
-We use the value, not only detection or non-detection, because the magnitude is informative and
-our fields report it: log y ~ Normal(log c(x | s), sigma) (turbulent concentrations are roughly
-log-normal; sigma absorbs the model's error), and a 0 has the censored probability
-P(log y < log tau). Not having found the source is evidence too: the cells within the
-detection range of the agent's own position are ruled out.
+**What the searcher knows** (``model``): ``inferred`` (the default) knows only the prior box
+of every knob (``prior_*``, broad by default; a user narrows one, or gives a knob's value
+with ``current``/``heading``/``diffusivity``/``threshold``, which fixes it). ``known`` is the
+**oracle**: one hypothesis, the field generator's true knobs (current, heading, diffusivity,
+threshold), which no user of a real plume has; it exists for comparison only and is reported
+as the oracle. A field without knobs (a user's CSV) gives the oracle nothing to read: it uses
+the knobs the user gave, else the defaults below, and says so.
 
-**Decision.** Each step every agent takes the move that minimizes the expected entropy of its
-belief after the move (the probability of finding the source by that move included, after
-which the entropy is 0); the outcomes of the next reading are the below-threshold outcome and
-``bins`` bins of log concentration between log tau and 0 (the update itself uses the exact
-reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022) as we read
-it, minimizing the expectation of ``log2(D + 2^(H - 1) + 1/2)`` with H the entropy in bits and
-D the belief's mean distance to the agent in steps (0 once the source is found).
+**Decision.** Each step every agent takes the move that minimizes the expected entropy of the
+*source* (the joint belief marginalized over the hypotheses: learning the plume is worth
+only what it says about the source), the probability of finding the source by that move
+included, after which the entropy is 0. The outcomes of the next reading are a 0 and ``bins``
+bins of log concentration between the lowest threshold and 0 (the update itself uses the
+exact reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022),
+minimizing the expectation of ``log2(D + 2^(H - 1) + aware_offset)`` with H the source's
+entropy in bits and D its mean distance to the agent in steps. ``aware_offset`` is -1/2, as
+in their formula and OTTO's ``heuristicpolicy.py``: the term then equals D exactly when the
+belief is one cell (H = 0), the steps a searcher that knows the source still needs; our
+earlier +1/2 added one phantom step to every outcome (it is kept as an option; docs/worlds.md
+has the comparison).
 
-**Cooperation over the lossy link.** Every step each agent sends its position and reading to
-every other agent; each directed message is lost with probability p (:mod:`mbmarl.comm`'s
-model). A received reading is fused into the receiver's belief exactly like its own; a lost one
-is never seen. A reading is fused once per new position of its sender (the fields are static:
-a reading repeated at the same place says nothing new). p = 1: independent searchers; p = 0:
-every agent fuses every reading. The "not found here" evidence is each agent's own: a message
-does not say whether its sender has just found the source.
-
-**Knobs.** From the field's generator (:class:`mbmarl.fields.synth.PlumeConfig`: the depth-mean
-current, its heading, diffusivity = puff growth + turbulence, its threshold; the steady field's
-current and diffusivity); a field without them (a user's CSV) uses the defaults below and says
-so on stderr; any knob can be set in ``[infotaxis]``.
+**Cooperation over the lossy link.** Every step each agent sends its raw record (position,
+reading) to every other agent; each directed message is lost with probability p
+(:mod:`mbmarl.comm`'s model). A received record is fused like the receiver's own; Bayes'
+update commutes, so a lost record only withholds information. Each field point's reading is
+fused once per receiver: the fields are static, the same place gives the same reading, and
+fusing it again (A, B, A, or two agents on one point) would over-sharpen the belief.
+p = 1: independent searchers; p = 0: every agent fuses every reading. The "not found here"
+evidence is each agent's own: a message does not say whether its sender has just found the
+source.
 """
 
 from __future__ import annotations
@@ -53,8 +56,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
-from jax.scipy.stats import norm
 
+from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.envs.plume import snap
@@ -62,40 +65,67 @@ from mbmarl.errors import MbmarlError, require
 from mbmarl.rollout import Controller
 
 DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
+MODELS = ("inferred", "known")
 MAX_CELLS = 2_000_000
 NEG = -1e30  # log of a probability that is zero (finite, so that sums stay finite)
 
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
+    model: str = "inferred"  # "known": the field generator's knobs, an oracle
+    hypotheses: int = 27  # K plume hypotheses of the inferred model
+    prior_current: tuple[float, float] = (0.0, 0.3)  # m/s
+    prior_heading: tuple[float, float] = (-math.pi, math.pi)  # radians, 0 = +x
+    prior_diffusivity: tuple[float, float] = (0.01, 3.0)  # m^2/s
+    prior_release: tuple[float, float] = (0.3, 3.0)  # relative to the field's maximum
+    prior_threshold: tuple[float, float] = (1e-4, 1e-2)  # relative to the field's maximum
+    outlier: float = 0.05  # weight of the readings no hypothesis need explain
     belief_spacing: float | None = None  # metres; default: belief_coarsening x field spacing
     belief_coarsening: float = 1.0  # belief cell in field spacings, where no belief_spacing
     sigma: float = 1.0  # spread of log concentration around the model
     bins: int = 4  # outcome bins of a reading above the threshold, for planning
     space_aware: bool = False
-    current: float | None = None  # m/s; None: from the field's generator, else the default
-    heading: float | None = None  # radians, 0 = +x
-    diffusivity: float | None = None  # m^2/s
-    threshold: float | None = None  # relative to the field's maximum
+    aware_offset: float = -0.5  # the constant of the space-aware objective
+    current: float | None = None  # a knob the user knows (fixes it); None: inferred
+    heading: float | None = None
+    diffusivity: float | None = None
+    threshold: float | None = None
 
     def validate(self):
         def ok(v, cond):
             return v is None or (math.isfinite(v) and cond(v))
 
+        if self.model not in MODELS:
+            raise MbmarlError(f"{registry.INFOTAXIS}: model must be one of "
+                              f"{', '.join(MODELS)}, got {self.model!r}")
         require({
             "belief_spacing": ok(self.belief_spacing, lambda v: v > 0),
             "belief_coarsening": ok(self.belief_coarsening, lambda v: v > 0),
             "sigma": math.isfinite(self.sigma) and self.sigma > 0,
             "bins": self.bins >= 1,
+            "outlier": math.isfinite(self.outlier) and 0 <= self.outlier < 1,
+            "aware_offset": math.isfinite(self.aware_offset) and self.aware_offset >= -0.5,
             "current": ok(self.current, lambda v: v >= 0),
             "heading": ok(self.heading, lambda v: True),
             "diffusivity": ok(self.diffusivity, lambda v: v > 0),
             "threshold": ok(self.threshold, lambda v: 0 < v < 1),
         }, registry.INFOTAXIS, obj=self)
+        pb.check_prior(self.prior(), self.hypotheses, registry.INFOTAXIS)
+
+    def given(self) -> dict:
+        return {k: getattr(self, k) for k in DEFAULT_KNOBS if getattr(self, k) is not None}
+
+    def prior(self) -> dict[str, tuple[float, float]]:
+        """The prior box, each knob the user gave fixed at its value."""
+        box = {k: tuple(float(v) for v in getattr(self, f"prior_{k}")) for k in pb.KNOBS}
+        return box | {k: (float(v), float(v)) for k, v in self.given().items()}
+
+    def count(self) -> int:
+        return 1 if self.model == "known" else int(self.hypotheses)
 
 
 def field_knobs(fld) -> tuple[dict, bool]:
-    """``(knobs, from_field)``: the physics the searcher may know about ``fld``."""
+    """``(knobs, from_field)``: the generator's physics of ``fld``, for the oracle only."""
     meta = fld.meta or {}
     cfg = meta.get("config") if meta.get("generator") == "puff-plume" else None
     if cfg:
@@ -111,26 +141,32 @@ def field_knobs(fld) -> tuple[dict, bool]:
 
 @lru_cache(maxsize=32)
 def _say_defaults(name: str) -> None:
-    print(f"infotaxis: field {name!r} has no plume knobs; using the defaults "
+    print(f"infotaxis: field {name!r} has no plume knobs for the oracle; using the defaults "
           + ", ".join(f"{k} {v}" for k, v in DEFAULT_KNOBS.items()), file=sys.stderr)
 
 
+def physics(fld, cfg: InfotaxisConfig) -> pb.Physics:
+    """The hypotheses the searcher holds: the oracle's one, or K drawn from the prior."""
+    if cfg.model == "inferred":
+        return pb.draw(cfg.prior(), cfg.hypotheses)
+    knobs, known = field_knobs(fld)
+    if not known and len(cfg.given()) < len(DEFAULT_KNOBS):
+        _say_defaults(fld.name)
+    return pb.one(knobs | cfg.given() | {"release": 1.0})
+
+
 class Model(NamedTuple):
-    # cells are stored by axis ([3, C], not [C, 3]): XLA on a CPU vectorizes one long axis, and
-    # a reduction over a trailing axis of 3 made every belief operation ~40x slower
-    cells: jax.Array  # [3, C] candidate source positions (the box's relative coordinates)
+    plume: pb.Plume
     moves: jax.Array  # [A, 3] displacement of each action
     upper: jax.Array  # [3]
     detect: jax.Array  # detection range
     step: jax.Array
-    r_min: jax.Array
-    wind: jax.Array  # [3] unit vector of the current
-    current: jax.Array
-    diffusivity: jax.Array
-    log_tau: jax.Array
-    sigma: jax.Array
-    edges: jax.Array  # [bins + 1] log-concentration bin edges from log tau up
+    aware_offset: jax.Array
     env_params: object  # the environment's params: positions snap to field points like moves
+
+    @property
+    def cells(self):
+        return self.plume.cells
 
 
 def cell_axes(extent, spacing: float) -> list[np.ndarray]:
@@ -138,118 +174,94 @@ def cell_axes(extent, spacing: float) -> list[np.ndarray]:
             for e in extent]
 
 
+def _spacing(fld, cfg: InfotaxisConfig) -> float:
+    return cfg.belief_spacing or cfg.belief_coarsening * fld.spacing
+
+
+def belief_size(fld, cfg: InfotaxisConfig) -> tuple[int, int]:
+    """``(hypotheses, cells)`` of one agent's belief."""
+    cells = int(np.prod([len(a) for a in cell_axes(fld.extent, _spacing(fld, cfg))]))
+    return cfg.count(), cells
+
+
 def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     cfg = cfg or InfotaxisConfig()
     cfg.validate()
     fld = env.field
-    knobs, known = field_knobs(fld)
-    given = {k: getattr(cfg, k) for k in DEFAULT_KNOBS if getattr(cfg, k) is not None}
-    if not known and len(given) < len(DEFAULT_KNOBS):
-        _say_defaults(fld.name)
-    knobs |= given
-    spacing = cfg.belief_spacing or cfg.belief_coarsening * fld.spacing
-    axes = cell_axes(fld.extent, spacing)
-    count = int(np.prod([len(a) for a in axes]))
-    if count > MAX_CELLS:
-        raise MbmarlError(f"infotaxis: a belief of {count:,} cells at spacing {spacing:g} is too "
-                          f"large (limit {MAX_CELLS:,}); raise infotaxis.belief_coarsening or "
-                          "belief_spacing")
+    k, count = belief_size(fld, cfg)
+    if k * count > MAX_CELLS:
+        raise MbmarlError(f"infotaxis: a belief of {k:,} hypotheses x {count:,} cells at "
+                          f"spacing {_spacing(fld, cfg):g} is too large (limit {MAX_CELLS:,}); "
+                          "raise infotaxis.belief_coarsening or lower infotaxis.hypotheses")
+    axes = cell_axes(fld.extent, _spacing(fld, cfg))
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
     p = env.default_params()
-    edges = np.linspace(math.log(knobs["threshold"]), 0.0, cfg.bins + 1)
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    h = knobs["heading"]
     # p's arrays may be traced (a controller is built inside the compiled evaluation)
-    return Model(f32(cells), p.moves * p.step_size, p.upper,
-                 p.detection_range, p.step_size, f32(0.5 * fld.spacing),
-                 f32([math.cos(h), math.sin(h), 0.0]), f32(knobs["current"]),
-                 f32(knobs["diffusivity"]), f32(math.log(knobs["threshold"])), f32(cfg.sigma),
-                 f32(edges), p)
-
-
-def _gap(m: Model, x):
-    """``(dx, dy, dz)``, each ``[C]``: from every candidate cell to the point ``x [3]``."""
-    return x[0] - m.cells[0], x[1] - m.cells[1], x[2] - m.cells[2]
+    return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
+                          cfg.bins),
+                 p.moves * p.step_size, p.upper, p.detection_range, p.step_size,
+                 f32(cfg.aware_offset), p)
 
 
 def _near(m: Model, x):
-    dx, dy, dz = _gap(m, x)
+    dx, dy, dz = pb.gap(m.plume, x)
     return dx * dx + dy * dy + dz * dz <= m.detect**2
 
 
-def log_mean_conc(m: Model, x):
-    """``[C]`` log of the model's normalized mean concentration at ``x [3]``."""
-    dx, dy, dz = _gap(m, x)
-    r = jnp.maximum(jnp.sqrt(dx * dx + dy * dy + dz * dz), m.r_min)
-    along = dx * m.wind[0] + dy * m.wind[1] + dz * m.wind[2]
-    return jnp.maximum(-m.current * (r - along) / (2 * m.diffusivity) + jnp.log(m.r_min / r),
-                       -80.0)
-
-
-def log_likelihood(m: Model, x, y):
-    """``[C]`` log P(reading y at x | source in each cell)."""
-    mu = log_mean_conc(m, x)
-    detected = norm.logpdf(jnp.log(jnp.maximum(y, 1e-30)), mu, m.sigma)
-    missed = norm.logcdf((m.log_tau - mu) / m.sigma)
-    return jnp.where(y > 0, detected, missed)
-
-
 def normalize(logb):
+    """Over every axis (hypotheses x cells)."""
     return logb - logsumexp(logb)
+
+
+def source_belief(logb):
+    """``[C]`` log of the source's marginal: the joint ``[K, C]`` summed over hypotheses."""
+    return logsumexp(logb, axis=-2)
 
 
 def rule_out(m: Model, logb, x):
     """Not found from ``x``: the cells within the detection range have probability 0."""
-    return normalize(jnp.where(_near(m, x), NEG, logb))
+    return normalize(jnp.where(_near(m, x)[None], NEG, logb))
 
 
-def outcome_probs(m: Model, x):
-    """``[O, C]`` P(outcome | source), outcome 0 below the threshold, then the bins. The
-    normal CDF from ``erf`` (absolute error ~1e-7, which only outcomes that weigh nothing in
-    an entropy notice): jax's tail-exact ``norm.cdf`` made it 5x slower on a CPU."""
-    z = (m.edges[:, None] - log_mean_conc(m, x)) / m.sigma  # [bins + 1, C]
-    cdf = 0.5 * (1.0 + jax.lax.erf(z * (1.0 / math.sqrt(2.0))))
-    probs = jnp.concatenate([cdf[:1], jnp.diff(cdf, axis=0), 1.0 - cdf[-1:]], 0)
-    return jnp.maximum(probs, 0.0)
-
-
-def _spread(weights, logb):
+def _spread(weights):
     """Per row of ``weights [..., C]`` (unnormalized, >= 0): total mass Z and the entropy of
-    weights / Z in nats, computed without normalizing (``logb``: log of the belief part)."""
+    weights / Z in nats."""
     z = weights.sum(-1)
     safe = jnp.maximum(z, 1e-30)
-    s = (weights * jnp.where(weights > 0, logb, 0.0)).sum(-1)
+    s = (weights * jnp.log(jnp.maximum(weights, 1e-37))).sum(-1)
     return z, jnp.where(z > 0, jnp.log(safe) - s / safe, 0.0)
 
 
 def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
-    """The action minimizing the expected entropy (or space-aware objective) after it. A
-    move to a point whose reading the agent already has brings no new reading, only the
-    not-found evidence there; exact ties are broken at random. The posterior of an outcome o
-    is b(s) P(o | s) / Z_o with Z_o its probability, so each outcome's entropy is
-    log Z_o - sum_s b P log(b P) / Z_o: no posterior is formed (nor any exponential)."""
-    targets = jnp.clip(x + m.moves, 0.0, m.upper)  # [A, 3]
-    known = visited[snap(m.env_params, targets)]  # [A]
-    b = jnp.exp(logb)
+    """The action minimizing the expected entropy of the source (or the space-aware
+    objective) after it. A move to a point whose reading the agent already has brings no new
+    reading, only the not-found evidence there; exact ties are broken at random. The
+    posterior of an outcome o is b(k, s) P(o | k, s) / Z_o; its source marginal sums over k."""
+    # where each move lands: the field point nearest its target in the box (a move on an
+    # irregular cloud may land back where it started, which brings nothing)
+    land = snap(m.env_params, jnp.clip(x + m.moves, 0.0, m.upper))  # [A]
+    targets = m.env_params.points[land]  # [A, 3]
+    known = visited[land]
+    b = jnp.exp(logb)  # [K, C]
 
     def score(xa, seen):
-        near = _near(m, xa)
-        rest = jnp.where(near, 0.0, b)  # [C], unnormalized: the not-found branch
-        lrest = jnp.where(near, 0.0, logb)
-        po = outcome_probs(m, xa)  # [O, C]
-        joint = rest[None] * po
-        log_po = jnp.log(jnp.maximum(po, 1e-30))
-        weight, h = _spread(joint, lrest[None] + log_po)  # [O]: sums to 1 - P(found)
-        w_seen, h_seen = _spread(rest, lrest)
+        rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [K, C], unnormalized: not found
+        po = pb.outcome_probs(m.plume, xa)  # [O, K, C]
+        post = (rest[None] * po).sum(1)  # [O, C] each outcome's source marginal, unnormalized
+        weight, h = _spread(post)  # [O]: sums to 1 - P(found)
+        marginal = rest.sum(0)
+        w_seen, h_seen = _spread(marginal)
         if space_aware:
-            dx, dy, dz = _gap(m, xa)
+            dx, dy, dz = pb.gap(m.plume, xa)
             dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
 
-            def aware(w, z, h):  # log2(mean distance + 2^(H - 1) + 1/2), H in bits
+            def aware(w, z, h):  # log2(mean distance + 2^(H - 1) + offset), H in bits
                 mean_d = (w * dist).sum(-1) / jnp.maximum(z, 1e-30)
-                return jnp.log2(mean_d + 2.0 ** (h / math.log(2) - 1) + 0.5)
+                v = mean_d + 2.0 ** (h / math.log(2) - 1) + m.aware_offset
+                return jnp.where(v > 0, jnp.log2(jnp.maximum(v, 1e-30)), v)
 
-            val, val_seen = aware(joint, weight, h), aware(rest, w_seen, h_seen)
+            val, val_seen = aware(post, weight, h), aware(marginal, w_seen, h_seen)
         else:
             val, val_seen = h, h_seen
         # finding the source leaves 0 (either objective)
@@ -260,9 +272,19 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
 
 
 class InfoState(NamedTuple):
-    logb: jax.Array  # [n, C] each agent's belief
-    heard: jax.Array  # [receiver, sender, 3] the sender's position behind its last fused reading
-    visited: jax.Array  # [n, field points] where the agent has a reading (own or received)
+    logb: jax.Array  # [n, K, C] each agent's joint belief over hypotheses and source cells
+    visited: jax.Array  # [n, field points] where the agent has fused a reading (own or received)
+
+
+def fresh_records(arrived, idx, visited):
+    """``[receiver, sender]``: which arrived records bring a reading the receiver has not
+    fused: a point it has no reading of, and the first sender on that point this step."""
+    n = idx.shape[0]
+    new = arrived & ~visited[jnp.arange(n)[:, None], idx[None, :]]
+    earlier = (idx[:, None] == idx[None, :]) & (jnp.arange(n)[:, None] < jnp.arange(n)[None, :])
+    # sender j is a duplicate for receiver r if an earlier sender i on j's point is fused by r
+    dup = (new[:, :, None] & earlier[None]).any(1)
+    return new & ~dup
 
 
 def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
@@ -272,23 +294,19 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         n = obs.shape[0]
         pos, y = obs[:, :3], obs[:, 3]
         arrived = (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
-        new = jnp.any(s.heard != pos[None], axis=-1)  # a sender's first reading at this place
-        use = arrived & new  # [receiver, sender]
-        ll = jax.vmap(lambda x, v: log_likelihood(m, x, v))(pos, y)  # [sender, C]
-        logb = normalize_rows(s.logb + jnp.where(use[..., None], ll[None], 0.0).sum(1))
-        logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(logb, pos)
-        heard = jnp.where(use[..., None], pos[None], s.heard)
         idx = snap(m.env_params, pos)  # [sender]
+        use = fresh_records(arrived, idx, s.visited)  # [receiver, sender]
+        ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [sender, K, C]
+        gain = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll)
+        logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
-        return InfoState(logb, heard, visited)
+        return InfoState(logb, visited)
 
     def init(key, obs):
         n = obs.shape[0]
-        c = m.cells.shape[1]
-        logb = jnp.full((n, c), -jnp.log(c), jnp.float32)
-        points = m.env_params.points.shape[0]
-        return InfoState(logb, jnp.full((n, n, 3), jnp.nan, jnp.float32),
-                         jnp.zeros((n, points), bool))
+        k, c = m.plume.log_q.shape[0], m.cells.shape[1]
+        logb = jnp.full((n, k, c), -jnp.log(k * c), jnp.float32)
+        return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool))
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
@@ -301,29 +319,30 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
     return Controller(registry.INFOTAXIS, init, act)
 
 
-def normalize_rows(logb):
-    return logb - logsumexp(logb, axis=-1, keepdims=True)
-
-
 def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
     """Episodes vmapped over trials: beliefs and the planning arrays per agent and trial."""
     cfg = cfg or InfotaxisConfig()
-    spacing = cfg.belief_spacing or cfg.belief_coarsening * env.field.spacing
-    cells = int(np.prod([len(a) for a in cell_axes(env.field.extent, spacing)]))
+    k, cells = belief_size(env.field, cfg)
     points = env.field.points.shape[0]
-    per_agent = cells * 4 * (2 + env.num_actions * (cfg.bins + 3)) + points
+    per_agent = k * cells * 4 * (3 + env.num_actions * (2 * cfg.bins + 6)) + points
     return float(trials) * env.num_agents * per_agent
+
+
+def _label(cfg) -> str:
+    name = "space-aware infotaxis" if cfg.space_aware else "infotaxis"
+    return f"{name} (oracle: the generator's knobs)" if cfg.model == "known" else name
 
 
 ALGORITHMS = [
     Algorithm(
         name=registry.INFOTAXIS,
-        summary="infotaxis on a belief over the source, readings shared over the lossy link",
+        summary="infotaxis on a belief over the source and the plume's physics, readings "
+                "shared over the lossy link",
         config=InfotaxisConfig,
         needs=frozenset({"concentration", "comm"}),
         default=False,  # a belief per agent: minutes per 100 trials on the default field
         memory=memory_bytes,
-        label=lambda cfg: "space-aware infotaxis" if cfg.space_aware else "infotaxis",
+        label=_label,
         controller=lambda params, inputs, cfg, env: infotaxis_controller(
             build_model(env, cfg), inputs.get("comm_loss", 0.5),
             bool(cfg.space_aware) if cfg else False),

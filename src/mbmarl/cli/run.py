@@ -262,10 +262,10 @@ def _final_belief(args, env, res, section):
     cs = (res.metrics or {}).get("controller_state")
     if args.searcher != registry.INFOTAXIS or cs is None or not hasattr(cs, "logb"):
         return None
-    from mbmarl.algos.infotaxis import build_model
+    from mbmarl.algos.infotaxis import build_model, source_belief
 
     cells = np.asarray(build_model(env, section).cells).T + env.field.lower
-    b = np.exp(np.asarray(cs.logb)[0, 0].astype(np.float64))
+    b = np.exp(np.asarray(source_belief(cs.logb[0, 0])).astype(np.float64))
     return cells, b / b.sum(), "final belief (trial 1, agent 1)"
 
 
