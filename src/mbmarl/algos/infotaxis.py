@@ -27,7 +27,11 @@ included, after which the entropy is 0. The outcomes of the next reading are a 0
 bins of log concentration between the lowest threshold and 0 (the update itself uses the
 exact reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022),
 minimizing the expectation of ``log2(D + 2^(H - 1) + aware_offset)`` with H the source's
-entropy in bits and D its mean distance to the agent in steps. ``aware_offset`` is -1/2, as
+entropy in bits and D its mean distance to the agent in moves (``distance = moves``: on the
+graph of where the environment's moves land, :mod:`mbmarl.algos.reach`, which on an
+irregular point cloud is not the Manhattan count; ``manhattan``: metres / step, Loisy &
+Eloy's grid distance). It is the default (ours): on every field measured it beat plain
+infotaxis (docs/worlds.md). ``aware_offset`` is -1/2, as
 in their formula and OTTO's ``heuristicpolicy.py``: the term then equals D exactly when the
 belief is one cell (H = 0), the steps a searcher that knows the source still needs; our
 earlier +1/2 added one phantom step to every outcome (it is kept as an option; docs/worlds.md
@@ -59,6 +63,7 @@ from jax.scipy.special import logsumexp
 
 from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
+from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
 from mbmarl.envs.plume import snap
 from mbmarl.errors import MbmarlError, require
@@ -66,6 +71,7 @@ from mbmarl.rollout import Controller
 
 DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
 MODELS = ("inferred", "known")
+DISTANCES = ("moves", "manhattan")
 MAX_CELLS = 2_000_000
 NEG = -1e30  # log of a probability that is zero (finite, so that sums stay finite)
 
@@ -81,11 +87,12 @@ class InfotaxisConfig:
     prior_threshold: tuple[float, float] = (1e-4, 1e-2)  # relative to the field's maximum
     outlier: float = 0.05  # weight of the readings no hypothesis need explain
     belief_spacing: float | None = None  # metres; default: belief_coarsening x field spacing
-    belief_coarsening: float = 1.0  # belief cell in field spacings, where no belief_spacing
+    belief_coarsening: float = 3.0  # belief cell in field spacings, where no belief_spacing
     sigma: float = 1.0  # spread of log concentration around the model
     bins: int = 4  # outcome bins of a reading above the threshold, for planning
-    space_aware: bool = False
+    space_aware: bool = True
     aware_offset: float = -0.5  # the constant of the space-aware objective
+    distance: str = "moves"  # space-aware D: moves on the field's landing graph, or manhattan
     current: float | None = None  # a knob the user knows (fixes it); None: inferred
     heading: float | None = None
     diffusivity: float | None = None
@@ -95,9 +102,10 @@ class InfotaxisConfig:
         def ok(v, cond):
             return v is None or (math.isfinite(v) and cond(v))
 
-        if self.model not in MODELS:
-            raise MbmarlError(f"{registry.INFOTAXIS}: model must be one of "
-                              f"{', '.join(MODELS)}, got {self.model!r}")
+        for name, allowed in (("model", MODELS), ("distance", DISTANCES)):
+            if getattr(self, name) not in allowed:
+                raise MbmarlError(f"{registry.INFOTAXIS}: {name} must be one of "
+                                  f"{', '.join(allowed)}, got {getattr(self, name)!r}")
         require({
             "belief_spacing": ok(self.belief_spacing, lambda v: v > 0),
             "belief_coarsening": ok(self.belief_coarsening, lambda v: v > 0),
@@ -162,6 +170,7 @@ class Model(NamedTuple):
     detect: jax.Array  # detection range
     step: jax.Array
     aware_offset: jax.Array
+    reach: jax.Array | None  # [field points, C] uint8 moves to each cell; None: Manhattan
     env_params: object  # the environment's params: positions snap to field points like moves
 
     @property
@@ -197,11 +206,13 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
     p = env.default_params()
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    reach = (jnp.asarray(moves_to_cells(env, cells))
+             if cfg.space_aware and cfg.distance == "moves" else None)
     # p's arrays may be traced (a controller is built inside the compiled evaluation)
     return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
                           cfg.bins),
                  p.moves * p.step_size, p.upper, p.detection_range, p.step_size,
-                 f32(cfg.aware_offset), p)
+                 f32(cfg.aware_offset), reach, p)
 
 
 def _near(m: Model, x):
@@ -245,7 +256,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     known = visited[land]
     b = jnp.exp(logb)  # [K, C]
 
-    def score(xa, seen):
+    def score(xa, seen, to):
         rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [K, C], unnormalized: not found
         po = pb.outcome_probs(m.plume, xa)  # [O, K, C]
         post = (rest[None] * po).sum(1)  # [O, C] each outcome's source marginal, unnormalized
@@ -253,8 +264,11 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
         marginal = rest.sum(0)
         w_seen, h_seen = _spread(marginal)
         if space_aware:
-            dx, dy, dz = pb.gap(m.plume, xa)
-            dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
+            if m.reach is None:
+                dx, dy, dz = pb.gap(m.plume, xa)
+                dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
+            else:
+                dist = m.reach[to].astype(jnp.float32)
 
             def aware(w, z, h):  # log2(mean distance + 2^(H - 1) + offset), H in bits
                 mean_d = (w * dist).sum(-1) / jnp.maximum(z, 1e-30)
@@ -267,7 +281,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
         # finding the source leaves 0 (either objective)
         return jnp.where(seen, w_seen * val_seen, (weight * val).sum())
 
-    vals = jax.vmap(score)(targets, known)
+    vals = jax.vmap(score)(targets, known, land)
     return jnp.argmin(vals + 1e-6 * jax.random.uniform(key, vals.shape)).astype(jnp.int32)
 
 
@@ -325,7 +339,8 @@ def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
     k, cells = belief_size(env.field, cfg)
     points = env.field.points.shape[0]
     per_agent = k * cells * 4 * (3 + env.num_actions * (2 * cfg.bins + 6)) + points
-    return float(trials) * env.num_agents * per_agent
+    shared = points * cells if cfg.space_aware and cfg.distance == "moves" else 0
+    return float(trials) * env.num_agents * per_agent + shared
 
 
 def _label(cfg) -> str:
