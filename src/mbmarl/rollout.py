@@ -117,8 +117,10 @@ def run_trials(env, params, controller, key, trials: int, num_steps: int, record
     return jax.vmap(lambda k: rollout(env, params, controller, k, num_steps, record))(keys)
 
 
-def summarize(result: EpisodeResult) -> dict:
-    """Success by any agent per trial; mean steps of the first successful agent."""
+def summarize(result: EpisodeResult, limit: int | None = None) -> dict:
+    """Success by any agent per trial and per agent; mean steps of the first successful agent,
+    and per agent with each failure counted at the step limit (a mean over successes alone
+    favours a searcher that succeeds only from easy starts)."""
     import numpy as np
 
     success = np.asarray(result.success).reshape(result.success.shape[0], -1)
@@ -127,12 +129,16 @@ def summarize(result: EpisodeResult) -> dict:
     first = np.where(success, steps, np.iinfo(np.int32).max).min(axis=1)
     n = int(success.shape[0])
     k = int(any_success.sum())
-    return {
+    out = {
         "trials": n,
         "successes": k,
         "success_rate": k / n,
         "mean_steps": float(first[any_success].mean()) if k else None,
     }
+    if limit is not None:  # ``limit``: the episodes' step limit
+        out["agent_success_rate"] = float(success.mean())
+        out["agent_steps_failures_at_limit"] = float(np.where(success, steps, limit).mean())
+    return out
 
 
 @partial(jax.jit, static_argnums=(0, 2, 5, 6))

@@ -79,7 +79,7 @@ NEG = -1e30  # log of a probability that is zero (finite, so that sums stay fini
 @dataclass(frozen=True)
 class InfotaxisConfig:
     model: str = "inferred"  # "known": the field generator's knobs, an oracle
-    hypotheses: int = 27  # K plume hypotheses of the inferred model
+    hypotheses: int = 125  # K plume hypotheses of the inferred model
     prior_current: tuple[float, float] = (0.0, 0.3)  # m/s
     prior_heading: tuple[float, float] = (-math.pi, math.pi)  # radians, 0 = +x
     prior_diffusivity: tuple[float, float] = (0.01, 3.0)  # m^2/s

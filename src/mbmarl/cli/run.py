@@ -212,7 +212,7 @@ def baseline(args):
     key = phase_key(args.seed, "evaluate")
     record = bool(getattr(args, "plot", None))
     res = run_trials(env, env.default_params(), ctl, key, args.trials, env.max_steps, record)
-    summary = summarize(jax.device_get(res))
+    summary = summarize(jax.device_get(res), env.max_steps)
     log(f"{args.trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
     return summary, env, res, section
 
