@@ -1,7 +1,11 @@
 """Time per decision of the controllers on the default field: how long one agent waits for its
-next move, infotaxis (its belief at three resolutions) against gradient ascent and the learned
-controllers (a trained run's MBMARL selectors and plain BCQ, when ``--run`` names one).
-Infotaxis is timed with beliefs of 1, 2 and 3 field spacings (3: the science study's).
+next move, infotaxis against gradient ascent and the learned controllers (a trained run's
+MBMARL selectors and plain BCQ, when ``--run`` names one).
+
+Infotaxis is timed as the oracle's single model (K = 1, the searcher before the plume was
+inferred) and inferred with K = 27 and 125 plume hypotheses (125: the default), on a belief
+of 3 field spacings (the default) and at full resolution (1 spacing; Manhattan distance
+there, since the table of moves to every cell would not fit).
 
 Each controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
 observations from reset (after a warm-up call); the number is wall time per call over the
@@ -42,10 +46,17 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
     from mbmarl.algos.registry import BCQ, GRADIENT, MBMARL
 
     ctls = {GRADIENT: gradient_ascent(env.num_actions)}
-    for coarse in (1.0, 2.0, 3.0):  # 3: the science study's belief
-        m = build_model(env, InfotaxisConfig(belief_coarsening=coarse))
-        name = f"infotaxis ({m.cells.shape[1]} cells, {coarse:g} spacings)"
-        ctls[name] = infotaxis_controller(m, 0.5)
+    for coarse in (3.0, 1.0):
+        for k in (1, 27, 125):
+            if coarse == 1.0 and k == 125:
+                continue  # 3.6 M belief entries: over the belief limit
+            cfg = InfotaxisConfig(belief_coarsening=coarse, hypotheses=k,
+                                  model="known" if k == 1 else "inferred",
+                                  distance="moves" if coarse > 1 else "manhattan")
+            m = build_model(env, cfg)
+            kind = "oracle, K 1" if k == 1 else f"inferred, K {k}"
+            name = f"infotaxis ({kind}; {m.cells.shape[1]} cells, {coarse:g} spacings)"
+            ctls[name] = infotaxis_controller(m, 0.5, cfg.space_aware)
     if run:
         from mbmarl.pipeline import phases
         from mbmarl.pipeline.folder import RunFolder

@@ -30,8 +30,8 @@ def steady_env(steady_field):
     return PlumeEnv(steady_field, num_agents=1, max_steps=300)
 
 
-ORACLE = InfotaxisConfig(model="known")  # the field's own physics
-SMALL = InfotaxisConfig(hypotheses=4)  # an inferred model small enough for a test
+ORACLE = InfotaxisConfig(model="known", belief_coarsening=1.0)  # the field's own physics
+SMALL = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0)  # small enough for a test
 
 
 def test_single_agent_finds_the_steady_source_from_random_starts(steady_env):
@@ -115,8 +115,8 @@ def test_a_field_without_knobs_uses_the_defaults_and_says_so(make_grid_field, ca
     m = build_model(env, ORACLE)
     assert "no plume knobs" in capsys.readouterr().err
     assert float(m.plume.decay[0]) == pytest.approx(0.1 / 2) and m.cells.shape == (3, 6 * 6 * 2)
-    given = build_model(env, InfotaxisConfig(model="known", current=0.2, heading=0.0,
-                                             diffusivity=0.5, threshold=0.01))
+    given = build_model(env, InfotaxisConfig(model="known", belief_coarsening=1.0, current=0.2,
+                                             heading=0.0, diffusivity=0.5, threshold=0.01))
     assert float(given.plume.decay[0]) == pytest.approx(0.2 / 1.0)
     assert float(jnp.exp(given.plume.log_tau[0])) == pytest.approx(0.01)
     assert capsys.readouterr().err == ""  # every knob given: no defaults to announce
@@ -165,14 +165,16 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
                         lambda *a, **kw: drawn.update(kw) or real(*a, **kw))
     out = tmp_path / "paths.png"
     assert cli.main(["baseline", INFOTAXIS, "--trials", "1", "--max-steps", "5",
-                     "--set", "belief_coarsening=4", "--set", "hypotheses=2", "--plot", str(out)]) == 0
+                     "--set", "belief_coarsening=4", "--set", "hypotheses=2",
+                     "--plot", str(out)]) == 0
     assert out.stat().st_size > 0
     cells, probs, _ = drawn["belief"]
     assert cells.shape == (probs.shape[0], 3) and np.isclose(probs.sum(), 1.0)
 
 
-def _with_physics(m, phys, cfg=InfotaxisConfig()):
+def _with_physics(m, phys):
     """``m`` with the hypotheses ``phys`` instead of those drawn from the prior."""
+    cfg = InfotaxisConfig()
     r_min = float(m.plume.r_min)
     return m._replace(plume=pb.plume(np.asarray(m.cells), r_min, phys, cfg.sigma, cfg.outlier,
                                      cfg.bins))
@@ -291,3 +293,23 @@ def test_bad_priors_are_one_line_exit_2(opt, needle, capsys, tmp_path):
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+def test_planning_on_the_most_probable_hypotheses_is_exact_when_they_hold_the_mass(small_field):
+    """Where the posterior has left every other hypothesis with nothing, planning on the one
+    that holds the mass chooses what planning on all of them does, from every start."""
+    from mbmarl.algos.infotaxis import choose_move
+
+    env = PlumeEnv(small_field, num_agents=1, max_steps=5)
+    full = build_model(env, SMALL)
+    one = full._replace(plan=1)
+    c = full.cells.shape[1]
+    rng = np.random.default_rng(0)
+    pts = np.asarray(env.default_params().points)
+    visited = jnp.zeros(pts.shape[0], bool)
+    for i in rng.choice(len(pts), 12, replace=False):
+        logb = jnp.full((4, c), -1e30).at[2].set(jnp.asarray(rng.normal(size=c)) - np.log(c))
+        logb = logb - jax.scipy.special.logsumexp(logb)
+        x = jnp.asarray(pts[i])
+        args = (jax.random.PRNGKey(0), logb, x, visited, True)
+        assert int(choose_move(one, *args)) == int(choose_move(full, *args))

@@ -23,9 +23,11 @@ the knobs the user gave, else the defaults below, and says so.
 **Decision.** Each step every agent takes the move that minimizes the expected entropy of the
 *source* (the joint belief marginalized over the hypotheses: learning the plume is worth
 only what it says about the source), the probability of finding the source by that move
-included, after which the entropy is 0. The outcomes of the next reading are a 0 and ``bins``
-bins of log concentration between the lowest threshold and 0 (the update itself uses the
-exact reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022),
+included, after which the entropy is 0. A move is planned on the ``plan_hypotheses`` (M)
+hypotheses of most posterior mass, renormalized (8 of 125 by default: planning costs M / K,
+and after a few readings the others hold almost nothing); the belief keeps all K. The
+outcomes of the next reading are a 0 and ``bins`` bins of log concentration between the
+lowest threshold and 0 (the update itself uses the exact reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022),
 minimizing the expectation of ``log2(D + 2^(H - 1) + aware_offset)`` with H the source's
 entropy in bits and D its mean distance to the agent in moves (``distance = moves``: on the
 graph of where the environment's moves land, :mod:`mbmarl.algos.reach`, which on an
@@ -80,6 +82,7 @@ NEG = -1e30  # log of a probability that is zero (finite, so that sums stay fini
 class InfotaxisConfig:
     model: str = "inferred"  # "known": the field generator's knobs, an oracle
     hypotheses: int = 125  # K plume hypotheses of the inferred model
+    plan_hypotheses: int = 8  # M: a move is planned on the M most probable (0: all K)
     prior_current: tuple[float, float] = (0.0, 0.3)  # m/s
     prior_heading: tuple[float, float] = (-math.pi, math.pi)  # radians, 0 = +x
     prior_diffusivity: tuple[float, float] = (0.01, 3.0)  # m^2/s
@@ -111,6 +114,7 @@ class InfotaxisConfig:
             "belief_coarsening": ok(self.belief_coarsening, lambda v: v > 0),
             "sigma": math.isfinite(self.sigma) and self.sigma > 0,
             "bins": self.bins >= 1,
+            "plan_hypotheses": self.plan_hypotheses >= 0,
             "outlier": math.isfinite(self.outlier) and 0 <= self.outlier < 1,
             "aware_offset": math.isfinite(self.aware_offset) and self.aware_offset >= -0.5,
             "current": ok(self.current, lambda v: v >= 0),
@@ -171,6 +175,7 @@ class Model(NamedTuple):
     step: jax.Array
     aware_offset: jax.Array
     reach: jax.Array | None  # [field points, C] uint8 moves to each cell; None: Manhattan
+    plan: int  # M hypotheses a move is planned on (static)
     env_params: object  # the environment's params: positions snap to field points like moves
 
     @property
@@ -212,7 +217,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
                           cfg.bins),
                  p.moves * p.step_size, p.upper, p.detection_range, p.step_size,
-                 f32(cfg.aware_offset), reach, p)
+                 f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k), p)
 
 
 def _near(m: Model, x):
@@ -244,6 +249,19 @@ def _spread(weights):
     return z, jnp.where(z > 0, jnp.log(safe) - s / safe, 0.0)
 
 
+def _most_probable(m: Model, logb):
+    """The M hypotheses of most posterior mass and their joint, renormalized: planning is
+    M / K of the cost, and after a few readings the posterior leaves the rest with nothing
+    (the belief itself keeps all K)."""
+    if m.plan >= logb.shape[0]:
+        return m.plume, logb
+    _, top = jax.lax.top_k(logsumexp(logb, axis=-1), m.plan)
+    pl = m.plume
+    sub = pl._replace(wind=pl.wind[top], decay=pl.decay[top], log_q=pl.log_q[top],
+                      log_tau=pl.log_tau[top])
+    return sub, normalize(logb[top])
+
+
 def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     """The action minimizing the expected entropy of the source (or the space-aware
     objective) after it. A move to a point whose reading the agent already has brings no new
@@ -254,11 +272,12 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     land = snap(m.env_params, jnp.clip(x + m.moves, 0.0, m.upper))  # [A]
     targets = m.env_params.points[land]  # [A, 3]
     known = visited[land]
-    b = jnp.exp(logb)  # [K, C]
+    plume, logb = _most_probable(m, logb)
+    b = jnp.exp(logb)  # [M, C]
 
     def score(xa, seen, to):
         rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [K, C], unnormalized: not found
-        po = pb.outcome_probs(m.plume, xa)  # [O, K, C]
+        po = pb.outcome_probs(plume, xa)  # [O, M, C]
         post = (rest[None] * po).sum(1)  # [O, C] each outcome's source marginal, unnormalized
         weight, h = _spread(post)  # [O]: sums to 1 - P(found)
         marginal = rest.sum(0)
@@ -338,7 +357,8 @@ def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
     cfg = cfg or InfotaxisConfig()
     k, cells = belief_size(env.field, cfg)
     points = env.field.points.shape[0]
-    per_agent = k * cells * 4 * (3 + env.num_actions * (2 * cfg.bins + 6)) + points
+    plan = min(cfg.plan_hypotheses or k, k)
+    per_agent = cells * 4 * (3 * k + plan * env.num_actions * (2 * cfg.bins + 6)) + points
     shared = points * cells if cfg.space_aware and cfg.distance == "moves" else 0
     return float(trials) * env.num_agents * per_agent + shared
 

@@ -26,7 +26,9 @@ actions. The questions, one table each:
   ``fields`` cells;
 - ``fields``: every preset (``paper``, and ours) unchanged on the default field, on another
   seed of its generator with other knobs, and on a user-style survey CSV (an irregular, offset
-  point cloud), made by ``results/science/fields/make_fields.sh``.
+  point cloud), made by ``results/science/fields/make_fields.sh``;
+- ``unknown-plume``: infotaxis as a user has it (the plume's knobs withheld, inferred with the
+  source) against the knobs given, beside gradient ascent, on those fields and two held out.
 
 Each question's first condition is the base (the paper's filter, noise 1, the scale's data),
 the same cells as ``selector``; the answers compare every other condition with it.
@@ -148,21 +150,52 @@ INFOTAXIS_TRIALS = 4  # per seed: a belief per agent makes infotaxis ~1000x slow
 INFOTAXIS_COARSENING = 3.0  # belief cells of 3 field spacings: ~27x fewer cells in 3D
 
 
-def infotaxis(scale, seeds):
+# the searcher of these cells (before issue 21): the generator's knobs, Manhattan distance,
+# the +1/2 of our first reading of the space-aware objective
+ORACLE_BEFORE_21 = {"model": "known", "distance": "manhattan", "aware_offset": 0.5}
+
+
+def _searcher_cells(scale, seeds, info, agents=4, p=0.5, path=None):
     """Infotaxis and gradient ascent on the same starts; no training, so no data set, and one
     "online" episode (a searcher that does not learn has its reward curve from those)."""
     trials = min(INFOTAXIS_TRIALS, scale.base.get("eval_trials", INFOTAXIS_TRIALS))
+    more = {"field": path} if path else {}
+    return _cells(scale, seeds, algorithms=[INFOTAXIS, GRADIENT], agents=agents, p=p,
+                  eval_trials=trials, online_episodes=1, infotaxis=info, **more)
+
+
+def infotaxis(scale, seeds):
+    """The oracle searcher (the generator's knobs) and gradient ascent on every field."""
     setups = {"1 agent": (1, 0.5, False), "4 agents, p 0": (4, 0.0, False),
               "4 agents, p 0.5": (4, 0.5, False), "4 agents, p 1": (4, 1.0, False),
               "space-aware, 4 agents, p 0.5": (4, 0.5, True)}
     out = {}
     for label, path in FIELDS.items():
         for name, (agents, p, aware) in setups.items():
-            more = {"field": path} if path else {}
-            info = {"belief_coarsening": INFOTAXIS_COARSENING, "space_aware": aware}
-            out[f"{name} @ {label}"] = _cells(
-                scale, seeds, algorithms=[INFOTAXIS, GRADIENT], agents=agents, p=p,
-                eval_trials=trials, online_episodes=1, infotaxis=info, **more)
+            info = {"belief_coarsening": INFOTAXIS_COARSENING, "space_aware": aware,
+                    **ORACLE_BEFORE_21}
+            out[f"{name} @ {label}"] = _searcher_cells(scale, seeds, info, agents, p, path)
+    return out
+
+
+UNKNOWN_FIRST_SEED = 300  # the searcher's choices were made on other starts (docs/worlds.md)
+HELD_OUT = {"plume-d": "results/unknown-plume/fields/plume-d.npz",
+            "plume-e": "results/unknown-plume/fields/plume-e.npz"}
+# survey-c's generator knobs (results/science/fields/make_fields.sh): what a user who knew
+# them would pass, since the CSV carries none
+SURVEY_KNOBS = {"current": 0.063, "heading": -0.2, "diffusivity": 0.11, "threshold": 0.001}
+
+
+def unknown_plume(scale, seeds):
+    """The default searcher with the plume's knobs withheld against the knobs given (the
+    oracle's; on survey-c the true knobs by hand) and gradient ascent, 4 agents at p 0.5, on
+    every field and two held out, on seeds no choice of the searcher was made on."""
+    more = list(range(UNKNOWN_FIRST_SEED, UNKNOWN_FIRST_SEED + len(seeds)))
+    out = {}
+    for label, path in (FIELDS | HELD_OUT).items():
+        given = {"model": "known"} | (SURVEY_KNOBS if label == "survey-c" else {})
+        out[f"withheld @ {label}"] = _searcher_cells(scale, more, {}, path=path)
+        out[f"given @ {label}"] = _searcher_cells(scale, more, given, path=path)
     return out
 
 
@@ -180,4 +213,7 @@ EXPERIMENTS = {
                   "gradient ascent on every field", infotaxis),
     "fields": ("every preset on the default field and on two fields it was not tuned on",
                fields),
+    "unknown-plume": ("infotaxis with the plume's knobs withheld (inferred) and given, beside "
+                      "gradient ascent, on every field and two held out (seeds 300-309)",
+                      unknown_plume),
 }
