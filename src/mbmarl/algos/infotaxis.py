@@ -21,23 +21,22 @@ as the oracle. A field without knobs (a user's CSV) gives the oracle nothing to 
 the knobs the user gave, else the defaults below, and says so.
 
 **Decision.** Each step every agent takes the move that minimizes the expected entropy of the
-*source* (the joint belief marginalized over the hypotheses: learning the plume is worth
-only what it says about the source), the probability of finding the source by that move
-included, after which the entropy is 0. A move is planned on the ``plan_hypotheses`` (M)
-hypotheses of most posterior mass, renormalized (8 of 125 by default: planning costs M / K,
-and after a few readings the others hold almost nothing); the belief keeps all K. The
-outcomes of the next reading are a 0 and ``bins`` bins of log concentration between the
-lowest threshold and 0 (the update itself uses the exact reading). ``space_aware = true``: the space-aware infotaxis of Loisy & Eloy (2022),
-minimizing the expectation of ``log2(D + 2^(H - 1) + aware_offset)`` with H the source's
-entropy in bits and D its mean distance to the agent in moves (``distance = moves``: on the
-graph of where the environment's moves land, :mod:`mbmarl.algos.reach`, which on an
-irregular point cloud is not the Manhattan count; ``manhattan``: metres / step, Loisy &
+*source* (the joint belief marginalized over the hypotheses: learning the plume is worth only
+what it says about the source), the probability of finding the source by that move included,
+after which the entropy is 0. A move is planned on the ``plan_hypotheses`` (M) hypotheses of
+most posterior mass, renormalized (8 of 125 by default: planning costs M / K, and after a few
+readings the others hold almost nothing); the belief keeps all K. The outcomes of the next
+reading are a 0 and ``bins`` bins of log concentration between the lowest threshold and 0 (the
+update itself uses the exact reading). ``space_aware = true``: the space-aware infotaxis of
+Loisy & Eloy (2022), minimizing the expectation of ``log2(D + 2^(H - 1) + aware_offset)`` with
+H the source's entropy in bits and D its mean distance to the agent in moves (``distance =
+moves``: on the graph of where the environment's moves land, :mod:`mbmarl.algos.reach`, which
+on an irregular point cloud is not the Manhattan count; ``manhattan``: metres / step, Loisy &
 Eloy's grid distance). It is the default (ours): on every field measured it beat plain
-infotaxis (docs/worlds.md). ``aware_offset`` is -1/2, as
-in their formula and OTTO's ``heuristicpolicy.py``: the term then equals D exactly when the
-belief is one cell (H = 0), the steps a searcher that knows the source still needs; our
-earlier +1/2 added one phantom step to every outcome (it is kept as an option; docs/worlds.md
-has the comparison).
+infotaxis (docs/worlds.md). ``aware_offset`` is -1/2, as in their formula and OTTO's
+``heuristicpolicy.py``: the term then equals D exactly when the belief is one cell (H = 0), the
+steps a searcher that knows the source still needs; our earlier +1/2 added one phantom step to
+every outcome (it is kept as an option; docs/worlds.md has the comparison).
 
 **Cooperation over the lossy link.** Every step each agent sends its raw record (position,
 reading) to every other agent; each directed message is lost with probability p
