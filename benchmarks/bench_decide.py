@@ -3,7 +3,8 @@ next move, infotaxis against gradient ascent and the learned controllers (a trai
 MBMARL selectors and plain BCQ, when ``--run`` names one).
 
 Infotaxis is timed as the oracle's single model (K = 1, the searcher before the plume was
-inferred) and inferred with K = 27 and 125 plume hypotheses (125: the default), on a belief
+inferred) and inferred with K = 27 and 125 plume hypotheses (125: the default), each move
+planned on the 8 most probable (the default) or on all 125, on a belief
 of 3 field spacings (the default) and at full resolution (1 spacing; Manhattan distance
 there, since the table of moves to every cell would not fit).
 
@@ -47,14 +48,14 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
 
     ctls = {GRADIENT: gradient_ascent(env.num_actions)}
     for coarse in (3.0, 1.0):
-        for k in (1, 27, 125):
+        for k, plan in ((1, 0), (27, 8), (125, 8), (125, 0)):
             if coarse == 1.0 and k == 125:
                 continue  # 3.6 M belief entries: over the belief limit
-            cfg = InfotaxisConfig(belief_coarsening=coarse, hypotheses=k,
+            cfg = InfotaxisConfig(belief_coarsening=coarse, hypotheses=k, plan_hypotheses=plan,
                                   model="known" if k == 1 else "inferred",
                                   distance="moves" if coarse > 1 else "manhattan")
             m = build_model(env, cfg)
-            kind = "oracle, K 1" if k == 1 else f"inferred, K {k}"
+            kind = "oracle, K 1" if k == 1 else f"inferred, K {k}, planned on {m.plan}"
             name = f"infotaxis ({kind}; {m.cells.shape[1]} cells, {coarse:g} spacings)"
             ctls[name] = infotaxis_controller(m, 0.5, cfg.space_aware)
     if run:

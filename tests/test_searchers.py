@@ -135,6 +135,7 @@ def test_summarize_counts_any_agent_and_first_success():
                  "mean_steps": pytest.approx((3 + 5 + 7) / 3)}
     per_agent = summarize(EpisodeResult(success, steps, jnp.zeros((4, 2)), None), 50)
     assert per_agent["agent_success_rate"] == 4 / 8
+    assert per_agent["agent_success_by_trial"] == [0.5, 0.0, 1.0, 0.5]
     assert per_agent["agent_steps_failures_at_limit"] == (3 + 50 + 50 + 50 + 9 + 5 + 50 + 7) / 8
     none = summarize(EpisodeResult(success & False, steps, jnp.zeros((4, 2)), None))
     assert none["successes"] == 0 and none["mean_steps"] is None

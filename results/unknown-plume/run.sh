@@ -2,7 +2,8 @@
 # The unknown-plume measurement (issue 21): the default searcher (plume knobs withheld), the
 # knobs given (the oracle on generated fields; the true knobs passed by hand on survey-c,
 # which carries none) and gradient ascent, 4 agents, p 0.5, greedy, on the evaluation stream
-# of seed 1 (the searcher's choices were made on other starts). Resumable: a finished cell
+# of seed 1 (the searcher's choices were made on other starts). CONDS="plus-half manhattan
+# plain" measures each choice against the default on the same starts. Resumable: a finished cell
 # (one JSON per field and condition) is skipped. Run from the repository root.
 set -euo pipefail
 out=${OUT:-results/unknown-plume/cells}
@@ -17,7 +18,7 @@ SURVEY_KNOBS=(--set current=0.063 --set heading=-0.2 --set diffusivity=0.11 --se
 for field in ${FIELDS:-default plume-b survey-c plume-d plume-e}; do
   args=(--agents 4 --comm-loss 0.5 --trials "$trials" --seed 1 --json)
   [ -n "${F[$field]}" ] && args+=(--field "${F[$field]}")
-  for cond in withheld given gradient; do
+  for cond in ${CONDS:-withheld given gradient}; do
     cell="$out/$field-$cond.json"
     [ -s "$cell" ] && continue
     case $cond in
@@ -26,6 +27,10 @@ for field in ${FIELDS:-default plume-b survey-c plume-d plume-e}; do
                cmd=(mbmarl baseline infotaxis "${args[@]}" --set model=known "${SURVEY_KNOBS[@]}")
              else cmd=(mbmarl baseline infotaxis "${args[@]}" --set model=known); fi ;;
       gradient) cmd=(mbmarl baseline gradient "${args[@]}") ;;
+      # the choices, each against the default (withheld) on the same starts
+      plus-half) cmd=(mbmarl baseline infotaxis "${args[@]}" --set aware_offset=0.5) ;;
+      manhattan) cmd=(mbmarl baseline infotaxis "${args[@]}" --set distance=manhattan) ;;
+      plain) cmd=(mbmarl baseline infotaxis "${args[@]}" --set space_aware=false) ;;
     esac
     start=$(date +%s)
     "${cmd[@]}" > "$cell.tmp"

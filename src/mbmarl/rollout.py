@@ -138,6 +138,8 @@ def summarize(result: EpisodeResult, limit: int | None = None) -> dict:
     if limit is not None:  # ``limit``: the episodes' step limit
         out["agent_success_rate"] = float(success.mean())
         out["agent_steps_failures_at_limit"] = float(np.where(success, steps, limit).mean())
+        # per trial (the unit a paired comparison on the same starts needs)
+        out["agent_success_by_trial"] = [float(v) for v in success.mean(axis=1)]
     return out
 
 
