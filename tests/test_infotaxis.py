@@ -280,6 +280,7 @@ def test_hypotheses_spread_over_the_prior_box_deterministically():
 
 @pytest.mark.parametrize("opt, needle", [
     ("prior_current=[0.3, 0.1]", "excludes every hypothesis"),
+    ("prior_current=[0.1]", "takes 2 values"),
     ("prior_diffusivity=[-1, 2]", "positive"),
     ("prior_release=[.nan, 2]", "finite"),
     ("hypotheses=0", "hypotheses"),

@@ -120,6 +120,9 @@ def _coerce(value, kind, default, name):
             value = [value]
         args = typing.get_args(kind)
         item = args[0] if args else type(default[0]) if default else float
+        fixed = len(args) if args and Ellipsis not in args else None  # tuple[float, float]
+        if fixed is not None and len(value) != fixed:
+            raise MbmarlError(f"option {name!r} takes {fixed} values, got {len(value)}")
         return tuple(_scalar(v, item, name) for v in value)
     optional = origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(kind)
     if value is None:
