@@ -42,10 +42,16 @@ def load(cells: Path) -> dict:
 
 def family(rows, pairs, name):
     found = [(f, a, b) for f, a, b in pairs if (f, a) in rows and (f, b) in rows]
-    tests = [paired(rows[(f, a)]["agent_success_by_trial"], rows[(f, b)]["agent_success_by_trial"],
-                    f"{f}: {a} vs {b}") for f, a, b in found]
+    tests = [paired(rows[(f, a)]["agent_success_by_trial"],
+                    rows[(f, b)]["agent_success_by_trial"], f"{f}: {a} vs {b}")
+             for f, a, b in found]
+    ruled = rule_family(tests)
+    for r, (_, a, b) in zip(ruled, found, strict=True):
+        q = r["p_holm"]
+        r["verdict"] = ("no difference shown" if q is None or q >= 0.05 else
+                        f"{a} higher" if r["a_mean"] > r["b_mean"] else f"{b} higher")
     return {"family": name, "complete": len(found) == len(pairs), "planned": len(pairs),
-            "rows": rule_family(tests)}
+            "rows": ruled}
 
 
 def fmt(v, digits=3):
@@ -112,8 +118,9 @@ def main() -> int:
                                          f"{'met' if m >= goal else 'not met'})" if goal else "")]
         ar = a_rows.get(f)
         if ar is not None:
+            above = ar["verdict"] == "withheld higher"
             part.append(f"against gradient ascent {fmt(ar['b_mean'])}, Holm p "
-                        f"{fmt(ar['p_holm'], 2)} ({'above' if ar['p_holm'] is not None and ar['p_holm'] < 0.05 and ar['a_mean'] > ar['b_mean'] else 'not shown above'})")
+                        f"{fmt(ar['p_holm'], 2)} ({'above' if above else 'not shown above'})")
         g = summary[f].get("given")
         if g is not None:
             o = g["agent_success"]["mean"]
