@@ -251,7 +251,8 @@ def cmd_baseline(args) -> int:
             belief=_final_belief(args, env, res, section),
         )
         log(f"wrote {args.plot}")
-    emit(args, summary, lambda s: table(f"{args.searcher} searcher", list(s.items())))
+    emit(args, summary, lambda s: table(f"{args.searcher} searcher",  # per trial: --json only
+                                        [(k, v) for k, v in s.items() if not isinstance(v, list)]))
     return 0
 
 
