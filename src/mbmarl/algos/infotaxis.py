@@ -32,11 +32,12 @@ Loisy & Eloy (2022), minimizing the expectation of ``log2(D + 2^(H - 1) + aware_
 H the source's entropy in bits and D its mean distance to the agent in moves (``distance =
 moves``: on the graph of where the environment's moves land, :mod:`mbmarl.algos.reach`, which
 on an irregular point cloud is not the Manhattan count; ``manhattan``: metres / step, Loisy &
-Eloy's grid distance). It is the default (ours): on every field measured it beat plain
-infotaxis (docs/worlds.md). ``aware_offset`` is -1/2, as in their formula and OTTO's
+Eloy's grid distance). It is the default (ours): in the science study's oracle cells it beat
+plain infotaxis on both generated fields (docs/results.md); results/unknown-plume compares the
+two with the plume inferred. ``aware_offset`` is -1/2, as in their formula and OTTO's
 ``heuristicpolicy.py``: the term then equals D exactly when the belief is one cell (H = 0), the
 steps a searcher that knows the source still needs; our earlier +1/2 added one phantom step to
-every outcome (it is kept as an option; docs/worlds.md has the comparison).
+every outcome (it is kept as an option; results/unknown-plume compares the two).
 
 **Cooperation over the lossy link.** Every step each agent sends its raw record (position,
 reading) to every other agent; each directed message is lost with probability p
