@@ -67,7 +67,7 @@ from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
 from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
-from mbmarl.envs.plume import snap
+from mbmarl.envs.plume import land, snap
 from mbmarl.errors import MbmarlError, require
 from mbmarl.rollout import Controller
 
@@ -169,14 +169,11 @@ def physics(fld, cfg: InfotaxisConfig) -> pb.Physics:
 
 class Model(NamedTuple):
     plume: pb.Plume
-    moves: jax.Array  # [A, 3] displacement of each action
-    upper: jax.Array  # [3]
-    detect: jax.Array  # detection range
-    step: jax.Array
     aware_offset: jax.Array
     reach: jax.Array | None  # [field points, C] uint8 moves to each cell; None: Manhattan
     plan: int  # M hypotheses a move is planned on (static)
-    env_params: object  # the environment's params: positions snap to field points like moves
+    stay: bool  # the environment's wall rule: a move out of the box stays (static)
+    env_params: object  # the environment's params: where moves land, the detection range
 
     @property
     def cells(self):
@@ -216,13 +213,13 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     # p's arrays may be traced (a controller is built inside the compiled evaluation)
     return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
                           cfg.bins),
-                 p.moves * p.step_size, p.upper, p.detection_range, p.step_size,
-                 f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k), p)
+                 f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
+                 env.wall == "stay", p)
 
 
 def _near(m: Model, x):
     dx, dy, dz = pb.gap(m.plume, x)
-    return dx * dx + dy * dy + dz * dz <= m.detect**2
+    return dx * dx + dy * dy + dz * dz <= m.env_params.detection_range**2
 
 
 def normalize(logb):
@@ -256,10 +253,7 @@ def _most_probable(m: Model, logb):
     if m.plan >= logb.shape[0]:
         return m.plume, logb
     _, top = jax.lax.top_k(logsumexp(logb, axis=-1), m.plan)
-    pl = m.plume
-    sub = pl._replace(wind=pl.wind[top], decay=pl.decay[top], log_q=pl.log_q[top],
-                      log_tau=pl.log_tau[top])
-    return sub, normalize(logb[top])
+    return pb.hypotheses(m.plume, top), normalize(logb[top])
 
 
 def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
@@ -267,16 +261,17 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     objective) after it. A move to a point whose reading the agent already has brings no new
     reading, only the not-found evidence there; exact ties are broken at random. The
     posterior of an outcome o is b(k, s) P(o | k, s) / Z_o; its source marginal sums over k."""
-    # where each move lands: the field point nearest its target in the box (a move on an
-    # irregular cloud may land back where it started, which brings nothing)
-    land = snap(m.env_params, jnp.clip(x + m.moves, 0.0, m.upper))  # [A]
-    targets = m.env_params.points[land]  # [A, 3]
-    known = visited[land]
+    # where each move lands, by the environment's rule (a move on an irregular cloud may land
+    # back where it started, which brings nothing)
+    at = snap(m.env_params, x)
+    to, _ = land(m.env_params, at, jnp.arange(m.env_params.moves.shape[0]), m.stay)  # [A]
+    targets = m.env_params.points[to]  # [A, 3]
+    known = visited[to]
     plume, logb = _most_probable(m, logb)
     b = jnp.exp(logb)  # [M, C]
 
     def score(xa, seen, to):
-        rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [K, C], unnormalized: not found
+        rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [M, C], unnormalized: not found
         po = pb.outcome_probs(plume, xa)  # [O, M, C]
         post = (rest[None] * po).sum(1)  # [O, C] each outcome's source marginal, unnormalized
         weight, h = _spread(post)  # [O]: sums to 1 - P(found)
@@ -285,7 +280,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
         if space_aware:
             if m.reach is None:
                 dx, dy, dz = pb.gap(m.plume, xa)
-                dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.step
+                dist = (jnp.abs(dx) + jnp.abs(dy) + jnp.abs(dz)) / m.env_params.step_size
             else:
                 dist = m.reach[to].astype(jnp.float32)
 
@@ -300,7 +295,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
         # finding the source leaves 0 (either objective)
         return jnp.where(seen, w_seen * val_seen, (weight * val).sum())
 
-    vals = jax.vmap(score)(targets, known, land)
+    vals = jax.vmap(score)(targets, known, to)
     return jnp.argmin(vals + 1e-6 * jax.random.uniform(key, vals.shape)).astype(jnp.int32)
 
 

@@ -93,12 +93,10 @@ def draw(prior: dict[str, tuple[float, float]], count: int) -> Physics:
             return np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo)))
         return lo + u * (hi - lo)
 
-    if count == 1 or not free:
-        u = np.full((count, len(KNOBS)), 0.5)
-    else:
+    u = np.full((count, len(KNOBS)), 0.5)
+    if count > 1 and free:
         from scipy.stats import qmc
 
-        u = np.full((count, len(KNOBS)), 0.5)
         u[:, [KNOBS.index(k) for k in free]] = qmc.Halton(len(free), seed=0).random(count)
     return Physics(*(spread(k, u[:, i]) for i, k in enumerate(KNOBS)))
 
@@ -126,6 +124,12 @@ def plume(cells, r_min: float, phys: Physics, sigma: float, outlier: float, bins
                  f32(phys.current / (2 * phys.diffusivity)), f32(np.log(phys.release)),
                  f32(np.log(phys.threshold)), f32(sigma), f32(outlier),
                  f32(np.linspace(low, 0.0, bins + 1)), f32(math.log(0.5 / -low)))
+
+
+def hypotheses(m: Plume, idx) -> Plume:
+    """``m`` with only the hypotheses ``idx`` (the arrays with a leading K axis)."""
+    return m._replace(wind=m.wind[idx], decay=m.decay[idx], log_q=m.log_q[idx],
+                      log_tau=m.log_tau[idx])
 
 
 def gap(m: Plume, x):

@@ -13,24 +13,25 @@ counts as 255) and stored as uint8.
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
+from mbmarl.envs.plume import land
 from mbmarl.errors import MbmarlError
 
 MAX_BYTES = 256 * 2**20  # the table is a constant of the compiled search
 
 
 def landings(env) -> np.ndarray:
-    """``[N, A]``: the point each move from each point lands on (the environment's rule:
-    the target clipped to the box, then the nearest point)."""
-    lk, fld = env.lookup, env.field
-    pts = fld.points - fld.lower
-    unit = np.eye(3)
-    moves = np.concatenate([[unit[a], -unit[a]] for a in env.axes]) * env.step_size
-    target = np.clip(pts[:, None, :] + moves[None], 0.0, fld.extent)
-    ijk = np.clip(np.floor(target / lk.cell).astype(np.int64), 0, lk.shape - 1)
-    flat = (ijk[..., 0] * lk.shape[1] + ijk[..., 1]) * lk.shape[2] + ijk[..., 2]
-    return lk.table[flat]
+    """``[N, A]``: the point each move from each point lands on, by the environment's own
+    rule (:func:`mbmarl.envs.plume.land`), evaluated now even inside a trace."""
+    with jax.ensure_compile_time_eval():
+        params = env.default_params()
+        n, a = len(env.field.points), env.num_actions
+        new_idx, _ = land(params, jnp.arange(n)[:, None], jnp.arange(a)[None, :],
+                          env.wall == "stay")
+        return np.asarray(new_idx)
 
 
 def table_bytes(points: int, cells: int) -> int:

@@ -70,6 +70,16 @@ def snap(params: PlumeParams, rel_pos):
     return params.table[flat]
 
 
+def land(params: PlumeParams, idx, actions, stay: bool = False):
+    """``(new point, left the box)`` of each move ``actions`` from point ``idx`` (broadcast):
+    the rule of :meth:`PlumeEnv.step`, also what a planner needs to know where a move lands."""
+    want = params.points[idx] + params.moves[actions] * params.step_size
+    tol = 1e-4 * params.step_size
+    out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
+    new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
+    return (jnp.where(out, idx, new_idx) if stay else new_idx), out
+
+
 class PlumeEnv(MultiAgentEnv):
     name = "plume"
     obs_dim = 4
@@ -153,13 +163,7 @@ class PlumeEnv(MultiAgentEnv):
         return params.start_indices[jax.random.randint(key, (self.num_agents,), 0, k)]
 
     def _move(self, key, idx, actions, params):
-        pos = params.points[idx]
-        want = pos + params.moves[actions] * params.step_size
-        tol = 1e-4 * params.step_size
-        out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
-        new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
-        if self.wall == "stay":
-            new_idx = jnp.where(out, idx, new_idx)
+        new_idx, out = land(params, idx, actions, self.wall == "stay")
         gap = params.points[new_idx] - params.target
         found = (gap * gap).sum(-1) <= params.detection_range**2
         rose = params.conc[new_idx] > params.conc[idx]
