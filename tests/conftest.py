@@ -12,6 +12,11 @@ _CACHE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _CACHE)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
+# The suite is compile-bound (tiny programs, run for a few steps): XLA's backend optimizations
+# cost more compile time than they save in run time here (test_maac.py: 80 s -> 47 s). Every
+# process of the run (CLI subprocesses, Ray workers) inherits it, so runs compared within a
+# test are compiled alike. Library code and the studies never set it.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 import csv  # noqa: E402
 from pathlib import Path  # noqa: E402

@@ -25,6 +25,16 @@ from mbmarl.envs.plume import PlumeEnv
 from mbmarl.rollout import run_trials
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _optimized_xla():
+    """These searches run for hundreds of steps per trial: run time outweighs compile time here,
+    unlike the rest of the suite (conftest.py turns XLA's optimizations off)."""
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+
+
 @pytest.fixture(scope="module")
 def steady_env(steady_field):
     return PlumeEnv(steady_field, num_agents=1, max_steps=300)
