@@ -131,7 +131,14 @@ def test_views_put_own_entry_first():
 def test_metrics_shapes(runs):
     _, out = runs
     _, m = out[0.0]
-    assert set(m) == set(METRIC_KEYS)
+    losses = {"critic_loss", "actor_loss", "q_values"}  # on a minibatch at each end
+    assert set(m) == set(METRIC_KEYS) | losses
+    # NaN until some agent's buffer holds a minibatch (a buffer never shrinks), then finite
+    nan = np.isnan(np.asarray(m["critic_loss"]))
+    assert nan.sum() < EPISODES and not (np.diff(nan.astype(int)) > 0).any()
+    for k in losses:
+        assert m[k].shape == (EPISODES,) and np.array_equal(np.isnan(m[k]), nan)
+    assert np.all(np.asarray(m["critic_loss"])[~nan] >= 0)
     assert m["avg_reward"].shape == (EPISODES,)
     assert m["success"].shape == (EPISODES, AGENTS)
     assert m["episode_length"].shape == (EPISODES,)

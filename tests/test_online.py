@@ -167,6 +167,10 @@ def test_online_training_is_deterministic_syncs_target_and_learns(tiny):
     assert m1["avg_reward"].shape == (3,) and m1["success"].shape == (3, 2)
     updates = np.asarray(c1.sel.updates)
     assert updates.max() > 0
+    # what TensorBoard shows: the TD loss and mean Q on a minibatch, NaN before one is there
+    td, q = np.asarray(m1["td_loss"]), np.asarray(m1["q_values"])
+    assert np.isfinite(td[-1]) and td[-1] >= 0 and np.isfinite(q[-1])
+    assert np.array_equal(np.isnan(td), np.isnan(q)) and not (np.diff(np.isnan(td)) > 0).any()
     # an agent trains only once its own buffer holds a batch
     size = np.asarray(c1.buf.size)
     assert ((updates > 0) == (size >= cfg.batch_size)).all()

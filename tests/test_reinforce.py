@@ -129,7 +129,12 @@ def test_metrics_shapes_and_update(env, compiled):
     init, run_chunk = compiled
     carry0 = init(jax.random.PRNGKey(0))
     carry, m = run_chunk(carry0, _keys(1))
-    assert set(m) == set(METRIC_KEYS)
+    losses = {"policy_loss", "value_loss", "entropy"}  # of each episode's update (TensorBoard)
+    assert set(m) == set(METRIC_KEYS) | losses
+    assert all(m[k].shape == (EPISODES,) for k in losses)
+    assert np.all(np.asarray(m["value_loss"]) >= 0)
+    entropy = np.asarray(m["entropy"])
+    assert np.all((entropy > 0) & (entropy <= np.log(env.num_actions) + 1e-6))
     assert m["avg_reward"].shape == (EPISODES,)
     assert m["success_any"].shape == (EPISODES,)
     assert m["success"].shape == (EPISODES, AGENTS)

@@ -86,9 +86,9 @@ def test_scalars_are_the_runs_own_metrics_per_episode(tb_run):
             )
             assert len(mine) == 4
             for tag, key in (
-                ("charts/episodic_return", "avg_reward"),
-                ("charts/success", "success_any"),
-                ("charts/episodic_length", "episode_length"),
+                ("charts/reward_per_agent_step", "avg_reward"),
+                ("charts/success_any", "success_any"),
+                ("charts/episode_length", "episode_length"),
             ):
                 assert [s for s, _ in ev[tag]] == [r["episode"] for r in mine], (algo, tag)
                 want = np.float32([float(r[key]) for r in mine])
@@ -97,10 +97,18 @@ def test_scalars_are_the_runs_own_metrics_per_episode(tb_run):
             # the learner: one value per compiled chunk of 2 episodes; the searcher: one call
             assert [s for s, _ in sps] == ([3] if algo == "random" else [1, 3])
             assert all(v > 0 for _, v in sps)
-            # a controller's episodes (not a learner's) also count its revisits
-            extra = {"charts/revisit_fraction"} if algo == "random" else set()
-            assert set(ev) == {"charts/episodic_return", "charts/success",
-                               "charts/episodic_length", "charts/SPS"} | extra  # fmt: skip
+            # a controller's episodes (not a learner's) also count its revisits; a learner
+            # shows the terms it optimizes
+            losses = {f"losses/{k}" for k in ("policy_loss", "value_loss", "entropy")}
+            extra = {"charts/revisit_fraction"} if algo == "random" else losses
+            if algo == "reinforce":
+                steps = [[s for s, _ in ev[t]] for t in sorted(losses)]
+                assert steps == [[0, 1, 2, 3]] * 3
+                assert all(v >= 0 for _, v in ev["losses/value_loss"])
+                # a policy over the grid's 4 moves: 0 < entropy <= log 4
+                assert all(0 < v <= np.log(4) + 1e-6 for _, v in ev["losses/entropy"])
+            assert set(ev) == {"charts/reward_per_agent_step", "charts/success_any",
+                               "charts/episode_length", "charts/SPS"} | extra  # fmt: skip
 
 
 @pytest.mark.parametrize("bad", ["file", "file/below"])
@@ -163,9 +171,9 @@ def test_resume_writes_each_episode_once(written_before, sps_steps, tmp_path):
                 f.write_bytes(data[: -len(b"partial") - 12])
         ev = read_events(folder)
         full = _metrics(8)
-        for tag, key in (("charts/episodic_return", "avg_reward"), ("charts/epsilon", "epsilon"),
-                         ("charts/success", "success_any"),
-                         ("charts/episodic_length", "episode_length")):  # fmt: skip
+        for tag, key in (("charts/reward_per_agent_step", "avg_reward"),
+                         ("charts/epsilon", "epsilon"), ("charts/success_any", "success_any"),
+                         ("charts/episode_length", "episode_length")):  # fmt: skip
             assert [s for s, _ in ev[tag]] == list(range(8)), tag
             np.testing.assert_array_equal(
                 np.float32([v for _, v in ev[tag]]), np.float32(full[key][i])
@@ -235,7 +243,7 @@ def test_train_online_resumed_after_a_kill_writes_each_episode_once(every, where
     with pytest.raises(Killed):
         phases.train_online(FAKE, env, cfg, {}, log, folder, sink)
     sink.close()
-    written = len(read_events(board / "fake/seed3")["charts/episodic_return"])
+    written = len(read_events(board / "fake/seed3")["charts/reward_per_agent_step"])
     assert written == (3 if where == "checkpoint" else 5)
 
     sink = TensorBoardSink(board, cfg.seed_list, cfg.agents, cfg.max_steps, resume=True)
@@ -243,11 +251,11 @@ def test_train_online_resumed_after_a_kill_writes_each_episode_once(every, where
     sink.close()
     for i, seed in enumerate(cfg.seed_list):
         ev = read_events(board / f"fake/seed{seed}")
-        assert set(ev) == {"charts/episodic_return", "charts/success", "charts/episodic_length",
-                           "charts/epsilon", "charts/SPS"}  # fmt: skip
-        for tag, key in (("charts/episodic_return", "avg_reward"), ("charts/epsilon", "epsilon"),
-                         ("charts/success", "success_any"),
-                         ("charts/episodic_length", "episode_length")):  # fmt: skip
+        assert set(ev) == {"charts/reward_per_agent_step", "charts/success_any",
+                           "charts/episode_length", "charts/epsilon", "charts/SPS"}  # fmt: skip
+        for tag, key in (("charts/reward_per_agent_step", "avg_reward"),
+                         ("charts/epsilon", "epsilon"), ("charts/success_any", "success_any"),
+                         ("charts/episode_length", "episode_length")):  # fmt: skip
             assert [s for s, _ in ev[tag]] == list(range(6)), tag
             np.testing.assert_array_equal(
                 np.float32([v for _, v in ev[tag]]), np.float32(metrics[key][i])

@@ -2,15 +2,20 @@
 
 One run directory per (algorithm, seed): ``DIR/<run name>/<algorithm>/seed<s>``, so
 ``tensorboard --logdir DIR`` lists every run, algorithm and seed. The global step is the
-online episode index (0-based, the ``episode`` of ``metrics/online.jsonl``). Tags, CleanRL
-style, one value per episode unless said:
+online episode index (0-based, the ``episode`` of ``metrics/online.jsonl``). Tags, one value
+per episode unless said, each named for what it holds:
 
-- ``charts/episodic_return``: the episode's average reward per agent per step (the paper's
-  y-axis, ``avg_reward`` in ``metrics/online.jsonl``);
-- ``charts/episodic_length``: steps until every agent was done (or the step limit);
-- ``charts/success``: 1 when any agent found the source, else 0;
-- ``charts/<name>`` for every other per-episode scalar a learner reports (``charts/epsilon`` of
-  the behavior selector);
+- ``charts/reward_per_agent_step``: the episode's average reward per agent per step (the
+  paper's y-axis, ``avg_reward`` in ``metrics/online.jsonl``; not a return);
+- ``charts/episode_length``: steps until every agent was done (or the step limit);
+- ``charts/success_any``: 1 when any agent found the source, else 0;
+- ``charts/epsilon``: the behavior selector's exploration rate at the episode's end;
+- ``losses/...``, what each learner optimizes, as the mean over its agents:
+  the behavior selector's ``td_loss`` and ``q_values`` (mean Q of the taken behavior) and
+  MAAC's ``critic_loss``, ``actor_loss`` and ``q_values``, each of the current networks on
+  one replay minibatch per agent drawn at the episode's end (no update is made from it;
+  nothing is written while the buffers hold less than a minibatch); REINFORCE's
+  ``policy_loss``, ``value_loss`` and ``entropy`` of the episode's own update;
 - ``charts/SPS``: agent-steps per second of one compiled call (a chunk of episodes for a
   learner, all episodes for an algorithm that does not learn online), counted like
   ``mbmarl bench online``: seeds x agents x max_steps x episodes of the call over its wall time
@@ -38,8 +43,10 @@ from mbmarl.errors import MbmarlError
 from mbmarl.folders import check_writable, safe_name
 from mbmarl.metrics import METRIC_KEYS
 
-TAGS = {"avg_reward": "episodic_return", "episode_length": "episodic_length",
-        "success_any": "success"}  # fmt: skip
+TAGS = {"avg_reward": "charts/reward_per_agent_step", "episode_length": "charts/episode_length",
+        "success_any": "charts/success_any"}  # fmt: skip
+LOSSES = ("td_loss", "q_values", "policy_loss", "value_loss", "entropy", "critic_loss",
+          "actor_loss")
 _FILES = itertools.count()  # event file names unique within a process (their clock is seconds)
 
 
@@ -119,7 +126,8 @@ class TensorBoardSink:
         out = {k: np.asarray(v) for k, v in out.items()}
         episodes = out["avg_reward"].shape[1]
         tags = {k: TAGS[k] for k in TAGS if k in out}
-        tags.update({k: k for k, v in out.items() if k not in METRIC_KEYS and v.ndim == 2})
+        tags.update({k: f"losses/{k}" if k in LOSSES else f"charts/{k}"
+                     for k, v in out.items() if k not in METRIC_KEYS and v.ndim == 2})
         sps = None
         if seconds is not None and seconds > 0:
             sps = self.steps_per_episode * episodes / seconds
@@ -127,13 +135,13 @@ class TensorBoardSink:
             writer, written = self._writer(algo, seed)
 
             def add(tag, value, step, writer=writer, written=written):
-                if step > written.get(tag, -1):
+                if step > written.get(tag, -1) and np.isfinite(value):
                     writer.add_scalar(tag, float(value), step)
                     written[tag] = step
 
             for c in range(episodes):
                 for key, name in tags.items():
-                    add(f"charts/{name}", out[key][i, c], first + c)
+                    add(name, out[key][i, c], first + c)
             if sps is not None:
                 add("charts/SPS", sps, first + episodes - 1)
             writer.flush()

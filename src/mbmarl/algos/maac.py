@@ -210,11 +210,13 @@ def _soft(tau, new, target):
     return jax.tree_util.tree_map(lambda x, y: tau * x + (1.0 - tau) * y, new, target)
 
 
-def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
-    """``update(carry_parts, batch [n, B, ...], do [n]) -> carry_parts`` for all agents."""
+def make_losses(env, cfg: MAACConfig):
+    """``(critic_loss, actor_loss)`` of agent ``i`` on its minibatch, each ``(params, ...) ->
+    scalar``: critic mean (Q - y)^2 with y from the target networks, actor -mean Q with the
+    agent's own action replaced by its actor's."""
     n, d, a = env.num_agents, env.obs_dim, env.num_actions
 
-    def one(i, actor, critic, t_actor, t_critic, a_opt, c_opt, updates, batch, do, t_actor_all):
+    def critic_target(i, t_critic, batch, t_actor_all):
         b = batch.reward.shape[0]
         order = (i + jnp.arange(n)) % n  # view position k holds agent (i + k) mod n
         t_actors = jax.tree_util.tree_map(lambda x: x[order], t_actor_all)
@@ -222,24 +224,50 @@ def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
         next_actions = jax.vmap(actor_forward, in_axes=(0, 1), out_axes=1)(t_actors, next_states)
         q_next = critic_forward(t_critic, batch.next_states, next_actions.reshape(b, n * a))
         not_term = 1.0 - batch.terminal.astype(jnp.float32)
-        y = jax.lax.stop_gradient(batch.reward + cfg.gamma * not_term * q_next)
+        return jax.lax.stop_gradient(batch.reward + cfg.gamma * not_term * q_next)
 
-        def critic_loss(cp):
-            q = critic_forward(cp, batch.states, batch.actions)
-            return ((q - y) ** 2).mean()
+    def critic_loss(cp, batch, y):
+        return ((critic_forward(cp, batch.states, batch.actions) - y) ** 2).mean()
 
-        c_grads = jax.grad(critic_loss)(critic)
+    def actor_loss(ap, cp, batch):
+        b = batch.reward.shape[0]
+        own_states = batch.states.reshape(b, n, d)[:, 0]
+        acts = batch.actions.reshape(b, n, a).at[:, 0].set(actor_forward(ap, own_states))
+        return -critic_forward(cp, batch.states, acts.reshape(b, n * a)).mean()
+
+    return critic_target, critic_loss, actor_loss
+
+
+def make_diagnostics(env, cfg: MAACConfig):
+    """``diagnostics(carry, batch [n, B, ...]) -> {critic_loss, actor_loss, q_values}``, each the
+    mean over the agents of the current networks' value on their minibatch (no update)."""
+    critic_target, critic_loss, actor_loss = make_losses(env, cfg)
+
+    def one(i, actor, critic, t_critic, batch, t_actor_all):
+        y = critic_target(i, t_critic, batch, t_actor_all)
+        q = critic_forward(critic, batch.states, batch.actions).mean()
+        return critic_loss(critic, batch, y), actor_loss(actor, critic, batch), q
+
+    def diagnostics(c, batch):
+        out = jax.vmap(one, in_axes=(0, 0, 0, 0, 0, None))(
+            jnp.arange(env.num_agents), c.actor, c.critic, c.target_critic, batch, c.target_actor
+        )
+        return dict(zip(("critic_loss", "actor_loss", "q_values"), out, strict=True))
+
+    return diagnostics
+
+
+def make_update(env, cfg: MAACConfig, actor_opt, critic_opt):
+    """``update(carry_parts, batch [n, B, ...], do [n]) -> carry_parts`` for all agents."""
+    n = env.num_agents
+    critic_target, critic_loss, actor_loss = make_losses(env, cfg)
+
+    def one(i, actor, critic, t_actor, t_critic, a_opt, c_opt, updates, batch, do, t_actor_all):
+        y = critic_target(i, t_critic, batch, t_actor_all)
+        c_grads = jax.grad(critic_loss)(critic, batch, y)
         c_upd, c_opt_new = critic_opt.update(c_grads, c_opt, critic)
         critic_new = optax.apply_updates(critic, c_upd)
-
-        own_states = batch.states.reshape(b, n, d)[:, 0]
-        joint = batch.actions.reshape(b, n, a)
-
-        def actor_loss(ap):
-            acts = joint.at[:, 0].set(actor_forward(ap, own_states))
-            return -critic_forward(critic_new, batch.states, acts.reshape(b, n * a)).mean()
-
-        a_grads = jax.grad(actor_loss)(actor)
+        a_grads = jax.grad(actor_loss)(actor, critic_new, batch)
         a_upd, a_opt_new = actor_opt.update(a_grads, a_opt, actor)
         actor_new = optax.apply_updates(actor, a_upd)
 
@@ -307,6 +335,7 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
     actor_opt = loop.make_optimizer(cfg.actor_lr, cfg.max_grad_norm)
     critic_opt = loop.make_optimizer(cfg.critic_lr, cfg.max_grad_norm)
     update = make_update(env, cfg, actor_opt, critic_opt)
+    diagnostics = make_diagnostics(env, cfg)
     warm = max(cfg.learning_starts, cfg.batch_size)
 
     def init(key, inputs=None):
@@ -357,7 +386,13 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
             batch = rb.sample_per_agent(carry.buf, key, cfg.batch_size)
             return jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
 
-        return loop.Hooks(begin, act, learn, after_block=after_block)
+        def end(key, carry, ep, outs, state):
+            ready = carry.buf.size >= cfg.batch_size
+            got = diagnostics(carry, rb.sample_per_agent(carry.buf, key, cfg.batch_size))
+            return carry, {k: jnp.where(ready, v, 0.0).sum() / ready.sum()
+                           for k, v in got.items()}
+
+        return loop.Hooks(begin, act, learn, after_block=after_block, end=end)
 
     def episode(carry, key, inputs):
         h = hooks(inputs["comm_loss"])

@@ -204,10 +204,14 @@ def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
 
     def end(key, carry, ep, outs, state):
         agent_major = lambda x: jnp.swapaxes(x, 0, 1)  # [T, n, ...] -> [n, T, ...]
-        params, opt_state, _ = update_agents(
+        params, opt_state, aux = update_agents(
             carry.params, carry.opt_state, optimizer, *map(agent_major, outs), cfg
         )
-        return ReinforceCarry(params, opt_state, carry.episodes + 1), {}
+        # the terms of this episode's update, averaged over the agents (TensorBoard's losses/)
+        losses = {"policy_loss": aux["pg"], "value_loss": aux["value_loss"],
+                  "entropy": aux["entropy"]}
+        return (ReinforceCarry(params, opt_state, carry.episodes + 1),
+                {k: v.mean() for k, v in losses.items()})
 
     hooks = loop.Hooks(begin=lambda key, carry, obs: (), act=act, learn=learn, end=end)
 

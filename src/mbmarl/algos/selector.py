@@ -42,7 +42,7 @@ from mbmarl.algos.registry import Algorithm
 from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
 from mbmarl.errors import require
 from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.qlearn import QState, init_qstate, max_next, q_update
+from mbmarl.qlearn import QState, init_qstate, max_next, q_update, td_loss
 from mbmarl.rollout import Controller
 
 
@@ -232,9 +232,22 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 
         def end(key, carry, ps, outs, state):
             carry = carry._replace(picks=carry.picks + ps.picks)
-            return carry, {"epsilon": selector_epsilon(st, carry.picks)}
+            return carry, {"epsilon": selector_epsilon(st, carry.picks),
+                           **diagnostics(key, carry)}
 
         return loop.Hooks(begin, act, learn, end=end)
+
+    def diagnostics(key, carry):
+        """What TensorBoard shows of the learners: the TD loss and mean Q of each agent's
+        selector on one replay minibatch drawn at the episode's end (no update; NaN while the
+        buffer holds fewer than a minibatch), averaged over the agents that have one."""
+        batches = rb.sample_per_agent(carry.buf, key, cfg.batch_size)
+        loss, info = jax.vmap(
+            lambda qs, b: td_loss(qs.params, qs.target, b, cfg.gamma, next_value)
+        )(carry.sel, batches)
+        ready = carry.buf.size >= cfg.batch_size
+        mean = lambda x: jnp.where(ready, x, 0.0).sum() / ready.sum()  # noqa: E731 (0/0: NaN)
+        return {"td_loss": mean(loss), "q_values": mean(info["q"])}
 
     def episode(carry, key, inputs):
         carry, metrics, *_ = loop.run_episode(
