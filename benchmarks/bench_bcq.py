@@ -28,7 +28,7 @@ Two measurements per batch size, each with its own freshly trained pair of polic
   user calls it, sampling and every per-epoch cost included, for the same number of updates,
   ``end_to_end_epochs`` x ``end_to_end_updates_per_epoch`` (= ``len(data) // batch``; by
   default the whole number of epochs nearest to ``updates``). Ours is
-  :func:`mbmarl.offline.train_offline` (Algorithm 1 with a pool of one, so its R&ESN and
+  :func:`mbmarl.pipeline.offline.train_offline` (Algorithm 1 with a pool of one, so its R&ESN and
   filter work is negligible): the clock runs from the call until its last training epoch has
   reported (its filter and evaluation after training are not timed), cold (its epoch trainer
   made anew, so tracing and compiling it is timed, as in a fresh ``mbmarl offline``) and again
@@ -94,7 +94,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 # torch intra-op threads. 1, not the machine's 2 cores: on this shared 2-core machine, while
 # anything else runs, torch's OpenMP threads spin-wait on each other and 2 threads collapse
@@ -235,7 +235,7 @@ def _train_ours(cfg, params0, data, updates, key):
 
 def _offline_config(cfg, epochs: int):
     """``train_offline`` with a pool of one: BCQ epochs, one R&ESN copy, a trivial filter."""
-    from mbmarl.offline import OfflineConfig
+    from mbmarl.pipeline.offline import OfflineConfig
 
     return OfflineConfig(
         bcq=cfg,
@@ -252,8 +252,8 @@ def _offline_config(cfg, epochs: int):
 
 def _offline_init(ds, cfg, seed):
     """The initial weights ``train_offline`` draws for ``seed`` (its ``k_init``)."""
-    from mbmarl import loop
     from mbmarl.algos.bcq import init_bcq
+    from mbmarl.core import loop
 
     k_init = jax.random.split(loop.phase_key(seed, "offline"), 6)[0]
     return init_bcq(k_init, ds.obs_dim, ds.num_actions, cfg, ds.obs_scale)
@@ -269,7 +269,7 @@ def _same_tree(a, b) -> bool:
 def _train_offline_timed(ds, env, ocfg, seed, params0, cold: bool):
     """``train_offline`` as a user calls it: (BehaviorSet, seconds to its last training epoch,
     seconds to its first). ``cold``: its epoch trainer is made anew (its compilation timed)."""
-    import mbmarl.offline as off
+    import mbmarl.pipeline.offline as off
     from mbmarl.algos.bcq import make_bcq_trainer
 
     marks: dict[int, float] = {}

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.cli.common import ScriptParser, run_script, table
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def bench_env(agents: int = 4096, steps: int = 1000, repeats: int = 3, field=None) -> dict:

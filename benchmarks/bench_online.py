@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
@@ -48,7 +48,7 @@ def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
 def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
     from mbmarl.algos.bcq import BCQConfig, init_bcq
     from mbmarl.algos.resn import replicate_with_noise
-    from mbmarl.behaviors import PLAIN
+    from mbmarl.pipeline.behaviors import PLAIN
 
     inputs = {}
     if "behaviors" in algo.needs:
@@ -68,7 +68,7 @@ def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
 def learner_configs(algorithms, sets) -> dict:
     """``{name: config}`` with ``--set NAME.FIELD=VALUE`` overrides (YAML values) applied."""
     from mbmarl.algos import registry
-    from mbmarl.config import build, merge, parse_override
+    from mbmarl.settings.config import build, merge, parse_override
 
     data = {name: {} for name in algorithms}
     for text in sets:
@@ -82,8 +82,8 @@ def learner_configs(algorithms, sets) -> dict:
 
 def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0.5,
                   config=None) -> dict:
-    from mbmarl import loop
     from mbmarl.algos import registry
+    from mbmarl.core import loop
 
     algo = registry.get(name)
     if not algo.learns_online:

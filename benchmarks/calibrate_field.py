@@ -10,10 +10,10 @@ import time
 import jax
 
 from mbmarl.algos.gradient import gradient_ascent
+from mbmarl.core.rollout import run_trials, summarize
 from mbmarl.envs import PlumeEnv
 from mbmarl.fields.stats import field_stats
 from mbmarl.fields.synth import PlumeConfig, generate_plume
-from mbmarl.rollout import run_trials, summarize
 
 
 def parse(argv):

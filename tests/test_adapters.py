@@ -91,7 +91,7 @@ def test_vector_env_copies_are_the_single_envs_and_autoreset_in_the_same_step():
 
 @pytest.mark.parametrize("bad", [99, -1, 1.5, "a", np.nan, [0, 1]])
 def test_gymnasium_refuses_an_action_outside_the_space(bad):
-    from mbmarl.errors import MbmarlError
+    from mbmarl.support.errors import MbmarlError
 
     env = gymnasium.make("mbmarl/Grid-v0", max_steps=20)
     env.reset(seed=0)
@@ -115,7 +115,7 @@ def test_gymnasium_reports_success_and_gives_writable_observations():
 
 
 def test_gymnasium_ids_are_single_agent_and_do_not_render():
-    from mbmarl.errors import MbmarlError
+    from mbmarl.support.errors import MbmarlError
 
     with pytest.raises(MbmarlError, match="single-agent"):
         gymnasium.make("mbmarl/Plume-v0", agents=2)
@@ -125,7 +125,7 @@ def test_gymnasium_ids_are_single_agent_and_do_not_render():
 
 def test_make_vec_reaches_the_jax_vector_env():
     from mbmarl.adapters.gymnasium import MbmarlVectorEnv
-    from mbmarl.errors import MbmarlError
+    from mbmarl.support.errors import MbmarlError
 
     v = gymnasium.make_vec("mbmarl/Grid-v0", num_envs=3, vectorization_mode="vector_entry_point",
                            max_steps=20)
@@ -144,7 +144,7 @@ def test_make_vec_reaches_the_jax_vector_env():
     ({"agent_0": 0, "agent_1": 0, "agent_7": 1}, "unknown agent"),
 ])  # fmt: skip
 def test_pettingzoo_refuses_bad_action_dicts_and_reports_success(actions, why):
-    from mbmarl.errors import MbmarlError
+    from mbmarl.support.errors import MbmarlError
 
     env = parallel_env("grid", agents=2, max_steps=20)
     env.reset(seed=0)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.folders import name_lock
+from mbmarl.artifacts.folders import name_lock
 
 GRID = ["--env", "grid", "--agents", "2", "--max-steps", "10"]
 SMALL_COLLECT = ["--episodes", "2", "--hidden", "8", "--batch-size", "4", "--learning-starts", "4"]

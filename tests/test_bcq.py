@@ -22,11 +22,11 @@ from mbmarl.algos.bcq import (
     init_bcq,
     make_bcq_trainer,
 )
-from mbmarl.data import Dataset
+from mbmarl.artifacts.data import Dataset
+from mbmarl.core.nets import apply_mlp
+from mbmarl.core.qlearn import Transition, init_qstate, max_next, q_update
 from mbmarl.envs.grid import MOVES
-from mbmarl.errors import MbmarlError
-from mbmarl.nets import apply_mlp
-from mbmarl.qlearn import Transition, init_qstate, max_next, q_update
+from mbmarl.support.errors import MbmarlError
 
 OBS_DIM, A = 3, 4
 SMALL = BCQConfig(hidden=(16,), batch_size=16)

@@ -122,7 +122,7 @@ def test_bench_online_set_overrides_a_learner_and_rejects_others():
         from bench_online import learner_configs
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
-    from mbmarl.errors import MbmarlError
+    from mbmarl.support.errors import MbmarlError
 
     cfgs = learner_configs(["mbmarl", "maac"], ["mbmarl.batch_size=1", "mbmarl.hidden=[8]"])
     assert cfgs["mbmarl"].batch_size == 1 and tuple(cfgs["mbmarl"].hidden) == (8,)

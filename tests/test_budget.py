@@ -11,9 +11,10 @@ import jax
 import numpy as np
 import pytest
 
-from mbmarl import cli, stats
+from mbmarl import cli
 from mbmarl.algos.bcq import BCQConfig, init_bcq, make_bcq_trainer
-from mbmarl.qlearn import Transition
+from mbmarl.core.qlearn import Transition
+from mbmarl.reporting import stats
 from mbmarl.reproduce import budget, budget_report
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import SCALES, plan

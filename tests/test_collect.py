@@ -9,12 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl import loop
 from mbmarl.algos.dqn import DQNConfig, collect, epsilon
-from mbmarl.data import EPISODE_KEYS, ROW_KEYS, Dataset, load_dataset, save_dataset
+from mbmarl.artifacts.data import EPISODE_KEYS, ROW_KEYS, Dataset, load_dataset, save_dataset
+from mbmarl.core import loop
+from mbmarl.core.nets import init_mlp, mlp_sizes
 from mbmarl.envs.grid import GridEnv
-from mbmarl.errors import MbmarlError
-from mbmarl.nets import init_mlp, mlp_sizes
+from mbmarl.support.errors import MbmarlError
 
 EPISODES, AGENTS, MAX_STEPS = 3, 2, 30
 BASE = dict(hidden=(16,), batch_size=8, learning_starts=16, buffer_size=500)

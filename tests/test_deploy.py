@@ -19,19 +19,20 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from mbmarl import cli, loop
+from mbmarl import cli
 from mbmarl.algos.bcq import admitted, bcq_act
 from mbmarl.algos.selector import SelectorConfig, mbmarl_controller
-from mbmarl.behaviors import BehaviorSet, save_behaviors
+from mbmarl.core import loop
+from mbmarl.core.nets import apply_mlp, init_mlp
+from mbmarl.core.rollout import run_trials
 from mbmarl.deploy.bundle import export_bundle
+from mbmarl.deploy.runtime import Agent, Bundle, NumpyModels
 from mbmarl.deploy.simulate import bundle_env, fly, load_bundle, summary
 from mbmarl.envs.registry import make_env
-from mbmarl.errors import MbmarlError
-from mbmarl.nets import apply_mlp, init_mlp
+from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
 from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.rollout import run_trials
-from mbmarl.runtime import Agent, Bundle, NumpyModels
+from mbmarl.support.errors import MbmarlError
 
 AGENTS, BEHAVIORS, INTERVAL = 3, 3, 3
 
@@ -143,7 +144,7 @@ class Block:
             raise ImportError("blocked: " + name)
 sys.meta_path.insert(0, Block())
 import numpy as np
-from mbmarl.runtime import Agent, Bundle
+from mbmarl.deploy.runtime import Agent, Bundle
 b = Bundle.load({str(bundle_dir)!r})
 rng = np.random.default_rng(1)
 states = rng.uniform(0, 1, (40, b.num_agents, b.obs_dim)) * np.array(b.meta["obs_scale"])
@@ -155,12 +156,21 @@ for t in range(1, 40):
             agent.receive(j, states[t, j])
     acts.append(int(agent.decide(states[t, 1])))
 print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
-                   if m.split(".")[0] in ("jax", "jaxlib", "onnx", "onnxruntime"))}}))
+                   if m.split(".")[0] in ("jax", "jaxlib", "onnx", "onnxruntime")),
+                   "ours": sorted(m for m in sys.modules if m.split(".")[0] == "mbmarl")}}))
 """
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          check=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     got = json.loads(out.stdout)
     assert got["mods"] == []
+    # the runtime stands on the ground floor: nothing of the package but the error type and
+    # the npz reader, which import the standard library and numpy only
+    assert got["ours"] == ["mbmarl", "mbmarl.deploy", "mbmarl.deploy.runtime", "mbmarl.support",
+                           "mbmarl.support.errors", "mbmarl.support.npz"]
+    from mbmarl.algos.registry import BCQ
+    from mbmarl.deploy import runtime
+
+    assert runtime.BCQ == BCQ  # the bundle names the plain policy by the algorithm's name
     # The same loop in this process, through onnxruntime's models: the same actions.
     from mbmarl.deploy.simulate import OrtModels
 
@@ -277,7 +287,7 @@ def test_a_field_the_bundle_was_not_trained_for_is_refused(bundle_dir, utm_cloud
 def test_the_runtime_checks_its_inputs_and_returns_ints(bundle_dir):
     """A NaN reading, a wrong shape or an unknown sender is one BundleError line; one mission's
     actions are Python ints (issue 24)."""
-    from mbmarl.runtime import Agent, Bundle, BundleError
+    from mbmarl.deploy.runtime import Agent, Bundle, BundleError
 
     bundle = Bundle.load(bundle_dir)
     n, d = bundle.num_agents, bundle.obs_dim
@@ -343,3 +353,16 @@ def test_a_model_runs_from_its_documented_metadata_alone(bundle_dir):
     import onnx
 
     assert onnx.load(str(bundle_dir / "bcq.onnx")).producer_version == __version__
+
+
+def test_the_runtime_reads_parameter_trees_by_the_library_rule():
+    """The runtime keeps its own copy of treeio's list rule (it imports numpy only)."""
+    from mbmarl.artifacts import treeio
+    from mbmarl.deploy import runtime
+
+    nested = {"q": {"layers": {"1": {"w": 3}, "0": {"w": 1, "b": 2}}, "10": {"x": 4}}}
+    want = {"q": {"layers": [{"w": 1, "b": 2}, {"w": 3}], "10": {"x": 4}}}
+    assert treeio.listify(nested) == runtime.listify(nested) == want
+    for rule in (treeio.listify, runtime.listify):  # a list with a hole is no list
+        with pytest.raises(KeyError):
+            rule({"0": 4, "2": 5})

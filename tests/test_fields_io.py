@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.errors import FieldError
 from mbmarl.fields import Field, load_field, save_field
+from mbmarl.support.errors import FieldError
 
 xr = pytest.importorskip("xarray")
 

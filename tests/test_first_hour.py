@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.errors import MbmarlError
 from mbmarl.fields import load_field, save_field
 from mbmarl.pipeline import RunConfig
+from mbmarl.support.errors import MbmarlError
 
 
 @pytest.mark.parametrize("data, near", [
@@ -79,7 +79,7 @@ def test_tables_are_not_cut_when_stdout_is_not_a_terminal(capsys):
 def test_curve_figures_say_they_are_smoothed(tmp_path, monkeypatch):
     import matplotlib.axes
 
-    from mbmarl.plots import plot_curves
+    from mbmarl.reporting.plots import plot_curves
 
     labels = []
     monkeypatch.setattr(matplotlib.axes.Axes, "set_ylabel",
@@ -89,7 +89,7 @@ def test_curve_figures_say_they_are_smoothed(tmp_path, monkeypatch):
 
 
 def test_the_smoke_preset_is_a_valid_tiny_run_and_leaves_the_paper_preset_alone():
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
 
     cfg = RunConfig.from_dict(preset_values("smoke"))
     cfg.validate()

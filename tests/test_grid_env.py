@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mbmarl.envs import GridEnv
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 minigrid_envs = pytest.importorskip("minigrid.envs")
 minigrid_constants = pytest.importorskip("minigrid.core.constants")

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from hostile import one_error_line, snapshot
 
-from mbmarl import bounded, cli, limits
+from mbmarl import cli
 from mbmarl.reproduce import cells as cells_mod
+from mbmarl.settings import bounded, limits
 
 GRID = ["--env", "grid", "--agents", "2", "--max-steps", "10"]
 SMALL_COLLECT = ["--episodes", "2", "--hidden", "8", "--batch-size", "4", "--learning-starts", "4"]
@@ -168,8 +169,8 @@ def test_a_tampered_artifact_is_one_line(case, made, tmp_path, monkeypatch, caps
 
 
 def test_the_untampered_artifacts_load(made):
-    from mbmarl.behaviors import load_behaviors
-    from mbmarl.data import load_dataset
+    from mbmarl.artifacts.data import load_dataset
+    from mbmarl.pipeline.behaviors import load_behaviors
 
     assert len(load_dataset(made / "data")) > 0
     assert load_behaviors(made / "beh").n == 2

@@ -21,13 +21,13 @@ import pytest
 from hostile import refused
 
 from mbmarl import cli
-from mbmarl.behaviors import BehaviorSet, save_behaviors
+from mbmarl.core.nets import init_mlp
 from mbmarl.deploy.bundle import export_bundle
+from mbmarl.deploy.runtime import bundle_hash
 from mbmarl.envs.registry import make_env
-from mbmarl.nets import init_mlp
+from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
 from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.runtime import bundle_hash
 
 AGENTS, BEHAVIORS = 2, 2
 

@@ -11,7 +11,8 @@ import signal
 
 import pytest
 
-from mbmarl import cli, interrupts
+from mbmarl import cli
+from mbmarl.support import interrupts
 
 
 def _command(parser, *names):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.folders import MARK, partial_folders
+from mbmarl.artifacts.folders import MARK, partial_folders
 from mbmarl.pipeline.checkpoint import CRASH_VAR
 
 RUN = [
@@ -177,13 +177,13 @@ def test_an_output_that_is_a_link_is_one_line(tmp_path, capsys):
 
 
 def test_a_full_disk_is_one_line_and_leaves_no_partial_folder(tmp_path, capsys, monkeypatch):
-    import mbmarl.data
+    import mbmarl.artifacts.data
 
     def full(path, *a, **k):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
-    monkeypatch.setattr(mbmarl.data.np, "savez_compressed", full)
-    monkeypatch.setattr(mbmarl.data.np, "savez", full)
+    monkeypatch.setattr(mbmarl.artifacts.data.np, "savez_compressed", full)
+    monkeypatch.setattr(mbmarl.artifacts.data.np, "savez", full)
     out = tmp_path / "data"
     rc = cli.main(["collect", "--env", "grid", "--agents", "2", "--max-steps", "5",
                    "--episodes", "2", "--hidden", "8", "--batch-size", "4",

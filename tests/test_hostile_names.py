@@ -9,8 +9,8 @@ import pytest
 from hostile import one_error_line
 
 from mbmarl import cli
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import inside, name_lock, safe_name
+from mbmarl.artifacts.folders import inside, name_lock, safe_name
+from mbmarl.support.errors import MbmarlError
 
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "5", "--seeds", "1",
         "--online-episodes", "1", "--eval-trials", "1", "--set", "algorithms=[random]"]  # fmt: skip

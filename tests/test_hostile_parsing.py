@@ -7,8 +7,9 @@ from __future__ import annotations
 import pytest
 from hostile import snapshot
 
-from mbmarl import bounded, cli, limits
+from mbmarl import cli
 from mbmarl.cli.run import resolve_run_config
+from mbmarl.settings import bounded, limits
 
 DEEP = 100_000
 HUGE_INT = "9" * 5000

@@ -21,8 +21,8 @@ from mbmarl.algos.infotaxis import (
     source_belief,
 )
 from mbmarl.algos.registry import INFOTAXIS
+from mbmarl.core.rollout import run_trials
 from mbmarl.envs.plume import PlumeEnv
-from mbmarl.rollout import run_trials
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -167,7 +167,7 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
     assert ok.any()
     gap = np.linalg.norm(peak[ok] - fld.source, axis=-1)
     assert np.all(gap <= 4 * fld.spacing), gap  # the detection range (2) and two cells
-    from mbmarl import plots
+    from mbmarl.reporting import plots
 
     drawn = {}
     real = plots.plot_trajectories

@@ -7,8 +7,8 @@ import gc
 
 import pytest
 
-from mbmarl import interrupts
-from mbmarl.folders import atomic_folder, partial_folders
+from mbmarl.artifacts.folders import atomic_folder, partial_folders
+from mbmarl.support import interrupts
 
 # the swallowed exceptions are the point: pytest reports each one as unraisable
 pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")

@@ -10,7 +10,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl import loop
 from mbmarl.algos.maac import (
     MAACConfig,
     actor_forward,
@@ -21,11 +20,12 @@ from mbmarl.algos.maac import (
     ou_step,
     rotate,
 )
-from mbmarl.comm import CommConfig, CommState, selector_inputs
+from mbmarl.core import loop
+from mbmarl.core.comm import CommConfig, CommState, selector_inputs
+from mbmarl.core.metrics import METRIC_KEYS
+from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
-from mbmarl.errors import MbmarlError
-from mbmarl.metrics import METRIC_KEYS
-from mbmarl.rollout import rollout
+from mbmarl.support.errors import MbmarlError
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = MAACConfig(
@@ -259,8 +259,8 @@ def test_train_every_spaces_the_updates():
 def test_maac_learns_to_stay_on_a_tiny_grid():
     """Untrained, the greedy actor walks into the wall (about -10 per episode); after 300
     episodes it stays on the grid collecting the distance reward, on every seed."""
-    from mbmarl import loop
-    from mbmarl.rollout import run_trials
+    from mbmarl.core import loop
+    from mbmarl.core.rollout import run_trials
 
     env = GridEnv(num_agents=1, size=6, max_steps=20)
     cfg = MAACConfig(

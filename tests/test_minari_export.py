@@ -10,9 +10,9 @@ import minari
 import numpy as np
 import pytest
 
-from mbmarl.data import ROW_KEYS, Dataset
-from mbmarl.errors import MbmarlError
-from mbmarl.minari_export import default_dataset_id, export_minari, import_minari
+from mbmarl.adapters.minari import default_dataset_id, export_minari, import_minari
+from mbmarl.artifacts.data import ROW_KEYS, Dataset
+from mbmarl.support.errors import MbmarlError
 
 OBS_DIM, N_ACTIONS = 4, 6
 # rows per (collection episode, agent), and how each agent-episode ends
@@ -164,7 +164,7 @@ def test_import_missing_raises(tmp_path):
 
 def _grid_dataset(tmp_path):
     from mbmarl import cli
-    from mbmarl.data import load_dataset
+    from mbmarl.artifacts.data import load_dataset
 
     out = tmp_path / "data"
     assert cli.main(["collect", "--env", "grid", "--agents", "2", "--max-steps", "10",

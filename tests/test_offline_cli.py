@@ -16,13 +16,13 @@ from mbmarl import cli
 from mbmarl.algos.bcq import BCQConfig
 from mbmarl.algos.behavior_filter import reward_filter, sample_test_states, select_diverse
 from mbmarl.algos.dqn import DQNConfig, collect
-from mbmarl.behaviors import load_behaviors, save_behaviors
-from mbmarl.data import load_dataset
+from mbmarl.artifacts.data import load_dataset
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.plume import PlumeEnv
-from mbmarl.errors import MbmarlError
 from mbmarl.fields import steady_plume
-from mbmarl.offline import OfflineConfig, train_offline
+from mbmarl.pipeline.behaviors import load_behaviors, save_behaviors
+from mbmarl.pipeline.offline import OfflineConfig, train_offline
+from mbmarl.support.errors import MbmarlError
 
 N_BEHAVIORS, POOL, REPLICAS = 2, 4, 2
 

@@ -19,12 +19,12 @@ from mbmarl.algos.selector import (
     selector_epsilon,
     settings_of,
 )
-from mbmarl.comm import CommConfig, comm_init, comm_step, isolated, selector_inputs
+from mbmarl.core.comm import CommConfig, comm_init, comm_step, isolated, selector_inputs
+from mbmarl.core.nets import apply_mlp, init_mlp
+from mbmarl.core.qlearn import max_next
+from mbmarl.core.rollout import rollout
 from mbmarl.envs import GridEnv
-from mbmarl.errors import MbmarlError
-from mbmarl.nets import apply_mlp, init_mlp
-from mbmarl.qlearn import max_next
-from mbmarl.rollout import rollout
+from mbmarl.support.errors import MbmarlError
 
 
 def _obs(key, n=3, d=4):
@@ -202,7 +202,7 @@ def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(
         obs0 = res.trajectory[0]
         # replay the controller to read its view after 10 steps
         key = jax.random.PRNGKey(3)
-        k_reset, k_init, k_run, _ = jax.random.split(key, 4)  # as mbmarl.loop.run_episode
+        k_reset, k_init, k_run, _ = jax.random.split(key, 4)  # as mbmarl.core.loop.run_episode
         obs, state = env.reset(k_reset, params)
         cs = ctl.init(k_init, obs)
         for k in jax.random.split(k_run, 10):
@@ -235,8 +235,8 @@ def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tin
     axis of one compiled drive give what two runs with those values compiled in give."""
     import dataclasses
 
-    from mbmarl import loop
     from mbmarl.algos import registry
+    from mbmarl.core import loop
     from mbmarl.pipeline.phases import _trainer
 
     env, params, beh = tiny
@@ -267,7 +267,7 @@ def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tin
 def test_stopping_when_every_agent_is_done_changes_nothing(tiny, monkeypatch):
     """Episodes stop after the segment in which every agent is done; the trained selectors,
     buffers, epsilon and metrics are those of running every step to max_steps."""
-    from mbmarl import loop
+    from mbmarl.core import loop
 
     env, params, beh = tiny
     cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, target_every=7,
@@ -292,7 +292,7 @@ def test_seeds_stopping_together_under_the_named_axis_change_nothing(tiny):
     """Vmapped over the named seed axis (as the driver runs), the episode loop stops when every
     seed is done and a seed that finished first runs on: the same result as each seed's own
     stop (vmap without the name)."""
-    from mbmarl import loop
+    from mbmarl.core import loop
 
     env, params, beh = tiny
     cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, switch_interval=2)
@@ -309,7 +309,7 @@ def test_seeds_stopping_together_under_the_named_axis_change_nothing(tiny):
 
 
 def test_segment_divides_the_episode_in_whole_blocks():
-    from mbmarl.loop import segment
+    from mbmarl.core.loop import segment
 
     assert segment(1000) == 50 and segment(30) == 30 and segment(97) == 1
     assert segment(1000, block=10) == 50 and segment(25, block=10) == 30  # 3 whole blocks

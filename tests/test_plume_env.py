@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from mbmarl.envs import PlumeEnv
-from mbmarl.errors import MbmarlError
 from mbmarl.fields import Field
+from mbmarl.support.errors import MbmarlError
 
 KEY = jax.random.PRNGKey(0)
 SPACING = 2.0

@@ -10,8 +10,8 @@ import pytest
 
 from mbmarl.algos import registry
 from mbmarl.algos.switching import best_behavior_controller, random_switch_controller
+from mbmarl.core.rollout import Controller, run_trials, with_exploration
 from mbmarl.envs.grid import GridEnv
-from mbmarl.rollout import Controller, run_trials, with_exploration
 
 
 def constant(action: int) -> Controller:

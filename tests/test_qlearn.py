@@ -10,9 +10,9 @@ import numpy as np
 import optax
 import pytest
 
-from mbmarl import buffer as rb
-from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.qlearn import Transition, init_qstate, max_next, q_update, td_loss
+from mbmarl.core import buffer as rb
+from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.core.qlearn import Transition, init_qstate, max_next, q_update, td_loss
 
 # ---- buffer ----------------------------------------------------------------------------------
 

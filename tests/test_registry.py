@@ -11,14 +11,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl import cli, loop
+from mbmarl import cli
 from mbmarl.algos import registry
 from mbmarl.algos.dqn import DQNConfig, collect
+from mbmarl.core import loop
+from mbmarl.core.rollout import Controller
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.registry import ENV_NAMES, env_spec, make_env
-from mbmarl.errors import MbmarlError
 from mbmarl.pipeline import RunConfig
-from mbmarl.rollout import Controller
+from mbmarl.support.errors import MbmarlError
 
 # ---- an extra algorithm: one file's worth of code plus one register() call --------------------
 

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl import loop
 from mbmarl.algos.reinforce import (
     ReinforceConfig,
     apply_net,
@@ -19,10 +18,11 @@ from mbmarl.algos.reinforce import (
     make_reinforce,
     reinforce_loss,
 )
+from mbmarl.core import loop
+from mbmarl.core.metrics import METRIC_KEYS
+from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
-from mbmarl.errors import MbmarlError
-from mbmarl.metrics import METRIC_KEYS
-from mbmarl.rollout import rollout
+from mbmarl.support.errors import MbmarlError
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = ReinforceConfig(hidden=16)

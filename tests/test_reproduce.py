@@ -235,7 +235,7 @@ def test_c2_compares_both_sides_on_the_last_fifth_and_claims_share_one_holm_fami
     assert part["test"] == "paired t" and c2["verdict"] == "not reproduced"
     (trend,) = c3["comparisons"]
     assert trend["slope"] == pytest.approx(2.0) and trend["test"].startswith("per-seed slope")
-    from mbmarl.stats import holm
+    from mbmarl.reporting.stats import holm
 
     assert [part["p_holm"], trend["p_holm"]] == pytest.approx(holm([part["p"], trend["p"]]))
     assert part["p_holm"] > part["p"]  # two claims: the correction bites

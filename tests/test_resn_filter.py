@@ -18,10 +18,10 @@ from mbmarl.algos.behavior_filter import (
     sample_test_states,
     select_diverse,
 )
+from mbmarl.core.nets import init_mlp, mlp_sizes
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields import steady_plume
-from mbmarl.nets import init_mlp, mlp_sizes
 
 K = 5
 # compiled once per shape (the eager vmap would dispatch every op on its own)

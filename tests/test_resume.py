@@ -11,7 +11,7 @@ import sys
 import numpy as np
 
 from mbmarl import cli
-from mbmarl.folders import partial_folders
+from mbmarl.artifacts.folders import partial_folders
 from mbmarl.pipeline.checkpoint import CRASH_VAR
 
 ARGS = [

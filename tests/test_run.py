@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl import config as C
 from mbmarl.algos import registry
 from mbmarl.cli.run import resolve_run_config
-from mbmarl.errors import MbmarlError
 from mbmarl.pipeline import RunConfig
+from mbmarl.settings import config as C
+from mbmarl.support.errors import MbmarlError
 
 TINY = [
     "--env",
@@ -279,9 +279,9 @@ def test_trained_run_exports_to_a_bundle_that_flies_like_the_controller(run_dir,
     """run -> export onnx -> deploy simulate. At p = 1 (no message after launch, so the link
     draws nothing) the robot runtime flies the trained JAX controller's evaluation episodes."""
     from mbmarl.algos.selector import mbmarl_controller
+    from mbmarl.core.loop import phase_key
+    from mbmarl.core.rollout import run_trials
     from mbmarl.deploy.bundle import load_trained
-    from mbmarl.loop import phase_key
-    from mbmarl.rollout import run_trials
 
     out = tmp_path / "bundle"
     assert cli.main(["export", "onnx", str(run_dir), "--seed", "1", "--out", str(out),
@@ -355,7 +355,7 @@ def test_malformed_config_file_is_an_error(tmp_path):
 
 
 def test_mean_ci_known_answer():
-    from mbmarl.metrics import mean_ci
+    from mbmarl.core.metrics import mean_ci
 
     m, h = mean_ci(np.array([1.0, 2.0, 3.0]))
     assert m == pytest.approx(2.0)
@@ -363,9 +363,9 @@ def test_mean_ci_known_answer():
 
 
 def test_a_preset_applies_first_and_everything_else_overrides_it(tmp_path, monkeypatch):
-    from mbmarl import presets
     from mbmarl.cli import build_parser
     from mbmarl.cli.run import resolve_run_config
+    from mbmarl.pipeline import presets
 
     monkeypatch.setitem(presets.PRESETS, "mine", presets.Preset(
         {"seeds": 2, "comm": {"loss": 0.3}, "offline": {"noise_scale": 0.1}}, "a test preset"))

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor  # noqa: E402
 
 from mbmarl.adapters.gymnasium import MbmarlEnv  # noqa: E402
 from mbmarl.adapters.sb3 import SB3VecEnv  # noqa: E402
-from mbmarl.errors import MbmarlError  # noqa: E402
+from mbmarl.support.errors import MbmarlError  # noqa: E402
 
 GRID = {"name": "grid", "max_steps": 12}  # short episodes: many ends, some cut by the limit
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from mbmarl.algos.gradient import gradient_ascent, random_walk
+from mbmarl.core.rollout import run_trials, summarize
 from mbmarl.envs import PlumeEnv, make_two_region_env
 from mbmarl.envs.two_region import TwoRegionConfig
 from mbmarl.fields import Field
-from mbmarl.rollout import run_trials, summarize
 
 STEADY_STEPS = 300
 TWO_REGION_STEPS = 300
@@ -126,7 +126,7 @@ def test_gradient_climbs_the_higher_bump_from_its_basin(two_bumps):
 def test_summarize_counts_any_agent_and_first_success():
     import jax.numpy as jnp
 
-    from mbmarl.rollout import EpisodeResult
+    from mbmarl.core.rollout import EpisodeResult
 
     success = jnp.asarray([[True, False], [False, False], [True, True], [False, True]])
     steps = jnp.asarray([[3, 40], [50, 50], [9, 5], [50, 7]], jnp.int32)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from mbmarl import stats
+from mbmarl.reporting import stats
 
 # d = [1, 2, 3]: mean 2, sd 1, t = 2 sqrt(3) on 2 degrees of freedom, whose CDF is closed-form
 T = 2 * math.sqrt(3)

@@ -13,9 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbmarl import cli, loop
+from mbmarl import cli
 from mbmarl.algos.registry import Algorithm
-from mbmarl.tensorboard import TensorBoardSink
+from mbmarl.core import loop
+from mbmarl.reporting.tensorboard import TensorBoardSink
 
 TINY = [  # an online learner and a searcher that does not learn: no collection, no offline phase
     "run", "--env", "grid", "--agents", "2", "--max-steps", "15", "--seeds", "2", "--seed", "3",

@@ -10,9 +10,9 @@ import numpy as np
 import onnxruntime as ort
 
 from mbmarl.algos.bcq import admitted
-from mbmarl.behaviors import load_behaviors
-from mbmarl.nets import apply_mlp
-from mbmarl.runtime import Bundle, NumpyModels
+from mbmarl.core.nets import apply_mlp
+from mbmarl.deploy.runtime import Bundle, NumpyModels
+from mbmarl.pipeline.behaviors import load_behaviors
 
 run, root = sys.argv[1], sys.argv[2]
 b = Bundle.load(root)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats as st
 
-from mbmarl.stats import paired, rule_family
+from mbmarl.reporting.stats import paired, rule_family
 
 HERE = Path(__file__).resolve().parent
 FIELDS = ["default", "plume-b", "survey-c", "plume-d", "plume-e"]

@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mbmarl.envs.registry import env_spec, make_env
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def make(

@@ -12,7 +12,7 @@ added). The ids are **single-agent** (``agents`` is not an option here): for sev
 ``vmap`` of the JAX step, also reached by ``gymnasium.make_vec(id, num_envs,
 vectorization_mode="vector_entry_point")``). ``info["is_success"]`` says whether the agent found
 the source (Stable-Baselines3 reads it). An action outside ``Discrete(n)`` is refused with
-:class:`~mbmarl.errors.MbmarlError`. ``render()`` is not provided: ``render_mode`` must be
+:class:`~mbmarl.support.errors.MbmarlError`. ``render()`` is not provided: ``render_mode`` must be
 ``None`` (as in the PettingZoo adapter).
 """
 
@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from mbmarl.adapters.common import Stepper, agent_infos, check_action, ends, make
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def _single_agent(render_mode, options):
@@ -66,7 +66,7 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
     def __init__(self, num_envs: int = 8, name: str = "plume", render_mode=None, **options):
         import jax
 
-        from mbmarl import loop
+        from mbmarl.core import loop
 
         _single_agent(render_mode, options)
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:

@@ -10,11 +10,12 @@ it) is terminated, every agent is truncated at ``max_steps``, and a finished age
 ``env.agents`` (the JAX step keeps it frozen). Observations are the environment's own
 (``(x, y, z, c)`` on a plume field, ``(x, y, v)`` on the grid) as ``Box(0, obs_scale)``; actions
 ``Discrete(num_actions)``; every live agent needs an action in range (an unknown agent, a missing
-one or an action out of range is refused with :class:`~mbmarl.errors.MbmarlError`; a finished
+one or an action out of range is refused with
+:class:`~mbmarl.support.errors.MbmarlError`; a finished
 agent's action is ignored), and ``infos[agent]["is_success"]`` says whether it found the
 source. With SuperSuit's vector wrappers, add ``supersuit.black_death_v3`` first (it keeps
 finished agents in the arrays). ``render()`` is not provided (``render_mode`` must be ``None``): use
-``mbmarl field plot`` or :func:`mbmarl.plots.plot_trajectories` on recorded positions.
+``mbmarl field plot`` or :func:`mbmarl.reporting.plots.plot_trajectories` on recorded positions.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from mbmarl.adapters.common import Stepper, agent_infos, check_action, make
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 class MbmarlParallelEnv(ParallelEnv):

@@ -23,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from mbmarl.adapters.gymnasium import MbmarlVectorEnv
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 class SB3VecEnv(VecEnv):

@@ -34,10 +34,10 @@ import optax
 
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
-from mbmarl.errors import MbmarlError, require
-from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.qlearn import QState, Transition, init_qstate, q_update
-from mbmarl.rollout import Controller
+from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.core.qlearn import QState, Transition, init_qstate, q_update
+from mbmarl.core.rollout import Controller
+from mbmarl.support.errors import MbmarlError, require
 
 NEG = -1e9
 
@@ -66,13 +66,13 @@ class BCQConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "BCQ", obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "BCQ (hidden, batch_size)")
 
     def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
         """Q and G (with targets and Adam states) and one update's activations."""
-        from mbmarl import limits
+        from mbmarl.settings import limits
 
         d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
         sizes = [d, *self.hidden, a]

@@ -29,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.algos.bcq import admitted, greedy_controller
-from mbmarl.nets import apply_mlp
-from mbmarl.rollout import rollout
+from mbmarl.core.nets import apply_mlp
+from mbmarl.core.rollout import rollout
 
 
 def evaluate_pool(env, params, q_stack, g_params, tau, key, episodes: int):

@@ -3,14 +3,14 @@
 All agents share one Q-network acting on each agent's own observation (parameter sharing, so the
 collector is as cheap for 6 agents as for 1); every agent's transitions enter one replay buffer
 and the dataset. A target network T is loaded from Q every ``target_every`` updates; the loss is
-1/2 (q - (r + gamma y))^2 with y = max_a' T(s', a') (the shared core in :mod:`mbmarl.qlearn`).
+1/2 (q - (r + gamma y))^2 with y = max_a' T(s', a') (the shared core in :mod:`mbmarl.core.qlearn`).
 
 Choices the paper leaves open: epsilon decays linearly from ``eps_start`` to ``eps_end`` over
 ``eps_decay_frac`` of all collection steps; one gradient step per environment step once the
 buffer holds ``learning_starts`` transitions; buffer capacity ``buffer_size``; batch 64.
 ``policy="random"`` collects with uniform random actions and no learning.
 
-The whole loop is compiled (the episode scan and chunked driver of :mod:`mbmarl.loop`, vmapped
+The whole loop is compiled (the episode scan and chunked driver of :mod:`mbmarl.core.loop`, vmapped
 over seeds); Python only runs between chunks (progress display). Seed s draws from its own
 collection stream, ``phase_key(s, "collect")``.
 """
@@ -26,12 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl import buffer as rb
-from mbmarl import loop
-from mbmarl.data import Dataset, sort_rows
-from mbmarl.errors import require
-from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.qlearn import QState, Transition, init_qstate, q_update
+from mbmarl.artifacts.data import Dataset, sort_rows
+from mbmarl.core import buffer as rb
+from mbmarl.core import loop
+from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.core.qlearn import QState, Transition, init_qstate, q_update
+from mbmarl.support.errors import require
 
 
 @dataclass(frozen=True)
@@ -67,14 +67,14 @@ class DQNConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "collection", obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "the collection DQN (hidden, buffer_size, batch_size)")
 
     def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
         """The Q-network (with its target and Adam states), one update's activations and the
-        replay buffer (the collected rows: :func:`mbmarl.limits.rows_bytes`)."""
-        from mbmarl import limits
+        replay buffer (the collected rows: :func:`mbmarl.settings.limits.rows_bytes`)."""
+        from mbmarl.settings import limits
 
         d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
         sizes = [d, *self.hidden, a]

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
-from mbmarl.rollout import Controller
+from mbmarl.core.rollout import Controller
 
 CAST, PROBE, RETURN = 0, 1, 2
 

@@ -41,7 +41,7 @@ every outcome (it is kept as an option; results/unknown-plume compares the two).
 
 **Cooperation over the lossy link.** Every step each agent sends its raw record (position,
 reading) to every other agent; each directed message is lost with probability p
-(:mod:`mbmarl.comm`'s model). A received record is fused like the receiver's own; Bayes'
+(:mod:`mbmarl.core.comm`'s model). A received record is fused like the receiver's own; Bayes'
 update commutes, so a lost record only withholds information. Each field point's reading is
 fused once per receiver: the fields are static, the same place gives the same reading, and
 fusing it again (A, B, A, or two agents on one point) would over-sharpen the belief.
@@ -67,9 +67,9 @@ from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
 from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
+from mbmarl.core.rollout import Controller
 from mbmarl.envs.plume import land, snap
-from mbmarl.errors import MbmarlError, require
-from mbmarl.rollout import Controller
+from mbmarl.support.errors import MbmarlError, require
 
 DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
 MODELS = ("inferred", "known")

@@ -11,13 +11,13 @@ Networks (the paper):
   vector in [-1, 1]^A (A = ``env.num_actions``);
 - centralized critic Q_i(x_i, a_i) on all agents' states and actions *as agent i last received
   them*: ``Linear(256) -> ReLU -> Linear(256) -> ReLU -> Linear(1)``. Input: agent i's own state
-  first, then the others' (order i+1, i+2, ... mod n, as :func:`mbmarl.comm.selector_inputs`),
+  first, then the others' (order i+1, i+2, ... mod n, as :func:`mbmarl.core.comm.selector_inputs`),
   then the actions in the same order; states divided by ``env.obs_scale()``;
 - critic lr 0.005, actor lr 0.001 (Adam), gamma 0.99.
 
 Registered as the algorithm ``maac`` (config section ``[maac]``; p from ``[comm]``).
 
-Communication (:mod:`mbmarl.comm`, failure probability ``p = inputs["comm_loss"]``, a runtime
+Communication (:mod:`mbmarl.core.comm`, failure probability ``p = inputs["comm_loss"]``, a runtime
 value): after every
 environment step each agent sends (its new state, the action it just took) to every other agent,
 each directed message lost with probability p (one :func:`comm_step` per step; the last received
@@ -53,9 +53,9 @@ Choices the paper leaves open:
   batch of 1024); updating every step costs ~0.3 GFLOP per step with 4 agents and made a
   1000-step plume episode take ~10 s on 2 CPU cores, too slow for the main job. Every active
   step is stored, isolated or not (the view is then stale, which is what it has);
-- weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds).
+- weights as :func:`mbmarl.core.nets.init_mlp` (PyTorch-default uniform bounds).
 
-The whole loop is compiled (:mod:`mbmarl.loop`: blocks of ``train_every`` steps, each followed
+The whole loop is compiled (:mod:`mbmarl.core.loop`: blocks of ``train_every`` steps, each followed
 by the update); an episode stops after the segment of blocks in which every agent is done (no
 steps, messages or updates after the end; the same result as running to ``max_steps``).
 ``init`` and ``run_chunk`` are pure, so ``jax.vmap`` over a leading seed axis of the carry, the
@@ -72,14 +72,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl import buffer as rb
-from mbmarl import loop
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
-from mbmarl.comm import CommState, comm_init, comm_step, isolated, selector_inputs
-from mbmarl.errors import require
-from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.rollout import Controller
+from mbmarl.core import buffer as rb
+from mbmarl.core import loop
+from mbmarl.core.comm import CommState, comm_init, comm_step, isolated, selector_inputs
+from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.core.rollout import Controller
+from mbmarl.support.errors import require
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ class MAACConfig:
             "max_grad_norm": self.max_grad_norm >= 0,
         }
         require(checks, "MAAC", obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(),
                      "MAAC (actor_hidden, critic_hidden, buffer_size, batch_size)")
@@ -124,7 +124,7 @@ class MAACConfig:
     def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, **_) -> float:
         """Per agent: actor and critic (with targets and Adam states), one update's
         activations and a replay buffer of joint transitions."""
-        from mbmarl import limits
+        from mbmarl.settings import limits
 
         n = agents
         d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
@@ -327,7 +327,8 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
     """Return ``(init(key, inputs) -> carry, run_chunk(carry, keys [C], inputs) -> (carry,
     metrics))`` with ``inputs = {"comm_loss": p}``, the probability that each directed message
     is lost (0: perfect communication), a traced value: one compiled loop serves every p.
-    ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode, stacked (leading C)."""
+    ``metrics``: :func:`mbmarl.core.metrics.episode_metrics` of each episode, stacked (leading
+    C)."""
     cfg = cfg or MAACConfig()
     cfg.validate()
     n, d, a = env.num_agents, env.obs_dim, env.num_actions

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.stats import norm
 
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 KNOBS = ("current", "heading", "diffusivity", "release", "threshold")
 LOG_SCALE = frozenset({"diffusivity", "release", "threshold"})  # spread evenly in log

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.plume import land
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 MAX_BYTES = 256 * 2**20  # the table is a constant of the compiled search
 

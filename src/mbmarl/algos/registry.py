@@ -34,7 +34,7 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 NEEDS = frozenset({"behaviors", "comm", "concentration"})
 

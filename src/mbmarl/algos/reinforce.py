@@ -31,11 +31,12 @@ to a Monte-Carlo method). Choices the paper leaves open:
   head regresses the raw returns (Adam makes the step size insensitive to the reward scale);
 - value_coef 0.5, entropy_coef 0 (plain REINFORCE), no gradient clipping (``max_grad_norm`` 0;
   a positive value clips each agent's gradient by its global norm);
-- weights as :func:`mbmarl.nets.init_mlp` (PyTorch-default uniform bounds), observations divided
+- weights as :func:`mbmarl.core.nets.init_mlp` (PyTorch-default uniform bounds), observations
+  divided
   by ``env.obs_scale()`` (a fixed, untrained leaf ``scale`` of the parameters).
 
 Registered as the algorithm ``reinforce`` (config section ``[reinforce]``). The whole loop is
-compiled (:mod:`mbmarl.loop`, the update in the episode's end hook). ``init`` and ``run_chunk``
+compiled (:mod:`mbmarl.core.loop`, the update in the episode's end hook). ``init`` and ``run_chunk``
 are pure, so ``jax.vmap`` over a leading seed axis trains several seeds at once.
 """
 
@@ -49,12 +50,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl import loop
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
-from mbmarl.errors import require
-from mbmarl.nets import init_mlp
-from mbmarl.rollout import Controller
+from mbmarl.core import loop
+from mbmarl.core.nets import init_mlp
+from mbmarl.core.rollout import Controller
+from mbmarl.support.errors import require
 
 
 @dataclass(frozen=True)
@@ -77,13 +78,13 @@ class ReinforceConfig:
             "max_grad_norm": self.max_grad_norm >= 0,
         }
         require(checks, "REINFORCE", obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "REINFORCE (hidden)")
 
     def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=1000, **_) -> float:
         """Per agent: the network (with Adam states) and an episode's activations."""
-        from mbmarl import limits
+        from mbmarl.settings import limits
 
         d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
         h = int(self.hidden)
@@ -185,7 +186,7 @@ def update_agents(params, opt_state, optimizer, obs, actions, rewards, mask, cfg
 
 def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
     """Return ``(init(key, _) -> carry, run_chunk(carry, episode_keys [C], _) -> (carry,
-    metrics))``; ``metrics``: :func:`mbmarl.metrics.episode_metrics` of each episode."""
+    metrics))``; ``metrics``: :func:`mbmarl.core.metrics.episode_metrics` of each episode."""
     cfg = cfg or ReinforceConfig()
     cfg.validate()
     optimizer = loop.make_optimizer(cfg.lr, cfg.max_grad_norm)

@@ -5,7 +5,7 @@ probability p comes from ``[comm]`` as a runtime value, so one compiled loop ser
 
 Each agent has its own selector C_theta, a Q-network over behavior ids whose input is the states
 of all agents as this agent last received them (own current state first, then the others in
-cyclic order; see :mod:`mbmarl.comm`). Every ``switch_interval`` steps the selector picks a
+cyclic order; see :mod:`mbmarl.core.comm`). Every ``switch_interval`` steps the selector picks a
 behavior (epsilon-greedy), which then acts (eq. 1) on the agent's own state until the next pick.
 
 Training (after every environment step the agent takes, each agent on its own transitions;
@@ -15,7 +15,7 @@ step t is (input_t, b_t, r_t, input_t+1, b_t+1) with b_t+1 the behavior selected
 step (equal to b_t inside an interval). Eq. 3's target uses the value of the next selected
 behavior, r + gamma C_target(s', b') (SARSA-style, as the paper writes it); ``target="max"`` uses
 the Q-learning max instead. gamma = 0.95, the target network is loaded from C after every 100
-updates (the shared core in :mod:`mbmarl.qlearn`), lr 0.001, one hidden layer of 256.
+updates (the shared core in :mod:`mbmarl.core.qlearn`), lr 0.001, one hidden layer of 256.
 
 Choices the paper leaves open: epsilon starts at 0.9 and decays by 0.001 per selection (a pick
 every ``switch_interval`` steps, not per environment step, so exploration lasts 900 picks) down
@@ -34,16 +34,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl import buffer as rb
-from mbmarl import loop
 from mbmarl.algos import registry
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.algos.registry import Algorithm
-from mbmarl.comm import CommState, comm_init, comm_step, selector_inputs
-from mbmarl.errors import require
-from mbmarl.nets import apply_mlp, init_mlp, mlp_sizes
-from mbmarl.qlearn import QState, init_qstate, max_next, q_update, td_loss
-from mbmarl.rollout import Controller
+from mbmarl.core import buffer as rb
+from mbmarl.core import loop
+from mbmarl.core.comm import CommState, comm_init, comm_step, selector_inputs
+from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
+from mbmarl.core.qlearn import QState, init_qstate, max_next, q_update, td_loss
+from mbmarl.core.rollout import Controller
+from mbmarl.support.errors import require
 
 
 @dataclass(frozen=True)
@@ -75,14 +75,14 @@ class SelectorConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "selector", obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "the selector (hidden, buffer_size, batch_size)")
 
     def memory_bytes(self, obs_dim=None, agents=1, behaviors=3, **_) -> float:
         """Per agent: a Q-network over all agents' states (with its target and Adam states),
         one update's activations and a replay buffer."""
-        from mbmarl import limits
+        from mbmarl.settings import limits
 
         d = agents * (obs_dim or limits.OBS_DIM)
         sizes = [d, *self.hidden, behaviors]
@@ -261,7 +261,8 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0,
                       switch_interval=None):
     """Trained selectors (greedy by default) picking behaviors over the lossy link (message
-    loss ``p``); ``beh`` is :meth:`mbmarl.behaviors.BehaviorSet.arrays` of the behavior set.
+    loss ``p``); ``beh`` is :meth:`mbmarl.pipeline.behaviors.BehaviorSet.arrays` of the
+    behavior set.
     ``switch_interval`` (may be traced) overrides the section's."""
     interval = cfg.switch_interval if switch_interval is None else switch_interval
 

@@ -24,7 +24,7 @@ from mbmarl.algos.selector import (
     num_behaviors,
     settings_of,
 )
-from mbmarl.rollout import Controller
+from mbmarl.core.rollout import Controller
 
 
 def random_switch_controller(beh: dict, switch_interval) -> Controller:

@@ -26,10 +26,10 @@ def _compile_cache() -> None:
 
 _compile_cache()
 
-from mbmarl import interrupts  # noqa: E402
 from mbmarl.cli import bench, data, deploy, fields, reproduce, run  # noqa: E402
 from mbmarl.cli.common import ScriptParser  # noqa: E402
-from mbmarl.errors import MbmarlError  # noqa: E402
+from mbmarl.support import interrupts  # noqa: E402
+from mbmarl.support.errors import MbmarlError  # noqa: E402
 
 # what the machine, not the input, can make fail at any write: reported, not a traceback
 SYSTEM_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,

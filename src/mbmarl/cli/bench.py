@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mbmarl.algos.registry import BCQ
 from mbmarl.cli import deploy
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 SCRIPTS = {
     "env": ("bench_env.py", "plume environment agent-steps per second"),

@@ -8,9 +8,9 @@ import dataclasses
 import sys
 import typing
 
-from mbmarl import interrupts
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_folder_out, dumps
+from mbmarl.artifacts.folders import check_folder_out, dumps
+from mbmarl.support import interrupts
+from mbmarl.support.errors import MbmarlError
 
 
 def emit(args, payload: dict, human) -> None:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli import deploy
 from mbmarl.cli.common import (
     check_out_free,
@@ -15,15 +16,14 @@ from mbmarl.cli.common import (
     log,
     table,
 )
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable
-from mbmarl.limits import check_memory, rows_bytes
+from mbmarl.settings.limits import check_memory, rows_bytes
+from mbmarl.support.errors import MbmarlError
 
 
 def cmd_collect(args) -> int:
     from mbmarl.algos.dqn import DQNConfig, collect
-    from mbmarl.data import save_dataset
-    from mbmarl.progress import Progress
+    from mbmarl.artifacts.data import save_dataset
+    from mbmarl.support.progress import Progress
 
     check_out_free(args.out)
     env = env_from_args(args)
@@ -55,10 +55,10 @@ def cmd_collect(args) -> int:
 
 def cmd_offline(args) -> int:
     from mbmarl.algos.bcq import BCQConfig
-    from mbmarl.behaviors import save_behaviors
-    from mbmarl.data import load_dataset
-    from mbmarl.offline import OfflineConfig, file_hash, train_offline
-    from mbmarl.progress import Progress
+    from mbmarl.artifacts.data import load_dataset
+    from mbmarl.pipeline.behaviors import save_behaviors
+    from mbmarl.pipeline.offline import OfflineConfig, file_hash, train_offline
+    from mbmarl.support.progress import Progress
 
     check_out_free(args.out)
     ds = load_dataset(args.dataset)
@@ -100,8 +100,8 @@ def cmd_offline(args) -> int:
 
 
 def cmd_export_minari(args) -> int:
-    from mbmarl.data import load_dataset
-    from mbmarl.minari_export import export_minari
+    from mbmarl.adapters.minari import export_minari
+    from mbmarl.artifacts.data import load_dataset
 
     ds = load_dataset(args.dataset)
     dataset_id = export_minari(ds, args.out, args.id, overwrite=args.overwrite)
@@ -117,8 +117,8 @@ def cmd_export_minari(args) -> int:
 
 
 def cmd_behaviors_plot(args) -> int:
-    from mbmarl.behaviors import behavior_action_distributions, check_fits, load_behaviors
-    from mbmarl.plots import plot_action_distributions
+    from mbmarl.pipeline.behaviors import behavior_action_distributions, check_fits, load_behaviors
+    from mbmarl.reporting.plots import plot_action_distributions
 
     if args.states < 1:
         raise MbmarlError(f"--states must be >= 1, got {args.states}")
@@ -149,7 +149,7 @@ def cmd_behaviors_plot(args) -> int:
 def add_parsers(sub) -> None:
     from mbmarl.algos.bcq import BCQConfig
     from mbmarl.algos.dqn import DQNConfig
-    from mbmarl.offline import OfflineConfig
+    from mbmarl.pipeline.offline import OfflineConfig
 
     col = sub.add_parser("collect", help="phase 1: collect transitions (DQN or random)")
     env_args(col, agents=4)

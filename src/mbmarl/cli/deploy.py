@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mbmarl.cli.common import console, emit, log, table
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def cmd_export_onnx(args) -> int:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
+from mbmarl.artifacts.folders import check_file_out
 from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
-from mbmarl.folders import check_file_out
 
 
 def cmd_generate(args) -> int:
@@ -52,7 +52,7 @@ def cmd_plot(args) -> int:
     import numpy as np
 
     from mbmarl.fields.stats import local_maxima
-    from mbmarl.plots import check_figure_out, plot_field
+    from mbmarl.reporting.plots import check_figure_out, plot_field
 
     check_figure_out(args.out)  # before any work
     fld, _ = _stats_for(args)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from mbmarl.cli.common import emit, log
-from mbmarl.errors import MbmarlError
 from mbmarl.reproduce.budget import check_budgets
+from mbmarl.support.errors import MbmarlError
 
 
 def cmd_reproduce(args) -> int:

@@ -6,10 +6,10 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
+from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable
-from mbmarl.limits import check_memory, rows_bytes, trials_bytes
+from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
+from mbmarl.support.errors import MbmarlError
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "name": "name",
@@ -55,9 +55,9 @@ def run_flags() -> dict:
 
 
 def resolve_run_config(args):
-    from mbmarl import config as C
     from mbmarl.pipeline import RunConfig
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
+    from mbmarl.settings import config as C
 
     data = preset_values(getattr(args, "preset", None) or "paper")
     for path, value in _leaves(C.load_config_file(args.config) if args.config else {}):
@@ -183,8 +183,8 @@ def baseline(args):
     options)."""
     import jax
 
-    from mbmarl.loop import phase_key
-    from mbmarl.rollout import run_trials, summarize
+    from mbmarl.core.loop import phase_key
+    from mbmarl.core.rollout import run_trials, summarize
 
     if args.trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
@@ -223,7 +223,7 @@ def _baseline_section(args, algo):
         if getattr(args, "set", None):
             raise MbmarlError(f"{algo.name} has no options to --set")
         return None
-    from mbmarl import config as C
+    from mbmarl.settings import config as C
 
     data = {}
     for text in getattr(args, "set", None) or []:
@@ -238,7 +238,7 @@ def cmd_baseline(args) -> int:
 
     summary, env, res, section = baseline(args)
     if args.plot:
-        from mbmarl.plots import plot_trajectories
+        from mbmarl.reporting.plots import plot_trajectories
 
         traj = np.asarray(res.trajectory)[:, :, 0, :3] + env.field.lower
         ok = np.asarray(res.success)[:, 0]

@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl import loop
+from mbmarl.core import loop
+from mbmarl.deploy.runtime import NumpyModels
 from mbmarl.deploy.simulate import Missions, OrtModels, bundle_env, fly, summary
-from mbmarl.runtime import NumpyModels
 
 PAPER = {"missions": 500, "agents": 6, "comm_loss": 0.8, "switch_interval": 2,
          "seconds_per_mission": 78.7, "device": "NVIDIA Jetson TX2"}
@@ -39,7 +39,7 @@ class JaxModels:
 
     def __init__(self, bundle):
         from mbmarl.algos.bcq import bcq_act
-        from mbmarl.nets import apply_mlp
+        from mbmarl.core.nets import apply_mlp
 
         stack = lambda trees: jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
         q, sel = stack(bundle.behaviors), stack(bundle.selectors)
@@ -58,7 +58,7 @@ class JaxModels:
 def _compiled_eval(bundle, env, missions, comm_loss, seed, interval):
     """The batched compiled MBMARL controller over the same starts: (summary, seconds)."""
     from mbmarl.algos.selector import SelectorConfig, mbmarl_controller
-    from mbmarl.rollout import EpisodeResult, run_trials
+    from mbmarl.core.rollout import EpisodeResult, run_trials
 
     arrays = {
         "q": jax.tree_util.tree_map(lambda *x: jnp.stack(x), *bundle.behaviors),

@@ -2,7 +2,7 @@
 
 BUNDLE/bundle.json            what the runtime needs to know (see :func:`export_bundle`), the
                               sha256 of every file, and one hash over all of it
-BUNDLE/weights.npz            the same networks as plain arrays (:mod:`mbmarl.runtime` reads it)
+BUNDLE/weights.npz            the same networks as plain arrays (:mod:`.runtime` reads it)
 BUNDLE/behavior_<k>.onnx      behavior k with BCQ's admission filter inside: obs -> action
 BUNDLE/selector_agent_<i>.onnx  agent i's behavior selector: inputs -> behavior id
 BUNDLE/bcq.onnx               the plain BCQ policy (single-behavior baseline)
@@ -18,11 +18,11 @@ import onnx
 
 from mbmarl import __version__
 from mbmarl.algos.registry import BCQ, MBMARL
+from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
+from mbmarl.artifacts.treeio import flatten
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, check_folder_out, write_json
-from mbmarl.runtime import FORMAT, VERSION, bundle_hash, sha256_file
-from mbmarl.treeio import flatten
+from mbmarl.deploy.runtime import FORMAT, VERSION, bundle_hash, sha256_file
+from mbmarl.support.errors import MbmarlError
 
 LEARNER = MBMARL
 
@@ -35,8 +35,8 @@ def load_trained(run, seed: int | None = None):
     """``(cfg, spec, env, seed, behavior_set, selector params stacked over agents)`` of a run
     folder; a one-line error when it has no trained selectors."""
     from mbmarl.algos.registry import get
-    from mbmarl.behaviors import check_fits, load_behaviors
     from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline.behaviors import check_fits, load_behaviors
     from mbmarl.pipeline.folder import RunFolder
 
     folder = RunFolder(run)

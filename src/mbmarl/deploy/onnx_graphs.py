@@ -2,7 +2,7 @@
 
 The networks are two to three matrix products, so building them with the ``onnx`` package
 gives an exact, readable graph with no tracing step: the same operations in the same order as
-:func:`mbmarl.nets.apply_mlp` (divide by the input scale, MatMul + Add, ReLU, ...), and BCQ's
+:func:`mbmarl.core.nets.apply_mlp` (divide by the input scale, MatMul + Add, ReLU, ...), and BCQ's
 admission filter G (eq. 1) inside the graph, so a behavior model outputs the action itself.
 
 Inputs have a dynamic batch axis ``N``. Outputs:

@@ -1,12 +1,12 @@
 """``mbmarl deploy simulate BUNDLE``: missions flown by the robot runtime against the environment.
 
-Each agent runs :class:`mbmarl.runtime.Agent` (numpy, or the bundle's ONNX models through
+Each agent runs :class:`mbmarl.deploy.runtime.Agent` (numpy, or the bundle's ONNX models through
 onnxruntime); the environment is the library's JAX step, batched over missions. The simulator
 plays the lossy link: after every step each directed message is lost with probability p (numpy's
 generator, seeded), and what arrives is handed to the receiver's ``receive``.
 
 Starts and environment randomness follow the compiled evaluation exactly (mission m uses the
-m-th key of ``split(phase_key(seed, "evaluate"), missions)`` as :func:`mbmarl.rollout.rollout`
+m-th key of ``split(phase_key(seed, "evaluate"), missions)`` as :func:`mbmarl.core.rollout.rollout`
 does), so with a deterministic link (p = 0 or 1) and greedy selectors a simulated mission is
 the JAX controller's episode, step for step.
 """
@@ -20,10 +20,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mbmarl import loop
 from mbmarl.algos.registry import BCQ
-from mbmarl.errors import MbmarlError
-from mbmarl.runtime import Agent, Bundle, BundleError, NumpyModels
+from mbmarl.core import loop
+from mbmarl.deploy.runtime import Agent, Bundle, BundleError, NumpyModels
+from mbmarl.support.errors import MbmarlError
 
 
 def load_bundle(path) -> Bundle:
@@ -139,7 +139,7 @@ def bundle_env(bundle: Bundle, field=None):
 def check_missions(bundle: Bundle, missions: int, steps: int) -> None:
     """Refuse, before any work, a number of missions flown at once that cannot fit in memory
     (the estimate and the limit in one line)."""
-    from mbmarl.limits import check_memory, missions_bytes
+    from mbmarl.settings.limits import check_memory, missions_bytes
 
     if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
         raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 MOVES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int32)
 

@@ -32,8 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
-from mbmarl.errors import MbmarlError
 from mbmarl.fields.field import Field, Lookup, build_lookup
+from mbmarl.support.errors import MbmarlError
 
 _UNIT = np.eye(3)
 WALLS = ("clip", "stay")  # what a move out of the box does; see the module docstring

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mbmarl.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
 @dataclass(frozen=True)

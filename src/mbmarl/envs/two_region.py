@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from mbmarl.envs.plume import PlumeEnv
-from mbmarl.errors import MbmarlError
 from mbmarl.fields.field import Field
 from mbmarl.fields.synth import grid_points
+from mbmarl.support.errors import MbmarlError
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from mbmarl.errors import FieldError
+from mbmarl.support.errors import FieldError
 
 FLAT_TOL = 1e-9  # an axis whose extent is below this (relative) is flat: the field is 2D
 MAX_POINTS = 10_000_000  # points of one field (the default field has 28,611)

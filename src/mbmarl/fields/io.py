@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.errors import FieldError
 from mbmarl.fields.field import MAX_POINTS, Field
+from mbmarl.support.errors import FieldError
 
 CONC_NAMES = ("c", "conc", "concentration")
 MAX_LINE = 1 << 20  # characters of one CSV line
@@ -73,7 +73,7 @@ def save_field(fld: Field, path: str | os.PathLike, overwrite: bool = True) -> P
     (a ``.csv`` holding an NPZ would not load). Written atomically through a new, unique
     temporary file (never a name a user's file could have); an existing ``path`` is replaced
     only with ``overwrite``."""
-    from mbmarl.folders import atomic_file
+    from mbmarl.artifacts.folders import atomic_file
 
     path = Path(path)
     suffix = check_field_suffix(path)
@@ -138,7 +138,7 @@ def _read_csv(path: Path):
 
 def _check_npz_size(path: Path) -> None:
     """Refuse an NPZ by what it declares, before decompressing any of it."""
-    from mbmarl.limits import npz_members
+    from mbmarl.support.npz import npz_members
 
     try:
         members = npz_members(path)

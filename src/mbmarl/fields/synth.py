@@ -18,8 +18,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from mbmarl.errors import MbmarlError, require
 from mbmarl.fields.field import Field
+from mbmarl.support.errors import MbmarlError, require
 
 
 @dataclass(frozen=True)
@@ -175,7 +175,7 @@ def check_plume_size(cfg: PlumeConfig, block: int = 2048) -> None:
     """Refuse, before any work, a plume whose grid, time steps or puffs cannot fit: the grid's
     point count against the field limit, then the memory the puff sum needs."""
     from mbmarl.fields.field import MAX_POINTS
-    from mbmarl.limits import check_memory
+    from mbmarl.settings.limits import check_memory
 
     dims = [float(np.floor(e / cfg.spacing)) + 1 if e > 0 else 1.0 for e in cfg.extent]
     points = dims[0] * dims[1] * dims[2]

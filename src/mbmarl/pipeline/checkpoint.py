@@ -4,7 +4,7 @@
 A checkpoint holds a learner's carries (parameters, optimizer states, buffers, counters: every
 leaf, stacked over seeds), its per-episode metrics so far and the number of episodes done. The
 random keys need no saving: every episode's key is derived from the seed's stream and the
-episode index (:func:`mbmarl.loop.phase_key`).
+episode index (:func:`mbmarl.core.loop.phase_key`).
 
 ``MBMARL_CRASH_AFTER_CHECKPOINT=<algorithm>:<episodes>`` kills the process with SIGKILL right
 after that checkpoint is written: how the resume test crashes a run at a known point.
@@ -19,8 +19,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mbmarl import loop
-from mbmarl.errors import MbmarlError
+from mbmarl.core import loop
+from mbmarl.support.errors import MbmarlError
 
 CRASH_VAR = "MBMARL_CRASH_AFTER_CHECKPOINT"
 

@@ -13,15 +13,15 @@ from dataclasses import dataclass
 from dataclasses import field as dc_field
 from types import MappingProxyType
 
-from mbmarl import config as C
-from mbmarl import limits
 from mbmarl.algos import registry
 from mbmarl.algos.dqn import DQNConfig
-from mbmarl.comm import CommConfig
+from mbmarl.artifacts.folders import safe_name
+from mbmarl.core.comm import CommConfig
 from mbmarl.envs.registry import EnvSpec, env_spec
-from mbmarl.errors import MbmarlError, require
-from mbmarl.folders import safe_name
-from mbmarl.offline import OfflineConfig
+from mbmarl.pipeline.offline import OfflineConfig
+from mbmarl.settings import config as C
+from mbmarl.settings import limits
+from mbmarl.support.errors import MbmarlError, require
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,9 @@ import dataclasses
 import os
 from pathlib import Path
 
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import read_json_dict, write_json
-from mbmarl.treeio import load_trees, save_trees
+from mbmarl.artifacts.folders import read_json_dict, write_json
+from mbmarl.artifacts.treeio import load_trees, save_trees
+from mbmarl.support.errors import MbmarlError
 
 FORMAT = "mbmarl.run"
 MILESTONES = "mbmarl.milestones"

@@ -2,7 +2,7 @@
 collect -> data sets, offline -> behavior sets, online -> trained parameters, evaluate ->
 results. Every algorithm is reached through the registry; nothing here names one.
 
-Random streams (:func:`mbmarl.loop.phase_key`): seed s collects from ``(s, "collect")``, trains
+Random streams (:func:`mbmarl.core.loop.phase_key`): seed s collects from ``(s, "collect")``, trains
 offline from ``(s, "offline")``, trains algorithm a online (or runs it for its online curve)
 from ``(s, "online", a)`` and evaluates from ``(s, "evaluate")``: every algorithm of a seed is
 evaluated on the same start positions, none of which the training streams share.
@@ -20,16 +20,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl import loop, stats
 from mbmarl.algos.dqn import collect_seeds
 from mbmarl.algos.registry import Algorithm, get
-from mbmarl.behaviors import check_fits, load_behaviors, save_behaviors
-from mbmarl.data import load_dataset, save_dataset
-from mbmarl.errors import MbmarlError
-from mbmarl.offline import all_finite, train_offline
+from mbmarl.artifacts.data import load_dataset, save_dataset
+from mbmarl.core import loop
+from mbmarl.core.rollout import run_seed_trials, with_exploration
 from mbmarl.pipeline import checkpoint
+from mbmarl.pipeline.behaviors import check_fits, load_behaviors, save_behaviors
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.rollout import run_seed_trials, with_exploration
+from mbmarl.pipeline.offline import all_finite, train_offline
+from mbmarl.reporting import stats
+from mbmarl.support.errors import MbmarlError
 
 
 def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
@@ -118,7 +119,8 @@ def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None
     """Online training of one learner for all seeds at once; returns (trained parameters
     stacked over seeds, per-episode metrics ``[K, episodes, ...]``). With a run ``folder``
     it checkpoints every ``cfg.checkpoint_every`` episodes and resumes from a checkpoint.
-    A ``sink`` (:class:`mbmarl.tensorboard.TensorBoardSink`) gets every chunk's metrics as it
+    A ``sink`` (:class:`mbmarl.reporting.tensorboard.TensorBoardSink`) gets every chunk's metrics
+    as it
     arrives (after a resume, first the checkpoint's). ``milestone(carries, done)`` runs after
     every chunk, before its checkpoint (so a milestone is never skipped by a resume)."""
     init, run_chunk = _trainer(algo, env, cfg.section(algo))
@@ -293,7 +295,7 @@ def _protocol_rows(env, ctl, seeds, trials: int) -> list[dict]:
                 "agent_success_rate": float(np.mean(m["success"][i])),
                 "mean_steps": float(found.mean()) if len(found) else None,
                 "median_steps": float(np.median(found)) if len(found) else None,
-                # failures counted at the step limit (mbmarl.stats): per agent, and the first
+                # failures counted at the step limit (reporting.stats): per agent, and the first
                 "censored_steps": stats.censored_steps(m["success"][i], m["agent_steps"][i],
                                                        limit),
                 "first_censored_steps": float(first.mean()),

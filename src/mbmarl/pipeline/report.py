@@ -7,9 +7,9 @@ import csv
 
 import numpy as np
 
-from mbmarl.behaviors import behavior_action_distributions
-from mbmarl.folders import dumps, write_json
-from mbmarl.metrics import mean_ci, to_records
+from mbmarl.artifacts.folders import dumps, write_json
+from mbmarl.core.metrics import mean_ci, to_records
+from mbmarl.pipeline.behaviors import behavior_action_distributions
 from mbmarl.pipeline.folder import RunFolder
 
 
@@ -120,7 +120,7 @@ def write_metrics(folder: RunFolder, online: dict, seeds, evaluation: dict) -> N
 
 
 def figures(folder: RunFolder, cfg, algos, online, collection_curves, behavior_sets, env) -> None:
-    from mbmarl.plots import plot_action_distributions, plot_curves
+    from mbmarl.reporting.plots import plot_action_distributions, plot_curves
 
     fig = folder.figures
     plot_curves(

@@ -18,12 +18,18 @@ from pathlib import Path
 import numpy as np
 
 from mbmarl.algos import registry
+from mbmarl.artifacts.folders import (
+    atomic_folder,
+    name_lock,
+    partial_folders,
+    safe_name,
+    write_json,
+)
 from mbmarl.envs.registry import make_env
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, name_lock, partial_folders, safe_name, write_json
-from mbmarl.limits import check_memory, trials_bytes
 from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import FORMAT, RunFolder
+from mbmarl.settings.limits import check_memory, trials_bytes
+from mbmarl.support.errors import MbmarlError
 
 
 def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
@@ -31,7 +37,7 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
     """Run the whole job; returns the summary (also written to the run folder); ``preset``
     names the preset the config was resolved from (recorded in config.json). With
     ``tensorboard`` (a folder), the online metrics also go to TensorBoard event files under
-    ``<tensorboard>/<name>/<algorithm>/seed<s>`` (:mod:`mbmarl.tensorboard`)."""
+    ``<tensorboard>/<name>/<algorithm>/seed<s>`` (:mod:`mbmarl.reporting.tensorboard`)."""
     cfg.validate()
     algos = cfg.chosen(log)  # before any work: the environment can serve them
     board = _board_dir(tensorboard, cfg.name)
@@ -81,7 +87,7 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
 def _board_dir(tensorboard, name: str):
     if tensorboard is None:
         return None
-    from mbmarl.tensorboard import check_dir
+    from mbmarl.reporting.tensorboard import check_dir
 
     return check_dir(tensorboard, name)
 
@@ -92,7 +98,7 @@ def _sink(board, cfg, resumed: bool, log):
     if board is None:
         yield None
         return
-    from mbmarl.tensorboard import TensorBoardSink
+    from mbmarl.reporting.tensorboard import TensorBoardSink
 
     sink = TensorBoardSink(board, cfg.seed_list, cfg.agents, cfg.max_steps, resume=resumed)
     if not resumed and board.is_dir() and any(board.rglob("events.out.tfevents.*")):

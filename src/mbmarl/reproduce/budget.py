@@ -19,9 +19,9 @@ The seeds start at :data:`FIRST_SEED`, after every seed an earlier study used or
 from __future__ import annotations
 
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
-from mbmarl.errors import MbmarlError
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import config
+from mbmarl.support.errors import MbmarlError
 
 FIRST_SEED = 100
 # seeds the quick reproduction (0-4) and the science study (0-19, our preset chosen on them)

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from mbmarl import stats
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
-from mbmarl.metrics import mean_ci
+from mbmarl.core.metrics import mean_ci
+from mbmarl.reporting import stats
 from mbmarl.reproduce.report import _stat
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mbmarl import __version__
-from mbmarl.folders import dumps
+from mbmarl.artifacts.folders import dumps
 
 # Options added after cells were committed, left out of a cell's key while at their default,
 # so that adding an option does not orphan the finished cells of every study.
@@ -102,9 +102,9 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
     """Run one cell; returns its result (JSON-able numbers only)."""
     import numpy as np
 
-    from mbmarl.behaviors import behavior_action_distributions, load_behaviors
-    from mbmarl.data import load_dataset
+    from mbmarl.artifacts.data import load_dataset
     from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline.behaviors import behavior_action_distributions, load_behaviors
     from mbmarl.pipeline.config import RunConfig
     from mbmarl.pipeline.folder import RunFolder
     from mbmarl.pipeline.run import execute

@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbmarl import stats
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
-from mbmarl.metrics import mean_ci
+from mbmarl.core.metrics import mean_ci
+from mbmarl.reporting import stats
 from mbmarl.reproduce.experiments import EXPERIMENTS, LEFT_OUT
 
 METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps",
@@ -336,7 +336,7 @@ def _fmt(st) -> str:
 
 
 def _figures(s: dict, out, limits=None) -> dict:
-    from mbmarl.plots import plot_action_distributions, plot_curves
+    from mbmarl.reporting.plots import plot_action_distributions, plot_curves
 
     figs = {}
     limits = limits or {}

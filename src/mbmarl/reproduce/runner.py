@@ -17,10 +17,10 @@ import time
 from pathlib import Path
 
 from mbmarl import __version__
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable, dumps, name_lock, read_json_dict, safe_name
+from mbmarl.artifacts.folders import check_writable, dumps, name_lock, read_json_dict, safe_name
 from mbmarl.reproduce.cells import Cell, run_cell
 from mbmarl.reproduce.experiments import SCALES, STUDIES, plan, study_experiments
+from mbmarl.support.errors import MbmarlError
 
 FORMAT = "mbmarl.reproduce"
 CELL = "mbmarl.reproduce.cell"

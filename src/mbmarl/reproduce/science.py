@@ -89,7 +89,7 @@ def epochs(scale, seeds):
 
 def robust(scale, seeds):
     """Our preset and its candidate successors; every condition changes the preset only."""
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
 
     base = scale.base.get("collect", {}).get("episodes", 100)
     ours = preset_values("robust")
@@ -114,7 +114,7 @@ FIELD_PRESETS = ("paper", "robust")  # the methods' presets ("smoke" only checks
 
 def fields(scale, seeds):
     """Every preset (the paper's and ours) unchanged on every field."""
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
 
     out = {}
     for label, path in FIELDS.items():
@@ -127,7 +127,7 @@ def fields(scale, seeds):
 def target(scale, seeds):
     """The preset's target (CIs apart from plain BCQ's and gradient ascent's) at twice the
     study's seeds; the first half are the ``robust`` cells."""
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
 
     more = list(range(2 * len(seeds)))
     return {f"robust, {len(more)} seeds": _cells(scale, more, **preset_values("robust"))}
@@ -139,7 +139,7 @@ FRESH_FIRST_SEED = 200  # after every seed our preset was chosen (0-9) or looked
 def fresh(scale, seeds):
     """Our preset against plain BCQ and gradient ascent on seeds disjoint from every seed it
     was chosen or judged on (planned in results/budget/PLAN.md, family C)."""
-    from mbmarl.presets import preset_values
+    from mbmarl.pipeline.presets import preset_values
 
     more = list(range(FRESH_FIRST_SEED, FRESH_FIRST_SEED + len(seeds)))
     return {f"robust, seeds {more[0]}-{more[-1]}": _cells(scale, more,

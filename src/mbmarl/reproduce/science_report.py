@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbmarl import stats
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
-from mbmarl.metrics import mean_ci
+from mbmarl.core.metrics import mean_ci
+from mbmarl.reporting import stats
 from mbmarl.reproduce.report import (
     _fmt,
     _stat,

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mbmarl.errors import require
+from mbmarl.support.errors import require
 
 
 class CommState(NamedTuple):

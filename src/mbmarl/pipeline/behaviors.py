@@ -20,10 +20,10 @@ import numpy as np
 
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.algos.registry import BCQ
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import atomic_folder, read_json_dict, write_json
-from mbmarl.nets import apply_mlp
-from mbmarl.treeio import load_trees, save_trees
+from mbmarl.artifacts.folders import atomic_folder, read_json_dict, write_json
+from mbmarl.artifacts.treeio import load_trees, save_trees
+from mbmarl.core.nets import apply_mlp
+from mbmarl.support.errors import MbmarlError
 
 FORMAT = "mbmarl.behaviors"
 PLAIN = BCQ  # the plain BCQ network's key in the artifact: the algorithm's name

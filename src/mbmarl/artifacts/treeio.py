@@ -13,8 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl.errors import MbmarlError
-from mbmarl.runtime import listify
+from mbmarl.support.errors import MbmarlError
 
 
 def flatten(prefix: str, tree, out: dict) -> dict:
@@ -27,6 +26,15 @@ def flatten(prefix: str, tree, out: dict) -> dict:
     else:
         out[prefix] = np.asarray(tree)
     return out
+
+
+def listify(node):
+    """Mappings keyed ``'0', '1', ...`` back to lists, bottom up."""
+    if not isinstance(node, dict):
+        return node
+    node = {k: listify(v) for k, v in node.items()}
+    digits = bool(node) and all(k.isdigit() for k in node)
+    return [node[str(i)] for i in range(len(node))] if digits else node
 
 
 def unflatten(arrays: dict, prefix: str, where=""):
@@ -79,7 +87,7 @@ def save_trees(path, **trees) -> Path:
 def load_trees(path, *names):
     """The named pytrees of the ``.npz`` at ``path``: its arrays must be numbers (no text or
     objects) and their size fit in memory, checked before they are decompressed."""
-    from mbmarl.limits import check_memory, npz_members
+    from mbmarl.settings.limits import check_memory, npz_members
 
     path = Path(path)
     try:  # what the zip and the npy headers declare (np.load allocates that much)

@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mbmarl.errors import MbmarlError  # noqa: E402
-from mbmarl.folders import atomic_file, check_file_out  # noqa: E402
+from mbmarl.artifacts.folders import atomic_file, check_file_out  # noqa: E402
+from mbmarl.support.errors import MbmarlError  # noqa: E402
 
 FORMATS = (".png", ".pdf", ".svg")
 
@@ -160,7 +160,7 @@ def plot_action_distributions(dist, action_names, out, title=None):
 def plot_curves(curves: dict, out, ylabel: str, title: str, window: int = 10):
     """Per-episode curves ``{label: [seeds, episodes]}``: mean over seeds with a 95 % t band,
     smoothed by a trailing ``window``-episode moving average."""
-    from mbmarl.metrics import mean_ci, smooth
+    from mbmarl.core.metrics import mean_ci, smooth
 
     fig, ax = plt.subplots(figsize=(7.5, 4.2))
     for label, values in curves.items():

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from mbmarl.algos.registry import BCQ, MAAC, REINFORCE
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 class Preset(NamedTuple):

@@ -4,10 +4,9 @@ estimate and the limit, instead of growing until the machine runs out of memory.
 from __future__ import annotations
 
 import os
-import zipfile
-from typing import NamedTuple
 
-from mbmarl.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.npz import NpzMember, npz_members
 
 __all__ = ["INT_LIMIT", "NpzMember", "check_memory", "joint_input_bytes", "missions_bytes",
            "npz_members", "rows_bytes", "trials_bytes"]
@@ -59,51 +58,6 @@ def missions_bytes(missions: int, agents: int, steps: int, obs_dim: int = 4,
     per_mission = (trials_bytes(1, 1, agents, obs_dim) + 16 * steps
                    + agents * agents * (4 * obs_dim + 1) + 8 * (agents * obs_dim + hidden))
     return float(missions) * per_mission
-
-
-class NpzMember(NamedTuple):
-    """One member of an ``.npz`` as its zip directory and npy header declare it."""
-
-    name: str
-    file_size: int  # uncompressed bytes the zip declares
-    shape: tuple | None  # the npy header's (None: not an npy array)
-    nbytes: int  # bytes the array would take (shape x item size; file_size if not npy)
-
-
-def npz_members(path, max_members: int = 1000) -> list[NpzMember]:
-    """An ``.npz``'s members without decompressing them: each one's declared uncompressed size
-    and, for an array, the shape and size its npy header declares (``np.load`` allocates that
-    much before reading). Raises ``ValueError`` for more than ``max_members`` members or a bad
-    header, and whatever ``zipfile`` raises for a bad zip (many types)."""
-    import numpy as np
-    from numpy.lib import format as npy
-
-    out = []
-    with zipfile.ZipFile(path) as zf:
-        infos = zf.infolist()
-        if len(infos) > max_members:
-            raise ValueError(f"{len(infos)} members, more than {max_members}")
-        for info in infos:
-            shape, nbytes = None, int(info.file_size)
-            with zf.open(info) as fh:
-                # np.load reads any member that starts with the npy magic as an array
-                if fh.read(len(npy.MAGIC_PREFIX)) == npy.MAGIC_PREFIX:
-                    version = tuple(fh.read(2))
-                    if version == (1, 0):
-                        shape, _, dtype = npy.read_array_header_1_0(fh)
-                    elif version == (2, 0):
-                        shape, _, dtype = npy.read_array_header_2_0(fh)
-                    else:
-                        shape, _, dtype = npy._read_array_header(fh, version)
-            if shape is not None:
-                count = 1
-                for n in shape:
-                    if int(n) < 0:
-                        raise ValueError(f"negative dimension in {info.filename}")
-                    count *= int(n)
-                nbytes = count * np.dtype(dtype).itemsize
-            out.append(NpzMember(info.filename, int(info.file_size), shape, nbytes))
-    return out
 
 
 # ---- networks and replay buffers (every size knob of a config, checked in its validate) -----

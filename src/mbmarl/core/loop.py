@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mbmarl.errors import MbmarlError
-from mbmarl.metrics import episode_metrics
+from mbmarl.core.metrics import episode_metrics
+from mbmarl.support.errors import MbmarlError
 
 PHASES = {"collect": 1, "offline": 2, "online": 3, "evaluate": 4}
 

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.errors import INT_LIMIT, MbmarlError
-from mbmarl.folders import atomic_folder, read_json_dict, write_json
-from mbmarl.limits import check_memory, npz_members
+from mbmarl.artifacts.folders import atomic_folder, read_json_dict, write_json
+from mbmarl.settings.limits import check_memory, npz_members
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 FORMAT = "mbmarl.dataset"
 VERSION = 1

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.errors import MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 MAX_DEPTH = 64  # nesting of lists and mappings; our configs and artifacts need fewer than 10
 MAX_DIGITS = 100  # digits of one integer literal (ours fit in 10: int32)

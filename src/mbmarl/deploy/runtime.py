@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.algos.registry import BCQ
-
+# numpy and the standard library only: a robot installs nothing else of the package
+BCQ = "bcq"  # the bundle's name of the plain BCQ policy (the algorithm's registry name; tested)
 FORMAT = "mbmarl.bundle"
 VERSION = 1
 NEG = np.float32(-1e9)  # the masked value of a non-admitted action, as in training
@@ -66,7 +66,8 @@ def bundle_hash(meta: dict) -> str:
 
 
 def mlp(params: dict, x):
-    """The library's MLP (:func:`mbmarl.nets.apply_mlp`): scale, then ReLU layers, linear out."""
+    """The library's MLP (:func:`mbmarl.core.nets.apply_mlp`): scale, then ReLU layers, linear
+    out."""
     h = np.asarray(x, np.float32) / params["scale"]
     layers = params["layers"]
     for layer in layers[:-1]:
@@ -106,7 +107,9 @@ def _unflatten(arrays: dict) -> dict:
 
 
 def listify(node):
-    """Dicts keyed '0', '1', ... back to lists (the flat ``a/0/w`` keys of an ``.npz``)."""
+    """Dicts keyed '0', '1', ... back to lists (the flat ``a/0/w`` keys of an ``.npz``; the
+    rule of :func:`mbmarl.artifacts.treeio.listify`, kept here so that a robot needs numpy
+    only; a test holds the two together)."""
     if not isinstance(node, dict):
         return node
     node = {k: listify(v) for k, v in node.items()}
@@ -361,7 +364,7 @@ def _read_weights(path: Path, data: bytes) -> dict:
     hold (a small file can hide a huge member)."""
     import io
 
-    from mbmarl.limits import npz_members
+    from mbmarl.support.npz import npz_members
 
     try:
         members = npz_members(io.BytesIO(data))

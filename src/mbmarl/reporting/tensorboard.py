@@ -39,9 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable, safe_name
-from mbmarl.metrics import METRIC_KEYS
+from mbmarl.artifacts.folders import check_writable, safe_name
+from mbmarl.core.metrics import METRIC_KEYS
+from mbmarl.support.errors import MbmarlError
 
 TAGS = {"avg_reward": "charts/reward_per_agent_step", "episode_length": "charts/episode_length",
         "success_any": "charts/success_any"}  # fmt: skip

@@ -17,12 +17,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbmarl import loop
 from mbmarl.algos import behavior_filter as bf
 from mbmarl.algos.bcq import BCQConfig, dataset_transitions, init_bcq, make_bcq_trainer
 from mbmarl.algos.resn import action_agreement, calibrated_scale, replicate_with_noise
-from mbmarl.behaviors import BehaviorSet
-from mbmarl.errors import MbmarlError, require
+from mbmarl.core import loop
+from mbmarl.pipeline.behaviors import BehaviorSet
+from mbmarl.support.errors import MbmarlError, require
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,7 @@ class OfflineConfig:
                 f"epochs at least e x ceil(pool / k) = {self.pool_epochs} to fill the pool)"
             )
         require(checks, "offline", hint, obj=self)
-        from mbmarl.limits import check_memory
+        from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "the offline phase (pool_size, replicas, "
                      "test_states, eval_episodes, bcq)")
@@ -93,7 +93,7 @@ class OfflineConfig:
     def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, **_) -> float:
         """BCQ's training, the pool of Q-networks, the test states and their action
         distributions, the KL matrix and one model's evaluation episodes at a time."""
-        from mbmarl import limits
+        from mbmarl.settings import limits
 
         d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
         sizes = [d, *self.bcq.hidden, a]

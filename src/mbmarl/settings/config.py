@@ -24,13 +24,13 @@ from pathlib import Path
 
 import yaml
 
-from mbmarl import bounded
-from mbmarl.errors import INT_LIMIT, MbmarlError
+from mbmarl.settings import bounded
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
 def load_config_file(path) -> dict:
     """A config file (TOML, YAML or JSON), refused in one line when over the bounds of
-    :mod:`mbmarl.bounded` (size, nesting, integer digits, YAML anchors and aliases)."""
+    :mod:`mbmarl.settings.bounded` (size, nesting, integer digits, YAML anchors and aliases)."""
     path = Path(path)
     if not path.is_file():
         raise MbmarlError(f"{path}: no such config file")

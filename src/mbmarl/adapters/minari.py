@@ -4,7 +4,7 @@ Minari's schema is single-agent, so a multi-agent collection is stored flattened
 
 - **One Minari episode per (collection episode, agent) pair**, in the dataset's stored order
   (sorted by collection episode, then agent). Minari episode ``i`` is the ``i``-th item of
-  :meth:`mbmarl.data.Dataset.trajectories`. Every Minari episode is self-contained: its
+  :meth:`mbmarl.artifacts.data.Dataset.trajectories`. Every Minari episode is self-contained: its
   observations are that agent's own states only, so nothing is shifted across episode
   boundaries (the obs/action misalignment some loaders show after the first episode
   cannot come from the data).
@@ -70,7 +70,7 @@ Loading elsewhere::
     for ep in data.iterate_episodes():  # ep.infos["episode"][0], ep.infos["agent"][0]
         ...
 
-:func:`import_minari` rebuilds the :class:`~mbmarl.data.Dataset`: the row arrays equal the
+:func:`import_minari` rebuilds the :class:`~mbmarl.artifacts.data.Dataset`: the row arrays equal the
 exported ones exactly (same values and dtypes), the meta is the exported meta after a JSON round
 trip (plus ``num_actions`` from the action space when the meta lacked it). A Minari dataset
 not written by mbmarl imports too when its observations are a 1-D ``Box`` and its actions a
@@ -95,10 +95,10 @@ import numpy as np
 from minari.data_collector import EpisodeBuffer
 from minari.dataset.minari_dataset import parse_dataset_id
 
-from mbmarl.data import ROW_KEYS, Dataset
-from mbmarl.errors import MbmarlError
-from mbmarl.folders import check_writable
-from mbmarl.folders import jsonable as _jsonable
+from mbmarl.artifacts.data import ROW_KEYS, Dataset
+from mbmarl.artifacts.folders import check_writable
+from mbmarl.artifacts.folders import jsonable as _jsonable
+from mbmarl.support.errors import MbmarlError
 
 ENV_VAR = "MINARI_DATASETS_PATH"
 FORMAT = "mbmarl.minari"
@@ -201,7 +201,7 @@ def _description(ds: Dataset) -> str:
         f"mbmarl multi-agent offline dataset (env {env_name or '?'}, policy "
         f"{ds.meta.get('policy', '?')}): one Minari episode per (collection episode, agent); "
         "infos 'episode', 'agent', 'step' give the origin of each observation; "
-        "metadata 'mbmarl_meta' holds the mbmarl meta as JSON. See mbmarl.minari_export."
+        "metadata 'mbmarl_meta' holds the mbmarl meta as JSON. See mbmarl.adapters.minari."
     )
 
 

@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mbmarl import loop
+from mbmarl.core import loop
 
 
 class Controller(NamedTuple):
@@ -27,7 +27,7 @@ class EpisodeResult(NamedTuple):
     steps: jax.Array  # [..., n] steps taken (to success, for the successful)
     returns: jax.Array  # [..., n]
     trajectory: Any  # [..., T+1, n, obs_dim] observations, or None
-    metrics: dict | None = None  # :func:`mbmarl.metrics.episode_metrics`
+    metrics: dict | None = None  # :func:`mbmarl.core.metrics.episode_metrics`
 
 
 REVISIT_WINDOW = 4  # a new observation equal to one of the last 4: a loop of 1 to 4 steps

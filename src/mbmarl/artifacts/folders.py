@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl import interrupts
-from mbmarl.errors import MbmarlError
+from mbmarl.support import interrupts
+from mbmarl.support.errors import MbmarlError
 
 
 def check_writable(out) -> None:
@@ -261,8 +261,8 @@ def write_json(path, obj) -> None:
 
 def read_json_dict(path, fmt: str, what: str) -> dict:
     """Read an artifact's JSON and check its ``format``; errors name the file. Bounded
-    (:func:`mbmarl.bounded.load_json_file`: size, nesting, integer digits)."""
-    from mbmarl.bounded import load_json_file
+    (:func:`mbmarl.settings.bounded.load_json_file`: size, nesting, integer digits)."""
+    from mbmarl.settings.bounded import load_json_file
 
     path = Path(path)
     meta = load_json_file(path)

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mbmarl.nets import apply_mlp
+from mbmarl.core.nets import apply_mlp
 
 
 class Transition(NamedTuple):

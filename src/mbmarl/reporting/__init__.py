@@ -1,0 +1,1 @@
+"""What results become: the statistics reports rule by, figures, TensorBoard event files."""
