@@ -8,10 +8,10 @@ BENCH_STAMP := $(BENCH_VENV)/.installed
 
 .PHONY: run test bench-env bench-online bench-bcq bench-gpu clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
 	python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test,ray,sb3]"
+	$(PY) -m pip install -q -c requirements.lock -e ".[test,ray,sb3]"
 	touch $(STAMP)
 
 $(BENCH_STAMP): pyproject.toml

@@ -307,6 +307,9 @@ def test_bcq_config_validation(bad):
 
 
 def test_bcq_config_defaults_validate():
-    BCQConfig().validate()
-    BCQConfig(tau=0.0).validate()
-    BCQConfig(tau=1.0, target="double").validate()
+    """The limits of tau (0: Q-learning, 1: cloning) and the double target are valid configs
+    that build a trainer (the refusals are the test above)."""
+    for cfg in (BCQConfig(), BCQConfig(tau=0.0), BCQConfig(tau=1.0, target="double")):
+        assert cfg.validate() is None
+        init, train_epoch = make_bcq_trainer(cfg)
+        assert callable(init) and callable(train_epoch)

@@ -17,7 +17,8 @@ from mbmarl.core.qlearn import Transition
 from mbmarl.reporting import stats
 from mbmarl.reproduce import budget, budget_report
 from mbmarl.reproduce.cells import Cell
-from mbmarl.reproduce.experiments import SCALES, plan
+from mbmarl.reproduce.scales import SCALES
+from mbmarl.reproduce.studies import plan
 
 # REINFORCE learns online and needs no data set: the cheapest run with an online learner
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "12", "--seeds", "1",

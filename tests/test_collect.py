@@ -246,7 +246,10 @@ def test_save_load_round_trip_is_exact(ds, tmp_path):
 
 def test_save_into_an_empty_existing_folder(ds, tmp_path):
     (tmp_path / "empty").mkdir()
-    load_dataset(save_dataset(ds, tmp_path / "empty"))
+    back = load_dataset(save_dataset(ds, tmp_path / "empty"))
+    assert set(back.arrays) == set(ds.arrays)
+    for k, v in ds.arrays.items():
+        np.testing.assert_array_equal(back[k], v, err_msg=k)
 
 
 def test_save_into_non_empty_folder_raises_and_leaves_it_alone(ds, tmp_path):

@@ -49,12 +49,12 @@ def test_field_generate_refuses_a_suffix_before_any_work(tmp_path, capsys):
 
 def test_no_confidence_interval_over_one_seed():
     from mbmarl.pipeline.report import _cell
-    from mbmarl.reproduce.report import _fmt, _stat
+    from mbmarl.reproduce.report import fmt_stat, seed_stat
 
     assert _cell([0.5])["ci95"] is None and _cell([0.5, 0.7])["ci95"] > 0
-    one = _stat([0.5])
-    assert one["ci95"] is None and _fmt(one) == "0.5 (n=1)"
-    assert "±" in _fmt(_stat([0.5, 0.7]))
+    one = seed_stat([0.5])
+    assert one["ci95"] is None and fmt_stat(one) == "0.5 (n=1)"
+    assert "±" in fmt_stat(seed_stat([0.5, 0.7]))
 
 
 def test_every_run_and_baseline_option_has_help_text():

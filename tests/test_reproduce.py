@@ -19,8 +19,10 @@ import pytest
 from mbmarl import cli
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL
 from mbmarl.reproduce.cells import Cell
-from mbmarl.reproduce.experiments import EXPERIMENTS, SCALES, plan
+from mbmarl.reproduce.experiments import EXPERIMENTS
 from mbmarl.reproduce.report import claims, combine, welch
+from mbmarl.reproduce.scales import SCALES
+from mbmarl.reproduce.studies import plan
 
 ONLY = ["--scale", "smoke", "--only", "fig10"]  # as the smoke_fig10 fixture ran it
 
@@ -203,8 +205,9 @@ DAMAGE = {  # what a killed disk, an editor or a stranger can leave (each: rerun
 def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
     """Every damage makes the cell's file read as not done (so it is rerun, as above), with
     one log line naming the file; the sound file reads as done."""
-    from mbmarl.reproduce.experiments import SCALES, plan
     from mbmarl.reproduce.runner import finished_result
+    from mbmarl.reproduce.scales import SCALES
+    from mbmarl.reproduce.studies import plan
 
     (cells,) = plan(SCALES["smoke"], ["fig10"]).values()
     by_key = {c.key: c for cs in cells.values() for c in cs}

@@ -17,8 +17,9 @@ from mbmarl.algos.registry import (
     RANDOM_SWITCH,
 )
 from mbmarl.reproduce import science
-from mbmarl.reproduce.experiments import SCALES, plan
+from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.science_report import write_report
+from mbmarl.reproduce.studies import plan
 
 
 def _flat(d, prefix=""):

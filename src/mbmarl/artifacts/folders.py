@@ -240,13 +240,13 @@ def dumps(obj, **kw) -> str:
     return json.dumps(strict(obj), allow_nan=False, default=jsonable, **kw)
 
 
-def write_json(path, obj) -> None:
+def write_json(path, obj, indent: int = 2) -> None:
     """``obj`` as strict JSON at ``path``, atomically: a signal during the write (a resumed
     run rewrites its config.json first thing) leaves the old file or the new, never an empty
     one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = dumps(obj, indent=2)
+    text = dumps(obj, indent=indent)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.part-", dir=path.parent)
     try:
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the file is not

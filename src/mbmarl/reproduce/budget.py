@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
 from mbmarl.reproduce.cells import Cell
-from mbmarl.reproduce.experiments import config
+from mbmarl.reproduce.scales import config
 from mbmarl.support.errors import MbmarlError
 
 FIRST_SEED = 100

@@ -16,7 +16,7 @@ import numpy as np
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import _stat
+from mbmarl.reproduce.report import seed_stat
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
            ("first_censored_steps", "steps (failures at limit)"))
@@ -55,8 +55,8 @@ def _stats_of(rows, seeds) -> dict:
     out = {"seeds": list(seeds)}
     for proto, explore in PROTOCOLS:
         got = [_row(r, explore) for r in rows]
-        out[proto] = {m: _stat([g.get(m) for g in got]) for m, _ in METRICS}
-    out["final_avg_reward"] = _stat([r.get("final_avg_reward") for r in rows])
+        out[proto] = {m: seed_stat([g.get(m) for g in got]) for m, _ in METRICS}
+    out["final_avg_reward"] = seed_stat([r.get("final_avg_reward") for r in rows])
     return out
 
 
@@ -238,8 +238,8 @@ def _survival_figure(s: dict, limit: int, out):
 
 
 def write_report(experiments: dict, results: dict, scale, out, missing=None) -> dict:
+    from mbmarl.artifacts.folders import write_json
     from mbmarl.reproduce import budget
-    from mbmarl.reproduce.runner import write_atomic
 
     s = summarize(experiments, results)
     hyp = hypotheses(s)
@@ -252,7 +252,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         figs["survival"] = str(_survival_figure(s, limit, out).relative_to(out))
     doc = {"study": "budget", "scale": scale.name, "plan": "PLAN.md", "summary": s,
            "hypotheses": hyp, "figures": figs, "missing_cells": missing or []}
-    write_atomic(out / "results.json", doc)
+    write_json(out / "results.json", doc, indent=1)
     lines = [f"# Budget study (scale `{scale.name}`)", "", budget.__doc__.strip(), "",
              "Ruled by [PLAN.md](PLAN.md), committed before any cell ran. Verdicts use the "
              "paired t-test's Holm-adjusted p within each family; the Wilcoxon signed-rank p "

@@ -2,8 +2,9 @@
 
 Every experiment's cells are ordinary run configurations (:mod:`mbmarl.pipeline.config`) with
 one seed each; two experiments that need the same configuration share its cell (the key is the
-resolved configuration). The paper's settings are in :data:`EXPERIMENTS`; a scale only sets the
-episode counts, trial counts and, for ``smoke``, tiny networks.
+resolved configuration). The paper's settings are in :data:`EXPERIMENTS`; a scale
+(:mod:`mbmarl.reproduce.scales`) only sets the episode counts, trial counts and, for ``smoke``,
+tiny networks.
 
 Where the paper is ambiguous:
 - Fig. 5: the caption says switch interval 10, the text 20; we run the caption's 10.
@@ -21,62 +22,9 @@ Where the paper is ambiguous:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.reproduce.cells import Cell
-
-
-@dataclass(frozen=True)
-class Scale:
-    name: str
-    seeds: int
-    base: dict  # run options every cell starts from
-    ga_trials: int  # the 100-trial comparison's trials
-    embedded_missions: int
-    timing_missions: int
-    action_states: int
-    est_cell_s: float  # rough seconds per 4-agent cell on this project's 2-core CPU
-
-
-_TINY = {  # greedy evaluation only: the smoke scale checks the machinery, in minutes
-    "max_steps": 30, "online_episodes": 4, "eval_trials": 4, "chunk": 2, "eval_epsilon": 0.0,
-    "collect": {"episodes": 4, "hidden": [16], "batch_size": 8, "learning_starts": 16},
-    "offline": {"pool_size": 6, "replicas": 2, "resn_every": 1, "eval_episodes": 2,
-                "test_states": 50, "bcq_eval_episodes": 2,
-                BCQ: {"hidden": [16], "batch_size": 16}},
-    "selector": {"hidden": [16], "batch_size": 8},
-    MAAC: {"actor_hidden": [8], "critic_hidden": [8, 8], "learning_starts": 8,
-             "batch_size": 8, "train_every": 2},
-    REINFORCE: {"hidden": 16},
-}
-
-SCALES = {
-    "smoke": Scale("smoke", 1, _TINY, 4, 4, 1, 200, 20.0),
-    # quick: the paper's networks and 1000-step episodes, fewer episodes (about two hours)
-    "quick": Scale("quick", 5, {"online_episodes": 60, "eval_trials": 50,
-                                "collect": {"episodes": 60}}, 100, 50, 3, 20000, 90.0),
-    "paper": Scale("paper", 10, {"online_episodes": 2000, "eval_trials": 100,
-                                 "collect": {"episodes": 2000}}, 100, 500, 10, 20000, 3000.0),
-}
-
-ALL4 = [MBMARL, BCQ, MAAC, REINFORCE]
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def config(scale: Scale, agents=4, p=0.5, interval=10, behaviors=3, algorithms=ALL4,
-           env="plume", **more) -> dict:
-    own = {"env": env, "agents": agents, "algorithms": list(algorithms), "comm": {"loss": p},
-           "selector": {"switch_interval": interval}, "offline": {"behaviors": behaviors}}
-    if behaviors > 3:  # the pool must hold at least the behaviors (default pool 12)
-        own["offline"]["pool_size"] = max(12, 2 * behaviors)
-    return _merge(_merge(scale.base, own), more)
+from mbmarl.reproduce.scales import Scale, config
 
 
 def _cells(scale: Scale, seeds, **kw) -> list[Cell]:
@@ -158,45 +106,3 @@ EXPERIMENTS = {
 }
 LEFT_OUT = {"fig9": "needs Unreal Engine 4.26 and AirSim (BlueROV emulation): not reproducible "
                     "here"}
-
-
-STUDIES = ("paper", "science", "budget")  # the paper's; ours (science, budget)
-
-
-def study_experiments(study: str) -> dict:
-    if study == "science":
-        from mbmarl.reproduce import science
-
-        return science.EXPERIMENTS
-    if study == "budget":
-        from mbmarl.reproduce import budget
-
-        return budget.EXPERIMENTS
-    return EXPERIMENTS
-
-
-def study_seeds(scale: Scale, study: str, seeds: int | None = None,
-                first: int | None = None) -> list[int]:
-    """The seeds of a study's cells: ``seeds`` of them from ``first`` (defaults: the study's);
-    the budget study refuses seeds an earlier study used or tuned on."""
-    from mbmarl.reproduce import budget, science
-
-    count = {"paper": scale.seeds, "science": science.SEEDS[scale.name],
-             "budget": budget.SEEDS[scale.name]}[study] if seeds is None else seeds
-    if first is None:
-        first = budget.FIRST_SEED if study == "budget" else 0
-    out = list(range(first, first + count))
-    if study == "budget":
-        budget.check_seeds(out)
-    return out
-
-
-def plan(scale: Scale, only=None, seeds: int | None = None, study: str = "paper",
-         first_seed: int | None = None, budgets=None) -> dict:
-    """``{experiment: {condition: [Cell, ...]}}`` for the chosen experiments."""
-    table = study_experiments(study)
-    seed_list = study_seeds(scale, study, seeds, first_seed)
-    ids = list(table) if not only else only
-    if study == "budget":
-        return {e: table[e][1](scale, seed_list, budgets) for e in ids}
-    return {e: table[e][1](scale, seed_list) for e in ids}

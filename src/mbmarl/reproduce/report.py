@@ -34,7 +34,7 @@ EXPLORE_METRICS = ("success_rate", "agent_success_rate", "mean_steps", "first_ce
 FINAL_FRACTION = 0.2
 
 
-def _stat(values) -> dict:
+def seed_stat(values) -> dict:
     v = np.array([np.nan if x is None else x for x in values], float)
     ok = v[~np.isnan(v)]
     if not len(ok):
@@ -101,7 +101,7 @@ def explore_stats(got, metrics) -> dict | None:
     seed has one; its ``epsilon`` beside them."""
     if not got or not all(g.get("explore") for g in got):
         return None
-    st = {m: _stat([g["explore"].get(m) for g in got]) for m in metrics}
+    st = {m: seed_stat([g["explore"].get(m) for g in got]) for m in metrics}
     return {**st, "epsilon": got[0]["explore"]["epsilon"]}
 
 
@@ -142,7 +142,7 @@ def summarize(experiments: dict, results: dict) -> dict:
     """``{exp: {cond: {"algorithms": {algo: {metric: stat, "curve": ...}}, ...}}}``."""
 
     def algo_stats(got):
-        st = {**{m: _stat([g.get(m) for g in got]) for m in METRICS},
+        st = {**{m: seed_stat([g.get(m) for g in got]) for m in METRICS},
               "curve": _curve([g["curve"] for g in got])}
         explore = explore_stats(got, EXPLORE_METRICS)
         f = survival_stats(got)
@@ -152,13 +152,13 @@ def summarize(experiments: dict, results: dict) -> dict:
     def more(rs):
         row = {}
         if all("collection_curve" in r for r in rs):
-            row["collection_avg_reward"] = _stat([np.mean(r["collection_curve"]) for r in rs])
-            row["collection_final_reward"] = _stat([_last(r["collection_curve"]) for r in rs])
+            row["collection_avg_reward"] = seed_stat([np.mean(r["collection_curve"]) for r in rs])
+            row["collection_final_reward"] = seed_stat([_last(r["collection_curve"]) for r in rs])
             row["collection_curve"] = _curve([r["collection_curve"] for r in rs])
         if all("action_distribution" in r for r in rs):
             dists = [np.asarray(r["action_distribution"]) for r in rs]
             row["action_distribution"] = dists[0].tolist()  # the first seed's, as Fig. 4(a)
-            row["behavior_tv_distance"] = _stat([_mean_tv(d) for d in dists])
+            row["behavior_tv_distance"] = seed_stat([_mean_tv(d) for d in dists])
         if all("embedded" in r for r in rs):
             row["embedded"] = rs[0]["embedded"]
         return row
@@ -327,7 +327,7 @@ def _compared(p: dict) -> str:
             f"p={p['p']:.2g}{holm})")
 
 
-def _fmt(st) -> str:
+def fmt_stat(st) -> str:
     if not st or st.get("mean") is None:
         return "-"
     if st.get("ci95") is None:  # one seed: no CI
@@ -368,7 +368,7 @@ def _figures(s: dict, out, limits=None) -> dict:
 
 
 def write_report(experiments: dict, results: dict, scale, out) -> dict:
-    from mbmarl.reproduce.runner import write_atomic
+    from mbmarl.artifacts.folders import write_json
 
     s = summarize(experiments, results)
     cl = claims(s)
@@ -377,7 +377,7 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     figs = _figures(s, out, limits)
     doc = {"scale": scale.name, "seeds": scale.seeds, "experiments": s, "claims": cl,
            "left_out": LEFT_OUT, "figures": figs}
-    write_atomic(out / "results.json", doc)
+    write_json(out / "results.json", doc, indent=1)
     lines = [f"# Reproduction report (scale `{scale.name}`)", "",
              __doc__.split("\n\n", 1)[1].strip(), "", "## Claims", "",
              "| id | claim | paper | ours | verdict |", "| --- | --- | --- | --- | --- |"]
@@ -398,13 +398,13 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
         for cond, row in table.items():
             for a, st in row["algorithms"].items():
                 eps = st.get("explore") or {}
-                lines.append(f"| {cond} | {a} | " + " | ".join(_fmt(st[m]) for m in METRICS)
-                             + " | " + " | ".join(_fmt(eps.get(m)) for m in EXPLORE_METRICS)
+                lines.append(f"| {cond} | {a} | " + " | ".join(fmt_stat(st[m]) for m in METRICS)
+                             + " | " + " | ".join(fmt_stat(eps.get(m)) for m in EXPLORE_METRICS)
                              + " |")
             if "collection_avg_reward" in row and exp == "fig4b":
                 lines.append(f"| {cond} | collection DQN (mean over all episodes; last 20 %: "
-                             f"{_fmt(row['collection_final_reward'])}) | "
-                             f"{_fmt(row['collection_avg_reward'])} | | | | | | | | |")
+                             f"{fmt_stat(row['collection_final_reward'])}) | "
+                             f"{fmt_stat(row['collection_avg_reward'])} | | | | | | | | |")
             if "embedded" in row:
                 e = row["embedded"]
                 lines += ["", "| runtime | per decision (µs) | per mission (s) | success |",

@@ -12,25 +12,25 @@ flight, and the report of a resumed run is the uninterrupted run's.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
 from mbmarl import __version__
-from mbmarl.artifacts.folders import check_writable, dumps, name_lock, read_json_dict, safe_name
+from mbmarl.artifacts.folders import (
+    check_writable,
+    dumps,
+    name_lock,
+    read_json_dict,
+    safe_name,
+    write_json,
+)
 from mbmarl.reproduce.cells import Cell, run_cell
-from mbmarl.reproduce.experiments import SCALES, STUDIES, plan, study_experiments
+from mbmarl.reproduce.scales import SCALES
+from mbmarl.reproduce.studies import STUDIES
 from mbmarl.support.errors import MbmarlError
 
 FORMAT = "mbmarl.reproduce"
 CELL = "mbmarl.reproduce.cell"
-
-
-def write_atomic(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    tmp.write_text(dumps(obj, indent=1))
-    os.replace(tmp, path)
 
 
 def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
@@ -39,7 +39,8 @@ def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
         raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
     if study not in STUDIES:
         raise MbmarlError(f"unknown study {study!r} (choose from {', '.join(STUDIES)})")
-    table = study_experiments(study)
+    st = STUDIES[study]
+    table = st.experiments
     if only is not None and not list(only):
         raise MbmarlError(f"--only names no experiment (give comma-separated ids from "
                           f"{', '.join(table)})")
@@ -51,11 +52,13 @@ def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
         raise MbmarlError(f"--seeds must be >= 1, got {seeds}")
     if first_seed is not None and not 0 <= first_seed < 2**30:
         raise MbmarlError(f"--first-seed must be between 0 and 2**30, got {first_seed}")
-    if budgets is not None and study != "budget":
-        raise MbmarlError("--budgets is for --study budget")
-    if report_only and study != "budget":  # only its report pairs cells by seed
-        raise MbmarlError("--report-only is for --study budget (the other reports need every "
-                          "cell)")
+    partial = [n for n, s in STUDIES.items() if s.partial_report]
+    if budgets is not None and not st.takes_budgets:
+        raise MbmarlError(f"--budgets is for --study "
+                          f"{', '.join(n for n, s in STUDIES.items() if s.takes_budgets)}")
+    if report_only and not st.partial_report:  # only such a report pairs cells by seed
+        raise MbmarlError(f"--report-only is for --study {', '.join(partial)} (the other "
+                          "reports need every cell)")
     if report_only and not (out / "reproduce.json").is_file():
         raise MbmarlError(f"{out}: no reproduction folder to report on")
     check_writable(out)
@@ -109,13 +112,14 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
               first_seed=None, budgets=None, report_only: bool = False) -> dict:
     """Run the study's missing cells, then write its report; with ``report_only`` (the budget
     study) run nothing and report on the cells finished so far, naming the missing ones."""
-    default = f"results/{scale}" if study == "paper" else f"results/{study}-{scale}"
+    st = STUDIES.get(study)
+    default = st.default_out.format(study=study, scale=scale) if st else "results/unknown"
     out = Path(out if out is not None else default)
     check_request(scale, only, out, seeds, study, first_seed, budgets, report_only)
     if backend not in ("local", "ray"):
         raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
     sc = SCALES[scale]
-    experiments = plan(sc, only, seeds, study, first_seed, budgets)
+    experiments = st.plan(sc, only, seeds, first_seed, budgets)
     cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
     for k in cells:  # a key names a file under cells/: one plain path component
         safe_name(k, "reproduction cell key")
@@ -123,8 +127,8 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
     ray = connect_ray(address) if backend == "ray" else None
     out.parent.mkdir(parents=True, exist_ok=True)
     with name_lock(out.parent, out.name):
-        write_atomic(out / "reproduce.json", {"format": FORMAT, "version": __version__,
-                                              "scale": scale, "study": study})
+        write_json(out / "reproduce.json", {"format": FORMAT, "version": __version__,
+                                            "scale": scale, "study": study}, indent=1)
         results = {}
         for k, c in cells.items():
             got = finished_result(done_dir / f"{k}.json", c, log)
@@ -132,15 +136,15 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
                 results[k] = got
         todo = [c for k, c in cells.items() if k not in results]
         if report_only:
-            return _report_done(experiments, results, todo, sc, out, log)
+            return _report_done(st, experiments, results, todo, sc, out, log)
         est = sum(cell_estimate(sc, c) for c in todo)
         log(f"reproduce ({scale}): {len(cells)} cells, {len(cells) - len(todo)} done, "
             f"{len(todo)} to run (about {est / 60:.0f} min on a 2-core CPU)")
         t0 = time.perf_counter()
 
         def finished(i, cell, result):
-            write_atomic(done_dir / f"{cell.key}.json", {"format": CELL, "cell": cell.to_dict(),
-                                                          "result": result})
+            write_json(done_dir / f"{cell.key}.json", {"format": CELL, "cell": cell.to_dict(),
+                                                        "result": result}, indent=1)
             results[cell.key] = result
             elapsed = time.perf_counter() - t0
             eta = elapsed / i * (len(todo) - i)
@@ -155,19 +159,10 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
         missing = [k for k in cells if k not in results]
         if missing:
             raise MbmarlError(f"{out}: cells {missing[:3]} gave no result")
-    if study == "science":
-        from mbmarl.reproduce.science_report import write_report
-    elif study == "budget":
-        from mbmarl.reproduce.budget_report import write_report
-    else:
-        from mbmarl.reproduce.report import write_report
-
-    return write_report(experiments, results, sc, out)
+    return st.write_report(experiments, results, sc, out)
 
 
-def _report_done(experiments, results, todo, sc, out, log) -> dict:
-    from mbmarl.reproduce.budget_report import write_report
-
+def _report_done(st, experiments, results, todo, sc, out, log) -> dict:
     done = {e: {k: [c for c in cs if c.key in results] for k, cs in conds.items()}
             for e, conds in experiments.items()}
     done = {e: {k: cs for k, cs in conds.items() if cs} for e, conds in done.items()}
@@ -178,7 +173,7 @@ def _report_done(experiments, results, todo, sc, out, log) -> dict:
     missing = [f"{c.seed}: {c.config.get('online_episodes')} online, "
                f"{c.config.get('collect', {}).get('episodes')} collection episodes"
                for c in todo]
-    return write_report(done, results, sc, out, missing=missing)
+    return st.write_report(done, results, sc, out, missing=missing)
 
 
 def cell_estimate(sc, cell: Cell) -> float:

@@ -45,7 +45,7 @@ from mbmarl.algos.registry import (
     RANDOM_SWITCH,
 )
 from mbmarl.reproduce.cells import Cell
-from mbmarl.reproduce.experiments import config
+from mbmarl.reproduce.scales import config
 
 CONTROLLERS = [MBMARL, RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT]
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}  # at least 10 where it is meant to decide

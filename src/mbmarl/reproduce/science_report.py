@@ -21,10 +21,10 @@ from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMAR
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
 from mbmarl.reproduce.report import (
-    _fmt,
-    _stat,
     explore_stats,
+    fmt_stat,
     plot_survival,
+    seed_stat,
     survival_stats,
     tables,
 )
@@ -40,7 +40,7 @@ SHOWN = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
 
 def summarize(experiments: dict, results: dict) -> dict:
     def algo_stats(got):
-        st = {m: _stat([g.get(m) for g in got]) for m in METRICS}
+        st = {m: seed_stat([g.get(m) for g in got]) for m in METRICS}
         explore = explore_stats(got, METRICS)
         f = survival_stats(got)
         return {**st, **({"explore": explore} if explore else {}),
@@ -50,8 +50,8 @@ def summarize(experiments: dict, results: dict) -> dict:
         beh = [r.get("behaviors") or {} for r in rs]
         agreement = [np.mean(b["noise_agreement"]) if b.get("noise_agreement") else None
                      for b in beh]
-        return {"bcq_success_rate": _stat([b.get("bcq_success_rate") for b in beh]),
-                "noise_agreement": _stat(agreement)}
+        return {"bcq_success_rate": seed_stat([b.get("bcq_success_rate") for b in beh]),
+                "noise_agreement": seed_stat(agreement)}
 
     return tables(experiments, results, algo_stats, more)
 
@@ -162,8 +162,8 @@ def _figure(exp: str, table: dict, out):
 
 
 def write_report(experiments: dict, results: dict, scale, out) -> dict:
+    from mbmarl.artifacts.folders import write_json
     from mbmarl.reproduce import science
-    from mbmarl.reproduce.runner import write_atomic
 
     s = summarize(experiments, results)
     ans = answers(s)
@@ -175,7 +175,7 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
             figs[f"{e}-survival"] = str(f.relative_to(out))
     doc = {"study": "science", "scale": scale.name, "experiments": s, "answers": ans,
            "figures": figs}
-    write_atomic(out / "results.json", doc)
+    write_json(out / "results.json", doc, indent=1)
     lines = [f"# Science study (scale `{scale.name}`)", "", science.__doc__.strip(), "",
              __doc__.split("\n\n", 1)[1].strip(), ""]
     lines += ["## Answers", "",
@@ -204,8 +204,8 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
                   "| --- | --- | " + " | ".join("---" for _ in head) + " |"]
         for cond, row in table.items():
             for a, st in row["algorithms"].items():
-                cells = [_fmt(st[m]) for m, _ in SHOWN]
-                cells += [_fmt(st.get("explore", {}).get(m)) for m, _ in SHOWN[:2]]
+                cells = [fmt_stat(st[m]) for m, _ in SHOWN]
+                cells += [fmt_stat(st.get("explore", {}).get(m)) for m, _ in SHOWN[:2]]
                 lines.append(f"| {cond} | {a} | " + " | ".join(cells) + " |")
         lines.append("")
     tmp = out / ".report.md.part"

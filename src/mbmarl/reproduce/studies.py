@@ -1,0 +1,58 @@
+"""The studies ``mbmarl reproduce --study NAME`` runs, each one :class:`Study` record: its
+experiments (cells at a scale), its seeds, its report. A new study is one module of
+experiments, one report writer and one entry in :data:`STUDIES`."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mbmarl.reproduce import budget, budget_report, experiments, report, science, science_report
+from mbmarl.reproduce.scales import Scale
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    experiments: dict  # id -> (title, cells(scale, seeds[, budgets]) -> {condition: [Cell]})
+    write_report: Callable  # (experiments, results, scale, out, **kw) -> summary
+    seeds: dict | None = None  # scale name -> seeds per cell; None: the scale's own
+    first_seed: int = 0
+    check_seeds: Callable | None = None  # refuses seeds the study may not use
+    takes_budgets: bool = False  # --budgets
+    partial_report: bool = False  # --report-only: a report on the cells finished so far
+    default_out: str = "results/{study}-{scale}"
+
+    def seed_list(self, scale: Scale, seeds: int | None = None,
+                  first: int | None = None) -> list[int]:
+        count = seeds if seeds is not None else (
+            self.seeds[scale.name] if self.seeds else scale.seeds)
+        start = self.first_seed if first is None else first
+        out = list(range(start, start + count))
+        if self.check_seeds is not None:
+            self.check_seeds(out)
+        return out
+
+    def plan(self, scale: Scale, only=None, seeds: int | None = None,
+             first_seed: int | None = None, budgets=None) -> dict:
+        """``{experiment: {condition: [Cell, ...]}}`` for the chosen experiments."""
+        seed_list = self.seed_list(scale, seeds, first_seed)
+        more = (budgets,) if self.takes_budgets else ()
+        return {e: self.experiments[e][1](scale, seed_list, *more)
+                for e in (only or self.experiments)}
+
+
+STUDIES = {
+    "paper": Study("paper", experiments.EXPERIMENTS, report.write_report,
+                   default_out="results/{scale}"),
+    "science": Study("science", science.EXPERIMENTS, science_report.write_report,
+                     seeds=science.SEEDS),
+    "budget": Study("budget", budget.EXPERIMENTS, budget_report.write_report,
+                    seeds=budget.SEEDS, first_seed=budget.FIRST_SEED,
+                    check_seeds=budget.check_seeds, takes_budgets=True, partial_report=True),
+}
+
+
+def plan(scale: Scale, only=None, seeds: int | None = None, study: str = "paper",
+         first_seed: int | None = None, budgets=None) -> dict:
+    return STUDIES[study].plan(scale, only, seeds, first_seed, budgets)
