@@ -380,3 +380,23 @@ def test_a_preset_applies_first_and_everything_else_overrides_it(tmp_path, monke
     assert (cfg.seeds, cfg.comm.loss, cfg.offline.noise_scale) == (4, 0.7, 0.1)
     assert resolve().to_dict() == RunConfig().to_dict()  # paper: the defaults, exactly
     assert presets.preset_values("paper") == {}
+
+
+def test_the_library_resolves_a_config_in_layers_and_runs_a_searcher():
+    """What the CLI parses goes to the library: preset, then flags' values, then overrides."""
+    from mbmarl.envs.registry import env_spec, make_env
+    from mbmarl.pipeline.config import RunConfig, resolve
+    from mbmarl.pipeline.searchers import run_searcher, searchers
+
+    assert resolve().agents == RunConfig().agents
+    assert resolve(values={"agents": 2, "seeds": None}).agents == 2  # None: the flag not given
+    assert resolve(values={"agents": 2}, overrides=["agents=3"]).agents == 3
+    with pytest.raises(MbmarlError):
+        resolve(overrides=["agents=0"])
+    assert "random" in searchers() and "mbmarl" not in searchers()
+    env = make_env(env_spec("grid", None, 2, 20, None, None))
+    got = [run_searcher("random", env, seed=1, trials=3, log=lambda m: None)[0]
+           for _ in range(2)]
+    assert got[0]["trials"] == 3 and got[0] == got[1]  # the evaluation stream of seed 1
+    with pytest.raises(MbmarlError, match="needs concentration"):
+        run_searcher("gradient", env, trials=1)

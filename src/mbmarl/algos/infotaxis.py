@@ -232,6 +232,17 @@ def source_belief(logb):
     return logsumexp(logb, axis=-2)
 
 
+def final_belief(env, cfg, controller_state):
+    """The first trial's first agent's source belief at the end of its episode, from a
+    recorded run's controller states: ``(cell centres [C, 3] in field coordinates, the
+    probability of each)``."""
+    import numpy as np
+
+    cells = np.asarray(build_model(env, cfg).cells).T + env.field.lower
+    b = np.exp(np.asarray(source_belief(controller_state.logb[0, 0])).astype(np.float64))
+    return cells, b / b.sum()
+
+
 def rule_out(m: Model, logb, x):
     """Not found from ``x``: the cells within the detection range have probability 0."""
     return normalize(jnp.where(_near(m, x)[None], NEG, logb))

@@ -8,7 +8,6 @@ import time
 from mbmarl.algos import registry
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
-from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
 from mbmarl.support.errors import MbmarlError
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
@@ -55,30 +54,11 @@ def run_flags() -> dict:
 
 
 def resolve_run_config(args):
-    from mbmarl.pipeline import RunConfig
-    from mbmarl.pipeline.presets import preset_values
-    from mbmarl.settings import config as C
+    """The run config the parsed ``args`` ask for (:func:`mbmarl.pipeline.config.resolve`)."""
+    from mbmarl.pipeline.config import resolve
 
-    data = preset_values(getattr(args, "preset", None) or "paper")
-    for path, value in _leaves(C.load_config_file(args.config) if args.config else {}):
-        C.merge(data, path, value)
-    for flag, key in run_flags().items():
-        value = getattr(args, flag, None)
-        if value is not None:
-            C.merge(data, key.split("."), value)
-    for text in args.set or []:
-        C.merge(data, *C.parse_override(text))
-    cfg = RunConfig.from_dict(data)
-    cfg.validate()
-    return cfg
-
-
-def _leaves(d: dict, prefix=()):
-    for k, v in d.items():
-        if isinstance(v, dict):  # a section: its values, one by one (an empty one sets nothing)
-            yield from _leaves(v, (*prefix, k))
-        else:
-            yield [*prefix, k], v
+    values = {key: getattr(args, flag, None) for flag, key in run_flags().items()}
+    return resolve(getattr(args, "preset", None), args.config, values, args.set or [])
 
 
 def _fmt(cell) -> str:
@@ -172,65 +152,18 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-def searchers() -> list[str]:
-    """Algorithms that need neither training nor behaviors: they run on their own."""
-    return [a.name for a in registry.algorithms() if a.standalone]
-
-
 def baseline(args):
-    """Run a searcher for ``--trials`` episodes from the evaluation stream of ``--seed`` (the
-    starts ``mbmarl run`` evaluates on); returns (summary dict, env, result, the searcher's
-    options)."""
-    import jax
+    """The searcher the parsed ``args`` name (:func:`mbmarl.pipeline.searchers.run_searcher`);
+    returns (summary dict, env, result, the searcher's options)."""
+    from mbmarl.pipeline.searchers import run_searcher
 
-    from mbmarl.core.loop import phase_key
-    from mbmarl.core.rollout import run_trials, summarize
-
-    if args.trials < 1:
-        raise MbmarlError(f"--trials must be >= 1, got {args.trials}")
-    algo = registry.get(args.searcher)
     if getattr(args, "plot", None):
         check_writable(args.plot)
     env = env_from_args(args)
-    missing = algo.missing(env.spec.capabilities)
-    if missing:
-        raise MbmarlError(
-            f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
-        )
-    section = _baseline_section(args, algo)
-    if not 0 <= args.comm_loss <= 1:
-        raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
-    inputs = {"comm_loss": args.comm_loss} if "comm" in algo.needs else {}
-    need = trials_bytes(args.trials, 1, env.num_agents, env.obs_dim)
-    if algo.memory is not None:
-        need += algo.memory(env, section, args.trials)
-    ctl = algo.controller(None, inputs, section, env)
-    if getattr(args, "plot", None):
-        need += rows_bytes(args.trials, env.max_steps, env.num_agents, env.obs_dim)
-    check_memory(need, f"--trials {args.trials}")
-    t0 = time.perf_counter()
-    key = phase_key(args.seed, "evaluate")
-    record = bool(getattr(args, "plot", None))
-    res = run_trials(env, env.default_params(), ctl, key, args.trials, env.max_steps, record)
-    summary = summarize(jax.device_get(res), env.max_steps)
-    log(f"{args.trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
+    summary, res, section = run_searcher(args.searcher, env, args.seed, args.trials,
+                                         args.comm_loss, getattr(args, "set", None) or (),
+                                         record=bool(getattr(args, "plot", None)), log=log)
     return summary, env, res, section
-
-
-def _baseline_section(args, algo):
-    """The searcher's options from ``--set`` (``None`` for a searcher without options)."""
-    if algo.config is None:
-        if getattr(args, "set", None):
-            raise MbmarlError(f"{algo.name} has no options to --set")
-        return None
-    from mbmarl.settings import config as C
-
-    data = {}
-    for text in getattr(args, "set", None) or []:
-        C.merge(data, *C.parse_override(text))
-    section = C.build(algo.config, data, f"{algo.config_section}.")
-    section.validate()
-    return section
 
 
 def cmd_baseline(args) -> int:
@@ -257,24 +190,25 @@ def cmd_baseline(args) -> int:
 
 
 def _final_belief(args, env, res, section):
-    """Infotaxis: the first trial's first agent's belief at the end of its episode."""
-    import numpy as np
-
     cs = (res.metrics or {}).get("controller_state")
     if args.searcher != registry.INFOTAXIS or cs is None or not hasattr(cs, "logb"):
         return None
-    from mbmarl.algos.infotaxis import build_model, source_belief
+    from mbmarl.algos.infotaxis import final_belief
 
-    cells = np.asarray(build_model(env, section).cells).T + env.field.lower
-    b = np.exp(np.asarray(source_belief(cs.logb[0, 0])).astype(np.float64))
-    return cells, b / b.sum(), "final belief (trial 1, agent 1)"
+    return (*final_belief(env, section, cs), "final belief (trial 1, agent 1)")
+
+
+def _searchers() -> list[str]:
+    from mbmarl.pipeline.searchers import searchers
+
+    return searchers()
 
 
 def add_parsers(sub) -> None:
     from mbmarl.envs.registry import ENV_NAMES
 
     bl = sub.add_parser("baseline", help="model-based searchers")
-    bl.add_argument("searcher", choices=searchers(), help="the model-based searcher to run")
+    bl.add_argument("searcher", choices=_searchers(), help="the model-based searcher to run")
     bl.add_argument("--trials", type=int, default=100, help="episodes (default 100)")
     bl.add_argument("--seed", type=int, default=0, help="the evaluation stream's seed")
     env_args(bl, agents=1)

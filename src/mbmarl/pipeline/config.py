@@ -159,3 +159,31 @@ class RunConfig:
     @property
     def seed_list(self) -> list[int]:
         return list(range(self.seed, self.seed + self.seeds))
+
+
+def resolve(preset: str | None = None, config_file=None, values: dict | None = None,
+            overrides=()) -> RunConfig:
+    """A validated :class:`RunConfig`, each layer over the one before: the ``preset`` (default
+    ``paper``), a config file, ``values`` (``{dotted key: value}``, as the command-line flags
+    give them) and ``overrides`` (``"key=value"`` texts, as ``--set`` gives them)."""
+    from mbmarl.pipeline.presets import preset_values
+
+    data = preset_values(preset or "paper")
+    for path, value in _leaves(C.load_config_file(config_file) if config_file else {}):
+        C.merge(data, path, value)
+    for key, value in (values or {}).items():
+        if value is not None:
+            C.merge(data, key.split("."), value)
+    for text in overrides or ():
+        C.merge(data, *C.parse_override(text))
+    cfg = RunConfig.from_dict(data)
+    cfg.validate()
+    return cfg
+
+
+def _leaves(d: dict, prefix=()):
+    for k, v in d.items():
+        if isinstance(v, dict):  # a section: its values, one by one (an empty one sets nothing)
+            yield from _leaves(v, (*prefix, k))
+        else:
+            yield [*prefix, k], v

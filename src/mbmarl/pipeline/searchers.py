@@ -1,0 +1,68 @@
+"""The searchers on their own (``mbmarl baseline NAME``): algorithms that need neither training
+nor behaviors, run for a number of trials from the starts ``mbmarl run`` evaluates on."""
+
+from __future__ import annotations
+
+import time
+
+from mbmarl.algos import registry
+from mbmarl.settings import config as C
+from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
+from mbmarl.support.errors import MbmarlError
+
+
+def searchers() -> list[str]:
+    """Algorithms that need neither training nor behaviors: they run on their own."""
+    return [a.name for a in registry.algorithms() if a.standalone]
+
+
+def searcher_section(algo, overrides=()):
+    """The searcher's options from ``"key=value"`` overrides (``None`` for a searcher that has
+    none; an override for it is refused)."""
+    if algo.config is None:
+        if overrides:
+            raise MbmarlError(f"{algo.name} has no options to --set")
+        return None
+    data = {}
+    for text in overrides:
+        C.merge(data, *C.parse_override(text))
+    section = C.build(algo.config, data, f"{algo.config_section}.")
+    section.validate()
+    return section
+
+
+def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: float = 0.5,
+                 overrides=(), record: bool = False, log=print):
+    """``trials`` episodes of the searcher ``name`` from the evaluation stream of ``seed``;
+    returns ``(summary, result, section)``. Every check (capabilities, p, memory) comes before
+    any work; ``record`` keeps the trajectories (for a plot)."""
+    import jax
+
+    from mbmarl.core.loop import phase_key
+    from mbmarl.core.rollout import run_trials, summarize
+
+    if trials < 1:
+        raise MbmarlError(f"--trials must be >= 1, got {trials}")
+    algo = registry.get(name)
+    missing = algo.missing(env.spec.capabilities)
+    if missing:
+        raise MbmarlError(
+            f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
+        )
+    section = searcher_section(algo, overrides)
+    if not 0 <= comm_loss <= 1:
+        raise MbmarlError(f"--comm-loss must be in [0, 1], got {comm_loss}")
+    inputs = {"comm_loss": comm_loss} if "comm" in algo.needs else {}
+    need = trials_bytes(trials, 1, env.num_agents, env.obs_dim)
+    if algo.memory is not None:
+        need += algo.memory(env, section, trials)
+    ctl = algo.controller(None, inputs, section, env)
+    if record:
+        need += rows_bytes(trials, env.max_steps, env.num_agents, env.obs_dim)
+    check_memory(need, f"--trials {trials}")
+    t0 = time.perf_counter()
+    res = run_trials(env, env.default_params(), ctl, phase_key(seed, "evaluate"), trials,
+                     env.max_steps, record)
+    summary = summarize(jax.device_get(res), env.max_steps)
+    log(f"{trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
+    return summary, res, section
