@@ -123,6 +123,37 @@ def test_report_answers_by_paired_tests_with_holm_on_per_agent_success(tmp_path)
     assert summary["cells"] == len(results)
 
 
+def test_unknown_plume_answers_its_planned_families(tmp_path):
+    """results/unknown-plume/PLAN.md: D (withheld vs gradient ascent, same cells) and E
+    (withheld vs given, same seeds), paired over seeds, Holm within each."""
+    from mbmarl.algos.registry import INFOTAXIS
+
+    sc = SCALES["quick"]
+    exps = plan(sc, only=["unknown-plume"], seeds=4, study="science")
+    assert {s for cs in exps["unknown-plume"].values() for s in (c.seed for c in cs)} == set(
+        range(300, 304))  # seeds no choice of the searcher was made on
+    results = {}
+    for cond, cells in exps["unknown-plume"].items():
+        for c in cells:
+            jitter = 0.01 * (c.seed % 3)
+            r = _result(0.0, 0.0, c.seed)
+            mine = 0.9 if cond.startswith("withheld") else 0.92
+            r["algorithms"] = {INFOTAXIS: r["algorithms"][MBMARL] | {
+                "agent_success_rate": mine + jitter}, GRADIENT: r["algorithms"][GRADIENT]}
+            results[c.key] = r
+    write_report(exps, results, sc, tmp_path)
+    doc = json.loads((tmp_path / "results.json").read_text())
+    got = {a["comparison"]: a for a in doc["answers"]}
+    d = got["default: withheld vs gradient (greedy)"]
+    assert d["question"] == "unknown-plume (D)" and d["answer"] == (
+        "withheld beats gradient; 95 % CIs apart")
+    e = got["survey-c: withheld vs given (greedy)"]
+    assert e["question"] == "unknown-plume (E)" and e["answer"] == "given beats withheld"
+    # Holm over each family's 10 tests (5 fields x 2 protocols)
+    assert sum(a["question"] == "unknown-plume (D)" for a in doc["answers"]) == 10
+    assert sum(a["question"] == "unknown-plume (E)" for a in doc["answers"]) == 10
+
+
 def test_unknown_study_and_another_studys_folder_are_refused(tmp_path, capsys):
     out = tmp_path / "x"
     assert cli.main(["reproduce", "--study", "bogus", "--out", str(out)]) == 2

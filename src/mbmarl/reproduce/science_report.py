@@ -76,6 +76,26 @@ def _apart(a, b) -> str:
     return "95 % CIs apart" if ma - ha > mb + hb or mb - hb > ma + ha else "95 % CIs overlap"
 
 
+def _unknown_plume(table: dict, explore: bool, how: str) -> list:
+    """results/unknown-plume/PLAN.md's families: D, the searcher with the knobs withheld
+    against gradient ascent (same cells); E, against the knobs given (same seeds, so the same
+    starts)."""
+    rows = []
+    for cond, row in table.items():
+        kind, _, field = cond.partition(" @ ")
+        if kind != "withheld":
+            continue
+        mine, grad = _seeds(row, INFOTAXIS, explore), _seeds(row, GRADIENT, explore)
+        w = stats.paired(mine, grad, f"{field}: withheld vs {GRADIENT} ({how})")
+        rows.append(("unknown-plume (D)", w, ("withheld", GRADIENT, _apart(mine, grad))))
+        given = table.get(f"given @ {field}")
+        if given is not None:
+            w = stats.paired(mine, _seeds(given, INFOTAXIS, explore),
+                             f"{field}: withheld vs given ({how})")
+            rows.append(("unknown-plume (E)", w, ("withheld", "given", None)))
+    return rows
+
+
 def answers(s: dict) -> list[dict]:
     """Per question: the comparisons that answer it (per-agent success, greedy and epsilon),
     paired over seeds, Holm within the question."""
@@ -100,6 +120,7 @@ def answers(s: dict) -> list[dict]:
             w = stats.paired(_seeds(row, INFOTAXIS, explore), _seeds(row, GRADIENT, explore),
                              f"{cond}: {INFOTAXIS} vs {GRADIENT} ({how})")
             rows.append((INFOTAXIS, w, (INFOTAXIS, GRADIENT, None)))
+        rows += _unknown_plume(s.get("unknown-plume", {}), explore, how)
         for exp in ("filter", "noise", "data", "epochs"):
             if exp not in s:
                 continue
