@@ -388,10 +388,8 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
             return jax.lax.cond(do.any(), lambda c: update(c, batch, do), lambda c: c, carry)
 
         def end(key, carry, ep, outs, state):
-            ready = carry.buf.size >= cfg.batch_size
             got = diagnostics(carry, rb.sample_per_agent(carry.buf, key, cfg.batch_size))
-            return carry, {k: jnp.where(ready, v, 0.0).sum() / ready.sum()
-                           for k, v in got.items()}
+            return carry, rb.mean_over_ready(carry.buf, cfg.batch_size, got)
 
         return loop.Hooks(begin, act, learn, after_block=after_block, end=end)
 

@@ -245,9 +245,8 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
         loss, info = jax.vmap(
             lambda qs, b: td_loss(qs.params, qs.target, b, cfg.gamma, next_value)
         )(carry.sel, batches)
-        ready = carry.buf.size >= cfg.batch_size
-        mean = lambda x: jnp.where(ready, x, 0.0).sum() / ready.sum()  # noqa: E731 (0/0: NaN)
-        return {"td_loss": mean(loss), "q_values": mean(info["q"])}
+        return rb.mean_over_ready(carry.buf, cfg.batch_size,
+                                  {"td_loss": loss, "q_values": info["q"]})
 
     def episode(carry, key, inputs):
         carry, metrics, *_ = loop.run_episode(

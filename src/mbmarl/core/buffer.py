@@ -72,3 +72,10 @@ def sample_per_agent(buf: Buffer, key, batch_size: int):
     """One minibatch from each agent's own buffer: leaves ``[n, batch_size, ...]``."""
     n = buf.pos.shape[0]
     return jax.vmap(lambda b, k: sample(b, k, batch_size))(buf, jax.random.split(key, n))
+
+
+def mean_over_ready(buf: Buffer, batch_size: int, values: dict) -> dict:
+    """Each ``[n]`` per-agent value averaged over the agents whose buffer holds a minibatch
+    (NaN when none does): what a learner reports of a minibatch it drew from every buffer."""
+    ready = buf.size >= batch_size
+    return {k: jnp.where(ready, v, 0.0).sum() / ready.sum() for k, v in values.items()}
