@@ -24,10 +24,10 @@ from mbmarl.algos.bcq import admitted, bcq_act
 from mbmarl.algos.selector import SelectorConfig, mbmarl_controller
 from mbmarl.core import loop
 from mbmarl.core.nets import apply_mlp, init_mlp
-from mbmarl.core.rollout import run_trials
+from mbmarl.core.rollout import controller_hooks, run_trials
 from mbmarl.deploy.bundle import export_bundle
 from mbmarl.deploy.runtime import Agent, Bundle, NumpyModels
-from mbmarl.deploy.simulate import bundle_env, fly, load_bundle, summary
+from mbmarl.deploy.simulate import _step_draws, bundle_env, fly, load_bundle, mission_keys, summary
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
 from mbmarl.pipeline.config import RunConfig
@@ -187,10 +187,10 @@ print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
     assert len(set(acts)) > 1
 
 
-@pytest.mark.parametrize("p", [0.0, 1.0])
+@pytest.mark.parametrize("p", [0.0, 0.5, 1.0])
 def test_simulated_missions_are_the_jax_controllers_episodes(bundle_dir, run_folder, p):
-    """With a deterministic link, the runtime flies exactly the compiled controller's episodes
-    (same starts, same moves, same returns), with numpy and with onnxruntime."""
+    """The runtime flies exactly the compiled controller's episodes (same starts, same link
+    draws, same moves, same returns), with numpy and with onnxruntime, at any message loss."""
     _, env, bs, sel = run_folder
     bundle = load_bundle(bundle_dir)
     ctl = mbmarl_controller(sel, bs.arrays(), SelectorConfig(switch_interval=INTERVAL), p)
@@ -201,6 +201,25 @@ def test_simulated_missions_are_the_jax_controllers_episodes(bundle_dir, run_fol
         np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
         np.testing.assert_array_equal(m.success, np.asarray(r.success))
         np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
+
+
+def test_the_simulated_link_draws_what_the_compiled_controller_draws(run_folder):
+    """Step by step, the messages that arrive in the simulator are the ones that arrive in the
+    compiled MBMARL controller's episode (the parity above holds at any p because of this)."""
+    _, env, bs, sel = run_folder
+    p, steps, missions = 0.5, int(env.max_steps), 4
+    ctl = mbmarl_controller(sel, bs.arrays(), SelectorConfig(switch_interval=INTERVAL), p)
+    hooks = controller_hooks(ctl)
+    seen = hooks._replace(learn=lambda k, c, ep, s: (c, ep, ep[0][0].comm.received))
+    keys = mission_keys(0, missions)
+    compiled = jax.vmap(
+        lambda k: loop.run_episode(env, env.default_params(), seen, None, k, steps)[2])(keys)
+    _, links = _step_draws(keys, steps, AGENTS, p)
+    links = np.asarray(links)
+    np.testing.assert_array_equal(links[:, 1:], np.asarray(compiled)[:, 1:])
+    lost = ~links[:, 1:][..., ~np.eye(AGENTS, dtype=bool)]
+    assert 0.4 < lost.mean() < 0.6
+    assert links[..., np.eye(AGENTS, dtype=bool)].all()  # an agent always has its own state
 
 
 def test_lost_messages_keep_the_last_state(bundle_dir):

@@ -21,6 +21,7 @@ from mbmarl.algos.infotaxis import (
     source_belief,
 )
 from mbmarl.algos.registry import INFOTAXIS
+from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import run_trials
 from mbmarl.envs.plume import PlumeEnv
 
@@ -144,7 +145,7 @@ def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):
 
     env = PlumeEnv(small_field, num_agents=2, max_steps=20)
     algo = registry.get(INFOTAXIS)
-    inputs = {"comm_loss": jnp.array([0.5, 0.5])}
+    inputs = RunInputs(comm_loss=jnp.array([0.5, 0.5]))
     factory = phases.ControllerFactory(algo.name, InfotaxisConfig(), env)
     trees = {"params": None, "inputs": inputs, "index": jnp.arange(2)}
     m = phases.episodes_of(env, (factory, trees), [0, 1], 3, "evaluate")

@@ -22,6 +22,7 @@ from mbmarl.algos.maac import (
 )
 from mbmarl.core import loop
 from mbmarl.core.comm import CommConfig, CommState, selector_inputs
+from mbmarl.core.inputs import RunInputs
 from mbmarl.core.metrics import METRIC_KEYS
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
@@ -64,14 +65,14 @@ def _keys(seed, count=EPISODES):
 
 
 def _inputs(p):
-    return {"comm_loss": jnp.float32(p)}
+    return RunInputs(comm_loss=jnp.float32(p))
 
 
 def _drive(env, cfg, episodes, chunk, p, seed=0):
     """Train one seed with the loop kit's driver (leading seed axis of 1)."""
     init, run_chunk = make_maac(env, env.default_params(), cfg)
     keys = jnp.stack([loop.phase_key(seed, "online", "maac")])
-    inputs = {"comm_loss": jnp.full(1, p, jnp.float32)}
+    inputs = RunInputs(comm_loss=jnp.full(1, p, jnp.float32))
     return loop.drive(init, run_chunk, keys, episodes, chunk, inputs)
 
 
@@ -188,7 +189,7 @@ def test_vmap_over_seeds_matches_separate_runs(compiled):
     ]
     ep_keys = jnp.stack([_keys(1), _keys(9)])
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *carries)
-    inputs = {"comm_loss": jnp.array(ps, jnp.float32)}
+    inputs = RunInputs(comm_loss=jnp.array(ps, jnp.float32))
     carry_v, m_v = jax.jit(jax.vmap(run_chunk))(stacked, ep_keys, inputs)
     for s in range(2):
         carry_s, m_s = run_chunk(carries[s], ep_keys[s], _inputs(ps[s]))
@@ -273,7 +274,7 @@ def test_maac_learns_to_stay_on_a_tiny_grid():
     )
     init, run_chunk = make_maac(env, env.default_params(), cfg)
     keys = jnp.stack([loop.phase_key(s, "online", "maac") for s in (0, 1)])
-    inputs = {"comm_loss": jnp.zeros(2)}
+    inputs = RunInputs(comm_loss=jnp.zeros(2))
     carries, m = loop.drive(init, run_chunk, keys, 300, 50, inputs)
     assert (m["avg_reward"][:, -50:].mean(1) > m["avg_reward"][:, :50].mean(1) + 2).all()
     k_init = jax.vmap(lambda k: loop.run_keys(k, 1)[0])(keys)

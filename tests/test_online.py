@@ -20,6 +20,7 @@ from mbmarl.algos.selector import (
     settings_of,
 )
 from mbmarl.core.comm import CommConfig, comm_init, comm_step, isolated, selector_inputs
+from mbmarl.core.inputs import RunInputs
 from mbmarl.core.nets import apply_mlp, init_mlp
 from mbmarl.core.qlearn import max_next
 from mbmarl.core.rollout import rollout
@@ -154,7 +155,7 @@ def test_online_training_is_deterministic_syncs_target_and_learns(tiny):
     init, run_chunk = make_mbmarl(env, params, cfg)
     run_chunk = jax.jit(run_chunk)
     keys = jax.random.split(jax.random.PRNGKey(5), 3)
-    inputs = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    inputs = RunInputs(beh, jnp.float32(0.5))
     c0 = init(jax.random.PRNGKey(4), inputs)
     c1, m1 = run_chunk(c0, keys, inputs)
     c2, m2 = run_chunk(init(jax.random.PRNGKey(4), inputs), keys, inputs)
@@ -231,7 +232,7 @@ def test_selector_config_rejects_impossible_values():
 
 
 def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tiny):
-    """Switch interval and epsilon schedule come in inputs["settings"]: two cells on the seed
+    """Switch interval and epsilon schedule come in inputs.settings: two cells on the seed
     axis of one compiled drive give what two runs with those values compiled in give."""
     import dataclasses
 
@@ -248,13 +249,13 @@ def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tin
     init, run_chunk = _trainer(algo, env, cells[0])
     keys = jnp.stack([jax.random.PRNGKey(11), jax.random.PRNGKey(11)])
     settings = [{k: jnp.asarray(getattr(c, k)) for k in algo.runtime} for c in cells]
-    inputs = loop.stack([{"behaviors": beh, "comm_loss": jnp.float32(0.5), "settings": st}
+    inputs = loop.stack([RunInputs(beh, jnp.float32(0.5), st)
                          for st in settings])
     swept, m = loop.drive(init, run_chunk, keys, 4, 2, inputs)
     assert not np.array_equal(m["epsilon"][0], m["epsilon"][1])
     for i, c in enumerate(cells):
         alone_init, alone_chunk = make_mbmarl(env, params, c)
-        one = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+        one = RunInputs(beh, jnp.float32(0.5))
         carry, mi = loop.drive(alone_init, alone_chunk, keys[:1], 4, 2, loop.stack([one]))
         np.testing.assert_allclose(m["epsilon"][i], mi["epsilon"][0], rtol=1e-6)
         np.testing.assert_array_equal(m["success"][i], mi["success"][0])
@@ -272,7 +273,7 @@ def test_stopping_when_every_agent_is_done_changes_nothing(tiny, monkeypatch):
     env, params, beh = tiny
     cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, target_every=7,
                          switch_interval=2, eps_start=0.3)
-    inputs = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    inputs = RunInputs(beh, jnp.float32(0.5))
     keys = jax.random.split(jax.random.PRNGKey(9), 4)
     runs = {}
     for seg in (0, 5):
@@ -296,7 +297,7 @@ def test_seeds_stopping_together_under_the_named_axis_change_nothing(tiny):
 
     env, params, beh = tiny
     cfg = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, switch_interval=2)
-    one = {"behaviors": beh, "comm_loss": jnp.float32(0.5)}
+    one = RunInputs(beh, jnp.float32(0.5))
     inputs = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), one)
     init, run_chunk = make_mbmarl(env, params, cfg)
     carry = jax.vmap(init)(jax.random.split(jax.random.PRNGKey(4)), inputs)

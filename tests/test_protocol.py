@@ -15,13 +15,13 @@ from mbmarl.envs.grid import GridEnv
 
 
 def constant(action: int) -> Controller:
-    return Controller("c", lambda k, o: (),
+    return Controller(lambda k, o: (),
                       lambda k, s, o: (jnp.full(o.shape[0], action, jnp.int32), s))
 
 
 def alternating() -> Controller:
     """Right, left, right, ...: a 2-cycle from the first step."""
-    return Controller("alt", lambda k, o: jnp.zeros((), jnp.int32),
+    return Controller(lambda k, o: jnp.zeros((), jnp.int32),
                       lambda k, t, o: (jnp.full(o.shape[0], t % 2, jnp.int32), t + 1))
 
 

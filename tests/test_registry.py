@@ -67,7 +67,7 @@ def bandit_controller(params, inputs, cfg, env):
     def act(key, s, obs):
         return jnp.full(obs.shape[0], jnp.argmax(params["q"]), jnp.int32), s
 
-    return Controller("bandit", lambda k, o: (), act)
+    return Controller(lambda k, o: (), act)
 
 
 BANDIT = registry.Algorithm(

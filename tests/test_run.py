@@ -13,6 +13,7 @@ from mbmarl import cli
 from mbmarl.algos import registry
 from mbmarl.cli.run import resolve_run_config
 from mbmarl.pipeline import RunConfig
+from mbmarl.pipeline.offline import file_hash
 from mbmarl.settings import config as C
 from mbmarl.support.errors import MbmarlError
 
@@ -217,6 +218,9 @@ def test_run_folder_holds_everything(run_dir):
         assert (run_dir / rel).is_file(), rel
     assert not list(run_dir.parent.glob("*.part"))
     assert json.loads((run_dir / "config.json").read_text())["preset"] == "paper"
+    made = json.loads((run_dir / "seed_1/behaviors/behaviors.json").read_text())["provenance"]
+    assert made["dataset"] == "seed_1/dataset"
+    assert made["dataset_hash"] == file_hash(run_dir / "seed_1/dataset/transitions.npz")
 
 
 def test_summary_has_every_algorithm_with_cis(run_dir):
@@ -276,8 +280,8 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
 
 def test_trained_run_exports_to_a_bundle_that_flies_like_the_controller(run_dir, tmp_path,
                                                                           capsys):
-    """run -> export onnx -> deploy simulate. At p = 1 (no message after launch, so the link
-    draws nothing) the robot runtime flies the trained JAX controller's evaluation episodes."""
+    """run -> export onnx -> deploy simulate: at p = 0.5 the robot runtime flies the trained
+    JAX controller's evaluation episodes (the simulated link draws what the controller's does)."""
     from mbmarl.algos.selector import mbmarl_controller
     from mbmarl.core.loop import phase_key
     from mbmarl.core.rollout import run_trials
@@ -288,11 +292,11 @@ def test_trained_run_exports_to_a_bundle_that_flies_like_the_controller(run_dir,
                      "--json"]) == 0
     meta = json.loads(capsys.readouterr().out)
     assert meta["seed"] == 1 and "selector_agent_1.onnx" in meta["files"]
-    assert cli.main(["deploy", "simulate", str(out), "--missions", "4", "--comm-loss", "1",
+    assert cli.main(["deploy", "simulate", str(out), "--missions", "4", "--comm-loss", "0.5",
                      "--seed", "1", "--json"]) == 0
     flown = json.loads(capsys.readouterr().out)
     _, _, env, _, bs, sel, scfg = load_trained(run_dir, seed=1)
-    ctl = mbmarl_controller(sel, bs.arrays(), scfg, 1.0)
+    ctl = mbmarl_controller(sel, bs.arrays(), scfg, 0.5)
     r = run_trials(env, env.default_params(), ctl, phase_key(1, "evaluate"), 4, env.max_steps)
     success = np.asarray(r.success)
     assert flown["successes"] == int(success.any(axis=1).sum())

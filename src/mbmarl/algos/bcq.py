@@ -101,9 +101,7 @@ def bcq_act(q_params, g_params, obs, tau):
 
 def greedy_controller(q_params, g_params, tau) -> Controller:
     """One BCQ network acting greedily by eq. 1 on every agent's own observation."""
-    return Controller(
-        "bcq", lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau), s)
-    )
+    return Controller(lambda k, o: (), lambda k, s, o: (bcq_act(q_params, g_params, o, tau), s))
 
 
 def _q_of(p, obs):
@@ -197,7 +195,7 @@ ALGORITHMS = [
         summary="the single plain BCQ policy: no R&ESN, no filter, no selector (the ablation)",
         needs=frozenset({"behaviors"}),
         controller=lambda params, inputs, cfg, env: greedy_controller(
-            inputs["behaviors"]["bcq"], inputs["behaviors"]["g"], inputs["behaviors"]["tau"]
+            inputs.behaviors["bcq"], inputs.behaviors["g"], inputs.behaviors["tau"]
         ),
     )
 ]

@@ -104,7 +104,7 @@ def gradient_ascent(num_actions: int) -> Controller:
         ).astype(jnp.int32)
         return action, AscentState(mode, action, anchor_c, tried, pos)
 
-    return Controller("gradient", init, act)
+    return Controller(init, act)
 
 
 @cache
@@ -115,7 +115,7 @@ def random_walk(num_actions: int) -> Controller:
     def act(key, s, obs):
         return jax.random.randint(key, (obs.shape[0],), 0, num_actions), s
 
-    return Controller("random", init, act)
+    return Controller(init, act)
 
 
 ALGORITHMS = [

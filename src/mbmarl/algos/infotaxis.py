@@ -355,7 +355,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             keys, s.logb, obs[:, :3], s.visited)
         return acts, s
 
-    return Controller(registry.INFOTAXIS, init, act)
+    return Controller(init, act)
 
 
 def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
@@ -385,7 +385,7 @@ ALGORITHMS = [
         memory=memory_bytes,
         label=_label,
         controller=lambda params, inputs, cfg, env: infotaxis_controller(
-            build_model(env, cfg), inputs.get("comm_loss", 0.5),
+            build_model(env, cfg), inputs.loss(),
             bool(cfg.space_aware) if cfg else False),
     ),
 ]

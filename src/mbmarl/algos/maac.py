@@ -17,7 +17,7 @@ Networks (the paper):
 
 Registered as the algorithm ``maac`` (config section ``[maac]``; p from ``[comm]``).
 
-Communication (:mod:`mbmarl.core.comm`, failure probability ``p = inputs["comm_loss"]``, a runtime
+Communication (:mod:`mbmarl.core.comm`, failure probability ``p = inputs.comm_loss``, a runtime
 value): after every
 environment step each agent sends (its new state, the action it just took) to every other agent,
 each directed message lost with probability p (one :func:`comm_step` per step; the last received
@@ -325,7 +325,7 @@ class EpisodeState(NamedTuple):
 
 def make_maac(env, env_params, cfg: MAACConfig | None = None):
     """Return ``(init(key, inputs) -> carry, run_chunk(carry, keys [C], inputs) -> (carry,
-    metrics))`` with ``inputs = {"comm_loss": p}``, the probability that each directed message
+    metrics))`` with ``inputs = RunInputs(comm_loss=p)``, the probability that each directed message
     is lost (0: perfect communication), a traced value: one compiled loop serves every p.
     ``metrics``: :func:`mbmarl.core.metrics.episode_metrics` of each episode, stacked (leading
     C)."""
@@ -394,7 +394,7 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
         return loop.Hooks(begin, act, learn, after_block=after_block, end=end)
 
     def episode(carry, key, inputs):
-        h = hooks(inputs["comm_loss"])
+        h = hooks(inputs.loss())
         carry, metrics, *_ = loop.run_episode(
             env, env_params, h, carry, key, steps, block=cfg.train_every,
             stop_early=loop.segment(steps, cfg.train_every),
@@ -414,7 +414,7 @@ def controller(actor) -> Controller:
         out = jax.vmap(actor_forward)(actor, obs)
         return discrete_move(out, 0.0), cstate
 
-    return Controller("maac", init, act)
+    return Controller(init, act)
 
 
 ALGORITHMS = [

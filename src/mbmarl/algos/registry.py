@@ -4,8 +4,8 @@ A record says what the algorithm needs and how to build it:
 
 - ``config``: its config dataclass, a section ``[<section>]`` of the run config (default: the
   algorithm's name); ``None`` for an algorithm without options;
-- ``needs``: ``"behaviors"`` (phases 1-2 must run first; its inputs get ``"behaviors"``),
-  ``"comm"`` (it talks over the lossy link; its inputs get ``"comm_loss"``, a runtime value),
+- ``needs``: ``"behaviors"`` (phases 1-2 must run first; its inputs get ``behaviors``),
+  ``"comm"`` (it talks over the lossy link; its inputs get ``comm_loss``, a runtime value),
   ``"concentration"`` (the environment must offer a concentration reading);
 - ``make_trainer(env, env_params, cfg) -> (init(key, inputs), run_chunk(carry, keys, inputs))``
   for an algorithm that learns online (``None`` otherwise), and ``params(carry)``: the trained
@@ -19,13 +19,13 @@ A record says what the algorithm needs and how to build it:
 - ``borrows``: it reads the section of the algorithm that owns it instead of its own (the
   ablations of MBMARL read ``[selector]``, so they switch at the same interval);
 - ``runtime``: fields of its section that the trainer and controller read from
-  ``inputs["settings"]`` (one value per seed, traced) instead of compiling them in, so a sweep
+  ``inputs.settings`` (one value per seed, traced) instead of compiling them in, so a sweep
   over them (switch interval, epsilon schedule) is one compiled program with cells on the seed
   axis; the message-loss probability of ``"comm"`` is always such a value.
 
-``inputs`` is a dict holding only what ``needs`` asks for, each value a pytree (with a leading
-seed axis where seeds are vmapped). Adding an algorithm: one file that defines its record and
-one entry in :data:`BUILTIN`.
+``inputs`` is a :class:`mbmarl.core.inputs.RunInputs` holding only what ``needs`` asks for,
+each field a pytree (with a leading seed axis where seeds are vmapped). Adding an algorithm:
+one file that defines its record and one entry in :data:`BUILTIN`.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ class Algorithm:
     default: bool = True
     label: Callable | None = None  # (its config section) -> the name tables show
     shortcuts: tuple[str, ...] = ()  # fields of its section offered as ``mbmarl run`` flags
-    runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs["settings"]
+    runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs.settings
     borrows: bool = False  # reads another algorithm's section (an ablation of that algorithm)
     memory: Callable | None = None  # (env, its section, trials) -> bytes its evaluation needs
 

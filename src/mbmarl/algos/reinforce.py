@@ -236,7 +236,7 @@ def controller(params) -> Controller:
         logits, _ = jax.vmap(apply_net)(params, obs)
         return jnp.argmax(logits, -1).astype(jnp.int32), cstate
 
-    return Controller("reinforce", init, act)
+    return Controller(init, act)
 
 
 ALGORITHMS = [

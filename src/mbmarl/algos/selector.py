@@ -97,7 +97,7 @@ RUNTIME = ("switch_interval", "eps_start", "eps_decay", "eps_floor")
 def settings_of(cfg: SelectorConfig, inputs) -> dict:
     """The runtime settings (:data:`RUNTIME`): ``inputs["settings"]`` where given (one value
     per seed or sweep cell, traced), the section's values otherwise."""
-    given = (inputs or {}).get("settings", {})
+    given = inputs.settings if inputs is not None else {}
     return {k: given.get(k, getattr(cfg, k)) for k in RUNTIME}
 
 
@@ -150,10 +150,16 @@ def pick_init(key, sel_params, obs, eps) -> PickState:
     return PickState(comm, b, inputs, jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32))
 
 
+def pick_keys(key):
+    """``(link, choose)``: the sub-keys of one pick, the first for the link's draws (the robot
+    runtime's simulator draws its link from it too)."""
+    return jax.random.split(key)
+
+
 def pick_next(key, ps: PickState, obs, sel_params, eps, p, switch_interval) -> PickState:
     """After a step: the new observations travel over the lossy link (each message lost with
     probability ``p``), then maybe a new pick."""
-    k_comm, k_choose = jax.random.split(key)
+    k_comm, k_choose = pick_keys(key)
     comm = comm_step(k_comm, ps.comm, obs, p)
     inputs = selector_inputs(comm)
     t = ps.t + 1
@@ -171,7 +177,8 @@ class MBMARLCarry(NamedTuple):
 def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
     """Return (init(key, inputs) -> carry, run_chunk(carry, keys[C], inputs) -> (carry, metrics)).
 
-    ``inputs``: ``{"behaviors": BehaviorSet.arrays(), "comm_loss": p}``. Pure and vmappable
+    ``inputs``: a :class:`~mbmarl.core.inputs.RunInputs` with ``behaviors``
+    (``BehaviorSet.arrays()``) and ``comm_loss`` p. Pure and vmappable
     over a leading seed axis of carry, keys and inputs (each seed its own behavior set and p)."""
     cfg = cfg or SelectorConfig()
     cfg.validate()
@@ -189,7 +196,7 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
     )
 
     def init(key, inputs):
-        nb = num_behaviors(inputs["behaviors"])
+        nb = num_behaviors(inputs.behaviors)
         sel = jax.vmap(
             lambda k: init_qstate(init_mlp(k, mlp_sizes(in_dim, cfg.hidden, nb), scale), optimizer)
         )(jax.random.split(key, n))
@@ -206,7 +213,7 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
         )
 
     def hooks(inputs):
-        beh, p, st = inputs["behaviors"], inputs["comm_loss"], settings_of(cfg, inputs)
+        beh, p, st = inputs.behaviors, inputs.loss(), settings_of(cfg, inputs)
 
         def begin(key, carry, obs):
             return pick_init(key, carry.sel.params, obs, selector_epsilon(st, carry.picks))
@@ -277,7 +284,7 @@ def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: fl
         )
         return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
 
-    return Controller("mbmarl", init, act)
+    return Controller(init, act)
 
 
 ALGORITHMS = [
@@ -294,9 +301,9 @@ ALGORITHMS = [
         runtime=RUNTIME,
         controller=lambda params, inputs, cfg, env: mbmarl_controller(
             params,
-            inputs["behaviors"],
+            inputs.behaviors,
             cfg,
-            inputs["comm_loss"],
+            inputs.loss(),
             switch_interval=settings_of(cfg, inputs)["switch_interval"],
         ),
     )

@@ -41,7 +41,7 @@ def random_switch_controller(beh: dict, switch_interval) -> Controller:
         b = jnp.where(switch, jax.random.randint(key, b.shape, 0, nb), b)
         return behavior_actions(beh, b, obs), (b, t, jnp.ones((), bool))
 
-    return Controller(registry.RANDOM_SWITCH, init, act)
+    return Controller(init, act)
 
 
 def best_behavior_controller(beh: dict) -> Controller:
@@ -51,7 +51,7 @@ def best_behavior_controller(beh: dict) -> Controller:
     def act(key, b, obs):
         return behavior_actions(beh, b, obs), b
 
-    return Controller(registry.BEST_BEHAVIOR, init, act)
+    return Controller(init, act)
 
 
 ALGORITHMS = [
@@ -66,7 +66,7 @@ ALGORITHMS = [
         runtime=RUNTIME,
         label=lambda cfg: f"random switching (interval {cfg.switch_interval})",
         controller=lambda params, inputs, cfg, env: random_switch_controller(
-            inputs["behaviors"], settings_of(cfg, inputs)["switch_interval"]
+            inputs.behaviors, settings_of(cfg, inputs)["switch_interval"]
         ),
     ),
     Algorithm(
@@ -74,6 +74,6 @@ ALGORITHMS = [
         summary="the single behavior the filter scored highest, on every agent (ablation)",
         needs=frozenset({"behaviors"}),
         default=False,
-        controller=lambda params, inputs, cfg, env: best_behavior_controller(inputs["behaviors"]),
+        controller=lambda params, inputs, cfg, env: best_behavior_controller(inputs.behaviors),
     ),
 ]

@@ -57,7 +57,7 @@ def cmd_offline(args) -> int:
     from mbmarl.algos.bcq import BCQConfig
     from mbmarl.artifacts.data import load_dataset
     from mbmarl.pipeline.behaviors import save_behaviors
-    from mbmarl.pipeline.offline import OfflineConfig, file_hash, train_offline
+    from mbmarl.pipeline.offline import OfflineConfig, dataset_provenance, train_offline
     from mbmarl.support.progress import Progress
 
     check_out_free(args.out)
@@ -67,12 +67,7 @@ def cmd_offline(args) -> int:
     cfg.validate()
     dims = {"obs_dim": env.obs_dim, "num_actions": env.num_actions, "agents": env.num_agents}
     check_memory(cfg.memory_bytes(**dims), "the offline phase (its networks, pool and tests)")
-    provenance = {
-        "dataset": str(args.dataset),
-        "dataset_hash": file_hash(f"{args.dataset}/transitions.npz"),
-        "env_spec": env.spec.to_dict(),
-        "collector": ds.meta.get("collector"),
-    }
+    provenance = dataset_provenance(args.dataset, ds, env)
     with Progress(cfg.total_epochs + 2, "offline") as bar:
 
         def progress(stage, done, total, info):

@@ -8,6 +8,7 @@ import time
 from mbmarl.algos import registry
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
+from mbmarl.core.comm import MESSAGE_LOSS
 from mbmarl.support.errors import MbmarlError
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
@@ -38,7 +39,7 @@ FLAG_HELP = {  # what each shortcut sets (the config key, and its default, are i
     "max_steps": "steps per episode (default 1000)",
     "online_episodes": "online training episodes (default 100; the paper: 2000)",
     "eval_trials": "evaluation episodes per seed (default 100)",
-    "comm_loss": "message-loss probability p of the link (default 0.5)",
+    "comm_loss": f"message-loss probability p of the link (default {MESSAGE_LOSS})",
     "behaviors": "number of behaviors the filter keeps (default 3)",
     "collect_episodes": "episodes of the collection DQN (default 100)",
     "switch_interval": "steps between the selector's picks of a behavior (default 10)",
@@ -212,8 +213,9 @@ def add_parsers(sub) -> None:
     bl.add_argument("--trials", type=int, default=100, help="episodes (default 100)")
     bl.add_argument("--seed", type=int, default=0, help="the evaluation stream's seed")
     env_args(bl, agents=1)
-    bl.add_argument("--comm-loss", type=float, default=0.5,
-                    help="message loss p for searchers that talk (infotaxis)")
+    bl.add_argument("--comm-loss", type=float, default=MESSAGE_LOSS,
+                    help=f"message loss p for searchers that talk (infotaxis; default "
+                         f"{MESSAGE_LOSS})")
     bl.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="an option of the searcher's section, e.g. space_aware=true")
     bl.add_argument("--plot", help="draw trajectories over the field to this file")

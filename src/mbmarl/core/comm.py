@@ -17,6 +17,8 @@ import jax.numpy as jnp
 
 from mbmarl.support.errors import require
 
+MESSAGE_LOSS = 0.5  # the link's default p (the paper's middle setting); written only here
+
 
 class CommState(NamedTuple):
     last: jax.Array  # [receiver, sender, obs_dim] last received states
@@ -28,9 +30,14 @@ def comm_init(obs) -> CommState:
     return CommState(jnp.broadcast_to(obs[None], (n, *obs.shape)), jnp.ones((n, n), bool))
 
 
+def arrivals(key, n: int, p):
+    """``[receiver, sender]`` bool: which of one step's messages arrive (each lost with
+    probability ``p``); an agent's own state always does."""
+    return (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
+
+
 def comm_step(key, cs: CommState, obs, p) -> CommState:
-    n = obs.shape[0]
-    arrived = (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
+    arrived = arrivals(key, obs.shape[0], p)
     last = jnp.where(arrived[..., None], obs[None], cs.last)
     return CommState(last, arrived)
 
@@ -54,7 +61,7 @@ def selector_inputs(cs: CommState):
 class CommConfig:
     """The ``[comm]`` section: what every communicating learner and controller is given."""
 
-    loss: float = 0.5  # p, the probability that each directed message is lost
+    loss: float = MESSAGE_LOSS  # p, the probability that each directed message is lost
 
     def validate(self):
         require({"loss": 0.0 <= self.loss <= 1.0}, "comm", obj=self)

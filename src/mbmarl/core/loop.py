@@ -52,9 +52,27 @@ def run_keys(key, episodes: int):
     return k_init, jax.random.split(k_run, episodes)
 
 
+def episode_keys(episode_key):
+    """``(reset, begin, steps, end)``: the four sub-keys of one episode's key."""
+    return jax.random.split(episode_key, 4)
+
+
+def step_keys(step_key):
+    """``(act, env, learn)``: the three sub-keys of one step's key."""
+    return jax.random.split(step_key, 3)
+
+
 def reset_key(episode_key):
-    """The key an episode resets with (the first of its four sub-keys)."""
-    return jax.random.split(episode_key, 4)[0]
+    """The key an episode resets with."""
+    return episode_keys(episode_key)[0]
+
+
+def per_step_keys(episode_key, num_steps: int):
+    """``[num_steps, 3]`` keys: every step's ``(act, env, learn)`` in :func:`run_episode` (the
+    loop without ``after_block``), for a caller that steps the episode itself (the robot
+    runtime's simulator) and must see what the compiled episode sees."""
+    k_steps = episode_keys(episode_key)[2]
+    return jax.vmap(step_keys)(jax.random.split(k_steps, num_steps))
 
 
 def masked(mask, new, old):
@@ -131,13 +149,13 @@ def run_episode(env, params, hooks: Hooks, carry, key, num_steps: int, block: in
     as without it for hooks that change nothing once every agent is done. The ``outs`` of the
     segments never run are zeros (so a ``Step.active`` stacked there reads False): hooks that
     stack per-step outs must ignore what is not active, as REINFORCE's masked loss does."""
-    k_reset, k_begin, k_steps, k_end = jax.random.split(key, 4)
+    k_reset, k_begin, k_steps, k_end = episode_keys(key)
     obs, state = env.reset(k_reset, params)
     ep = hooks.begin(k_begin, carry, obs)
 
     def one_step(c, k):
         carry, ep, obs, state, total = c
-        k_act, k_env, k_learn = jax.random.split(k, 3)
+        k_act, k_env, k_learn = step_keys(k)
         actions, ep = hooks.act(k_act, carry, ep, obs)
         active = ~state.done
         next_obs, state, rewards, _, info = env.step(k_env, state, actions, params)

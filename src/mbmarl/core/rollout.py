@@ -17,7 +17,6 @@ from mbmarl.core import loop
 
 
 class Controller(NamedTuple):
-    name: str
     init: Callable[[Any, Any], Any]
     act: Callable[[Any, Any, Any], tuple[Any, Any]]
 
@@ -70,7 +69,7 @@ def with_exploration(controller: Controller, epsilon: float, num_actions: int) -
         rand = jax.random.randint(k_rand, (n,), 0, num_actions)
         return jnp.where(coin, rand, actions).astype(actions.dtype), cs
 
-    return Controller(controller.name, controller.init, act)
+    return Controller(controller.init, act)
 
 
 def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:

@@ -2,26 +2,32 @@
 
 Each agent runs :class:`mbmarl.deploy.runtime.Agent` (numpy, or the bundle's ONNX models through
 onnxruntime); the environment is the library's JAX step, batched over missions. The simulator
-plays the lossy link: after every step each directed message is lost with probability p (numpy's
-generator, seeded), and what arrives is handed to the receiver's ``receive``.
+plays the lossy link: after every step each directed message is lost with probability p
+(:func:`mbmarl.core.comm.arrivals`), and what arrives is handed to the receiver's ``receive``.
 
-Starts and environment randomness follow the compiled evaluation exactly (mission m uses the
-m-th key of ``split(phase_key(seed, "evaluate"), missions)`` as :func:`mbmarl.core.rollout.rollout`
-does), so with a deterministic link (p = 0 or 1) and greedy selectors a simulated mission is
-the JAX controller's episode, step for step.
+Every key is the compiled evaluation's: mission m uses the m-th key of
+``split(phase_key(seed, "evaluate"), missions)`` as :func:`mbmarl.core.rollout.rollout` does, its
+steps the loop kit's :func:`mbmarl.core.loop.per_step_keys`, and the link at each step the draw
+the compiled MBMARL controller makes (:func:`mbmarl.algos.selector.pick_keys` of that step's act
+key). So with greedy selectors a simulated mission is the JAX controller's episode, step for
+step, at any p; only the runtime's own exploration (``epsilon``, numpy's generator, seeded) is
+drawn apart.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from mbmarl.algos.registry import BCQ
+from mbmarl.algos.selector import pick_keys
 from mbmarl.core import loop
+from mbmarl.core.comm import arrivals
 from mbmarl.deploy.runtime import Agent, Bundle, BundleError, NumpyModels
 from mbmarl.support.errors import MbmarlError
 
@@ -155,6 +161,15 @@ def mission_keys(seed: int, missions: int):
     return jax.random.split(loop.phase_key(seed, "evaluate"), missions)
 
 
+@partial(jax.jit, static_argnums=(1, 2))
+def _step_draws(keys, horizon: int, n: int, p):
+    """``(env keys [M, T], link arrivals [M, T, receiver, sender])``: what each step of the
+    compiled episode draws (the link at step t is what the controller's act at t sees)."""
+    steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)  # [M, T, 3]
+    links = jax.vmap(jax.vmap(lambda k: arrivals(pick_keys(k)[0], n, p)))(steps[:, :, 0])
+    return steps[:, :, 1], links
+
+
 @dataclasses.dataclass
 class Missions:
     success: np.ndarray  # [M, n]
@@ -181,11 +196,11 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
     except BundleError as exc:
         raise MbmarlError(str(exc)) from None
     t0 = time.perf_counter()
-    keys = jax.vmap(lambda k: jax.random.split(k, 4))(mission_keys(seed, missions))
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys[:, 0], params)
-    env_keys = jax.vmap(
-        lambda k: jax.vmap(lambda s: jax.random.split(s, 3)[1])(jax.random.split(k, horizon))
-    )(keys[:, 2])
+    keys = mission_keys(seed, missions)
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.vmap(loop.reset_key)(keys),
+                                                                  params)
+    env_keys, links = _step_draws(keys, horizon, n, comm_loss)
+    links = np.asarray(links)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     o = np.asarray(obs)
     t_ctl = time.perf_counter()
@@ -198,10 +213,10 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
             recorded.append(acts)
         obs, state, rewards, _, _ = step(env_keys[:, t], state, acts.astype(np.int32), params)
         o, returns = np.asarray(obs), returns + np.asarray(rewards)
-        arrived = rng.random((missions, n, n)) >= comm_loss  # [mission, receiver, sender]
         done = np.asarray(state.done)
-        if done.all():
-            break  # every agent of every mission is done: later steps change nothing
+        if done.all() or t + 1 == horizon:
+            break  # every agent is done, or no step follows: nothing to decide
+        arrived = links[:, t + 1]  # [mission, receiver, sender]
         acts = np.empty((missions, n), np.int64)
         t_ctl = time.perf_counter()
         for i, agent in enumerate(agents):

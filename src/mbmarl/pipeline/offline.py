@@ -225,6 +225,19 @@ def _count(stacked) -> int:
     return int(jax.tree_util.tree_leaves(stacked)[0].shape[0])
 
 
+def dataset_provenance(path, ds, env, shown=None) -> dict:
+    """Where a behavior set's data came from: the data set folder (as ``shown``, a run folder's
+    relative name, or the path), the hash of its transitions, the environment and the collector."""
+    from pathlib import Path
+
+    return {
+        "dataset": str(path) if shown is None else shown,
+        "dataset_hash": file_hash(Path(path) / "transitions.npz"),
+        "env_spec": env.spec.to_dict(),
+        "collector": ds.meta.get("collector"),
+    }
+
+
 def file_hash(path, chunk=1 << 20) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:

@@ -24,11 +24,12 @@ from mbmarl.algos.dqn import collect_seeds
 from mbmarl.algos.registry import Algorithm, get
 from mbmarl.artifacts.data import load_dataset, save_dataset
 from mbmarl.core import loop
+from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import run_seed_trials, with_exploration
 from mbmarl.pipeline import checkpoint
 from mbmarl.pipeline.behaviors import check_fits, load_behaviors, save_behaviors
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.pipeline.offline import all_finite, train_offline
+from mbmarl.pipeline.offline import all_finite, dataset_provenance, train_offline
 from mbmarl.reporting import stats
 from mbmarl.support.errors import MbmarlError
 
@@ -63,7 +64,8 @@ def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
             sets.append(load_behaviors(folder.behaviors(s)))
             continue
         t0 = time.perf_counter()
-        provenance = {"dataset": folder.relative(folder.dataset(s)), "env_spec": env.spec.to_dict()}
+        provenance = dataset_provenance(folder.dataset(s), ds, env,
+                                        shown=folder.relative(folder.dataset(s)))
         bs = train_offline(ds, env, cfg.offline, provenance=provenance, seed=s)
         save_behaviors(bs, folder.behaviors(s))
         sets.append(bs)
@@ -76,21 +78,18 @@ def offline_phase(datasets, env, cfg, folder: RunFolder, log=print) -> list:
     return sets
 
 
-def cell_inputs(algo: Algorithm, cfg, behavior_set=None) -> dict:
+def cell_inputs(algo: Algorithm, cfg, behavior_set=None) -> RunInputs:
     """What the algorithm's record asks for, for one seed (or one cell of a sweep): its
     behaviors, the message-loss probability and its runtime settings (``algo.runtime``)."""
-    inputs = {}
-    if "behaviors" in algo.needs:
-        inputs["behaviors"] = behavior_set.arrays()
-    if "comm" in algo.needs:
-        inputs["comm_loss"] = jnp.float32(cfg.comm.loss)
-    if algo.runtime:
-        section = cfg.section(algo)
-        inputs["settings"] = {k: jnp.asarray(getattr(section, k)) for k in algo.runtime}
-    return inputs
+    section = cfg.section(algo) if algo.runtime else None
+    return RunInputs(
+        behaviors=behavior_set.arrays() if "behaviors" in algo.needs else None,
+        comm_loss=jnp.float32(cfg.comm.loss) if "comm" in algo.needs else None,
+        settings={k: jnp.asarray(getattr(section, k)) for k in algo.runtime},
+    )
 
 
-def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> dict:
+def algo_inputs(algo: Algorithm, cfg, behavior_sets) -> RunInputs:
     """:func:`cell_inputs` of every seed of the run, stacked."""
     sets = behavior_sets if "behaviors" in algo.needs else [None] * cfg.seeds
     return loop.stack([cell_inputs(algo, cfg, b) for b in sets])
@@ -114,7 +113,7 @@ def _cached_trainer(algo: Algorithm, env, section):
     return algo.make_trainer(env, env.default_params(), section)
 
 
-def train_online(algo: Algorithm, env, cfg, inputs: dict, log=print, folder=None, sink=None,
+def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder=None, sink=None,
                  milestone=None):
     """Online training of one learner for all seeds at once; returns (trained parameters
     stacked over seeds, per-episode metrics ``[K, episodes, ...]``). With a run ``folder``

@@ -6,6 +6,8 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
+from mbmarl.core.comm import MESSAGE_LOSS
+from mbmarl.core.inputs import RunInputs
 from mbmarl.settings import config as C
 from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
 from mbmarl.support.errors import MbmarlError
@@ -31,7 +33,7 @@ def searcher_section(algo, overrides=()):
     return section
 
 
-def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: float = 0.5,
+def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: float = MESSAGE_LOSS,
                  overrides=(), record: bool = False, log=print):
     """``trials`` episodes of the searcher ``name`` from the evaluation stream of ``seed``;
     returns ``(summary, result, section)``. Every check (capabilities, p, memory) comes before
@@ -52,7 +54,7 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     section = searcher_section(algo, overrides)
     if not 0 <= comm_loss <= 1:
         raise MbmarlError(f"--comm-loss must be in [0, 1], got {comm_loss}")
-    inputs = {"comm_loss": comm_loss} if "comm" in algo.needs else {}
+    inputs = RunInputs(comm_loss=comm_loss if "comm" in algo.needs else None)
     need = trials_bytes(trials, 1, env.num_agents, env.obs_dim)
     if algo.memory is not None:
         need += algo.memory(env, section, trials)

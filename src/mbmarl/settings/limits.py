@@ -53,10 +53,10 @@ def joint_input_bytes(agents: int, obs_dim: int = 4, hidden: int = 256) -> float
 def missions_bytes(missions: int, agents: int, steps: int, obs_dim: int = 4,
                    hidden: int = 256) -> float:
     """Missions flown at once by the robot runtime (``deploy simulate``, ``bench deploy``): the
-    vmapped episodes, every step's environment keys, each agent's last-received states of all
-    agents, the link's arrivals, and one network's inputs and activations over the batch."""
-    per_mission = (trials_bytes(1, 1, agents, obs_dim) + 16 * steps
-                   + agents * agents * (4 * obs_dim + 1) + 8 * (agents * obs_dim + hidden))
+    vmapped episodes, every step's keys and link arrivals, each agent's last-received states of
+    all agents, and one network's inputs and activations over the batch."""
+    per_mission = (trials_bytes(1, 1, agents, obs_dim) + (24 + agents * agents) * steps
+                   + agents * agents * 4 * obs_dim + 8 * (agents * obs_dim + hidden))
     return float(missions) * per_mission
 
 
