@@ -1,18 +1,24 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
+# make run needs the package alone; make test adds the test tools and the Ray and SB3 extras
+# (torch, ray: most of the install's time), into the same venv, from the same lock file.
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 # The BCQ comparison's own venv: d3rlpy 2.8.1 pins gymnasium 1.0.0, the core takes the newest.
 BENCH_VENV ?= .venv-bench
 BENCH_PY := $(BENCH_VENV)/bin/python
 BENCH_STAMP := $(BENCH_VENV)/.installed
 
-.PHONY: run test bench-env bench-online bench-bcq bench-gpu clean
+.PHONY: run test test-slow bench-env bench-online bench-bcq bench-gpu clean
 
 $(STAMP): pyproject.toml requirements.lock
 	python3 -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c requirements.lock -e ".[test,ray,sb3]"
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e .
 	touch $(STAMP)
+
+$(TEST_STAMP): $(STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[test,ray,sb3]"
+	touch $(TEST_STAMP)
 
 $(BENCH_STAMP): pyproject.toml
 	python3 -m venv $(BENCH_VENV)
@@ -23,9 +29,13 @@ $(BENCH_STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/mbmarl run --overwrite
 
-test: $(STAMP)
+test: $(TEST_STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
-	$(VENV)/bin/pytest -n 2 --dist loadfile
+	$(VENV)/bin/pytest -n 2 --dist loadfile -m "not slow"
+
+# The tests marked slow (a minute or more each: Ray, the SIGKILL resumes, the GPU script).
+test-slow: $(TEST_STAMP)
+	$(VENV)/bin/pytest -n 2 --dist loadfile -m slow
 
 # Plume environment agent-steps per second (benchmarks/bench_env.py).
 bench-env: $(STAMP)

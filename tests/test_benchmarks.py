@@ -48,6 +48,7 @@ def _lines(proc):
     return rows
 
 
+@pytest.mark.slow  # all three benchmarks in subprocesses: about a minute and a half
 def test_gpu_sh_tiny_prints_one_json_line_each(tiny_run):
     proc = tiny_run
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -97,6 +97,22 @@ def test_the_smoke_preset_is_a_valid_tiny_run_and_leaves_the_paper_preset_alone(
     assert preset_values("paper") == {}  # the paper's values are the defaults, untouched
 
 
+def test_the_table_preset_is_the_former_default_job():
+    """docs/pipeline.md's full table was made by the default job up to 93b0b66: five
+    algorithms, 100 collection, online and evaluation episodes, everything else the default."""
+    import dataclasses
+
+    from mbmarl.pipeline.presets import preset_values
+
+    default = RunConfig()
+    assert [a.name for a in default.chosen()] == ["mbmarl", "bcq", "gradient"]
+    former = dataclasses.replace(
+        default, online_episodes=100, eval_trials=100,
+        collect=dataclasses.replace(default.collect, episodes=100),
+        algorithms=("mbmarl", "bcq", "maac", "reinforce", "gradient"))
+    assert RunConfig.from_dict(preset_values("table")) == former
+
+
 def test_the_command_keeps_a_compilation_cache_unless_told_not_to(monkeypatch, tmp_path):
 
     import mbmarl.cli as cli_mod

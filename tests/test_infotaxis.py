@@ -45,6 +45,7 @@ ORACLE = InfotaxisConfig(model="known", belief_coarsening=1.0)  # the field's ow
 SMALL = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0)  # small enough for a test
 
 
+@pytest.mark.slow  # a full-resolution search, 1000 steps: about a minute
 def test_single_agent_finds_the_steady_source_from_random_starts(steady_env):
     m = build_model(steady_env, ORACLE)  # belief on the field's points
     res = run_trials(steady_env, steady_env.default_params(), infotaxis_controller(m, 0.5),

@@ -47,6 +47,7 @@ def test_report_rules_on_the_claims_and_keeps_every_cell(uninterrupted):
     assert "Holm" in report
 
 
+@pytest.mark.slow  # a study killed in a subprocess and resumed: half a minute
 def test_killed_run_resumes_to_the_identical_results(uninterrupted, tmp_path):
     out = tmp_path / "b"
     cmd = [sys.executable, "-m", "mbmarl.cli", "reproduce", *ONLY, "--out", str(out)]

@@ -12,6 +12,9 @@ import pytest
 
 from mbmarl import cli
 
+# starting Ray and its workers, each compiling the study afresh: about two and a half minutes
+pytestmark = pytest.mark.slow
+
 ONLY = ["--scale", "smoke", "--only", "fig10"]  # as the smoke_fig10 fixture ran it
 
 

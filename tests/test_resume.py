@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from mbmarl import cli
 from mbmarl.artifacts.folders import partial_folders
@@ -37,6 +38,7 @@ def _npz(path):
         return {k: z[k] for k in z.files}
 
 
+@pytest.mark.slow  # three runs in subprocesses: about a minute and a half on a fresh clone
 def test_sigkill_mid_online_then_resume_gives_the_uninterrupted_result(tmp_path, capsys):
     assert cli.main([*ARGS, "--runs-dir", str(tmp_path), "--name", "whole"]) == 0
 

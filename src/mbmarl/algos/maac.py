@@ -426,5 +426,6 @@ ALGORITHMS = [
         make_trainer=make_maac,
         params=lambda carry: carry.actor,
         controller=lambda params, inputs, cfg, env: controller(params),
+        default=False,  # minutes of training on the default job: it is in --preset table
     )
 ]

@@ -247,5 +247,6 @@ ALGORITHMS = [
         make_trainer=make_reinforce,
         params=lambda carry: carry.params,
         controller=lambda params, inputs, cfg, env: controller(params),
+        default=False,  # minutes of training on the default job: it is in --preset table
     )
 ]

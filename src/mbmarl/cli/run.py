@@ -28,22 +28,35 @@ RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
 }
 
 
-FLAG_HELP = {  # what each shortcut sets (the config key, and its default, are in --help too)
-    "name": "the run folder's name under --runs-dir (default: default)",
-    "seeds": "how many seeds, trained together (default 3)",
-    "seed": "the first seed (default 0)",
-    "agents": "number of agents (default 4)",
+FLAG_HELP = {  # what each shortcut sets; --help adds the config key and its default
+    "name": "the run folder's name under --runs-dir",
+    "seeds": "how many seeds, trained together",
+    "seed": "the first seed",
+    "agents": "number of agents",
     "env": "the world",
-    "field": "a field file for the plume world (.csv, .npz, .nc; default: the built-in one)",
-    "wall": "the plume's rule for a move out of the box (default: the paper's, clip)",
-    "max_steps": "steps per episode (default 1000)",
-    "online_episodes": "online training episodes (default 100; the paper: 2000)",
-    "eval_trials": "evaluation episodes per seed (default 100)",
-    "comm_loss": f"message-loss probability p of the link (default {MESSAGE_LOSS})",
-    "behaviors": "number of behaviors the filter keeps (default 3)",
-    "collect_episodes": "episodes of the collection DQN (default 100)",
-    "switch_interval": "steps between the selector's picks of a behavior (default 10)",
+    "field": "a field file for the plume world (.csv, .npz, .nc; none: the built-in one)",
+    "wall": "the plume's rule for a move out of the box (none: the paper's, clip)",
+    "max_steps": "steps per episode",
+    "online_episodes": "online training episodes (the paper: 2000)",
+    "eval_trials": "evaluation episodes per seed",
+    "comm_loss": "message-loss probability p of the link",
+    "behaviors": "number of behaviors the filter keeps",
+    "collect_episodes": "episodes of the collection DQN",
+    "switch_interval": "steps between the selector's picks of a behavior",
 }
+
+
+def default_of(key: str):
+    """The built-in default of a dotted run option (``comm.loss``, ``selector.switch_interval``),
+    read from the config classes so that --help cannot drift from them."""
+    from mbmarl.pipeline.config import RunConfig
+
+    head, *rest = key.split(".")
+    cfg = RunConfig()
+    obj = cfg.sections[head] if head in cfg.sections else getattr(cfg, head)
+    for part in rest:
+        obj = getattr(obj, part)
+    return obj
 
 
 def run_flags() -> dict:
@@ -248,9 +261,10 @@ def add_parsers(sub) -> None:
     for flag, key in run_flags().items():
         kw = {"choices": ENV_NAMES} if flag == "env" else {}
         text = FLAG_HELP.get(flag, f"the option {key} (see docs/ or the section's help)")
+        default = default_of(key)
         run.add_argument(
             "--" + flag.replace("_", "-"), type=kinds.get(flag, int), default=None,
-            help=f"{text} [{key}]", **kw
+            help=f"{text} [{key}; default {'none' if default is None else default}]", **kw
         )
     run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     run.set_defaults(func=cmd_run)

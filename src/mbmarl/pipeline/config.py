@@ -34,8 +34,10 @@ class RunConfig:
     max_steps: int = 1000
     seeds: int = 3
     seed: int = 0
-    online_episodes: int = 100
-    eval_trials: int = 100
+    # the first run's sizes (ours; the reproduction's quick scale): a table in minutes; the
+    # earlier default job (100 / 100 / 100 episodes, five algorithms) is --preset table
+    online_episodes: int = 60
+    eval_trials: int = 50
     # the protocol's second evaluation: each action uniform with this probability (0: greedy only)
     eval_epsilon: float = 0.05
     # ours: online episodes after which the protocol also evaluates the online learners, at
@@ -45,7 +47,7 @@ class RunConfig:
     chunk: int = 10  # online episodes per compiled call
     checkpoint_every: int = 10  # online episodes between checkpoints (rounded up to chunks)
     algorithms: tuple[str, ...] = ()  # empty: every default algorithm the environment serves
-    collect: DQNConfig = dc_field(default_factory=lambda: DQNConfig(episodes=100))
+    collect: DQNConfig = dc_field(default_factory=lambda: DQNConfig(episodes=60))
     offline: OfflineConfig = dc_field(default_factory=OfflineConfig)
     comm: CommConfig = dc_field(default_factory=CommConfig)
     sections: MappingProxyType = dc_field(default_factory=lambda: MappingProxyType({}))

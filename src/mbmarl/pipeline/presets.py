@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from mbmarl.algos.registry import BCQ, MAAC, REINFORCE
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.support.errors import MbmarlError
 
 
@@ -29,6 +29,13 @@ PRESETS: dict[str, Preset] = {
     "robust": Preset({"offline": {"noise_scale": 0.1, "filter": "top", "score": "success"}},
                      "ours: R&ESN noise scale 0.1, the filter keeps the n most successful pool "
                      "models (the science study's best noise and filter, combined)"),
+    # ours: the earlier default job, every baseline beside MBMARL at 100 episodes per phase
+    # (docs/pipeline.md's table of the main job was made with it; about 10 minutes here)
+    "table": Preset({"algorithms": [MBMARL, BCQ, MAAC, REINFORCE, GRADIENT],
+                     "online_episodes": 100, "eval_trials": 100, "collect": {"episodes": 100}},
+                    "ours: the full comparison, MBMARL, plain BCQ, MAAC, REINFORCE and gradient "
+                    "ascent, 100 collection, online and evaluation episodes (the paper's "
+                    "hyperparameters)"),
     # ours: the whole pipeline in seconds of work after compiling, to see that it runs (the
     # numbers mean nothing): 2 agents, 50-step episodes, tiny networks, one seed
     "smoke": Preset({"agents": 2, "max_steps": 50, "seeds": 1, "online_episodes": 4,
