@@ -6,6 +6,7 @@ import time
 
 from mbmarl.artifacts.folders import check_file_out
 from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
+from mbmarl.support.errors import MbmarlError
 
 
 def cmd_generate(args) -> int:
@@ -28,6 +29,35 @@ def cmd_generate(args) -> int:
     stats.pop("local_maxima_points")
     stats["out"] = str(args.out)
     emit(args, stats, lambda s: table(f"field written to {args.out}", list(s.items())))
+    return 0
+
+
+def _ranges(items, what: str) -> dict:
+    out = {}
+    for text in items or ():
+        name, sep, value = text.partition("=")
+        if not sep:
+            raise MbmarlError(f"{what} {text!r}: write knob=lo,hi")
+        out[name.strip()] = tuple(v.strip() for v in value.split(",")) if value else ()
+    return out
+
+
+def cmd_family(args) -> int:
+    from mbmarl.fields.family import HELDOUT_RANGES, TRAIN_RANGES, FamilySpec, save_family
+    from mbmarl.support.progress import Progress
+
+    train = {**TRAIN_RANGES, **_ranges(args.range, "--range")}
+    heldout = _ranges(args.heldout_range, "--heldout-range") or dict(HELDOUT_RANGES)
+    spec = FamilySpec(train=args.n, heldout=args.heldout, seed=args.seed, train_ranges=train,
+                      heldout_ranges=heldout, cloud=args.cloud)
+    spec.validate()
+    with Progress(spec.train + spec.heldout, "field family") as bar:
+        meta = save_family(spec, args.out, args.overwrite,
+                           progress=lambda d, t: bar.update(d, f"{d} of {t} fields"))
+    out = {"out": str(args.out), "train": spec.train, "heldout": spec.heldout,
+           "train_ranges": meta["train_ranges"], "heldout_ranges": meta["heldout_ranges"],
+           "cloud": spec.cloud}
+    emit(args, out, lambda s: table(f"field family written to {args.out}", list(s.items())))
     return 0
 
 
@@ -74,6 +104,26 @@ def add_parsers(sub) -> None:
     gen.add_argument("--json", action="store_true")
     dataclass_args(gen, PlumeConfig, "plume knobs (defaults give the default field)")
     gen.set_defaults(func=cmd_generate)
+    fam = fsub.add_parser("family", help="many plumes with drawn knobs: a train and a "
+                                         "held-out split (docs/worlds.md)")
+    fam.add_argument("--out", required=True, help="output folder")
+    fam.add_argument("--n", type=int, default=16, help="fields in the train split (default 16)")
+    fam.add_argument("--heldout", type=int, default=4,
+                     help="fields in the held-out split (default 4)")
+    fam.add_argument("--seed", type=int, default=0)
+    fam.add_argument("--range", action="append", metavar="KNOB=LO,HI",
+                     help="a train range, e.g. current=0.05,0.2 (knobs: source_x, source_y, "
+                          "current, current_heading, n_eddies, diffusivity, release_interval)")
+    fam.add_argument("--heldout-range", action="append", metavar="KNOB=LO,HI",
+                     help="a knob the held-out split draws outside its train range (given "
+                          "once or more, these replace the default current_heading=0.35,0.6 "
+                          "and n_eddies=8,10)")
+    fam.add_argument("--cloud", type=float, default=0.0,
+                     help="resample each field as an irregular cloud keeping this fraction of "
+                          "its points (default 0: the grid)")
+    fam.add_argument("--overwrite", action="store_true", help="replace a family folder")
+    fam.add_argument("--json", action="store_true")
+    fam.set_defaults(func=cmd_family)
     st = fsub.add_parser("stats", help="field statistics")
     st.add_argument("--field")
     st.add_argument("--all-maxima", action="store_true", help="list the local maxima too")

@@ -80,6 +80,15 @@ def land(params: PlumeParams, idx, actions, stay: bool = False):
     return (jnp.where(out, idx, new_idx) if stay else new_idx), out
 
 
+def move_rewards(params, found, out, rose):
+    """The reward of a move: found > out of the box > the reading rose (else it fell or stayed)."""
+    return jnp.where(
+        found,
+        params.reward_found,
+        jnp.where(out, params.reward_out, jnp.where(rose, params.reward_up, params.reward_down)),
+    )
+
+
 class PlumeEnv(MultiAgentEnv):
     name = "plume"
     obs_dim = 4
@@ -167,14 +176,7 @@ class PlumeEnv(MultiAgentEnv):
         gap = params.points[new_idx] - params.target
         found = (gap * gap).sum(-1) <= params.detection_range**2
         rose = params.conc[new_idx] > params.conc[idx]
-        rewards = jnp.where(
-            found,
-            params.reward_found,
-            jnp.where(
-                out, params.reward_out, jnp.where(rose, params.reward_up, params.reward_down)
-            ),
-        )
-        return new_idx, rewards, found, jnp.zeros_like(found)
+        return new_idx, move_rewards(params, found, out, rose), found, jnp.zeros_like(found)
 
     def _obs(self, idx, params):
         return jnp.concatenate([params.points[idx], params.conc[idx][:, None]], axis=-1)
