@@ -30,6 +30,19 @@ SMOKE_FIG10 = ["--scale", "smoke", "--only", "fig10"]  # the reproduction tests'
 
 
 @pytest.fixture(scope="session")
+def small_family(tmp_path_factory):
+    """A field family folder of small, short plumes (2 train, 1 held-out; a second to draw)."""
+    from mbmarl.fields.family import FamilySpec, save_family
+    from mbmarl.fields.synth import PlumeConfig
+
+    base = PlumeConfig(extent=(40.0, 40.0, 6.0), source=(8.0, 20.0, 2.0), spacing=2.0,
+                       duration=240.0, average_window=40.0, average_snapshots=4)
+    out = tmp_path_factory.mktemp("family") / "fam"
+    save_family(FamilySpec(train=2, heldout=1, seed=4, base=base), out)
+    return out
+
+
+@pytest.fixture(scope="session")
 def small_field() -> Field:
     """A 3D regular 2 m grid (11 x 11 x 5 = 605 points) with one smooth maximum inside the box.
 

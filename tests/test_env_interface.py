@@ -22,6 +22,7 @@ SPECS = {
     "grid": (4, 3),  # right, left, down, up; obs (x, y, v)
     "two-region-blue": (4, 4),  # flat plume field: +-x, +-y
     "two-region-green": (4, 4),
+    "plume-family": (6, 4),  # the plume's rules over a bank of 3D fields
 }
 
 
@@ -33,11 +34,12 @@ class Case(NamedTuple):
     reset: Any  # jitted env.reset
 
 
-def _make_env(name, small_field, max_steps=MAX_STEPS):
+def _make_env(name, small_field, small_family, max_steps=MAX_STEPS):
     if name == "plume":  # the small field compiles faster than the default one
         return PlumeEnv(small_field, num_agents=3, max_steps=max_steps)
     agents = 1 if ENVS[name].single_agent else 3
-    return make_env(env_spec(name, agents=agents, max_steps=max_steps))
+    field = small_family if ENVS[name].family else None
+    return make_env(env_spec(name, field, agents=agents, max_steps=max_steps))
 
 
 def test_every_registered_env_has_documented_action_and_obs_sizes():
@@ -45,8 +47,8 @@ def test_every_registered_env_has_documented_action_and_obs_sizes():
 
 
 @pytest.fixture(scope="module", params=list(ENV_NAMES))
-def case(request, small_field) -> Case:
-    env = _make_env(request.param, small_field)
+def case(request, small_field, small_family) -> Case:
+    env = _make_env(request.param, small_field, small_family)
     return Case(request.param, env, env.default_params(), jax.jit(env.step), jax.jit(env.reset))
 
 

@@ -103,3 +103,54 @@ def test_an_empty_bank_other_boxes_and_a_bank_too_large_are_one_line(fields, mon
     monkeypatch.setattr(limits, "machine_memory", lambda: 1000.0)
     with pytest.raises(MbmarlError, match=r"a bank of 3 fields needs about .* more than"):
         PlumeBankEnv(fields, AGENTS)
+
+
+def test_a_family_is_an_environment_by_name_with_its_split_and_hash(small_family):
+    from mbmarl.envs.registry import env_spec, make_env
+    from mbmarl.fields.family import load_family
+
+    train = make_env(env_spec("plume-family", small_family, agents=2, max_steps=30))
+    held = make_env(env_spec("plume-family", small_family, agents=2, max_steps=30,
+                             split="heldout"))
+    assert (train.num_fields, held.num_fields, train.spec.split) == (2, 1, "train")
+    assert train.spec.field_hash != held.spec.field_hash
+    assert make_env(train.spec.to_dict()) is train  # a recorded spec rebuilds it
+    assert "split" not in env_spec("plume").to_dict()  # specs recorded before it are unchanged
+    _, fields = load_family(small_family, "heldout")
+    assert held.fields[0].digest == fields[0].digest
+    for bad, message in [({"split": "test"}, "unknown split"), ({"field": None}, "needs --field")]:
+        with pytest.raises(MbmarlError, match=message):
+            env_spec("plume-family", **{"field": small_family, **bad})
+    with pytest.raises(MbmarlError, match="plume-family only"):
+        env_spec("plume", split="train")
+
+
+def test_infotaxis_is_refused_on_a_bank_and_collection_runs_on_one(small_family, tmp_path,
+                                                                      capsys):
+    from mbmarl import cli
+
+    base = ["--env", "plume-family", "--field", str(small_family), "--max-steps", "20"]
+    assert cli.main(["baseline", "infotaxis", *base, "--trials", "2"]) == 2
+    assert "one-field" in capsys.readouterr().err
+    assert cli.main(["collect", *base, "--agents", "2", "--episodes", "2", "--hidden", "16",
+                     "--batch-size", "8", "--learning-starts", "16", "--out",
+                     str(tmp_path / "data"), "--json"]) == 0
+    from mbmarl.artifacts.data import load_dataset
+
+    ds = load_dataset(tmp_path / "data")
+    assert ds.meta["env_spec"]["env"] == "plume-family" and len(ds) > 0
+
+
+@pytest.mark.slow  # the whole pipeline compiled for the bank: about a minute and a half
+def test_the_pipeline_trains_mbmarl_over_a_family(small_family, tmp_path, capsys):
+    import json
+
+    from mbmarl import cli
+
+    assert cli.main(["run", "--preset", "smoke", "--env", "plume-family", "--field",
+                     str(small_family), "--set", "algorithms=[mbmarl, gradient]", "--runs-dir",
+                     str(tmp_path), "--name", "fam", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["algorithms"]) == {"mbmarl", "gradient"}
+    saved = json.loads((tmp_path / "fam" / "config.json").read_text())
+    assert saved["env_spec"]["split"] == "train" and saved["env_spec"]["env"] == "plume-family"

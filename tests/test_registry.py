@@ -17,7 +17,7 @@ from mbmarl.algos.dqn import DQNConfig, collect
 from mbmarl.core import loop
 from mbmarl.core.rollout import Controller
 from mbmarl.envs.grid import GridEnv
-from mbmarl.envs.registry import ENV_NAMES, env_spec, make_env
+from mbmarl.envs.registry import ENV_NAMES, ENVS, env_spec, make_env
 from mbmarl.pipeline import RunConfig
 from mbmarl.support.errors import MbmarlError
 
@@ -148,8 +148,8 @@ def test_an_explicit_algorithm_the_env_cannot_serve_fails_at_once(tmp_path, caps
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
-def test_every_env_carries_a_frozen_spec_with_its_capabilities(name):
-    spec = env_spec(name, agents=1, max_steps=5)
+def test_every_env_carries_a_frozen_spec_with_its_capabilities(name, small_family):
+    spec = env_spec(name, small_family if ENVS[name].family else None, agents=1, max_steps=5)
     env = make_env(spec)
     assert env.spec.env == name and env.spec.max_steps == 5
     with pytest.raises(AttributeError):

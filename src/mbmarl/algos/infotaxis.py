@@ -380,7 +380,7 @@ ALGORITHMS = [
         summary="infotaxis on a belief over the source and the plume's physics, readings "
                 "shared over the lossy link",
         config=InfotaxisConfig,
-        needs=frozenset({"concentration", "comm"}),
+        needs=frozenset({"concentration", "one-field", "comm"}),
         default=False,  # a belief per agent: minutes per 100 trials on the default field
         memory=memory_bytes,
         label=_label,

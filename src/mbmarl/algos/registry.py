@@ -6,7 +6,8 @@ A record says what the algorithm needs and how to build it:
   algorithm's name); ``None`` for an algorithm without options;
 - ``needs``: ``"behaviors"`` (phases 1-2 must run first; its inputs get ``behaviors``),
   ``"comm"`` (it talks over the lossy link; its inputs get ``comm_loss``, a runtime value),
-  ``"concentration"`` (the environment must offer a concentration reading);
+  ``"concentration"`` (the environment must offer a concentration reading), ``"one-field"``
+  (it must be one known field, not a bank drawn from per episode: a belief over its map);
 - ``make_trainer(env, env_params, cfg) -> (init(key, inputs), run_chunk(carry, keys, inputs))``
   for an algorithm that learns online (``None`` otherwise), and ``params(carry)``: the trained
   parameters that are saved;
@@ -36,7 +37,8 @@ from dataclasses import dataclass
 
 from mbmarl.support.errors import MbmarlError
 
-NEEDS = frozenset({"behaviors", "comm", "concentration"})
+NEEDS = frozenset({"behaviors", "comm", "concentration", "one-field"})
+CAPABILITIES = frozenset({"concentration", "one-field"})  # what an environment may offer
 
 # The built-in algorithms' names: their records use these, and so does every module that must
 # name one (the reproduction's experiments and claims, the export of MBMARL's selectors).
@@ -87,7 +89,7 @@ class Algorithm:
     def standalone(self) -> bool:
         """Needs neither training nor behaviors (a model-based searcher, which may talk over
         the link): runs on its own."""
-        return not self.learns_online and not self.needs - {"concentration", "comm"}
+        return not self.learns_online and not self.needs - CAPABILITIES - {"comm"}
 
     @property
     def config_section(self) -> str | None:
@@ -95,7 +97,7 @@ class Algorithm:
 
     def missing(self, capabilities) -> list[str]:
         """What this algorithm needs of an environment that it lacks."""
-        return sorted(self.needs & {"concentration"} - set(capabilities))
+        return sorted(self.needs & CAPABILITIES - set(capabilities))
 
 
 _REGISTRY: dict[str, Algorithm] = {}

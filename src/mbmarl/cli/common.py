@@ -108,6 +108,8 @@ def env_args(p, agents: int | None = None) -> None:
     p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
     p.add_argument("--wall", default=None, help="a move out of the box: clip (the paper's "
                    "reading, default) puts the agent on the wall, stay keeps it where it was")
+    p.add_argument("--split", default=None,
+                   help="--env plume-family: the family's split, train (default) or heldout")
     if agents is not None:
         p.add_argument("--agents", type=int, default=agents,
                        help=f"number of agents (default {agents})")
@@ -119,7 +121,7 @@ def env_from_args(args):
     return make_env(
         env_spec(
             args.env, args.field, args.agents, args.max_steps, args.step_size,
-            args.detection_range, wall=args.wall,
+            args.detection_range, wall=args.wall, split=args.split,
         )
     )
 

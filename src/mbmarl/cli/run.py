@@ -19,6 +19,7 @@ RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "env": "env",
     "field": "field",
     "wall": "wall",
+    "split": "split",
     "max_steps": "max_steps",
     "online_episodes": "online_episodes",
     "eval_trials": "eval_trials",
@@ -36,6 +37,7 @@ FLAG_HELP = {  # what each shortcut sets; --help adds the config key and its def
     "env": "the world",
     "field": "a field file for the plume world (.csv, .npz, .nc; none: the built-in one)",
     "wall": "the plume's rule for a move out of the box (none: the paper's, clip)",
+    "split": "--env plume-family: the field family's split (none: train)",
     "max_steps": "steps per episode",
     "online_episodes": "online training episodes (the paper: 2000)",
     "eval_trials": "evaluation episodes per seed",
@@ -255,7 +257,8 @@ def add_parsers(sub) -> None:
         help="also write the online metrics as TensorBoard event files to DIR/<name>/<algorithm>/"
         "seed<s> (step: online episode; works with --resume)",
     )
-    kinds = {"name": str, "env": str, "field": str, "wall": str, "comm_loss": float}
+    kinds = {"name": str, "env": str, "field": str, "wall": str, "split": str,
+             "comm_loss": float}
     for a in registry.algorithms():  # a shortcut takes the type of its field
         kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})
     for flag, key in run_flags().items():

@@ -34,6 +34,7 @@ class EnvSpec:
     step_size: float | None = None
     detection_range: float | None = None
     wall: str | None = None  # None: the paper's rule, "clip" (see mbmarl.envs.plume.WALLS)
+    split: str | None = None  # plume-family: the family's split (train, heldout)
 
     @property
     def capabilities(self) -> frozenset:
@@ -43,8 +44,9 @@ class EnvSpec:
         # the wall rule came after 0.2.0: written only when set, so every spec recorded before
         # it (datasets, run folders, reproduction cells and their keys) stays what it was
         out = dataclasses.asdict(self)
-        if out["wall"] is None:
-            del out["wall"]
+        for late in ("wall", "split"):  # split: after 0.2.0 too
+            if out[late] is None:
+                del out[late]
         return out
 
     @classmethod
@@ -64,6 +66,7 @@ class EnvSpec:
             "step_size": float,
             "detection_range": float,
             "wall": str,
+            "split": str,
         }
         for key, kind in kinds.items():
             v = data.get(key)
@@ -79,6 +82,7 @@ class EnvSpec:
             data.get("detection_range"),
             field_hash=data.get("field_hash"),
             wall=data.get("wall"),
+            split=data.get("split"),
         )
 
 
@@ -88,6 +92,7 @@ class EnvEntry:
     capabilities: frozenset = frozenset()
     plume_options: bool = False  # takes field, step_size, detection_range, wall
     single_agent: bool = False
+    family: bool = False  # its field is a field family folder, with a split
 
 
 def _plume(spec: EnvSpec):
@@ -111,6 +116,22 @@ def _plume(spec: EnvSpec):
     return env, dataclasses.replace(spec, field_hash=fld.digest)
 
 
+def _plume_family(spec: EnvSpec):
+    import hashlib
+
+    from mbmarl.envs.plume_bank import PlumeBankEnv
+    from mbmarl.fields.family import load_family
+
+    _, fields = load_family(spec.field, spec.split)
+    digest = hashlib.sha256("".join(f.digest for f in fields).encode()).hexdigest()[:16]
+    if spec.field_hash and spec.field_hash != digest:
+        raise MbmarlError(f"field family {spec.field} ({spec.split}) has changed since it was "
+                          f"recorded (hash {digest} != {spec.field_hash})")
+    env = PlumeBankEnv(fields, spec.agents, max_steps=spec.max_steps, step_size=spec.step_size,
+                       detection_range=spec.detection_range, wall=spec.wall or "clip")
+    return env, dataclasses.replace(spec, field_hash=digest)
+
+
 def _grid(spec: EnvSpec):
     from mbmarl.envs.grid import GridEnv
 
@@ -127,11 +148,13 @@ def _two_region(scenario: str):
 
 
 CONCENTRATION = frozenset({"concentration"})
+ONE_FIELD = CONCENTRATION | {"one-field"}  # a single known map (a belief over it: infotaxis)
 ENVS: dict[str, EnvEntry] = {
-    "plume": EnvEntry(_plume, CONCENTRATION, plume_options=True),
+    "plume": EnvEntry(_plume, ONE_FIELD, plume_options=True),
+    "plume-family": EnvEntry(_plume_family, CONCENTRATION, plume_options=True, family=True),
     "grid": EnvEntry(_grid),
-    "two-region-blue": EnvEntry(_two_region("blue"), CONCENTRATION, single_agent=True),
-    "two-region-green": EnvEntry(_two_region("green"), CONCENTRATION, single_agent=True),
+    "two-region-blue": EnvEntry(_two_region("blue"), ONE_FIELD, single_agent=True),
+    "two-region-green": EnvEntry(_two_region("green"), ONE_FIELD, single_agent=True),
 }
 ENV_NAMES = tuple(ENVS)
 
@@ -145,11 +168,23 @@ def env_spec(
     detection_range=None,
     field_hash=None,
     wall=None,
+    split=None,
 ) -> EnvSpec:
     """A checked spec (the field path made absolute, so it reloads from any directory)."""
     if name not in ENVS:
         raise MbmarlError(f"unknown environment {name!r} (choose from {', '.join(ENV_NAMES)})")
     entry = ENVS[name]
+    if entry.family:
+        from mbmarl.fields.family import SPLITS
+
+        if not field:
+            raise MbmarlError(f"--env {name} needs --field, a field family folder "
+                              "(mbmarl field family)")
+        split = "train" if split is None else split
+        if split not in SPLITS:
+            raise MbmarlError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
+    elif split is not None:
+        raise MbmarlError("--split applies to --env plume-family only")
     if not entry.plume_options and field:
         raise MbmarlError("--field applies to the plume environment only")
     if not entry.plume_options and (step_size is not None or detection_range is not None):
@@ -177,6 +212,7 @@ def env_spec(
         step_size=step_size,
         detection_range=detection_range,
         wall=None if wall == "clip" else wall,  # the paper's rule is recorded as no rule
+        split=split,
     )
 
 

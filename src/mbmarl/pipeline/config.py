@@ -30,6 +30,7 @@ class RunConfig:
     env: str = "plume"
     field: str | None = None
     wall: str | None = None  # the plume's rule for a move out of the box; None: the paper's
+    split: str | None = None  # --env plume-family: the family's split (None: train)
     agents: int = 4
     max_steps: int = 1000
     seeds: int = 3
@@ -83,8 +84,9 @@ class RunConfig:
         """The nested form :meth:`from_dict` reads back (sections at the top level)."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         out.pop("sections")
-        if out["wall"] is None:  # came after 0.2.0: absent unless set (see EnvSpec.to_dict)
-            del out["wall"]
+        for late in ("wall", "split"):  # came after 0.2.0: absent unless set (EnvSpec.to_dict)
+            if out[late] is None:
+                del out[late]
         out = {
             k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in out.items()
         }
@@ -96,7 +98,8 @@ class RunConfig:
         return None if algo.config_section is None else self.sections[algo.config_section]
 
     def env_spec(self) -> EnvSpec:
-        return env_spec(self.env, self.field, self.agents, self.max_steps, wall=self.wall)
+        return env_spec(self.env, self.field, self.agents, self.max_steps, wall=self.wall,
+                        split=self.split)
 
     def chosen(self, log=None) -> list[registry.Algorithm]:
         """The algorithms this run trains and evaluates, checked against the environment."""
