@@ -154,3 +154,10 @@ def test_the_pipeline_trains_mbmarl_over_a_family(small_family, tmp_path, capsys
     assert set(out["algorithms"]) == {"mbmarl", "gradient"}
     saved = json.loads((tmp_path / "fam" / "config.json").read_text())
     assert saved["env_spec"]["split"] == "train" and saved["env_spec"]["env"] == "plume-family"
+    # trained on the train split, evaluated on the held-out one (and refused where sizes differ)
+    run = str(tmp_path / "fam")
+    assert cli.main(["evaluate", run, "--split", "heldout", "--trials", "2", "--json"]) == 0
+    held = json.loads(capsys.readouterr().out)
+    assert held["mbmarl"]["trials"] == 2
+    assert cli.main(["evaluate", run, "--env", "grid", "--trials", "2"]) == 2
+    assert "the run was trained with 4 and 6" in capsys.readouterr().err

@@ -148,7 +148,9 @@ def cmd_run(args) -> int:
 def cmd_evaluate(args) -> int:
     from mbmarl.pipeline import evaluate_run
 
-    out = evaluate_run(args.run, args.trials, log, args.epsilon)
+    on = {k: getattr(args, k) for k in ("env", "field", "split")}
+    out = evaluate_run(args.run, args.trials, log, args.epsilon,
+                       on if any(v is not None for v in on.values()) else None)
 
     def line(v):
         steps = "-" if v["mean_steps"] is None else round(v["mean_steps"], 1)
@@ -280,5 +282,10 @@ def add_parsers(sub) -> None:
     ev.add_argument("--epsilon", type=float, default=None,
                     help="the protocol's exploration on actions (default: the run's "
                     "eval_epsilon, 0.05); 0 evaluates greedy only")
+    ev.add_argument("--env", choices=ENV_NAMES, default=None,
+                    help="evaluate in another world than the run's (same sizes), e.g. "
+                    "plume-family")
+    ev.add_argument("--field", default=None, help="... on another field or field family")
+    ev.add_argument("--split", default=None, help="... on a family's split (train, heldout)")
     ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     ev.set_defaults(func=cmd_evaluate)

@@ -25,7 +25,7 @@ from mbmarl.artifacts.folders import (
     safe_name,
     write_json,
 )
-from mbmarl.envs.registry import make_env
+from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.pipeline import phases, report
 from mbmarl.pipeline.folder import FORMAT, RunFolder
 from mbmarl.settings.limits import check_memory, trials_bytes
@@ -156,9 +156,13 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     return summary
 
 
-def evaluate_run(path, trials: int, log=print, epsilon: float | None = None) -> dict:
+def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
+                 on: dict | None = None) -> dict:
     """Reload a run folder and evaluate its algorithms, with the default model-based searchers
-    the environment serves beside them; pooled counts over seeds."""
+    the environment serves beside them; pooled counts over seeds. ``on`` evaluates them in
+    another world than the one they were trained in (``{"env", "field", "split"}``, the run's
+    agents and step limit; a field family's held-out split, say): it must have the run's
+    observation and action sizes."""
     if trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {trials}")
     if epsilon is not None and not 0 <= epsilon <= 1:
@@ -166,6 +170,17 @@ def evaluate_run(path, trials: int, log=print, epsilon: float | None = None) -> 
     folder = RunFolder(path)
     cfg, spec = folder.read_config()
     check_memory(trials_bytes(trials, cfg.seeds, cfg.agents), f"--trials {trials}")
+    if on:
+        trained = make_env(spec)
+        name = on.get("env") or spec.env
+        field = on.get("field") or (spec.field if name == spec.env else None)
+        spec = env_spec(name, field, spec.agents, spec.max_steps, wall=spec.wall,
+                        split=on.get("split"))
+        env = make_env(spec)
+        if (env.obs_dim, env.num_actions) != (trained.obs_dim, trained.num_actions):
+            raise MbmarlError(f"{spec.env} has observations of {env.obs_dim} and "
+                              f"{env.num_actions} actions; the run was trained with "
+                              f"{trained.obs_dim} and {trained.num_actions}")
     env = make_env(spec)
     algos = cfg.chosen()
     for a in registry.algorithms():
