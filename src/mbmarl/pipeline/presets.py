@@ -30,7 +30,7 @@ PRESETS: dict[str, Preset] = {
                      "ours: R&ESN noise scale 0.1, the filter keeps the n most successful pool "
                      "models (the science study's best noise and filter, combined)"),
     # ours: the earlier default job, every baseline beside MBMARL at 100 episodes per phase
-    # (docs/pipeline.md's table of the main job was made with it; about 10 minutes here)
+    # (docs/pipeline.md's table of the main job was made with it; about 5 minutes here)
     "table": Preset({"algorithms": [MBMARL, BCQ, MAAC, REINFORCE, GRADIENT],
                      "online_episodes": 100, "eval_trials": 100, "collect": {"episodes": 100}},
                     "ours: the full comparison, MBMARL, plain BCQ, MAAC, REINFORCE and gradient "
