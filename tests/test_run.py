@@ -73,7 +73,9 @@ TINY = [
     "--set",
     "reinforce.hidden=16",
     "--set",
-    "algorithms=[mbmarl, bcq, maac, reinforce]",
+    "recurrent.hidden=8",
+    "--set",
+    "algorithms=[mbmarl, bcq, maac, reinforce, recurrent]",
 ]
 
 
@@ -225,7 +227,7 @@ def test_run_folder_holds_everything(run_dir):
 
 def test_summary_has_every_algorithm_with_cis(run_dir):
     s = json.loads((run_dir / "summary.json").read_text())
-    assert set(s["algorithms"]) == {"mbmarl", "bcq", "maac", "reinforce"}
+    assert set(s["algorithms"]) == {"mbmarl", "bcq", "maac", "reinforce", "recurrent"}
     for row in s["algorithms"].values():
         assert len(row["final_avg_reward"]["per_seed"]) == 2
         assert 0.0 <= row["success_rate"]["mean"] <= 1.0
@@ -241,7 +243,7 @@ def test_summary_has_every_algorithm_with_cis(run_dir):
 
 def test_online_metrics_rows_per_algorithm_seed_episode(run_dir):
     rows = [json.loads(x) for x in (run_dir / "metrics/online.jsonl").read_text().splitlines()]
-    assert len(rows) == 4 * 2 * 4
+    assert len(rows) == 5 * 2 * 4  # algorithms x seeds x online episodes
     for r in rows:
         assert r["episode_length"] <= 25
         assert len(r["success"]) == 2
@@ -250,12 +252,12 @@ def test_online_metrics_rows_per_algorithm_seed_episode(run_dir):
 
 def test_same_seed_same_numbers(run_dir, tmp_path):
     # a subset of the algorithms is enough: every algorithm draws from its own seed's keys
-    again = [*TINY, "--set", "algorithms=[bcq, reinforce]"]
+    again = [*TINY, "--set", "algorithms=[bcq, reinforce, recurrent]"]
     rc = cli.main(["run", *again, "--runs-dir", str(tmp_path), "--name", "again", "--json"])
     assert rc == 0
     a = json.loads((run_dir / "summary.json").read_text())["algorithms"]
     b = json.loads((tmp_path / "again/summary.json").read_text())["algorithms"]
-    assert set(b) == {"bcq", "reinforce"}
+    assert set(b) == {"bcq", "reinforce", "recurrent"}
     for algo in b:
         assert a[algo]["final_avg_reward"]["per_seed"] == b[algo]["final_avg_reward"]["per_seed"]
         assert a[algo]["success_rate"]["per_seed"] == b[algo]["success_rate"]["per_seed"]
@@ -265,7 +267,7 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
     rc = cli.main(["evaluate", str(run_dir), "--trials", "3", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert set(out) == {"mbmarl", "bcq", "maac", "reinforce"}
+    assert set(out) == {"mbmarl", "bcq", "maac", "reinforce", "recurrent"}
     for v in out.values():
         assert v["trials"] == 6 and 0 <= v["successes"] <= 6
         assert set(v) >= {"trials", "successes", "success_rate", "mean_steps"}

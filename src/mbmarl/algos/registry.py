@@ -45,6 +45,7 @@ CAPABILITIES = frozenset({"concentration", "one-field"})  # what an environment 
 MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "gradient"
 RANDOM_SWITCH, BEST_BEHAVIOR = "random-switch", "best-behavior"  # MBMARL's ablations
 INFOTAXIS = "infotaxis"
+RECURRENT = "recurrent"  # ours: a GRU policy with memory (issue 22)
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -55,6 +56,7 @@ BUILTIN = (
     "mbmarl.algos.gradient",
     "mbmarl.algos.switching",
     "mbmarl.algos.infotaxis",
+    "mbmarl.algos.recurrent",
 )
 
 
