@@ -91,10 +91,11 @@ def test_inactive_steps_change_neither_the_loss_nor_its_gradient(net):
 
 def test_it_learns_an_easy_grid_and_a_seed_gives_the_same_run():
     """6 x 6 grid, goal bottom-right: the average reward of the last 50 of 200 episodes is above
-    that of the first 50 by more than 0.5, on both seeds (trained at once with vmap; the
-    defaults, measured +0.99 and +0.81)."""
+    that of the first 50 by more than 0.5, on both seeds (trained at once with vmap; measured
+    +0.99 and +0.81). The defaults but the reward scale: the grid pays about 1 a step, not the
+    plume's 5 to 100, so its rewards are taken as they are."""
     env = GridEnv(num_agents=2, size=6, max_steps=20)
-    init, run_chunk = make_recurrent(env, env.default_params(), RecurrentConfig())
+    init, run_chunk = make_recurrent(env, env.default_params(), RecurrentConfig(reward_scale=1.0))
     keys = jnp.stack([loop.phase_key(s, "online", "recurrent") for s in (0, 1)])
     carry, m = loop.drive(init, run_chunk, keys, 200, 50)
     r = np.asarray(m["avg_reward"])
@@ -116,3 +117,5 @@ def test_impossible_settings_are_one_line():
         RecurrentConfig(epochs=0).validate()
     with pytest.raises(MbmarlError, match="gae_lambda"):
         RecurrentConfig(gae_lambda=1.5).validate()
+    with pytest.raises(MbmarlError, match="reward_scale"):
+        RecurrentConfig(reward_scale=0.0).validate()

@@ -45,6 +45,9 @@ class RecurrentConfig:
     value_coef: float = 0.5
     entropy_coef: float = 0.01
     max_grad_norm: float = 0.5
+    # rewards are multiplied by this before the returns: the plume pays +-5 a step and -100 at a
+    # wall, and value targets in the thousands swamp the clipped gradient
+    reward_scale: float = 0.001  # chosen on tuning seed 390 (1, 0.01, 0.001), see PLAN.md
 
     def validate(self):
         checks = {
@@ -57,6 +60,7 @@ class RecurrentConfig:
             "value_coef": self.value_coef >= 0,
             "entropy_coef": self.entropy_coef >= 0,
             "max_grad_norm": self.max_grad_norm >= 0,
+            "reward_scale": self.reward_scale > 0,
         }
         require(checks, "recurrent", obj=self)
         from mbmarl.settings.limits import check_memory
@@ -203,7 +207,7 @@ def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None):
     def end(key, carry, ep, outs, state):
         obs, prev, actions, old_logp, values, rewards, active = outs
         m = active.astype(jnp.float32)
-        adv = gae(rewards * m, values, m, cfg.gamma, cfg.gae_lambda)
+        adv = gae(rewards * cfg.reward_scale * m, values, m, cfg.gamma, cfg.gae_lambda)
         returns = adv + values
         count = jnp.maximum(m.sum(), 1.0)
         mean = (adv * m).sum() / count

@@ -116,8 +116,8 @@ def add_parsers(sub) -> None:
                           "current, current_heading, n_eddies, diffusivity, release_interval)")
     fam.add_argument("--heldout-range", action="append", metavar="KNOB=LO,HI",
                      help="a knob the held-out split draws outside its train range (given "
-                          "once or more, these replace the default current_heading=0.35,0.6 "
-                          "and n_eddies=8,10)")
+                          "once or more, these replace the defaults: source_x=0.35,0.5, "
+                          "source_y=0.75,0.9, current_heading=0.35,0.6, n_eddies=8,10)")
     fam.add_argument("--cloud", type=float, default=0.0,
                      help="resample each field as an irregular cloud keeping this fraction of "
                           "its points (default 0: the grid)")

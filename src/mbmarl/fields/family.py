@@ -44,8 +44,11 @@ TRAIN_RANGES = {
     "current_heading": (-0.3, 0.3), "n_eddies": (3, 7), "diffusivity": (0.005, 0.02),
     "release_interval": (1.5, 3.0),
 }
-# the held-out split's knobs outside the train ranges: a turned current, more eddies
-HELDOUT_RANGES = {"current_heading": (0.35, 0.6), "n_eddies": (8, 10)}
+# the held-out split's knobs outside the train ranges: the release elsewhere (a policy trained
+# over a family learns where its sources lie: with the release drawn from the train ranges, a
+# held-out split measured that prior, not the search), a turned current, more eddies
+HELDOUT_RANGES = {"source_x": (0.35, 0.5), "source_y": (0.75, 0.9),
+                  "current_heading": (0.35, 0.6), "n_eddies": (8, 10)}
 
 
 @dataclass(frozen=True)
