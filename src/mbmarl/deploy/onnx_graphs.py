@@ -127,3 +127,44 @@ def selector_model(params: dict, name: str) -> onnx.ModelProto:
              "input_scale": ",".join(f"{x:g}" for x in params["scale"])}
     return gr.model([inputs], outputs, f"behavior selector: inputs [N, {d}] -> behavior id",
                     props)
+
+
+def recurrent_model(params: dict, name: str = "recurrent") -> onnx.ModelProto:
+    """One decision of the GRU policy (:mod:`mbmarl.algos.recurrent`): ``obs`` [N, D],
+    ``prev_action`` int64 [N] (A: no action yet) and ``h`` [N, H] -> ``action`` int64 [N],
+    ``h_next`` [N, H], ``logits`` [N, A]. The caller carries ``h_next`` and ``action`` to the
+    next call; a mission starts from zeros and A."""
+    params = _np(params)
+    d = int(params["scale"].shape[0])
+    a = int(params["pi"]["b"].shape[0])
+    hid = int(params["gru"]["u"].shape[0])
+    g = params["gru"]
+    gr = _Graph(name)
+    onehot = gr.op("OneHot", "prev_action", gr.const(a, np.int64), gr.const([0.0, 1.0]),
+                   axis=-1)
+    x = gr.op("Concat", gr.op("Div", "obs", gr.const(params["scale"])), onehot, axis=-1)
+    x = gr.op("Relu", gr.op("Add", gr.op("MatMul", x, gr.const(params["inp"]["w"])),
+                            gr.const(params["inp"]["b"])))
+    part = lambda m, k: m[..., k * hid:(k + 1) * hid]
+    xs = [gr.op("Add", gr.op("MatMul", x, gr.const(part(g["w"], k))), gr.const(part(g["b"], k)))
+          for k in range(3)]
+    hs = [gr.op("MatMul", "h", gr.const(part(g["u"], k))) for k in range(3)]
+    z = gr.op("Sigmoid", gr.op("Add", xs[0], hs[0]))
+    r = gr.op("Sigmoid", gr.op("Add", xs[1], hs[1]))
+    cand = gr.op("Tanh", gr.op("Add", xs[2], gr.op("Mul", r, hs[2])))
+    h_next = gr.op("Add", gr.op("Mul", gr.op("Sub", gr.const(1.0), z), "h"),
+                   gr.op("Mul", z, cand))
+    logits = gr.op("Add", gr.op("MatMul", h_next, gr.const(params["pi"]["w"])),
+                   gr.const(params["pi"]["b"]))
+    action = gr.op("ArgMax", logits, axis=-1, keepdims=0, select_last_index=0)
+    inputs = [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", d]),
+              helper.make_tensor_value_info("prev_action", TensorProto.INT64, ["N"]),
+              helper.make_tensor_value_info("h", TensorProto.FLOAT, ["N", hid])]
+    outputs = {"action": (action, TensorProto.INT64, ["N"]),
+               "h_next": (h_next, TensorProto.FLOAT, ["N", hid]),
+               "logits": (logits, TensorProto.FLOAT, ["N", a])}
+    props = {"memory": f"carry h_next and action to the next call; start from h = 0 and "
+                       f"prev_action = {a}",
+             "obs_scale": ",".join(f"{v:g}" for v in params["scale"])}
+    return gr.model(inputs, outputs, f"GRU policy: obs [N, {d}], prev_action, h [N, {hid}] -> "
+                    "action, h_next", props)
