@@ -78,6 +78,7 @@ def test_beliefs_are_distributions_after_every_update(small_field):
         np.testing.assert_allclose(b.sum(axis=(1, 2)), 1.0, atol=1e-4)
 
 
+@pytest.mark.slow  # searches at p 1 and alone, compared: about half a minute on a fresh clone
 def test_p1_cooperation_is_independent_searchers(small_field):
     env = PlumeEnv(small_field, num_agents=3, max_steps=40)
     m = build_model(env, SMALL)
@@ -153,6 +154,7 @@ def test_it_runs_inside_the_compiled_evaluation_of_a_run(small_field):
     assert np.asarray(m["success"]).shape == (2, 3, 2)
 
 
+@pytest.mark.slow  # a recorded full-resolution search and its plot: half a minute or more
 def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_path,
                                                                 monkeypatch):
     """The final belief (what ``baseline infotaxis --plot`` draws) is a distribution, and
