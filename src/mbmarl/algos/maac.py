@@ -393,15 +393,8 @@ def make_maac(env, env_params, cfg: MAACConfig | None = None):
 
         return loop.Hooks(begin, act, learn, after_block=after_block, end=end)
 
-    def episode(carry, key, inputs):
-        h = hooks(inputs.loss())
-        carry, metrics, *_ = loop.run_episode(
-            env, env_params, h, carry, key, steps, block=cfg.train_every,
-            stop_early=loop.segment(steps, cfg.train_every),
-        )
-        return carry, metrics
-
-    return init, loop.episode_chunks(episode)
+    return init, loop.stopping_chunks(env, env_params, lambda inputs: hooks(inputs.loss()),
+                                      steps, block=cfg.train_every)
 
 
 def controller(actor) -> Controller:

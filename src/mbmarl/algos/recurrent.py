@@ -226,16 +226,9 @@ def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None):
         return RecurrentCarry(params, opt_state, carry.episodes + 1), losses
 
     hooks = loop.Hooks(begin=begin, act=act, learn=learn, end=end)
-
-    def episode(carry, key, inputs):
-        # no steps after the end: the rows of the segments never run are zeros, inactive, so
-        # masked out of the loss, and the replay is causal, so they change no earlier step
-        carry, metrics, *_ = loop.run_episode(
-            env, env_params, hooks, carry, key, steps, stop_early=loop.segment(steps)
-        )
-        return carry, metrics
-
-    return init, loop.episode_chunks(episode)
+    # no steps after the end: the rows of the segments never run are zeros, inactive, so
+    # masked out of the loss, and the replay is causal, so they change no earlier step
+    return init, loop.stopping_chunks(env, env_params, lambda inputs: hooks, steps)
 
 
 def controller(params) -> Controller:

@@ -215,15 +215,8 @@ def make_reinforce(env, env_params, cfg: ReinforceConfig | None = None):
                 {k: v.mean() for k, v in losses.items()})
 
     hooks = loop.Hooks(begin=lambda key, carry, obs: (), act=act, learn=learn, end=end)
-
-    def episode(carry, key, inputs):
-        # no steps after the end; the masked loss ignores the zero rows of the steps not run
-        carry, metrics, *_ = loop.run_episode(
-            env, env_params, hooks, carry, key, steps, stop_early=loop.segment(steps)
-        )
-        return carry, metrics
-
-    return init, loop.episode_chunks(episode)
+    # no steps after the end; the masked loss ignores the zero rows of the steps not run
+    return init, loop.stopping_chunks(env, env_params, lambda inputs: hooks, steps)
 
 
 def controller(params) -> Controller:

@@ -255,13 +255,7 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
         return rb.mean_over_ready(carry.buf, cfg.batch_size,
                                   {"td_loss": loss, "q_values": info["q"]})
 
-    def episode(carry, key, inputs):
-        carry, metrics, *_ = loop.run_episode(
-            env, env_params, hooks(inputs), carry, key, steps, stop_early=loop.segment(steps)
-        )
-        return carry, metrics
-
-    return init, loop.episode_chunks(episode)
+    return init, loop.stopping_chunks(env, env_params, hooks, steps)
 
 
 def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0,

@@ -31,9 +31,3 @@ class RunInputs:
     def loss(self):
         """p as given, the link's default where not (a controller used outside a run)."""
         return MESSAGE_LOSS if self.comm_loss is None else self.comm_loss
-
-    def setting(self, name: str, default):
-        return self.settings.get(name, default)
-
-
-NONE = RunInputs()

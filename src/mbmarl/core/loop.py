@@ -238,6 +238,19 @@ def _every_seed_done(done):
         return done
 
 
+def stopping_chunks(env, params, hooks_for: Callable, num_steps: int, block: int = 1):
+    """``run_chunk`` of a learner whose episodes are :func:`run_episode` with the hooks
+    ``hooks_for(inputs)`` and stop once every agent is done (:func:`segment`); each episode's
+    output is its metrics."""
+
+    def episode(carry, key, inputs):
+        carry, metrics, *_ = run_episode(env, params, hooks_for(inputs), carry, key, num_steps,
+                                         block=block, stop_early=segment(num_steps, block))
+        return carry, metrics
+
+    return episode_chunks(episode)
+
+
 def episode_chunks(episode: Callable):
     """``episode(carry, key, inputs) -> (carry, out)`` -> ``run_chunk(carry, keys [C], inputs)``,
     a scan over a chunk of episodes."""

@@ -70,13 +70,15 @@ def snap(params: PlumeParams, rel_pos):
     return params.table[flat]
 
 
-def land(params: PlumeParams, idx, actions, stay: bool = False):
+def land(params: PlumeParams, idx, actions, stay: bool = False, snap_to=snap):
     """``(new point, left the box)`` of each move ``actions`` from point ``idx`` (broadcast):
-    the rule of :meth:`PlumeEnv.step`, also what a planner needs to know where a move lands."""
+    the rule of :meth:`PlumeEnv.step`, also what a planner needs to know where a move lands.
+    ``snap_to(params, rel_pos)`` finds the point a position lands on (a bank's snaps within
+    the episode's field)."""
     want = params.points[idx] + params.moves[actions] * params.step_size
     tol = 1e-4 * params.step_size
     out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
-    new_idx = snap(params, jnp.clip(want, 0.0, params.upper))
+    new_idx = snap_to(params, jnp.clip(want, 0.0, params.upper))
     return (jnp.where(out, idx, new_idx) if stay else new_idx), out
 
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
-from mbmarl.envs.plume import PlumeEnv, check_wall, move_rewards
+from mbmarl.envs.plume import PlumeEnv, check_wall, land, move_rewards
 from mbmarl.support.errors import MbmarlError
 
 
@@ -136,15 +136,14 @@ class PlumeBankEnv(MultiAgentEnv):
 
     def _move(self, key, agents: BankAgents, actions, params):
         idx, f = agents.point, agents.field
-        want = params.points[idx] + params.moves[actions] * params.step_size
-        tol = 1e-4 * params.step_size
-        out = jnp.any((want < -tol) | (want > params.upper + tol), axis=-1)
-        rel = jnp.clip(want, 0.0, params.upper)
-        shape = params.lut_shape[f]  # [n, 3]
-        ijk = jnp.clip(jnp.floor(rel / params.cell[f]).astype(jnp.int32), 0, shape - 1)
-        flat = (ijk[..., 0] * shape[..., 1] + ijk[..., 1]) * shape[..., 2] + ijk[..., 2]
-        snapped = params.table[params.table_offset[f] + flat]
-        new_idx = jnp.where(out, idx, snapped) if self.wall == "stay" else snapped
+
+        def snap_in_field(p, rel):  # the lookup table of each agent's field
+            shape = p.lut_shape[f]  # [n, 3]
+            ijk = jnp.clip(jnp.floor(rel / p.cell[f]).astype(jnp.int32), 0, shape - 1)
+            flat = (ijk[..., 0] * shape[..., 1] + ijk[..., 1]) * shape[..., 2] + ijk[..., 2]
+            return p.table[p.table_offset[f] + flat]
+
+        new_idx, out = land(params, idx, actions, self.wall == "stay", snap_to=snap_in_field)
         gap = params.points[new_idx] - params.target[f]
         found = (gap * gap).sum(-1) <= params.detection_range**2
         rose = params.conc[new_idx] > params.conc[idx]

@@ -170,8 +170,9 @@ def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
     folder = RunFolder(path)
     cfg, spec = folder.read_config()
     check_memory(trials_bytes(trials, cfg.seeds, cfg.agents), f"--trials {trials}")
+    env = make_env(spec)
     if on:
-        trained = make_env(spec)
+        trained = env
         name = on.get("env") or spec.env
         field = on.get("field") or (spec.field if name == spec.env else None)
         spec = env_spec(name, field, spec.agents, spec.max_steps, wall=spec.wall,
@@ -181,7 +182,6 @@ def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
             raise MbmarlError(f"{spec.env} has observations of {env.obs_dim} and "
                               f"{env.num_actions} actions; the run was trained with "
                               f"{trained.obs_dim} and {trained.num_actions}")
-    env = make_env(spec)
     algos = cfg.chosen()
     for a in registry.algorithms():
         beside = a.default and a.standalone
