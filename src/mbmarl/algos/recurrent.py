@@ -18,8 +18,9 @@ carried in the controller state.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -75,6 +76,23 @@ class RecurrentConfig:
         h = int(self.hidden)
         net = 3 * 4.0 * ((d + a) * h + 6 * h * h + h * (a + 1))
         return net + float(agents) * steps * 4.0 * (8 * h + d + a + 8)
+
+
+class Encoder(NamedTuple):
+    """What the policy sees of each agent's observation: ``init(key, obs [n, D]) -> estate``,
+    ``step(key, estate, obs, p) -> (estate, features [n, dim])`` with ``p`` the link's
+    message-loss probability (a belief fuses the readings that arrive). The plain recurrent
+    policy sees the observation itself; :mod:`mbmarl.algos.belief_input` a belief."""
+
+    dim: int
+    scale: Any  # [dim] the features are divided by it
+    init: Callable
+    step: Callable
+
+
+def observation_encoder(env) -> Encoder:
+    return Encoder(env.obs_dim, np.asarray(env.obs_scale(), np.float32),
+                   lambda key, obs: (), lambda key, s, obs, p: (s, obs))
 
 
 class RecurrentCarry(NamedTuple):
@@ -178,31 +196,40 @@ def ppo_loss(params, batch, cfg: RecurrentConfig):
 # Training
 
 
-def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None):
-    """``(init(key, inputs) -> carry, run_chunk(carry, keys [C], inputs) -> (carry, metrics))``."""
+def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None,
+                   encoder: Encoder | None = None):
+    """``(init(key, inputs) -> carry, run_chunk(carry, keys [C], inputs) -> (carry, metrics))``;
+    the policy sees ``encoder``'s features (default: the observation)."""
     cfg = cfg or RecurrentConfig()
     cfg.validate()
+    enc = encoder or observation_encoder(env)
     optimizer = loop.make_optimizer(cfg.lr, cfg.max_grad_norm)
     steps, n = int(env.max_steps), env.num_agents
-    scale = np.asarray(env.obs_scale(), np.float32)
 
     def init(key, inputs=None):
-        params = init_net(key, env.obs_dim, env.num_actions, int(cfg.hidden), scale)
+        params = init_net(key, enc.dim, env.num_actions, int(cfg.hidden), enc.scale)
         return RecurrentCarry(params, optimizer.init(params), jnp.zeros((), jnp.int32))
 
-    def begin(key, carry, obs):
-        return initial_memory(carry.params, n)
+    def hooks_for(inputs):
+        p = inputs.loss() if inputs is not None else 1.0
 
-    def act(key, carry, ep, obs):
-        h, prev = ep
-        h, logits, value = gru_step(carry.params, h, obs, prev)
-        a = jax.random.categorical(key, logits).astype(jnp.int32)
-        logp = jnp.take_along_axis(jax.nn.log_softmax(logits), a[:, None], axis=-1)[:, 0]
-        return a, (h, a, prev, logp, value)
+        def begin(key, carry, obs):
+            return (enc.init(key, obs), *initial_memory(carry.params, n))
 
-    def learn(key, carry, ep, s: loop.Step):
-        h, a, prev, logp, value = ep
-        return carry, (h, a), (s.obs, prev, s.actions, logp, value, s.rewards, s.active)
+        def act(key, carry, ep, obs):
+            k_enc, k_act = jax.random.split(key)
+            es, h, prev = ep
+            es, x = enc.step(k_enc, es, obs, p)
+            h, logits, value = gru_step(carry.params, h, x, prev)
+            a = jax.random.categorical(k_act, logits).astype(jnp.int32)
+            logp = jnp.take_along_axis(jax.nn.log_softmax(logits), a[:, None], axis=-1)[:, 0]
+            return a, (es, h, a, x, prev, logp, value)
+
+        def learn(key, carry, ep, s: loop.Step):
+            es, h, a, x, prev, logp, value = ep
+            return carry, (es, h, a), (x, prev, s.actions, logp, value, s.rewards, s.active)
+
+        return loop.Hooks(begin=begin, act=act, learn=learn, end=end)
 
     def end(key, carry, ep, outs, state):
         obs, prev, actions, old_logp, values, rewards, active = outs
@@ -225,23 +252,27 @@ def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None):
         losses = jax.tree_util.tree_map(lambda x: x[-1], aux)
         return RecurrentCarry(params, opt_state, carry.episodes + 1), losses
 
-    hooks = loop.Hooks(begin=begin, act=act, learn=learn, end=end)
     # no steps after the end: the rows of the segments never run are zeros, inactive, so
     # masked out of the loss, and the replay is causal, so they change no earlier step
-    return init, loop.stopping_chunks(env, env_params, lambda inputs: hooks, steps)
+    return init, loop.stopping_chunks(env, env_params, hooks_for, steps)
 
 
-def controller(params) -> Controller:
-    """Greedy: each agent takes the argmax of the policy, its GRU state carried over steps."""
+def controller(params, encoder: Encoder | None = None, p: float = 1.0) -> Controller:
+    """Greedy: each agent takes the argmax of the policy, its GRU state carried over steps
+    (and the encoder's state, which fuses what arrives over a link losing ``p`` of messages)."""
 
     def init(key, obs):
-        return initial_memory(params, obs.shape[0])
+        es = encoder.init(key, obs) if encoder else ()
+        return (es, *initial_memory(params, obs.shape[0]))
 
     def act(key, cstate, obs):
-        h, prev = cstate
-        h, logits, _ = gru_step(params, h, obs, prev)
+        es, h, prev = cstate
+        x = obs
+        if encoder:
+            es, x = encoder.step(key, es, obs, p)
+        h, logits, _ = gru_step(params, h, x, prev)
         a = jnp.argmax(logits, -1).astype(jnp.int32)
-        return a, (h, a)
+        return a, (es, h, a)
 
     return Controller(init, act)
 

@@ -46,6 +46,7 @@ MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "
 RANDOM_SWITCH, BEST_BEHAVIOR = "random-switch", "best-behavior"  # MBMARL's ablations
 INFOTAXIS = "infotaxis"
 RECURRENT = "recurrent"  # ours: a GRU policy with memory (issue 22)
+BELIEF_INPUT = "belief-input"  # ours: the recurrent policy over a belief (issue 22)
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -57,6 +58,7 @@ BUILTIN = (
     "mbmarl.algos.switching",
     "mbmarl.algos.infotaxis",
     "mbmarl.algos.recurrent",
+    "mbmarl.algos.belief_input",
 )
 
 

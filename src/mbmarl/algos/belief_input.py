@@ -1,0 +1,170 @@
+"""A searcher that reads a belief (ours, issue 22): the recurrent policy of
+:mod:`mbmarl.algos.recurrent`, fed with the agent's Bayesian belief about the source instead of
+its raw observation.
+
+OTTO (Loisy & Eloy 2022) trains its policies on the belief centred on the agent: a belief is
+what a searcher knows however the plume it met looked, so a policy over it has a chance on
+plumes it was not trained on, where one over raw readings learns where the training plumes'
+sources lie (docs/pipeline.md). The belief is infotaxis's with the plume inferred, never the
+oracle (:mod:`mbmarl.algos.plume_belief`: K hypotheses of the physics drawn from infotaxis's
+broad prior, a source cell on a coarse grid, outlier-robust likelihood, "not found here" from
+the agent's own position, the readings of the others fused as they arrive over the lossy link,
+each place's reading fused once per agent).
+
+**What the policy sees**, per agent and step:
+
+- the source's marginal belief on an egocentric image: horizontal bins of ``view_spacing``
+  metres centred on the agent and spanning twice the box, so the whole belief is in view
+  wherever the agent is (OTTO's centring), summed over height, as the square root of each
+  bin's mass (a peak and a flat prior then differ by about 10, not 1000);
+- the belief's mean height above the agent (over the box's height), its entropy (over the
+  log of the cell count), the reading (log, 0 below 1e-5 of the field's maximum, 1 at it) and
+  the agent's position (over the box).
+
+**Fused once per place**: a reading is marked on a lattice of the environment's step over the
+box (the places an agent can stand on a generated field; on an irregular cloud two points in
+one lattice cell count as one place) instead of the field's own points, so one encoder serves
+every field of a bank.
+
+Training and the network are the recurrent policy's (one GRU for every agent, recurrent PPO);
+this module is the encoder and the config (``[belief-input]``: the recurrent policy's fields
+and the belief's).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import logsumexp
+
+from mbmarl.algos import plume_belief as pb
+from mbmarl.algos import recurrent, registry
+from mbmarl.algos.infotaxis import InfotaxisConfig, cell_axes, fresh_records, normalize
+from mbmarl.algos.recurrent import Encoder, RecurrentConfig
+from mbmarl.algos.registry import Algorithm
+from mbmarl.support.errors import MbmarlError, require
+
+READING_FLOOR = 1e-5  # relative to the field's maximum: the reading feature's 0
+MAX_LATTICE = 4_000_000  # places marked per agent
+
+
+@dataclass(frozen=True)
+class BeliefInputConfig(RecurrentConfig):
+    hypotheses: int = 27  # K plume hypotheses (infotaxis's default prior box)
+    belief_spacing: float = 10.0  # metres between candidate source cells
+    view_spacing: float = 20.0  # metres: a bin of the egocentric image
+    sigma: float = 1.0  # infotaxis's likelihood
+    outlier: float = 0.05
+
+    def validate(self):
+        super().validate()
+        fin = lambda v: math.isfinite(v) and v > 0  # noqa: E731
+        require({"belief_spacing": fin(self.belief_spacing),
+                 "view_spacing": fin(self.view_spacing)}, registry.BELIEF_INPUT, obj=self)
+        self.infotaxis().validate()
+
+    def infotaxis(self) -> InfotaxisConfig:
+        """The belief's settings as infotaxis's (its prior, its checks)."""
+        return InfotaxisConfig(hypotheses=int(self.hypotheses), sigma=self.sigma,
+                               outlier=self.outlier, belief_spacing=self.belief_spacing)
+
+
+def box_extent(env) -> np.ndarray:
+    """The box's size: of the field, or of a bank's (shared) fields."""
+    fld = getattr(env, "field", None) or env.fields[0]
+    return np.asarray(fld.extent, np.float64)
+
+
+def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
+    cfg = cfg or BeliefInputConfig()
+    cfg.validate()
+    ext, step = box_extent(env), float(env.step_size)
+    axes = cell_axes(ext, cfg.belief_spacing)
+    cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
+    k, c = int(cfg.hypotheses), cells.shape[1]
+    model = pb.plume(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(), k), cfg.sigma,
+                     cfg.outlier, 1)
+    lattice = np.round(ext / step).astype(np.int64) + 1
+    if int(np.prod(lattice)) > MAX_LATTICE:
+        raise MbmarlError(f"{registry.BELIEF_INPUT}: {int(np.prod(lattice)):,} places of "
+                          f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
+    stride = jnp.asarray([lattice[1] * lattice[2], lattice[2], 1], jnp.int32)
+    half = np.ceil(ext[:2] / cfg.view_spacing).astype(np.int64)
+    bins = 2 * half + 1
+    detect2 = float(env.detection_range) ** 2
+    scale_pos = np.where(ext > 0, ext, 1.0)
+    height = float(ext[2]) if ext[2] > 0 else 1.0
+    cells_j = jnp.asarray(cells, jnp.float32)
+
+    def place(pos):
+        ijk = jnp.clip(jnp.round(pos / step).astype(jnp.int32), 0, jnp.asarray(lattice - 1))
+        return (ijk * stride).sum(-1)
+
+    def features(logb, x, y):
+        lm = normalize(logsumexp(logb, axis=0))  # [C] the source's marginal
+        mass = jnp.exp(lm)
+        ij = jnp.round((cells_j[:2] - x[:2, None]) / cfg.view_spacing).astype(jnp.int32)
+        flat = (ij[0] + half[0]) * bins[1] + ij[1] + half[1]
+        image = jax.ops.segment_sum(mass, flat, num_segments=int(bins.prod()))
+        dz = (mass * (cells_j[2] - x[2])).sum() / height
+        entropy = -(mass * lm).sum() / max(math.log(c), 1.0)
+        reading = jnp.log(jnp.maximum(y, READING_FLOOR) / READING_FLOOR) / -math.log(READING_FLOOR)
+        return jnp.concatenate([jnp.sqrt(image), jnp.stack([dz, entropy, reading]),
+                                x / scale_pos])
+
+    def init(key, obs):
+        n = obs.shape[0]
+        logb = jnp.full((n, k, c), -math.log(k * c), jnp.float32)
+        return logb, jnp.zeros((n, int(np.prod(lattice))), bool)
+
+    def step_fn(key, s, obs, p):
+        logb, visited = s
+        n = obs.shape[0]
+        pos, y = obs[:, :3], obs[:, 3]
+        arrived = (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
+        idx = place(pos)
+        use = fresh_records(arrived, idx, visited)  # [receiver, sender]
+        ll = jax.vmap(lambda x, v: pb.log_likelihood(model, x, v))(pos, y)  # [sender, K, C]
+        logb = logb + jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll)
+
+        def rule_out(lb, x):  # not found within the detection range of the agent's own place
+            d = cells_j - x[:, None]
+            return normalize(jnp.where(((d * d).sum(0) <= detect2)[None], -1e30, lb))
+
+        logb = jax.vmap(rule_out)(logb, pos)
+        visited = visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
+        return (logb, visited), jax.vmap(features)(logb, pos, y)
+
+    dim = int(bins.prod()) + 6
+    return Encoder(dim, np.ones(dim, np.float32), init, step_fn)
+
+
+def memory_bytes(env, cfg: BeliefInputConfig | None, trials: int) -> float:
+    """Evaluation vmapped over trials: each agent's belief and its marks of places."""
+    cfg = cfg or BeliefInputConfig()
+    ext = box_extent(env)
+    cells = int(np.prod([len(a) for a in cell_axes(ext, cfg.belief_spacing)]))
+    places = int(np.prod(np.round(ext / float(env.step_size)) + 1))
+    return float(trials) * env.num_agents * (3 * 4.0 * cfg.hypotheses * cells + places)
+
+
+ALGORITHMS = [
+    Algorithm(
+        name=registry.BELIEF_INPUT,
+        summary="ours: the recurrent policy over each agent's belief about the source (the "
+                "plume inferred), readings shared over the lossy link",
+        config=BeliefInputConfig,
+        needs=frozenset({"concentration", "comm"}),
+        make_trainer=lambda env, params, cfg: recurrent.make_recurrent(
+            env, params, cfg or BeliefInputConfig(), belief_encoder(env, cfg)),
+        params=lambda carry: carry.params,
+        controller=lambda params, inputs, cfg, env: recurrent.controller(
+            params, belief_encoder(env, cfg), inputs.loss()),
+        default=False,  # ours, not a method of the paper
+        memory=memory_bytes,
+    )
+]
