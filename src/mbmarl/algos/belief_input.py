@@ -79,26 +79,53 @@ def box_extent(env) -> np.ndarray:
     return np.asarray(fld.extent, np.float64)
 
 
-def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
+def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
+    """Everything the encoder computes with, as numpy arrays: what a bundle carries, so the
+    robot's numpy encoder (:mod:`mbmarl.deploy.belief_runtime`) and this one read the same."""
     cfg = cfg or BeliefInputConfig()
     cfg.validate()
     ext, step = box_extent(env), float(env.step_size)
     axes = cell_axes(ext, cfg.belief_spacing)
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
-    k, c = int(cfg.hypotheses), cells.shape[1]
-    model = pb.plume(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(), k), cfg.sigma,
-                     cfg.outlier, 1)
+    model = pb.plume(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(), int(cfg.hypotheses)),
+                     cfg.sigma, cfg.outlier, 1)
     lattice = np.round(ext / step).astype(np.int64) + 1
     if int(np.prod(lattice)) > MAX_LATTICE:
         raise MbmarlError(f"{registry.BELIEF_INPUT}: {int(np.prod(lattice)):,} places of "
                           f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
-    stride = jnp.asarray([lattice[1] * lattice[2], lattice[2], 1], jnp.int32)
-    half = np.ceil(ext[:2] / cfg.view_spacing).astype(np.int64)
+    f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
+    return {
+        "cells": f32(cells), "r_min": f32(model.r_min), "wind": f32(model.wind),
+        "decay": f32(model.decay), "log_q": f32(model.log_q), "log_tau": f32(model.log_tau),
+        "sigma": f32(model.sigma), "outlier": f32(model.outlier),
+        "log_bg_pos": f32(model.log_bg_pos), "step": f32(step), "lattice": lattice,
+        "half": np.ceil(ext[:2] / cfg.view_spacing).astype(np.int64),
+        "view_spacing": f32(cfg.view_spacing), "detect2": f32(float(env.detection_range) ** 2),
+        "scale_pos": f32(np.where(ext > 0, ext, 1.0)),
+        "height": f32(ext[2] if ext[2] > 0 else 1.0),
+    }
+
+
+def feature_dim(consts: dict) -> int:
+    return int((2 * consts["half"] + 1).prod()) + 6
+
+
+def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
+    return encoder_from(encoder_constants(env, cfg))
+
+
+def encoder_from(consts: dict) -> Encoder:
+    """The JAX encoder over :func:`encoder_constants`."""
+    cells = consts["cells"]
+    k, c = consts["log_q"].shape[0], cells.shape[1]
+    model = pb.Plume(jnp.asarray(cells), *(jnp.asarray(consts[f]) for f in (
+        "r_min", "wind", "decay", "log_q", "log_tau", "sigma", "outlier")),
+        jnp.zeros(2), jnp.asarray(consts["log_bg_pos"]))
+    lattice, half = consts["lattice"], consts["half"]
     bins = 2 * half + 1
-    detect2 = float(env.detection_range) ** 2
-    scale_pos = np.where(ext > 0, ext, 1.0)
-    height = float(ext[2]) if ext[2] > 0 else 1.0
-    cells_j = jnp.asarray(cells, jnp.float32)
+    step, view = float(consts["step"]), float(consts["view_spacing"])
+    stride = jnp.asarray([lattice[1] * lattice[2], lattice[2], 1], jnp.int32)
+    cells_j = jnp.asarray(cells)
 
     def place(pos):
         ijk = jnp.clip(jnp.round(pos / step).astype(jnp.int32), 0, jnp.asarray(lattice - 1))
@@ -107,14 +134,14 @@ def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
     def features(logb, x, y):
         lm = normalize(logsumexp(logb, axis=0))  # [C] the source's marginal
         mass = jnp.exp(lm)
-        ij = jnp.round((cells_j[:2] - x[:2, None]) / cfg.view_spacing).astype(jnp.int32)
+        ij = jnp.round((cells_j[:2] - x[:2, None]) / view).astype(jnp.int32)
         flat = (ij[0] + half[0]) * bins[1] + ij[1] + half[1]
         image = jax.ops.segment_sum(mass, flat, num_segments=int(bins.prod()))
-        dz = (mass * (cells_j[2] - x[2])).sum() / height
+        dz = (mass * (cells_j[2] - x[2])).sum() / consts["height"]
         entropy = -(mass * lm).sum() / max(math.log(c), 1.0)
         reading = jnp.log(jnp.maximum(y, READING_FLOOR) / READING_FLOOR) / -math.log(READING_FLOOR)
         return jnp.concatenate([jnp.sqrt(image), jnp.stack([dz, entropy, reading]),
-                                x / scale_pos])
+                                x / consts["scale_pos"]])
 
     def init(key, obs):
         n = obs.shape[0]
@@ -133,13 +160,13 @@ def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
 
         def rule_out(lb, x):  # not found within the detection range of the agent's own place
             d = cells_j - x[:, None]
-            return normalize(jnp.where(((d * d).sum(0) <= detect2)[None], -1e30, lb))
+            return normalize(jnp.where(((d * d).sum(0) <= consts["detect2"])[None], -1e30, lb))
 
         logb = jax.vmap(rule_out)(logb, pos)
         visited = visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
         return (logb, visited), jax.vmap(features)(logb, pos, y)
 
-    dim = int(bins.prod()) + 6
+    dim = feature_dim(consts)
     return Encoder(dim, np.ones(dim, np.float32), init, step_fn)
 
 
