@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos import registry
-from mbmarl.algos.belief_input import BeliefInputConfig, belief_encoder
+from mbmarl.algos.belief_input import EXTRA, BeliefInputConfig, belief_encoder
 from mbmarl.core import loop
 from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import rollout
@@ -38,7 +38,7 @@ def _obs(env, points):
 
 
 def _image(enc, feats):
-    side = int(round(np.sqrt(enc.dim - 6)))
+    side = int(round(np.sqrt(enc.dim - EXTRA)))
     return np.asarray(feats[..., : side * side]).reshape(*feats.shape[:-1], side, side) ** 2
 
 
@@ -70,7 +70,7 @@ def test_a_belief_on_one_cell_appears_where_that_cell_lies_from_the_agent(env, e
     i, j = np.unravel_index(np.argmax(image), image.shape)
     assert (i - half, j - half) == (3, 2)  # 12 m and 8 m at 4 m a bin
     assert image.max() == pytest.approx(1.0, abs=1e-5)
-    assert float(feats[0, -6]) == pytest.approx(4.0 / 8.0, abs=1e-5)  # the source above, box 8
+    assert float(feats[0, -EXTRA]) == pytest.approx(4.0 / 8.0, abs=1e-5)  # the source above, box 8
 
 
 def test_a_place_is_fused_once_and_the_link_decides_what_arrives(env, enc):

@@ -49,6 +49,8 @@ def _recorded(env, enc, params, p):
 def test_log_ndtr_matches_scipy_far_into_the_tail():
     z = np.concatenate([np.linspace(-40, 8, 2001), [-1e3, 0.0]])
     np.testing.assert_allclose(log_ndtr(z), scipy_log_ndtr(z), rtol=2e-6, atol=1e-7)
+    np.testing.assert_allclose(log_ndtr(z.astype(np.float32)), scipy_log_ndtr(z), rtol=1e-5,
+                               atol=1e-6)
 
 
 @pytest.mark.parametrize("p", [1.0, 0.0])
@@ -80,8 +82,8 @@ def test_the_numpy_belief_is_the_compiled_one(setup):
     ours = BeliefEncoder(consts)
     ours.start()
     ours.update([(j, obs[j]) for j in range(3)], obs[0, :3])
-    np.testing.assert_allclose(np.exp(ours.logb), np.exp(np.asarray(s[0][0])), atol=1e-6)
     np.testing.assert_allclose(ours.features(obs[0, :3], obs[0, 3]), feats[0], atol=1e-5)
+    np.testing.assert_allclose(np.exp(ours.logb), np.exp(np.asarray(s[0][0])), atol=1e-6)
 
 
 def test_the_runtime_imports_numpy_alone():

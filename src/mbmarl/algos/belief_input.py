@@ -19,7 +19,9 @@ each place's reading fused once per agent).
   bin's mass (a peak and a flat prior then differ by about 10, not 1000);
 - the belief's mean height above the agent (over the box's height), its entropy (over the
   log of the cell count), the reading (log, 0 below 1e-5 of the field's maximum, 1 at it) and
-  the agent's position (over the box).
+  the agent's height (over the box's). Not its horizontal position: with it, a policy
+  learns where the training plumes' sources lay (tuning seed 390, docs/pipeline.md); the
+  image shows the box's edges anyway (no belief beyond them).
 
 **Fused once per place**: a reading is marked on a lattice of the environment's step over the
 box (the places an agent can stand on a generated field; on an irregular cloud two points in
@@ -50,6 +52,7 @@ from mbmarl.support.errors import MbmarlError, require
 
 READING_FLOOR = 1e-5  # relative to the field's maximum: the reading feature's 0
 MAX_LATTICE = 4_000_000  # places marked per agent
+EXTRA = 4  # features after the image: height of the belief, entropy, reading, own height
 
 
 @dataclass(frozen=True)
@@ -101,13 +104,12 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
         "log_bg_pos": f32(model.log_bg_pos), "step": f32(step), "lattice": lattice,
         "half": np.ceil(ext[:2] / cfg.view_spacing).astype(np.int64),
         "view_spacing": f32(cfg.view_spacing), "detect2": f32(float(env.detection_range) ** 2),
-        "scale_pos": f32(np.where(ext > 0, ext, 1.0)),
         "height": f32(ext[2] if ext[2] > 0 else 1.0),
     }
 
 
 def feature_dim(consts: dict) -> int:
-    return int((2 * consts["half"] + 1).prod()) + 6
+    return int((2 * consts["half"] + 1).prod()) + EXTRA
 
 
 def belief_encoder(env, cfg: BeliefInputConfig | None = None) -> Encoder:
@@ -140,8 +142,8 @@ def encoder_from(consts: dict) -> Encoder:
         dz = (mass * (cells_j[2] - x[2])).sum() / consts["height"]
         entropy = -(mass * lm).sum() / max(math.log(c), 1.0)
         reading = jnp.log(jnp.maximum(y, READING_FLOOR) / READING_FLOOR) / -math.log(READING_FLOOR)
-        return jnp.concatenate([jnp.sqrt(image), jnp.stack([dz, entropy, reading]),
-                                x / consts["scale_pos"]])
+        return jnp.concatenate([jnp.sqrt(image),
+                                jnp.stack([dz, entropy, reading, x[2] / consts["height"]])])
 
     def init(key, obs):
         n = obs.shape[0]

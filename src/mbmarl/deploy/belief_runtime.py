@@ -31,71 +31,70 @@ _LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 def log_ndtr(z):
     """``log Phi(z)``, finite far into the lower tail: erfc by Numerical Recipes' Chebyshev
-    fit (fractional error below 1.2e-7 everywhere), whose logarithm is taken in closed form."""
-    z = np.asarray(z, np.float64)
-    x = np.abs(z) / math.sqrt(2.0)
-    t = 1.0 / (1.0 + 0.5 * x)
+    fit (fractional error below 1.2e-7 everywhere), whose logarithm is taken in closed form.
+    In the dtype of ``z`` (float32 on the robot's hot path)."""
+    z = np.asarray(z)
+    x = np.abs(z) * z.dtype.type(1 / math.sqrt(2.0))
+    t = 1 / (1 + z.dtype.type(0.5) * x)
     poly = (-1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
         -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
             -0.82215223 + t * 0.17087277)))))))))
-    log_erfc = np.log(t) - x * x + poly  # log erfc(|z| / sqrt 2)
-    lower = math.log(0.5) + log_erfc  # z < 0: Phi = erfc / 2
-    upper = np.log1p(-0.5 * np.exp(log_erfc))  # z >= 0: Phi = 1 - erfc / 2
+    log_erfc = np.log(t) - x * x + poly.astype(z.dtype)  # log erfc(|z| / sqrt 2)
+    lower = z.dtype.type(math.log(0.5)) + log_erfc  # z < 0: Phi = erfc / 2
+    upper = np.log1p(-0.5 * np.exp(log_erfc)).astype(z.dtype)  # z >= 0: Phi = 1 - erfc / 2
     return np.where(z < 0, lower, upper)
 
 
-def _logsumexp(a, axis=None):
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return out if axis is None else np.squeeze(out, axis)
-
-
 class BeliefEncoder:
-    """One agent's belief and the features the policy reads."""
+    """One agent's belief and the features the policy reads. The joint belief is kept in log
+    space in float32, as the compiled encoder keeps it, and normalized once per decision."""
 
     def __init__(self, consts: dict):
         c = {k: np.asarray(v) for k, v in consts.items()}
-        self.c = c
-        self.cells = c["cells"].astype(np.float64)
+        f32 = np.float32
+        self.cells = c["cells"].astype(f32)
         self.k, self.n_cells = c["log_q"].shape[0], self.cells.shape[1]
-        self.lattice = c["lattice"].astype(np.int64)
-        self.stride = np.array([self.lattice[1] * self.lattice[2], self.lattice[2], 1])
-        self.half = c["half"].astype(np.int64)
-        self.bins = 2 * self.half + 1
+        self.wind = c["wind"].astype(f32)
+        self.decay, self.log_q = c["decay"].astype(f32)[:, None], c["log_q"].astype(f32)[:, None]
+        self.log_tau = c["log_tau"].astype(f32)[:, None]
+        self.r_min, self.sigma = f32(c["r_min"]), f32(c["sigma"])
+        self.log_r_min = np.log(self.r_min)
+        eps = float(c["outlier"])
+        self.mix = (f32(math.log1p(-eps)), f32(math.log(eps) + float(c["log_bg_pos"])),
+                    f32(math.log(eps) + math.log(0.5))) if eps > 0 else None
+        self.step, self.view = float(c["step"]), float(c["view_spacing"])
+        self.detect2, self.height = float(c["detect2"]), float(c["height"])
+        self.lattice = [int(v) for v in c["lattice"]]
+        self.half = [int(v) for v in c["half"]]
+        self.bins = [2 * h + 1 for h in self.half]
         self.logb = self.visited = None
 
     def start(self):
-        self.logb = np.full((self.k, self.n_cells), -math.log(self.k * self.n_cells))
+        self.logb = np.full((self.k, self.n_cells), -math.log(self.k * self.n_cells), np.float32)
         self.visited = set()
 
     def place(self, pos) -> int:
-        ijk = np.clip(np.round(np.asarray(pos, np.float64) / float(self.c["step"])), 0,
-                      self.lattice - 1).astype(np.int64)
-        return int((ijk * self.stride).sum())
+        ijk = [min(max(int(np.round(float(v) / self.step)), 0), n - 1)
+               for v, n in zip(pos, self.lattice, strict=True)]
+        return (ijk[0] * self.lattice[1] + ijk[1]) * self.lattice[2] + ijk[2]
 
     def log_likelihood(self, x, y):
         """``[K, C]`` as :func:`mbmarl.algos.plume_belief.log_likelihood`."""
-        c = self.c
-        d = np.asarray(x, np.float64)[:, None] - self.cells  # [3, C]
-        r_min = float(c["r_min"])
-        r = np.maximum(np.sqrt((d * d).sum(0)), r_min)
-        along = c["wind"].astype(np.float64) @ d  # [K, C]
-        mu = -c["decay"][:, None] * (r - along) + np.log(r_min / r) + c["log_q"][:, None]
-        mu = np.maximum(mu, -80.0)
-        lt = c["log_tau"].astype(np.float64)[:, None]
-        sigma, eps = float(c["sigma"]), float(c["outlier"])
+        d = np.asarray(x, np.float32)[:, None] - self.cells  # [3, C]
+        r = np.maximum(np.sqrt((d * d).sum(0)), self.r_min)
+        mu = -self.decay * (r - self.wind @ d) + (self.log_r_min - np.log(r)) + self.log_q
+        mu = np.maximum(mu, np.float32(-80.0))
         if y > 0:
-            ly = math.log(max(float(y), 1e-30))
-            zz = (ly - mu) / sigma
-            model = np.where(ly >= lt, -0.5 * zz * zz - math.log(sigma) - _LOG_2PI, -np.inf)
-            log_bg = float(c["log_bg_pos"])
+            ly = np.float32(math.log(max(float(y), 1e-30)))
+            zz = (ly - mu) / self.sigma
+            model = np.where(ly >= self.log_tau,
+                             np.float32(-0.5) * zz * zz - np.log(self.sigma) - np.float32(_LOG_2PI),
+                             np.float32(-np.inf))
         else:
-            model = log_ndtr((lt - mu) / sigma)
-            log_bg = math.log(0.5)
-        if eps > 0:
-            model = np.logaddexp(math.log1p(-eps) + model, math.log(eps) + log_bg)
-        return np.maximum(model, -1e30)
+            model = log_ndtr((self.log_tau - mu) / self.sigma)
+        if self.mix is not None:
+            model = np.logaddexp(self.mix[0] + model, self.mix[1] if y > 0 else self.mix[2])
+        return np.maximum(model, np.float32(-1e30))
 
     def update(self, records, own):
         """Fuse ``records`` ([(sender, state)], in sender order, own included) that bring a new
@@ -106,25 +105,28 @@ class BeliefEncoder:
                 continue
             self.visited.add(at)
             self.logb = self.logb + self.log_likelihood(state[:3], float(state[3]))
-        d = self.cells - np.asarray(own, np.float64)[:, None]
-        near = (d * d).sum(0) <= float(self.c["detect2"])
-        self.logb = np.where(near[None], -1e30, self.logb)
-        self.logb = self.logb - _logsumexp(self.logb)
+        d = self.cells - np.asarray(own, np.float32)[:, None]
+        near = (d * d).sum(0) <= self.detect2
+        self.logb[:, near] = np.float32(-1e30)
 
     def features(self, x, y):
-        c = self.c
-        lm = _logsumexp(self.logb, axis=0)
-        lm = lm - _logsumexp(lm)
-        mass = np.exp(lm)
+        """Normalizes the belief, then: the image, height, entropy, reading, position."""
+        top = self.logb.max()
+        w = np.exp(self.logb - top)
+        marginal = w.sum(0, dtype=np.float64)
+        total = marginal.sum()
+        self.logb -= np.float32(top + math.log(total))
+        mass = marginal / total
+        lm = np.log(np.maximum(mass, 1e-300))
         x = np.asarray(x, np.float64)
-        ij = np.round((self.cells[:2] - x[:2, None]) / float(c["view_spacing"])).astype(np.int64)
+        ij = np.round((self.cells[:2] - x[:2, None]) / self.view).astype(np.int64)
         flat = (ij[0] + self.half[0]) * self.bins[1] + ij[1] + self.half[1]
-        image = np.bincount(flat, weights=mass, minlength=int(self.bins.prod()))
-        dz = (mass * (self.cells[2] - x[2])).sum() / float(c["height"])
-        entropy = -(mass * lm).sum() / max(math.log(self.n_cells), 1.0)
+        image = np.bincount(flat, weights=mass, minlength=self.bins[0] * self.bins[1])
+        dz = float((mass * (self.cells[2] - x[2])).sum()) / self.height
+        entropy = -float((mass * lm).sum()) / max(math.log(self.n_cells), 1.0)
         reading = math.log(max(float(y), READING_FLOOR) / READING_FLOOR) / -math.log(READING_FLOOR)
-        return np.concatenate([np.sqrt(image), [dz, entropy, reading],
-                               x / c["scale_pos"]]).astype(np.float32)
+        return np.concatenate([np.sqrt(image), [dz, entropy, reading, x[2] / self.height]]
+                              ).astype(np.float32)
 
 
 class BeliefAgent:
