@@ -130,7 +130,23 @@ def test_one_encoder_serves_every_field_of_a_bank(small_family):
     assert np.all(np.isfinite(metrics["value_loss"]))
 
 
+def test_the_image_does_not_depend_on_the_box(env, steady_field):
+    """The same features on a 20 m box and a 100 m one; what lies beyond the image is counted
+    in its edge bins, so the image still holds the whole belief."""
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, view_bins=3)
+    small, big = belief_encoder(env, cfg), belief_encoder(PlumeEnv(steady_field, 2), cfg)
+    assert small.dim == big.dim == 9 + EXTRA
+    obs = _obs(env, [0, 1])
+    _, feats = small.step(jax.random.PRNGKey(0), small.init(None, obs), obs, 1.0)
+    image = _image(small, feats)
+    np.testing.assert_allclose(image.sum((1, 2)), 1.0, rtol=1e-4)
+    assert image[0, 2, 2] > 0.5  # from the corner, most of the box lies up and right, far
+
+
 @pytest.mark.parametrize("bad", [{"belief_spacing": 0.0}, {"view_spacing": float("nan")},
+                                 {"view_bins": 4},
                                  {"hypotheses": 0}, {"outlier": 1.0}])
 def test_impossible_settings_are_refused(bad, env):
     import dataclasses

@@ -13,10 +13,13 @@ each place's reading fused once per agent).
 
 **What the policy sees**, per agent and step:
 
-- the source's marginal belief on an egocentric image: horizontal bins of ``view_spacing``
-  metres centred on the agent and spanning twice the box, so the whole belief is in view
-  wherever the agent is (OTTO's centring), summed over height, as the square root of each
-  bin's mass (a peak and a flat prior then differ by about 10, not 1000);
+- the source's marginal belief on an egocentric image: ``view_bins`` x ``view_bins``
+  horizontal bins of ``view_spacing`` metres centred on the agent (OTTO's centring), summed
+  over height, as the square root of each bin's mass (a peak and a flat prior then differ by
+  about 10, not 1000). The default, 11 bins of 20 m, spans twice a 100 m box, so the whole
+  belief is in view wherever the agent is; on a larger box the mass beyond the image is
+  counted in its edge bins (that direction, far). The image's size does not depend on the
+  box: a policy trained on one box acts on another;
 - the belief's mean height above the agent (over the box's height), its entropy (over the
   log of the cell count), the reading (log, 0 below 1e-5 of the field's maximum, 1 at it) and
   the agent's height (over the box's). Not its horizontal position: with it, a policy
@@ -60,6 +63,7 @@ class BeliefInputConfig(RecurrentConfig):
     hypotheses: int = 27  # K plume hypotheses (infotaxis's default prior box)
     belief_spacing: float = 10.0  # metres between candidate source cells
     view_spacing: float = 20.0  # metres: a bin of the egocentric image
+    view_bins: int = 11  # bins a side (odd): 11 of 20 m see all of a 100 m box from anywhere
     sigma: float = 1.0  # infotaxis's likelihood
     outlier: float = 0.05
 
@@ -67,7 +71,9 @@ class BeliefInputConfig(RecurrentConfig):
         super().validate()
         fin = lambda v: math.isfinite(v) and v > 0  # noqa: E731
         require({"belief_spacing": fin(self.belief_spacing),
-                 "view_spacing": fin(self.view_spacing)}, registry.BELIEF_INPUT, obj=self)
+                 "view_spacing": fin(self.view_spacing),
+                 "view_bins": int(self.view_bins) >= 1 and int(self.view_bins) % 2 == 1},
+                registry.BELIEF_INPUT, obj=self)
         self.infotaxis().validate()
 
     def infotaxis(self) -> InfotaxisConfig:
@@ -102,7 +108,7 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
         "decay": f32(model.decay), "log_q": f32(model.log_q), "log_tau": f32(model.log_tau),
         "sigma": f32(model.sigma), "outlier": f32(model.outlier),
         "log_bg_pos": f32(model.log_bg_pos), "step": f32(step), "lattice": lattice,
-        "half": np.ceil(ext[:2] / cfg.view_spacing).astype(np.int64),
+        "half": np.full(2, (int(cfg.view_bins) - 1) // 2, np.int64),
         "view_spacing": f32(cfg.view_spacing), "detect2": f32(float(env.detection_range) ** 2),
         "height": f32(ext[2] if ext[2] > 0 else 1.0),
     }
@@ -137,6 +143,7 @@ def encoder_from(consts: dict) -> Encoder:
         lm = normalize(logsumexp(logb, axis=0))  # [C] the source's marginal
         mass = jnp.exp(lm)
         ij = jnp.round((cells_j[:2] - x[:2, None]) / view).astype(jnp.int32)
+        ij = jnp.clip(ij, -jnp.asarray(half)[:, None], jnp.asarray(half)[:, None])
         flat = (ij[0] + half[0]) * bins[1] + ij[1] + half[1]
         image = jax.ops.segment_sum(mass, flat, num_segments=int(bins.prod()))
         dz = (mass * (cells_j[2] - x[2])).sum() / consts["height"]

@@ -120,6 +120,7 @@ class BeliefEncoder:
         lm = np.log(np.maximum(mass, 1e-300))
         x = np.asarray(x, np.float64)
         ij = np.round((self.cells[:2] - x[:2, None]) / self.view).astype(np.int64)
+        ij = np.clip(ij, -np.asarray(self.half)[:, None], np.asarray(self.half)[:, None])
         flat = (ij[0] + self.half[0]) * self.bins[1] + ij[1] + self.half[1]
         image = np.bincount(flat, weights=mass, minlength=self.bins[0] * self.bins[1])
         dz = float((mass * (self.cells[2] - x[2])).sum()) / self.height
