@@ -102,9 +102,11 @@ def test_it_trains_and_acts_through_the_registry_at_one_and_three_agents(small_f
         carry = init(jax.random.PRNGKey(0), inputs)
         carry, metrics = run_chunk(carry, jax.random.split(jax.random.PRNGKey(1), 2), inputs)
         assert int(carry.episodes) == 2 and np.all(np.isfinite(metrics["entropy"]))
-        ctl = algo.controller(algo.params(carry), inputs, CFG, env)
-        res = rollout(env, env.default_params(), ctl, jax.random.PRNGKey(3), 12)
-        assert res.success.shape == (n,)
+        # built where the evaluation builds it: inside the traced episode, params traced
+        success = jax.jit(lambda prm, inp, env=env: rollout(
+            env, env.default_params(), algo.controller(prm, inp, CFG, env),
+            jax.random.PRNGKey(3), 12).success)(algo.params(carry), inputs)
+        assert success.shape == (n,)
 
 
 def test_a_seed_gives_the_same_training(env):

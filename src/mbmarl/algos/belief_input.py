@@ -96,18 +96,18 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     ext, step = box_extent(env), float(env.step_size)
     axes = cell_axes(ext, cfg.belief_spacing)
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
-    model = pb.plume(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(), int(cfg.hypotheses)),
-                     cfg.sigma, cfg.outlier, 1)
+    model = pb.plume_arrays(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(),
+                                                      int(cfg.hypotheses)),
+                            cfg.sigma, cfg.outlier, 1)
     lattice = np.round(ext / step).astype(np.int64) + 1
     if int(np.prod(lattice)) > MAX_LATTICE:
         raise MbmarlError(f"{registry.BELIEF_INPUT}: {int(np.prod(lattice)):,} places of "
                           f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
     f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
     return {
-        "cells": f32(cells), "r_min": f32(model.r_min), "wind": f32(model.wind),
-        "decay": f32(model.decay), "log_q": f32(model.log_q), "log_tau": f32(model.log_tau),
-        "sigma": f32(model.sigma), "outlier": f32(model.outlier),
-        "log_bg_pos": f32(model.log_bg_pos), "step": f32(step), "lattice": lattice,
+        **{k: model[k] for k in ("cells", "r_min", "wind", "decay", "log_q", "log_tau",
+                                 "sigma", "outlier", "log_bg_pos")},
+        "step": f32(step), "lattice": lattice,
         "half": np.full(2, (int(cfg.view_bins) - 1) // 2, np.int64),
         "view_spacing": f32(cfg.view_spacing), "detect2": f32(float(env.detection_range) ** 2),
         "height": f32(ext[2] if ext[2] > 0 else 1.0),
