@@ -3,7 +3,8 @@
 A cell is keyed by its resolved configuration (every default filled in), its seed, its kind and
 the project's version, so a cell made under any other setting is never reused. A ``run`` cell
 is the main job for one seed (:func:`mbmarl.pipeline.run.execute`); an ``embedded`` cell also
-exports its policies and times them as the paper's embedded test (:mod:`mbmarl.deploy.bench`).
+exports its policies and times them as the paper's embedded test (:mod:`mbmarl.deploy.bench`);
+a ``transfer`` cell also evaluates its controllers in other worlds than it trained in.
 
 Cells share what the protocol allows and nothing more: the data set of a (environment, agents,
 collection settings, seed) and the behavior set of that data set under given offline settings
@@ -47,7 +48,7 @@ def digest(obj) -> str:
 
 @dataclass(frozen=True)
 class Cell:
-    kind: str  # "run" or "embedded"
+    kind: str  # "run", "embedded" or "transfer"
     config: dict  # RunConfig options (seeds and seed are set from ``seed``)
     seed: int
     extra: dict = field(default_factory=dict)  # e.g. the embedded test's missions
@@ -136,17 +137,12 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
         milestones = folder.read_milestones()
         for a in algos:
             rows = sorted(online.get(a.name, []), key=lambda r: r["episode"])
-            ev = evaluation[a.name][0]
             result["algorithms"][a.name] = {
                 "final_avg_reward": summary["algorithms"][a.name].get("final_avg_reward",
                                                                       {}).get("mean"),
                 "curve": [r["avg_reward"] for r in rows],
                 "success_curve": [r["success_any"] for r in rows],
-                **{k: ev.get(k) for k in ("trials", "successes", "success_rate",
-                                          "agent_success_rate", "mean_steps", "median_steps",
-                                          "avg_reward", "revisit_fraction", "censored_steps",
-                                          "first_censored_steps", "survival")},
-                "explore": ev.get("explore"),  # the protocol's epsilon evaluation
+                **_protocol_row(evaluation[a.name][0]),
             }
             if a.name in milestones:  # eval_at: {episodes: that moment's protocol row}
                 result["algorithms"][a.name]["milestones"] = {
@@ -166,7 +162,33 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
             _store(cache / "behaviors", beh_key, folder.behaviors(s))
         if cell.kind == "embedded":
             result["embedded"] = _embedded(folder, cell, Path(tmp) / "bundle", log)
+        if cell.kind == "transfer":
+            result["worlds"] = _transfer(folder, cell, log)
     return json.loads(dumps(result))  # strict JSON (no NaN) or an error now, not at report time
+
+
+PROTOCOL_KEYS = ("trials", "successes", "success_rate", "agent_success_rate", "mean_steps",
+                 "median_steps", "avg_reward", "revisit_fraction", "censored_steps",
+                 "first_censored_steps", "survival")
+
+
+def _protocol_row(ev: dict) -> dict:
+    """One seed's evaluation by the protocol: greedy, and ``explore`` with its epsilon."""
+    return {**{k: ev.get(k) for k in PROTOCOL_KEYS}, "explore": ev.get("explore")}
+
+
+def _transfer(folder, cell: Cell, log) -> dict:
+    """The run's controllers evaluated in each of ``extra["worlds"]`` (``{label: {"env",
+    "field", "split"}}``), ``extra["trials"]`` trials each, on the starts a run in that world
+    draws for the seed (so a searcher run there meets the same ones)."""
+    from mbmarl.pipeline.run import evaluate_run
+
+    out = {}
+    for label, world in cell.extra["worlds"].items():
+        log(f"transfer: evaluating in {label}")
+        pooled = evaluate_run(folder.root, int(cell.extra["trials"]), log, on=world)
+        out[label] = {a: _protocol_row(v["per_seed"][0]) for a, v in pooled.items()}
+    return out
 
 
 def _embedded(folder, cell: Cell, out: Path, log) -> dict:

@@ -7,7 +7,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mbmarl.reproduce import budget, budget_report, experiments, report, science, science_report
+from mbmarl.reproduce import (
+    budget,
+    budget_report,
+    experiments,
+    generalist,
+    generalist_report,
+    report,
+    science,
+    science_report,
+)
 from mbmarl.reproduce.scales import Scale
 
 
@@ -50,6 +59,10 @@ STUDIES = {
     "budget": Study("budget", budget.EXPERIMENTS, budget_report.write_report,
                     seeds=budget.SEEDS, first_seed=budget.FIRST_SEED,
                     check_seeds=budget.check_seeds, takes_budgets=True, partial_report=True),
+    "generalist": Study("generalist", generalist.EXPERIMENTS, generalist_report.write_report,
+                        seeds=generalist.SEEDS, first_seed=generalist.FIRST_SEED,
+                        check_seeds=generalist.check_seeds, partial_report=True,
+                        default_out="results/generalist"),
 }
 
 

@@ -1,0 +1,312 @@
+"""The generalist study's report, ruled by ``results/generalist/PLAN.md``: per controller the
+protocol's numbers on the held-out fields and on the other test worlds (per seed: the mean
+over the group's worlds; then mean, 95 % CI and n over seeds; greedy and with epsilon), the
+planned comparisons (paired t over seeds, Wilcoxon beside it, Holm within each family G, H,
+I), f(t) and the issue's targets.
+
+Time to the source is the team's: the steps until the first agent found it, a failure counted
+at the step limit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
+from mbmarl.core.metrics import mean_ci
+from mbmarl.reporting import stats
+from mbmarl.reproduce.report import seed_stat
+
+METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
+           ("first_censored_steps", "steps (failures at limit)"))
+PROTOCOLS = (("greedy", False), ("epsilon", True))
+MB_FAMILY, MB_DEFAULT = "MBMARL (family)", "MBMARL (default field)"
+LEARNED = (RECURRENT, BELIEF_INPUT, MB_FAMILY)
+CONTROLLERS = (*LEARNED, MB_DEFAULT, INFOTAXIS, GRADIENT)
+GROUPS = {"held-out": lambda w: w.startswith("held-out"),
+          "other": lambda w: not w.startswith("held-out")}
+
+
+def _name(condition: str, algo: str) -> str | None:
+    if condition.startswith("mbmarl @"):
+        return (MB_FAMILY if "family" in condition else MB_DEFAULT) if algo == MBMARL else None
+    if condition.startswith("memory @"):
+        return algo if algo in (RECURRENT, BELIEF_INPUT) else None
+    return algo if algo in (INFOTAXIS, GRADIENT) else None
+
+
+def rows(experiments: dict, results: dict) -> dict:
+    """``{controller: {seed: {world: protocol row}}}`` from the finished cells."""
+    out: dict = {c: {} for c in CONTROLLERS}
+    for conditions in experiments.values():
+        for condition, cells in conditions.items():
+            for cell in cells:
+                res = results.get(cell.key)
+                if res is None:
+                    continue
+                if cell.kind == "transfer":
+                    per_world = res["worlds"].items()
+                else:  # a searcher cell: its own world
+                    world = condition.split(" @ ", 1)[1]
+                    per_world = [(world, res["algorithms"])]
+                for world, algos in per_world:
+                    for algo, row in algos.items():
+                        name = _name(condition, algo)
+                        if name is not None:
+                            out[name].setdefault(cell.seed, {})[world] = row
+    return out
+
+
+def per_seed(table: dict, controller: str, group: str, metric: str, explore: bool) -> dict:
+    """``{seed: the metric averaged over the group's worlds}`` (seeds with every world)."""
+    worlds = {w for seeds in table.values() for by in seeds.values() for w in by
+              if GROUPS[group](w)}
+    out = {}
+    for seed, by in table.get(controller, {}).items():
+        got = [(by[w]["explore"] if explore else by[w]).get(metric) for w in worlds if w in by]
+        if len(got) == len(worlds) and got and None not in got:
+            out[seed] = float(np.mean(got))
+    return out
+
+
+def _f_of_t(table: dict, controller: str, group: str):
+    """f(t) per seed averaged over the group's worlds (greedy); mean and 95 % CI over seeds."""
+    curves = []
+    for by in table.get(controller, {}).values():
+        got = [by[w]["survival"] for w in by if GROUPS[group](w) and by[w].get("survival")]
+        if got:
+            curves.append(np.mean(np.asarray(got, float), axis=0))
+    if not curves:
+        return None
+    m, h = mean_ci(np.asarray(curves), axis=0)
+    return {"mean": [float(v) for v in m], "ci95": [float(v) for v in np.nan_to_num(h)]}
+
+
+def summarize(experiments: dict, results: dict) -> dict:
+    table = rows(experiments, results)
+    s = {"controllers": {}, "survival": {}}
+    for c in CONTROLLERS:
+        s["controllers"][c] = {g: {p: {m: seed_stat(list(per_seed(table, c, g, m, e).values()))
+                                       for m, _ in METRICS} for p, e in PROTOCOLS}
+                               for g in GROUPS}
+        for g in GROUPS:
+            f = _f_of_t(table, c, g)
+            if f:
+                s["survival"].setdefault(g, {})[c] = f
+    s["worlds"] = {c: {w: {p: (row["explore"] if e else row).get("agent_success_rate")
+                           for p, e in PROTOCOLS}
+                       for w, row in _pooled_worlds(table, c).items()} for c in CONTROLLERS}
+    return s, table
+
+
+def _pooled_worlds(table, controller) -> dict:
+    """Per world: the protocol rows of every seed averaged (for the per-world table)."""
+    by_world: dict = {}
+    for by in table.get(controller, {}).values():
+        for w, row in by.items():
+            by_world.setdefault(w, []).append(row)
+    out = {}
+    for w, rs in sorted(by_world.items()):
+        out[w] = {"agent_success_rate": float(np.mean([r["agent_success_rate"] for r in rs])),
+                  "explore": {"agent_success_rate": float(np.mean(
+                      [r["explore"]["agent_success_rate"] for r in rs]))}}
+    return out
+
+
+def _pair(a: dict, b: dict, what: str) -> dict:
+    seeds = sorted(set(a) & set(b))
+    return {**stats.paired([a[k] for k in seeds], [b[k] for k in seeds], what), "seeds": seeds}
+
+
+def hypotheses(table: dict) -> list[dict]:
+    """PLAN.md's families: G (held-out fields), H (transfer of MBMARL), I (the other worlds:
+    G's and H's comparisons again)."""
+    def family(group):
+        out = []
+        for proto, e in PROTOCOLS:
+            def succ(c, e=e):
+                return per_seed(table, c, group, "agent_success_rate", e)
+
+            def steps(c, e=e):
+                return per_seed(table, c, group, "first_censored_steps", e)
+
+            for c in LEARNED:
+                out.append({"id": "vs-gradient", "protocol": proto, "controller": c, **_pair(
+                    succ(c), succ(GRADIENT), f"{c} vs gradient ascent, per-agent success "
+                    "(H: higher)")})
+                out.append({"id": "vs-infotaxis", "protocol": proto, "controller": c, **_pair(
+                    succ(c), succ(INFOTAXIS), f"{c} vs infotaxis, per-agent success (H: not "
+                    "lower)")})
+                out.append({"id": "steps-vs-infotaxis", "protocol": proto, "controller": c,
+                            **_pair(steps(INFOTAXIS), steps(c), f"infotaxis's steps vs "
+                                    f"{c}'s, failures at the limit (H: {c} lower)")})
+        return out
+
+    def transfer(group):
+        return [{"id": "family-vs-default", "protocol": proto, "controller": MB_FAMILY,
+                 **_pair(per_seed(table, MB_FAMILY, group, "agent_success_rate", e),
+                         per_seed(table, MB_DEFAULT, group, "agent_success_rate", e),
+                         "MBMARL trained on the family vs on the default field, per-agent "
+                         "success (H: higher)")} for proto, e in PROTOCOLS]
+
+    out = []
+    for fam, rows_ in (("G", family("held-out")), ("H", transfer("held-out")),
+                       ("I", family("other") + transfer("other"))):
+        for r in stats.rule_family(rows_):
+            if r["id"] == "vs-infotaxis":  # "not lower": met unless infotaxis is shown higher
+                shown_lower = r["verdict"] == "not reproduced"
+                r["verdict"] = ("not met (infotaxis higher)" if shown_lower else
+                                "met" if (r["a_mean"] or 0) >= (r["b_mean"] or 0) else
+                                "not shown (mean below infotaxis's)")
+            out.append({"family": fam, **r})
+    return out
+
+
+def targets(s: dict) -> dict:
+    """The issue's targets on the held-out fields, greedy: per-agent success at least
+    infotaxis's and above gradient ascent's with the 95 % CIs apart; steps below infotaxis's."""
+    held = {c: s["controllers"][c]["held-out"]["greedy"] for c in CONTROLLERS}
+
+    def lo_hi(st):
+        m, h = st.get("mean"), st.get("ci95")
+        return (None, None) if m is None or h is None else (m - h, m + h)
+
+    out = {}
+    for c in LEARNED:
+        a = held[c]["agent_success_rate"]
+        g, i = held[GRADIENT]["agent_success_rate"], held[INFOTAXIS]["agent_success_rate"]
+        a_lo, _ = lo_hi(a)
+        _, g_hi = lo_hi(g)
+        steps, info_steps = held[c]["first_censored_steps"], held[INFOTAXIS]["first_censored_steps"]
+        out[c] = {
+            "at_least_infotaxis": None if a["mean"] is None or i["mean"] is None
+            else a["mean"] >= i["mean"],
+            "cis_apart_above_gradient": None if a_lo is None or g_hi is None else a_lo > g_hi,
+            "steps_below_infotaxis": None if steps["mean"] is None or info_steps["mean"] is None
+            else steps["mean"] < info_steps["mean"],
+        }
+    return out
+
+
+def _fmt(st) -> str:
+    if not st or st.get("mean") is None:
+        return "-"
+    if st.get("ci95") is None:
+        return f"{st['mean']:.3f} (n {st['n']})"
+    return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
+
+
+def _p(x) -> str:
+    return "-" if x is None else f"{x:.2g}"
+
+
+def _figures(s: dict, limit: int, out) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    figs = {}
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, (g, _) in zip(axes, GROUPS.items(), strict=True):
+        x = np.arange(len(CONTROLLERS))
+        for k, (p, _) in enumerate(PROTOCOLS):
+            st = [s["controllers"][c][g][p]["agent_success_rate"] for c in CONTROLLERS]
+            m = [v["mean"] if v["mean"] is not None else np.nan for v in st]
+            h = [v["ci95"] or 0 for v in st]
+            ax.bar(x + (k - 0.5) * 0.38, m, 0.38, yerr=h, capsize=3, label=p)
+        ax.set_xticks(x, CONTROLLERS, rotation=30, ha="right", fontsize=7)
+        ax.set_title(f"{g} worlds")
+    axes[0].set_ylabel("per-agent success (mean ± 95 % CI over seeds)")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "figures" / "success.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    figs["success"] = str(path.relative_to(out))
+    for g, curves in s["survival"].items():
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for c, f in curves.items():
+            m, h = np.array(f["mean"]), np.array(f["ci95"])
+            t = np.linspace(0, limit, len(m))
+            ax.plot(t, m, label=c)
+            ax.fill_between(t, m - h, m + h, alpha=0.15)
+        ax.set_xlabel("step t")
+        ax.set_ylabel(f"f(t): agents not at the source ({g} worlds, greedy)")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out / "figures" / f"survival-{g}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        figs[f"survival-{g}"] = str(path.relative_to(out))
+    return figs
+
+
+def write_report(experiments: dict, results: dict, scale, out, missing=None) -> dict:
+    from mbmarl.artifacts.folders import write_json
+    from mbmarl.reproduce import generalist
+
+    s, table = summarize(experiments, results)
+    hyp = hypotheses(table)
+    if missing:
+        hyp = [{**h, "verdict": f"{h['verdict']} (partial)"} for h in hyp]
+    first = next(iter(next(iter(experiments.values())).values()))[0]
+    limit = int(first.config.get("max_steps", 1000))
+    figs = _figures(s, limit, out)
+    tg = targets(s)
+    doc = {"study": "generalist", "scale": scale.name, "plan": "PLAN.md", "summary": s,
+           "hypotheses": hyp, "targets": tg, "figures": figs, "missing_cells": missing or []}
+    write_json(out / "results.json", doc, indent=1)
+    lines = [f"# Generalist study (scale `{scale.name}`)", "", generalist.__doc__.strip(), "",
+             "Ruled by [PLAN.md](PLAN.md), frozen before any cell ran. Verdicts use the paired "
+             "t-test's Holm-adjusted p within each family; the Wilcoxon signed-rank p is "
+             "beside it. Anything not in the plan is exploratory.", ""]
+    if missing:
+        lines += [f"**Partial report**: {len(missing)} planned cells have not run yet. Every "
+                  "number below is over the finished cells only; nothing is decided until the "
+                  "plan's cells are all in.", ""]
+    head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in METRICS]
+    for g in GROUPS:
+        lines += [f"## {g} worlds", "", "| controller | " + " | ".join(head) + " |",
+                  "| --- | " + " | ".join("---" for _ in head) + " |"]
+        for c in CONTROLLERS:
+            st = s["controllers"][c][g]
+            lines.append(f"| {c} | " + " | ".join(_fmt(st[p][m]) for p, _ in PROTOCOLS
+                                                  for m, _ in METRICS) + " |")
+        lines.append("")
+    lines += [f"![success]({figs['success']})", "", "## Planned comparisons", "",
+              "| family | protocol | comparison | A | B | wins/losses | p | Wilcoxon p | Holm p "
+              "| verdict |", "| " + " | ".join("---" for _ in range(10)) + " |"]
+    for h in hyp:
+        am = "-" if h["a_mean"] is None else f"{h['a_mean']:.3g}"
+        bm = "-" if h["b_mean"] is None else f"{h['b_mean']:.3g}"
+        lines.append(f"| {h['family']} | {h['protocol']} | {h['comparison']} | {am} | {bm} | "
+                     f"{h['wins']}/{h['losses']} | {_p(h['p'])} | {_p(h.get('p_wilcoxon'))} | "
+                     f"{_p(h['p_holm'])} | {h['verdict']} |")
+    lines += ["", "'reproduced': A above B at Holm p < 0.05; 'not reproduced': A below B. For "
+              "the steps rows A is infotaxis's, so 'reproduced' reads: the learner is faster.",
+              "", "## The issue's targets (held-out fields, greedy)", "",
+              "| controller | at least infotaxis | above gradient, CIs apart | steps below "
+              "infotaxis |", "| --- | --- | --- | --- |"]
+    yn = {True: "yes", False: "no", None: "-"}
+    for c, t in tg.items():
+        lines.append(f"| {c} | {yn[t['at_least_infotaxis']]} | "
+                     f"{yn[t['cis_apart_above_gradient']]} | {yn[t['steps_below_infotaxis']]} |")
+    worlds = sorted({w for c in CONTROLLERS for w in s["worlds"][c]})
+    lines += ["", "## Per world (per-agent success, greedy / epsilon, mean over seeds)", "",
+              "| controller | " + " | ".join(worlds) + " |",
+              "| --- | " + " | ".join("---" for _ in worlds) + " |"]
+    for c in CONTROLLERS:
+        got = s["worlds"][c]
+        lines.append(f"| {c} | " + " | ".join(
+            f"{got[w]['greedy']:.2f} / {got[w]['epsilon']:.2f}" if w in got else "-"
+            for w in worlds) + " |")
+    for g in s["survival"]:
+        lines += ["", f"## f(t), {g} worlds", "", f"![f(t)]({figs[f'survival-{g}']})"]
+    tmp = out / ".report.md.part"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(out / "report.md")
+    return {"out": str(out), "cells": len(results),
+            "answers": [f"{h['family']} ({h['protocol']}) {h['comparison']}: {h['verdict']} "
+                        f"(Holm p {_p(h['p_holm'])})" for h in hyp]}

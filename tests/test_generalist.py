@@ -1,0 +1,108 @@
+"""The generalist study's machinery (issue 22): a transfer cell evaluates a run's controllers in
+other worlds on the starts a run there draws, the plan keeps off the tuning seeds, and the
+report rules the planned families on known per-seed numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, RECURRENT
+from mbmarl.reproduce import generalist_report as gr
+from mbmarl.reproduce.cells import Cell, run_cell
+from mbmarl.reproduce.scales import SCALES, config
+from mbmarl.reproduce.studies import STUDIES
+from mbmarl.support.errors import MbmarlError
+
+
+def test_a_transfer_cell_meets_the_starts_of_a_run_in_that_world(small_family, tmp_path):
+    held = sorted((small_family / "heldout").glob("*.npz"))[0]
+    worlds = {"held-out split": {"env": "plume-family", "field": str(small_family),
+                                 "split": "heldout"},
+              "one field": {"env": "plume", "field": str(held)}}
+    smoke = SCALES["smoke"]
+    cell = Cell("transfer", config(smoke, algorithms=[RECURRENT], env="plume-family",
+                                   field=str(small_family), eval_trials=2), 3,
+                {"worlds": worlds, "trials": 2})
+    res = run_cell(cell, tmp_path / "cache", log=lambda *_: None)
+    assert set(res["worlds"]) == set(worlds)
+    for rows in res["worlds"].values():
+        assert {RECURRENT, GRADIENT} <= set(rows) and rows[RECURRENT]["trials"] == 2
+    there = run_cell(Cell("run", config(smoke, algorithms=[GRADIENT], field=str(held),
+                                        eval_trials=2, online_episodes=1), 3, {}),
+                     tmp_path / "cache", log=lambda *_: None)
+    ours, theirs = res["worlds"]["one field"][GRADIENT], there["algorithms"][GRADIENT]
+    for k in ("successes", "agent_success_rate", "mean_steps", "survival"):
+        assert ours[k] == theirs[k], k
+
+
+def test_the_plan_keeps_off_the_tuning_seeds():
+    st = STUDIES["generalist"]
+    plan = st.plan(SCALES["quick"])
+    seeds = {c.seed for conds in plan.values() for cells in conds.values() for c in cells}
+    assert seeds == set(range(400, 410))
+    with pytest.raises(MbmarlError, match="tune"):
+        st.plan(SCALES["quick"], first_seed=388)
+    kinds = {c.kind for cells in plan["learned"].values() for c in cells}
+    assert kinds == {"transfer"}
+
+
+def _row(success, steps, explore_success=None):
+    e = success if explore_success is None else explore_success
+    return {"agent_success_rate": success, "success_rate": success,
+            "first_censored_steps": steps, "survival": [1.0, 1 - success],
+            "explore": {"agent_success_rate": e, "success_rate": e,
+                        "first_censored_steps": steps}}
+
+
+def test_the_report_rules_known_numbers():
+    """belief-input above gradient on every seed, equal to infotaxis on average; recurrent
+    below infotaxis on every seed."""
+    rng = np.random.default_rng(0)
+    table = {c: {} for c in gr.CONTROLLERS}
+    for seed in range(10):
+        noise = rng.normal(0, 0.01)
+        for w in ("held-out 0", "held-out 1", "plume-b"):
+            table[GRADIENT].setdefault(seed, {})[w] = _row(0.2 + noise, 800)
+            table[INFOTAXIS].setdefault(seed, {})[w] = _row(0.6 + 0.05 * (-1) ** seed, 300)
+            table[BELIEF_INPUT].setdefault(seed, {})[w] = _row(0.6 + noise, 250)
+            table[RECURRENT].setdefault(seed, {})[w] = _row(0.1 + noise, 900)
+    hyp = {(h["family"], h["id"], h["controller"], h["protocol"]): h for h in gr.hypotheses(table)}
+    assert hyp["G", "vs-gradient", BELIEF_INPUT, "greedy"]["verdict"] == "reproduced"
+    assert hyp["G", "vs-infotaxis", BELIEF_INPUT, "greedy"]["verdict"] in (
+        "met", "not shown (mean below infotaxis's)")
+    assert hyp["G", "vs-infotaxis", RECURRENT, "greedy"]["verdict"] == "not met (infotaxis higher)"
+    assert hyp["G", "vs-gradient", RECURRENT, "greedy"]["verdict"] == "not reproduced"
+    assert hyp["G", "steps-vs-infotaxis", BELIEF_INPUT, "greedy"]["verdict"] == "reproduced"
+    assert hyp["I", "vs-gradient", BELIEF_INPUT, "epsilon"]["n"] == [10, 10]  # plume-b alone
+    g = [h for h in hyp.values() if h["family"] == "G"]
+    assert all(h["p_holm"] is None or h["p_holm"] >= h["p"] for h in g)
+    held = gr.per_seed(table, BELIEF_INPUT, "held-out", "agent_success_rate", False)
+    assert len(held) == 10 and all(0.55 < v < 0.65 for v in held.values())
+
+
+def test_the_report_writes_from_cells(tmp_path):
+    """From the plan's cells (two seeds) with made-up results: tables, families, figures."""
+    from mbmarl.algos.registry import MBMARL
+    from mbmarl.reproduce.generalist import WORLDS
+
+    st = STUDIES["generalist"]
+    plan = st.plan(SCALES["smoke"], seeds=2)
+    results = {}
+    for conds in plan.values():
+        for cond, cells in conds.items():
+            for c in cells:
+                if c.kind == "transfer":
+                    algos = [RECURRENT, BELIEF_INPUT] if cond.startswith("memory") else [MBMARL]
+                    results[c.key] = {"worlds": {w: {a: _row(0.3 + 0.1 * c.seed, 500)
+                                                     for a in [*algos, GRADIENT]}
+                                                 for w in WORLDS}}
+                else:
+                    results[c.key] = {"algorithms": {a: _row(0.2 + 0.05 * c.seed, 600)
+                                                     for a in (INFOTAXIS, GRADIENT)}}
+    summary = st.write_report(plan, results, SCALES["smoke"], tmp_path)
+    text = (tmp_path / "report.md").read_text()
+    assert "## held-out worlds" in text and "MBMARL (default field)" in text
+    assert (tmp_path / "figures" / "success.png").is_file()
+    assert (tmp_path / "figures" / "survival-held-out.png").is_file()
+    assert any(a.startswith("H (greedy)") for a in summary["answers"])
