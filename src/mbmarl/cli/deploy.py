@@ -8,11 +8,48 @@ from mbmarl.cli.common import console, emit, log, table
 from mbmarl.support.errors import MbmarlError
 
 
+def _export_which(run, asked: str | None) -> str:
+    """The algorithm to export: the one asked for, else MBMARL where the run trained it, else
+    the run's one searcher with memory."""
+    from mbmarl.algos.registry import MBMARL
+    from mbmarl.deploy.policy_export import memory_algorithms
+    from mbmarl.pipeline.folder import RunFolder
+
+    cfg, _ = RunFolder(run).read_config()
+    trained = [a.name for a in cfg.chosen()]
+    if asked is not None:
+        if asked not in (MBMARL, *memory_algorithms(cfg)):
+            raise MbmarlError(f"{run}: cannot export {asked!r} (the run trained {trained}; "
+                              "exportable: mbmarl, recurrent, belief-input)")
+        return asked
+    if MBMARL in trained:
+        return MBMARL
+    memory = memory_algorithms(cfg)
+    if len(memory) == 1:
+        return memory[0]
+    raise MbmarlError(f"{run}: name one with --algorithm (the run trained {trained}; "
+                      "exportable: mbmarl, recurrent, belief-input)")
+
+
 def cmd_export_onnx(args) -> int:
-    from mbmarl.deploy.bundle import export_bundle
+    from mbmarl.algos.registry import MBMARL
 
     if not Path(args.run).is_dir():
         raise MbmarlError(f"{args.run}: no such run folder")
+    which = _export_which(args.run, args.algorithm)
+    if which != MBMARL:
+        from mbmarl.deploy.policy_export import export_policy_bundle
+
+        meta = export_policy_bundle(args.run, args.out, which, args.seed, args.overwrite)
+        out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": which,
+               "source_run": meta["source_run"], "seed": meta["source_seed"],
+               "agents": meta["num_agents"], "features": meta["feature_dim"],
+               "files": sorted(meta["files"])}
+        emit(args, out, lambda s: table("ONNX bundle", [(k, v) for k, v in s.items()
+                                                         if k != "files"]))
+        return 0
+    from mbmarl.deploy.bundle import export_bundle
+
     meta = export_bundle(args.run, args.out, args.seed, overwrite=args.overwrite)
     out = {
         "bundle": str(args.out),
@@ -37,6 +74,7 @@ def _positive(name, value):
 def cmd_simulate(args) -> int:
     from mbmarl.deploy.simulate import (
         bundle_env,
+        bundle_format,
         bundle_spec,
         check_missions,
         fly,
@@ -46,6 +84,10 @@ def cmd_simulate(args) -> int:
 
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
+    from mbmarl.deploy.policy_bundle import FORMAT as POLICY
+
+    if bundle_format(args.bundle) == POLICY:
+        return _simulate_policy(args)
     bundle = load_bundle(args.bundle)
     check_missions(bundle, args.missions, bundle_spec(bundle).max_steps)  # before any work
     env = bundle_env(bundle, args.field)
@@ -59,6 +101,25 @@ def cmd_simulate(args) -> int:
         "switch_interval": args.switch_interval or bundle.switch_interval,
         "seconds": m.seconds,
     }
+    log(f"{args.missions} missions with the {args.backend} runtime in {m.seconds:.1f} s")
+    emit(args, out, lambda s: table("deploy simulate", list(s.items())))
+    return 0
+
+
+def _simulate_policy(args) -> int:
+    from mbmarl.deploy.simulate import fly_policy, load_policy_bundle, policy_env, summary
+
+    if args.switch_interval is not None or args.epsilon:
+        raise MbmarlError("--switch-interval and --epsilon are MBMARL's; a searcher with "
+                          "memory has no behaviors to switch")
+    pb = load_policy_bundle(args.bundle)
+    env = policy_env(pb, args.field)
+    p = pb.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
+    m = fly_policy(pb, env, args.missions, p, args.seed, args.backend)
+    out = {**summary(m), "algorithm": pb.algorithm, "runtime": args.backend, "comm_loss": p,
+           "field": str(args.field) if args.field else "the bundle's own",
+           "seconds": m.seconds,
+           "ms_per_decision": 1e3 * m.controller_seconds / max(m.decisions, 1)}
     log(f"{args.missions} missions with the {args.backend} runtime in {m.seconds:.1f} s")
     emit(args, out, lambda s: table("deploy simulate", list(s.items())))
     return 0
@@ -98,7 +159,8 @@ def cmd_bench_deploy(args) -> int:
 
 def _bundle_args(p, missions: int) -> None:
     p.add_argument("bundle", help="folder written by mbmarl export onnx")
-    p.add_argument("--field", help="the bundle's field file where it lies on this machine")
+    p.add_argument("--field", help="the bundle's field file where it lies on this machine (a "
+                                   "policy bundle: any plume field to fly in)")
     p.add_argument("--missions", type=int, default=missions)
     p.add_argument("--seed", type=int, default=0, help="starts and link losses")
     p.add_argument("--switch-interval", type=int, default=None,
@@ -111,6 +173,9 @@ def add_export_parser(esub) -> None:
     p.add_argument("run", help="run folder (runs/<name>)")
     p.add_argument("--out", required=True, help="bundle folder to create")
     p.add_argument("--seed", type=int, default=None, help="which seed's policies (first)")
+    p.add_argument("--algorithm", default=None,
+                   help="mbmarl (its behaviors and selectors), recurrent or belief-input (a "
+                        "policy bundle); default: mbmarl where the run trained it")
     p.add_argument("--overwrite", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_export_onnx)

@@ -19,7 +19,8 @@ import numpy as np
 
 
 def _sigmoid(x):
-    return np.float32(1) / (np.float32(1) + np.exp(-x))
+    with np.errstate(over="ignore"):  # exp(-x) of a very negative x is inf: the gate is 0
+        return np.float32(1) / (np.float32(1) + np.exp(-x))
 
 
 def gru_step(params: dict, h, obs, prev_action):

@@ -246,3 +246,137 @@ def summary(m: Missions) -> dict:
         "median_steps": float(np.median(first)) if len(first) else None,
         "avg_reward": float((m.returns.sum(axis=1) / agent_steps).mean()),
     }
+
+
+# ---- a searcher with memory (a policy bundle) --------------------------------------------------
+
+
+def load_policy_bundle(path):
+    from mbmarl.deploy.policy_bundle import PolicyBundle
+
+    try:
+        return PolicyBundle.load(path)
+    except BundleError as exc:
+        raise MbmarlError(str(exc)) from None
+
+
+def bundle_format(path) -> str | None:
+    """The ``format`` bundle.json names (``None`` where there is none to read): which loader."""
+    import json
+
+    try:
+        meta = json.loads((Path(path) / "bundle.json").read_text(encoding="utf-8")[: 16 << 20])
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        return None
+    return meta.get("format") if isinstance(meta, dict) else None
+
+
+def policy_env(pb, field=None):
+    """The bundle's own environment, or the plume ``field`` (any field of the same sizes: a
+    searcher with memory is meant for plumes it was not trained on)."""
+    from mbmarl.envs.registry import env_spec, make_env
+
+    spec = bundle_spec(pb)
+    if field is not None:
+        spec = env_spec("plume", str(field), spec.agents, spec.max_steps, wall=spec.wall)
+    env = make_env(spec)
+    if (env.num_agents, env.obs_dim, env.num_actions) != (pb.num_agents, pb.obs_dim,
+                                                         pb.num_actions):
+        raise MbmarlError(f"{pb.root}: the bundle's agents, observations or actions do not "
+                          f"fit {spec.field or spec.env}")
+    return env
+
+
+@partial(jax.jit, static_argnums=(1, 2))
+def _policy_draws(keys, horizon: int, n: int, p):
+    """``(env keys [M, T], arrivals [M, T, receiver, sender])``: the link the compiled
+    belief encoder draws from each step's act key (:mod:`mbmarl.algos.belief_input`)."""
+    import jax.numpy as jnp
+
+    steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)
+    links = jax.vmap(jax.vmap(lambda k: (jax.random.uniform(k, (n, n)) >= p)
+                              | jnp.eye(n, dtype=bool)))(steps[:, :, 0])
+    return steps[:, :, 1], links
+
+
+def _gru_backend(pb, backend: str):
+    """``step(h, x, prev) -> (h', actions)`` over a batch: numpy, or the bundle's ONNX model."""
+    from mbmarl.deploy.memory_runtime import gru_step
+
+    if backend == "numpy":
+        def step(h, x, prev):
+            h, logits = gru_step(pb.params, h, x, prev)
+            return h, logits.argmax(-1).astype(np.int64)
+        return step
+    if backend != "onnxruntime":
+        raise MbmarlError(f"unknown backend {backend!r} (numpy or onnxruntime)")
+    import onnxruntime as ort
+
+    data = pb.read(pb.meta["model"])
+    sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+
+    def step(h, x, prev):
+        a, h, _ = sess.run(["action", "h_next", "logits"],
+                           {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
+        return h, a.astype(np.int64)
+    return step
+
+
+def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
+               backend: str = "numpy") -> Missions:
+    """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
+    greedy, a simulated mission is the compiled controller's episode at any p."""
+    from mbmarl.deploy.belief_runtime import BeliefEncoder
+    from mbmarl.settings.limits import check_memory
+
+    if not 0.0 <= comm_loss <= 1.0:
+        raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
+    if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
+        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
+    n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
+    belief = pb.belief
+    per = 4.0 * (hid + (belief["log_q"].shape[0] * belief["cells"].shape[1] if belief else 0))
+    check_memory(missions * n * per + missions * horizon * n * n,
+                 f"{missions:,} missions of {n} agents")
+    loop.phase_key(seed, "evaluate")
+    step_gru = _gru_backend(pb, backend)
+    params = env.default_params()
+    t0 = time.perf_counter()
+    keys = mission_keys(seed, missions)
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.vmap(loop.reset_key)(keys),
+                                                                  params)
+    env_keys, links = _policy_draws(keys, horizon, n, comm_loss)
+    links = np.asarray(links)
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    encoders = [[BeliefEncoder(belief) for _ in range(n)] for _ in range(missions)] if belief \
+        else None
+    h = np.zeros((missions * n, hid), np.float32)
+    prev = np.full(missions * n, pb.num_actions, np.int64)
+    controller, decisions = 0.0, 0
+    returns = np.zeros((missions, n), np.float32)
+    done = np.zeros((missions, n), bool)
+    o = np.asarray(obs)
+    for t in range(horizon):
+        t_ctl = time.perf_counter()
+        x = o.reshape(missions * n, -1)
+        if encoders is not None:
+            feats = []
+            for m in range(missions):
+                for i, enc in enumerate(encoders[m]):
+                    if t == 0:
+                        enc.start()
+                    got = [(j, o[m, j]) for j in range(n) if links[m, t, i, j]]
+                    enc.update(got, o[m, i, :3])
+                    feats.append(enc.features(o[m, i, :3], o[m, i, 3]))
+            x = np.stack(feats)
+        h, prev = step_gru(h, x, prev)
+        controller += time.perf_counter() - t_ctl
+        decisions += int((~done).sum())
+        obs, state, rewards, _, _ = step(env_keys[:, t], state,
+                                         prev.reshape(missions, n).astype(np.int32), params)
+        o, returns = np.asarray(obs), returns + np.asarray(rewards)
+        done = np.asarray(state.done)
+        if done.all():
+            break
+    return Missions(np.asarray(state.success), np.asarray(state.steps), returns, [],
+                    decisions, time.perf_counter() - t0, controller)

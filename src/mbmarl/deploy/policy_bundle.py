@@ -1,0 +1,187 @@
+"""A bundle of one searcher with memory (``recurrent`` or ``belief-input``), numpy alone.
+
+``mbmarl export onnx RUN --algorithm recurrent|belief-input --out BUNDLE`` writes::
+
+    BUNDLE/bundle.json   format mbmarl.policy_bundle: the algorithm, the sizes, the sha256 of
+                         every file and one hash over all of it
+    BUNDLE/weights.npz   policy/...: the GRU network; belief/...: the belief's constants
+                         (belief-input only)
+    BUNDLE/policy.onnx   the GRU step: (obs, prev_action, h) -> (action, h_next, logits); for
+                         belief-input its ``obs`` is the belief's features, which the numpy
+                         runtime computes (mbmarl.deploy.belief_runtime)
+
+One network serves every agent (each with its own memory). A bundle is loaded as the MBMARL
+bundle is (:mod:`mbmarl.deploy.runtime`): only files its hashed list names, each a plain file
+inside the folder, weights refused before inflating when they declare too much, every array
+of the shape the runtime needs and finite; anything else is one :class:`BundleError` line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from mbmarl.deploy.runtime import (
+    MAX_AGENTS,
+    BundleError,
+    _file_list,
+    _read_member,
+    _read_meta,
+    _read_weights,
+    _shown,
+    _unflatten,
+    bundle_hash,
+    member_path,
+    verify_files,
+)
+
+FORMAT = "mbmarl.policy_bundle"
+VERSION = 1
+ALGORITHMS = ("recurrent", "belief-input")  # the registry's names (tested)
+MAX_LATTICE = 4_000_000  # as the encoder's
+BELIEF_EXTRA = 4  # features after the belief image (as the encoder's, tested)
+MODEL = "policy.onnx"
+
+
+def _whole(meta_path, meta, key, lo, hi) -> int:
+    v = meta.get(key)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise BundleError(f"{meta_path}: {key} must be a whole number in [{lo}, {hi}], got "
+                          f"{_shown(v)}")
+    return v
+
+
+def _shape(tree, path: str, want: tuple, where: str):
+    node = tree
+    for part in path.split("/"):
+        if not isinstance(node, dict) or part not in node:
+            raise BundleError(f"{where}: missing {path}")
+        node = node[part]
+    if not isinstance(node, np.ndarray) or node.shape != want:
+        raise BundleError(f"{where}: {path} must have shape {want}, got "
+                          f"{getattr(node, 'shape', type(node).__name__)}")
+    if not np.isfinite(node).all():
+        raise BundleError(f"{where}: {path} holds NaN or inf")
+    return node
+
+
+def check_gru(params: dict, d: int, a: int, h: int, where: str) -> None:
+    for path, shape in (("scale", (d,)), ("inp/w", (d + a, h)), ("inp/b", (h,)),
+                        ("gru/w", (h, 3 * h)), ("gru/u", (h, 3 * h)), ("gru/b", (3 * h,)),
+                        ("pi/w", (h, a)), ("pi/b", (a,)), ("v/w", (h, 1)), ("v/b", (1,))):
+        _shape(params, path, shape, where)
+    if (params["scale"] == 0).any():
+        raise BundleError(f"{where}: scale must be non-zero")
+
+
+def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
+    """The belief's constants, of consistent shapes and finite; the integer ones as ints."""
+    if not isinstance(consts, dict) or "cells" not in consts or "log_q" not in consts:
+        raise BundleError(f"{where}: missing belief/cells or belief/log_q")
+    c = np.shape(consts["cells"])
+    k = np.shape(consts["log_q"])
+    if len(c) != 2 or c[0] != 3 or not c[1] or len(k) != 1 or not k[0]:
+        raise BundleError(f"{where}: belief/cells must be [3, C] and belief/log_q [K]")
+    out = {}
+    for name, shape in (("cells", c), ("log_q", k), ("wind", (k[0], 3)), ("decay", k),
+                        ("log_tau", k), ("r_min", ()), ("sigma", ()), ("outlier", ()),
+                        ("log_bg_pos", ()), ("step", ()), ("view_spacing", ()),
+                        ("detect2", ()), ("height", ()), ("lattice", (3,)), ("half", (2,))):
+        out[name] = _shape(consts, name, shape, where)
+    for name in ("r_min", "sigma", "step", "view_spacing", "height"):
+        if not out[name] > 0:
+            raise BundleError(f"{where}: belief/{name} must be positive")
+    if not 0 <= out["outlier"] < 1:
+        raise BundleError(f"{where}: belief/outlier must lie in [0, 1)")
+    for name in ("lattice", "half"):
+        v = out[name]
+        if (v != np.round(v)).any() or (v < (1 if name == "lattice" else 0)).any():
+            raise BundleError(f"{where}: belief/{name} must hold whole numbers")
+        out[name] = v.astype(np.int64)
+    if int(np.prod(out["lattice"])) > MAX_LATTICE:
+        raise BundleError(f"{where}: belief/lattice marks more than {MAX_LATTICE:,} places")
+    if int((2 * out["half"] + 1).prod()) + BELIEF_EXTRA != feature_dim:
+        raise BundleError(f"{where}: the belief image does not give feature_dim features")
+    return out
+
+
+class PolicyBundle:
+    """A verified policy bundle: ``meta``, the GRU ``params`` and (belief-input) the
+    ``belief`` constants, all numpy."""
+
+    def __init__(self, root, meta: dict, params: dict, belief: dict | None):
+        self.root, self.meta, self.params, self.belief = Path(root), meta, params, belief
+        self.algorithm = meta["algorithm"]
+        self.num_agents = int(meta["num_agents"])
+        self.obs_dim = int(meta["obs_dim"])
+        self.num_actions = int(meta["num_actions"])
+
+    def agent(self, index: int = 0):
+        """A fresh agent of this bundle (``start`` begins a mission)."""
+        from mbmarl.deploy.belief_runtime import BeliefAgent
+        from mbmarl.deploy.memory_runtime import MemoryAgent
+
+        if not 0 <= int(index) < self.num_agents:
+            raise BundleError(f"agent index {index} outside 0..{self.num_agents - 1}")
+        if self.belief is None:
+            return MemoryAgent(self.params)
+        return BeliefAgent(self.belief, self.params, index)
+
+    def read(self, name: str) -> bytes:
+        files = self.meta["files"]
+        if name not in files:
+            raise BundleError(f"{self.root / 'bundle.json'}: {_shown(name)} is not in the "
+                              "bundle's verified file list")
+        data = _read_member(member_path(self.root, name), name)
+        if hashlib.sha256(data).hexdigest() != files[name]:
+            raise BundleError(f"{self.root}: {name} does not match its hash in bundle.json")
+        return data
+
+    @classmethod
+    def load(cls, path, verify: bool = True) -> PolicyBundle:
+        root = Path(path)
+        meta_path = root / "bundle.json"
+        if not meta_path.is_file():
+            raise BundleError(f"{root}: not a bundle (no bundle.json)")
+        member_path(root, "bundle.json")
+        meta = _read_meta(meta_path)
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise BundleError(f"{meta_path}: not an {FORMAT} file")
+        if meta.get("version") != VERSION:
+            raise BundleError(f"{meta_path}: bundle version {_shown(meta.get('version'))}, "
+                              f"this runtime reads version {VERSION}")
+        if verify and meta.get("hash") != bundle_hash(meta):
+            raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
+        files = _file_list(meta_path, meta)
+        if meta.get("algorithm") not in ALGORITHMS:
+            raise BundleError(f"{meta_path}: algorithm must be one of {', '.join(ALGORITHMS)}, "
+                              f"got {_shown(meta.get('algorithm'))}")
+        if meta.get("model") != MODEL or MODEL not in files:
+            raise BundleError(f"{meta_path}: model must be {MODEL}, a file of the bundle")
+        _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
+        d = _whole(meta_path, meta, "obs_dim", 1, 1 << 16)
+        a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
+        h = _whole(meta_path, meta, "hidden", 1, 1 << 16)
+        f = _whole(meta_path, meta, "feature_dim", 1, 1 << 20)
+        if meta["algorithm"] == "recurrent" and f != d:
+            raise BundleError(f"{meta_path}: a recurrent policy reads the observation "
+                              "(feature_dim must equal obs_dim)")
+        if verify:
+            verify_files(root, meta)
+        weights_path = root / "weights.npz"
+        data = _read_member(member_path(root, "weights.npz"), "weights.npz")
+        if verify and hashlib.sha256(data).hexdigest() != files["weights.npz"]:
+            raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
+        try:
+            tree = _unflatten(_read_weights(weights_path, data))
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
+        if not isinstance(tree.get("policy"), dict):
+            raise BundleError(f"{weights_path}: missing the policy's arrays")
+        check_gru(tree["policy"], f, a, h, str(weights_path))
+        belief = None
+        if meta["algorithm"] == "belief-input":
+            belief = check_belief(tree.get("belief"), f, str(weights_path))
+        return cls(root, meta, tree["policy"], belief)

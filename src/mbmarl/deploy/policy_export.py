@@ -1,0 +1,85 @@
+"""``mbmarl export onnx RUN --algorithm recurrent|belief-input``: one seed's searcher with
+memory as a policy bundle (:mod:`mbmarl.deploy.policy_bundle` describes the files)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import onnx
+
+from mbmarl import __version__
+from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
+from mbmarl.artifacts.treeio import flatten
+from mbmarl.deploy.onnx_graphs import OPSET, recurrent_model
+from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL, VERSION
+from mbmarl.deploy.runtime import bundle_hash, sha256_file
+from mbmarl.support.errors import MbmarlError
+
+
+def memory_algorithms(cfg) -> list[str]:
+    """The searchers with memory a run trained, in the registry's order."""
+    return [a.name for a in cfg.chosen() if a.name in ALGORITHMS]
+
+
+def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
+                         overwrite: bool = False) -> dict:
+    from mbmarl.algos.belief_input import encoder_constants, feature_dim
+    from mbmarl.algos.registry import BELIEF_INPUT, get
+    from mbmarl.envs.registry import make_env
+    from mbmarl.pipeline.folder import RunFolder
+
+    check_folder_out(out, overwrite, kind=FORMAT)  # before any work
+    folder = RunFolder(run)
+    cfg, spec = folder.read_config()
+    if algorithm not in memory_algorithms(cfg):
+        raise MbmarlError(f"{run}: the run did not train {algorithm!r} (algorithms "
+                          f"{[a.name for a in cfg.chosen()]})")
+    seed = cfg.seed_list[0] if seed is None else int(seed)
+    if seed not in cfg.seed_list:
+        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
+    if not folder.params(seed).is_file():
+        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+    params = jax.device_get(folder.load_params(seed, [algorithm])[algorithm])
+    if not params:
+        raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")
+    env = make_env(spec)
+    features = int(np.shape(params["scale"])[0])
+    arrays = flatten("policy", params, {})
+    if algorithm == BELIEF_INPUT:
+        consts = encoder_constants(env, cfg.section(get(algorithm)))
+        if feature_dim(consts) != features:
+            raise MbmarlError(f"{run}: the policy reads {features} features, its belief "
+                              f"gives {feature_dim(consts)} (trained by another version?)")
+        flatten("belief", consts, arrays)
+    model = recurrent_model(params, algorithm.replace("-", "_"))
+    with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
+        onnx.save(model, tmp / MODEL)
+        np.savez(tmp / "weights.npz", **{k: np.asarray(v, np.float32) for k, v in arrays.items()})
+        files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
+                 if p.suffix in (".onnx", ".npz")}
+        meta = {
+            "format": FORMAT,
+            "version": VERSION,
+            "mbmarl_version": __version__,
+            "algorithm": algorithm,
+            "source_run": str(Path(run).resolve()),
+            "source_seed": seed,
+            "source_config_sha256": sha256_file(Path(run) / "config.json"),
+            "env_spec": spec.to_dict(),
+            "num_agents": int(env.num_agents),
+            "obs_dim": int(env.obs_dim),
+            "num_actions": int(env.num_actions),
+            "hidden": int(np.shape(params["gru"]["u"])[0]),
+            "feature_dim": features,
+            "trained_comm_loss": float(cfg.comm.loss),
+            "state": "each agent's own observation (position in the box's frame, reading); "
+                     "belief-input also fuses the states the others send",
+            "onnx_opset": OPSET,
+            "model": MODEL,
+            "files": files,
+        }
+        meta["hash"] = bundle_hash(meta)
+        write_json(tmp / "bundle.json", meta)
+    return meta
