@@ -119,3 +119,14 @@ def test_impossible_settings_are_one_line():
         RecurrentConfig(gae_lambda=1.5).validate()
     with pytest.raises(MbmarlError, match="reward_scale"):
         RecurrentConfig(reward_scale=0.0).validate()
+
+
+def test_the_search_reward_is_the_time_to_the_source():
+    from mbmarl.algos.recurrent import FOUND, STEP_COST, search_reward
+
+    s = loop.Step(obs=None, actions=None, rewards=jnp.asarray([5.0, -5.0, 0.0]), next_obs=None,
+                  info={"reached": jnp.asarray([True, False, False])},
+                  active=jnp.asarray([True, True, False]))
+    np.testing.assert_allclose(search_reward(s), [FOUND - STEP_COST, -STEP_COST, 0.0])
+    with pytest.raises(MbmarlError, match="reward"):
+        RecurrentConfig(reward="gradient").validate()

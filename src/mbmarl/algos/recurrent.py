@@ -34,6 +34,14 @@ from mbmarl.core.nets import init_mlp
 from mbmarl.core.rollout import Controller
 from mbmarl.support.errors import require
 
+REWARDS = ("env", "search")
+FOUND, STEP_COST = 100.0, 1.0  # the "search" reward
+
+
+def search_reward(s: loop.Step):
+    """+FOUND on the step an agent reaches the source, -STEP_COST for every step it is active."""
+    return FOUND * s.info["reached"].astype(jnp.float32) - STEP_COST * s.active
+
 
 @dataclass(frozen=True)
 class RecurrentConfig:
@@ -49,6 +57,10 @@ class RecurrentConfig:
     # rewards are multiplied by this before the returns: the plume pays +-5 a step and -100 at a
     # wall, and value targets in the thousands swamp the clipped gradient
     reward_scale: float = 0.001  # chosen on tuning seed 390 (1, 0.01, 0.001), see PLAN.md
+    # what the policy is trained to maximize: "env", the environment's reward (the paper's:
+    # +-5 as the reading rises or not, which pays gradient following); "search", +100 on
+    # reaching the source and -1 a step, the time to the source that evaluation judges
+    reward: str = "env"
 
     def validate(self):
         checks = {
@@ -62,6 +74,7 @@ class RecurrentConfig:
             "entropy_coef": self.entropy_coef >= 0,
             "max_grad_norm": self.max_grad_norm >= 0,
             "reward_scale": self.reward_scale > 0,
+            "reward": self.reward in REWARDS,
         }
         require(checks, "recurrent", obj=self)
         from mbmarl.settings.limits import check_memory
@@ -227,7 +240,8 @@ def make_recurrent(env, env_params, cfg: RecurrentConfig | None = None,
 
         def learn(key, carry, ep, s: loop.Step):
             es, h, a, x, prev, logp, value = ep
-            return carry, (es, h, a), (x, prev, s.actions, logp, value, s.rewards, s.active)
+            r = search_reward(s) if cfg.reward == "search" else s.rewards
+            return carry, (es, h, a), (x, prev, s.actions, logp, value, r, s.active)
 
         return loop.Hooks(begin=begin, act=act, learn=learn, end=end)
 
