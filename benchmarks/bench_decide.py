@@ -8,7 +8,10 @@ planned on the 8 most probable (the default) or on all 125, on a belief
 of 3 field spacings (the default) and at full resolution (1 spacing; Manhattan distance
 there, since the table of moves to every cell would not fit).
 
-Each controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
+The searchers with memory (``recurrent``, ``belief-input``) are timed in their numpy runtimes,
+one agent at a time, as a robot runs them (networks of the default sizes).
+
+Each other controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
 observations from reset (after a warm-up call); the number is wall time per call over the
 agent count. On a robot each agent decides alone, so per agent is the figure that matters.
 
@@ -34,6 +37,43 @@ def _time(ctl, obs, calls: int) -> float:
         a, cs = act(jax.random.PRNGKey(i), cs, obs)
     jax.block_until_ready(a)
     return (time.perf_counter() - t0) / calls
+
+
+def memory_rows(env, calls: int) -> list[dict]:
+    """The searchers with memory in their numpy runtimes (what a robot runs), networks of the
+    default sizes: one agent's decision at a new random place of the field each call, alone
+    and, for belief-input, with the others' readings at new places arriving (all of them)."""
+    import numpy as np
+
+    from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, feature_dim
+    from mbmarl.algos.recurrent import RecurrentConfig, init_net
+    from mbmarl.deploy.belief_runtime import BeliefAgent
+    from mbmarl.deploy.memory_runtime import MemoryAgent
+
+    p = env.default_params()
+    states = np.concatenate([np.asarray(p.points), np.asarray(p.conc)[:, None]], 1)
+    rng = np.random.default_rng(0)
+    n, a, hid = env.num_agents, env.num_actions, RecurrentConfig().hidden
+    consts = encoder_constants(env, BeliefInputConfig())
+    np_tree = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
+    rec = np_tree(init_net(jax.random.PRNGKey(0), env.obs_dim, a, hid))
+    bel = np_tree(init_net(jax.random.PRNGKey(1), feature_dim(consts), a, hid))
+    rows = []
+    for name, make, senders in (("recurrent", lambda: MemoryAgent(rec), 0),
+                                ("belief-input, alone", lambda: BeliefAgent(consts, bel), 0),
+                                (f"belief-input, {n - 1} readings arriving",
+                                 lambda: BeliefAgent(consts, bel), n - 1)):
+        agent = make()
+        agent.start(states[0])
+        idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)
+        t0 = time.perf_counter()
+        for row in idx:
+            for j, k in enumerate(row[1:], start=1):
+                agent.receive(j, states[k])
+            agent.decide(states[row[0]])
+        rows.append({"controller": f"{name} (numpy runtime, hidden {hid})", "agents": 1,
+                     "per_agent_decision_us": 1e6 * (time.perf_counter() - t0) / calls})
+    return rows
 
 
 def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
@@ -72,7 +112,7 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
             tree = jax.tree_util.tree_map(lambda x: x[0], trees)
             ctls[f"{name} (run {run})"] = factory(tree)
         obs_run, _ = renv.reset(jax.random.PRNGKey(0), renv.default_params())
-    rows = []
+    rows = memory_rows(env, calls)
     for name, ctl in ctls.items():
         o = obs_run if "(run " in name else obs
         per_call = _time(ctl, o, calls)
