@@ -100,6 +100,10 @@ def test_the_report_writes_from_cells(tmp_path):
                 else:
                     results[c.key] = {"algorithms": {a: _row(0.2 + 0.05 * c.seed, 600)
                                                      for a in (INFOTAXIS, GRADIENT)}}
+    some = next(iter(results.values()))  # a cell evaluated greedy only (epsilon 0)
+    for rows in some.get("worlds", some.get("algorithms", {})).values():
+        for row in (rows.values() if "agent_success_rate" not in rows else [rows]):
+            row["explore"] = None
     summary = st.write_report(plan, results, SCALES["smoke"], tmp_path)
     text = (tmp_path / "report.md").read_text()
     assert "## held-out worlds" in text and "MBMARL (default field)" in text

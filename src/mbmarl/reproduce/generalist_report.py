@@ -57,13 +57,18 @@ def rows(experiments: dict, results: dict) -> dict:
     return out
 
 
+def _proto(row: dict, explore: bool) -> dict:
+    """A protocol row's greedy numbers, or its epsilon ones (empty where none were run)."""
+    return (row.get("explore") or {}) if explore else row
+
+
 def per_seed(table: dict, controller: str, group: str, metric: str, explore: bool) -> dict:
     """``{seed: the metric averaged over the group's worlds}`` (seeds with every world)."""
     worlds = {w for seeds in table.values() for by in seeds.values() for w in by
               if GROUPS[group](w)}
     out = {}
     for seed, by in table.get(controller, {}).items():
-        got = [(by[w]["explore"] if explore else by[w]).get(metric) for w in worlds if w in by]
+        got = [_proto(by[w], explore).get(metric) for w in worlds if w in by]
         if len(got) == len(worlds) and got and None not in got:
             out[seed] = float(np.mean(got))
     return out
@@ -93,7 +98,7 @@ def summarize(experiments: dict, results: dict) -> dict:
             f = _f_of_t(table, c, g)
             if f:
                 s["survival"].setdefault(g, {})[c] = f
-    s["worlds"] = {c: {w: {p: (row["explore"] if e else row).get("agent_success_rate")
+    s["worlds"] = {c: {w: {p: _proto(row, e).get("agent_success_rate")
                            for p, e in PROTOCOLS}
                        for w, row in _pooled_worlds(table, c).items()} for c in CONTROLLERS}
     return s, table
@@ -107,9 +112,9 @@ def _pooled_worlds(table, controller) -> dict:
             by_world.setdefault(w, []).append(row)
     out = {}
     for w, rs in sorted(by_world.items()):
+        eps = [_proto(r, True).get("agent_success_rate") for r in rs]
         out[w] = {"agent_success_rate": float(np.mean([r["agent_success_rate"] for r in rs])),
-                  "explore": {"agent_success_rate": float(np.mean(
-                      [r["explore"]["agent_success_rate"] for r in rs]))}}
+                  "explore": {"agent_success_rate": None if None in eps else float(np.mean(eps))}}
     return out
 
 
@@ -300,7 +305,8 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     for c in CONTROLLERS:
         got = s["worlds"][c]
         lines.append(f"| {c} | " + " | ".join(
-            f"{got[w]['greedy']:.2f} / {got[w]['epsilon']:.2f}" if w in got else "-"
+            " / ".join("-" if got[w][p] is None else f"{got[w][p]:.2f}" for p, _ in PROTOCOLS)
+            if w in got else "-"
             for w in worlds) + " |")
     for g in s["survival"]:
         lines += ["", f"## f(t), {g} worlds", "", f"![f(t)]({figs[f'survival-{g}']})"]
