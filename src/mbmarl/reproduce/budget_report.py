@@ -16,7 +16,7 @@ import numpy as np
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import seed_stat
+from mbmarl.reproduce.report import fmt_ci, fmt_p, pair_by_seed, seed_stat
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
            ("first_censored_steps", "steps (failures at limit)"))
@@ -96,11 +96,6 @@ def _per_seed(s, algo, budget, proto, metric="agent_success_rate", where="contro
     return dict(zip(st["seeds"], st[proto][metric]["per_seed"], strict=True))
 
 
-def _pair(a: dict, b: dict, what: str) -> dict:
-    """The paired test over the seeds both sides have (a report on finished cells only may
-    have more seeds on one side)."""
-    seeds = sorted(set(a) & set(b))
-    return {**stats.paired([a[k] for k in seeds], [b[k] for k in seeds], what), "seeds": seeds}
 
 
 def _trend(levels, per_level: list[dict], what: str) -> dict:
@@ -121,14 +116,14 @@ def hypotheses(s: dict) -> list[dict]:
                                ("A4", GRADIENT)):
                 b = _per_seed(s, other, None, proto)
                 if b is not None:
-                    fam_a.append({"id": hid, "protocol": proto, **_pair(
+                    fam_a.append({"id": hid, "protocol": proto, **pair_by_seed(
                         _per_seed(s, MBMARL, top, proto), b,
                         f"MBMARL at {top} episodes vs {other}")})
             maac = s["controllers"].get(MAAC, {})
             shared = sorted(set(budgets) & {k for k in maac if isinstance(k, int)})
             if shared:
                 at = shared[-1]
-                fam_a.append({"id": "A5", "protocol": proto, **_pair(
+                fam_a.append({"id": "A5", "protocol": proto, **pair_by_seed(
                     _per_seed(s, MBMARL, at, proto), _per_seed(s, MAAC, at, proto),
                     f"MBMARL vs MAAC, both at {at} episodes")})
             if len(budgets) >= 2:
@@ -152,16 +147,8 @@ def hypotheses(s: dict) -> list[dict]:
     return out
 
 
-def _fmt(st) -> str:
-    if not st or st.get("mean") is None:
-        return "-"
-    if st.get("ci95") is None:  # one seed: no CI
-        return f"{st['mean']:.3f} (n {st['n']})"
-    return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
 
 
-def _p(x) -> str:
-    return "-" if x is None else f"{x:.2g}"
 
 
 def _band(ax, label, table, stat):
@@ -271,8 +258,8 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         am = "-" if h["a_mean"] is None else f"{h['a_mean']:.3g}"
         bm = "-" if h["b_mean"] is None else f"{h['b_mean']:.3g}"
         lines.append(f"| {h['id']} | {h['protocol']} | {h['comparison']} | {h['test']} | {am} | "
-                     f"{bm} | {wl} | {_p(h['p'])} | {_p(h.get('p_wilcoxon'))} | "
-                     f"{_p(h['p_holm'])} | {h['verdict']} |")
+                     f"{bm} | {wl} | {fmt_p(h['p'])} | {fmt_p(h.get('p_wilcoxon'))} | "
+                     f"{fmt_p(h['p_holm'])} | {h['verdict']} |")
     lines += ["", "A trend's A is the mean per-seed slope of per-agent success per decade of "
               "episodes (B: 0). A verdict 'reproduced' reads: A above B; 'not reproduced': A "
               "below B.", "", f"![budget]({figs['budget']})", ""]
@@ -282,17 +269,17 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
               "| --- | --- | " + " | ".join("---" for _ in head) + " | --- |"]
     for algo, table in s["controllers"].items():
         for ep, st in table.items():
-            cells = [_fmt(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
+            cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
             label = "(no online training)" if ep == "any" else str(ep)
             lines.append(f"| {algo} | {label} | " + " | ".join(cells) +
-                         f" | {_fmt(st['final_avg_reward'])} |")
+                         f" | {fmt_ci(st['final_avg_reward'])} |")
     if s["collection"]:
         lines += ["", "## Per controller and collection budget (fixed BCQ updates)", "",
                   "| controller | collection episodes | " + " | ".join(head) + " |",
                   "| --- | --- | " + " | ".join("---" for _ in head) + " |"]
         for algo, table in s["collection"].items():
             for ep, st in table.items():
-                cells = [_fmt(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
+                cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
                 lines.append(f"| {algo} | {ep} | " + " | ".join(cells) + " |")
     if "survival" in figs:
         lines += ["", "## f(t) at the largest budget", "", f"![f(t)]({figs['survival']})"]
@@ -302,4 +289,4 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     tmp.replace(out / "report.md")
     return {"out": str(out), "cells": len(results),
             "answers": [f"{h['id']} ({h['protocol']}) {h['comparison']}: {h['verdict']} "
-                        f"(Holm p {_p(h['p_holm'])})" for h in hyp]}
+                        f"(Holm p {fmt_p(h['p_holm'])})" for h in hyp]}

@@ -13,9 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
-from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import seed_stat
+from mbmarl.reproduce.report import fmt_ci, fmt_p, pair_by_seed, seed_stat, survival_stats
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
            ("first_censored_steps", "steps (failures at limit)"))
@@ -76,15 +75,12 @@ def per_seed(table: dict, controller: str, group: str, metric: str, explore: boo
 
 def _f_of_t(table: dict, controller: str, group: str):
     """f(t) per seed averaged over the group's worlds (greedy); mean and 95 % CI over seeds."""
-    curves = []
+    per = []
     for by in table.get(controller, {}).values():
         got = [by[w]["survival"] for w in by if GROUPS[group](w) and by[w].get("survival")]
         if got:
-            curves.append(np.mean(np.asarray(got, float), axis=0))
-    if not curves:
-        return None
-    m, h = mean_ci(np.asarray(curves), axis=0)
-    return {"mean": [float(v) for v in m], "ci95": [float(v) for v in np.nan_to_num(h)]}
+            per.append({"survival": np.mean(np.asarray(got, float), axis=0).tolist()})
+    return survival_stats(per) if per else None
 
 
 def summarize(experiments: dict, results: dict) -> dict:
@@ -118,9 +114,6 @@ def _pooled_worlds(table, controller) -> dict:
     return out
 
 
-def _pair(a: dict, b: dict, what: str) -> dict:
-    seeds = sorted(set(a) & set(b))
-    return {**stats.paired([a[k] for k in seeds], [b[k] for k in seeds], what), "seeds": seeds}
 
 
 def hypotheses(table: dict) -> list[dict]:
@@ -136,20 +129,20 @@ def hypotheses(table: dict) -> list[dict]:
                 return per_seed(table, c, group, "first_censored_steps", e)
 
             for c in LEARNED:
-                out.append({"id": "vs-gradient", "protocol": proto, "controller": c, **_pair(
+                out.append({"id": "vs-gradient", "protocol": proto, "controller": c, **pair_by_seed(
                     succ(c), succ(GRADIENT), f"{c} vs gradient ascent, per-agent success "
                     "(H: higher)")})
-                out.append({"id": "vs-infotaxis", "protocol": proto, "controller": c, **_pair(
-                    succ(c), succ(INFOTAXIS), f"{c} vs infotaxis, per-agent success (H: not "
-                    "lower)")})
+                out.append({"id": "vs-infotaxis", "protocol": proto, "controller": c,
+                            **pair_by_seed(succ(c), succ(INFOTAXIS), f"{c} vs infotaxis, "
+                                           "per-agent success (H: not lower)")})
                 out.append({"id": "steps-vs-infotaxis", "protocol": proto, "controller": c,
-                            **_pair(steps(INFOTAXIS), steps(c), f"infotaxis's steps vs "
+                            **pair_by_seed(steps(INFOTAXIS), steps(c), f"infotaxis's steps vs "
                                     f"{c}'s, failures at the limit (H: {c} lower)")})
         return out
 
     def transfer(group):
         return [{"id": "family-vs-default", "protocol": proto, "controller": MB_FAMILY,
-                 **_pair(per_seed(table, MB_FAMILY, group, "agent_success_rate", e),
+                 **pair_by_seed(per_seed(table, MB_FAMILY, group, "agent_success_rate", e),
                          per_seed(table, MB_DEFAULT, group, "agent_success_rate", e),
                          "MBMARL trained on the family vs on the default field, per-agent "
                          "success (H: higher)")} for proto, e in PROTOCOLS]
@@ -193,16 +186,8 @@ def targets(s: dict) -> dict:
     return out
 
 
-def _fmt(st) -> str:
-    if not st or st.get("mean") is None:
-        return "-"
-    if st.get("ci95") is None:
-        return f"{st['mean']:.3f} (n {st['n']})"
-    return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
 
 
-def _p(x) -> str:
-    return "-" if x is None else f"{x:.2g}"
 
 
 def _figures(s: dict, limit: int, out) -> dict:
@@ -277,7 +262,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
                   "| --- | " + " | ".join("---" for _ in head) + " |"]
         for c in CONTROLLERS:
             st = s["controllers"][c][g]
-            lines.append(f"| {c} | " + " | ".join(_fmt(st[p][m]) for p, _ in PROTOCOLS
+            lines.append(f"| {c} | " + " | ".join(fmt_ci(st[p][m]) for p, _ in PROTOCOLS
                                                   for m, _ in METRICS) + " |")
         lines.append("")
     lines += [f"![success]({figs['success']})", "", "## Planned comparisons", "",
@@ -287,8 +272,8 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         am = "-" if h["a_mean"] is None else f"{h['a_mean']:.3g}"
         bm = "-" if h["b_mean"] is None else f"{h['b_mean']:.3g}"
         lines.append(f"| {h['family']} | {h['protocol']} | {h['comparison']} | {am} | {bm} | "
-                     f"{h['wins']}/{h['losses']} | {_p(h['p'])} | {_p(h.get('p_wilcoxon'))} | "
-                     f"{_p(h['p_holm'])} | {h['verdict']} |")
+                     f"{h['wins']}/{h['losses']} | {fmt_p(h['p'])} | "
+                     f"{fmt_p(h.get('p_wilcoxon'))} | {fmt_p(h['p_holm'])} | {h['verdict']} |")
     lines += ["", "'reproduced': A above B at Holm p < 0.05; 'not reproduced': A below B. For "
               "the steps rows A is infotaxis's, so 'reproduced' reads: the learner is faster.",
               "", "## The issue's targets (held-out fields, greedy)", "",
@@ -315,4 +300,4 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     tmp.replace(out / "report.md")
     return {"out": str(out), "cells": len(results),
             "answers": [f"{h['family']} ({h['protocol']}) {h['comparison']}: {h['verdict']} "
-                        f"(Holm p {_p(h['p_holm'])})" for h in hyp]}
+                        f"(Holm p {fmt_p(h['p_holm'])})" for h in hyp]}

@@ -327,6 +327,26 @@ def _compared(p: dict) -> str:
             f"p={p['p']:.2g}{holm})")
 
 
+def fmt_ci(st) -> str:
+    """``mean ± CI (n N)`` to three decimals (the studies' tables of success rates)."""
+    if not st or st.get("mean") is None:
+        return "-"
+    if st.get("ci95") is None:  # one seed: no CI
+        return f"{st['mean']:.3f} (n {st['n']})"
+    return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
+
+
+def fmt_p(x) -> str:
+    return "-" if x is None else f"{x:.2g}"
+
+
+def pair_by_seed(a: dict, b: dict, what: str) -> dict:
+    """The paired test over the seeds both ``{seed: value}`` sides have (a report on finished
+    cells only may have more seeds on one side)."""
+    seeds = sorted(set(a) & set(b))
+    return {**stats.paired([a[k] for k in seeds], [b[k] for k in seeds], what), "seeds": seeds}
+
+
 def fmt_stat(st) -> str:
     if not st or st.get("mean") is None:
         return "-"
