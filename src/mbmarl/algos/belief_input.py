@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -60,6 +61,7 @@ EXTRA = 4  # features after the image: height of the belief, entropy, reading, o
 
 @dataclass(frozen=True)
 class BeliefInputConfig(RecurrentConfig):
+    section: ClassVar[str] = registry.BELIEF_INPUT
     hypotheses: int = 27  # K plume hypotheses (infotaxis's default prior box)
     belief_spacing: float = 10.0  # metres between candidate source cells
     view_spacing: float = 20.0  # metres: a bin of the egocentric image

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +45,7 @@ def search_reward(s: loop.Step):
 
 @dataclass(frozen=True)
 class RecurrentConfig:
+    section: ClassVar[str] = registry.RECURRENT  # what its errors name
     hidden: int = 64  # the input layer and the GRU state
     lr: float = 1e-3  # the paper's learning rate for its networks; 3e-4 learned too slowly here
     gamma: float = 0.99
@@ -76,10 +77,10 @@ class RecurrentConfig:
             "reward_scale": self.reward_scale > 0,
             "reward": self.reward in REWARDS,
         }
-        require(checks, "recurrent", obj=self)
+        require(checks, self.section, obj=self)
         from mbmarl.settings.limits import check_memory
 
-        check_memory(self.memory_bytes(), "the recurrent policy (hidden)")
+        check_memory(self.memory_bytes(), f"{self.section} (hidden)")
 
     def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=1000, **_) -> float:
         """The network (with Adam states) and an episode's activations, kept for the update."""
