@@ -77,6 +77,11 @@ def test_the_report_rules_known_numbers():
     assert hyp["I", "vs-gradient", BELIEF_INPUT, "epsilon"]["n"] == [10, 10]  # plume-b alone
     g = [h for h in hyp.values() if h["family"] == "G"]
     assert all(h["p_holm"] is None or h["p_holm"] >= h["p"] for h in g)
+    # no infotaxis cells (a partial report): nothing is met, nothing decided
+    partial = {**table, INFOTAXIS: {}}
+    rows = {(h["family"], h["id"], h["controller"], h["protocol"]): h
+            for h in gr.hypotheses(partial)}
+    assert rows["G", "vs-infotaxis", BELIEF_INPUT, "greedy"]["verdict"] == "inconclusive"
     held = gr.per_seed(table, BELIEF_INPUT, "held-out", "agent_success_rate", False)
     assert len(held) == 10 and all(0.55 < v < 0.65 for v in held.values())
 

@@ -61,10 +61,15 @@ def _proto(row: dict, explore: bool) -> dict:
     return (row.get("explore") or {}) if explore else row
 
 
+def _group_worlds(table: dict, group: str) -> set:
+    """Every world of the group that any finished cell reports."""
+    return {w for seeds in table.values() for by in seeds.values() for w in by
+            if GROUPS[group](w)}
+
+
 def per_seed(table: dict, controller: str, group: str, metric: str, explore: bool) -> dict:
     """``{seed: the metric averaged over the group's worlds}`` (seeds with every world)."""
-    worlds = {w for seeds in table.values() for by in seeds.values() for w in by
-              if GROUPS[group](w)}
+    worlds = _group_worlds(table, group)
     out = {}
     for seed, by in table.get(controller, {}).items():
         got = [_proto(by[w], explore).get(metric) for w in worlds if w in by]
@@ -75,10 +80,11 @@ def per_seed(table: dict, controller: str, group: str, metric: str, explore: boo
 
 def _f_of_t(table: dict, controller: str, group: str):
     """f(t) per seed averaged over the group's worlds (greedy); mean and 95 % CI over seeds."""
+    worlds = _group_worlds(table, group)
     per = []
     for by in table.get(controller, {}).values():
-        got = [by[w]["survival"] for w in by if GROUPS[group](w) and by[w].get("survival")]
-        if got:
+        got = [by[w].get("survival") for w in worlds if w in by]
+        if worlds and len(got) == len(worlds) and all(got):  # as per_seed: every world
             per.append({"survival": np.mean(np.asarray(got, float), axis=0).tolist()})
     return survival_stats(per) if per else None
 
@@ -151,10 +157,11 @@ def hypotheses(table: dict) -> list[dict]:
     for fam, rows_ in (("G", family("held-out")), ("H", transfer("held-out")),
                        ("I", family("other") + transfer("other"))):
         for r in stats.rule_family(rows_):
-            if r["id"] == "vs-infotaxis":  # "not lower": met unless infotaxis is shown higher
+            if r["id"] == "vs-infotaxis" and None not in (r["a_mean"], r["b_mean"]):
+                # "not lower": met unless infotaxis is shown higher
                 shown_lower = r["verdict"] == "not reproduced"
                 r["verdict"] = ("not met (infotaxis higher)" if shown_lower else
-                                "met" if (r["a_mean"] or 0) >= (r["b_mean"] or 0) else
+                                "met" if r["a_mean"] >= r["b_mean"] else
                                 "not shown (mean below infotaxis's)")
             out.append({"family": fam, **r})
     return out
