@@ -102,6 +102,11 @@ def _retamper(bundle, edit_meta=None, edit_weights=None):
     ("lattice", "whole numbers"),
     ("outside", "is not a file of this bundle"),
     ("algorithm", "algorithm must be one of"),
+    ("list", "missing the policy's arrays"),
+    ("array on the path", "malformed array names|missing the policy"),
+    ("ragged cells", "missing belief/cells"),
+    ("comm loss", "trained_comm_loss must be a number"),
+    ("huge belief", "entries"),
 ])
 def test_a_tampered_bundle_is_one_line(bundles, tmp_path, how, message):
     import shutil
@@ -126,6 +131,19 @@ def test_a_tampered_bundle_is_one_line(bundles, tmp_path, how, message):
             "../secret.npz", m["files"]["weights.npz"]))
     elif how == "algorithm":
         _retamper(b, edit_meta=lambda m: m.__setitem__("algorithm", "mbmarl"))
+    elif how == "list":
+        _retamper(b, edit_weights=lambda a: (a.clear(), a.__setitem__("0", np.zeros(1))))
+    elif how == "array on the path":
+        _retamper(b, edit_weights=lambda a: a.__setitem__("policy", np.zeros(1)))
+    elif how == "ragged cells":
+        def ragged(a):
+            del a["belief/cells"]
+            a["belief/cells/0"], a["belief/cells/1"] = np.zeros(2), np.zeros(3)
+        _retamper(b, edit_weights=ragged)
+    elif how == "comm loss":
+        _retamper(b, edit_meta=lambda m: m.__setitem__("trained_comm_loss", "half"))
+    elif how == "huge belief":
+        _retamper(b, edit_weights=lambda a: a.__setitem__("belief/log_q", np.zeros(100_000)))
     with pytest.raises(BundleError, match=message):
         PolicyBundle.load(b)
     assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
@@ -155,3 +173,39 @@ def test_cli_exports_and_simulates_and_refuses(run_folder, tmp_path, capsys):
     assert cli.main(["deploy", "simulate", str(out), "--epsilon", "0.1"]) == 2
     with pytest.raises(MbmarlError, match="did not train"):
         export_policy_bundle(root, tmp_path / "c", "mbmarl")
+
+
+def test_a_bad_model_and_odd_files_are_one_line(bundles, tmp_path):
+    import os
+    import shutil
+
+    b = tmp_path / "b"
+    shutil.copytree(bundles / RECURRENT, b)
+    (b / "policy.onnx").write_bytes(b"not onnx")
+    _retamper(b, edit_meta=lambda m: m["files"].__setitem__("policy.onnx",
+                                                            sha256_file(b / "policy.onnx")))
+    assert cli.main(["deploy", "simulate", str(b), "--missions", "1",
+                     "--backend", "onnxruntime"]) == 2
+    fifo = tmp_path / "fifo"
+    fifo.mkdir()
+    os.mkfifo(fifo / "bundle.json")  # would block a reader that does not check
+    assert cli.main(["deploy", "simulate", str(fifo), "--missions", "1"]) == 2
+
+
+def test_a_belief_bundle_flown_elsewhere_rebuilds_its_belief_for_that_box(
+        run_folder, bundles, small_field, tmp_path):
+    """On a field of another box and step, the simulator's belief is the one the compiled
+    evaluation builds there: the same missions."""
+    from mbmarl.deploy.simulate import policy_env
+    from mbmarl.fields.io import save_field
+
+    _, _, _, params = run_folder
+    path = save_field(small_field, tmp_path / "small.npz")
+    pb = PolicyBundle.load(bundles / BELIEF_INPUT)
+    env = policy_env(pb, path)
+    assert env.field.extent[0] == 20.0 and pb.belief["cells"].max() <= 20.0
+    ctl = controller(params[BELIEF_INPUT], belief_encoder(env, BeliefInputConfig()), 0.5)
+    r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 2, STEPS)
+    m = fly_policy(pb, env, 2, 0.5, seed=0)
+    np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+    np.testing.assert_array_equal(m.success, np.asarray(r.success))

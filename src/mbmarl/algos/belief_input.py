@@ -56,6 +56,7 @@ from mbmarl.support.errors import MbmarlError, require
 
 READING_FLOOR = 1e-5  # relative to the field's maximum: the reading feature's 0
 MAX_LATTICE = 4_000_000  # places marked per agent
+MAX_BELIEF = 2_000_000  # hypotheses x cells per agent (infotaxis's limit)
 EXTRA = 4  # features after the image: height of the belief, entropy, reading, own height
 
 
@@ -101,6 +102,11 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     model = pb.plume_arrays(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(),
                                                       int(cfg.hypotheses)),
                             cfg.sigma, cfg.outlier, 1)
+    k, c = int(cfg.hypotheses), cells.shape[1]
+    if k * c > MAX_BELIEF:
+        raise MbmarlError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
+                          f"cells at spacing {cfg.belief_spacing:g} is too large (limit "
+                          f"{MAX_BELIEF:,}); raise belief_spacing or lower hypotheses")
     lattice = np.round(ext / step).astype(np.int64) + 1
     if int(np.prod(lattice)) > MAX_LATTICE:
         raise MbmarlError(f"{registry.BELIEF_INPUT}: {int(np.prod(lattice)):,} places of "
@@ -114,6 +120,15 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
         "view_spacing": f32(cfg.view_spacing), "detect2": f32(float(env.detection_range) ** 2),
         "height": f32(ext[2] if ext[2] > 0 else 1.0),
     }
+
+
+BELIEF_SETTINGS = ("hypotheses", "belief_spacing", "view_spacing", "view_bins", "sigma",
+                   "outlier")  # what builds the constants for a box (a bundle records them)
+
+
+def belief_settings(cfg: BeliefInputConfig | None) -> dict:
+    cfg = cfg or BeliefInputConfig()
+    return {k: getattr(cfg, k) for k in BELIEF_SETTINGS}
 
 
 def feature_dim(consts: dict) -> int:

@@ -5,6 +5,8 @@ the same operations in float32) and feeds the policy's GRU (:mod:`mbmarl.deploy.
 memory_runtime`)::
 
     agent = BeliefAgent(constants, params, index=i)
+    for sender, state in launch_messages:    # the others' launch states, as they arrive
+        agent.receive(sender, state)
     action = agent.start(own_state)          # a new mission: a flat belief, empty memory
     while not done:
         ...move by `action`, read the sensor -> own_state...
@@ -12,8 +14,10 @@ memory_runtime`)::
             agent.receive(sender, state)
         action = agent.decide(own_state)
 
-A state is the agent's observation: position in the box's frame and the reading. A message
-that does not arrive changes nothing; each place's reading is fused once (the first sender
+A state is the agent's observation: position in the box's frame and the reading. What was
+received since the last decision is fused at the next ``start`` or ``decide`` (so a mission's
+first decision fuses the launch states that arrived). A message that does not arrive changes
+nothing; each place's reading is fused once (the first sender
 on a place, by index, among the new ones). Imports numpy and the standard library only.
 """
 

@@ -19,6 +19,7 @@ of the shape the runtime needs and finite; anything else is one :class:`BundleEr
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
 ALGORITHMS = ("recurrent", "belief-input")  # the registry's names (tested)
 MAX_LATTICE = 4_000_000  # as the encoder's
+MAX_BELIEF = 2_000_000  # hypotheses x cells, as the encoder's (and infotaxis's)
 BELIEF_EXTRA = 4  # features after the belief image (as the encoder's, tested)
 MODEL = "policy.onnx"
 
@@ -78,12 +80,16 @@ def check_gru(params: dict, d: int, a: int, h: int, where: str) -> None:
 
 def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
     """The belief's constants, of consistent shapes and finite; the integer ones as ints."""
-    if not isinstance(consts, dict) or "cells" not in consts or "log_q" not in consts:
+    if not isinstance(consts, dict) or not all(
+            isinstance(consts.get(k), np.ndarray) for k in ("cells", "log_q")):
         raise BundleError(f"{where}: missing belief/cells or belief/log_q")
-    c = np.shape(consts["cells"])
-    k = np.shape(consts["log_q"])
+    c = consts["cells"].shape
+    k = consts["log_q"].shape
     if len(c) != 2 or c[0] != 3 or not c[1] or len(k) != 1 or not k[0]:
         raise BundleError(f"{where}: belief/cells must be [3, C] and belief/log_q [K]")
+    if k[0] * c[1] > MAX_BELIEF:
+        raise BundleError(f"{where}: a belief of {k[0]:,} x {c[1]:,} entries (limit "
+                          f"{MAX_BELIEF:,})")
     out = {}
     for name, shape in (("cells", c), ("log_q", k), ("wind", (k[0], 3)), ("decay", k),
                         ("log_tau", k), ("r_min", ()), ("sigma", ()), ("outlier", ()),
@@ -95,14 +101,14 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
             raise BundleError(f"{where}: belief/{name} must be positive")
     if not 0 <= out["outlier"] < 1:
         raise BundleError(f"{where}: belief/outlier must lie in [0, 1)")
-    for name in ("lattice", "half"):
+    for name, lo, hi in (("lattice", 1, MAX_LATTICE), ("half", 0, 1 << 10)):
         v = out[name]
-        if (v != np.round(v)).any() or (v < (1 if name == "lattice" else 0)).any():
-            raise BundleError(f"{where}: belief/{name} must hold whole numbers")
+        if (v != np.round(v)).any() or (v < lo).any() or (v > hi).any():
+            raise BundleError(f"{where}: belief/{name} must hold whole numbers in [{lo}, {hi}]")
         out[name] = v.astype(np.int64)
-    if int(np.prod(out["lattice"])) > MAX_LATTICE:
+    if math.prod(int(v) for v in out["lattice"]) > MAX_LATTICE:
         raise BundleError(f"{where}: belief/lattice marks more than {MAX_LATTICE:,} places")
-    if int((2 * out["half"] + 1).prod()) + BELIEF_EXTRA != feature_dim:
+    if math.prod(2 * int(v) + 1 for v in out["half"]) + BELIEF_EXTRA != feature_dim:
         raise BundleError(f"{where}: the belief image does not give feature_dim features")
     return out
 
@@ -165,6 +171,16 @@ class PolicyBundle:
         a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
         h = _whole(meta_path, meta, "hidden", 1, 1 << 16)
         f = _whole(meta_path, meta, "feature_dim", 1, 1 << 20)
+        p = meta.get("trained_comm_loss")
+        if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
+            raise BundleError(f"{meta_path}: trained_comm_loss must be a number in [0, 1], got "
+                              f"{_shown(p)}")
+        if meta["algorithm"] == "belief-input":
+            cfg = meta.get("belief_config")
+            if not isinstance(cfg, dict) or not all(
+                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in cfg.values()):
+                raise BundleError(f"{meta_path}: belief_config must map names to numbers")
         if meta["algorithm"] == "recurrent" and f != d:
             raise BundleError(f"{meta_path}: a recurrent policy reads the observation "
                               "(feature_dim must equal obs_dim)")
@@ -176,9 +192,9 @@ class PolicyBundle:
             raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
         try:
             tree = _unflatten(_read_weights(weights_path, data))
-        except (KeyError, IndexError, TypeError, ValueError) as exc:
+        except (AttributeError, KeyError, IndexError, TypeError, ValueError) as exc:
             raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
-        if not isinstance(tree.get("policy"), dict):
+        if not isinstance(tree, dict) or not isinstance(tree.get("policy"), dict):
             raise BundleError(f"{weights_path}: missing the policy's arrays")
         check_gru(tree["policy"], f, a, h, str(weights_path))
         belief = None

@@ -25,7 +25,7 @@ def memory_algorithms(cfg) -> list[str]:
 
 def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
                          overwrite: bool = False) -> dict:
-    from mbmarl.algos.belief_input import encoder_constants, feature_dim
+    from mbmarl.algos.belief_input import belief_settings, encoder_constants, feature_dim
     from mbmarl.algos.registry import BELIEF_INPUT, get
     from mbmarl.envs.registry import make_env
     from mbmarl.pipeline.folder import RunFolder
@@ -47,8 +47,11 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
     env = make_env(spec)
     features = int(np.shape(params["scale"])[0])
     arrays = flatten("policy", params, {})
+    more = {}
     if algorithm == BELIEF_INPUT:
-        consts = encoder_constants(env, cfg.section(get(algorithm)))
+        section = cfg.section(get(algorithm))
+        consts = encoder_constants(env, section)
+        more["belief_config"] = belief_settings(section)  # to rebuild it for another box
         if feature_dim(consts) != features:
             raise MbmarlError(f"{run}: the policy reads {features} features, its belief "
                               f"gives {feature_dim(consts)} (trained by another version?)")
@@ -76,6 +79,7 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
             "trained_comm_loss": float(cfg.comm.loss),
             "state": "each agent's own observation (position in the box's frame, reading); "
                      "belief-input also fuses the states the others send",
+            **more,
             "onnx_opset": OPSET,
             "model": MODEL,
             "files": files,

@@ -261,19 +261,26 @@ def load_policy_bundle(path):
 
 
 def bundle_format(path) -> str | None:
-    """The ``format`` bundle.json names (``None`` where there is none to read): which loader."""
-    import json
+    """The ``format`` bundle.json names (``None`` where there is none to read): which loader.
+    Read as the loaders read it (a plain file inside the folder, its size bounded)."""
+    from mbmarl.deploy.runtime import _read_meta, member_path
 
+    meta_path = Path(path) / "bundle.json"
     try:
-        meta = json.loads((Path(path) / "bundle.json").read_text(encoding="utf-8")[: 16 << 20])
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
+        member_path(path, "bundle.json")
+        if not meta_path.is_file():
+            return None
+        meta = _read_meta(meta_path)
+    except BundleError:
         return None
     return meta.get("format") if isinstance(meta, dict) else None
 
 
 def policy_env(pb, field=None):
     """The bundle's own environment, or the plume ``field`` (any field of the same sizes: a
-    searcher with memory is meant for plumes it was not trained on)."""
+    searcher with memory is meant for plumes it was not trained on). In another world a
+    belief-input bundle's belief is rebuilt for that world's box, step and detection range
+    from the bundle's ``belief_config``, as the compiled evaluation builds it there."""
     from mbmarl.envs.registry import env_spec, make_env
 
     spec = bundle_spec(pb)
@@ -284,6 +291,17 @@ def policy_env(pb, field=None):
                                                          pb.num_actions):
         raise MbmarlError(f"{pb.root}: the bundle's agents, observations or actions do not "
                           f"fit {spec.field or spec.env}")
+    if field is not None and pb.belief is not None:
+        from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, feature_dim
+
+        try:
+            cfg = BeliefInputConfig(**pb.meta["belief_config"])
+        except TypeError as exc:
+            raise MbmarlError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
+        pb.belief = encoder_constants(env, cfg)
+        if feature_dim(pb.belief) != int(pb.meta["feature_dim"]):
+            raise MbmarlError(f"{pb.root}: its belief_config gives other features than its "
+                              "policy reads")
     return env
 
 
@@ -312,12 +330,27 @@ def _gru_backend(pb, backend: str):
         raise MbmarlError(f"unknown backend {backend!r} (numpy or onnxruntime)")
     import onnxruntime as ort
 
-    data = pb.read(pb.meta["model"])
-    sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    name = pb.meta["model"]
+    try:
+        data = pb.read(name)
+    except BundleError as exc:
+        raise MbmarlError(str(exc)) from None
+    _no_external_data(pb, name, data)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1  # per-decision times comparable with MBMARL's
+    try:
+        sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime's errors come in several types
+        raise MbmarlError(f"{pb.root}: {name}: onnxruntime cannot load it "
+                          f"({exc.__class__.__name__})") from None
 
     def step(h, x, prev):
-        a, h, _ = sess.run(["action", "h_next", "logits"],
-                           {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
+        try:
+            a, h, _ = sess.run(["action", "h_next", "logits"],
+                               {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
+        except Exception as exc:
+            raise MbmarlError(f"{pb.root}: {name} failed ({exc.__class__.__name__}); not the "
+                              "GRU step the bundle describes") from None
         return h, a.astype(np.int64)
     return step
 
