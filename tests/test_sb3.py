@@ -15,6 +15,13 @@ from mbmarl.adapters.gymnasium import MbmarlEnv  # noqa: E402
 from mbmarl.adapters.sb3 import SB3VecEnv  # noqa: E402
 from mbmarl.support.errors import MbmarlError  # noqa: E402
 
+
+@pytest.fixture(autouse=True)
+def _sb3_logs_in_tmp(tmp_path, monkeypatch):
+    """stable-baselines3 makes a logger folder per model (``$SB3_LOGDIR``, else a new
+    ``SB3-<date>`` folder in the system's temp dir): keep it in the test's own folder."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))
+
 GRID = {"name": "grid", "max_steps": 12}  # short episodes: many ends, some cut by the limit
 
 
