@@ -89,6 +89,7 @@ def test_inactive_steps_change_neither_the_loss_nor_its_gradient(net):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow  # 200 episodes on two seeds, twice: about 20 s (make test-slow runs it)
 def test_it_learns_an_easy_grid_and_a_seed_gives_the_same_run():
     """6 x 6 grid, goal bottom-right: the average reward of the last 50 of 200 episodes is above
     that of the first 50 by more than 0.5, on both seeds (trained at once with vmap; measured
