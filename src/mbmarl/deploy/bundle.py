@@ -31,6 +31,16 @@ def _take(tree, i: int):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], tree)
 
 
+def trained_seed(run, folder, cfg, seed: int | None) -> int:
+    """The seed to export (the run's first by default), one the run has parameters of."""
+    seed = cfg.seed_list[0] if seed is None else int(seed)
+    if seed not in cfg.seed_list:
+        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
+    if not folder.params(seed).is_file():
+        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+    return seed
+
+
 def load_trained(run, seed: int | None = None):
     """``(cfg, spec, env, seed, behavior_set, selector params stacked over agents)`` of a run
     folder; a one-line error when it has no trained selectors."""
@@ -44,11 +54,7 @@ def load_trained(run, seed: int | None = None):
     if LEARNER not in [a.name for a in cfg.chosen()]:
         raise MbmarlError(f"{run}: the run did not train MBMARL selectors (algorithms "
                           f"{[a.name for a in cfg.chosen()]}); nothing to export")
-    seed = cfg.seed_list[0] if seed is None else int(seed)
-    if seed not in cfg.seed_list:
-        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
-    if not folder.params(seed).is_file():
-        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+    seed = trained_seed(run, folder, cfg, seed)
     env = make_env(spec)
     bs = load_behaviors(folder.behaviors(seed))
     check_fits(bs, env, folder.behaviors(seed))

@@ -27,15 +27,11 @@ import numpy as np
 from mbmarl.deploy.runtime import (
     MAX_AGENTS,
     BundleError,
-    _file_list,
     _read_member,
-    _read_meta,
-    _read_weights,
     _shown,
-    _unflatten,
-    bundle_hash,
     member_path,
-    verify_files,
+    read_meta_checked,
+    read_weights_checked,
 )
 
 FORMAT = "mbmarl.policy_bundle"
@@ -148,19 +144,7 @@ class PolicyBundle:
     @classmethod
     def load(cls, path, verify: bool = True) -> PolicyBundle:
         root = Path(path)
-        meta_path = root / "bundle.json"
-        if not meta_path.is_file():
-            raise BundleError(f"{root}: not a bundle (no bundle.json)")
-        member_path(root, "bundle.json")
-        meta = _read_meta(meta_path)
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise BundleError(f"{meta_path}: not an {FORMAT} file")
-        if meta.get("version") != VERSION:
-            raise BundleError(f"{meta_path}: bundle version {_shown(meta.get('version'))}, "
-                              f"this runtime reads version {VERSION}")
-        if verify and meta.get("hash") != bundle_hash(meta):
-            raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
-        files = _file_list(meta_path, meta)
+        meta_path, meta, files = read_meta_checked(root, FORMAT, VERSION, verify)
         if meta.get("algorithm") not in ALGORITHMS:
             raise BundleError(f"{meta_path}: algorithm must be one of {', '.join(ALGORITHMS)}, "
                               f"got {_shown(meta.get('algorithm'))}")
@@ -184,16 +168,8 @@ class PolicyBundle:
         if meta["algorithm"] == "recurrent" and f != d:
             raise BundleError(f"{meta_path}: a recurrent policy reads the observation "
                               "(feature_dim must equal obs_dim)")
-        if verify:
-            verify_files(root, meta)
         weights_path = root / "weights.npz"
-        data = _read_member(member_path(root, "weights.npz"), "weights.npz")
-        if verify and hashlib.sha256(data).hexdigest() != files["weights.npz"]:
-            raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
-        try:
-            tree = _unflatten(_read_weights(weights_path, data))
-        except (AttributeError, KeyError, IndexError, TypeError, ValueError) as exc:
-            raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
+        tree = read_weights_checked(root, meta, verify)
         if not isinstance(tree, dict) or not isinstance(tree.get("policy"), dict):
             raise BundleError(f"{weights_path}: missing the policy's arrays")
         check_gru(tree["policy"], f, a, h, str(weights_path))

@@ -12,6 +12,7 @@ import onnx
 from mbmarl import __version__
 from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
 from mbmarl.artifacts.treeio import flatten
+from mbmarl.deploy.bundle import trained_seed
 from mbmarl.deploy.onnx_graphs import OPSET, recurrent_model
 from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL, VERSION
 from mbmarl.deploy.runtime import bundle_hash, sha256_file
@@ -36,11 +37,7 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
     if algorithm not in memory_algorithms(cfg):
         raise MbmarlError(f"{run}: the run did not train {algorithm!r} (algorithms "
                           f"{[a.name for a in cfg.chosen()]})")
-    seed = cfg.seed_list[0] if seed is None else int(seed)
-    if seed not in cfg.seed_list:
-        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
-    if not folder.params(seed).is_file():
-        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+    seed = trained_seed(run, folder, cfg, seed)
     params = jax.device_get(folder.load_params(seed, [algorithm])[algorithm])
     if not params:
         raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")

@@ -297,32 +297,13 @@ class Bundle:
     @classmethod
     def load(cls, path, verify: bool = True) -> Bundle:
         root = Path(path)
-        meta_path = root / "bundle.json"
-        if not meta_path.is_file():
-            raise BundleError(f"{root}: not a bundle (no bundle.json)")
-        member_path(root, "bundle.json")  # not a link out of the folder
-        meta = _read_meta(meta_path)
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise BundleError(f"{meta_path}: not an {FORMAT} file")
-        if meta.get("version") != VERSION:
-            raise BundleError(f"{meta_path}: bundle version {_shown(meta.get('version'))}, "
-                              f"this runtime reads version {VERSION}")
-        if verify and meta.get("hash") != bundle_hash(meta):
-            raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
-        files = _file_list(meta_path, meta)
+        meta_path, meta, files = read_meta_checked(root, FORMAT, VERSION, verify)
         _check_numbers(meta_path, meta)
         _check_models(meta_path, meta, files)
-        if verify:
-            verify_files(root, meta)
         weights_path = root / "weights.npz"
-        data = _read_member(member_path(root, "weights.npz"), "weights.npz")
-        if verify and hashlib.sha256(data).hexdigest() != files["weights.npz"]:
-            raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
-        arrays = _read_weights(weights_path, data)
-        try:
-            weights = _unflatten(arrays)
-        except (KeyError, IndexError, TypeError, ValueError) as exc:
-            raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
+        weights = read_weights_checked(root, meta, verify)
+        if not isinstance(weights, dict):
+            raise BundleError(f"{weights_path}: not a tree of named arrays")
         missing = {"g", BCQ, "behaviors", "selectors"} - set(weights)
         if missing:
             raise BundleError(f"{weights_path}: missing {sorted(missing)}")
@@ -332,6 +313,40 @@ class Bundle:
             raise BundleError(f"{meta_path}: inconsistent with weights.npz ({exc})") from None
         bundle.verified = verify
         return bundle
+
+
+def read_meta_checked(root: Path, fmt: str, version: int, verify: bool):
+    """``(meta_path, meta, files)`` of a bundle folder of ``fmt``: a plain bundle.json inside
+    it, of that format and version, matching its hash (``verify``), with a file list of plain
+    names inside the folder."""
+    meta_path = root / "bundle.json"
+    if not meta_path.is_file():
+        raise BundleError(f"{root}: not a bundle (no bundle.json)")
+    member_path(root, "bundle.json")  # not a link out of the folder
+    meta = _read_meta(meta_path)
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise BundleError(f"{meta_path}: not an {fmt} file")
+    if meta.get("version") != version:
+        raise BundleError(f"{meta_path}: bundle version {_shown(meta.get('version'))}, this "
+                          f"runtime reads version {version}")
+    if verify and meta.get("hash") != bundle_hash(meta):
+        raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
+    return meta_path, meta, _file_list(meta_path, meta)
+
+
+def read_weights_checked(root: Path, meta: dict, verify: bool):
+    """weights.npz as a tree of arrays, every listed file verified first (``verify``)."""
+    if verify:
+        verify_files(root, meta)
+    weights_path = root / "weights.npz"
+    data = _read_member(member_path(root, "weights.npz"), "weights.npz")
+    if verify and hashlib.sha256(data).hexdigest() != meta["files"]["weights.npz"]:
+        raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
+    arrays = _read_weights(weights_path, data)
+    try:
+        return _unflatten(arrays)
+    except (AttributeError, KeyError, IndexError, TypeError, ValueError) as exc:
+        raise BundleError(f"{weights_path}: malformed array names ({exc})") from None
 
 
 def _read_meta(meta_path: Path):
