@@ -52,6 +52,7 @@ from mbmarl.algos import recurrent, registry
 from mbmarl.algos.infotaxis import InfotaxisConfig, cell_axes, fresh_records, normalize
 from mbmarl.algos.recurrent import Encoder, RecurrentConfig
 from mbmarl.algos.registry import Algorithm
+from mbmarl.core.comm import arrivals
 from mbmarl.support.errors import MbmarlError, require
 
 READING_FLOOR = 1e-5  # relative to the field's maximum: the reading feature's 0
@@ -178,7 +179,7 @@ def encoder_from(consts: dict) -> Encoder:
         logb, visited = s
         n = obs.shape[0]
         pos, y = obs[:, :3], obs[:, 3]
-        arrived = (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
+        arrived = arrivals(key, n, p)
         idx = place(pos)
         use = fresh_records(arrived, idx, visited)  # [receiver, sender]
         ll = jax.vmap(lambda x, v: pb.log_likelihood(model, x, v))(pos, y)  # [sender, K, C]

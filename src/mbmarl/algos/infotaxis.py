@@ -67,6 +67,7 @@ from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
 from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
+from mbmarl.core.comm import arrivals
 from mbmarl.core.rollout import Controller
 from mbmarl.envs.plume import land, snap
 from mbmarl.support.errors import MbmarlError, require
@@ -332,7 +333,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
     def fuse(key, s: InfoState, obs):
         n = obs.shape[0]
         pos, y = obs[:, :3], obs[:, 3]
-        arrived = (jax.random.uniform(key, (n, n)) >= p) | jnp.eye(n, dtype=bool)
+        arrived = arrivals(key, n, p)
         idx = snap(m.env_params, pos)  # [sender]
         use = fresh_records(arrived, idx, s.visited)  # [receiver, sender]
         ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [sender, K, C]

@@ -75,7 +75,6 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
     models |= {f"selector_agent_{i}.onnx": selector_model(_take(sel, i), f"selector_agent_{i}")
                for i in range(n)}
     models[f"{BCQ}.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, BCQ)
-    config = Path(run) / "config.json"
     with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
         for name, model in models.items():
             onnx.save(model, tmp / name)
@@ -83,16 +82,10 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
         for name, tree in (("behaviors", bs.q), ("g", bs.g), (BCQ, bs.bcq), ("selectors", sel)):
             flatten(name, jax.device_get(tree), arrays)
         np.savez(tmp / "weights.npz", **{k: v.astype(np.float32) for k, v in arrays.items()})
-        files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
-                 if p.suffix in (".onnx", ".npz")}
         meta = {
             "format": FORMAT,
             "version": VERSION,
-            "mbmarl_version": __version__,
-            "source_run": str(Path(run).resolve()),
-            "source_seed": seed,
-            "source_config_sha256": sha256_file(config),
-            "env_spec": spec.to_dict(),
+            **provenance(run, seed, spec),
             "num_agents": n,
             "agent_order": [f"agent_{i}" for i in range(n)],
             "selector_input": "own state first, then agents i+1, i+2, ... (mod n) as last "
@@ -110,8 +103,23 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
                 "selectors": [f"selector_agent_{i}.onnx" for i in range(n)],
                 BCQ: f"{BCQ}.onnx",
             },
-            "files": files,
         }
-        meta["hash"] = bundle_hash(meta)
-        write_json(tmp / "bundle.json", meta)
+        return seal(tmp, meta)
+
+
+def provenance(run, seed: int, spec) -> dict:
+    """What a bundle records of where it came from: the package, the run, its seed and config,
+    the environment."""
+    return {"mbmarl_version": __version__, "source_run": str(Path(run).resolve()),
+            "source_seed": seed, "source_config_sha256": sha256_file(Path(run) / "config.json"),
+            "env_spec": spec.to_dict()}
+
+
+def seal(folder: Path, meta: dict) -> dict:
+    """``meta`` with the sha256 of every model and weights file in ``folder`` and one hash
+    over all of it, written as the folder's bundle.json."""
+    meta = {**meta, "files": {p.name: sha256_file(p) for p in sorted(folder.iterdir())
+                              if p.suffix in (".onnx", ".npz")}}
+    meta["hash"] = bundle_hash(meta)
+    write_json(folder / "bundle.json", meta)
     return meta

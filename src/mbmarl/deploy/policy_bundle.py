@@ -18,7 +18,6 @@ of the shape the runtime needs and finite; anything else is one :class:`BundleEr
 
 from __future__ import annotations
 
-import hashlib
 import math
 from pathlib import Path
 
@@ -27,9 +26,8 @@ import numpy as np
 from mbmarl.deploy.runtime import (
     MAX_AGENTS,
     BundleError,
-    _read_member,
     _shown,
-    member_path,
+    read_listed,
     read_meta_checked,
     read_weights_checked,
 )
@@ -132,14 +130,7 @@ class PolicyBundle:
         return BeliefAgent(self.belief, self.params, index)
 
     def read(self, name: str) -> bytes:
-        files = self.meta["files"]
-        if name not in files:
-            raise BundleError(f"{self.root / 'bundle.json'}: {_shown(name)} is not in the "
-                              "bundle's verified file list")
-        data = _read_member(member_path(self.root, name), name)
-        if hashlib.sha256(data).hexdigest() != files[name]:
-            raise BundleError(f"{self.root}: {name} does not match its hash in bundle.json")
-        return data
+        return read_listed(self.root, self.meta["files"], name)
 
     @classmethod
     def load(cls, path, verify: bool = True) -> PolicyBundle:

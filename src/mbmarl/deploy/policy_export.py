@@ -3,19 +3,15 @@ memory as a policy bundle (:mod:`mbmarl.deploy.policy_bundle` describes the file
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import jax
 import numpy as np
 import onnx
 
-from mbmarl import __version__
-from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
+from mbmarl.artifacts.folders import atomic_folder, check_folder_out
 from mbmarl.artifacts.treeio import flatten
-from mbmarl.deploy.bundle import trained_seed
+from mbmarl.deploy.bundle import provenance, seal, trained_seed
 from mbmarl.deploy.onnx_graphs import OPSET, recurrent_model
 from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL, VERSION
-from mbmarl.deploy.runtime import bundle_hash, sha256_file
 from mbmarl.support.errors import MbmarlError
 
 
@@ -57,17 +53,11 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
     with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
         onnx.save(model, tmp / MODEL)
         np.savez(tmp / "weights.npz", **{k: np.asarray(v, np.float32) for k, v in arrays.items()})
-        files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir())
-                 if p.suffix in (".onnx", ".npz")}
         meta = {
             "format": FORMAT,
             "version": VERSION,
-            "mbmarl_version": __version__,
             "algorithm": algorithm,
-            "source_run": str(Path(run).resolve()),
-            "source_seed": seed,
-            "source_config_sha256": sha256_file(Path(run) / "config.json"),
-            "env_spec": spec.to_dict(),
+            **provenance(run, seed, spec),
             "num_agents": int(env.num_agents),
             "obs_dim": int(env.obs_dim),
             "num_actions": int(env.num_actions),
@@ -79,8 +69,5 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
             **more,
             "onnx_opset": OPSET,
             "model": MODEL,
-            "files": files,
         }
-        meta["hash"] = bundle_hash(meta)
-        write_json(tmp / "bundle.json", meta)
-    return meta
+        return seal(tmp, meta)

@@ -283,16 +283,7 @@ class Bundle:
     def read(self, name: str) -> bytes:
         """A member's bytes, checked against its hash in the file list (when the bundle was
         verified), so what is used is what was verified."""
-        files = self.meta["files"]
-        meta_path = self.root / "bundle.json"
-        if name not in files:
-            raise BundleError(f"{meta_path}: {_shown(name)} is not in the bundle's verified "
-                              "file list")
-        path = member_path(self.root, name)
-        data = _read_member(path, name)
-        if self.verified and hashlib.sha256(data).hexdigest() != files[name]:
-            raise BundleError(f"{self.root}: {name} does not match its hash in bundle.json")
-        return data
+        return read_listed(self.root, self.meta["files"], name, self.verified)
 
     @classmethod
     def load(cls, path, verify: bool = True) -> Bundle:
@@ -313,6 +304,17 @@ class Bundle:
             raise BundleError(f"{meta_path}: inconsistent with weights.npz ({exc})") from None
         bundle.verified = verify
         return bundle
+
+
+def read_listed(root: Path, files: dict, name: str, check_hash: bool = True) -> bytes:
+    """The bytes of a member the file list names, checked against its hash there."""
+    if name not in files:
+        raise BundleError(f"{root / 'bundle.json'}: {_shown(name)} is not in the bundle's "
+                          "verified file list")
+    data = _read_member(member_path(root, name), name)
+    if check_hash and hashlib.sha256(data).hexdigest() != files[name]:
+        raise BundleError(f"{root}: {name} does not match its hash in bundle.json")
+    return data
 
 
 def read_meta_checked(root: Path, fmt: str, version: int, verify: bool):
@@ -339,9 +341,7 @@ def read_weights_checked(root: Path, meta: dict, verify: bool):
     if verify:
         verify_files(root, meta)
     weights_path = root / "weights.npz"
-    data = _read_member(member_path(root, "weights.npz"), "weights.npz")
-    if verify and hashlib.sha256(data).hexdigest() != meta["files"]["weights.npz"]:
-        raise BundleError(f"{root}: weights.npz does not match its hash in bundle.json")
+    data = read_listed(root, meta["files"], "weights.npz", verify)
     arrays = _read_weights(weights_path, data)
     try:
         return _unflatten(arrays)

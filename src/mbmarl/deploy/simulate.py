@@ -147,9 +147,7 @@ def check_missions(bundle: Bundle, missions: int, steps: int) -> None:
     (the estimate and the limit in one line)."""
     from mbmarl.settings.limits import check_memory, missions_bytes
 
-    if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
-        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
-    missions = int(missions)
+    missions = _count(missions)
     nets = [*bundle.behaviors, *bundle.selectors, bundle.g]
     hidden = max(np.shape(layer["w"])[1] for net in nets for layer in net["layers"])
     n = bundle.num_agents
@@ -157,16 +155,36 @@ def check_missions(bundle: Bundle, missions: int, steps: int) -> None:
                  f"{missions:,} missions of {n} agents over {int(steps):,} steps")
 
 
+def _count(missions) -> int:
+    if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
+        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
+    return int(missions)
+
+
+def _launch(env, seed: int, missions: int):
+    """``(params, mission keys, first observations [M, n, D], state, batched step)``: the
+    missions' starts as the compiled evaluation draws them."""
+    params = env.default_params()
+    keys = mission_keys(seed, missions)
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.vmap(loop.reset_key)(keys),
+                                                                  params)
+    return params, keys, np.asarray(obs), state, jax.jit(jax.vmap(env.step,
+                                                                   in_axes=(0, 0, 0, None)))
+
+
 def mission_keys(seed: int, missions: int):
     return jax.random.split(loop.phase_key(seed, "evaluate"), missions)
 
 
-@partial(jax.jit, static_argnums=(1, 2))
-def _step_draws(keys, horizon: int, n: int, p):
+@partial(jax.jit, static_argnums=(1, 2, 4))
+def _step_draws(keys, horizon: int, n: int, p, from_act_key: bool = False):
     """``(env keys [M, T], link arrivals [M, T, receiver, sender])``: what each step of the
-    compiled episode draws (the link at step t is what the controller's act at t sees)."""
+    compiled episode draws (the link at step t is what the controller's act at t sees): MBMARL
+    draws it from the first of :func:`pick_keys` of its act key, the belief encoder from the
+    act key itself (``from_act_key``)."""
     steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)  # [M, T, 3]
-    links = jax.vmap(jax.vmap(lambda k: arrivals(pick_keys(k)[0], n, p)))(steps[:, :, 0])
+    link_key = (lambda k: k) if from_act_key else (lambda k: pick_keys(k)[0])
+    links = jax.vmap(jax.vmap(lambda k: arrivals(link_key(k), n, p)))(steps[:, :, 0])
     return steps[:, :, 1], links
 
 
@@ -188,7 +206,7 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
         raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
     check_missions(bundle, missions, int(env.max_steps))
     loop.phase_key(seed, "evaluate")  # a seed it cannot use, before any work
-    params, n, horizon = env.default_params(), env.num_agents, int(env.max_steps)
+    n, horizon = env.num_agents, int(env.max_steps)
     models = (BACKENDS[backend] if isinstance(backend, str) else backend)(bundle)
     rng = np.random.default_rng(seed)
     try:
@@ -196,13 +214,9 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
     except BundleError as exc:
         raise MbmarlError(str(exc)) from None
     t0 = time.perf_counter()
-    keys = mission_keys(seed, missions)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.vmap(loop.reset_key)(keys),
-                                                                  params)
+    params, keys, o, state, step = _launch(env, seed, missions)
     env_keys, links = _step_draws(keys, horizon, n, comm_loss)
     links = np.asarray(links)
-    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
-    o = np.asarray(obs)
     t_ctl = time.perf_counter()
     acts = np.stack([a.start(o) for a in agents], axis=-1)
     controller = time.perf_counter() - t_ctl
@@ -305,18 +319,6 @@ def policy_env(pb, field=None):
     return env
 
 
-@partial(jax.jit, static_argnums=(1, 2))
-def _policy_draws(keys, horizon: int, n: int, p):
-    """``(env keys [M, T], arrivals [M, T, receiver, sender])``: the link the compiled
-    belief encoder draws from each step's act key (:mod:`mbmarl.algos.belief_input`)."""
-    import jax.numpy as jnp
-
-    steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)
-    links = jax.vmap(jax.vmap(lambda k: (jax.random.uniform(k, (n, n)) >= p)
-                              | jnp.eye(n, dtype=bool)))(steps[:, :, 0])
-    return steps[:, :, 1], links
-
-
 def _gru_backend(pb, backend: str):
     """``step(h, x, prev) -> (h', actions)`` over a batch: numpy, or the bundle's ONNX model."""
     from mbmarl.deploy.memory_runtime import gru_step
@@ -364,8 +366,7 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
 
     if not 0.0 <= comm_loss <= 1.0:
         raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
-    if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
-        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
+    missions = _count(missions)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
     belief = pb.belief
     per = 4.0 * (hid + (belief["log_q"].shape[0] * belief["cells"].shape[1] if belief else 0))
@@ -373,14 +374,10 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
                  f"{missions:,} missions of {n} agents")
     loop.phase_key(seed, "evaluate")
     step_gru = _gru_backend(pb, backend)
-    params = env.default_params()
     t0 = time.perf_counter()
-    keys = mission_keys(seed, missions)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.vmap(loop.reset_key)(keys),
-                                                                  params)
-    env_keys, links = _policy_draws(keys, horizon, n, comm_loss)
+    params, keys, o, state, step = _launch(env, seed, missions)
+    env_keys, links = _step_draws(keys, horizon, n, comm_loss, True)
     links = np.asarray(links)
-    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
     encoders = [[BeliefEncoder(belief) for _ in range(n)] for _ in range(missions)] if belief \
         else None
     h = np.zeros((missions * n, hid), np.float32)
@@ -388,7 +385,6 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     controller, decisions = 0.0, 0
     returns = np.zeros((missions, n), np.float32)
     done = np.zeros((missions, n), bool)
-    o = np.asarray(obs)
     for t in range(horizon):
         t_ctl = time.perf_counter()
         x = o.reshape(missions * n, -1)

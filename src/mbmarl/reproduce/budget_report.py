@@ -16,7 +16,14 @@ import numpy as np
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import fmt_ci, fmt_p, pair_by_seed, seed_stat
+from mbmarl.reproduce.report import (
+    comparison_cells,
+    fmt_ci,
+    fmt_p,
+    pair_by_seed,
+    seed_stat,
+    step_limit,
+)
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
            ("first_censored_steps", "steps (failures at limit)"))
@@ -233,8 +240,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     if missing:  # nothing is decided before the plan's cells are all in
         hyp = [{**h, "verdict": f"{h['verdict']} (partial)"} for h in hyp]
     figs = {"budget": str(_figure(s, out).relative_to(out))}
-    limit = next(iter(experiments.values()))
-    limit = next(iter(limit.values()))[0].config.get("max_steps", 1000)
+    limit = step_limit(experiments)
     if s["survival"]:
         figs["survival"] = str(_survival_figure(s, limit, out).relative_to(out))
     doc = {"study": "budget", "scale": scale.name, "plan": "PLAN.md", "summary": s,
@@ -254,12 +260,8 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
              "| id | protocol | comparison | test | A | B | wins/losses | p | Wilcoxon p | "
              "Holm p | verdict |", "| " + " | ".join("---" for _ in range(11)) + " |"]
     for h in hyp:
-        wl = f"{h['wins']}/{h['losses']}" if "wins" in h else "-"
-        am = "-" if h["a_mean"] is None else f"{h['a_mean']:.3g}"
-        bm = "-" if h["b_mean"] is None else f"{h['b_mean']:.3g}"
-        lines.append(f"| {h['id']} | {h['protocol']} | {h['comparison']} | {h['test']} | {am} | "
-                     f"{bm} | {wl} | {fmt_p(h['p'])} | {fmt_p(h.get('p_wilcoxon'))} | "
-                     f"{fmt_p(h['p_holm'])} | {h['verdict']} |")
+        lines.append(f"| {h['id']} | {h['protocol']} | {h['comparison']} | {h['test']} | "
+                     f"{comparison_cells(h)} | {h['verdict']} |")
     lines += ["", "A trend's A is the mean per-seed slope of per-agent success per decade of "
               "episodes (B: 0). A verdict 'reproduced' reads: A above B; 'not reproduced': A "
               "below B.", "", f"![budget]({figs['budget']})", ""]

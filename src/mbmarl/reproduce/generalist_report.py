@@ -14,7 +14,15 @@ import numpy as np
 
 from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import fmt_ci, fmt_p, pair_by_seed, seed_stat, survival_stats
+from mbmarl.reproduce.report import (
+    comparison_cells,
+    fmt_ci,
+    fmt_p,
+    pair_by_seed,
+    seed_stat,
+    step_limit,
+    survival_stats,
+)
 
 METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
            ("first_censored_steps", "steps (failures at limit)"))
@@ -248,9 +256,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     hyp = hypotheses(table)
     if missing:
         hyp = [{**h, "verdict": f"{h['verdict']} (partial)"} for h in hyp]
-    first = next(iter(next(iter(experiments.values())).values()))[0]
-    limit = int(first.config.get("max_steps", 1000))
-    figs = _figures(s, limit, out)
+    figs = _figures(s, step_limit(experiments), out)
     tg = targets(s)
     doc = {"study": "generalist", "scale": scale.name, "plan": "PLAN.md", "summary": s,
            "hypotheses": hyp, "targets": tg, "figures": figs, "missing_cells": missing or []}
@@ -276,11 +282,8 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
               "| family | protocol | comparison | A | B | wins/losses | p | Wilcoxon p | Holm p "
               "| verdict |", "| " + " | ".join("---" for _ in range(10)) + " |"]
     for h in hyp:
-        am = "-" if h["a_mean"] is None else f"{h['a_mean']:.3g}"
-        bm = "-" if h["b_mean"] is None else f"{h['b_mean']:.3g}"
-        lines.append(f"| {h['family']} | {h['protocol']} | {h['comparison']} | {am} | {bm} | "
-                     f"{h['wins']}/{h['losses']} | {fmt_p(h['p'])} | "
-                     f"{fmt_p(h.get('p_wilcoxon'))} | {fmt_p(h['p_holm'])} | {h['verdict']} |")
+        lines.append(f"| {h['family']} | {h['protocol']} | {h['comparison']} | "
+                     f"{comparison_cells(h)} | {h['verdict']} |")
     lines += ["", "'reproduced': A above B at Holm p < 0.05; 'not reproduced': A below B. For "
               "the steps rows A is infotaxis's, so 'reproduced' reads: the learner is faster.",
               "", "## The issue's targets (held-out fields, greedy)", "",

@@ -327,17 +327,36 @@ def _compared(p: dict) -> str:
             f"p={p['p']:.2g}{holm})")
 
 
-def fmt_ci(st) -> str:
-    """``mean ± CI (n N)`` to three decimals (the studies' tables of success rates)."""
+def _fmt_mean_ci(st, mean: str, ci: str, n: str) -> str:
     if not st or st.get("mean") is None:
         return "-"
     if st.get("ci95") is None:  # one seed: no CI
-        return f"{st['mean']:.3f} (n {st['n']})"
-    return f"{st['mean']:.3f} ± {st['ci95']:.3f} (n {st['n']})"
+        return f"{st['mean']:{mean}} (n{n}{st['n']})"
+    return f"{st['mean']:{mean}} ± {st['ci95']:{ci}} (n{n}{st['n']})"
+
+
+def fmt_ci(st) -> str:
+    """``mean ± CI (n N)`` to three decimals (the studies' tables of success rates)."""
+    return _fmt_mean_ci(st, ".3f", ".3f", " ")
 
 
 def fmt_p(x) -> str:
     return "-" if x is None else f"{x:.2g}"
+
+
+def comparison_cells(h: dict) -> str:
+    """A comparison's table cells: ``A | B | wins/losses | p | Wilcoxon p | Holm p`` (a trend
+    has no wins)."""
+    mean = lambda v: "-" if v is None else f"{v:.3g}"  # noqa: E731
+    wl = f"{h['wins']}/{h['losses']}" if "wins" in h else "-"
+    return (f"{mean(h['a_mean'])} | {mean(h['b_mean'])} | {wl} | {fmt_p(h['p'])} | "
+            f"{fmt_p(h.get('p_wilcoxon'))} | {fmt_p(h['p_holm'])}")
+
+
+def step_limit(experiments: dict) -> int:
+    """The episodes' step limit, from the first cell of the plan."""
+    first = next(iter(next(iter(experiments.values())).values()))[0]
+    return int(first.config.get("max_steps", 1000))
 
 
 def pair_by_seed(a: dict, b: dict, what: str) -> dict:
@@ -348,11 +367,8 @@ def pair_by_seed(a: dict, b: dict, what: str) -> dict:
 
 
 def fmt_stat(st) -> str:
-    if not st or st.get("mean") is None:
-        return "-"
-    if st.get("ci95") is None:  # one seed: no CI
-        return f"{st['mean']:.3g} (n={st['n']})"
-    return f"{st['mean']:.3g} ± {st['ci95']:.2g} (n={st['n']})"
+    """``mean ± CI (n=N)`` to three significant digits (the paper reproduction's tables)."""
+    return _fmt_mean_ci(st, ".3g", ".2g", "=")
 
 
 def _figures(s: dict, out, limits=None) -> dict:

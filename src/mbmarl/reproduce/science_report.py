@@ -21,6 +21,7 @@ from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMAR
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
 from mbmarl.reproduce.report import (
+    comparison_cells,
     explore_stats,
     fmt_stat,
     plot_survival,
@@ -202,16 +203,9 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     lines += ["## Answers", "",
               "| question | comparison | A | B | wins/losses | paired t p | Wilcoxon p | "
               "Holm p | answer |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-
-    def num(x):
-        return "-" if x is None else f"{x:.2g}"
-
     for a in ans:
-        am = "-" if a["a_mean"] is None else f"{a['a_mean']:.3g}"
-        bm = "-" if a["b_mean"] is None else f"{a['b_mean']:.3g}"
-        lines.append(f"| {a['question']} | {a['comparison']} | {am} | {bm} | "
-                     f"{a['wins']}/{a['losses']} | {num(a['p'])} | {num(a['p_wilcoxon'])} | "
-                     f"{num(a['p_holm'])} | {a['answer']} |")
+        lines.append(f"| {a['question']} | {a['comparison']} | {comparison_cells(a)} | "
+                     f"{a['answer']} |")
     for exp, table in s.items():
         lines += ["", f"## {exp}: {EXPERIMENTS[exp][0]}", "", f"![{exp}]({figs[exp]})", ""]
         if f"{exp}-survival" in figs:
