@@ -109,6 +109,7 @@ def test_it_trains_and_acts_through_the_registry_at_one_and_three_agents(small_f
         assert success.shape == (n,)
 
 
+@pytest.mark.slow  # three trainings compared: about 20 s
 def test_a_seed_gives_the_same_training(env):
     algo = registry.get(registry.BELIEF_INPUT)
     keys = jnp.stack([loop.phase_key(s, "online", algo.name) for s in (5,)])

@@ -223,6 +223,7 @@ def test_the_joint_belief_finds_the_true_source_and_the_true_plume(make_grid_fie
     assert post.sum(0)[near].sum() > 0.9
 
 
+@pytest.mark.slow  # two compiled searches compared: about 30 s
 def test_a_repeated_position_adds_nothing(small_field):
     """A -> B -> A: the second reading at A is not fused again (nor is the same reading
     heard from a second agent on the same point)."""

@@ -177,6 +177,7 @@ def test_deterministic(compiled, runs):
     jax.tree_util.tree_map(np.testing.assert_array_equal, again, out[0.0])
 
 
+@pytest.mark.slow  # three compiled trainings compared: about 20 s
 def test_vmap_over_seeds_matches_separate_runs(compiled):
     """Seeds and p batched together; (the batched carry is stacked from two inits, sparing a
     compile of vmap(init), which is as pure as init)."""
@@ -257,6 +258,7 @@ def test_train_every_spaces_the_updates():
     assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2
 
 
+@pytest.mark.slow  # training until it learns: about 40 s on a fresh clone
 def test_maac_learns_to_stay_on_a_tiny_grid():
     """Untrained, the greedy actor walks into the wall (about -10 per episode); after 300
     episodes it stays on the grid collecting the distance reward, on every seed."""

@@ -289,6 +289,7 @@ def test_stopping_when_every_agent_is_done_changes_nothing(tiny, monkeypatch):
         np.testing.assert_array_equal(mf[k], me[k])
 
 
+@pytest.mark.slow  # two vmapped trainings compared: about 25 s
 def test_seeds_stopping_together_under_the_named_axis_change_nothing(tiny):
     """Vmapped over the named seed axis (as the driver runs), the episode loop stops when every
     seed is done and a seed that finished first runs on: the same result as each seed's own
