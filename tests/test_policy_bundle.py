@@ -202,10 +202,13 @@ def test_a_belief_bundle_flown_elsewhere_rebuilds_its_belief_for_that_box(
     _, _, _, params = run_folder
     path = save_field(small_field, tmp_path / "small.npz")
     pb = PolicyBundle.load(bundles / BELIEF_INPUT)
-    env = policy_env(pb, path)
-    assert env.field.extent[0] == 20.0 and pb.belief["cells"].max() <= 20.0
+    own = pb.belief["cells"].copy()
+    env, flown = policy_env(pb, path)
+    assert env.field.extent[0] == 20.0 and flown.belief["cells"].max() <= 20.0
+    assert own.max() > 20.0  # the bundle was trained on a larger box
+    np.testing.assert_array_equal(pb.belief["cells"], own)  # the loaded bundle is not changed
     ctl = controller(params[BELIEF_INPUT], belief_encoder(env, BeliefInputConfig()), 0.5)
     r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 2, STEPS)
-    m = fly_policy(pb, env, 2, 0.5, seed=0)
+    m = fly_policy(flown, env, 2, 0.5, seed=0)
     np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
     np.testing.assert_array_equal(m.success, np.asarray(r.success))

@@ -113,7 +113,7 @@ def _simulate_policy(args) -> int:
         raise MbmarlError("--switch-interval and --epsilon are MBMARL's; a searcher with "
                           "memory has no behaviors to switch")
     pb = load_policy_bundle(args.bundle)
-    env = policy_env(pb, args.field)
+    env, pb = policy_env(pb, args.field)
     p = pb.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
     m = fly_policy(pb, env, args.missions, p, args.seed, args.backend)
     out = {**summary(m), "algorithm": pb.algorithm, "runtime": args.backend, "comm_loss": p,

@@ -129,6 +129,10 @@ class PolicyBundle:
             return MemoryAgent(self.params)
         return BeliefAgent(self.belief, self.params, index)
 
+    def with_belief(self, belief: dict) -> PolicyBundle:
+        """The same bundle with other belief constants (those of another world)."""
+        return PolicyBundle(self.root, self.meta, self.params, belief)
+
     def read(self, name: str) -> bytes:
         return read_listed(self.root, self.meta["files"], name)
 

@@ -291,10 +291,11 @@ def bundle_format(path) -> str | None:
 
 
 def policy_env(pb, field=None):
-    """The bundle's own environment, or the plume ``field`` (any field of the same sizes: a
-    searcher with memory is meant for plumes it was not trained on). In another world a
-    belief-input bundle's belief is rebuilt for that world's box, step and detection range
-    from the bundle's ``belief_config``, as the compiled evaluation builds it there."""
+    """``(env, bundle)``: the bundle's own environment, or the plume ``field`` (any field of
+    the same sizes: a searcher with memory is meant for plumes it was not trained on), and the
+    bundle as it flies there. In another world a belief-input bundle's belief is rebuilt for
+    that world's box, step and detection range from the bundle's ``belief_config``, as the
+    compiled evaluation builds it there (``pb`` itself is left as it was loaded)."""
     from mbmarl.envs.registry import env_spec, make_env
 
     spec = bundle_spec(pb)
@@ -312,11 +313,12 @@ def policy_env(pb, field=None):
             cfg = BeliefInputConfig(**pb.meta["belief_config"])
         except TypeError as exc:
             raise MbmarlError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
-        pb.belief = encoder_constants(env, cfg)
-        if feature_dim(pb.belief) != int(pb.meta["feature_dim"]):
+        belief = encoder_constants(env, cfg)
+        if feature_dim(belief) != int(pb.meta["feature_dim"]):
             raise MbmarlError(f"{pb.root}: its belief_config gives other features than its "
                               "policy reads")
-    return env
+        pb = pb.with_belief(belief)
+    return env, pb
 
 
 def _gru_backend(pb, backend: str):
