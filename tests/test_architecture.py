@@ -7,6 +7,8 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "src" / "mbmarl"
 DOC = (ROOT / "docs" / "architecture.md").read_text()
@@ -69,12 +71,14 @@ def test_no_import_runs_up_a_floor():
     assert not up, f"imports that run up a floor: {sorted(set(up))}"
 
 
-def test_the_robot_runtime_imports_numpy_and_support_only():
-    tree = ast.parse((PKG / "deploy" / "runtime.py").read_text())
+@pytest.mark.parametrize("module", ["runtime.py", "bundle_files.py"])
+def test_the_robot_runtime_imports_numpy_and_support_only(module):
+    tree = ast.parse((PKG / "deploy" / module).read_text())
     ours = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     ours |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     package = {m for m in ours if m.startswith("mbmarl")}
-    assert all(m.startswith("mbmarl.support.") for m in package), package
+    allowed = ("mbmarl.support.", "mbmarl.deploy.bundle_files")
+    assert all(m.startswith(allowed) for m in package), package
     third = {m.split(".")[0] for m in ours} - {"mbmarl", "numpy", "__future__", "hashlib",
                                                 "json", "pathlib", "io"}
     assert not third, third

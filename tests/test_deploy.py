@@ -163,10 +163,11 @@ print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
                          check=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     got = json.loads(out.stdout)
     assert got["mods"] == []
-    # the runtime stands on the ground floor: nothing of the package but the error type and
-    # the npz reader, which import the standard library and numpy only
-    assert got["ours"] == ["mbmarl", "mbmarl.deploy", "mbmarl.deploy.runtime", "mbmarl.support",
-                           "mbmarl.support.errors", "mbmarl.support.npz"]
+    # the runtime stands on the ground floor: nothing of the package but the bundle reader,
+    # the error type and the npz reader, which import the standard library and numpy only
+    assert got["ours"] == ["mbmarl", "mbmarl.deploy", "mbmarl.deploy.bundle_files",
+                           "mbmarl.deploy.runtime", "mbmarl.support", "mbmarl.support.errors",
+                           "mbmarl.support.npz"]
     from mbmarl.algos.registry import BCQ
     from mbmarl.deploy import runtime
 
@@ -377,11 +378,11 @@ def test_a_model_runs_from_its_documented_metadata_alone(bundle_dir):
 def test_the_runtime_reads_parameter_trees_by_the_library_rule():
     """The runtime keeps its own copy of treeio's list rule (it imports numpy only)."""
     from mbmarl.artifacts import treeio
-    from mbmarl.deploy import runtime
+    from mbmarl.deploy import bundle_files
 
     nested = {"q": {"layers": {"1": {"w": 3}, "0": {"w": 1, "b": 2}}, "10": {"x": 4}}}
     want = {"q": {"layers": [{"w": 1, "b": 2}, {"w": 3}], "10": {"x": 4}}}
-    assert treeio.listify(nested) == runtime.listify(nested) == want
-    for rule in (treeio.listify, runtime.listify):  # a list with a hole is no list
+    assert treeio.listify(nested) == bundle_files.listify(nested) == want
+    for rule in (treeio.listify, bundle_files.listify):  # a list with a hole is no list
         with pytest.raises(KeyError):
             rule({"0": 4, "2": 5})

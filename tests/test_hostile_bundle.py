@@ -23,7 +23,7 @@ from hostile import refused
 from mbmarl import cli
 from mbmarl.core.nets import init_mlp
 from mbmarl.deploy.bundle import export_bundle
-from mbmarl.deploy.runtime import bundle_hash
+from mbmarl.deploy.bundle_files import bundle_hash
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
 from mbmarl.pipeline.config import RunConfig

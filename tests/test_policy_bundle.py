@@ -17,9 +17,9 @@ from mbmarl.algos.registry import BELIEF_INPUT, RECURRENT
 from mbmarl.core import loop
 from mbmarl.core.rollout import run_trials
 from mbmarl.deploy import policy_bundle
+from mbmarl.deploy.bundle_files import BundleError, bundle_hash, sha256_file
 from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.policy_export import export_policy_bundle
-from mbmarl.deploy.runtime import BundleError, bundle_hash, sha256_file
 from mbmarl.deploy.simulate import fly_policy
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.config import RunConfig

@@ -20,8 +20,9 @@ from mbmarl import __version__
 from mbmarl.algos.registry import BCQ, MBMARL
 from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
 from mbmarl.artifacts.treeio import flatten
+from mbmarl.deploy.bundle_files import bundle_hash, sha256_file
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
-from mbmarl.deploy.runtime import FORMAT, VERSION, bundle_hash, sha256_file
+from mbmarl.deploy.runtime import FORMAT, VERSION
 from mbmarl.support.errors import MbmarlError
 
 LEARNER = MBMARL

@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.deploy.runtime import (
+from mbmarl.deploy.bundle_files import (
     MAX_AGENTS,
     BundleError,
-    _shown,
     read_listed,
     read_meta_checked,
     read_weights_checked,
+    shown,
 )
 
 FORMAT = "mbmarl.policy_bundle"
@@ -45,7 +45,7 @@ def _whole(meta_path, meta, key, lo, hi) -> int:
     v = meta.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
         raise BundleError(f"{meta_path}: {key} must be a whole number in [{lo}, {hi}], got "
-                          f"{_shown(v)}")
+                          f"{shown(v)}")
     return v
 
 
@@ -142,7 +142,7 @@ class PolicyBundle:
         meta_path, meta, files = read_meta_checked(root, FORMAT, VERSION, verify)
         if meta.get("algorithm") not in ALGORITHMS:
             raise BundleError(f"{meta_path}: algorithm must be one of {', '.join(ALGORITHMS)}, "
-                              f"got {_shown(meta.get('algorithm'))}")
+                              f"got {shown(meta.get('algorithm'))}")
         if meta.get("model") != MODEL or MODEL not in files:
             raise BundleError(f"{meta_path}: model must be {MODEL}, a file of the bundle")
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
@@ -153,7 +153,7 @@ class PolicyBundle:
         p = meta.get("trained_comm_loss")
         if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
             raise BundleError(f"{meta_path}: trained_comm_loss must be a number in [0, 1], got "
-                              f"{_shown(p)}")
+                              f"{shown(p)}")
         if meta["algorithm"] == "belief-input":
             cfg = meta.get("belief_config")
             if not isinstance(cfg, dict) or not all(

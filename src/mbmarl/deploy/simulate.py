@@ -277,14 +277,14 @@ def load_policy_bundle(path):
 def bundle_format(path) -> str | None:
     """The ``format`` bundle.json names (``None`` where there is none to read): which loader.
     Read as the loaders read it (a plain file inside the folder, its size bounded)."""
-    from mbmarl.deploy.runtime import _read_meta, member_path
+    from mbmarl.deploy.bundle_files import member_path, read_meta
 
     meta_path = Path(path) / "bundle.json"
     try:
         member_path(path, "bundle.json")
         if not meta_path.is_file():
             return None
-        meta = _read_meta(meta_path)
+        meta = read_meta(meta_path)
     except BundleError:
         return None
     return meta.get("format") if isinstance(meta, dict) else None
