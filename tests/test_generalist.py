@@ -47,6 +47,22 @@ def test_the_plan_keeps_off_the_tuning_seeds():
     assert kinds == {"transfer"}
 
 
+def test_every_committed_cell_is_a_cell_of_the_plan():
+    """A cell's file is named by a digest of its settings and the package version: a change
+    of a default that the plan's cells resolve would orphan the study's committed cells."""
+    import json
+    from pathlib import Path
+
+    plan = STUDIES["generalist"].plan(SCALES["quick"])
+    keys = {c.key: c for conds in plan.values() for cells in conds.values() for c in cells}
+    assert len(keys) == 150
+    committed = sorted((Path(__file__).parents[1] / "results/generalist/cells").glob("*.json"))
+    assert committed, "the study's cells are committed as they finish"
+    for path in committed:
+        assert path.stem in keys, f"{path.name} is no cell of the plan"
+        assert json.loads(path.read_text())["cell"] == keys[path.stem].to_dict()
+
+
 def _row(success, steps, explore_success=None):
     e = success if explore_success is None else explore_success
     return {"agent_success_rate": success, "success_rate": success,
