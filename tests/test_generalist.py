@@ -128,6 +128,25 @@ def test_the_report_writes_from_cells(tmp_path):
     summary = st.write_report(plan, results, SCALES["smoke"], tmp_path)
     text = (tmp_path / "report.md").read_text()
     assert "## held-out worlds" in text and "MBMARL (default field)" in text
+    assert "## Reading the rows" in text
     assert (tmp_path / "figures" / "success.png").is_file()
     assert (tmp_path / "figures" / "survival-held-out.png").is_file()
     assert any(a.startswith("H (greedy)") for a in summary["answers"])
+
+
+def test_the_reports_caveat_on_the_clouds_holds():
+    """The report's note on the other worlds: the irregular clouds' step and how many moves
+    land where they left, against a lattice field of the family."""
+    from mbmarl.algos.reach import landings
+    from mbmarl.envs.registry import env_spec, make_env
+    from mbmarl.reproduce.generalist import WORLDS
+
+    stay = {}
+    for w in ("cloud 0", "cloud 1", "survey-c", "held-out 0"):
+        env = make_env(env_spec("plume", WORLDS[w]["field"], 1, 10))
+        moves = landings(env)
+        stay[w] = float((moves == np.arange(len(moves))[:, None]).mean())
+        step = float(env.default_params().step_size)
+        assert (1.55 <= round(step, 2) <= 1.75) if w != "held-out 0" else step == 2.0, (w, step)
+    assert all(0.25 < stay[w] < 0.29 for w in ("cloud 0", "cloud 1", "survey-c")), stay
+    assert 0.03 < stay["held-out 0"] < 0.05, stay

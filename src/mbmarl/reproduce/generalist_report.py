@@ -248,6 +248,25 @@ def _figures(s: dict, limit: int, out) -> dict:
     return figs
 
 
+# Written before any cell was read (a review of the study's code path): what the protocol and
+# the worlds mean for the comparisons, whatever the numbers turn out to be.
+CAVEATS = [
+    "- **Epsilon rows**: the random move (5 % of decisions) replaces the controller's choice "
+    "without telling it, the rule of every study here. Controllers that remember their own "
+    "last move (the recurrent and belief-input policies read it, gradient ascent steps back "
+    "along it) remember the move they chose, not the one made; infotaxis (a belief from "
+    "readings) and MBMARL (no memory of moves) are not affected. The greedy rows are free of "
+    "it.",
+    "- **Other worlds**: the two CSV clouds and survey-c are irregular point clouds; their step "
+    "and detection range come from their median spacing (1.55 to 1.75 m and twice that, "
+    "against the family's 2 m and 4 m), and about 27 % of all moves from their points land on "
+    "the point they left (4 % on the lattice fields, walls only). Infotaxis plans on where "
+    "moves land (its map), gradient ascent treats a move that does not move as blocked, and "
+    "the learners met such moves only at walls in training: the 'other' group mixes transfer "
+    "to new plumes with these differences of sampling.",
+]
+
+
 def write_report(experiments: dict, results: dict, scale, out, missing=None) -> dict:
     from mbmarl.artifacts.folders import write_json
     from mbmarl.reproduce import generalist
@@ -305,6 +324,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
             for w in worlds) + " |")
     for g in s["survival"]:
         lines += ["", f"## f(t), {g} worlds", "", f"![f(t)]({figs[f'survival-{g}']})"]
+    lines += ["", "## Reading the rows", "", *CAVEATS]
     tmp = out / ".report.md.part"
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(out / "report.md")
