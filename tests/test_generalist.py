@@ -4,6 +4,9 @@ report rules the planned families on known per-seed numbers."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -50,9 +53,6 @@ def test_the_plan_keeps_off_the_tuning_seeds():
 def test_every_committed_cell_is_a_cell_of_the_plan():
     """A cell's file is named by a digest of its settings and the package version: a change
     of a default that the plan's cells resolve would orphan the study's committed cells."""
-    import json
-    from pathlib import Path
-
     plan = STUDIES["generalist"].plan(SCALES["quick"])
     keys = {c.key: c for conds in plan.values() for cells in conds.values() for c in cells}
     assert len(keys) == 150

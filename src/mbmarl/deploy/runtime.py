@@ -43,7 +43,7 @@ from mbmarl.deploy.bundle_files import (
     shown,
 )
 
-# numpy, the standard library and the bundle reader (as small): a robot installs nothing else
+# numpy, the standard library and bundle_files (numpy only too): a robot installs nothing else
 BCQ = "bcq"  # the bundle's name of the plain BCQ policy (the algorithm's registry name; tested)
 FORMAT = "mbmarl.bundle"
 VERSION = 1
