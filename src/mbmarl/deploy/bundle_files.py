@@ -197,9 +197,7 @@ def _read_weights(path: Path, data: bytes) -> dict:
 
 def verify_files(root: Path, meta: dict) -> None:
     """Every listed file against its sha256 (``meta`` already checked: its hash, and every
-    name a plain file inside the bundle)."""
-    if meta.get("hash") != bundle_hash(meta):
-        raise BundleError(f"{root}: bundle.json does not match its hash (edited?)")
+    name a plain file inside the bundle, by ``read_meta_checked``)."""
     for name, digest in meta["files"].items():
         path = member_path(root, name)
         if not path.is_file():
