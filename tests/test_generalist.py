@@ -134,6 +134,34 @@ def test_the_report_writes_from_cells(tmp_path):
     assert any(a.startswith("H (greedy)") for a in summary["answers"])
 
 
+def test_the_training_world_rows_come_from_the_runs_own_evaluation():
+    """Exploratory rows: the run's own evaluation per learner and the tail of its training
+    successes; searcher cells and the gradient row of a transfer cell are not learners."""
+    from mbmarl.algos.registry import MBMARL
+
+    plan = STUDIES["generalist"].plan(SCALES["smoke"], seeds=2)
+    results = {}
+    for conds in plan.values():
+        for cond, cells in conds.items():
+            for c in cells:
+                if c.kind != "transfer":
+                    results[c.key] = {"algorithms": {INFOTAXIS: _row(0.9, 10)}}
+                    continue
+                algos = [RECURRENT, BELIEF_INPUT] if cond.startswith("memory") else [MBMARL]
+                rows = {a: {**_row(0.25 if a == RECURRENT else 0.5, 100, 0.75),
+                            "success_curve": [0.0] * 50 + [1.0, 0.0] * 50} for a in algos}
+                results[c.key] = {"algorithms": {**rows, GRADIENT: _row(0.0, 1)}}
+    home = gr.training_world(plan, results)
+    assert set(home) == {RECURRENT, BELIEF_INPUT, gr.MB_FAMILY, gr.MB_DEFAULT}
+    assert home[RECURRENT]["greedy"]["mean"] == 0.25 and home[RECURRENT]["greedy"]["n"] == 2
+    assert home[gr.MB_DEFAULT]["epsilon"]["mean"] == 0.75
+    assert home[BELIEF_INPUT]["training"]["mean"] == 0.5  # the last 100 of 150 only
+    short = {k: {"algorithms": {a: {**r, "success_curve": [1.0] * 60}
+                                for a, r in v["algorithms"].items()}}
+             for k, v in results.items()}
+    assert gr.training_world(plan, short)[RECURRENT]["training"]["n"] == 0  # too few episodes
+
+
 def test_the_reports_caveat_on_the_clouds_holds():
     """The report's note on the other worlds: the irregular clouds' step and how many moves
     land where they left, against a lattice field of the family."""

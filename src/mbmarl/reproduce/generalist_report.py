@@ -202,7 +202,35 @@ def targets(s: dict) -> dict:
 
 
 
+TRAIN_TAIL = 100  # the last training episodes whose success is shown
 
+
+def training_world(experiments: dict, results: dict) -> dict:
+    """Exploratory (not in the plan): each learner in the world it trained in, from the run's
+    own evaluation inside its transfer cell (the family's train split, one field drawn per
+    episode; the default field for MBMARL trained there), by the protocol, and the share of
+    its last :data:`TRAIN_TAIL` training episodes in which any agent found the source (the
+    learners with memory; MBMARL's 60 online episodes are too few to show it)."""
+    per: dict = {}
+    for conditions in experiments.values():
+        for condition, cells in conditions.items():
+            for cell in cells:
+                res = results.get(cell.key)
+                if cell.kind != "transfer" or res is None:
+                    continue
+                for algo, row in res.get("algorithms", {}).items():
+                    name = _name(condition, algo)
+                    if name is None:
+                        continue
+                    curve = row.get("success_curve") or []
+                    late = (float(np.mean(curve[-TRAIN_TAIL:])) if len(curve) > TRAIN_TAIL
+                            else None)
+                    got = per.setdefault(name, {"greedy": [], "epsilon": [], "training": []})
+                    for p, e in PROTOCOLS:
+                        got[p].append(_proto(row, e).get("agent_success_rate"))
+                    got["training"].append(late)
+    return {c: {k: seed_stat(v) for k, v in per[c].items()}
+            for c in (*LEARNED, MB_DEFAULT) if c in per}
 
 
 def _figures(s: dict, limit: int, out) -> dict:
@@ -238,7 +266,8 @@ def _figures(s: dict, limit: int, out) -> dict:
             ax.plot(t, m, label=c)
             ax.fill_between(t, m - h, m + h, alpha=0.15)
         ax.set_xlabel("step t")
-        ax.set_ylabel(f"f(t): agents not at the source ({g} worlds, greedy)")
+        ax.set_ylabel("f(t): agents not at the source")
+        ax.set_title(f"{g} worlds, greedy")
         ax.legend(fontsize=7)
         fig.tight_layout()
         path = out / "figures" / f"survival-{g}.png"
@@ -277,8 +306,10 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         hyp = [{**h, "verdict": f"{h['verdict']} (partial)"} for h in hyp]
     figs = _figures(s, step_limit(experiments), out)
     tg = targets(s)
+    home = training_world(experiments, results)
     doc = {"study": "generalist", "scale": scale.name, "plan": "PLAN.md", "summary": s,
-           "hypotheses": hyp, "targets": tg, "figures": figs, "missing_cells": missing or []}
+           "hypotheses": hyp, "targets": tg, "figures": figs, "missing_cells": missing or [],
+           "exploratory": {"training_world": home}}
     write_json(out / "results.json", doc, indent=1)
     lines = [f"# Generalist study (scale `{scale.name}`)", "", generalist.__doc__.strip(), "",
              "Ruled by [PLAN.md](PLAN.md), frozen before any cell ran. Verdicts use the paired "
@@ -324,6 +355,17 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
             for w in worlds) + " |")
     for g in s["survival"]:
         lines += ["", f"## f(t), {g} worlds", "", f"![f(t)]({figs[f'survival-{g}']})"]
+    lines += ["", "## Where they trained (exploratory, not in the plan)", "",
+              "Each learner in the world it trained in (the family's train split, a field drawn "
+              "per episode; the default field for MBMARL trained there), from the run's own "
+              "evaluation inside its cell: the same protocol and trials, per-agent success "
+              f"(mean ± 95 % CI over seeds), and the share of the last {TRAIN_TAIL} training "
+              "episodes in which any agent found the source. No test is made on it.", "",
+              "| controller | greedy: per agent | epsilon: per agent | training: any agent, "
+              f"last {TRAIN_TAIL} episodes |", "| --- | --- | --- | --- |"]
+    for c, st in home.items():
+        lines.append(f"| {c} | {fmt_ci(st['greedy'])} | {fmt_ci(st['epsilon'])} | "
+                     f"{fmt_ci(st['training']) if st['training']['n'] else '-'} |")
     lines += ["", "## Reading the rows", "", *CAVEATS]
     tmp = out / ".report.md.part"
     tmp.write_text("\n".join(lines) + "\n")
