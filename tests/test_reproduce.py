@@ -204,8 +204,9 @@ DAMAGE = {  # what a killed disk, an editor or a stranger can leave (each: rerun
 
 @pytest.mark.parametrize("damage", list(DAMAGE))
 def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
-    """Every damage makes the cell's file read as not done (so it is rerun, as above), with
-    one log line naming the file; the sound file reads as done."""
+    """Every damage makes the cell's file read as not done (so it is rerun, as above; a
+    report-only run says it is left out), with one log line naming the file; the sound file
+    reads as done."""
     from mbmarl.reproduce.runner import finished_result
     from mbmarl.reproduce.scales import SCALES
     from mbmarl.reproduce.studies import plan
@@ -221,6 +222,8 @@ def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
     DAMAGE[damage](path)
     assert finished_result(path, cell, logged.append) is None
     assert len(logged) == 1 and str(path) in logged[0] and "rerunning" in logged[0], logged
+    assert finished_result(path, cell, logged.append, report_only=True) is None
+    assert "left out of the report" in logged[1] and "rerunning the" not in logged[1], logged
 
 
 def test_c2_compares_both_sides_on_the_last_fifth_and_claims_share_one_holm_family():

@@ -251,9 +251,10 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
              "paired t-test's Holm-adjusted p within each family; the Wilcoxon signed-rank p "
              "is beside it. Anything not in the plan is exploratory.", ""]
     if missing:
-        lines += [f"**Partial report**: {len(missing)} planned cells have not run yet "
-                  "(seed: setting): " + "; ".join(missing) + ". Every number below is over "
-                  "the finished cells only; a hypothesis is decided only by the full plan.",
+        lines += [f"**Partial report**: {len(missing)} planned cells are missing, not run "
+                  "yet or damaged (seed: setting): " + "; ".join(missing) + ". Every number "
+                  "below is over the finished cells only; a hypothesis is decided only by the "
+                  "full plan.",
                   ""]
     lines += [
              "## Hypotheses", "",

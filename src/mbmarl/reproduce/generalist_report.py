@@ -316,9 +316,9 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
              "t-test's Holm-adjusted p within each family; the Wilcoxon signed-rank p is "
              "beside it. Anything not in the plan is exploratory.", ""]
     if missing:
-        lines += [f"**Partial report**: {len(missing)} planned cells have not run yet. Every "
-                  "number below is over the finished cells only; nothing is decided until the "
-                  "plan's cells are all in.", ""]
+        lines += [f"**Partial report**: {len(missing)} planned cells are missing (not run yet "
+                  "or damaged). Every number below is over the finished cells only; nothing is "
+                  "decided until the plan's cells are all in.", ""]
     head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in METRICS]
     for g in GROUPS:
         lines += [f"## {g} worlds", "", "| controller | " + " | ".join(head) + " |",

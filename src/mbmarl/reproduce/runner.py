@@ -131,7 +131,7 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
                                             "scale": scale, "study": study}, indent=1)
         results = {}
         for k, c in cells.items():
-            got = finished_result(done_dir / f"{k}.json", c, log)
+            got = finished_result(done_dir / f"{k}.json", c, log, report_only)
             if got is not None:
                 results[k] = got
         todo = [c for k, c in cells.items() if k not in results]
@@ -169,7 +169,7 @@ def _report_done(st, experiments, results, todo, sc, out, log) -> dict:
     done = {e: conds for e, conds in done.items() if conds}
     if not done:
         raise MbmarlError(f"{out}: no finished cell to report on")
-    log(f"report on {len(results)} finished cells; {len(todo)} not run yet")
+    log(f"report on {len(results)} finished cells; {len(todo)} missing (not run yet or damaged)")
     missing = [f"{c.seed}: {c.config.get('online_episodes')} online, "
                f"{c.config.get('collect', {}).get('episodes')} collection episodes"
                for c in todo]
@@ -187,10 +187,11 @@ def cell_estimate(sc, cell: Cell) -> float:
     return sc.est_cell_s * (0.5 + 0.5 * max(on, col, 1.0))
 
 
-def finished_result(path: Path, cell: Cell, log) -> dict | None:
+def finished_result(path: Path, cell: Cell, log, report_only: bool = False) -> dict | None:
     """The result of a finished cell's file, or ``None`` where there is none yet or it is
     damaged (malformed, truncated, without a result, of another cell, of wrong types): a
-    damaged cell is rerun (one log line says so) and its file replaced when it finishes."""
+    damaged cell is rerun (one log line says so) and its file replaced when it finishes; with
+    ``report_only`` it is left out of the report instead."""
     if not path.exists() and not path.is_symlink():
         return None
     if not path.is_file():
@@ -202,7 +203,9 @@ def finished_result(path: Path, cell: Cell, log) -> dict | None:
         why = str(exc).removeprefix(f"{path}: ").removeprefix(f"{path.parent}: ")
     if why is None:
         return doc["result"]
-    log(f"{path}: damaged ({why}): rerunning the cell")
+    log(f"{path}: damaged ({why}): " + ("left out of the report (a run without "
+                                         "--report-only reruns it)" if report_only
+                                         else "rerunning the cell"))
     return None
 
 
