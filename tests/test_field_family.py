@@ -104,6 +104,21 @@ def test_an_impossible_family_is_refused_before_any_work(kw, message, tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+def test_a_family_too_large_for_the_disk_is_refused_after_its_first_field(tmp_path,
+                                                                         monkeypatch):
+    """Fields are written as they are drawn; the first one's size times the count is checked
+    against the free disk, and the refused family leaves nothing behind."""
+    import shutil
+    from collections import namedtuple
+
+    drawn = []
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda _: usage(10**6, 0, 10_000))
+    with pytest.raises(MbmarlError, match="a family of 7 fields needs about .* of disk"):
+        save_family(_spec(), tmp_path / "f", progress=lambda i, n: drawn.append(i))
+    assert drawn == [1] and not list(tmp_path.iterdir())
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--n", "0"], "at least one train field"),
     (["--range", "current=0.3,0.1"], "inverted"),

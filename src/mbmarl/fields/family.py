@@ -155,10 +155,10 @@ def field_seed(spec: FamilySpec, split: str, i: int) -> int:
                & 0x7FFFFFFF)
 
 
-def draw_family(spec: FamilySpec, progress=None):
-    """``(fields {split: [Field]}, records [dict])``; deterministic for ``spec``."""
+def iter_family(spec: FamilySpec, progress=None):
+    """Each field as it is drawn, ``(Field, record)`` (the record names its split and index);
+    deterministic for ``spec``, one field in memory at a time."""
     spec.validate()
-    fields, records = {s: [] for s in SPLITS}, []
     total, done = spec.train + spec.heldout, 0
     for split in SPLITS:
         for i in range(spec.count(split)):
@@ -169,33 +169,47 @@ def draw_family(spec: FamilySpec, progress=None):
             fld = generate_plume(cfg)
             if spec.cloud:
                 fld = as_cloud(fld, spec.cloud, rng)
-            fields[split].append(fld)
-            records.append({"split": split, "index": i, "file": f"{split}/field_{i:03d}.npz",
-                            "seed": seed, "knobs": knobs, "release": list(cfg.source),
-                            "points": fld.n, "digest": fld.digest})
             done += 1
             if progress:
                 progress(done, total)
+            yield fld, {"split": split, "index": i, "file": f"{split}/field_{i:03d}.npz",
+                        "seed": seed, "knobs": knobs, "release": list(cfg.source),
+                        "points": fld.n, "digest": fld.digest}
+
+
+def draw_family(spec: FamilySpec, progress=None):
+    """``(fields {split: [Field]}, records [dict])``; deterministic for ``spec``."""
+    fields, records = {s: [] for s in SPLITS}, []
+    for fld, record in iter_family(spec, progress):
+        fields[record["split"]].append(fld)
+        records.append(record)
     return fields, records
 
 
 def save_family(spec: FamilySpec, out, overwrite: bool = False, progress=None) -> dict:
-    """Draw the family and write it atomically to ``out``; returns its metadata."""
+    """Draw the family and write it atomically to ``out``, each field as it is drawn; refused
+    after the first field when the whole would not fit on the disk. Returns its metadata."""
     from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
     from mbmarl.fields.io import save_field
+    from mbmarl.settings.limits import check_disk
 
     spec.validate()
     check_folder_out(out, overwrite, FORMAT)  # before the minutes of drawing
-    fields, records = draw_family(spec, progress)
-    meta = {"format": FORMAT, "version": VERSION, "seed": spec.seed,
-            "train_ranges": {k: list(v) for k, v in spec.train_ranges.items()},
-            "heldout_ranges": {k: list(v) for k, v in spec.heldout_ranges.items()},
-            "base": asdict(spec.base), "cloud": spec.cloud, "fields": records}
+    records, total = [], spec.train + spec.heldout
     with atomic_folder(out, overwrite, kind=FORMAT) as tmp:
         for split in SPLITS:
             (tmp / split).mkdir()
-            for i, fld in enumerate(fields[split]):
-                save_field(fld, tmp / split / f"field_{i:03d}.npz", overwrite=False)
+        for fld, record in iter_family(spec, progress):
+            path = tmp / record["file"]
+            save_field(fld, path, overwrite=False)
+            if not records:  # fields of one family are about one size: this one's times all
+                check_disk(1.1 * path.stat().st_size * (total - 1), tmp,
+                           f"a family of {total} fields")
+            records.append(record)
+        meta = {"format": FORMAT, "version": VERSION, "seed": spec.seed,
+                "train_ranges": {k: list(v) for k, v in spec.train_ranges.items()},
+                "heldout_ranges": {k: list(v) for k, v in spec.heldout_ranges.items()},
+                "base": asdict(spec.base), "cloud": spec.cloud, "fields": records}
         write_json(tmp / "family.json", meta)
     return meta
 

@@ -34,6 +34,16 @@ def check_memory(nbytes: float, what: str) -> None:
         )
 
 
+def check_disk(nbytes: float, where, what: str) -> None:
+    """Refuse work whose output would not fit on the disk that holds ``where``."""
+    import shutil
+
+    free = shutil.disk_usage(where).free
+    if nbytes > free:
+        raise MbmarlError(f"{what} needs about {_gib(nbytes)} of disk, more than the "
+                          f"{_gib(free)} free at {where}")
+
+
 def rows_bytes(episodes: int, steps: int, agents: int, obs_dim: int = 4) -> float:
     """Collected transitions: obs, next_obs, action, reward, flags and indices per agent-step."""
     return float(episodes) * steps * agents * (8 * obs_dim + 24)
