@@ -17,22 +17,18 @@ from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RA
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
 from mbmarl.reproduce.report import (
+    PROTOCOL_METRICS,
+    PROTOCOLS,
     comparison_cells,
     fmt_ci,
     fmt_p,
     pair_by_seed,
+    protocol_row,
     seed_stat,
     step_limit,
 )
 
-METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
-           ("first_censored_steps", "steps (failures at limit)"))
-PROTOCOLS = (("greedy", False), ("epsilon", True))
 FLAT = (RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT)  # no online training: one evaluation
-
-
-def _row(result: dict, explore: bool) -> dict:
-    return (result.get("explore") or {}) if explore else result
 
 
 def _final_reward(curve, episodes: int, fraction: float = 0.2):
@@ -61,8 +57,8 @@ def budget_rows(cells, results, algo: str) -> dict:
 def _stats_of(rows, seeds) -> dict:
     out = {"seeds": list(seeds)}
     for proto, explore in PROTOCOLS:
-        got = [_row(r, explore) for r in rows]
-        out[proto] = {m: seed_stat([g.get(m) for g in got]) for m, _ in METRICS}
+        got = [protocol_row(r, explore) for r in rows]
+        out[proto] = {m: seed_stat([g.get(m) for g in got]) for m, _ in PROTOCOL_METRICS}
     out["final_avg_reward"] = seed_stat([r.get("final_avg_reward") for r in rows])
     return out
 
@@ -266,13 +262,13 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     lines += ["", "A trend's A is the mean per-seed slope of per-agent success per decade of "
               "episodes (B: 0). A verdict 'reproduced' reads: A above B; 'not reproduced': A "
               "below B.", "", f"![budget]({figs['budget']})", ""]
-    head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in METRICS]
+    head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in PROTOCOL_METRICS]
     lines += ["## Per controller and online budget", "",
               "| controller | episodes | " + " | ".join(head) + " | final reward |",
               "| --- | --- | " + " | ".join("---" for _ in head) + " | --- |"]
     for algo, table in s["controllers"].items():
         for ep, st in table.items():
-            cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
+            cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
             label = "(no online training)" if ep == "any" else str(ep)
             lines.append(f"| {algo} | {label} | " + " | ".join(cells) +
                          f" | {fmt_ci(st['final_avg_reward'])} |")
@@ -282,7 +278,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
                   "| --- | --- | " + " | ".join("---" for _ in head) + " |"]
         for algo, table in s["collection"].items():
             for ep, st in table.items():
-                cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in METRICS]
+                cells = [fmt_ci(st[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
                 lines.append(f"| {algo} | {ep} | " + " | ".join(cells) + " |")
     if "survival" in figs:
         lines += ["", "## f(t) at the largest budget", "", f"![f(t)]({figs['survival']})"]

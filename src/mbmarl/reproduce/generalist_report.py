@@ -15,18 +15,18 @@ import numpy as np
 from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
 from mbmarl.reporting import stats
 from mbmarl.reproduce.report import (
+    PROTOCOL_METRICS,
+    PROTOCOLS,
     comparison_cells,
     fmt_ci,
     fmt_p,
     pair_by_seed,
+    protocol_row,
     seed_stat,
     step_limit,
     survival_stats,
 )
 
-METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
-           ("first_censored_steps", "steps (failures at limit)"))
-PROTOCOLS = (("greedy", False), ("epsilon", True))
 MB_FAMILY, MB_DEFAULT = "MBMARL (family)", "MBMARL (default field)"
 LEARNED = (RECURRENT, BELIEF_INPUT, MB_FAMILY)
 CONTROLLERS = (*LEARNED, MB_DEFAULT, INFOTAXIS, GRADIENT)
@@ -64,11 +64,6 @@ def rows(experiments: dict, results: dict) -> dict:
     return out
 
 
-def _proto(row: dict, explore: bool) -> dict:
-    """A protocol row's greedy numbers, or its epsilon ones (empty where none were run)."""
-    return (row.get("explore") or {}) if explore else row
-
-
 def _group_worlds(table: dict, group: str) -> set:
     """Every world of the group that any finished cell reports."""
     return {w for seeds in table.values() for by in seeds.values() for w in by
@@ -80,7 +75,7 @@ def per_seed(table: dict, controller: str, group: str, metric: str, explore: boo
     worlds = _group_worlds(table, group)
     out = {}
     for seed, by in table.get(controller, {}).items():
-        got = [_proto(by[w], explore).get(metric) for w in worlds if w in by]
+        got = [protocol_row(by[w], explore).get(metric) for w in worlds if w in by]
         if len(got) == len(worlds) and got and None not in got:
             out[seed] = float(np.mean(got))
     return out
@@ -102,13 +97,13 @@ def summarize(experiments: dict, results: dict) -> dict:
     s = {"controllers": {}, "survival": {}}
     for c in CONTROLLERS:
         s["controllers"][c] = {g: {p: {m: seed_stat(list(per_seed(table, c, g, m, e).values()))
-                                       for m, _ in METRICS} for p, e in PROTOCOLS}
+                                       for m, _ in PROTOCOL_METRICS} for p, e in PROTOCOLS}
                                for g in GROUPS}
         for g in GROUPS:
             f = _f_of_t(table, c, g)
             if f:
                 s["survival"].setdefault(g, {})[c] = f
-    s["worlds"] = {c: {w: {p: _proto(row, e).get("agent_success_rate")
+    s["worlds"] = {c: {w: {p: protocol_row(row, e).get("agent_success_rate")
                            for p, e in PROTOCOLS}
                        for w, row in _pooled_worlds(table, c).items()} for c in CONTROLLERS}
     return s, table
@@ -122,7 +117,7 @@ def _pooled_worlds(table, controller) -> dict:
             by_world.setdefault(w, []).append(row)
     out = {}
     for w, rs in sorted(by_world.items()):
-        eps = [_proto(r, True).get("agent_success_rate") for r in rs]
+        eps = [protocol_row(r, True).get("agent_success_rate") for r in rs]
         out[w] = {"agent_success_rate": float(np.mean([r["agent_success_rate"] for r in rs])),
                   "explore": {"agent_success_rate": None if None in eps else float(np.mean(eps))}}
     return out
@@ -227,7 +222,7 @@ def training_world(experiments: dict, results: dict) -> dict:
                             else None)
                     got = per.setdefault(name, {"greedy": [], "epsilon": [], "training": []})
                     for p, e in PROTOCOLS:
-                        got[p].append(_proto(row, e).get("agent_success_rate"))
+                        got[p].append(protocol_row(row, e).get("agent_success_rate"))
                     got["training"].append(late)
     return {c: {k: seed_stat(v) for k, v in per[c].items()}
             for c in (*LEARNED, MB_DEFAULT) if c in per}
@@ -319,14 +314,14 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         lines += [f"**Partial report**: {len(missing)} planned cells are missing (not run yet "
                   "or damaged). Every number below is over the finished cells only; nothing is "
                   "decided until the plan's cells are all in.", ""]
-    head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in METRICS]
+    head = [f"{p}: {n}" for p, _ in PROTOCOLS for _, n in PROTOCOL_METRICS]
     for g in GROUPS:
         lines += [f"## {g} worlds", "", "| controller | " + " | ".join(head) + " |",
                   "| --- | " + " | ".join("---" for _ in head) + " |"]
         for c in CONTROLLERS:
             st = s["controllers"][c][g]
             lines.append(f"| {c} | " + " | ".join(fmt_ci(st[p][m]) for p, _ in PROTOCOLS
-                                                  for m, _ in METRICS) + " |")
+                                                  for m, _ in PROTOCOL_METRICS) + " |")
         lines.append("")
     lines += [f"![success]({figs['success']})", "", "## Planned comparisons", "",
               "| family | protocol | comparison | A | B | wins/losses | p | Wilcoxon p | Holm p "

@@ -32,6 +32,15 @@ METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps
            "first_censored_steps")
 EXPLORE_METRICS = ("success_rate", "agent_success_rate", "mean_steps", "first_censored_steps")
 FINAL_FRACTION = 0.2
+# the planned studies' tables (budget, generalist): these columns under both protocols
+PROTOCOL_METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
+                    ("first_censored_steps", "steps (failures at limit)"))
+PROTOCOLS = (("greedy", False), ("epsilon", True))
+
+
+def protocol_row(row: dict, explore: bool) -> dict:
+    """An evaluation's greedy numbers, or its epsilon ones (empty where none were run)."""
+    return (row.get("explore") or {}) if explore else row
 
 
 def seed_stat(values) -> dict:
