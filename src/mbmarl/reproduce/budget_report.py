@@ -26,6 +26,7 @@ from mbmarl.reproduce.report import (
     protocol_row,
     seed_stat,
     step_limit,
+    survival_lines,
 )
 
 FLAT = (RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT)  # no online training: one evaluation
@@ -212,12 +213,7 @@ def _survival_figure(s: dict, limit: int, out):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4))
-    for algo, f in s["survival"].items():
-        m, h = np.array(f["mean"]), np.array(f["ci95"])
-        t = np.linspace(0, limit, len(m))
-        ax.plot(t, m, label=algo)
-        ax.fill_between(t, m - h, m + h, alpha=0.2)
-    ax.set_xlabel("step t")
+    survival_lines(ax, s["survival"].items(), limit, alpha=0.2)
     ax.set_ylabel("f(t): agents not at the source (greedy)")
     ax.legend(fontsize=7)
     fig.tight_layout()

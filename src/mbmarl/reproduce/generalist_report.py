@@ -24,6 +24,7 @@ from mbmarl.reproduce.report import (
     protocol_row,
     seed_stat,
     step_limit,
+    survival_lines,
     survival_stats,
 )
 
@@ -255,12 +256,7 @@ def _figures(s: dict, limit: int, out) -> dict:
     figs["success"] = str(path.relative_to(out))
     for g, curves in s["survival"].items():
         fig, ax = plt.subplots(figsize=(6, 4))
-        for c, f in curves.items():
-            m, h = np.array(f["mean"]), np.array(f["ci95"])
-            t = np.linspace(0, limit, len(m))
-            ax.plot(t, m, label=c)
-            ax.fill_between(t, m - h, m + h, alpha=0.15)
-        ax.set_xlabel("step t")
+        survival_lines(ax, curves.items(), limit)
         ax.set_ylabel("f(t): agents not at the source")
         ax.set_title(f"{g} worlds, greedy")
         ax.legend(fontsize=7)

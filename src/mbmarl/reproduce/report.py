@@ -75,6 +75,16 @@ def survival_stats(got) -> dict | None:
     return {"mean": [float(x) for x in m], "ci95": [float(x) for x in h]}
 
 
+def survival_lines(ax, curves, limit: int, alpha: float = 0.15) -> None:
+    """``(label, f(t))`` pairs on ``ax``: each mean over steps 0..limit with its 95 % band."""
+    for label, f in curves:
+        m, h = np.array(f["mean"]), np.array(f["ci95"])
+        t = np.linspace(0, limit, len(m))
+        ax.plot(t, m, label=label)
+        ax.fill_between(t, m - h, m + h, alpha=alpha)
+    ax.set_xlabel("step t")
+
+
 def plot_survival(table: dict, limit: int, path, title: str):
     """f(t) of every controller of every condition that has it; ``None`` if none has."""
     rows = [(f"{a} ({cond})" if len(table) > 1 else a, st["survival"])
@@ -88,12 +98,7 @@ def plot_survival(table: dict, limit: int, path, title: str):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for label, f in rows:
-        m, h = np.array(f["mean"]), np.array(f["ci95"])
-        t = np.linspace(0, limit, len(m))
-        ax.plot(t, m, label=label)
-        ax.fill_between(t, m - h, m + h, alpha=0.15)
-    ax.set_xlabel("step t")
+    survival_lines(ax, rows, limit)
     ax.set_ylabel("f(t): agents not yet at the source (greedy)")
     ax.set_ylim(0, 1.02)
     ax.set_title(title, fontsize=9)
