@@ -43,25 +43,28 @@ def _name(condition: str, algo: str) -> str | None:
     return algo if algo in (INFOTAXIS, GRADIENT) else None
 
 
-def rows(experiments: dict, results: dict) -> dict:
-    """``{controller: {seed: {world: protocol row}}}`` from the finished cells."""
-    out: dict = {c: {} for c in CONTROLLERS}
+def _finished(experiments: dict, results: dict):
+    """``(condition, cell, result)`` of every planned cell that has a result."""
     for conditions in experiments.values():
         for condition, cells in conditions.items():
             for cell in cells:
-                res = results.get(cell.key)
-                if res is None:
-                    continue
-                if cell.kind == "transfer":
-                    per_world = res["worlds"].items()
-                else:  # a searcher cell: its own world
-                    world = condition.split(" @ ", 1)[1]
-                    per_world = [(world, res["algorithms"])]
-                for world, algos in per_world:
-                    for algo, row in algos.items():
-                        name = _name(condition, algo)
-                        if name is not None:
-                            out[name].setdefault(cell.seed, {})[world] = row
+                if cell.key in results:
+                    yield condition, cell, results[cell.key]
+
+
+def rows(experiments: dict, results: dict) -> dict:
+    """``{controller: {seed: {world: protocol row}}}`` from the finished cells."""
+    out: dict = {c: {} for c in CONTROLLERS}
+    for condition, cell, res in _finished(experiments, results):
+        if cell.kind == "transfer":
+            per_world = res["worlds"].items()
+        else:  # a searcher cell: its own world
+            per_world = [(condition.split(" @ ", 1)[1], res["algorithms"])]
+        for world, algos in per_world:
+            for algo, row in algos.items():
+                name = _name(condition, algo)
+                if name is not None:
+                    out[name].setdefault(cell.seed, {})[world] = row
     return out
 
 
@@ -208,23 +211,19 @@ def training_world(experiments: dict, results: dict) -> dict:
     its last :data:`TRAIN_TAIL` training episodes in which any agent found the source (the
     learners with memory; MBMARL's 60 online episodes are too few to show it)."""
     per: dict = {}
-    for conditions in experiments.values():
-        for condition, cells in conditions.items():
-            for cell in cells:
-                res = results.get(cell.key)
-                if cell.kind != "transfer" or res is None:
-                    continue
-                for algo, row in res.get("algorithms", {}).items():
-                    name = _name(condition, algo)
-                    if name is None:
-                        continue
-                    curve = row.get("success_curve") or []
-                    late = (float(np.mean(curve[-TRAIN_TAIL:])) if len(curve) > TRAIN_TAIL
-                            else None)
-                    got = per.setdefault(name, {"greedy": [], "epsilon": [], "training": []})
-                    for p, e in PROTOCOLS:
-                        got[p].append(protocol_row(row, e).get("agent_success_rate"))
-                    got["training"].append(late)
+    for condition, cell, res in _finished(experiments, results):
+        if cell.kind != "transfer":
+            continue
+        for algo, row in res.get("algorithms", {}).items():
+            name = _name(condition, algo)
+            if name is None:
+                continue
+            curve = row.get("success_curve") or []
+            late = float(np.mean(curve[-TRAIN_TAIL:])) if len(curve) > TRAIN_TAIL else None
+            got = per.setdefault(name, {"greedy": [], "epsilon": [], "training": []})
+            for p, e in PROTOCOLS:
+                got[p].append(protocol_row(row, e).get("agent_success_rate"))
+            got["training"].append(late)
     return {c: {k: seed_stat(v) for k, v in per[c].items()}
             for c in (*LEARNED, MB_DEFAULT) if c in per}
 
