@@ -19,6 +19,7 @@ from mbmarl.reproduce import budget, budget_report
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import plan
+from mbmarl.support.errors import MbmarlError
 
 # REINFORCE learns online and needs no data set: the cheapest run with an online learner
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "12", "--seeds", "1",
@@ -203,3 +204,23 @@ def test_report_only_is_for_the_budget_study_and_needs_a_folder(tmp_path, capsys
                      str(tmp_path / "x")]) == 2
     assert "no reproduction folder" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_paper_budget_plan_is_the_whole_pipeline_on_fresh_seeds():
+    """Every cell holds every controller at 2000 collection and 2000 online episodes; fig4b and
+    table_ga are fig5's 4-agent cells (one run settles C2, C8 and part of C4, C5); the seeds
+    of other studies are refused."""
+    from mbmarl.reproduce import paper_budget
+
+    exps = plan(SCALES["paper"], study="paper-budget")
+    keys = {c.key for conds in exps.values() for cs in conds.values() for c in cs}
+    assert len(keys) == 30
+    assert {c.key for c in exps["fig4b"]["n=4"]} == {c.key for c in exps["fig5"]["n=4"]} == {
+        c.key for c in exps["table_ga"]["n=4"]}
+    cell = exps["fig5"]["n=6"][0]
+    assert cell.seed == 600 and cell.config["agents"] == 6
+    assert cell.config["online_episodes"] == 2000 and cell.config["collect"]["episodes"] == 2000
+    assert set(cell.config["algorithms"]) == set(paper_budget.CONTROLLERS)
+    for bad in (105, 612, 705):
+        with pytest.raises(MbmarlError, match="other studies"):
+            paper_budget.check_seeds([600, bad])

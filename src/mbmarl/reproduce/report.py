@@ -417,7 +417,7 @@ def _figures(s: dict, out, limits=None) -> dict:
     return {k: str(v.relative_to(out)) for k, v in figs.items()}
 
 
-def write_report(experiments: dict, results: dict, scale, out) -> dict:
+def write_report(experiments: dict, results: dict, scale, out, note: str | None = None) -> dict:
     from mbmarl.artifacts.folders import write_json
 
     s = summarize(experiments, results)
@@ -428,7 +428,7 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     doc = {"scale": scale.name, "seeds": scale.seeds, "experiments": s, "claims": cl,
            "left_out": LEFT_OUT, "figures": figs}
     write_json(out / "results.json", doc, indent=1)
-    lines = [f"# Reproduction report (scale `{scale.name}`)", "",
+    lines = [f"# Reproduction report (scale `{scale.name}`)", "", *([note, ""] if note else []),
              __doc__.split("\n\n", 1)[1].strip(), "", "## Claims", "",
              "| id | claim | paper | ours | verdict |", "| --- | --- | --- | --- | --- |"]
     for c in cl:

@@ -13,6 +13,7 @@ from mbmarl.reproduce import (
     experiments,
     generalist,
     generalist_report,
+    paper_budget,
     report,
     science,
     science_report,
@@ -63,6 +64,10 @@ STUDIES = {
                         seeds=generalist.SEEDS, first_seed=generalist.FIRST_SEED,
                         check_seeds=generalist.check_seeds, partial_report=True,
                         default_out="results/generalist"),
+    "paper-budget": Study("paper-budget", paper_budget.EXPERIMENTS, paper_budget.write_report,
+                          seeds=paper_budget.SEEDS, first_seed=paper_budget.FIRST_SEED,
+                          check_seeds=paper_budget.check_seeds, partial_report=True,
+                          default_out="results/paper-budget"),
 }
 
 
