@@ -88,8 +88,10 @@ def test_p1_cooperation_is_independent_searchers(small_field):
         cs = alone.init(jax.random.PRNGKey(0), together[0][0][j : j + 1])
         for obs, a, cs_all in together:
             mine, cs = alone.act(jax.random.PRNGKey(5), cs, obs[j : j + 1])
-            # the same records, summed in another order (float32): equal to rounding
-            np.testing.assert_allclose(np.asarray(cs.logb[0]), np.asarray(cs_all.logb[j]),
+            # the same records, summed in another order (float32): equal to rounding where
+            # a cell holds anything (below e^-40 the rounding of a sum of large terms shows)
+            np.testing.assert_allclose(np.maximum(np.asarray(cs.logb[0]), -40),
+                                       np.maximum(np.asarray(cs_all.logb[j]), -40),
                                        rtol=1e-5, atol=1e-5)
             assert int(mine[0]) == int(a[j])
 
@@ -329,3 +331,97 @@ def test_planning_on_the_most_probable_hypotheses_is_exact_when_they_hold_the_ma
         x = jnp.asarray(pts[i])
         args = (jax.random.PRNGKey(0), logb, x, visited, True)
         assert int(choose_move(one, *args)) == int(choose_move(full, *args))
+
+
+# ---- readings in any unit, coordinates in any frame (issue 34) ---------------------------
+
+TINY = InfotaxisConfig(hypotheses=3, belief_coarsening=2.0)  # the default, marginal model
+
+
+def _searches(env, cfg, params_list, trials=3, steps=25, p=0.5):
+    """One compiled search, flown on each of ``params_list`` (same starts): the recorded
+    paths, successes and steps."""
+    ctl = infotaxis_controller(build_model(env, cfg), p, cfg.space_aware)
+    fly = jax.jit(lambda prm: run_trials(env, prm, ctl, jax.random.PRNGKey(4), trials, steps,
+                                         True))
+    return [fly(prm) for prm in params_list]
+
+
+def test_readings_in_any_unit_give_the_same_search(small_field):
+    """The release is integrated out: every concentration x 10^k (k = -3, 0, 3, 6) gives the
+    same search. Exactly the same in exact arithmetic; in float32 the log readings round
+    differently, which may flip a near-tie between two moves late in a trial, so: the same
+    first 10 steps in every trial, the same whole path in most, the same successes. The model
+    before issue 34 (``amplitude = prior``) reads readings x 1000 as a plume near its source
+    everywhere and searches elsewhere."""
+    env = PlumeEnv(small_field, num_agents=2, max_steps=25)
+    base = env.default_params()
+    scaled = [base._replace(conc=base.conc * jnp.float32(10.0**k)) for k in (0, -3, 3, 6)]
+    runs = _searches(env, TINY, scaled, trials=4)
+    paths = [np.asarray(r.trajectory[..., :3]) for r in runs]
+    for r, path in zip(runs[1:], paths[1:], strict=True):
+        np.testing.assert_array_equal(path[:, :10], paths[0][:, :10])
+        same = [np.array_equal(a, b) for a, b in zip(path, paths[0], strict=True)]
+        assert sum(same) >= 3, same
+        assert abs(float(np.asarray(r.success).mean())
+                   - float(np.asarray(runs[0].success).mean())) <= 0.125
+    old = _searches(env, InfotaxisConfig(amplitude="prior", hypotheses=3,
+                                         belief_coarsening=2.0), scaled[:1] + scaled[2:3])
+    assert not np.array_equal(np.asarray(old[0].trajectory), np.asarray(old[1].trajectory))
+
+
+def test_coordinates_in_any_frame_give_the_same_search(small_field, make_grid_field):
+    """UTM-like offsets (500 km, 4100 km) cost no precision: identical paths; the field turned
+    by 90 degrees is found as often (the prior's heading covers the circle)."""
+    from mbmarl.fields.field import Field
+
+    pts, conc = np.asarray(small_field.points), np.asarray(small_field.conc)
+    shifted = Field.from_arrays(pts + np.array([500000.0, 4100000.0, 0.0]), conc)
+    turned = Field.from_arrays(np.stack([-pts[:, 1], pts[:, 0], pts[:, 2]], 1), conc)
+    runs = []
+    for f in (small_field, shifted, turned):
+        env = PlumeEnv(f, num_agents=2, max_steps=40)
+        runs += _searches(env, TINY, [env.default_params()], trials=4, steps=40)
+    np.testing.assert_array_equal(np.asarray(runs[0].trajectory), np.asarray(runs[1].trajectory))
+    ok = [float(np.asarray(r.success).mean()) for r in runs]
+    assert ok[0] >= 0.75 and abs(ok[2] - ok[0]) <= 0.25, ok
+
+
+def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
+    """On one hypothesis and cell, the belief's increments sum to the log of the likelihood
+    integrated over log q numerically (up to the improper prior's constant, which is the same
+    for every cell); the first detection says only that something was read."""
+    from jax.scipy.stats import norm
+
+    from mbmarl.algos import plume_marginal as pm
+
+    phys = pb.Physics(*(np.array([v]) for v in (0.1, 0.0, 1.0, 1.0, 1e-3)))
+    plume = pb.plume(np.zeros((3, 2)) + np.array([[0.0], [3.0], [0.0]]) * np.arange(2), 0.5,
+                     phys, 1.0, 0.0, 4)
+    xs = np.array([[2.0, 0, 0], [5.0, 1, 0], [8.0, -1, 0], [3.0, 2, 0], [20.0, 9, 0]], np.float32)
+    ys = np.array([0.3, 0.0, 0.05, 0.2, 0.0], np.float32)
+    st, total = pm.empty(1, 2), np.zeros(2)
+    mus = []
+    for x, y in zip(xs, ys, strict=True):
+        mu = pb.log_mean_conc(plume, jnp.asarray(x))
+        mus.append(np.asarray(mu[0], np.float64))
+        inc, st = pm.update(plume, st, mu, jnp.float32(y))
+        total += np.asarray(inc[0], np.float64)
+        if len(mus) == 1:  # the first reading, a detection: P(above the threshold)
+            np.testing.assert_allclose(
+                np.asarray(inc[0]), np.asarray(norm.logcdf(mu[0] - np.log(1e-3))), rtol=1e-5)
+    u = np.linspace(-40, 40, 200001)  # log release
+    rho, det = np.log(1e-3), ys > 0
+    logp = np.zeros((2, u.size))
+    for mu, y in zip(mus, ys, strict=True):
+        if y > 0:  # a density of log y above the threshold u + rho
+            ly = np.log(float(y))
+            logp += np.where(ly >= u + rho, -0.5 * (ly - u - mu[:, None]) ** 2
+                             - 0.5 * np.log(2 * np.pi), -np.inf)
+        else:
+            logp += np.asarray(norm.logcdf(rho - mu))[:, None]
+    ref = np.log(np.exp(logp).sum(1) * (u[1] - u[0]))
+    # the first detection's increment is a probability, the integral's a density over log q:
+    # the difference is the same constant for both cells
+    np.testing.assert_allclose(total - total[0], ref - ref[0], atol=2e-3)
+    assert det.sum() == 3

@@ -82,8 +82,10 @@ class BeliefInputConfig(RecurrentConfig):
 
     def infotaxis(self) -> InfotaxisConfig:
         """The belief's settings as infotaxis's (its prior, its checks)."""
+        # its encoder and bundles were built on the model relative to the field's maximum
         return InfotaxisConfig(hypotheses=int(self.hypotheses), sigma=self.sigma,
-                               outlier=self.outlier, belief_spacing=self.belief_spacing)
+                               outlier=self.outlier, belief_spacing=self.belief_spacing,
+                               amplitude="prior")
 
 
 def box_extent(env) -> np.ndarray:

@@ -55,6 +55,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
+from dataclasses import fields as dc_fields
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -64,6 +65,7 @@ import numpy as np
 from jax.scipy.special import logsumexp
 
 from mbmarl.algos import plume_belief as pb
+from mbmarl.algos import plume_marginal as pm
 from mbmarl.algos import registry
 from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
@@ -73,7 +75,8 @@ from mbmarl.envs.plume import land, snap
 from mbmarl.support.errors import MbmarlError, require
 
 DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
-MODELS = ("inferred", "known")
+MODELS = ("inferred", "known", "fitted")
+AMPLITUDES = ("marginal", "prior")
 DISTANCES = ("moves", "manhattan")
 MAX_CELLS = 2_000_000
 NEG = -1e30  # log of a probability that is zero (finite, so that sums stay finite)
@@ -81,7 +84,11 @@ NEG = -1e30  # log of a probability that is zero (finite, so that sums stay fini
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
-    model: str = "inferred"  # "known": the field generator's knobs, an oracle
+    model: str = "inferred"  # oracles: "known" (the generator's knobs), "fitted" (the field's)
+    # "marginal": the release integrated out, readings in any unit (plume_marginal); "prior":
+    # release and threshold drawn from prior_release / prior_threshold, relative to the
+    # field's maximum (the searcher before issue 34, kept for comparison)
+    amplitude: str = "marginal"
     hypotheses: int = 125  # K plume hypotheses of the inferred model
     plan_hypotheses: int = 8  # M: a move is planned on the M most probable (0: all K)
     prior_current: tuple[float, float] = (0.0, 0.3)  # m/s
@@ -89,6 +96,7 @@ class InfotaxisConfig:
     prior_diffusivity: tuple[float, float] = (0.01, 3.0)  # m^2/s
     prior_release: tuple[float, float] = (0.3, 3.0)  # relative to the field's maximum
     prior_threshold: tuple[float, float] = (1e-4, 1e-2)  # relative to the field's maximum
+    prior_contrast: tuple[float, float] = (1e-5, 0.1)  # marginal: threshold / release
     outlier: float = 0.05  # weight of the readings no hypothesis need explain
     belief_spacing: float | None = None  # metres; default: belief_coarsening x field spacing
     belief_coarsening: float = 3.0  # belief cell in field spacings, where no belief_spacing
@@ -106,7 +114,8 @@ class InfotaxisConfig:
         def ok(v, cond):
             return v is None or (math.isfinite(v) and cond(v))
 
-        for name, allowed in (("model", MODELS), ("distance", DISTANCES)):
+        for name, allowed in (("model", MODELS), ("distance", DISTANCES),
+                              ("amplitude", AMPLITUDES)):
             if getattr(self, name) not in allowed:
                 raise MbmarlError(f"{registry.INFOTAXIS}: {name} must be one of "
                                   f"{', '.join(allowed)}, got {getattr(self, name)!r}")
@@ -121,20 +130,51 @@ class InfotaxisConfig:
             "current": ok(self.current, lambda v: v >= 0),
             "heading": ok(self.heading, lambda v: True),
             "diffusivity": ok(self.diffusivity, lambda v: v > 0),
-            "threshold": ok(self.threshold, lambda v: 0 < v < 1),
+            # marginal: the sensor's threshold in its own units; prior: below the maximum
+            "threshold": ok(self.threshold, lambda v: v > 0 and (self.marginal() or v < 1)),
         }, registry.INFOTAXIS, obj=self)
-        pb.check_prior(self.prior(), self.hypotheses, registry.INFOTAXIS)
+        pb.check_prior({k: getattr(self, f"prior_{k}") for k in pb.KNOBS}, self.hypotheses,
+                       registry.INFOTAXIS)
+        if self.model == "fitted" and not self.marginal():
+            raise MbmarlError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
+                              "(amplitude = marginal)")
+        if self.marginal():
+            pb.check_prior({"threshold": self.prior_contrast}, self.hypotheses,
+                           registry.INFOTAXIS, {"threshold": "prior_contrast"})
+            moved = [k for k in ("release", "threshold") if tuple(getattr(self, f"prior_{k}"))
+                     != tuple(_FIELDS[f"prior_{k}"].default)]
+            if moved:
+                raise MbmarlError(
+                    f"{registry.INFOTAXIS}: prior_{moved[0]} is relative to the field's maximum "
+                    "and used only with amplitude = prior; the default searcher infers the "
+                    "release in the sensor's units (give a known threshold as threshold = V, "
+                    "in those units)")
+
+    def marginal(self) -> bool:
+        """The release integrated out (the hypotheses carry threshold / release)."""
+        return self.amplitude == "marginal"
 
     def given(self) -> dict:
         return {k: getattr(self, k) for k in DEFAULT_KNOBS if getattr(self, k) is not None}
 
     def prior(self) -> dict[str, tuple[float, float]]:
-        """The prior box, each knob the user gave fixed at its value."""
+        """The box the hypotheses are drawn from, each knob the user gave fixed at its value.
+        With the release marginalized the release is 1 and the threshold slot holds
+        threshold / release (``prior_contrast``); a threshold the user gives (in the sensor's
+        units) then sets each hypothesis's release instead (:func:`physics`)."""
         box = {k: tuple(float(v) for v in getattr(self, f"prior_{k}")) for k in pb.KNOBS}
-        return box | {k: (float(v), float(v)) for k, v in self.given().items()}
+        given = self.given()
+        if self.marginal():
+            box |= {"release": (1.0, 1.0),
+                    "threshold": tuple(float(v) for v in self.prior_contrast)}
+            given.pop("threshold", None)
+        return box | {k: (float(v), float(v)) for k, v in given.items()}
 
     def count(self) -> int:
         return 1 if self.model == "known" else int(self.hypotheses)
+
+
+_FIELDS = {f.name: f for f in dc_fields(InfotaxisConfig)}
 
 
 def field_knobs(fld) -> tuple[dict, bool]:
@@ -161,7 +201,15 @@ def _say_defaults(name: str) -> None:
 def physics(fld, cfg: InfotaxisConfig) -> pb.Physics:
     """The hypotheses the searcher holds: the oracle's one, or K drawn from the prior."""
     if cfg.model == "inferred":
-        return pb.draw(cfg.prior(), cfg.hypotheses)
+        phys = pb.draw(cfg.prior(), cfg.hypotheses)
+        if cfg.marginal() and cfg.threshold is not None:  # tau known: release = tau / contrast
+            tau = np.full(phys.count, float(cfg.threshold))
+            phys = phys._replace(release=tau / phys.threshold, threshold=tau)
+        return phys
+    if cfg.model == "fitted":
+        from mbmarl.algos.plume_fit import fitted_physics
+
+        return fitted_physics(fld, cfg)
     knobs, known = field_knobs(fld)
     if not known and len(cfg.given()) < len(DEFAULT_KNOBS):
         _say_defaults(fld.name)
@@ -173,6 +221,8 @@ class Model(NamedTuple):
     aware_offset: jax.Array
     reach: jax.Array | None  # [field points, C] uint8 moves to each cell; None: Manhattan
     plan: int  # M hypotheses a move is planned on (static)
+    marginal: bool  # the release integrated out (plume_marginal's belief; static)
+    bins: int  # planning bins of a detection (static)
     stay: bool  # the environment's wall rule: a move out of the box stays (static)
     env_params: object  # the environment's params: where moves land, the detection range
 
@@ -215,7 +265,14 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
                           cfg.bins),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
-                 env.wall == "stay", p)
+                 is_marginal(cfg), int(cfg.bins), env.wall == "stay", p)
+
+
+def is_marginal(cfg: InfotaxisConfig) -> bool:
+    """Whether the belief integrates the release out: the default, unless the user gave the
+    sensor's threshold (which with each hypothesis's contrast fixes the release) or the oracle
+    of the generator's knobs (relative to the field's maximum) is asked for."""
+    return cfg.marginal() and cfg.threshold is None and cfg.model != "known"
 
 
 def _near(m: Model, x):
@@ -258,17 +315,18 @@ def _spread(weights):
     return z, jnp.where(z > 0, jnp.log(safe) - s / safe, 0.0)
 
 
-def _most_probable(m: Model, logb):
-    """The M hypotheses of most posterior mass and their joint, renormalized: planning is
-    M / K of the cost, and after a few readings the posterior leaves the rest with nothing
-    (the belief itself keeps all K)."""
+def _most_probable(m: Model, logb, stats=None):
+    """The M hypotheses of most posterior mass, their joint renormalized, and their release
+    statistics (marginal belief): planning is M / K of the cost, and after a few readings the
+    posterior leaves the rest with nothing (the belief itself keeps all K)."""
     if m.plan >= logb.shape[0]:
-        return m.plume, logb
+        return m.plume, logb, stats
     _, top = jax.lax.top_k(logsumexp(logb, axis=-1), m.plan)
-    return pb.hypotheses(m.plume, top), normalize(logb[top])
+    return (pb.hypotheses(m.plume, top), normalize(logb[top]),
+            None if stats is None else pm.top(stats, top))
 
 
-def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
+def choose_move(m: Model, key, logb, x, visited, space_aware: bool, stats=None):
     """The action minimizing the expected entropy of the source (or the space-aware
     objective) after it. A move to a point whose reading the agent already has brings no new
     reading, only the not-found evidence there; exact ties are broken at random. The
@@ -279,12 +337,13 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
     to, _ = land(m.env_params, at, jnp.arange(m.env_params.moves.shape[0]), m.stay)  # [A]
     targets = m.env_params.points[to]  # [A, 3]
     known = visited[to]
-    plume, logb = _most_probable(m, logb)
+    plume, logb, stats = _most_probable(m, logb, stats)
     b = jnp.exp(logb)  # [M, C]
 
     def score(xa, seen, to):
         rest = jnp.where(_near(m, xa)[None], 0.0, b)  # [M, C], unnormalized: not found
-        po = pb.outcome_probs(plume, xa)  # [O, M, C]
+        po = (pb.outcome_probs(plume, xa) if stats is None
+              else pm.outcome_probs(plume, stats, xa, m.bins))  # [O, M, C]
         post = (rest[None] * po).sum(1)  # [O, C] each outcome's source marginal, unnormalized
         weight, h = _spread(post)  # [O]: sums to 1 - P(found)
         marginal = rest.sum(0)
@@ -314,6 +373,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool):
 class InfoState(NamedTuple):
     logb: jax.Array  # [n, K, C] each agent's joint belief over hypotheses and source cells
     visited: jax.Array  # [n, field points] where the agent has fused a reading (own or received)
+    stats: pm.Stats | None = None  # [n, ...] the marginal belief's release statistics
 
 
 def fresh_records(arrived, idx, visited):
@@ -330,30 +390,53 @@ def fresh_records(arrived, idx, visited):
 def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
     """Each agent fuses its own and the received readings, then takes its infotactic move."""
 
+    def marginal_gain(s: InfoState, pos, y, use):
+        """Each receiver fuses its records one sender at a time (the release's statistics
+        are sequential); the unit release's plume at each sender is computed once."""
+        mus = jax.vmap(lambda x: pb.log_mean_conc(m.plume, x))(pos)  # [sender, K, C]
+        fuse_one = jax.vmap(lambda st, mu, v: pm.update(m.plume, st, mu, v), (0, None, None))
+
+        def sender(carry, j):
+            gain, st = carry
+            inc, new = fuse_one(st, mus[j], y[j])
+            u = use[:, j]
+            keep = lambda a, b: jnp.where(u.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+            return (gain + jnp.where(u[:, None, None], inc, 0.0),
+                    jax.tree_util.tree_map(keep, new, st)), None
+
+        (gain, stats), _ = jax.lax.scan(sender, (jnp.zeros_like(s.logb), s.stats),
+                                        jnp.arange(pos.shape[0]))
+        return gain, stats
+
     def fuse(key, s: InfoState, obs):
         n = obs.shape[0]
         pos, y = obs[:, :3], obs[:, 3]
         arrived = arrivals(key, n, p)
         idx = snap(m.env_params, pos)  # [sender]
         use = fresh_records(arrived, idx, s.visited)  # [receiver, sender]
-        ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [sender, K, C]
-        gain = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll)
+        if m.marginal:
+            gain, stats = marginal_gain(s, pos, y, use)
+        else:
+            ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [s, K, C]
+            gain, stats = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll), None
         logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
-        return InfoState(logb, visited)
+        return InfoState(logb, visited, stats)
 
     def init(key, obs):
         n = obs.shape[0]
         k, c = m.plume.log_q.shape[0], m.cells.shape[1]
         logb = jnp.full((n, k, c), -jnp.log(k * c), jnp.float32)
-        return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool))
+        stats = (jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n, *a.shape)),
+                                        pm.empty(k, c)) if m.marginal else None)
+        return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats)
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
         s = fuse(k_link, s, obs)
         keys = jax.random.split(k_tie, obs.shape[0])
-        acts = jax.vmap(lambda k, lb, x, v: choose_move(m, k, lb, x, v, space_aware))(
-            keys, s.logb, obs[:, :3], s.visited)
+        acts = jax.vmap(lambda k, lb, x, v, st: choose_move(m, k, lb, x, v, space_aware, st))(
+            keys, s.logb, obs[:, :3], s.visited, s.stats)
         return acts, s
 
     return Controller(init, act)
@@ -365,14 +448,16 @@ def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
     k, cells = belief_size(env.field, cfg)
     points = env.field.points.shape[0]
     plan = min(cfg.plan_hypotheses or k, k)
-    per_agent = cells * 4 * (3 * k + plan * env.num_actions * (2 * cfg.bins + 6)) + points
+    stats = 3 * k if is_marginal(cfg) else 0  # the release's statistics
+    per_agent = cells * 4 * (3 * k + stats + plan * env.num_actions * (2 * cfg.bins + 8)) + points
     shared = points * cells if cfg.space_aware and cfg.distance == "moves" else 0
     return float(trials) * env.num_agents * per_agent + shared
 
 
 def _label(cfg) -> str:
     name = "space-aware infotaxis" if cfg.space_aware else "infotaxis"
-    return f"{name} (oracle: the generator's knobs)" if cfg.model == "known" else name
+    oracle = {"known": "the generator's knobs", "fitted": "the model fitted to the whole field"}
+    return f"{name} (oracle: {oracle[cfg.model]})" if cfg.model in oracle else name
 
 
 ALGORITHMS = [

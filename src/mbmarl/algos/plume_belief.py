@@ -63,24 +63,27 @@ def one(knobs: dict) -> Physics:
     return Physics(*(np.array([float(knobs.get(k, 1.0))]) for k in KNOBS))
 
 
-def check_prior(prior: dict[str, tuple[float, float]], count: int, section: str) -> None:
-    """Bounds that can hold a hypothesis, and a count that can be drawn."""
+def check_prior(prior: dict[str, tuple[float, float]], count: int, section: str,
+                labels: dict | None = None) -> None:
+    """Bounds that can hold a hypothesis, and a count that can be drawn (``labels``: what a
+    knob's bounds are called where they are not ``prior_<knob>``)."""
     if not 1 <= count <= MAX_HYPOTHESES:
         raise MbmarlError(f"{section}: hypotheses must be 1..{MAX_HYPOTHESES}, got {count}")
     for k, (lo, hi) in prior.items():
+        name = (labels or {}).get(k, f"prior_{k}")
         if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise MbmarlError(f"{section}: prior_{k} must be finite, got [{lo}, {hi}]")
+            raise MbmarlError(f"{section}: {name} must be finite, got [{lo}, {hi}]")
         if lo > hi:
-            raise MbmarlError(f"{section}: prior_{k} [{lo}, {hi}] excludes every hypothesis "
+            raise MbmarlError(f"{section}: {name} [{lo}, {hi}] excludes every hypothesis "
                               "(lower bound above the upper)")
         floor = {"current": 0.0, "heading": -math.inf}.get(k)
         if floor is not None and lo < floor:
-            raise MbmarlError(f"{section}: prior_{k} must be >= {floor:g}, got [{lo}, {hi}]")
+            raise MbmarlError(f"{section}: {name} must be >= {floor:g}, got [{lo}, {hi}]")
         if floor is None and lo <= 0:
-            raise MbmarlError(f"{section}: prior_{k} must be positive, got [{lo}, {hi}]")
+            raise MbmarlError(f"{section}: {name} must be positive, got [{lo}, {hi}]")
         if k == "threshold" and hi >= 1:
-            raise MbmarlError(f"{section}: prior_threshold must lie below 1 (the field's "
-                              f"maximum), got [{lo}, {hi}]")
+            why = "the release" if labels and k in labels else "the field's maximum"
+            raise MbmarlError(f"{section}: {name} must lie below 1 ({why}), got [{lo}, {hi}]")
 
 
 def draw(prior: dict[str, tuple[float, float]], count: int) -> Physics:
