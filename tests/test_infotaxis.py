@@ -303,11 +303,18 @@ def test_hypotheses_spread_over_the_prior_box_deterministically():
     ("hypotheses=0", "hypotheses"),
     ("hypotheses=2000", "too large"),
     ("model=truth", "model"),
+    ("threshold=0", "threshold"),
+    ("threshold=-0.5", "threshold"),
+    ("prior_contrast=[0.1, 0.01]", "excludes every hypothesis"),
+    ("prior_contrast=[0.01, 2]", "below 1 (the release)"),
+    ("prior_threshold=[0.025, 2.5]", "sensor's units"),
+    ("amplitude=log", "amplitude"),
+    ("model=fitted --set amplitude=prior", "marginal"),
 ])
 def test_bad_priors_are_one_line_exit_2(opt, needle, capsys, tmp_path):
     out = tmp_path / "paths.png"
-    assert cli.main(["baseline", INFOTAXIS, "--trials", "2", "--set", opt,
-                     "--plot", str(out)]) == 2
+    sets = [x for o in opt.split(" --set ") for x in ("--set", o)]
+    assert cli.main(["baseline", INFOTAXIS, "--trials", "2", *sets, "--plot", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not out.exists()
@@ -388,9 +395,10 @@ def test_coordinates_in_any_frame_give_the_same_search(small_field, make_grid_fi
 
 
 def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
-    """On one hypothesis and cell, the belief's increments sum to the log of the likelihood
-    integrated over log q numerically (up to the improper prior's constant, which is the same
-    for every cell); the first detection says only that something was read."""
+    """On one hypothesis and two cells, the belief's increments sum to the log of the
+    likelihood integrated over log q numerically (up to the improper prior's constant, which is
+    the same for every cell), fused one reading at a time or all in one update; the first
+    detection says only that something was read."""
     from jax.scipy.stats import norm
 
     from mbmarl.algos import plume_marginal as pm
@@ -405,7 +413,8 @@ def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
     for x, y in zip(xs, ys, strict=True):
         mu = pb.log_mean_conc(plume, jnp.asarray(x))
         mus.append(np.asarray(mu[0], np.float64))
-        inc, st = pm.update(plume, st, mu, jnp.float32(y))
+        inc, st = pm.update(plume, st, pm.records(plume, mu[None], jnp.float32([y])),
+                            jnp.ones(1, bool))
         total += np.asarray(inc[0], np.float64)
         if len(mus) == 1:  # the first reading, a detection: P(above the threshold)
             np.testing.assert_allclose(
@@ -421,7 +430,31 @@ def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
         else:
             logp += np.asarray(norm.logcdf(rho - mu))[:, None]
     ref = np.log(np.exp(logp).sum(1) * (u[1] - u[0]))
+    at_once, _ = pm.update(plume, pm.empty(1, 2),
+                           pm.records(plume, jnp.asarray(np.stack(mus)[:, None], jnp.float32),
+                                      jnp.asarray(ys)), jnp.ones(len(ys), bool))
+    at_once = np.asarray(at_once[0], np.float64)
+    np.testing.assert_allclose(at_once - at_once[0], ref - ref[0], atol=2e-3)
     # the first detection's increment is a probability, the integral's a density over log q:
     # the difference is the same constant for both cells
     np.testing.assert_allclose(total - total[0], ref - ref[0], atol=2e-3)
     assert det.sum() == 3
+
+
+def test_a_threshold_in_the_sensors_units_sets_each_release(small_field):
+    """A known threshold (any unit, above 1 too) with the default amplitude: the hypotheses'
+    releases are the threshold over their contrasts, and the readings' model is the direct one;
+    a field of readings all zero or all equal is refused before any search."""
+    env = PlumeEnv(small_field, num_agents=1, max_steps=5)
+    cfg = InfotaxisConfig(hypotheses=5, belief_coarsening=2.0, threshold=250.0)
+    m = build_model(env, cfg)
+    assert not m.marginal
+    np.testing.assert_allclose(np.exp(np.asarray(m.plume.log_tau)), 250.0, rtol=1e-5)
+    contrast = pb.draw(cfg.prior(), 5).threshold
+    np.testing.assert_allclose(np.exp(np.asarray(m.plume.log_q)), 250.0 / contrast, rtol=1e-5)
+    assert build_model(env, TINY).marginal
+    from mbmarl.fields.field import Field, FieldError
+
+    for conc in (np.zeros(small_field.n), np.full(small_field.n, 3.0)):
+        with pytest.raises(FieldError, match="equal"):
+            Field.from_arrays(small_field.points, conc)

@@ -133,14 +133,10 @@ class InfotaxisConfig:
             # marginal: the sensor's threshold in its own units; prior: below the maximum
             "threshold": ok(self.threshold, lambda v: v > 0 and (self.marginal() or v < 1)),
         }, registry.INFOTAXIS, obj=self)
-        pb.check_prior({k: getattr(self, f"prior_{k}") for k in pb.KNOBS}, self.hypotheses,
-                       registry.INFOTAXIS)
         if self.model == "fitted" and not self.marginal():
             raise MbmarlError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
                               "(amplitude = marginal)")
         if self.marginal():
-            pb.check_prior({"threshold": self.prior_contrast}, self.hypotheses,
-                           registry.INFOTAXIS, {"threshold": "prior_contrast"})
             moved = [k for k in ("release", "threshold") if tuple(getattr(self, f"prior_{k}"))
                      != tuple(_FIELDS[f"prior_{k}"].default)]
             if moved:
@@ -149,6 +145,10 @@ class InfotaxisConfig:
                     "and used only with amplitude = prior; the default searcher infers the "
                     "release in the sensor's units (give a known threshold as threshold = V, "
                     "in those units)")
+            pb.check_prior({"threshold": self.prior_contrast}, self.hypotheses,
+                           registry.INFOTAXIS, {"threshold": "prior_contrast"})
+        pb.check_prior({k: getattr(self, f"prior_{k}") for k in pb.KNOBS}, self.hypotheses,
+                       registry.INFOTAXIS)
 
     def marginal(self) -> bool:
         """The release integrated out (the hypotheses carry threshold / release)."""
@@ -262,8 +262,11 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     reach = (jnp.asarray(moves_to_cells(env, cells))
              if cfg.space_aware and cfg.distance == "moves" else None)
     # p's arrays may be traced (a controller is built inside the compiled evaluation)
-    return Model(pb.plume(cells, 0.5 * fld.spacing, physics(fld, cfg), cfg.sigma, cfg.outlier,
-                          cfg.bins),
+    phys = physics(fld, cfg)
+    # a threshold in the sensor's units: the bins reach the highest release, not 1
+    top = float(np.log(phys.release).max()) if cfg.marginal() and cfg.threshold else 0.0
+    return Model(pb.plume(cells, 0.5 * fld.spacing, phys, cfg.sigma, cfg.outlier, cfg.bins,
+                          top),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
                  is_marginal(cfg), int(cfg.bins), env.wall == "stay", p)
 
@@ -391,22 +394,11 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
     """Each agent fuses its own and the received readings, then takes its infotactic move."""
 
     def marginal_gain(s: InfoState, pos, y, use):
-        """Each receiver fuses its records one sender at a time (the release's statistics
-        are sequential); the unit release's plume at each sender is computed once."""
+        """Each receiver fuses its records in one update (the release's statistics merged);
+        the unit release's plume and a zero's increment at each sender are computed once."""
         mus = jax.vmap(lambda x: pb.log_mean_conc(m.plume, x))(pos)  # [sender, K, C]
-        fuse_one = jax.vmap(lambda st, mu, v: pm.update(m.plume, st, mu, v), (0, None, None))
-
-        def sender(carry, j):
-            gain, st = carry
-            inc, new = fuse_one(st, mus[j], y[j])
-            u = use[:, j]
-            keep = lambda a, b: jnp.where(u.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
-            return (gain + jnp.where(u[:, None, None], inc, 0.0),
-                    jax.tree_util.tree_map(keep, new, st)), None
-
-        (gain, stats), _ = jax.lax.scan(sender, (jnp.zeros_like(s.logb), s.stats),
-                                        jnp.arange(pos.shape[0]))
-        return gain, stats
+        rec = pm.records(m.plume, mus, y)
+        return jax.vmap(lambda st, u: pm.update(m.plume, st, rec, u))(s.stats, use)
 
     def fuse(key, s: InfoState, obs):
         n = obs.shape[0]

@@ -120,20 +120,22 @@ class Plume(NamedTuple):
 
 
 def plume_arrays(cells, r_min: float, phys: Physics, sigma: float, outlier: float,
-                 bins: int) -> dict:
+                 bins: int, top: float = 0.0) -> dict:
     """:class:`Plume`'s fields as float32 numpy arrays (what a bundle stores; numpy, so it
-    can be built where a computation is being traced)."""
+    can be built where a computation is being traced). ``top``: the log of the highest
+    reading the outcome bins reach (0: the field's maximum, readings relative to it)."""
     f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
     low = float(np.log(phys.threshold).min())
     wind = np.stack([np.cos(phys.heading), np.sin(phys.heading), np.zeros(phys.count)], 1)
     return dict(zip(Plume._fields, (
         f32(cells), f32(r_min), f32(wind), f32(phys.current / (2 * phys.diffusivity)),
         f32(np.log(phys.release)), f32(np.log(phys.threshold)), f32(sigma), f32(outlier),
-        f32(np.linspace(low, 0.0, bins + 1)), f32(math.log(0.5 / -low))), strict=True))
+        f32(np.linspace(low, top, bins + 1)), f32(math.log(0.5 / (top - low)))), strict=True))
 
 
-def plume(cells, r_min: float, phys: Physics, sigma: float, outlier: float, bins: int) -> Plume:
-    arrays = plume_arrays(cells, r_min, phys, sigma, outlier, bins)
+def plume(cells, r_min: float, phys: Physics, sigma: float, outlier: float, bins: int,
+          top: float = 0.0) -> Plume:
+    arrays = plume_arrays(cells, r_min, phys, sigma, outlier, bins, top)
     return Plume(*(jnp.asarray(v) for v in arrays.values()))
 
 

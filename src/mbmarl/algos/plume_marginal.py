@@ -18,13 +18,15 @@ by a constant shifts ``u`` and changes no posterior) and is integrated out in cl
   ``Phi((m - rho) / sigma)``: that something was read, not how much (its value sets the
   scale).
 
-So each hypothesis and cell keeps ``(mean e, M2)`` (Welford's update, stable in float32; ``W``
-is the agent's count of detections, the same for every cell, so the improper prior's constant
-cancels) and the belief is the product of the exact increments of this marginal likelihood,
-reading by reading. **Robust where the model is wrong** as the plume belief is: each
-increment is mixed with a background ``(1 - eps) P + eps P_bg`` (a zero or a first detection:
-1/2; a later detection: a log density uniform over the prior's dynamic range), which bounds
-what one surprising reading takes from any cell. Every detection enters the statistics whole
+So each hypothesis and cell keeps ``(mean e, M2)`` (merged by Welford's rule, stable in
+float32; ``W`` is the agent's count of detections, the same for every cell, so the improper
+prior's constant cancels) and the belief is the product of the exact increments of this
+marginal likelihood, update by update. One update fuses every record a receiver takes in a
+step at once, so it costs one marginal per receiver, however many records arrive. **Robust
+where the model is wrong** as the plume belief is: each increment is mixed with a background
+``(1 - eps) P + eps P_bg`` (a zero: 1/2; detections: a log density uniform over the prior's
+dynamic range each, a first detection 1/2), which bounds what one surprising reading, or one
+step's records together, takes from any cell. Every detection enters the statistics whole
 (weighting it by the model's share would make ``W`` differ between cells, and with it the
 improper constant). With ``eps = 0`` the belief is the exact posterior whatever the order of
 the readings.
@@ -43,6 +45,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.stats import norm
 
 from mbmarl.algos import plume_belief as pb
@@ -54,16 +57,17 @@ NONE_YET = 1e30  # the lowest and highest log readings before any detection
 class Stats(NamedTuple):
     """What the detections fused so far say about the release, per hypothesis and cell."""
 
-    weight: jax.Array  # [K, C] W: the detections' total weight
-    mean: jax.Array  # [K, C] their weighted mean residual log y - m (the fitted log release)
-    m2: jax.Array  # [K, C] weighted sum of squared deviations from it
+    weight: jax.Array  # [] W: the detections' count (the same for every cell)
+    mean: jax.Array  # [K, C] their mean residual log y - m (the fitted log release)
+    m2: jax.Array  # [K, C] sum of squared deviations from it
+    lm: jax.Array  # [K, C] log_marginal of the above (kept: an increment is new - old)
     low: jax.Array  # [] lowest log reading detected (the threshold lies below it)
     high: jax.Array  # [] highest log reading detected (anchors the planning bins)
 
 
 def empty(k: int, c: int) -> Stats:
     z = jnp.zeros((k, c), jnp.float32)
-    return Stats(z, z, z, jnp.float32(NONE_YET), jnp.float32(-NONE_YET))
+    return Stats(jnp.float32(0.0), z, z, z, jnp.float32(NONE_YET), jnp.float32(-NONE_YET))
 
 
 def detected_any(st: Stats):
@@ -71,8 +75,8 @@ def detected_any(st: Stats):
 
 
 def log_marginal(m: pb.Plume, weight, mean, m2, low):
-    """``[K, C]`` log likelihood of the detections with the release integrated out, up to a
-    constant every hypothesis and cell shares (0 before any detection)."""
+    """``[K, C]`` log likelihood of the detections (``weight`` of them) with the release
+    integrated out, up to a constant every hypothesis and cell shares (0 before any)."""
     s2 = m.sigma * m.sigma
     w = jnp.maximum(weight, 1e-12)
     u = (low - m.log_tau[:, None] - mean) * jnp.sqrt(w) / m.sigma
@@ -88,30 +92,67 @@ def _mixed(m: pb.Plume, log_model, log_bg):
                      log_model)
 
 
-def update(m: pb.Plume, st: Stats, mu, y):
-    """``(log-likelihood increment [K, C], new stats)`` of the reading ``y`` where the unit
-    release's log mean concentration is ``mu [K, C]``."""
-    rho = m.log_tau[:, None]
-    zero = _mixed(m, norm.logcdf((rho - mu) / m.sigma), math.log(0.5))
-    ly = jnp.log(jnp.maximum(y, 1e-37))
-    e = ly - mu
-    low = jnp.minimum(st.low, ly)
-    w1 = st.weight + 1.0
-    mean1 = st.mean + (e - st.mean) / w1
-    m2_1 = st.m2 + (e - st.mean) * (e - mean1)
-    delta = (log_marginal(m, w1, mean1, m2_1, low)
-             - log_marginal(m, st.weight, st.mean, st.m2, st.low))
+def zero_increment(m: pb.Plume, mu):
+    """``[K, C]`` log-likelihood increment of a zero where the unit release's log mean
+    concentration is ``mu``: the same for every receiver (it reads no statistics)."""
+    return _mixed(m, norm.logcdf((m.log_tau[:, None] - mu) / m.sigma), math.log(0.5))
+
+
+class Records(NamedTuple):
+    """One step's readings ``[S]`` (senders), computed once for every receiver."""
+
+    ly: jax.Array  # [S] log readings
+    hit: jax.Array  # [S] a detection (not a zero)
+    e: jax.Array  # [S, K, C] residuals log y - m
+    zeros: jax.Array  # [S, K, C] a zero's increment (zero_increment)
+    pairs: jax.Array  # [2, P] the pairs i < j of senders
+    spread: jax.Array  # [P, K, C] (e_i - e_j)^2: a batch's M2 exactly, without cancellation
+
+
+def records(m: pb.Plume, mus, ys) -> Records:
+    """The readings ``ys [S]`` where the unit release's log mean concentrations are
+    ``mus [S, K, C]``."""
+    ly = jnp.log(jnp.maximum(ys, 1e-37))
+    e = ly[:, None, None] - mus
+    n = ys.shape[0]
+    pairs = jnp.array([(i, j) for i in range(n) for j in range(i + 1, n)] or
+                      np.zeros((0, 2), int), jnp.int32).reshape(-1, 2).T
+    return Records(ly, ys > 0, e, jax.vmap(lambda mu: zero_increment(m, mu))(mus), pairs,
+                   (e[pairs[0]] - e[pairs[1]]) ** 2)
+
+
+def update(m: pb.Plume, st: Stats, rec: Records, use):
+    """``(log-likelihood increment [K, C], new stats)`` of the records ``use [S]`` says to fuse.
+
+    Each zero is mixed with the background alone; the detections of one update enter the
+    statistics together (Welford's batch merge) and their joint increment is mixed with the
+    background of as many readings: one update costs one marginal per receiver, however many
+    records arrive. With ``eps = 0`` this is the exact posterior."""
+    hit, miss = rec.hit & use, ~rec.hit & use
+    f32 = rec.e.dtype
+    w = hit.astype(f32)
+    count = w.sum()
+    safe = jnp.maximum(count, 1.0)
+    mean_b = jnp.einsum("s,skc->kc", w, rec.e) / safe
+    m2_b = jnp.einsum("p,pkc->kc", w[rec.pairs[0]] * w[rec.pairs[1]], rec.spread) / safe
+    total = st.weight + count
+    delta = mean_b - st.mean
+    mean = st.mean + delta * (count / jnp.maximum(total, 1.0))
+    m2 = st.m2 + m2_b + delta * delta * (st.weight * count / jnp.maximum(total, 1.0))
+    low = jnp.minimum(st.low, jnp.where(hit, rec.ly, NONE_YET).min())
+    high = jnp.maximum(st.high, jnp.where(hit, rec.ly, -NONE_YET).max())
+    lm = log_marginal(m, total, mean, m2, low)
     first = ~detected_any(st)
-    det = _mixed(m, delta, jnp.where(first, math.log(0.5), m.log_bg_pos))
-    after = Stats(w1, mean1, m2_1, low, jnp.maximum(st.high, ly))
-    hit = y > 0
-    new = jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), after, st)
-    return jnp.where(hit, det, zero), new
+    bg = count * m.log_bg_pos + jnp.where(first, math.log(0.5) - m.log_bg_pos, 0.0)
+    det = jnp.where(count > 0, _mixed(m, lm - st.lm, bg), 0.0)
+    after = Stats(total, mean, m2, lm, low, high)
+    new = jax.tree_util.tree_map(lambda a, b: jnp.where(count > 0, a, b), after, st)
+    return det + jnp.einsum("s,skc->kc", miss.astype(f32), rec.zeros), new
 
 
 def top(st: Stats, idx) -> Stats:
     """``st`` with only the hypotheses ``idx``."""
-    return st._replace(weight=st.weight[idx], mean=st.mean[idx], m2=st.m2[idx])
+    return st._replace(mean=st.mean[idx], m2=st.m2[idx], lm=st.lm[idx])
 
 
 def outcome_probs(m: pb.Plume, st: Stats, x, bins: int):
@@ -121,11 +162,12 @@ def outcome_probs(m: pb.Plume, st: Stats, x, bins: int):
     p_zero = 0.5 * (1.0 + jax.lax.erf((m.log_tau[:, None] - mu) / m.sigma / math.sqrt(2.0)))
     edges = st.high + jnp.linspace(*EDGE_RANGE, bins + 1)
     sd = m.sigma * jnp.sqrt(1.0 + 1.0 / jnp.maximum(st.weight, 1e-6))
-    cdf = 0.5 * (1.0 + jax.lax.erf((edges[:, None, None] - (mu + st.mean)[None]) / sd[None]
-                                   / math.sqrt(2.0)))
-    seen = jnp.concatenate([cdf[:1], jnp.diff(cdf, axis=0), 1.0 - cdf[-1:]], 0)
-    unseen = jnp.zeros_like(seen).at[0].set(1.0)  # no scale yet: a value says nothing
-    det = jnp.maximum(jnp.where(detected_any(st), seen, unseen), 0.0)
-    probs = jnp.concatenate([p_zero[None], (1.0 - p_zero)[None] * det], 0)
+    below = 0.5 * (1.0 + jax.lax.erf((edges[:, None, None] - (mu + st.mean)[None])
+                                     * (1.0 / (sd * math.sqrt(2.0)))))  # [bins + 1, K, C]
+    below = jnp.where(detected_any(st), below, 1.0)  # no scale yet: a value says nothing
+    # P(reading below each boundary): a zero, then a detection below each edge
+    cum = jnp.concatenate([p_zero[None], p_zero[None] + (1.0 - p_zero)[None] * below], 0)
+    probs = jnp.maximum(jnp.concatenate([cum[:1], jnp.diff(cum, axis=0), 1.0 - cum[-1:]], 0),
+                        0.0)
     bg = jnp.concatenate([jnp.array([0.5]), jnp.full(bins + 2, 0.5 / (bins + 2))])
     return (1.0 - m.outlier) * probs + m.outlier * bg[:, None, None]

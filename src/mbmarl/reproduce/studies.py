@@ -8,6 +8,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mbmarl.reproduce import (
+    any_field,
+    any_field_report,
     budget,
     budget_report,
     experiments,
@@ -64,6 +66,10 @@ STUDIES = {
                         seeds=generalist.SEEDS, first_seed=generalist.FIRST_SEED,
                         check_seeds=generalist.check_seeds, partial_report=True,
                         default_out="results/generalist"),
+    "any-field": Study("any-field", any_field.EXPERIMENTS, any_field_report.write_report,
+                       seeds=any_field.SEEDS, first_seed=any_field.FIRST_SEED,
+                       check_seeds=any_field.check_seeds, partial_report=True,
+                       default_out="results/any-field"),
     "paper-budget": Study("paper-budget", paper_budget.EXPERIMENTS, paper_budget.write_report,
                           seeds=paper_budget.SEEDS, first_seed=paper_budget.FIRST_SEED,
                           check_seeds=paper_budget.check_seeds, partial_report=True,
