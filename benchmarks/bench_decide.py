@@ -3,7 +3,9 @@ next move, infotaxis against gradient ascent and the learned controllers (a trai
 MBMARL selectors and plain BCQ, when ``--run`` names one).
 
 Infotaxis is timed as the oracle's single model (K = 1, the searcher before the plume was
-inferred) and inferred with K = 27 and 125 plume hypotheses (125: the default), each move
+inferred) and inferred with K = 27 and 125 plume hypotheses (125: the default; with the
+release integrated out, the default, and at K 125 also relative to the field's maximum, the
+searcher before issue 34, side by side in one run), each move
 planned on the 8 most probable (the default) or on all 125, on a belief
 of 3 field spacings (the default) and at full resolution (1 spacing; Manhattan distance
 there, since the table of moves to every cell would not fit).
@@ -88,14 +90,17 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
 
     ctls = {GRADIENT: gradient_ascent(env.num_actions)}
     for coarse in (3.0, 1.0):
-        for k, plan in ((1, 0), (27, 8), (125, 8), (125, 0)):
+        for k, plan, amp in ((1, 0, "marginal"), (27, 8, "marginal"), (125, 8, "marginal"),
+                             (125, 8, "prior"), (125, 0, "marginal")):
             if coarse == 1.0 and k == 125:
                 continue  # 3.6 M belief entries: over the belief limit
             cfg = InfotaxisConfig(belief_coarsening=coarse, hypotheses=k, plan_hypotheses=plan,
-                                  model="known" if k == 1 else "inferred",
+                                  model="known" if k == 1 else "inferred", amplitude=amp,
                                   distance="moves" if coarse > 1 else "manhattan")
             m = build_model(env, cfg)
             kind = "oracle, K 1" if k == 1 else f"inferred, K {k}, planned on {m.plan}"
+            if k > 1:  # the release in any unit (the default) or relative to the maximum
+                kind += ", any unit" if amp == "marginal" else ", before issue 34"
             name = f"infotaxis ({kind}; {m.cells.shape[1]} cells, {coarse:g} spacings)"
             ctls[name] = infotaxis_controller(m, 0.5, cfg.space_aware)
     if run:
