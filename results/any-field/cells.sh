@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The study's cells, run or gone on with, from a worktree of the plan's commit (PLAN below), seed
+# The study's cells, run or gone on with, from a worktree of the plan's commit (52d7389), seed
 # by seed (every experiment of seed 500, then 501, ...) as one background process:
 # `bash results/any-field/cells.sh start [first seed]`.
 # `bash results/any-field/cells.sh collect` copies the finished cells into results/any-field/cells
@@ -7,7 +7,7 @@
 # OUT (default: a folder any-field-run beside the checkout) holds the run's folder and log.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
-plan=${PLAN:?set PLAN to the plan commit}
+plan=${PLAN:-52d7389}
 wt=${WORKTREE:-/tmp/mbmarl-any-field-$plan}
 out=${OUT:-$root/../any-field-run}
 cells=$root/results/any-field/cells
@@ -31,5 +31,5 @@ collect)
     [ -f "$out/reproduce.json" ] && cp -n "$out/reproduce.json" "$root/results/any-field/"
     echo "$(ls "$cells"/*.json 2>/dev/null | wc -l) of 1100 cells" ;;
 *)
-    echo "usage: PLAN=<commit> bash results/any-field/cells.sh start|collect" >&2; exit 2 ;;
+    echo "usage: bash results/any-field/cells.sh start|collect" >&2; exit 2 ;;
 esac
