@@ -458,3 +458,17 @@ def test_a_threshold_in_the_sensors_units_sets_each_release(small_field):
     for conc in (np.zeros(small_field.n), np.full(small_field.n, 3.0)):
         with pytest.raises(FieldError, match="equal"):
             Field.from_arrays(small_field.points, conc)
+
+
+def test_trials_one_after_another_are_the_batchs_trials(small_field):
+    """``sequential`` (infotaxis's evaluation: each trial ends when it ends) draws the same
+    starts and makes the same searches as the vmapped batch."""
+    from mbmarl.algos import registry
+
+    assert registry.get(INFOTAXIS).sequential
+    env = PlumeEnv(small_field, num_agents=2, max_steps=20)
+    ctl = infotaxis_controller(build_model(env, TINY), 0.5, True)
+    runs = [run_trials(env, env.default_params(), ctl, jax.random.PRNGKey(9), 3, 20, True, seq)
+            for seq in (False, True)]
+    np.testing.assert_array_equal(np.asarray(runs[0].trajectory), np.asarray(runs[1].trajectory))
+    np.testing.assert_array_equal(np.asarray(runs[0].steps), np.asarray(runs[1].steps))

@@ -88,8 +88,12 @@ def test_censored_steps_count_failures_at_the_limit():
     success = [[True, False], [True, True]]
     steps = [[10, 99], [20, 30]]
     assert stats.censored_steps(success, steps, 100) == pytest.approx(40.0)
-    # the mean over successes alone would be 20: a controller failing from hard starts wins
-    assert np.mean([10, 20, 30]) == 20
+    # a controller that finds the source fast from the easy starts only, against one that
+    # always finds it, slower: the mean over successes alone (10 vs 50) would rank them the
+    # wrong way; with failures at the limit the first is the slower (55 vs 50)
+    easy_only = stats.censored_steps([[True, False], [True, False]], [[10, 99], [10, 99]], 100)
+    always = stats.censored_steps([[True, True], [True, True]], [[50, 50], [50, 50]], 100)
+    assert easy_only == pytest.approx(55.0) and always == pytest.approx(50.0)
 
 
 def test_survival_known_answer():

@@ -461,6 +461,7 @@ ALGORITHMS = [
         needs=frozenset({"concentration", "one-field", "comm"}),
         default=False,  # a belief per agent: minutes per 100 trials on the default field
         memory=memory_bytes,
+        sequential=True,  # its trials end when they end (a batch waits for its slowest)
         label=_label,
         controller=lambda params, inputs, cfg, env: infotaxis_controller(
             build_model(env, cfg), inputs.loss(),

@@ -78,6 +78,9 @@ class Algorithm:
     runtime: tuple[str, ...] = ()  # fields of its section given as runtime inputs.settings
     borrows: bool = False  # reads another algorithm's section (an ablation of that algorithm)
     memory: Callable | None = None  # (env, its section, trials) -> bytes its evaluation needs
+    # evaluate trials one after another, each ending when it ends (a batch of vmapped trials
+    # runs as long as its slowest; on a CPU a costly controller gains nothing from the batch)
+    sequential: bool = False
 
     def __post_init__(self):
         if not self.needs <= NEEDS:

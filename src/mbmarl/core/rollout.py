@@ -109,11 +109,21 @@ def rollout(env, params, controller: Controller, key, num_steps: int, record: bo
     return EpisodeResult(state.success, state.steps, ret, traj, metrics)
 
 
-@partial(jax.jit, static_argnums=(0, 2, 4, 5, 6))
-def run_trials(env, params, controller, key, trials: int, num_steps: int, record: bool = False):
-    """``trials`` independent episodes, vmapped; results have a leading trials axis."""
+def over(sequential: bool):
+    """``f -> f`` over a leading axis: vmapped, or (``sequential``) one element after another,
+    each episode ending when it ends (a vmapped batch runs as long as its slowest)."""
+    if sequential:
+        return lambda f: (lambda xs: jax.lax.map(f, xs))
+    return jax.vmap
+
+
+@partial(jax.jit, static_argnums=(0, 2, 4, 5, 6, 7))
+def run_trials(env, params, controller, key, trials: int, num_steps: int, record: bool = False,
+               sequential: bool = False):
+    """``trials`` independent episodes, vmapped (``sequential``: one after another, each
+    ending when it ends); results have a leading trials axis."""
     keys = jax.random.split(key, trials)
-    return jax.vmap(lambda k: rollout(env, params, controller, k, num_steps, record))(keys)
+    return over(sequential)(lambda k: rollout(env, params, controller, k, num_steps, record))(keys)
 
 
 def summarize(result: EpisodeResult, limit: int | None = None) -> dict:
@@ -148,9 +158,13 @@ def run_seed_trials(env, params, factory, trees, keys, trials: int, num_steps: i
     controller from one seed's parameters; ``trees`` and ``keys`` have a leading seed axis.
     Compiles once per factory, however many seeds."""
 
+    # a factory that asks for it (``sequential``) runs its seeds and trials one after another,
+    # each episode ending when it ends; the same keys, so the same starts
+    each = over(getattr(factory, "sequential", False))
+
     def one(tree, key):
         ctl = factory(tree)
         ks = jax.random.split(key, trials)
-        return jax.vmap(lambda k: rollout(env, params, ctl, k, num_steps))(ks)
+        return each(lambda k: rollout(env, params, ctl, k, num_steps))(ks)
 
-    return jax.vmap(one)(trees, keys)
+    return each(lambda tk: one(*tk))((trees, keys))

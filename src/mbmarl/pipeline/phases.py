@@ -221,6 +221,10 @@ class ControllerFactory:
         ctl = get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
         return with_exploration(ctl, self.explore, self.env.num_actions)
 
+    @property
+    def sequential(self) -> bool:
+        return get(self.name).sequential
+
 
 def controller_of(algo: Algorithm, env, cfg, params, inputs):
     """``(factory, trees stacked over seeds)`` for :func:`episodes_of`."""

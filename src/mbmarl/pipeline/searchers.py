@@ -64,7 +64,7 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     check_memory(need, f"--trials {trials}")
     t0 = time.perf_counter()
     res = run_trials(env, env.default_params(), ctl, phase_key(seed, "evaluate"), trials,
-                     env.max_steps, record)
+                     env.max_steps, record, algo.sequential)
     summary = summarize(jax.device_get(res), env.max_steps)
     log(f"{trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
     return summary, res, section

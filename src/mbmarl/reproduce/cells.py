@@ -26,7 +26,10 @@ from mbmarl.artifacts.folders import dumps
 
 # Options added after cells were committed, left out of a cell's key while at their default,
 # so that adding an option does not orphan the finished cells of every study.
-ADDED_LATER = (("eval_at",), ("offline", "epoch_batches"))
+ADDED_LATER = (("eval_at",), ("offline", "epoch_batches"), ("infotaxis", "prior_contrast"))
+# Options added with a new default, left out of the key at the value that reproduces the cells
+# made before them (the studies that ran those cells give that value in their plans).
+ADDED_AT_OLD_VALUE = {("infotaxis", "amplitude"): "prior"}  # the model before issue 34
 
 
 def _drop_added_at_default(resolved: dict) -> dict:
@@ -39,6 +42,12 @@ def _drop_added_at_default(resolved: dict) -> dict:
             node, base = node.get(k, {}), base.get(k, {})
         if path[-1] in node and node[path[-1]] == base.get(path[-1]):
             del node[path[-1]]
+    for (*head, last), old in ADDED_AT_OLD_VALUE.items():
+        node = resolved
+        for k in head:
+            node = node.get(k, {})
+        if node.get(last) == old:
+            del node[last]
     return resolved
 
 

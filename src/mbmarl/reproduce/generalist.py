@@ -67,7 +67,8 @@ def searchers(scale, seeds):
     out = {}
     for label, world in WORLDS.items():
         cfg = config(scale, algorithms=[INFOTAXIS, GRADIENT], field=world["field"],
-                     eval_trials=TRIALS, online_episodes=1)
+                     eval_trials=TRIALS, online_episodes=1,
+                     infotaxis={"amplitude": "prior"})  # the searcher it ran (before issue 34)
         out[f"searchers @ {label}"] = [Cell("run", cfg, s, {}) for s in seeds]
     return out
 

@@ -160,6 +160,7 @@ def _searcher_cells(scale, seeds, info, agents=4, p=0.5, path=None):
     "online" episode (a searcher that does not learn has its reward curve from those)."""
     trials = min(INFOTAXIS_TRIALS, scale.base.get("eval_trials", INFOTAXIS_TRIALS))
     more = {"field": path} if path else {}
+    info = {"amplitude": "prior", **info}  # the searcher these cells ran (before issue 34)
     return _cells(scale, seeds, algorithms=[INFOTAXIS, GRADIENT], agents=agents, p=p,
                   eval_trials=trials, online_episodes=1, infotaxis=info, **more)
 
