@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The study's cells, run or gone on with, from a worktree of the plan's commit (52d7389), seed
+# The study's cells, run or gone on with, from a worktree of the plan's commit (13d2eea), seed
 # by seed (every experiment of seed 500, then 501, ...) as one background process:
 # `bash results/any-field/cells.sh start [first seed]`.
 # `bash results/any-field/cells.sh collect` copies the finished cells into results/any-field/cells
@@ -7,7 +7,7 @@
 # OUT (default: a folder any-field-run beside the checkout) holds the run's folder and log.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
-plan=${PLAN:-52d7389}
+plan=${PLAN:-13d2eea}
 wt=${WORKTREE:-/tmp/mbmarl-any-field-$plan}
 out=${OUT:-$root/../any-field-run}
 cells=$root/results/any-field/cells
