@@ -164,10 +164,11 @@ print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
     got = json.loads(out.stdout)
     assert got["mods"] == []
     # the runtime stands on the ground floor: nothing of the package but the bundle reader,
-    # the error type and the npz reader, which import the standard library and numpy only
+    # the error type, the algorithms' names and the npz reader, which import the standard
+    # library and numpy only
     assert got["ours"] == ["mbmarl", "mbmarl.deploy", "mbmarl.deploy.bundle_files",
                            "mbmarl.deploy.runtime", "mbmarl.support", "mbmarl.support.errors",
-                           "mbmarl.support.npz"]
+                           "mbmarl.support.names", "mbmarl.support.npz"]
     from mbmarl.algos.registry import BCQ
     from mbmarl.deploy import runtime
 

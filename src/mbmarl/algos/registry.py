@@ -37,16 +37,23 @@ from dataclasses import dataclass
 
 from mbmarl.support.errors import MbmarlError
 
+# the built-in algorithms' names, written once on the ground floor (re-exported here)
+from mbmarl.support.names import (  # noqa: F401
+    BCQ,
+    BELIEF_INPUT,
+    BEST_BEHAVIOR,
+    GRADIENT,
+    INFOTAXIS,
+    MAAC,
+    MBMARL,
+    RANDOM_SWITCH,
+    RECURRENT,
+    REINFORCE,
+)
+
 NEEDS = frozenset({"behaviors", "comm", "concentration", "one-field"})
 CAPABILITIES = frozenset({"concentration", "one-field"})  # what an environment may offer
 
-# The built-in algorithms' names: their records use these, and so does every module that must
-# name one (the reproduction's experiments and claims, the export of MBMARL's selectors).
-MBMARL, BCQ, MAAC, REINFORCE, GRADIENT = "mbmarl", "bcq", "maac", "reinforce", "gradient"
-RANDOM_SWITCH, BEST_BEHAVIOR = "random-switch", "best-behavior"  # MBMARL's ablations
-INFOTAXIS = "infotaxis"
-RECURRENT = "recurrent"  # ours: a GRU policy with memory (issue 22)
-BELIEF_INPUT = "belief-input"  # ours: the recurrent policy over a belief (issue 22)
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (

@@ -17,6 +17,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from mbmarl.support.names import RECURRENT
+
 OPSET = 17
 NEG = -1e9
 
@@ -129,7 +131,7 @@ def selector_model(params: dict, name: str) -> onnx.ModelProto:
                     props)
 
 
-def recurrent_model(params: dict, name: str = "recurrent") -> onnx.ModelProto:
+def recurrent_model(params: dict, name: str = RECURRENT) -> onnx.ModelProto:
     """One decision of the GRU policy (:mod:`mbmarl.algos.recurrent`): ``obs`` [N, D],
     ``prev_action`` int64 [N] (A: no action yet) and ``h`` [N, H] -> ``action`` int64 [N],
     ``h_next`` [N, H], ``logits`` [N, A]. The caller carries ``h_next`` and ``action`` to the

@@ -31,10 +31,11 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
+from mbmarl.support.names import BELIEF_INPUT, RECURRENT
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
-ALGORITHMS = ("recurrent", "belief-input")  # the registry's names (tested)
+ALGORITHMS = (RECURRENT, BELIEF_INPUT)
 MAX_LATTICE = 4_000_000  # as the encoder's
 MAX_BELIEF = 2_000_000  # hypotheses x cells, as the encoder's (and infotaxis's)
 BELIEF_EXTRA = 4  # features after the belief image (as the encoder's, tested)
@@ -154,13 +155,13 @@ class PolicyBundle:
         if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
             raise BundleError(f"{meta_path}: trained_comm_loss must be a number in [0, 1], got "
                               f"{shown(p)}")
-        if meta["algorithm"] == "belief-input":
+        if meta["algorithm"] == BELIEF_INPUT:
             cfg = meta.get("belief_config")
             if not isinstance(cfg, dict) or not all(
                     isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
                     for v in cfg.values()):
                 raise BundleError(f"{meta_path}: belief_config must map names to numbers")
-        if meta["algorithm"] == "recurrent" and f != d:
+        if meta["algorithm"] == RECURRENT and f != d:
             raise BundleError(f"{meta_path}: a recurrent policy reads the observation "
                               "(feature_dim must equal obs_dim)")
         weights_path = root / "weights.npz"
@@ -169,6 +170,6 @@ class PolicyBundle:
             raise BundleError(f"{weights_path}: missing the policy's arrays")
         check_gru(tree["policy"], f, a, h, str(weights_path))
         belief = None
-        if meta["algorithm"] == "belief-input":
+        if meta["algorithm"] == BELIEF_INPUT:
             belief = check_belief(tree.get("belief"), f, str(weights_path))
         return cls(root, meta, tree["policy"], belief)

@@ -42,9 +42,10 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
+from mbmarl.support.names import BCQ  # the bundle's name of the plain BCQ policy
 
-# numpy, the standard library and bundle_files (numpy only too): a robot installs nothing else
-BCQ = "bcq"  # the bundle's name of the plain BCQ policy (the algorithm's registry name; tested)
+# numpy, the standard library, bundle_files and the names (numpy and the standard library
+# only too): a robot installs nothing else
 FORMAT = "mbmarl.bundle"
 VERSION = 1
 NEG = np.float32(-1e9)  # the masked value of a non-admitted action, as in training
