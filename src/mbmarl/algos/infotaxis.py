@@ -10,15 +10,8 @@ about 8x per doubling in 3D, at the price of a source between cells; a flat axis
 cell). It starts uniform and is updated by Bayes after every reading, in log space, with a
 likelihood that survives a wrong model (an outlier mixture; the module above says why). Not
 having found the source is evidence too: the cells within the detection range of the agent's
-own position are ruled out under every hypothesis.
-
-**What the searcher knows** (``model``): ``inferred`` (the default) knows only the prior box
-of every knob (``prior_*``, broad by default; a user narrows one, or gives a knob's value
-with ``current``/``heading``/``diffusivity``/``threshold``, which fixes it). ``known`` is the
-**oracle**: one hypothesis, the field generator's true knobs (current, heading, diffusivity,
-threshold), which no user of a real plume has; it exists for comparison only and is reported
-as the oracle. A field without knobs (a user's CSV) gives the oracle nothing to read: it uses
-the knobs the user gave, else the defaults below, and says so.
+own position are ruled out under every hypothesis. What the searcher knows (``model``, the
+prior box, the knobs a user gives, the oracles) is :mod:`mbmarl.algos.infotaxis_config`.
 
 **Decision.** Each step every agent takes the move that minimizes the expected entropy of the
 *source* (the joint belief marginalized over the hypotheses: learning the plume is worth only
@@ -53,10 +46,6 @@ source.
 from __future__ import annotations
 
 import math
-import sys
-from dataclasses import dataclass
-from dataclasses import fields as dc_fields
-from functools import lru_cache
 from typing import NamedTuple
 
 import jax
@@ -67,153 +56,22 @@ from jax.scipy.special import logsumexp
 from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import plume_marginal as pm
 from mbmarl.algos import registry
+from mbmarl.algos.infotaxis_config import (  # noqa: F401 (the searcher's settings, here too)
+    DEFAULT_KNOBS,
+    InfotaxisConfig,
+    _say_defaults,
+    is_marginal,
+    physics,
+)
 from mbmarl.algos.reach import moves_to_cells
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.comm import arrivals
 from mbmarl.core.rollout import Controller
 from mbmarl.envs.plume import land, snap
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import MbmarlError
 
-DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
-MODELS = ("inferred", "known", "fitted")
-AMPLITUDES = ("marginal", "prior")
-DISTANCES = ("moves", "manhattan")
 MAX_CELLS = 2_000_000
 NEG = -1e30  # log of a probability that is zero (finite, so that sums stay finite)
-
-
-@dataclass(frozen=True)
-class InfotaxisConfig:
-    model: str = "inferred"  # oracles: "known" (the generator's knobs), "fitted" (the field's)
-    # "marginal": the release integrated out, readings in any unit (plume_marginal); "prior":
-    # release and threshold drawn from prior_release / prior_threshold, relative to the
-    # field's maximum (the searcher before issue 34, kept for comparison)
-    amplitude: str = "marginal"
-    hypotheses: int = 125  # K plume hypotheses of the inferred model
-    plan_hypotheses: int = 8  # M: a move is planned on the M most probable (0: all K)
-    prior_current: tuple[float, float] = (0.0, 0.3)  # m/s
-    prior_heading: tuple[float, float] = (-math.pi, math.pi)  # radians, 0 = +x
-    prior_diffusivity: tuple[float, float] = (0.01, 3.0)  # m^2/s
-    prior_release: tuple[float, float] = (0.3, 3.0)  # relative to the field's maximum
-    prior_threshold: tuple[float, float] = (1e-4, 1e-2)  # relative to the field's maximum
-    prior_contrast: tuple[float, float] = (1e-5, 0.1)  # marginal: threshold / release
-    outlier: float = 0.05  # weight of the readings no hypothesis need explain
-    belief_spacing: float | None = None  # metres; default: belief_coarsening x field spacing
-    belief_coarsening: float = 3.0  # belief cell in field spacings, where no belief_spacing
-    sigma: float = 1.0  # spread of log concentration around the model
-    bins: int = 4  # outcome bins of a reading above the threshold, for planning
-    space_aware: bool = True
-    aware_offset: float = -0.5  # the constant of the space-aware objective
-    distance: str = "moves"  # space-aware D: moves on the field's landing graph, or manhattan
-    current: float | None = None  # a knob the user knows (fixes it); None: inferred
-    heading: float | None = None
-    diffusivity: float | None = None
-    threshold: float | None = None
-
-    def validate(self):
-        def ok(v, cond):
-            return v is None or (math.isfinite(v) and cond(v))
-
-        for name, allowed in (("model", MODELS), ("distance", DISTANCES),
-                              ("amplitude", AMPLITUDES)):
-            if getattr(self, name) not in allowed:
-                raise MbmarlError(f"{registry.INFOTAXIS}: {name} must be one of "
-                                  f"{', '.join(allowed)}, got {getattr(self, name)!r}")
-        require({
-            "belief_spacing": ok(self.belief_spacing, lambda v: v > 0),
-            "belief_coarsening": ok(self.belief_coarsening, lambda v: v > 0),
-            "sigma": math.isfinite(self.sigma) and self.sigma > 0,
-            "bins": self.bins >= 1,
-            "plan_hypotheses": self.plan_hypotheses >= 0,
-            "outlier": math.isfinite(self.outlier) and 0 <= self.outlier < 1,
-            "aware_offset": math.isfinite(self.aware_offset) and self.aware_offset >= -0.5,
-            "current": ok(self.current, lambda v: v >= 0),
-            "heading": ok(self.heading, lambda v: True),
-            "diffusivity": ok(self.diffusivity, lambda v: v > 0),
-            # marginal: the sensor's threshold in its own units; prior: below the maximum
-            "threshold": ok(self.threshold, lambda v: v > 0 and (self.marginal() or v < 1)),
-        }, registry.INFOTAXIS, obj=self)
-        if self.model == "fitted" and not self.marginal():
-            raise MbmarlError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
-                              "(amplitude = marginal)")
-        if self.marginal():
-            moved = [k for k in ("release", "threshold") if tuple(getattr(self, f"prior_{k}"))
-                     != tuple(_FIELDS[f"prior_{k}"].default)]
-            if moved:
-                raise MbmarlError(
-                    f"{registry.INFOTAXIS}: prior_{moved[0]} is relative to the field's maximum "
-                    "and used only with amplitude = prior; the default searcher infers the "
-                    "release in the sensor's units (give a known threshold as threshold = V, "
-                    "in those units)")
-            pb.check_prior({"threshold": self.prior_contrast}, self.hypotheses,
-                           registry.INFOTAXIS, {"threshold": "prior_contrast"})
-        pb.check_prior({k: getattr(self, f"prior_{k}") for k in pb.KNOBS}, self.hypotheses,
-                       registry.INFOTAXIS)
-
-    def marginal(self) -> bool:
-        """The release integrated out (the hypotheses carry threshold / release)."""
-        return self.amplitude == "marginal"
-
-    def given(self) -> dict:
-        return {k: getattr(self, k) for k in DEFAULT_KNOBS if getattr(self, k) is not None}
-
-    def prior(self) -> dict[str, tuple[float, float]]:
-        """The box the hypotheses are drawn from, each knob the user gave fixed at its value.
-        With the release marginalized the release is 1 and the threshold slot holds
-        threshold / release (``prior_contrast``); a threshold the user gives (in the sensor's
-        units) then sets each hypothesis's release instead (:func:`physics`)."""
-        box = {k: tuple(float(v) for v in getattr(self, f"prior_{k}")) for k in pb.KNOBS}
-        given = self.given()
-        if self.marginal():
-            box |= {"release": (1.0, 1.0),
-                    "threshold": tuple(float(v) for v in self.prior_contrast)}
-            given.pop("threshold", None)
-        return box | {k: (float(v), float(v)) for k, v in given.items()}
-
-    def count(self) -> int:
-        return 1 if self.model == "known" else int(self.hypotheses)
-
-
-_FIELDS = {f.name: f for f in dc_fields(InfotaxisConfig)}
-
-
-def field_knobs(fld) -> tuple[dict, bool]:
-    """``(knobs, from_field)``: the generator's physics of ``fld``, for the oracle only."""
-    meta = fld.meta or {}
-    cfg = meta.get("config") if meta.get("generator") == "puff-plume" else None
-    if cfg:
-        return {"current": cfg["current"] * (1 + cfg["shear_bottom"]) / 2,
-                "heading": cfg["current_heading"],
-                "diffusivity": cfg["diffusivity"] + cfg["turbulence"],
-                "threshold": cfg["threshold"]}, True
-    if meta.get("generator") == "steady-advection-diffusion" and "diffusivity" in meta:
-        return {"current": meta["current"], "heading": 0.0, "diffusivity": meta["diffusivity"],
-                "threshold": DEFAULT_KNOBS["threshold"]}, True
-    return dict(DEFAULT_KNOBS), False
-
-
-@lru_cache(maxsize=32)
-def _say_defaults(name: str) -> None:
-    print(f"infotaxis: field {name!r} has no plume knobs for the oracle; using the defaults "
-          + ", ".join(f"{k} {v}" for k, v in DEFAULT_KNOBS.items()), file=sys.stderr)
-
-
-def physics(fld, cfg: InfotaxisConfig) -> pb.Physics:
-    """The hypotheses the searcher holds: the oracle's one, or K drawn from the prior."""
-    if cfg.model == "inferred":
-        phys = pb.draw(cfg.prior(), cfg.hypotheses)
-        if cfg.marginal() and cfg.threshold is not None:  # tau known: release = tau / contrast
-            tau = np.full(phys.count, float(cfg.threshold))
-            phys = phys._replace(release=tau / phys.threshold, threshold=tau)
-        return phys
-    if cfg.model == "fitted":
-        from mbmarl.algos.plume_fit import fitted_physics
-
-        return fitted_physics(fld, cfg)
-    knobs, known = field_knobs(fld)
-    if not known and len(cfg.given()) < len(DEFAULT_KNOBS):
-        _say_defaults(fld.name)
-    return pb.one(knobs | cfg.given() | {"release": 1.0})
 
 
 class Model(NamedTuple):
@@ -269,13 +127,6 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
                           top),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
                  is_marginal(cfg), int(cfg.bins), env.wall == "stay", p)
-
-
-def is_marginal(cfg: InfotaxisConfig) -> bool:
-    """Whether the belief integrates the release out: the default, unless the user gave the
-    sensor's threshold (which with each hypothesis's contrast fixes the release) or the oracle
-    of the generator's knobs (relative to the field's maximum) is asked for."""
-    return cfg.marginal() and cfg.threshold is None and cfg.model != "known"
 
 
 def _near(m: Model, x):
