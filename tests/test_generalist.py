@@ -60,13 +60,9 @@ def test_every_committed_cell_is_a_cell_of_the_plan():
     assert committed, "the study's cells are committed as they finish"
     for path in committed:
         assert path.stem in keys, f"{path.name} is no cell of the plan"
-        planned = keys[path.stem].to_dict()
         # the plan now names the searcher these cells ran (amplitude = prior, the default
         # before issue 34), which the committed cells predate
-        info = planned["config"].get("infotaxis", {})
-        if info.pop("amplitude", None) == "prior" and not info:
-            del planned["config"]["infotaxis"]
-        assert json.loads(path.read_text())["cell"] == planned
+        assert json.loads(path.read_text())["cell"] in keys[path.stem].written_as()
 
 
 def _row(success, steps, explore_success=None):

@@ -22,7 +22,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.artifacts.folders import write_json
 from mbmarl.reporting import stats
 from mbmarl.reproduce.any_field import HELD_OUT, SCALES, WORLDS, scaled_name
-from mbmarl.reproduce.report import (
+from mbmarl.reproduce.report_kit import (
     PROTOCOL_METRICS,
     PROTOCOLS,
     comparison_cells,

@@ -82,6 +82,22 @@ class Cell:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "config": self.config, "seed": self.seed, "extra": self.extra}
 
+    def written_as(self) -> list[dict]:
+        """The forms a finished file of this cell may hold: :meth:`to_dict`, and, where the
+        plan names an option at the value that reproduces cells made before it existed
+        (:data:`ADDED_AT_OLD_VALUE`), the same without it (how those cells were written)."""
+        d = json.loads(dumps(self.to_dict()))
+        old = json.loads(dumps(self.to_dict()))
+        for (*head, last), value in ADDED_AT_OLD_VALUE.items():
+            node = old["config"]
+            for k in head:
+                node = node.get(k) if isinstance(node, dict) else None
+            if isinstance(node, dict) and node.get(last) == value:
+                del node[last]
+                if not node and len(head) == 1:
+                    del old["config"][head[0]]
+        return [d] if old == d else [d, old]
+
     @classmethod
     def from_dict(cls, d: dict) -> Cell:
         return cls(d["kind"], d["config"], d["seed"], d.get("extra", {}))

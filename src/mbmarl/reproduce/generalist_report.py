@@ -14,7 +14,7 @@ import numpy as np
 
 from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import (
+from mbmarl.reproduce.report_kit import (
     PROTOCOL_METRICS,
     PROTOCOLS,
     comparison_cells,

@@ -11,14 +11,12 @@ flight, and the report of a resumed run is the uninterrupted run's.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 from mbmarl import __version__
 from mbmarl.artifacts.folders import (
     check_writable,
-    dumps,
     name_lock,
     read_json_dict,
     safe_name,
@@ -222,7 +220,7 @@ def _numbers(x, depth: int = 1) -> bool:
 def cell_damage(doc: dict, cell: Cell) -> str | None:
     """What is wrong with a cell file's ``doc`` (``None``: nothing): the structure
     :func:`mbmarl.reproduce.cells.run_cell` writes and the reports read."""
-    if doc.get("cell") != json.loads(dumps(cell.to_dict())):
+    if doc.get("cell") not in cell.written_as():
         return "made for another cell"
     r = doc.get("result")
     if not isinstance(r, dict):

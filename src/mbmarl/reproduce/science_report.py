@@ -20,7 +20,7 @@ import numpy as np
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
-from mbmarl.reproduce.report import (
+from mbmarl.reproduce.report_kit import (
     comparison_cells,
     explore_stats,
     fmt_stat,
