@@ -20,7 +20,7 @@ from mbmarl.deploy import policy_bundle
 from mbmarl.deploy.bundle_files import BundleError, bundle_hash, sha256_file
 from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.policy_export import export_policy_bundle
-from mbmarl.deploy.simulate import fly_policy
+from mbmarl.deploy.simulate_policy import fly_policy
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
@@ -196,7 +196,7 @@ def test_a_belief_bundle_flown_elsewhere_rebuilds_its_belief_for_that_box(
         run_folder, bundles, small_field, tmp_path):
     """On a field of another box and step, the simulator's belief is the one the compiled
     evaluation builds there: the same missions."""
-    from mbmarl.deploy.simulate import policy_env
+    from mbmarl.deploy.simulate_policy import policy_env
     from mbmarl.fields.io import save_field
 
     _, _, _, params = run_folder

@@ -74,13 +74,13 @@ def _positive(name, value):
 def cmd_simulate(args) -> int:
     from mbmarl.deploy.simulate import (
         bundle_env,
-        bundle_format,
         bundle_spec,
         check_missions,
         fly,
         load_bundle,
         summary,
     )
+    from mbmarl.deploy.simulate_policy import bundle_format
 
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
@@ -107,7 +107,8 @@ def cmd_simulate(args) -> int:
 
 
 def _simulate_policy(args) -> int:
-    from mbmarl.deploy.simulate import fly_policy, load_policy_bundle, policy_env, summary
+    from mbmarl.deploy.simulate import summary
+    from mbmarl.deploy.simulate_policy import fly_policy, load_policy_bundle, policy_env
 
     if args.switch_interval is not None or args.epsilon:
         raise MbmarlError("--switch-interval and --epsilon are MBMARL's; a searcher with "

@@ -1,0 +1,170 @@
+"""``mbmarl deploy simulate`` for a searcher with memory (a policy bundle: ``recurrent`` or
+``belief-input``): the bundle loaded and recognized, the world it flies in (its own, or any
+plume field of the same sizes), and missions flown by the numpy or ONNX runtime on the compiled
+evaluation's keys, the lossy link played as :mod:`mbmarl.deploy.simulate` plays it for MBMARL's
+bundles."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mbmarl.deploy.runtime import BundleError
+from mbmarl.deploy.simulate import (
+    Missions,
+    _count,
+    _launch,
+    _no_external_data,
+    _step_draws,
+    bundle_spec,
+)
+from mbmarl.support.errors import MbmarlError
+
+
+def load_policy_bundle(path):
+    from mbmarl.deploy.policy_bundle import PolicyBundle
+
+    try:
+        return PolicyBundle.load(path)
+    except BundleError as exc:
+        raise MbmarlError(str(exc)) from None
+
+
+def bundle_format(path) -> str | None:
+    """The ``format`` bundle.json names (``None`` where there is none to read): which loader.
+    Read as the loaders read it (a plain file inside the folder, its size bounded)."""
+    from mbmarl.deploy.bundle_files import member_path, read_meta
+
+    meta_path = Path(path) / "bundle.json"
+    try:
+        member_path(path, "bundle.json")
+        if not meta_path.is_file():
+            return None
+        meta = read_meta(meta_path)
+    except BundleError:
+        return None
+    return meta.get("format") if isinstance(meta, dict) else None
+
+
+def policy_env(pb, field=None):
+    """``(env, bundle)``: the bundle's own environment, or the plume ``field`` (any field of
+    the same sizes: a searcher with memory is meant for plumes it was not trained on), and the
+    bundle as it flies there. In another world a belief-input bundle's belief is rebuilt for
+    that world's box, step and detection range from the bundle's ``belief_config``, as the
+    compiled evaluation builds it there (``pb`` itself is left as it was loaded)."""
+    from mbmarl.envs.registry import env_spec, make_env
+
+    spec = bundle_spec(pb)
+    if field is not None:
+        spec = env_spec("plume", str(field), spec.agents, spec.max_steps, wall=spec.wall)
+    env = make_env(spec)
+    if (env.num_agents, env.obs_dim, env.num_actions) != (pb.num_agents, pb.obs_dim,
+                                                         pb.num_actions):
+        raise MbmarlError(f"{pb.root}: the bundle's agents, observations or actions do not "
+                          f"fit {spec.field or spec.env}")
+    if field is not None and pb.belief is not None:
+        from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, feature_dim
+
+        try:
+            cfg = BeliefInputConfig(**pb.meta["belief_config"])
+        except TypeError as exc:
+            raise MbmarlError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
+        belief = encoder_constants(env, cfg)
+        if feature_dim(belief) != int(pb.meta["feature_dim"]):
+            raise MbmarlError(f"{pb.root}: its belief_config gives other features than its "
+                              "policy reads")
+        pb = pb.with_belief(belief)
+    return env, pb
+
+
+def _gru_backend(pb, backend: str):
+    """``step(h, x, prev) -> (h', actions)`` over a batch: numpy, or the bundle's ONNX model."""
+    from mbmarl.deploy.memory_runtime import gru_step
+
+    if backend == "numpy":
+        def step(h, x, prev):
+            h, logits = gru_step(pb.params, h, x, prev)
+            return h, logits.argmax(-1).astype(np.int64)
+        return step
+    if backend != "onnxruntime":
+        raise MbmarlError(f"unknown backend {backend!r} (numpy or onnxruntime)")
+    import onnxruntime as ort
+
+    name = pb.meta["model"]
+    try:
+        data = pb.read(name)
+    except BundleError as exc:
+        raise MbmarlError(str(exc)) from None
+    _no_external_data(pb, name, data)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1  # per-decision times comparable with MBMARL's
+    try:
+        sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime's errors come in several types
+        raise MbmarlError(f"{pb.root}: {name}: onnxruntime cannot load it "
+                          f"({exc.__class__.__name__})") from None
+
+    def step(h, x, prev):
+        try:
+            a, h, _ = sess.run(["action", "h_next", "logits"],
+                               {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
+        except Exception as exc:
+            raise MbmarlError(f"{pb.root}: {name} failed ({exc.__class__.__name__}); not the "
+                              "GRU step the bundle describes") from None
+        return h, a.astype(np.int64)
+    return step
+
+
+def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
+               backend: str = "numpy") -> Missions:
+    """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
+    greedy, a simulated mission is the compiled controller's episode at any p."""
+    from mbmarl.deploy.belief_runtime import BeliefEncoder
+    from mbmarl.settings.limits import check_memory
+
+    if not 0.0 <= comm_loss <= 1.0:
+        raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
+    missions = _count(missions)
+    n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
+    belief = pb.belief
+    per = 4.0 * (hid + (belief["log_q"].shape[0] * belief["cells"].shape[1] if belief else 0))
+    check_memory(missions * n * per + missions * horizon * n * n,
+                 f"{missions:,} missions of {n} agents")
+    step_gru = _gru_backend(pb, backend)
+    t0 = time.perf_counter()
+    params, keys, o, state, step = _launch(env, seed, missions)
+    env_keys, links = _step_draws(keys, horizon, n, comm_loss, True)
+    links = np.asarray(links)
+    encoders = [[BeliefEncoder(belief) for _ in range(n)] for _ in range(missions)] if belief \
+        else None
+    h = np.zeros((missions * n, hid), np.float32)
+    prev = np.full(missions * n, pb.num_actions, np.int64)
+    controller, decisions = 0.0, 0
+    returns = np.zeros((missions, n), np.float32)
+    done = np.zeros((missions, n), bool)
+    for t in range(horizon):
+        t_ctl = time.perf_counter()
+        x = o.reshape(missions * n, -1)
+        if encoders is not None:
+            feats = []
+            for m in range(missions):
+                for i, enc in enumerate(encoders[m]):
+                    if t == 0:
+                        enc.start()
+                    got = [(j, o[m, j]) for j in range(n) if links[m, t, i, j]]
+                    enc.update(got, o[m, i, :3])
+                    feats.append(enc.features(o[m, i, :3], o[m, i, 3]))
+            x = np.stack(feats)
+        h, prev = step_gru(h, x, prev)
+        controller += time.perf_counter() - t_ctl
+        decisions += int((~done).sum())
+        obs, state, rewards, _, _ = step(env_keys[:, t], state,
+                                         prev.reshape(missions, n).astype(np.int32), params)
+        o, returns = np.asarray(obs), returns + np.asarray(rewards)
+        done = np.asarray(state.done)
+        if done.all():
+            break
+    return Missions(np.asarray(state.success), np.asarray(state.steps), returns, [],
+                    decisions, time.perf_counter() - t0, controller)
