@@ -472,3 +472,20 @@ def test_trials_one_after_another_are_the_batchs_trials(small_field):
             for seq in (False, True)]
     np.testing.assert_array_equal(np.asarray(runs[0].trajectory), np.asarray(runs[1].trajectory))
     np.testing.assert_array_equal(np.asarray(runs[0].steps), np.asarray(runs[1].steps))
+
+
+def test_the_fitted_oracle_finds_a_steady_plumes_current_in_any_unit(steady_field):
+    """On the steady plume (current 0.1 m/s along +x, the model's own class) the hypothesis
+    fitted to the whole field points the current downstream, and readings x 1000 fit the same
+    knobs (the release integrated out)."""
+    from mbmarl.algos.plume_fit import fitted_physics
+    from mbmarl.fields.field import Field
+
+    cfg = InfotaxisConfig(model="fitted")
+    fit = fitted_physics(steady_field, cfg)
+    assert fit.count == 1 and float(fit.release[0]) == 1.0
+    assert abs(np.angle(np.exp(1j * float(fit.heading[0])))) < 0.3
+    scaled = Field.from_arrays(steady_field.points, np.asarray(steady_field.conc) * 1000.0)
+    again = fitted_physics(scaled, cfg)
+    for k in ("current", "heading", "diffusivity", "threshold"):
+        np.testing.assert_allclose(getattr(again, k), getattr(fit, k), rtol=1e-2, atol=1e-3)

@@ -20,31 +20,28 @@ import numpy as np
 from jax.scipy.stats import norm
 
 from mbmarl.algos import plume_belief as pb
+from mbmarl.algos import plume_marginal as pm
 
 CANDIDATES = 1024
 MAX_POINTS = 20_000
 
 
 @jax.jit
-def _log_lik(gaps, y, r_min, current, heading, diffusivity, contrast, sigma):
-    """``[K]`` log likelihood of the readings ``y [N]`` at ``gaps [3, N]`` from the source,
-    the release integrated out (up to a constant every hypothesis shares)."""
-    wind = jnp.stack([jnp.cos(heading), jnp.sin(heading), jnp.zeros_like(heading)], 1)
-    r = jnp.maximum(jnp.sqrt((gaps * gaps).sum(0)), r_min)  # [N]
-    along = wind @ gaps  # [K, N]
-    mu = jnp.maximum(-(current / (2 * diffusivity))[:, None] * (r - along)
-                     + jnp.log(r_min / r), -80.0)
-    rho = jnp.log(contrast)[:, None]
+def _log_lik(m: pb.Plume, y):
+    """``[K]`` log likelihood of the readings ``y [N]`` from a source at the origin of the
+    model's cells (each the source minus a reading's place: the plume's own mean
+    concentration, :func:`mbmarl.algos.plume_belief.log_mean_conc`), the release integrated out
+    as the belief does (:func:`mbmarl.algos.plume_marginal.log_marginal`), no outlier term."""
+    mu = pb.log_mean_conc(m, jnp.zeros(3, jnp.float32))  # [K, N]
     hit = y > 0
-    zeros = jnp.where(hit, 0.0, norm.logcdf((rho - mu) / sigma)).sum(1)
+    zeros = jnp.where(hit, 0.0, norm.logcdf((m.log_tau[:, None] - mu) / m.sigma)).sum(1)
     ly = jnp.log(jnp.maximum(y, 1e-37))
-    n = jnp.maximum(hit.sum(), 1)
+    n = hit.sum().astype(mu.dtype)
     e = jnp.where(hit, ly - mu, 0.0)
-    mean = e.sum(1) / n
-    m2 = jnp.where(hit, (ly - mu - mean[:, None]) ** 2, 0.0).sum(1)
-    low = jnp.where(hit, ly, jnp.inf).min()
-    det = -m2 / (2 * sigma**2) + norm.logcdf((low - rho[:, 0] - mean) * jnp.sqrt(n) / sigma)
-    return zeros + jnp.where(hit.any(), det, 0.0)
+    mean = e.sum(1, keepdims=True) / jnp.maximum(n, 1.0)
+    m2 = jnp.where(hit, (ly - mu - mean) ** 2, 0.0).sum(1, keepdims=True)
+    low = jnp.where(hit, ly, pm.NONE_YET).min()
+    return zeros + pm.log_marginal(m, n, mean, m2, low)[:, 0]
 
 
 def fitted_physics(fld, cfg) -> pb.Physics:
@@ -56,13 +53,15 @@ def fitted_physics(fld, cfg) -> pb.Physics:
     if len(y) > MAX_POINTS:
         keep = np.random.default_rng(0).choice(len(y), MAX_POINTS, replace=False)
         pts, y = pts[keep], y[keep]
-    gaps = jnp.asarray((pts - (np.asarray(fld.source) - np.asarray(fld.lower))).T, jnp.float32)
-    yj, r_min, sigma = jnp.asarray(y, jnp.float32), 0.5 * fld.spacing, float(cfg.sigma)
+    cells = (np.asarray(fld.source) - np.asarray(fld.lower) - pts).T  # source minus place
+    yj = jnp.asarray(y, jnp.float32)
+
+    def log_lik(phys: pb.Physics):
+        return _log_lik(pb.plume(cells, 0.5 * fld.spacing, phys, float(cfg.sigma), 0.0, 1), yj)
+
     box = cfg.prior()
     cand = pb.draw(box, CANDIDATES)
-    ll = np.asarray(_log_lik(gaps, yj, r_min, *(jnp.asarray(getattr(cand, k), jnp.float32)
-                                                for k in ("current", "heading", "diffusivity",
-                                                          "threshold")), sigma))
+    ll = np.asarray(log_lik(cand))
     best = int(np.argmax(ll))
     # refine in (current, heading, log diffusivity, log contrast), clipped to the box
     lo = np.array([box["current"][0], box["heading"][0], math.log(box["diffusivity"][0]),
@@ -74,13 +73,15 @@ def fitted_physics(fld, cfg) -> pb.Physics:
         v = np.clip(v, lo, hi)
         return v[0], v[1], math.exp(v[2]), math.exp(v[3])
 
+    def one(v) -> pb.Physics:
+        c, h, d, k = knobs(v)
+        return pb.Physics(*(np.array([float(x)]) for x in (c, h, d, 1.0, k)))
+
     def loss(v):
-        args = (jnp.asarray([k], jnp.float32) for k in knobs(v))
-        return -float(_log_lik(gaps, yj, r_min, *args, sigma)[0])
+        return -float(log_lik(one(v))[0])
 
     start = np.array([cand.current[best], cand.heading[best], math.log(cand.diffusivity[best]),
                       math.log(cand.threshold[best])])
     v = minimize(loss, start, method="Nelder-Mead",
                  options={"maxiter": 400, "xatol": 1e-3, "fatol": 1e-3}).x
-    c, h, d, k = knobs(v) if loss(v) <= -ll[best] else knobs(start)
-    return pb.Physics(*(np.array([float(x)]) for x in (c, h, d, 1.0, k)))
+    return one(v) if loss(v) <= -ll[best] else one(start)
