@@ -13,7 +13,8 @@ import numpy as np
 from gymnasium import spaces
 
 from mbmarl.envs.registry import env_spec, make_env
-from mbmarl.support.errors import MbmarlError
+from mbmarl.settings.limits import check_memory
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
 def make(
@@ -33,10 +34,37 @@ def make(
     return make_env(env_spec(name, field, agents, max_steps, step_size, detection_range))
 
 
+def check_seed(seed):
+    """``None`` or the seed as an int, as the command line takes it: a key stream from a seed
+    of 2**32 would repeat seed 0's, and 1.7 would be truncated."""
+    if seed is None:
+        return None
+    whole = isinstance(seed, int | np.integer) and not isinstance(seed, bool)
+    if not whole or not 0 <= seed < INT_LIMIT:
+        raise MbmarlError(f"seed must be None or an integer in 0..2**31-1, got {seed!r}")
+    return int(seed)
+
+
+def check_copies(env, copies: int) -> int:
+    """``copies`` episodes of ``env`` at once fit in memory (their states sized without
+    allocating them: the JAX step's shapes), or one :class:`MbmarlError` line."""
+    if isinstance(copies, bool) or not isinstance(copies, int | np.integer) or not (
+            1 <= copies < INT_LIMIT):
+        raise MbmarlError(f"num_envs must be an integer in 1..2**31-1, got {copies!r}")
+    key = jax.ShapeDtypeStruct((2,), np.uint32)
+    shapes = jax.eval_shape(env.reset, key, env.default_params())
+    one = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
+    what = (f"{copies:,} copies of the environment" if copies > 1
+            else f"the environment with {env.num_agents:,} agents")
+    check_memory(4.0 * copies * (one + 16), what)  # 4: a step's temporaries beside the state
+    return int(copies)
+
+
 class Stepper:
     """Jitted ``reset`` / ``step`` of one environment with a key stream on the host."""
 
     def __init__(self, env):
+        check_copies(env, 1)
         self.env = env
         self.params = env.default_params()
         self._reset = jax.jit(env.reset)
@@ -53,12 +81,15 @@ class Stepper:
         return sub
 
     def reset(self, seed=None):
+        seed = check_seed(seed)
         if seed is not None:
-            self.key = jax.random.PRNGKey(int(seed))
+            self.key = jax.random.PRNGKey(seed)
         obs, self.state = self._reset(self._next_key(), self.params)
         return np.array(obs)  # a writable copy (a JAX array's view is read-only)
 
     def step(self, actions):
+        if self.state is None:
+            raise MbmarlError("step() before reset(): reset the environment first")
         obs, self.state, rewards, _, info = self._step(
             self._next_key(), self.state, np.asarray(actions, np.int32), self.params
         )

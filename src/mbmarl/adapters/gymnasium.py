@@ -21,8 +21,16 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from mbmarl.adapters.common import Stepper, agent_infos, check_action, ends, make
-from mbmarl.support.errors import MbmarlError
+from mbmarl.adapters.common import (
+    Stepper,
+    agent_infos,
+    check_action,
+    check_copies,
+    check_seed,
+    ends,
+    make,
+)
+from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
 def _single_agent(render_mode, options):
@@ -44,6 +52,7 @@ class MbmarlEnv(gym.Env):
         self.render_mode = None
 
     def reset(self, *, seed=None, options=None):
+        seed = check_seed(seed)
         super().reset(seed=seed)
         return self._s.reset(seed)[0], {}
 
@@ -69,9 +78,8 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         from mbmarl.core import loop
 
         _single_agent(render_mode, options)
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise MbmarlError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         env = make(name, agents=1, **options)
+        num_envs = check_copies(env, num_envs)
         self._env, self._params, self._loop = env, env.default_params(), loop
         self.num_envs = int(num_envs)
         one = Stepper(env)
@@ -93,14 +101,20 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
     def reset(self, *, seed=None, options=None):
         import jax
 
+        seed = check_seed(seed)
         if seed is not None:
-            self._keys = jax.vmap(jax.random.PRNGKey)(int(seed) + np.arange(self.num_envs))
+            if seed + self.num_envs > INT_LIMIT:  # copy i's seed is seed + i
+                raise MbmarlError(f"seed + num_envs must be at most 2**31, got {seed} + "
+                                  f"{self.num_envs}")
+            self._keys = jax.vmap(jax.random.PRNGKey)(seed + np.arange(self.num_envs))
         obs, self._state = self._reset(self._next_keys(), self._params)
         return np.array(obs[:, 0]), {}
 
     def step(self, actions):
         import jax
 
+        if self._state is None:
+            raise MbmarlError("step() before reset(): reset the environment first")
         acts = np.asarray(actions)
         if acts.shape != (self.num_envs,) or acts.dtype.kind not in "iu" or (
             acts.size and (acts.min() < 0 or acts.max() >= self._env.num_actions)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from mbmarl.adapters.common import Stepper, agent_infos, check_action, make
+from mbmarl.adapters.common import Stepper, agent_infos, check_action, check_seed, make
 from mbmarl.support.errors import MbmarlError
 
 
@@ -47,11 +47,13 @@ class MbmarlParallelEnv(ParallelEnv):
         return self._s.action_space
 
     def reset(self, seed=None, options=None):
-        obs = self._s.reset(seed)
+        obs = self._s.reset(check_seed(seed))
         self.agents = list(self.possible_agents)
         return {a: obs[i] for i, a in enumerate(self.possible_agents)}, {a: {} for a in self.agents}
 
     def step(self, actions: dict):
+        if self._s.state is None:
+            raise MbmarlError("step() before reset(): reset the environment first")
         if not self.agents:
             return {}, {}, {}, {}, {}
         unknown = [k for k in actions if k not in self.possible_agents]
