@@ -1,6 +1,6 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
-# make run needs the package alone; make test adds the test tools and the Ray and SB3 extras
+# make run needs the package alone; make test adds the test tools and the Ray, SB3 and video extras
 # (torch, ray: most of the install's time), into the same venv, from the same lock file.
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
-	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[test,ray,sb3]"
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[test,ray,sb3,video]"
 	touch $(TEST_STAMP)
 
 $(BENCH_STAMP): pyproject.toml

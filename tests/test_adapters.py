@@ -114,13 +114,18 @@ def test_gymnasium_reports_success_and_gives_writable_observations():
     assert isinstance(found, bool)
 
 
-def test_gymnasium_ids_are_single_agent_and_do_not_render():
+def test_gymnasium_ids_are_single_agent_and_render_only_to_arrays():
     from mbmarl.support.errors import MbmarlError
 
     with pytest.raises(MbmarlError, match="single-agent"):
         gymnasium.make("mbmarl/Plume-v0", agents=2)
-    with pytest.raises(MbmarlError, match="render_mode must be None"):
-        gymnasium.make("mbmarl/Grid-v0", render_mode="rgb_array")
+    from mbmarl.adapters.gymnasium import MbmarlEnv
+
+    # (gymnasium.make turns "human" into rgb_array frames shown by its HumanRendering)
+    with pytest.raises(MbmarlError, match="'human' is not offered"):
+        MbmarlEnv("grid", render_mode="human")
+    with pytest.raises(MbmarlError, match="unknown render_mode 'ansi'"):
+        gymnasium.make("mbmarl/Grid-v0", render_mode="ansi")
 
 
 def test_make_vec_reaches_the_jax_vector_env():

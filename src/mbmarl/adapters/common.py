@@ -60,11 +60,45 @@ def check_copies(env, copies: int) -> int:
     return int(copies)
 
 
-class Stepper:
-    """Jitted ``reset`` / ``step`` of one environment with a key stream on the host."""
+RENDER_FPS = 10
 
-    def __init__(self, env):
+
+def check_render_mode(mode):
+    """``None`` or ``"rgb_array"`` (frames of :mod:`mbmarl.reporting.frames`)."""
+    if mode is None or mode == "rgb_array":
+        return mode
+    if mode == "human":
+        raise MbmarlError("render_mode 'human' is not offered (mbmarl opens no window): use "
+                          "'rgb_array' and show or record the frames (gymnasium's RecordVideo)")
+    raise MbmarlError(f"unknown render_mode {mode!r} (None or 'rgb_array')")
+
+
+def positions(obs):
+    """The agents' positions in observations ``[n, obs_dim]``: every column but the reading."""
+    return np.asarray(obs)[:, :-1]
+
+
+def field_index(state, copy: int | None = None) -> int:
+    """The episode's field in a bank of fields (0 in a single world); ``copy``: of a vector
+    environment's states."""
+    f = getattr(state.agent, "field", None)
+    if f is None:
+        return 0
+    f = np.asarray(f)
+    return int((f if copy is None else f[copy]).reshape(-1)[0])
+
+
+class Stepper:
+    """Jitted ``reset`` / ``step`` of one environment with a key stream on the host, and its
+    frames when ``render_mode`` is ``"rgb_array"``."""
+
+    def __init__(self, env, render_mode=None):
         check_copies(env, 1)
+        self.render_mode = check_render_mode(render_mode)
+        if self.render_mode:
+            from mbmarl.reporting.frames import Frames
+
+            self.frames = Frames(env)
         self.env = env
         self.params = env.default_params()
         self._reset = jax.jit(env.reset)
@@ -76,6 +110,14 @@ class Stepper:
         self.observation_space = spaces.Box(np.zeros_like(high), high, dtype=np.float32)
         self.action_space = spaces.Discrete(env.num_actions)
 
+    def render(self):
+        """The frame of the current step (``None`` without a render mode)."""
+        if not self.render_mode:
+            return None
+        if self.state is None:
+            raise MbmarlError("render() before reset(): reset the environment first")
+        return self.frames.image(np.asarray(self.state.success), ~np.asarray(self.state.done))
+
     def _next_key(self):
         self.key, sub = jax.random.split(self.key)
         return sub
@@ -85,6 +127,8 @@ class Stepper:
         if seed is not None:
             self.key = jax.random.PRNGKey(seed)
         obs, self.state = self._reset(self._next_key(), self.params)
+        if self.render_mode:
+            self.frames.start(positions(obs), field_index(self.state))
         return np.array(obs)  # a writable copy (a JAX array's view is read-only)
 
     def step(self, actions):
@@ -95,6 +139,8 @@ class Stepper:
         )
         info = jax.device_get(info)
         terminated, truncated = ends(info)
+        if self.render_mode:
+            self.frames.move(positions(obs))
         return np.array(obs), np.asarray(rewards), terminated, truncated, info
 
 

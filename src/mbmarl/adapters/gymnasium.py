@@ -12,8 +12,10 @@ added). The ids are **single-agent** (``agents`` is not an option here): for sev
 ``vmap`` of the JAX step, also reached by ``gymnasium.make_vec(id, num_envs,
 vectorization_mode="vector_entry_point")``). ``info["is_success"]`` says whether the agent found
 the source (Stable-Baselines3 reads it). An action outside ``Discrete(n)`` is refused with
-:class:`~mbmarl.support.errors.MbmarlError`. ``render()`` is not provided: ``render_mode`` must be
-``None`` (as in the PettingZoo adapter).
+:class:`~mbmarl.support.errors.MbmarlError`. ``render_mode="rgb_array"`` gives ``render()``
+frames (:mod:`mbmarl.reporting.frames`: the field from above, the agents and their trails), so
+``gymnasium.wrappers.RecordVideo`` records episodes; the vector environment's ``render()``
+gives one frame per copy.
 """
 
 from __future__ import annotations
@@ -22,34 +24,39 @@ import gymnasium as gym
 import numpy as np
 
 from mbmarl.adapters.common import (
+    RENDER_FPS,
     Stepper,
     agent_infos,
     check_action,
     check_copies,
+    check_render_mode,
     check_seed,
     ends,
+    field_index,
     make,
+    positions,
 )
 from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
-def _single_agent(render_mode, options):
-    if render_mode is not None:
-        raise MbmarlError("mbmarl environments do not render (render_mode must be None)")
+def _single_agent(options):
     if "agents" in options:
         raise MbmarlError("the mbmarl Gymnasium ids are single-agent; for several agents use "
                           "mbmarl.adapters.pettingzoo.parallel_env(name, agents=N)")
 
 
 class MbmarlEnv(gym.Env):
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, name: str = "plume", render_mode=None, **options):
-        _single_agent(render_mode, options)
-        self._s = Stepper(make(name, agents=1, **options))
+        _single_agent(options)
+        self._s = Stepper(make(name, agents=1, **options), render_mode)
         self.observation_space = self._s.observation_space
         self.action_space = self._s.action_space
-        self.render_mode = None
+        self.render_mode = self._s.render_mode
+
+    def render(self):
+        return self._s.render()
 
     def reset(self, *, seed=None, options=None):
         seed = check_seed(seed)
@@ -70,16 +77,19 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
     ``infos["_final_obs"]``). ``reset(seed=s)`` gives copy i the key stream ``PRNGKey(s + i)``,
     so copy i's first episode is :class:`MbmarlEnv`'s with ``seed=s + i`` (tested)."""
 
-    metadata = {"render_modes": [], "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS,
+                "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int = 8, name: str = "plume", render_mode=None, **options):
         import jax
 
         from mbmarl.core import loop
 
-        _single_agent(render_mode, options)
+        _single_agent(options)
+        self.render_mode = check_render_mode(render_mode)
         env = make(name, agents=1, **options)
         num_envs = check_copies(env, num_envs)
+        self._frames = None
         self._env, self._params, self._loop = env, env.default_params(), loop
         self.num_envs = int(num_envs)
         one = Stepper(env)
@@ -108,7 +118,29 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
                                   f"{self.num_envs}")
             self._keys = jax.vmap(jax.random.PRNGKey)(seed + np.arange(self.num_envs))
         obs, self._state = self._reset(self._next_keys(), self._params)
+        if self.render_mode:
+            self._start_frames(obs, self._state, range(self.num_envs))
         return np.array(obs[:, 0]), {}
+
+    def _start_frames(self, obs, state, copies) -> None:
+        """Copy i's frames from its first observation ([copies, 1, obs_dim])."""
+        from mbmarl.reporting.frames import Frames
+
+        if self._frames is None:
+            first = Frames(self._env)
+            self._frames = [first] + [first.sibling() for _ in range(self.num_envs - 1)]
+        for i in copies:
+            self._frames[i].start(positions(obs[i]),
+                                  field_index(state, i))
+
+    def render(self):
+        """One frame per copy (``None`` without a render mode)."""
+        if not self.render_mode:
+            return None
+        if self._state is None:
+            raise MbmarlError("render() before reset(): reset the environment first")
+        success, done = np.asarray(self._state.success), np.asarray(self._state.done)
+        return tuple(f.image(success[i], ~done[i]) for i, f in enumerate(self._frames))
 
     def step(self, actions):
         import jax
@@ -135,6 +167,10 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
             state = self._loop.masked(done, new_state, state)
             obs = self._loop.masked(done, new_obs, obs)
         self._state = state
+        if self.render_mode:
+            for i, f in enumerate(self._frames):
+                f.move(positions(final[i][None]))
+            self._start_frames(np.asarray(obs), state, np.flatnonzero(done))
         success = np.asarray(info["reached"])[:, 0]
         infos = {"is_success": success, "_is_success": np.ones(self.num_envs, bool)}
         if done.any():

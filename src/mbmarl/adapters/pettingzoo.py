@@ -14,8 +14,9 @@ one or an action out of range is refused with
 :class:`~mbmarl.support.errors.MbmarlError`; a finished
 agent's action is ignored), and ``infos[agent]["is_success"]`` says whether it found the
 source. With SuperSuit's vector wrappers, add ``supersuit.black_death_v3`` first (it keeps
-finished agents in the arrays). ``render()`` is not provided (``render_mode`` must be ``None``): use
-``mbmarl field plot`` or :func:`mbmarl.reporting.plots.plot_trajectories` on recorded positions.
+finished agents in the arrays). ``render_mode="rgb_array"``: ``render()`` returns the frame
+of the current step (the field from above at the agents' depth, every agent and its trail;
+:mod:`mbmarl.reporting.frames`).
 """
 
 from __future__ import annotations
@@ -23,20 +24,18 @@ from __future__ import annotations
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from mbmarl.adapters.common import Stepper, agent_infos, check_action, check_seed, make
+from mbmarl.adapters.common import RENDER_FPS, Stepper, agent_infos, check_action, check_seed, make
 from mbmarl.support.errors import MbmarlError
 
 
 class MbmarlParallelEnv(ParallelEnv):
-    metadata = {"name": "mbmarl_env", "render_modes": []}
+    metadata = {"name": "mbmarl_env", "render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, name: str = "plume", render_mode=None, **options):
-        if render_mode is not None:
-            raise MbmarlError("mbmarl environments do not render (render_mode must be None)")
         options.setdefault("agents", 1 if name.startswith("two-region") else 4)
-        self.render_mode = None
-        self._s = Stepper(make(name, **options))
-        self.metadata = {"name": f"mbmarl_{self._s.env.name}", "render_modes": []}
+        self._s = Stepper(make(name, **options), render_mode)
+        self.render_mode = self._s.render_mode
+        self.metadata = {**self.metadata, "name": f"mbmarl_{self._s.env.name}"}
         self.possible_agents = [f"agent_{i}" for i in range(self._s.env.num_agents)]
         self.agents = []
 
@@ -82,7 +81,9 @@ class MbmarlParallelEnv(ParallelEnv):
         return out
 
     def render(self):
-        return None
+        """The current frame (:mod:`mbmarl.reporting.frames`) with ``render_mode="rgb_array"``,
+        else ``None``."""
+        return self._s.render()
 
     def close(self):
         pass

@@ -27,8 +27,8 @@ from mbmarl.support.errors import MbmarlError
 
 
 class SB3VecEnv(VecEnv):
-    def __init__(self, num_envs: int = 8, name: str = "plume", **options):
-        self.venv = MbmarlVectorEnv(num_envs, name, **options)
+    def __init__(self, num_envs: int = 8, name: str = "plume", render_mode=None, **options):
+        self.venv = MbmarlVectorEnv(num_envs, name, render_mode=render_mode, **options)
         self._actions = None
         super().__init__(self.venv.num_envs, self.venv.single_observation_space,
                          self.venv.single_action_space)
@@ -60,6 +60,11 @@ class SB3VecEnv(VecEnv):
 
     def close(self) -> None:
         self.venv.close()
+
+    def get_images(self):
+        """One frame per copy with ``render_mode="rgb_array"`` (SB3's ``render()`` tiles them)."""
+        frames = self.venv.render()
+        return [None] * self.num_envs if frames is None else list(frames)
 
     # the copies are one vmapped environment: an attribute is the same for every index
     def get_attr(self, attr_name, indices=None):

@@ -1,0 +1,98 @@
+"""Frames of a search (issue 38): every adapter renders ``rgb_array`` frames of every world,
+a frame follows the agents, Gymnasium's RecordVideo records an episode, and SB3's
+make_vec_env works with its defaults (it asks for ``render_mode="rgb_array"``)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+
+import mbmarl.adapters.gymnasium  # noqa: F401 (registers the ids)
+from mbmarl import MbmarlError
+from mbmarl.adapters.pettingzoo import parallel_env
+from mbmarl.reporting.frames import Frames
+
+
+@pytest.mark.parametrize("env_id", ["mbmarl/Plume-v0", "mbmarl/Grid-v0", "mbmarl/TwoRegion-v0"])
+def test_every_world_renders_frames_that_follow_the_agent(env_id):
+    env = gymnasium.make(env_id, render_mode="rgb_array", max_steps=50)
+    env.reset(seed=3)
+    first = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3
+    assert max(first.shape[:2]) == 320 and min(first.shape[:2]) >= 8
+    for _ in range(4):
+        env.step(0)  # the first move: +x on every world
+    moved = env.render()
+    assert moved.shape == first.shape
+    assert (moved != first).any(axis=2).sum() > 4  # the agent's square moved and left a trail
+
+
+def test_a_frame_draws_the_agent_where_it_is_and_rings_the_source_once_found():
+    from mbmarl.envs.grid import GridEnv
+    from mbmarl.envs.plume import PlumeEnv
+    from mbmarl.fields import default_field
+
+    g = GridEnv(1)
+    fr = Frames(g, size=300)  # 30 cells: 10 pixels each
+    img = fr.draw(np.array([[5.0, 7.0]]))
+    assert (img[75, 55] == fr_colour(0)).all()  # row y = 7, column x = 5 (cell centres)
+    env = PlumeEnv(default_field(), 2)
+    fr = Frames(env)
+    p = env.default_params()
+    at = np.asarray(p.points[:2])
+    before = fr.draw(at, found=np.array([False, False]))
+    after = fr.image(found=np.array([True, False]))
+    ringed = (after == 255).all(axis=2) & ~(before == 255).all(axis=2)
+    ys, xs = np.nonzero(ringed)
+    cx, cy = fr._pixels(np.asarray(p.target)[None])[0]
+    assert len(xs) > 8 and abs(xs.mean() - cx) < 2 and abs(ys.mean() - cy) < 2
+
+
+def fr_colour(i):
+    from mbmarl.reporting.frames import AGENT_COLOURS
+
+    return AGENT_COLOURS[i]
+
+
+def test_pettingzoo_and_the_vector_env_render_one_frame_per_world_and_copy():
+    p = parallel_env("grid", agents=3, max_steps=20, render_mode="rgb_array")
+    p.reset(seed=0)
+    p.step({a: 0 for a in p.agents})
+    assert p.render().shape == (320, 320, 3)
+    assert parallel_env("grid", agents=2, max_steps=20).render() is None  # no mode: no frame
+    v = gymnasium.make_vec("mbmarl/Grid-v0", num_envs=3, vectorization_mode="vector_entry_point",
+                           render_mode="rgb_array", max_steps=20)
+    v.reset(seed=0)
+    v.step(np.zeros(3, int))
+    frames = v.render()
+    assert len(frames) == 3 and all(f.shape == (320, 320, 3) for f in frames)
+    with pytest.raises(MbmarlError, match=r"render\(\) before reset\(\)"):
+        gymnasium.make("mbmarl/Grid-v0", render_mode="rgb_array").unwrapped.render()
+
+
+def test_record_video_writes_an_episode(tmp_path):
+    pytest.importorskip("moviepy")  # the video extra (make test installs it)
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(gymnasium.make("mbmarl/Grid-v0", render_mode="rgb_array", max_steps=30),
+                      str(tmp_path), episode_trigger=lambda e: True, disable_logger=True)
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(0)
+        done = term or trunc
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 1000
+
+
+def test_sb3_make_vec_env_works_with_its_defaults():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env("mbmarl/Grid-v0", n_envs=2, env_kwargs={"max_steps": 20})
+    venv.reset()
+    assert venv.render_mode == "rgb_array"
+    assert venv.get_images()[0].shape == (320, 320, 3)
+    venv.close()
