@@ -3,6 +3,7 @@ and stepping before a reset refused, in the Gymnasium, vector and PettingZoo ada
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from mbmarl import MbmarlError
@@ -15,11 +16,25 @@ def grid():
     return MbmarlEnv("grid", max_steps=20)
 
 
-@pytest.mark.parametrize("seed", [2**32, 2**40, 2**63, 1.7, -1, True, "3"])
-def test_a_seed_that_would_wrap_truncate_or_overflow_is_refused(grid, seed):
-    # 2**32 and 2**40 used to repeat seed 0's episode, 1.7 was truncated, 2**63 overflowed
-    with pytest.raises(MbmarlError, match=r"seed must be None or an integer in 0\.\.2\*\*31-1"):
+@pytest.mark.parametrize("seed", [2**64, 1.7, -1, True, "3"])
+def test_a_seed_that_would_be_truncated_or_overflow_is_refused(grid, seed):
+    with pytest.raises(MbmarlError, match=r"seed must be None or an integer in 0\.\.2\*\*64-1"):
         grid.reset(seed=seed)
+
+
+def test_large_seeds_are_streams_of_their_own():
+    # 2**32 and 2**40 used to wrap round to seed 0's stream, and 2**63 to overflow; below
+    # 2**31 a seed's stream is PRNGKey(seed)'s, as the command line's
+    import jax
+
+    from mbmarl.adapters.common import seed_keys
+
+    keys = np.asarray(seed_keys(2**32 - 2, 4))
+    assert len({tuple(k) for k in keys}) == 4
+    assert (np.asarray(seed_keys(7)[0]) == np.asarray(jax.random.PRNGKey(7))).all()
+    env = MbmarlEnv("plume", max_steps=20)
+    starts = {tuple(env.reset(seed=s)[0]) for s in (0, 2**32, 2**40, 2**63)}
+    assert len(starts) == 4
 
 
 def test_pettingzoo_refuses_the_negative_seed_gymnasium_refuses():
@@ -50,9 +65,9 @@ def test_sizes_are_estimated_before_anything_is_allocated():
             MbmarlVectorEnv(bad, "grid", max_steps=20)
 
 
-def test_vector_seeds_that_would_pass_2_31_are_refused():
+def test_vector_seeds_that_would_pass_2_64_are_refused():
     env = MbmarlVectorEnv(4, "grid", max_steps=20)
     with pytest.raises(MbmarlError, match="seed \\+ num_envs"):
-        env.reset(seed=2**31 - 2)
-    obs, _ = env.reset(seed=2**31 - 4)
+        env.reset(seed=2**64 - 2)
+    obs, _ = env.reset(seed=2**64 - 4)
     assert obs.shape[0] == 4

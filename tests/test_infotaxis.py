@@ -179,13 +179,27 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
     real = plots.plot_trajectories
     monkeypatch.setattr(plots, "plot_trajectories",
                         lambda *a, **kw: drawn.update(kw) or real(*a, **kw))
-    out = tmp_path / "paths.png"
+    from mbmarl.reporting import replay
+
+    shown = {}
+    real_frames = replay.replay_frames
+    monkeypatch.setattr(replay, "replay_frames",
+                        lambda *a, **kw: shown.update(views=a[4]) or real_frames(*a, **kw))
+    out, video = tmp_path / "paths.png", tmp_path / "search.gif"
     assert cli.main(["baseline", INFOTAXIS, "--trials", "1", "--max-steps", "5",
                      "--set", "belief_coarsening=4", "--set", "hypotheses=2",
-                     "--plot", str(out)]) == 0
+                     "--plot", str(out), "--video", str(video)]) == 0
     assert out.stat().st_size > 0
     cells, probs, _ = drawn["belief"]
     assert cells.shape == (probs.shape[0], 3) and np.isclose(probs.sum(), 1.0)
+    # the replay: the first agent's belief over the source after each of the 5 steps
+    views = np.asarray(shown["views"])
+    assert views.shape == (5, probs.shape[0])
+    np.testing.assert_allclose(views.sum(-1), 1.0, atol=1e-4)
+    from PIL import Image
+
+    with Image.open(video) as gif:  # a frame a step from the reset on
+        assert gif.n_frames == 6
 
 
 def _with_physics(m, phys):

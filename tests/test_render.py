@@ -96,3 +96,52 @@ def test_sb3_make_vec_env_works_with_its_defaults():
     assert venv.render_mode == "rgb_array"
     assert venv.get_images()[0].shape == (320, 320, 3)
     venv.close()
+
+
+def test_a_replay_shows_each_step_and_says_who_found_the_source(tmp_path):
+    from PIL import Image
+
+    from mbmarl.envs.grid import GridEnv
+    from mbmarl.reporting.replay import replay_frames, write_video
+
+    env = GridEnv(2)
+    traj = np.array([[[1, 1, 0.1], [3, 1, 0.1]], [[2, 1, 0.1], [3, 2, 0.1]],
+                     [[3, 1, 0.1], [3, 3, 0.1]]], np.float32)  # [T + 1, n, (x, y, v)]
+    frames = replay_frames(env, traj, steps=[2, 2], success=[True, False])
+    assert len(frames) == 3
+    assert all(f.shape == frames[0].shape and f.dtype == np.uint8 for f in frames)
+    assert (frames[1] != frames[0]).any() and (frames[2] != frames[1]).any()
+    out = write_video(frames, tmp_path / "a" / "replay.gif")
+    with Image.open(out) as gif:
+        assert gif.n_frames == 3 and gif.size == frames[0].shape[1::-1]
+    assert [p.name for p in (tmp_path / "a").iterdir()] == ["replay.gif"]  # no temporary left
+
+
+def test_the_belief_panel_puts_the_belief_where_its_cell_is():
+    from mbmarl.reporting.frames import colour
+    from mbmarl.reporting.replay import belief_panel
+
+    counts = [4, 2, 3]  # x, y, z cells; x slowest as the belief's grid is laid out
+    view = np.zeros(counts)
+    view[3, 1, :] = 1.0  # the far corner in x, the upper cell in y, every depth
+    img = belief_panel(view.ravel(), counts, (40, 20))
+    bright = (img == colour(np.array(1.0))).all(axis=2)
+    ys, xs = np.nonzero(bright)
+    assert img.shape == (20, 40, 3)
+    assert xs.min() >= 30 and ys.max() < 10  # x in its last quarter, y in the top half (up)
+
+
+def test_a_video_path_is_checked_before_any_work(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    from hostile import refused
+
+    base = ["baseline", "gradient", "--trials", "1", "--max-steps", "5"]
+    refused([*base, "--video", str(tmp_path / "x.avi")], tmp_path, capsys, "must end in .gif")
+    (tmp_path / "d.gif").mkdir()
+    refused([*base, "--video", str(tmp_path / "d.gif")], tmp_path, capsys, "is a folder")
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "moviepy" else real(name, *a))
+    refused([*base, "--video", str(tmp_path / "x.mp4")], tmp_path, capsys,
+            "needs moviepy", "mbmarl[video]")

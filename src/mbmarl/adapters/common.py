@@ -34,15 +34,26 @@ def make(
     return make_env(env_spec(name, field, agents, max_steps, step_size, detection_range))
 
 
+SEED_LIMIT = 2**64  # Gymnasium's seeds (SB3 draws them below 2**32)
+
+
 def check_seed(seed):
-    """``None`` or the seed as an int, as the command line takes it: a key stream from a seed
-    of 2**32 would repeat seed 0's, and 1.7 would be truncated."""
+    """``None`` or the seed as an int below 2**64: 1.7 would be truncated, -1 is no seed."""
     if seed is None:
         return None
     whole = isinstance(seed, int | np.integer) and not isinstance(seed, bool)
-    if not whole or not 0 <= seed < INT_LIMIT:
-        raise MbmarlError(f"seed must be None or an integer in 0..2**31-1, got {seed!r}")
+    if not whole or not 0 <= seed < SEED_LIMIT:
+        raise MbmarlError(f"seed must be None or an integer in 0..2**64-1, got {seed!r}")
     return int(seed)
+
+
+def seed_keys(seed: int, n: int = 1):
+    """``[n, 2]`` keys of the seeds ``seed + i``: ``PRNGKey(seed + i)`` below 2**31 (the
+    command line's seeds), both 32-bit halves above (``PRNGKey`` would wrap 2**32 round to
+    seed 0's stream)."""
+    s = np.uint64(seed) + np.arange(n, dtype=np.uint64)
+    return jax.numpy.asarray(np.stack([s >> np.uint64(32), s & np.uint64(0xFFFFFFFF)],
+                                      1).astype(np.uint32))
 
 
 def check_copies(env, copies: int) -> int:
@@ -125,7 +136,7 @@ class Stepper:
     def reset(self, seed=None):
         seed = check_seed(seed)
         if seed is not None:
-            self.key = jax.random.PRNGKey(seed)
+            self.key = seed_keys(seed)[0]
         obs, self.state = self._reset(self._next_key(), self.params)
         if self.render_mode:
             self.frames.start(positions(obs), field_index(self.state))

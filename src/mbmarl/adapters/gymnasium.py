@@ -25,6 +25,7 @@ import numpy as np
 
 from mbmarl.adapters.common import (
     RENDER_FPS,
+    SEED_LIMIT,
     Stepper,
     agent_infos,
     check_action,
@@ -35,8 +36,9 @@ from mbmarl.adapters.common import (
     field_index,
     make,
     positions,
+    seed_keys,
 )
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import MbmarlError
 
 
 def _single_agent(options):
@@ -109,14 +111,13 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         return both[:, 1]
 
     def reset(self, *, seed=None, options=None):
-        import jax
 
         seed = check_seed(seed)
         if seed is not None:
-            if seed + self.num_envs > INT_LIMIT:  # copy i's seed is seed + i
-                raise MbmarlError(f"seed + num_envs must be at most 2**31, got {seed} + "
+            if seed + self.num_envs > SEED_LIMIT:  # copy i's seed is seed + i
+                raise MbmarlError(f"seed + num_envs must be at most 2**64, got {seed} + "
                                   f"{self.num_envs}")
-            self._keys = jax.vmap(jax.random.PRNGKey)(seed + np.arange(self.num_envs))
+            self._keys = seed_keys(seed, self.num_envs)
         obs, self._state = self._reset(self._next_keys(), self._params)
         if self.render_mode:
             self._start_frames(obs, self._state, range(self.num_envs))

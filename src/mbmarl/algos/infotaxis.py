@@ -282,7 +282,10 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             keys, s.logb, obs[:, :3], s.visited, s.stats)
         return acts, s
 
-    return Controller(init, act)
+    def view(s: InfoState):  # the first agent's belief over the source cells, for a replay
+        return jnp.exp(source_belief(s.logb[0]))
+
+    return Controller(init, act, view)
 
 
 def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
-from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
 from mbmarl.core.comm import MESSAGE_LOSS
 from mbmarl.support.errors import MbmarlError
@@ -173,15 +172,43 @@ def cmd_evaluate(args) -> int:
 def baseline(args):
     """The searcher the parsed ``args`` name (:func:`mbmarl.pipeline.searchers.run_searcher`);
     returns (summary dict, env, result, the searcher's options)."""
+    from mbmarl.core.rollout import VIEWS
     from mbmarl.pipeline.searchers import run_searcher
 
-    if getattr(args, "plot", None):
-        check_writable(args.plot)
+    if getattr(args, "plot", None):  # its format and folder, before the trials
+        from mbmarl.reporting.plots import check_figure_out
+
+        check_figure_out(args.plot)
+    video = getattr(args, "video", None)
+    if video:
+        from mbmarl.reporting.replay import check_video_path
+
+        check_video_path(video)
     env = env_from_args(args)
+    record = VIEWS if video else bool(getattr(args, "plot", None))
     summary, res, section = run_searcher(args.searcher, env, args.seed, args.trials,
                                          args.comm_loss, getattr(args, "set", None) or (),
-                                         record=bool(getattr(args, "plot", None)), log=log)
+                                         record=record, log=log)
     return summary, env, res, section
+
+
+def write_replay(args, env, res, section) -> None:
+    """The first trial of a recorded result as ``args.video``."""
+    import jax
+    import numpy as np
+
+    from mbmarl.reporting.replay import replay_frames, write_video
+
+    res = jax.device_get(res)
+    views = (res.metrics or {}).get("views")
+    cells = None
+    if views is not None:  # infotaxis: its belief's cells
+        from mbmarl.algos.infotaxis import build_model
+
+        cells, views = np.asarray(build_model(env, section).cells), views[0]
+    write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0], views,
+                              cells, title=args.searcher), args.video)
+    log(f"wrote {args.video}")
 
 
 def cmd_baseline(args) -> int:
@@ -202,6 +229,8 @@ def cmd_baseline(args) -> int:
             belief=_final_belief(args, env, res, section),
         )
         log(f"wrote {args.plot}")
+    if getattr(args, "video", None):
+        write_replay(args, env, res, section)
     emit(args, summary, lambda s: table(f"{args.searcher} searcher",  # per trial: --json only
                                         [(k, v) for k, v in s.items() if not isinstance(v, list)]))
     return 0
@@ -236,6 +265,9 @@ def add_parsers(sub) -> None:
     bl.add_argument("--set", action="append", metavar="KEY=VALUE",
                     help="an option of the searcher's section, e.g. space_aware=true")
     bl.add_argument("--plot", help="draw trajectories over the field to this file")
+    bl.add_argument("--video", help="animate the first trial to this file (.gif; .mp4 with "
+                    "the video extra): the agents, their trails and, for infotaxis, the first "
+                    "agent's belief over the source")
     bl.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     bl.set_defaults(func=cmd_baseline)
 

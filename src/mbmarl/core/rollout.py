@@ -19,6 +19,9 @@ from mbmarl.core import loop
 class Controller(NamedTuple):
     init: Callable[[Any, Any], Any]
     act: Callable[[Any, Any, Any], tuple[Any, Any]]
+    # what a replay shows of the controller's state after each step (infotaxis: the first
+    # agent's belief over the source); recorded with the trajectory
+    view: Callable[[Any], Any] | None = None
 
 
 class EpisodeResult(NamedTuple):
@@ -69,10 +72,17 @@ def with_exploration(controller: Controller, epsilon: float, num_actions: int) -
         rand = jax.random.randint(k_rand, (n,), 0, num_actions)
         return jnp.where(coin, rand, actions).astype(actions.dtype), cs
 
-    return Controller(controller.init, act)
+    return controller._replace(act=act)
 
 
-def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks:
+VIEWS = "views"  # ``record=VIEWS``: the observations and the controller's views
+
+
+def _views(controller: Controller, record) -> bool:
+    return record == VIEWS and controller.view is not None
+
+
+def controller_hooks(controller: Controller, record: bool | str = False) -> loop.Hooks:
     """A controller as the loop kit's hooks: it learns nothing, its episode adds the fraction
     of steps that revisit a recent observation (``revisit_fraction``), optionally records the
     observations and keeps the controller's final state (``metrics["controller_state"]``)."""
@@ -85,7 +95,11 @@ def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks
         return actions, (cs, ep[1])
 
     def learn(key, carry, ep, s: loop.Step):
-        return carry, (ep[0], watch_step(ep[1], s)), (s.next_obs if record else None)
+        out = None
+        if record:
+            views = _views(controller, record)
+            out = (s.next_obs, controller.view(ep[0])) if views else s.next_obs
+        return carry, (ep[0], watch_step(ep[1], s)), out
 
     def end(key, carry, ep, outs, state):
         w = ep[1]
@@ -97,13 +111,16 @@ def controller_hooks(controller: Controller, record: bool = False) -> loop.Hooks
     return loop.Hooks(begin=begin, act=act, learn=learn, end=end)
 
 
-def rollout(env, params, controller: Controller, key, num_steps: int, record: bool = False):
+def rollout(env, params, controller: Controller, key, num_steps: int,
+            record: bool | str = False):
     hooks = controller_hooks(controller, record)
     stop = 0 if record else loop.segment(num_steps)  # no steps after the end (nothing stacked)
     _, metrics, traj, state, ret = loop.run_episode(
         env, params, hooks, None, key, num_steps, stop_early=stop
     )
     if record:
+        if _views(controller, record):
+            traj, metrics = traj[0], {**metrics, "views": traj[1]}  # views: [T, ...]
         obs0, _ = env.reset(loop.reset_key(key), params)
         traj = jnp.concatenate([obs0[None], traj], axis=0)
     return EpisodeResult(state.success, state.steps, ret, traj, metrics)
@@ -118,7 +135,8 @@ def over(sequential: bool):
 
 
 @partial(jax.jit, static_argnums=(0, 2, 4, 5, 6, 7))
-def run_trials(env, params, controller, key, trials: int, num_steps: int, record: bool = False,
+def run_trials(env, params, controller, key, trials: int, num_steps: int,
+               record: bool | str = False,
                sequential: bool = False):
     """``trials`` independent episodes, vmapped (``sequential``: one after another, each
     ending when it ends); results have a leading trials axis."""

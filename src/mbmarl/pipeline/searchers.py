@@ -8,6 +8,7 @@ import time
 from mbmarl.algos import registry
 from mbmarl.core.comm import MESSAGE_LOSS
 from mbmarl.core.inputs import RunInputs
+from mbmarl.core.rollout import VIEWS
 from mbmarl.settings import config as C
 from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
 from mbmarl.support.errors import MbmarlError
@@ -33,11 +34,23 @@ def searcher_section(algo, overrides=()):
     return section
 
 
+def _view_bytes(env, ctl) -> int:
+    """Bytes of one step's view of the controller's state, sized without running it."""
+    import jax
+    import numpy as np
+
+    p = env.default_params()
+    obs = jax.eval_shape(env.reset, jax.ShapeDtypeStruct((2,), np.uint32), p)[0]
+    shapes = jax.eval_shape(lambda o: ctl.view(ctl.init(jax.random.PRNGKey(0), o)), obs)
+    return sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
+
+
 def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: float = MESSAGE_LOSS,
-                 overrides=(), record: bool = False, log=print):
+                 overrides=(), record: bool | str = False, log=print):
     """``trials`` episodes of the searcher ``name`` from the evaluation stream of ``seed``;
     returns ``(summary, result, section)``. Every check (capabilities, p, memory) comes before
-    any work; ``record`` keeps the trajectories (for a plot)."""
+    any work; ``record`` keeps the trajectories (for a plot; ``"views"``: and what the
+    controller shows of its state at each step, for a replay)."""
     import jax
 
     from mbmarl.core.loop import phase_key
@@ -61,6 +74,8 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     ctl = algo.controller(None, inputs, section, env)
     if record:
         need += rows_bytes(trials, env.max_steps, env.num_agents, env.obs_dim)
+    if record == VIEWS and ctl.view is not None:
+        need += float(trials) * env.max_steps * _view_bytes(env, ctl)
     check_memory(need, f"--trials {trials}")
     t0 = time.perf_counter()
     res = run_trials(env, env.default_params(), ctl, phase_key(seed, "evaluate"), trials,

@@ -26,12 +26,19 @@ WALL, FREE, GOAL, RING = (np.array(c, np.uint8) for c in
 MAX_PIXELS = 4096  # the longer side of a frame
 
 
-def colour(values: np.ndarray) -> np.ndarray:
-    """``[...] in [0, 1] -> [..., 3]`` uint8 along the map."""
-    t = np.clip(values, 0.0, 1.0) * (len(_MAP) - 1)
+def _lut(levels: int = 256) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, levels) * (len(_MAP) - 1)
     i = np.minimum(t.astype(int), len(_MAP) - 2)
-    f = (t - i)[..., None]
+    f = (t - i)[:, None]
     return ((1 - f) * _MAP[i] + f * _MAP[i + 1]).round().astype(np.uint8)
+
+
+_LUT = _lut()
+
+
+def colour(values: np.ndarray) -> np.ndarray:
+    """``[...] in [0, 1] -> [..., 3]`` uint8 along the map (256 levels)."""
+    return _LUT[(np.clip(values, 0.0, 1.0) * 255).astype(np.uint8)]
 
 
 def check_size(size) -> int:
@@ -100,7 +107,7 @@ class Frames:
         key = (self.field_index, layer)
         if key not in self._layers:
             gx = (np.arange(self.shape[0]) + 0.5) / self.shape[0] * self.extent[0]
-            gy = (np.arange(self.shape[1]) + 0.5) / self.shape[1] * self.extent[1]
+            gy = (self.shape[1] - np.arange(self.shape[1]) - 0.5) / self.shape[1] * self.extent[1]
             yy, xx = np.meshgrid(gy, gx, indexing="ij")
             rel = np.stack([xx.ravel(), yy.ravel(), np.full(xx.size, layer)], 1)
             c = fld.conc[self._nearest(rel)].reshape(self.shape[::-1])
@@ -124,8 +131,11 @@ class Frames:
     def _pixels(self, positions) -> np.ndarray:
         """``[n, 2]`` pixel indices (x, y) of positions."""
         p = np.asarray(positions, float)[:, :2] + self.offset
-        px = np.floor(p / self.extent * np.array(self.shape)).astype(int)
-        return np.clip(px, 0, np.array(self.shape) - 1)
+        px = np.clip(np.floor(p / self.extent * np.array(self.shape)).astype(int), 0,
+                     np.array(self.shape) - 1)
+        if not self.grid:  # a map's y grows upwards (the grid's, as minigrid's, downwards)
+            px[:, 1] = self.shape[1] - 1 - px[:, 1]
+        return px
 
     def start(self, positions, field_index: int = 0) -> None:
         self.field_index = int(field_index)
@@ -152,8 +162,8 @@ class Frames:
         self.last = px
 
     def image(self, found=None, live=None) -> np.ndarray:
-        """``[height, width, 3]`` uint8 of the agents where :meth:`move` last put them: rows
-        are y (growing downwards, as the grid's y does), columns x."""
+        """``[height, width, 3]`` uint8 of the agents where :meth:`move` last put them: columns
+        are x, rows y (upwards on a plume's map, downwards on the grid, as minigrid's)."""
         pos, px = self.pos, self.last
         live = np.ones(len(pos), bool) if live is None else np.asarray(live, bool)
         if self.grid:
