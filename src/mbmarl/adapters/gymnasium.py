@@ -38,6 +38,7 @@ from mbmarl.adapters.common import (
     positions,
     seed_keys,
 )
+from mbmarl.adapters.ids import IDS, register  # noqa: F401 (IDS: the ids, here too)
 from mbmarl.support.errors import MbmarlError
 
 
@@ -179,11 +180,4 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         return np.array(obs[:, 0]), np.asarray(rewards[:, 0]), term, trunc, infos
 
 
-IDS = {"mbmarl/Plume-v0": "plume", "mbmarl/Grid-v0": "grid", "mbmarl/TwoRegion-v0": "two-region"}
-
-for _id, _name in IDS.items():
-    if _id not in gym.registry:
-        # entry points by name, so a spec serialises (Minari stores it)
-        gym.register(_id, entry_point=f"{__name__}:MbmarlEnv",
-                     vector_entry_point=f"{__name__}:MbmarlVectorEnv",
-                     kwargs={"name": _name}, disable_env_checker=True)
+register()  # the ids (also registered by ``import mbmarl`` once gymnasium is imported)

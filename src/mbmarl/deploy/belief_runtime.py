@@ -27,7 +27,8 @@ import math
 
 import numpy as np
 
-from mbmarl.deploy.memory_runtime import MemoryAgent, gru_step
+from mbmarl.deploy.bundle_files import BundleError
+from mbmarl.deploy.memory_runtime import MemoryAgent, check_state
 
 READING_FLOOR = 1e-5  # as the compiled encoder's
 _LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -135,34 +136,42 @@ class BeliefEncoder:
 
 
 class BeliefAgent:
-    """One agent: its belief (own and received readings) and the GRU policy over it, greedy."""
+    """One agent: its belief (own and received readings) and the GRU policy over it, greedy.
 
-    def __init__(self, consts: dict, params: dict, index: int = 0):
+    Every state is checked before it touches the belief (a ``BundleError`` otherwise): of
+    ``obs_dim`` finite numbers, from a sender ``0..num_agents - 1`` (when given) other than
+    this agent."""
+
+    def __init__(self, consts: dict, params: dict, index: int = 0, num_agents=None,
+                 obs_dim: int = 4, where: str = "the policy"):
         self.encoder = BeliefEncoder(consts)
-        self.policy = MemoryAgent(params)
-        self.index = int(index)
+        self.policy = MemoryAgent(params, where)
+        self.index, self.num_agents, self.obs_dim = int(index), num_agents, int(obs_dim)
         self.inbox: list = []
 
     def receive(self, sender: int, state) -> None:
+        n = self.num_agents
+        if isinstance(sender, bool) or not isinstance(sender, int | np.integer) or (
+                n is not None and not 0 <= sender < n) or sender < 0:
+            top = "" if n is None else f" in 0..{n - 1}"
+            raise BundleError(f"sender must be an agent index{top}, got {sender!r}")
         if int(sender) == self.index:
-            raise ValueError(f"agent {self.index} received a message from itself")
-        self.inbox.append((int(sender), np.asarray(state, np.float64)))
+            raise BundleError(f"agent {self.index} received a message from itself")
+        state = check_state(state, self.obs_dim, f"the state received from agent {sender}", ())
+        self.inbox.append((int(sender), state))
 
     def start(self, own_state):
+        own = check_state(own_state, self.obs_dim, "own state", ())
         self.encoder.start()
         p = self.policy
         p.h = np.zeros(p.hidden, np.float32)
         p.prev = np.asarray(p.num_actions, np.int64)
-        return self.decide(own_state)
+        return self.decide(own)
 
     def decide(self, own_state):
         if self.encoder.logb is None:
             raise ValueError("decide before start: a mission begins with start(own_state)")
-        own = np.asarray(own_state, np.float64)
+        own = check_state(own_state, self.obs_dim, "own state", ())
         self.encoder.update([(self.index, own), *self.inbox], own[:3])
         self.inbox = []
-        x = self.encoder.features(own[:3], own[3])
-        p = self.policy
-        p.h, logits = gru_step(p.params, p.h, x, p.prev)
-        p.prev = np.asarray(logits.argmax(-1), np.int64)
-        return int(p.prev)
+        return int(self.policy.step(self.encoder.features(own[:3], own[3])))

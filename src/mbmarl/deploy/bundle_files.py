@@ -15,9 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.support.errors import MbmarlError
 
-class BundleError(ValueError):
-    """A bundle that cannot be used (missing file, mismatched hash, wrong format)."""
+
+class BundleError(MbmarlError, ValueError):
+    """A bundle that cannot be used (missing file, mismatched hash, wrong format, a model that
+    decides nonsense): one line, wherever it is raised (the CLI's exit 2)."""
 
 
 def sha256_file(path) -> str:
@@ -60,6 +63,8 @@ def listify(node):
 
 MAX_META_BYTES = 16 << 20  # bundle.json: a few kB in practice
 MAX_MEMBER_BYTES = 1 << 30  # any one file of a bundle, and weights.npz once inflated
+MAX_DIGITS = 100  # of one integer in bundle.json, as mbmarl.settings.bounded's (a test holds
+# the two together; that parser's module is not the robot's)
 MAX_AGENTS = 4096  # far above any team; bounds the per-agent work a bundle.json can ask for
 _HEX = frozenset("0123456789abcdef")
 
@@ -154,9 +159,24 @@ def read_meta(meta_path: Path):
         if meta_path.stat().st_size > MAX_META_BYTES:
             raise BundleError(f"{meta_path}: larger than {MAX_META_BYTES >> 20} MiB; not a "
                               "bundle.json")
-        return json.loads(meta_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        return json.loads(meta_path.read_text(encoding="utf-8"), parse_int=_whole)
+    except RecursionError:  # json's scanner refuses deep nesting itself, before the stack ends
+        raise BundleError(f"{meta_path}: refused: nested too deep") from None
+    except _Digits as exc:
+        raise BundleError(f"{meta_path}: refused: {exc}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise BundleError(f"{meta_path}: unreadable ({exc.__class__.__name__})") from None
+
+
+class _Digits(ValueError):
+    pass
+
+
+def _whole(text: str) -> int:
+    # Python refuses to convert 4300 digits with a ValueError of its own; ours have 10
+    if len(text.lstrip("-")) > MAX_DIGITS:
+        raise _Digits(f"an integer of {len(text.lstrip('-')):,} digits, more than {MAX_DIGITS}")
+    return int(text)
 
 
 def _read_member(path: Path, name: str) -> bytes:
@@ -188,11 +208,23 @@ def _read_weights(path: Path, data: bytes) -> dict:
             raise BundleError(f"{path}: declares {total:,} bytes uncompressed, more than the "
                               f"{MAX_MEMBER_BYTES:,} a bundle's weights may take")
         with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-            return {k: np.asarray(npz[k], np.float32) for k in npz.files}
+            return {k: _real(path, k, npz[k]) for k in npz.files}
     except BundleError:
         raise
     except Exception as exc:  # zip and npy errors come in many types
         raise BundleError(f"{path}: unreadable ({exc.__class__.__name__})") from None
+
+
+def _real(path: Path, key: str, array) -> np.ndarray:
+    """An array of the bundle as float32: real floats (a complex, integer or text array is not
+    what the exporter writes), every one finite in float32."""
+    if array.dtype.kind != "f":
+        raise BundleError(f"{path}: {shown(key)} holds {array.dtype} values, not real floats")
+    with np.errstate(over="ignore"):  # beyond float32's range: inf, refused just below
+        out = np.asarray(array, np.float32)
+    if not np.isfinite(out).all():
+        raise BundleError(f"{path}: {shown(key)} holds NaN or inf (or numbers beyond float32)")
+    return out
 
 
 def verify_files(root: Path, meta: dict) -> None:

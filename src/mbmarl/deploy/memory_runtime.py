@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mbmarl.deploy.bundle_files import BundleError
+
 
 def _sigmoid(x):
     with np.errstate(over="ignore"):  # exp(-x) of a very negative x is inf: the gate is 0
@@ -41,26 +43,59 @@ def gru_step(params: dict, h, obs, prev_action):
     return h.astype(np.float32), h @ params["pi"]["w"] + params["pi"]["b"]
 
 
+def check_state(state, dim: int, what: str, batch=None) -> np.ndarray:
+    """``state [..., dim]`` as float64, refused (:class:`BundleError`) unless finite and of
+    that size (and of the ``batch`` axes, where given): a NaN reading is no observation."""
+    try:
+        x = np.asarray(state, np.float64)
+    except (TypeError, ValueError):
+        raise BundleError(f"{what} is not an array of numbers") from None
+    if x.ndim < 1 or x.shape[-1] != dim or (batch is not None and x.shape[:-1] != batch):
+        want = f"(..., {dim})" if batch is None else str((*batch, dim))
+        raise BundleError(f"{what} must have shape {want}, got {x.shape}")
+    if not np.isfinite(x).all():
+        raise BundleError(f"{what} holds NaN or inf")
+    return x
+
+
+def check_step(h, logits, where: str) -> None:
+    """A decision's memory and logits, refused unless finite (weights that overflow float32
+    give NaN, and NaN's argmax would fly action 0)."""
+    if not (np.isfinite(logits).all() and np.isfinite(h).all()):
+        raise BundleError(f"{where}: a decision of NaN or inf logits or memory (weights that "
+                          "overflow float32)")
+
+
 class MemoryAgent:
     """One agent's decisions with memory: greedy (the first best action on ties)."""
 
-    def __init__(self, params: dict):
+    def __init__(self, params: dict, where: str = "the policy"):
         self.params = {k: ({kk: np.asarray(vv, np.float32) for kk, vv in v.items()}
                            if isinstance(v, dict) else np.asarray(v, np.float32))
                        for k, v in params.items()}
         self.hidden = self.params["gru"]["u"].shape[0]
         self.num_actions = self.params["pi"]["w"].shape[1]
+        self.obs_dim = self.params["scale"].shape[0]
+        self.where = where
         self.h = self.prev = None
 
     def start(self, own_state):
-        batch = np.shape(own_state)[:-1]
+        x = check_state(own_state, self.obs_dim, "own state")
+        batch = x.shape[:-1]
         self.h = np.zeros((*batch, self.hidden), np.float32)
         self.prev = np.full(batch, self.num_actions, np.int64)
-        return self.decide(own_state)
+        return self.decide(x)
 
     def decide(self, own_state):
         if self.h is None:
             raise ValueError("decide before start: a mission begins with start(own_state)")
-        self.h, logits = gru_step(self.params, self.h, own_state, self.prev)
-        self.prev = logits.argmax(-1).astype(np.int64)
+        x = check_state(own_state, self.obs_dim, "own state", self.h.shape[:-1])
+        return self.step(x)
+
+    def step(self, x):
+        """One decision on checked inputs ``x``: the memory moves on, the action returned."""
+        with np.errstate(all="ignore"):  # overflow is refused by check_step, not printed
+            h, logits = gru_step(self.params, self.h, x, self.prev)
+        check_step(h, logits, self.where)
+        self.h, self.prev = h, logits.argmax(-1).astype(np.int64)
         return self.prev if self.prev.ndim else int(self.prev)

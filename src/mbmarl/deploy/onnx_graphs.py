@@ -13,6 +13,9 @@ Inputs have a dynamic batch axis ``N``. Outputs:
 
 from __future__ import annotations
 
+import threading
+import time
+
 import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
@@ -170,3 +173,132 @@ def recurrent_model(params: dict, name: str = RECURRENT) -> onnx.ModelProto:
              "obs_scale": ",".join(f"{v:g}" for v in params["scale"])}
     return gr.model(inputs, outputs, f"GRU policy: obs [N, {d}], prev_action, h [N, {hid}] -> "
                     "action, h_next", props)
+
+
+# ---- a bundle's copy of these graphs, as onnxruntime runs it ---------------------------------
+
+# every operator the builders above emit (a test holds the two together): nothing that loops,
+# branches or sizes a tensor from data, so a model's run time is bounded by its inputs
+OPS = frozenset({"Add", "ArgMax", "Concat", "Div", "GreaterOrEqual", "Identity", "LogSoftmax",
+                 "MatMul", "Mul", "OneHot", "ReduceMax", "Relu", "Sigmoid", "Sub", "Tanh",
+                 "Where"})
+MAX_DEPTH = 1 << 16  # OneHot's depth: the number of actions (a bundle's at most 2^16)
+DECISION_SECONDS = 10.0  # one batched call; ours take milliseconds
+
+
+def check_model(data: bytes, where: str) -> onnx.ModelProto:
+    """A bundle's model, refused (:class:`BundleError`) unless it is a graph like ours: the
+    standard operator set up to our opset, only the operators in :data:`OPS` (so no ``Loop``,
+    ``Scan`` or ``If``, no subgraph, no local function), its weights inside."""
+    from onnx.external_data_helper import _get_all_tensors, uses_external_data
+
+    from mbmarl.deploy.bundle_files import BundleError
+
+    try:
+        model = onnx.load_model_from_string(data)
+        external = any(uses_external_data(t) for t in _get_all_tensors(model))
+    except Exception as exc:  # protobuf's decode errors come in several types
+        raise BundleError(f"{where}: not an ONNX model ({exc.__class__.__name__})") from None
+    if external:
+        raise BundleError(f"{where}: refers to external data files (a bundle's models hold "
+                          "their weights inside)")
+    for imp in model.opset_import:
+        if imp.domain not in ("", "ai.onnx") or not 1 <= imp.version <= OPSET:
+            raise BundleError(f"{where}: imports operator set {imp.domain or 'ai.onnx'!r} "
+                              f"version {imp.version} (bundles use ai.onnx up to {OPSET})")
+    if len(model.functions) or len(model.training_info):
+        raise BundleError(f"{where}: defines functions or training graphs (not a bundle's)")
+    for node in model.graph.node:
+        graphs = [a.name for a in node.attribute if a.type in (onnx.AttributeProto.GRAPH,
+                                                                onnx.AttributeProto.GRAPHS)]
+        if node.domain not in ("", "ai.onnx") or node.op_type not in OPS or graphs:
+            raise BundleError(f"{where}: operator {node.op_type[:40]!r} is not one a bundle's "
+                              f"model uses ({', '.join(sorted(OPS))})")
+    for t in model.graph.initializer:
+        if t.data_type in (TensorProto.INT32, TensorProto.INT64) and (
+                np.abs(numpy_helper.to_array(t)) > MAX_DEPTH).any():
+            raise BundleError(f"{where}: integer constant {t.name[:40]!r} beyond {MAX_DEPTH}")
+    return model
+
+
+class Session:
+    """A checked model (:func:`check_model`) in onnxruntime, from its verified bytes (what runs
+    is what was verified), on one thread; every call is stopped once it runs past
+    :data:`DECISION_SECONDS` and refused with one line."""
+
+    def __init__(self, data: bytes, where: str):
+        import onnxruntime as ort
+
+        from mbmarl.deploy.bundle_files import BundleError
+
+        check_model(data, where)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1  # one small robot core; also fair to the numpy runtime
+        try:
+            self.sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime's errors come in several types
+            raise BundleError(f"{where}: onnxruntime cannot load it "
+                              f"({exc.__class__.__name__})") from None
+        self.where, self._options = where, ort.RunOptions
+
+    def run(self, outputs: list, feeds: dict) -> list:
+        from mbmarl.deploy.bundle_files import BundleError
+
+        options = self._options()
+        limit = DECISION_SECONDS
+        t0 = time.monotonic()
+        _WATCH.watch(options, t0 + limit)
+        try:
+            out = self.sess.run(outputs, feeds, options)
+        except Exception as exc:  # onnxruntime's errors come in several types
+            failed = exc
+        else:
+            failed = None
+        finally:
+            _WATCH.done(options)
+        if time.monotonic() - t0 > limit:
+            raise BundleError(f"{self.where}: one decision ran past {limit:g} s (stopped)")
+        if failed is not None:
+            raise BundleError(f"{self.where}: onnxruntime failed "
+                              f"({failed.__class__.__name__})") from None
+        return out
+
+
+class _Watch:
+    """One thread that stops the call in progress at its deadline (onnxruntime checks its
+    RunOptions' terminate flag between operators). It sleeps while calls end in time: a call
+    costs a lock, not a thread, and wakes it only when due sooner than it would wake."""
+
+    def __init__(self):
+        self._cv = threading.Condition()
+        self._job = None  # (run options, deadline) of the call in progress
+        self._until = None  # when the thread wakes next (None: when told)
+        self._thread = None
+
+    def watch(self, options, deadline: float) -> None:
+        with self._cv:
+            self._job = (options, deadline)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._loop, daemon=True,
+                                                name="mbmarl-onnx-deadline")
+                self._thread.start()
+            elif self._until is None or deadline < self._until:
+                self._cv.notify()
+
+    def done(self, options) -> None:
+        with self._cv:
+            if self._job is not None and self._job[0] is options:
+                self._job = None
+
+    def _loop(self) -> None:
+        with self._cv:
+            while True:
+                job = self._job
+                if job is not None and job[1] <= time.monotonic():
+                    job[0].terminate = True
+                    self._job = job = None
+                self._until = None if job is None else job[1]
+                self._cv.wait(None if job is None else job[1] - time.monotonic())
+
+
+_WATCH = _Watch()

@@ -96,6 +96,9 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
             raise BundleError(f"{where}: belief/{name} must be positive")
     if not 0 <= out["outlier"] < 1:
         raise BundleError(f"{where}: belief/outlier must lie in [0, 1)")
+    if not out["detect2"] >= 0:  # a squared range: negative would rule out no cell ever
+        raise BundleError(f"{where}: belief/detect2 must not be negative, got "
+                          f"{float(out['detect2']):g}")
     for name, lo, hi in (("lattice", 1, MAX_LATTICE), ("half", 0, 1 << 10)):
         v = out[name]
         if (v != np.round(v)).any() or (v < lo).any() or (v > hi).any():
@@ -126,9 +129,10 @@ class PolicyBundle:
 
         if not 0 <= int(index) < self.num_agents:
             raise BundleError(f"agent index {index} outside 0..{self.num_agents - 1}")
+        where = f"{self.root / 'weights.npz'}: policy"
         if self.belief is None:
-            return MemoryAgent(self.params)
-        return BeliefAgent(self.belief, self.params, index)
+            return MemoryAgent(self.params, where)
+        return BeliefAgent(self.belief, self.params, index, self.num_agents, self.obs_dim, where)
 
     def with_belief(self, belief: dict) -> PolicyBundle:
         """The same bundle with other belief constants (those of another world)."""
@@ -161,6 +165,9 @@ class PolicyBundle:
                     isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
                     for v in cfg.values()):
                 raise BundleError(f"{meta_path}: belief_config must map names to numbers")
+        if meta["algorithm"] == BELIEF_INPUT and d < 4:
+            raise BundleError(f"{meta_path}: a belief-input policy reads positions and a "
+                              "reading (obs_dim must be at least 4)")
         if meta["algorithm"] == RECURRENT and f != d:
             raise BundleError(f"{meta_path}: a recurrent policy reads the observation "
                               "(feature_dim must equal obs_dim)")

@@ -141,8 +141,9 @@ def _check_numbers(meta_path: Path, meta: dict) -> None:
                               f"{shown(v)}")
     scale = meta.get("obs_scale")
     if (not isinstance(scale, list) or len(scale) != meta["obs_dim"]
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in scale)):
-        raise BundleError(f"{meta_path}: obs_scale must list obs_dim numbers")
+            or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                       and bool(np.isfinite(v)) and v > 0 for v in scale)):
+        raise BundleError(f"{meta_path}: obs_scale must list obs_dim positive finite numbers")
 
 
 def _check_net(params, d_in: int, d_out: int, what: str) -> None:
@@ -230,11 +231,23 @@ class NumpyModels:
     def __init__(self, bundle: Bundle):
         self.bundle = bundle
 
+    def name(self, kind: str, k: int) -> str:
+        """The bundle member a network lives in, as an error names it."""
+        return f"{self.bundle.root / 'weights.npz'}: {kind} {k}"
+
     def behavior(self, k: int, obs):
-        return bcq_action(self.bundle.behaviors[k], self.bundle.g, self.bundle.tau, obs)[0]
+        # finite weights can still overflow float32 (3e38 x 10): inf and NaN are refused
+        # below, not printed as warnings
+        with np.errstate(all="ignore"):
+            actions, q = bcq_action(self.bundle.behaviors[k], self.bundle.g, self.bundle.tau, obs)
+        if not np.isfinite(q).all():
+            raise BundleError(f"{self.name('behavior', k)}: Q values of NaN or inf (weights "
+                              "that overflow float32)")
+        return actions
 
     def selector_values(self, agent: int, inputs):
-        return mlp(self.bundle.selectors[agent], inputs)
+        with np.errstate(all="ignore"):  # checked by the Agent (finite)
+            return mlp(self.bundle.selectors[agent], inputs)
 
 
 class Agent:
@@ -303,9 +316,20 @@ class Agent:
             self.behavior = self._pick()
         return self._act(self.last[..., self.index, :])
 
+    def _member(self, kind: str, k: int) -> str:
+        name = getattr(self.models, "name", None)
+        return name(kind, k) if name else f"{self.bundle.root}: {kind} {k}"
+
     def _pick(self):
         inputs = self.last[..., self.order, :].reshape(*self.last.shape[:-2], -1)
-        choice = self.models.selector_values(self.index, inputs).argmax(-1)
+        values = np.asarray(self.models.selector_values(self.index, inputs))
+        want = (*inputs.shape[:-1], len(self.bundle.behaviors))
+        if values.shape != want:
+            raise BundleError(f"{self._member('selector', self.index)}: values of shape "
+                              f"{values.shape}, expected {want}")
+        if not np.isfinite(values).all():
+            raise BundleError(f"{self._member('selector', self.index)}: values of NaN or inf")
+        choice = values.argmax(-1)
         if self.epsilon > 0:
             shape = choice.shape
             nb = len(self.bundle.behaviors)
@@ -316,9 +340,32 @@ class Agent:
     def _act(self, obs):
         b = self.behavior
         if b.ndim == 0:
-            return int(self.models.behavior(int(b), obs))
+            return int(self._actions(int(b), obs))
         out = np.zeros(b.shape, np.int64)
         for k in np.unique(b):
             where = b == k
-            out[where] = self.models.behavior(int(k), obs[where])
+            out[where] = self._actions(int(k), obs[where])
         return out
+
+    def _actions(self, k: int, obs):
+        """Behavior ``k``'s actions, refused unless one action id per state, each in range:
+        a tampered model's 99 is not flown as the last action, nor -5 as the first."""
+        a = np.asarray(self.models.behavior(k, obs))
+        if a.shape != obs.shape[:-1]:
+            raise BundleError(f"{self._member('behavior', k)}: actions of shape {a.shape}, "
+                              f"expected {obs.shape[:-1]}")
+        return check_actions(a, int(self.bundle.meta["num_actions"]),
+                             self._member("behavior", k))
+
+
+def check_actions(actions, num_actions: int, where: str):
+    """``actions`` as int64, refused (naming the first bad one) unless every one is a whole
+    number in ``0..num_actions - 1``."""
+    a = np.asarray(actions)
+    whole = a.dtype.kind in "iu" or (a.dtype.kind == "f" and bool(
+        np.isfinite(a).all() and (a == np.round(a)).all()))
+    bad = ~((a >= 0) & (a < num_actions)) if whole else np.ones(a.shape, bool)
+    if bad.any():
+        raise BundleError(f"{where}: action {a[bad].flat[0].item()!r} outside "
+                          f"0..{num_actions - 1}")
+    return a.astype(np.int64)

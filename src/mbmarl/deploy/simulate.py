@@ -40,74 +40,55 @@ def load_bundle(path) -> Bundle:
         raise MbmarlError(str(exc)) from None
 
 
-def _no_external_data(bundle: Bundle, name: str, data: bytes) -> None:
-    """A bundle's model holds its weights inside: a tensor stored in an external file would
-    make onnxruntime read a path the bundle does not verify."""
-    import onnx
-    from onnx.external_data_helper import _get_all_tensors, uses_external_data
-
-    try:
-        model = onnx.load_model_from_string(data)
-        external = any(uses_external_data(t) for t in _get_all_tensors(model))
-    except Exception as exc:  # protobuf's decode errors come in several types
-        raise MbmarlError(f"{bundle.root}: {name}: not an ONNX model "
-                          f"({exc.__class__.__name__})") from None
-    if external:
-        raise MbmarlError(f"{bundle.root}: {name}: refers to external data files (a bundle's "
-                          "models hold their weights inside)")
-
-
 class OrtModels:
     """The bundle's ONNX models in onnxruntime, with :class:`NumpyModels`' calls. Each model is
-    read once, checked against its hash, and handed to onnxruntime as bytes: what runs is what
-    was verified."""
+    read once, checked against its hash and against the graphs we export
+    (:func:`mbmarl.deploy.onnx_graphs.check_model`), and handed to onnxruntime as bytes: what
+    runs is what was verified. A call that runs too long is stopped (:class:`~mbmarl.deploy.
+    onnx_graphs.Session`); Q values and selector values must be finite."""
 
     def __init__(self, bundle: Bundle):
-        import onnxruntime as ort
+        from mbmarl.deploy.onnx_graphs import Session
 
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1  # one small robot core; also fair to the numpy runtime
-        models = bundle.meta["models"]
+        self.root, self.models = bundle.root, bundle.meta["models"]
         d, n = bundle.obs_dim, bundle.num_agents
 
-        def session(name, inputs, output):
-            try:
-                data = bundle.read(name)
-            except BundleError as exc:
-                raise MbmarlError(str(exc)) from None
-            _no_external_data(bundle, name, data)
-            try:
-                sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-            except Exception as exc:  # onnxruntime's errors come in several types
-                raise MbmarlError(f"{bundle.root}: {name}: onnxruntime cannot load it "
-                                  f"({exc.__class__.__name__})") from None
-            ins = sess.get_inputs()
+        def session(name, inputs, outputs):
+            s = Session(bundle.read(name), f"{bundle.root}: {name}")
+            ins = s.sess.get_inputs()
             if (len(ins) != 1 or ins[0].shape[-1:] != [inputs]
-                    or output not in [o.name for o in sess.get_outputs()]):
+                    or not set(outputs) <= {o.name for o in s.sess.get_outputs()}):
                 raise MbmarlError(f"{bundle.root}: {name}: not a model of [N, {inputs}] "
-                                  f"inputs with an output {output!r}")
-            self._names[id(sess)] = name
-            return sess
+                                  f"inputs with outputs {', '.join(outputs)}")
+            return s
 
-        self.root, self._names = bundle.root, {}
-        self.behaviors = [session(m, d, "action") for m in models["behaviors"]]
-        self.selectors = [session(m, n * d, "values") for m in models["selectors"]]
-        self.bcq = session(models[BCQ], d, "action")
+        self.behaviors = [session(m, d, ("action", "q")) for m in self.models["behaviors"]]
+        self.selectors = [session(m, n * d, ("values",)) for m in self.models["selectors"]]
+        self.bcq = session(self.models[BCQ], d, ("action", "q"))
 
-    def _run(self, sess, output, x):
+    def name(self, kind: str, k: int) -> str:
+        return f"{self.root}: {self.models[kind + 's'][k]}"
+
+    @staticmethod
+    def _run(sess, outputs, x):
+        """``outputs`` of one batched call, each reshaped to ``x``'s leading axes."""
         x = np.asarray(x, np.float32)
-        try:
-            out = sess.run([output], {sess.get_inputs()[0].name: x.reshape(-1, x.shape[-1])})[0]
-            return out.reshape((*x.shape[:-1], *out.shape[1:]))
-        except Exception as exc:  # onnxruntime's errors come in several types
-            raise MbmarlError(f"{self.root}: {self._names.get(id(sess))}: onnxruntime failed "
-                              f"({exc.__class__.__name__})") from None
+        rows = x.reshape(-1, x.shape[-1])
+        out = sess.run(list(outputs), {sess.sess.get_inputs()[0].name: rows})
+        for name, o in zip(outputs, out, strict=True):
+            if o.ndim < 1 or o.shape[0] != len(rows):
+                raise BundleError(f"{sess.where}: {name} of shape {o.shape} for "
+                                  f"{len(rows)} inputs")
+        return [o.reshape((*x.shape[:-1], *o.shape[1:])) for o in out]
 
     def behavior(self, k: int, obs):
-        return self._run(self.behaviors[k], "action", obs)
+        actions, q = self._run(self.behaviors[k], ("action", "q"), obs)
+        if not np.isfinite(q).all():  # -1e9 masks a non-admitted action: finite
+            raise BundleError(f"{self.name('behavior', k)}: Q values of NaN or inf")
+        return actions
 
     def selector_values(self, agent: int, inputs):
-        return self._run(self.selectors[agent], "values", inputs)
+        return self._run(self.selectors[agent], ("values",), inputs)[0]
 
 
 BACKENDS = {"numpy": NumpyModels, "onnxruntime": OrtModels}
@@ -146,14 +127,33 @@ def bundle_env(bundle: Bundle, field=None):
 def check_missions(bundle: Bundle, missions: int, steps: int) -> None:
     """Refuse, before any work, a number of missions flown at once that cannot fit in memory
     (the estimate and the limit in one line)."""
-    from mbmarl.settings.limits import check_memory, missions_bytes
-
     missions = _count(missions)
     nets = [*bundle.behaviors, *bundle.selectors, bundle.g]
     hidden = max(np.shape(layer["w"])[1] for net in nets for layer in net["layers"])
-    n = bundle.num_agents
-    check_memory(missions_bytes(missions, n, int(steps), bundle.obs_dim, hidden),
-                 f"{missions:,} missions of {n} agents over {int(steps):,} steps")
+    check_flight(missions, bundle.num_agents, int(steps), bundle.obs_dim, hidden)
+
+
+def check_flight(missions: int, n: int, steps: int, obs_dim: int, hidden: int,
+                 more: float = 0.0) -> None:
+    """Missions of ``n`` agents over ``steps`` steps (``more`` bytes of the runtime's own on
+    top), refused before any work when their arrays cannot fit in memory or in XLA's int32
+    sizes (the step draws are one array over every mission and step)."""
+    from mbmarl.settings.limits import INT_LIMIT, check_memory, missions_bytes
+
+    what = f"{missions:,} missions of {n} agents over {steps:,} steps"
+    check_memory(missions_bytes(missions, n, steps, obs_dim, hidden)
+                 + draws_bytes(missions, steps, n) + more, what)
+    # a machine with the memory for more still cannot index it: XLA aborts the process
+    if float(missions) * steps * (n * n + 12) >= INT_LIMIT:
+        raise MbmarlError(f"{what}: more link and key draws than one array may hold "
+                          f"({INT_LIMIT:,}); fly fewer missions at once")
+
+
+def draws_bytes(missions: int, steps: int, n: int) -> float:
+    """What :func:`_step_draws` holds at its peak, measured (about 80 bytes a mission-step for
+    the keys and their splits, and 21 a message: its uniform draw, the comparison, the bool
+    that stays), with a margin."""
+    return float(missions) * steps * (96 + 24 * n * n)
 
 
 def _count(missions) -> int:

@@ -6,19 +6,21 @@ bundles."""
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 
 import numpy as np
 
-from mbmarl.deploy.runtime import BundleError
+from mbmarl.deploy.memory_runtime import check_step
+from mbmarl.deploy.runtime import BundleError, check_actions
 from mbmarl.deploy.simulate import (
     Missions,
     _count,
     _launch,
-    _no_external_data,
     _step_draws,
     bundle_spec,
+    check_flight,
 )
 from mbmarl.support.errors import MbmarlError
 
@@ -71,6 +73,7 @@ def policy_env(pb, field=None):
             cfg = BeliefInputConfig(**pb.meta["belief_config"])
         except TypeError as exc:
             raise MbmarlError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
+        _check_belief_size(pb, env, cfg)
         belief = encoder_constants(env, cfg)
         if feature_dim(belief) != int(pb.meta["feature_dim"]):
             raise MbmarlError(f"{pb.root}: its belief_config gives other features than its "
@@ -79,42 +82,67 @@ def policy_env(pb, field=None):
     return env, pb
 
 
+def _check_belief_size(pb, env, cfg) -> None:
+    """Refuse, before the encoder lays out its cells, a belief_config that would give a belief
+    beyond the limit in this box (a spacing of 1e-6 m: exabytes)."""
+    from mbmarl.algos.belief_input import box_extent
+    from mbmarl.deploy.policy_bundle import MAX_BELIEF
+
+    cfg.validate()
+    # at most the encoder's count (round(e / s) + 1 a side): no bundle at the limit is refused
+    # here, and above the bound the encoder's own exact check allocates a few times the limit
+    cells = math.prod(max(1.0, float(e) / cfg.belief_spacing + 0.5) for e in box_extent(env))
+    if cfg.hypotheses * cells > MAX_BELIEF:
+        raise MbmarlError(f"{pb.root}: its belief_config gives a belief of {cfg.hypotheses:,} "
+                          f"hypotheses x {cells:,.0f} cells or more in this box (limit "
+                          f"{MAX_BELIEF:,})")
+
+
 def _gru_backend(pb, backend: str):
     """``step(h, x, prev) -> (h', actions)`` over a batch: numpy, or the bundle's ONNX model."""
     from mbmarl.deploy.memory_runtime import gru_step
 
     if backend == "numpy":
+        where = f"{pb.root / 'weights.npz'}: policy"
+
         def step(h, x, prev):
-            h, logits = gru_step(pb.params, h, x, prev)
+            with np.errstate(all="ignore"):  # overflow is refused just below, not printed
+                h, logits = gru_step(pb.params, h, x, prev)
+            check_step(h, logits, where)
             return h, logits.argmax(-1).astype(np.int64)
         return step
     if backend != "onnxruntime":
         raise MbmarlError(f"unknown backend {backend!r} (numpy or onnxruntime)")
-    import onnxruntime as ort
+    from mbmarl.deploy.onnx_graphs import Session
 
     name = pb.meta["model"]
-    try:
-        data = pb.read(name)
-    except BundleError as exc:
-        raise MbmarlError(str(exc)) from None
-    _no_external_data(pb, name, data)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1  # per-decision times comparable with MBMARL's
-    try:
-        sess = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime's errors come in several types
-        raise MbmarlError(f"{pb.root}: {name}: onnxruntime cannot load it "
-                          f"({exc.__class__.__name__})") from None
+    where = f"{pb.root}: {name}"
+    sess = Session(pb.read(name), where)
 
     def step(h, x, prev):
-        try:
-            a, h, _ = sess.run(["action", "h_next", "logits"],
-                               {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
-        except Exception as exc:
-            raise MbmarlError(f"{pb.root}: {name} failed ({exc.__class__.__name__}); not the "
-                              "GRU step the bundle describes") from None
-        return h, a.astype(np.int64)
+        a, h2, logits = sess.run(["action", "h_next", "logits"],
+                                 {"obs": np.asarray(x, np.float32), "prev_action": prev, "h": h})
+        if a.shape != prev.shape or h2.shape != h.shape or logits.shape != (len(prev),
+                                                                           pb.num_actions):
+            raise BundleError(f"{where}: outputs of shapes {a.shape}, {h2.shape}, "
+                              f"{logits.shape}; not the GRU step the bundle describes")
+        check_step(h2, logits, where)
+        return h2, check_actions(a, pb.num_actions, where)
     return step
+
+
+def policy_bytes(pb, agents: int) -> float:
+    """What ``agents`` agents of a policy bundle hold over the missions flown at once: the
+    GRU's state, inputs and gates, and (belief-input) each one's encoder: its belief and its
+    copy of the cells, and the temporaries of one update (a few beliefs, one at a time)."""
+    f, hid = int(pb.meta["feature_dim"]), int(pb.meta["hidden"])
+    per = 4.0 * (2 * f + 10 * hid)
+    once = 0.0
+    if pb.belief is not None:
+        k, c = pb.belief["log_q"].shape[0], pb.belief["cells"].shape[1]
+        per += 4.0 * (k * c + 3 * c + 6 * k) + 4096  # + the object and its set of places
+        once = 4.0 * 8 * k * c
+    return agents * per + once
 
 
 def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
@@ -122,16 +150,13 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
     greedy, a simulated mission is the compiled controller's episode at any p."""
     from mbmarl.deploy.belief_runtime import BeliefEncoder
-    from mbmarl.settings.limits import check_memory
 
     if not 0.0 <= comm_loss <= 1.0:
         raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
     missions = _count(missions)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
     belief = pb.belief
-    per = 4.0 * (hid + (belief["log_q"].shape[0] * belief["cells"].shape[1] if belief else 0))
-    check_memory(missions * n * per + missions * horizon * n * n,
-                 f"{missions:,} missions of {n} agents")
+    check_flight(missions, n, horizon, pb.obs_dim, hid, policy_bytes(pb, missions * n))
     step_gru = _gru_backend(pb, backend)
     t0 = time.perf_counter()
     params, keys, o, state, step = _launch(env, seed, missions)
