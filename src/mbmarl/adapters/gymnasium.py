@@ -20,6 +20,8 @@ gives one frame per copy.
 
 from __future__ import annotations
 
+import os
+
 import gymnasium as gym
 import numpy as np
 
@@ -41,8 +43,35 @@ from mbmarl.adapters.common import (
 from mbmarl.adapters.ids import IDS, register  # noqa: F401 (IDS: the ids, here too)
 from mbmarl.support.errors import MbmarlError
 
+_IMPORTED_BY = os.getpid()
+FORKED = ("an mbmarl environment cannot run in a forked process (JAX would hang): use "
+          "vectorization_mode='vector_entry_point' (one vmap, fastest), or "
+          "vector_kwargs={'context': 'spawn'} for 'async'")
+
+
+def _not_forked() -> None:
+    """JAX in a process forked from one that runs it deadlocks, and gymnasium's AsyncVectorEnv
+    forks by default on Linux: one line with the ways that work, instead of a hang. Refused in
+    the parent, where AsyncVectorEnv makes its first copy to read the spaces, and again in a
+    forked child."""
+    import multiprocessing as mp
+    import sys
+
+    def forks(context) -> bool:
+        return (context or mp.get_start_method(allow_none=True) or "fork") == "fork"
+
+    if os.getpid() != _IMPORTED_BY:  # a fork of the process that imported this module
+        raise MbmarlError(FORKED)
+    frame = sys._getframe(1)
+    while frame is not None:
+        owner = frame.f_locals.get("self")
+        if isinstance(owner, gym.vector.AsyncVectorEnv) and forks(owner.context):
+            raise MbmarlError(FORKED)
+        frame = frame.f_back
+
 
 def _single_agent(options):
+    _not_forked()
     if "agents" in options:
         raise MbmarlError("the mbmarl Gymnasium ids are single-agent; for several agents use "
                           "mbmarl.adapters.pettingzoo.parallel_env(name, agents=N)")
@@ -60,6 +89,19 @@ class MbmarlEnv(gym.Env):
 
     def render(self):
         return self._s.render()
+
+    # the registry's spec, with the step limit this environment was made with (the
+    # environment truncates itself: gymnasium adds no TimeLimit, as the id has none)
+    @property
+    def spec(self):
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        import dataclasses
+
+        self._spec = (None if value is None else
+                      dataclasses.replace(value, max_episode_steps=self._s.env.max_steps))
 
     def reset(self, *, seed=None, options=None):
         seed = check_seed(seed)

@@ -39,6 +39,21 @@ class MbmarlParallelEnv(ParallelEnv):
         self.possible_agents = [f"agent_{i}" for i in range(self._s.env.num_agents)]
         self.agents = []
 
+    @property
+    def state_space(self):
+        """Every agent's observation, concatenated (finished agents as they ended)."""
+        from gymnasium import spaces
+
+        one = self._s.observation_space
+        n = len(self.possible_agents)
+        return spaces.Box(np.tile(one.low, n), np.tile(one.high, n), dtype=np.float32)
+
+    def state(self):
+        """The global state a centralized critic reads: :attr:`state_space`'s array."""
+        if self._s.state is None:
+            raise MbmarlError("state() before reset(): reset the environment first")
+        return self._obs.reshape(-1).copy()
+
     def observation_space(self, agent):
         return self._s.observation_space
 
@@ -46,7 +61,7 @@ class MbmarlParallelEnv(ParallelEnv):
         return self._s.action_space
 
     def reset(self, seed=None, options=None):
-        obs = self._s.reset(check_seed(seed))
+        obs = self._obs = self._s.reset(check_seed(seed))
         self.agents = list(self.possible_agents)
         return {a: obs[i] for i, a in enumerate(self.possible_agents)}, {a: {} for a in self.agents}
 
@@ -68,6 +83,7 @@ class MbmarlParallelEnv(ParallelEnv):
                 a[i] = check_action(actions[agent], self._s.env.num_actions,
                                     f"action of {agent}")
         obs, rewards, term, trunc, info = self._s.step(a)
+        self._obs = obs
         per = agent_infos(info)
         live = [(i, ag) for i, ag in enumerate(self.possible_agents) if ag in self.agents]
         out = (
