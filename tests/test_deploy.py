@@ -368,9 +368,15 @@ def test_a_model_runs_from_its_documented_metadata_alone(bundle_dir):
     got = dict(zip(outs, sess.run(outs, {name: np.zeros((2, len(scale)), np.float32)}),
                    strict=True))
     assert got["action"].shape == (2,)
-    sel = ort.InferenceSession(str(bundle_dir / "selector_agent_0.onnx"),
-                               providers=["CPUExecutionProvider"])
-    assert "own state first" in sel.get_modelmeta().custom_metadata_map["input_order"]
+    import json
+
+    interval = json.loads((bundle_dir / "bundle.json").read_text())["switch_interval"]
+    for i in (0, 1):  # each selector says whose it is and how often it picks (issue 38)
+        sel = ort.InferenceSession(str(bundle_dir / f"selector_agent_{i}.onnx"),
+                                   providers=["CPUExecutionProvider"])
+        props = sel.get_modelmeta().custom_metadata_map
+        assert "own state first" in props["input_order"]
+        assert int(props["agent_index"]) == i and int(props["switch_interval"]) == interval
     import onnx
 
     assert onnx.load(str(bundle_dir / "bcq.onnx")).producer_version == __version__

@@ -73,8 +73,8 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
     n, nb = env.num_agents, bs.n
     models = {f"behavior_{k}.onnx": bcq_model(bs.behavior(k), bs.g, bs.tau, f"behavior_{k}")
               for k in range(nb)}
-    models |= {f"selector_agent_{i}.onnx": selector_model(_take(sel, i), f"selector_agent_{i}")
-               for i in range(n)}
+    models |= {f"selector_agent_{i}.onnx": selector_model(
+        _take(sel, i), f"selector_agent_{i}", i, int(sel_cfg.switch_interval)) for i in range(n)}
     models[f"{BCQ}.onnx"] = bcq_model(bs.bcq, bs.g, bs.tau, BCQ)
     with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
         for name, model in models.items():

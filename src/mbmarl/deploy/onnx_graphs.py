@@ -115,8 +115,11 @@ def bcq_model(q: dict, g: dict, tau: float, name: str) -> onnx.ModelProto:
                     props)
 
 
-def selector_model(params: dict, name: str) -> onnx.ModelProto:
-    """A behavior selector: Q over behavior ids of the agent's input (own state first)."""
+def selector_model(params: dict, name: str, agent: int | None = None,
+                   switch_interval: int | None = None) -> onnx.ModelProto:
+    """A behavior selector: Q over behavior ids of the agent's input (own state first); the
+    agent it belongs to and how often it picks are in its metadata, so the model alone says
+    how to fly it."""
     params = _np(params)
     d = int(params["scale"].shape[0])
     nb = int(params["layers"][-1]["b"].shape[0])
@@ -130,6 +133,12 @@ def selector_model(params: dict, name: str) -> onnx.ModelProto:
     }
     props = {"input_order": "own state first, then agents i+1, i+2, ... cyclically",
              "input_scale": ",".join(f"{x:g}" for x in params["scale"])}
+    if agent is not None:
+        props["agent_index"] = agent
+    if switch_interval is not None:
+        props["switch_interval"] = switch_interval
+        props["switching"] = ("the selector picks a behavior every switch_interval "
+                              "decisions, counted from the start; that behavior acts between")
     return gr.model([inputs], outputs, f"behavior selector: inputs [N, {d}] -> behavior id",
                     props)
 
