@@ -246,3 +246,12 @@ def test_c2_compares_both_sides_on_the_last_fifth_and_claims_share_one_holm_fami
 
     assert [part["p_holm"], trend["p_holm"]] == pytest.approx(holm([part["p"], trend["p"]]))
     assert part["p_holm"] > part["p"]  # two claims: the correction bites
+
+
+def test_reproduce_help_names_every_study(capsys):
+    from mbmarl.reproduce.studies import STUDIES
+
+    assert cli.main(["reproduce", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    missing = [name for name in STUDIES if f"{name} (" not in text]
+    assert not missing, missing

@@ -42,9 +42,9 @@ def add_parsers(sub) -> None:
                    help="paper (its figures and claims) | science (our ablations: selector, "
                    "filter, noise, data, epochs; 10 seeds at quick) | budget (the paper's "
                    "training budget, results/budget/PLAN.md) | generalist "
-                   "(results/generalist/PLAN.md) | paper-budget (the whole pipeline at the "
-                   "paper's budget, "
-                   "results/paper-budget/PLAN.md)")
+                   "(results/generalist/PLAN.md) | any-field (the searcher for readings in "
+                   "any unit, results/any-field/PLAN.md) | paper-budget (the whole pipeline at "
+                   "the paper's budget, results/paper-budget/PLAN.md)")
     p.add_argument("--only", help="comma-separated experiment ids (fig5,fig6,...)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (scale's default)")
     p.add_argument("--first-seed", type=int, default=None,
