@@ -30,7 +30,7 @@ run: $(STAMP)
 	$(VENV)/bin/mbmarl run --overwrite
 
 test: $(TEST_STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks examples
 	$(VENV)/bin/pytest -n 2 --dist loadfile -m "not slow"
 
 # The tests marked slow (a minute or more each: Ray, the SIGKILL resumes, the GPU script).

@@ -393,3 +393,22 @@ def test_the_runtime_reads_parameter_trees_by_the_library_rule():
     for rule in (treeio.listify, bundle_files.listify):  # a list with a hole is no list
         with pytest.raises(KeyError):
             rule({"0": 4, "2": 5})
+
+
+def test_the_robot_loop_example_flies_a_bundle(bundle_dir, capsys):
+    """examples/robot_loop.py as a user runs it, on the test bundle."""
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "robot_loop.py"
+    argv = sys.argv
+    sys.argv = [str(script), str(bundle_dir), "--steps", "5"]
+    try:
+        with pytest.raises(SystemExit) as done:
+            runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "step 0: highest reading" in out and "step 4:" in out

@@ -1,0 +1,29 @@
+"""Every script in examples/ runs as written, on tiny settings (the robot loop needs a
+bundle: tests/test_deploy.py runs it)."""
+
+from __future__ import annotations
+
+import runpy
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _main(name):
+    return runpy.run_path(str(EXAMPLES / name))["main"]
+
+
+def test_a_survey_in_ppm_at_utm_coordinates_is_searched_as_it_is(capsys):
+    summary = _main("field_in_ppm.py")(["--searcher", "gradient", "--agents", "2",
+                                        "--trials", "2", "--max-steps", "60"])
+    assert summary["trials"] == 2 and 0 <= summary["agent_success_rate"] <= 1
+    assert "gradient on survey_ppm.csv: found by some agent in" in capsys.readouterr().out
+
+
+def test_the_sb3_example_trains(capsys):
+    pytest.importorskip("stable_baselines3")
+    rate = _main("train_sb3.py")(["--copies", "4", "--steps", "256", "--max-steps", "20"])
+    assert 0.0 <= rate <= 1.0
+    assert "PPO on grid: success rate" in capsys.readouterr().out
