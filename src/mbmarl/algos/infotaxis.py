@@ -89,8 +89,14 @@ class Model(NamedTuple):
         return self.plume.cells
 
 
+def cells_along(e, spacing: float) -> int:
+    """Cells of the belief along an axis of extent ``e`` (capped: a tiny spacing on a wide
+    box overflows a float's conversion; any count near the cap is refused anyway)."""
+    return int(round(min(float(e) / spacing, 1e15))) + 1 if e > 0 else 1
+
+
 def cell_axes(extent, spacing: float) -> list[np.ndarray]:
-    return [np.linspace(0.0, e, max(1, int(round(e / spacing)) + 1)) if e > 0 else np.zeros(1)
+    return [np.linspace(0.0, e, cells_along(e, spacing)) if e > 0 else np.zeros(1)
             for e in extent]
 
 
@@ -99,9 +105,11 @@ def _spacing(fld, cfg: InfotaxisConfig) -> float:
 
 
 def belief_size(fld, cfg: InfotaxisConfig) -> tuple[int, int]:
-    """``(hypotheses, cells)`` of one agent's belief."""
-    cells = int(np.prod([len(a) for a in cell_axes(fld.extent, _spacing(fld, cfg))]))
-    return cfg.count(), cells
+    """``(hypotheses, cells)`` of one agent's belief, counted without building its axes and
+    in Python integers (a tiny spacing on a wide box would allocate axes of billions of
+    cells, and their product wraps round in int64)."""
+    s = _spacing(fld, cfg)
+    return cfg.count(), math.prod(cells_along(e, s) for e in fld.extent)
 
 
 def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:

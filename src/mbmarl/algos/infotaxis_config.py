@@ -128,19 +128,64 @@ class InfotaxisConfig:
 _FIELDS = {f.name: f for f in dc_fields(InfotaxisConfig)}
 
 
-def field_knobs(fld) -> tuple[dict, bool]:
-    """``(knobs, from_field)``: the generator's physics of ``fld``, for the oracle only."""
+# what the oracle reads from a generated field's metadata: knob -> (the keys, how to combine)
+_PUFF_KNOBS = {
+    "current": (("current", "shear_bottom"), lambda c, s: c * (1 + s) / 2),
+    "heading": (("current_heading",), float),
+    "diffusivity": (("diffusivity", "turbulence"), lambda d, t: d + t),
+    "threshold": (("threshold",), float),
+}
+
+
+def field_knobs(fld, given=()) -> tuple[dict, bool]:
+    """``(knobs, from_field)``: the generator's physics of ``fld``, for the oracle only, but
+    the knobs ``given`` (the user's, which replace the field's). A field that names its
+    generator but lacks a knob, or holds one no search can use, is refused in one line (the
+    loader checked the types; a stranger's NPZ may claim anything)."""
     meta = fld.meta or {}
-    cfg = meta.get("config") if meta.get("generator") == "puff-plume" else None
-    if cfg:
-        return {"current": cfg["current"] * (1 + cfg["shear_bottom"]) / 2,
-                "heading": cfg["current_heading"],
-                "diffusivity": cfg["diffusivity"] + cfg["turbulence"],
-                "threshold": cfg["threshold"]}, True
-    if meta.get("generator") == "steady-advection-diffusion" and "diffusivity" in meta:
-        return {"current": meta["current"], "heading": 0.0, "diffusivity": meta["diffusivity"],
-                "threshold": DEFAULT_KNOBS["threshold"]}, True
+    gen = meta.get("generator")
+    if gen == "puff-plume":
+        cfg = meta.get("config")
+        cfg = cfg if isinstance(cfg, dict) else {}
+        wanted = {k: v for k, v in _PUFF_KNOBS.items() if k not in given}
+        for keys, _ in wanted.values():
+            _need(fld, cfg, keys, "config.")
+        knobs = {k: float(combine(*(cfg[n] for n in keys))) for k, (keys, combine) in
+                 wanted.items()}
+        return _checked(fld, knobs), True
+    if gen == "steady-advection-diffusion":
+        _need(fld, meta, [k for k in ("current", "diffusivity") if k not in given], "")
+        knobs = {"current": meta.get("current"), "heading": 0.0,
+                 "diffusivity": meta.get("diffusivity"), "threshold": DEFAULT_KNOBS["threshold"]}
+        return _checked(fld, {k: v for k, v in knobs.items() if k not in given}), True
     return dict(DEFAULT_KNOBS), False
+
+
+def _need(fld, where: dict, keys, prefix: str) -> None:
+    missing = [k for k in keys if not _number(where.get(k))]
+    if missing:
+        raise MbmarlError(f"{registry.INFOTAXIS}: model = known needs a generated field's "
+                          f"knobs, and field {fld.name!r}'s metadata has no number "
+                          f"{prefix}{missing[0]}")
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+# the rules of the knobs a user gives (validate), for the oracle's: NaN or a zero diffusivity
+# would search on silently with NaN physics
+_RULES = {"current": (lambda v: v >= 0, ">= 0"), "heading": (lambda v: True, "finite"),
+          "diffusivity": (lambda v: v > 0, "> 0"), "threshold": (lambda v: 0 < v < 1, "in (0, 1)")}
+
+
+def _checked(fld, knobs: dict) -> dict:
+    for k, v in knobs.items():
+        rule, text = _RULES[k]
+        if not (_number(v) and math.isfinite(v) and rule(v)):
+            raise MbmarlError(f"{registry.INFOTAXIS}: model = known reads {k} = {v!r} from field "
+                              f"{fld.name!r}'s metadata; the oracle needs it finite and {text}")
+    return knobs
 
 
 @lru_cache(maxsize=32)
@@ -161,7 +206,7 @@ def physics(fld, cfg: InfotaxisConfig) -> pb.Physics:
         from mbmarl.algos.plume_fit import fitted_physics
 
         return fitted_physics(fld, cfg)
-    knobs, known = field_knobs(fld)
+    knobs, known = field_knobs(fld, cfg.given())
     if not known and len(cfg.given()) < len(DEFAULT_KNOBS):
         _say_defaults(fld.name)
     return pb.one(knobs | cfg.given() | {"release": 1.0})

@@ -82,9 +82,10 @@ def cmd_plot(args) -> int:
     import numpy as np
 
     from mbmarl.fields.stats import local_maxima
-    from mbmarl.reporting.plots import check_figure_out, plot_field
+    from mbmarl.reporting.plots import check_figure_out, check_slices, plot_field
 
     check_figure_out(args.out)  # before any work
+    check_slices(args.slices)
     fld, _ = _stats_for(args)
     maxima = local_maxima(fld)
     maxima = maxima[np.linalg.norm(fld.points[maxima] - fld.source, axis=1) > 2 * fld.spacing]

@@ -44,6 +44,28 @@ def check_wall(wall: str) -> None:
         raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
 
 
+MIN_STEP = 1e-3  # of the field's spacing: a shorter move snaps back to the point it left
+
+
+def check_scales(fld: Field, step: float, detection: float) -> None:
+    """A step and a detection range the compiled search can use on ``fld``: finite; a step
+    at least 1/1000 of the spacing and at least what float32 positions resolve at the box's
+    far side (a shorter one never moves), at most the box's diagonal (a longer one always
+    leaves it), as is the detection range (>= 0; a longer one sees the source from anywhere)."""
+    diag = float(np.linalg.norm(fld.extent))
+    # the float32 spacing at the largest coordinate relative to the lower corner
+    ulp = float(np.spacing(np.float32(fld.extent.max())))
+    low = max(MIN_STEP * fld.spacing, ulp)
+    if not (np.isfinite(step) and low <= step <= diag):
+        raise MbmarlError(f"step_size must lie in [{low:.3g}, {diag:.3g}] on field "
+                          f"{fld.name!r} (at least 1/1000 of its spacing {fld.spacing:.3g} and "
+                          f"what float32 positions resolve across its box, at most the box's "
+                          f"diagonal), got {step:g}")
+    if not (np.isfinite(detection) and 0 <= detection <= diag):
+        raise MbmarlError(f"detection_range must lie in [0, {diag:.3g}] on field {fld.name!r} "
+                          f"(at most its box's diagonal), got {detection:g}")
+
+
 class PlumeParams(NamedTuple):
     points: jax.Array  # [N, 3] relative to the field's lower corner
     conc: jax.Array  # [N]
@@ -124,10 +146,7 @@ class PlumeEnv(MultiAgentEnv):
         self.detection_range = (
             float(detection_range) if detection_range is not None else 2.0 * fld.spacing
         )
-        if not self.step_size > 0 or not np.isfinite(self.step_size):
-            raise MbmarlError(f"step_size must be positive, got {self.step_size}")
-        if not self.detection_range >= 0:
-            raise MbmarlError(f"detection_range must be >= 0, got {self.detection_range}")
+        check_scales(fld, self.step_size, self.detection_range)
         self.max_steps = int(max_steps)
         self.target = np.asarray(fld.source if target is None else target, dtype=np.float64)
         self.start_center = np.asarray(

@@ -13,7 +13,17 @@ from mbmarl.support.errors import FieldError
 
 FLAT_TOL = 1e-9  # an axis whose extent is below this (relative) is flat: the field is 2D
 MAX_POINTS = 10_000_000  # points of one field (the default field has 28,611)
-MAX_RESOLVED_CELLS = 1e12  # cells of the field's own spacing its box may hold (see below)
+# The compiled search holds positions relative to the lower corner in float32 and compares
+# squared distances, which are normal float32 numbers between 1.2e-38 and 3.4e38: a spacing
+# and an extent inside [1e-18, 1e18] keep them so, with room for a step beyond the box.
+MIN_SCALE, MAX_SCALE = 1e-18, 1e18
+LOOKUP_CELLS = 4_000_000  # cells of the nearest-point lookup (see build_lookup)
+# The lookup's cell edge, in spacings, beyond which a field is refused. A snap is exact up to
+# a cell and a move of one spacing must reach a neighbour, so cells must stay near the
+# spacing. Only a field of more points than cells needs them wider: a grid or a uniform cloud
+# of the most points allowed needs at most 3.7 (7.3 for a cloud along a line); one outlier
+# far out needs thousands (a point at 1e11 among points a metre apart: 25,000).
+MAX_CELL_SPACINGS = 8.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,8 +36,13 @@ class Field:
     meta: dict = field(default_factory=dict)
 
     @classmethod
-    def from_arrays(cls, points, conc, name="field", meta=None) -> Field:
-        """Validate and build; every problem raises :class:`FieldError` naming it."""
+    def from_arrays(cls, points, conc, name="field", meta=None, where=None) -> Field:
+        """Validate and build; every problem raises :class:`FieldError` naming it.
+
+        ``where(i)`` says where the ``i``-th point came from (a CSV's line; default
+        ``point i``). Points given twice with the same reading are merged (the first kept);
+        with different readings, or distinct but equal in the compiled search's float32
+        positions, they are refused naming both."""
         try:
             points = np.asarray(points, dtype=np.float64)
             conc = np.asarray(conc, dtype=np.float64).reshape(-1)
@@ -51,29 +66,40 @@ class Field:
                 raise FieldError(f"{kind} in {label} ({int(bad.sum())} values)")
         if (conc < 0).any():
             raise FieldError(f"negative concentration (min {conc.min():.6g})")
-        if len(np.unique(points, axis=0)) < 2:
+        where = where or (lambda i: f"point {i}")
+        _check_scale(points, where)
+        keep = _distinct(points, conc, where)
+        if keep is not None:
+            points, conc = points[keep], conc[keep]
+            first = where
+            where = lambda i: first(int(keep[i]))  # noqa: E731 (the caller's numbering)
+        if len(points) < 2:
             raise FieldError("all points coincide")
         if np.all(conc == conc[0]):
             raise FieldError(f"all concentrations are equal ({conc[0]:.6g}): nothing to search")
         fld = cls(points=points, conc=conc, name=name, meta=dict(meta or {}))
-        fld.check_extent()
+        fld.check_extent(where)
         return fld
 
-    def check_extent(self) -> None:
-        """Refuse a box absurdly large for the spacing of its points (an outlier coordinate:
-        one point at 1e15 among points a metre apart). The lookup grid covers the whole box,
-        so it would either need more cells than any memory holds or cells so coarse that
-        every snap lands on the same few points."""
+    def check_extent(self, where=lambda i: f"point {i}") -> None:
+        """Refuse a box too large for the spacing of its points (an outlier: one point at 1e11
+        among points a metre apart). The lookup grid covers the whole box in at most
+        ``LOOKUP_CELLS`` cells; when they must be wider than ``MAX_CELL_SPACINGS`` spacings,
+        most points could never be reached and a move would snap back where it started."""
         spacing = self.spacing
-        ext = self.extent
-        cells = 1.0
-        for ax in self.active_axes:
-            cells *= float(ext[ax]) / spacing + 1.0
-        if cells > MAX_RESOLVED_CELLS:
+        if spacing < MIN_SCALE:
+            raise FieldError(f"neighbouring points lie {spacing:.3g} apart, closer than the "
+                             f"compiled search resolves (at least {MIN_SCALE:g}); rescale the "
+                             "coordinates")
+        _, edge = lookup_dims(self.extent, self.active_axes, spacing / 2.0, LOOKUP_CELLS)
+        if edge > MAX_CELL_SPACINGS * spacing:
+            span = ", ".join(f"{e:.3g}" for e in self.extent)
             raise FieldError(
-                f"coordinates span [{', '.join(f'{e:.3g}' for e in ext)}] but neighbouring points "
-                f"lie {spacing:.3g} apart: a grid at that resolution would need {cells:.3g} "
-                f"cells (limit {MAX_RESOLVED_CELLS:.0e}); is a coordinate an outlier?")
+                f"coordinates span [{span}] but neighbouring points lie {spacing:.3g} apart: "
+                f"the nearest-point lookup ({LOOKUP_CELLS:,} cells) would need cells "
+                f"{edge / spacing:.3g} spacings wide (at most {MAX_CELL_SPACINGS:g}), so most "
+                "points could never be reached; "
+                f"{_suspect(self.points, where, 'its points are spread too unevenly')}")
 
     @property
     def n(self) -> int:
@@ -153,7 +179,66 @@ class Lookup:
         return self.table[flat]
 
 
-def build_lookup(fld: Field, cell: float | None = None, max_cells: int = 4_000_000) -> Lookup:
+def _suspect(points, where, otherwise: str) -> str:
+    """Why a box is too large: the point far from all others, named (an outlier: farther from
+    the median point than 100 times the typical point is), else ``otherwise``."""
+    gap = np.abs(points - np.median(points, axis=0)).max(axis=1)
+    k = int(np.argmax(gap))
+    if not gap[k] > 100 * np.median(gap):
+        return otherwise
+    at = ", ".join(f"{v:.6g}" for v in points[k])
+    return f"is {where(k)} at ({at}) an outlier?"
+
+
+def _check_scale(points, where) -> None:
+    with np.errstate(over="ignore", invalid="ignore"):  # a span past float64's largest
+        extent = points.max(axis=0) - points.min(axis=0)
+    if not (np.isfinite(extent).all() and extent.max() <= MAX_SCALE):
+        raise FieldError(
+            f"coordinates span [{', '.join(f'{e:.3g}' for e in extent)}], more than the "
+            f"compiled search's float32 positions hold (at most {MAX_SCALE:g} per axis); "
+            f"{_suspect(points, where, 'rescale the coordinates')}")
+
+
+def _distinct(points, conc, where):
+    """``None`` when every point is distinct, else the indices to keep (the first of points
+    given twice with the same reading); refused: one place with two readings, or two points
+    that only float32 positions relative to the lower corner (the compiled search's) confuse."""
+    rel = (points - points.min(axis=0)).astype(np.float32)
+    order = np.lexsort(rel.T[::-1])
+    rs = rel[order]
+    same = np.flatnonzero((rs[1:] == rs[:-1]).all(axis=1))
+    if len(same) == 0:
+        return None
+    a, b = order[same], order[same + 1]
+    exact = (points[a] == points[b]).all(axis=1)
+    clash = np.flatnonzero(~exact | (conc[a] != conc[b]))
+    if len(clash):
+        i, j = sorted((int(a[clash[0]]), int(b[clash[0]])))
+        at = ", ".join(f"{v:.9g}" for v in points[i])
+        if exact[clash[0]]:
+            raise FieldError(f"{where(i)} and {where(j)} are one place ({at}) with different "
+                             f"readings ({conc[i]:.6g} and {conc[j]:.6g})")
+        raise FieldError(f"{where(i)} ({at}) and {where(j)} are distinct but the compiled "
+                         "search's float32 positions cannot tell them apart (coordinates far "
+                         "from their lower corner, or too close together)")
+    drop = np.zeros(len(points), bool)
+    drop[np.maximum(a, b)] = True  # the later of each pair (chains drop all but the first)
+    return np.flatnonzero(~drop)
+
+
+def lookup_dims(extent, active, edge: float, max_cells: int) -> tuple[list[int], float]:
+    """The lookup's cells per axis and their edge: ``edge`` coarsened until at most
+    ``max_cells`` cells cover ``extent`` (Python integers: a product of numpy int64 wraps round
+    for a huge box)."""
+    while True:
+        dims = [int(np.floor(extent[ax] / edge)) + 1 if ax in active else 1 for ax in range(3)]
+        if dims[0] * dims[1] * dims[2] <= max_cells:
+            return dims, edge
+        edge *= 1.25
+
+
+def build_lookup(fld: Field, cell: float | None = None, max_cells: int = LOOKUP_CELLS) -> Lookup:
     """Cells of edge ``spacing / 2`` by default (coarsened so at most ``max_cells`` exist).
 
     A cell holds the point nearest to its centre, so a snap is exact up to one cell diagonal;
@@ -164,11 +249,7 @@ def build_lookup(fld: Field, cell: float | None = None, max_cells: int = 4_000_0
     edge = float(cell) if cell else fld.spacing / 2.0
     if edge <= 0:
         raise FieldError("lookup cell size must be positive")
-    while True:  # Python integers: a product of numpy int64 wraps round for a huge box
-        dims = [int(np.floor(extent[ax] / edge)) + 1 if ax in active else 1 for ax in range(3)]
-        if dims[0] * dims[1] * dims[2] <= max_cells:
-            break
-        edge *= 1.25
+    dims, edge = lookup_dims(extent, active, edge, max_cells)
     shape = np.asarray(dims, dtype=np.int64)
     cells = np.full(3, edge)
     axes = [

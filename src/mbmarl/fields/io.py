@@ -37,8 +37,10 @@ def load_field(path: str | os.PathLike) -> Field:
             raise FieldError("empty file")
         suffix = path.suffix.lower()
         saved: dict = {}
+        where = None
         if suffix == ".csv":
-            points, conc = _read_csv(path)
+            points, conc, lines = _read_csv(path)
+            where = lambda i: f"line {lines[i]}"  # noqa: E731
         elif suffix == ".npz":
             points, conc, saved = _read_npz(path)
         elif suffix in (".nc", ".nc4", ".netcdf", ".cdf"):
@@ -46,7 +48,7 @@ def load_field(path: str | os.PathLike) -> Field:
         else:
             raise FieldError(f"unknown field format '{suffix}' (use .csv, .npz or .nc)")
         meta = {**saved, "file": str(path)}
-        return Field.from_arrays(points, conc, name=path.stem, meta=meta)
+        return Field.from_arrays(points, conc, name=path.stem, meta=meta, where=where)
     except FieldError as exc:
         raise FieldError(f"{path}: {exc}") from None
     except csv.Error as exc:
@@ -111,6 +113,9 @@ def _read_csv(path: Path):
         if first is None:
             raise FieldError("empty file")
         header = [h.strip().lower() for h in first]
+        twice = sorted({h for h in header if h and header.count(h) > 1})
+        if twice:
+            raise FieldError(f"column {twice[0]!r} appears twice in the header ({first})")
         cname = next((n for n in CONC_NAMES if n in header), None)
         missing = [n for n in ("x", "y") if n not in header] + ([] if cname else ["c"])
         if missing:
@@ -118,22 +123,27 @@ def _read_csv(path: Path):
         cols = [header.index("x"), header.index("y")]
         cols += [header.index("z")] if "z" in header else []
         cols += [header.index(cname)]
-        values = array("d")
-        count = 0
+        values, lines = array("d"), array("q")
         for row in rows:
             i = reader.line_num
-            count += 1
-            if count > MAX_POINTS:
+            lines.append(i)
+            if len(lines) > MAX_POINTS:
                 raise FieldError(f"more than {MAX_POINTS:,} points, the most a field may have")
-            if len(row) < len(header):
+            if len(row) != len(header):
                 raise FieldError(f"line {i} has {len(row)} fields, header has {len(header)}")
             for col in cols:
+                cell = row[col]
                 try:
-                    values.append(float(row[col]))
+                    # ASCII only: float() also reads 1_0 as 10 and Arabic-Indic or
+                    # full-width digits, which no CSV writer means as numbers (nan and inf
+                    # pass here and are refused with the field's other non-finite values)
+                    if not cell.isascii() or "_" in cell:
+                        raise ValueError
+                    values.append(float(cell))
                 except ValueError:
-                    raise FieldError(f"non-numeric value {row[col]!r} on line {i}") from None
+                    raise FieldError(f"non-numeric value {cell!r} on line {i}") from None
     data = np.frombuffer(values, dtype=np.float64).reshape(-1, len(cols)).copy()
-    return data[:, :-1], data[:, -1]
+    return data[:, :-1], data[:, -1], np.frombuffer(lines, dtype=np.int64)
 
 
 def _check_npz_size(path: Path) -> None:
@@ -172,10 +182,7 @@ def _read_npz(path: Path):
     cname = next((n for n in CONC_NAMES if n in arrays), None)
     if cname is None:
         raise FieldError(f"missing array c (has {sorted(arrays)})")
-    try:
-        saved = json.loads(str(arrays["meta"])) if "meta" in arrays else {}
-    except (json.JSONDecodeError, RecursionError):
-        saved = {}
+    saved = _read_meta(arrays["meta"]) if "meta" in arrays else {}
     if "points" in arrays:
         points = arrays["points"]
     elif "x" in arrays and "y" in arrays:
@@ -192,7 +199,74 @@ def _read_npz(path: Path):
         raise FieldError("non-numeric points")
     if not _numeric(np.asarray(arrays[cname]).dtype):
         raise FieldError("non-numeric concentrations")
-    return points, arrays[cname], saved if isinstance(saved, dict) else {}
+    return points, arrays[cname], saved
+
+
+def _read_meta(arr) -> dict:
+    """The generator's metadata (JSON text), within the bounds of every artifact's JSON and
+    checked as :func:`check_meta` says: a stranger's NPZ writes what it likes there."""
+    from mbmarl.settings import bounded
+
+    if arr.ndim != 0 or arr.dtype.kind != "U":
+        raise FieldError(f"array meta must be JSON text, got {arr.dtype} of shape "
+                         f"{list(arr.shape)}")
+    text = str(arr)
+    if len(text) > bounded.MAX_JSON_BYTES:
+        raise FieldError(f"metadata of {len(text):,} characters, more than the maximum of "
+                         f"{bounded.MAX_JSON_BYTES >> 20} MiB")
+    try:
+        meta = bounded.loads_json(text)
+    except bounded.Refused as exc:
+        raise FieldError(f"metadata refused: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise FieldError(f"malformed metadata ({exc})") from None
+    if not isinstance(meta, dict):
+        raise FieldError(f"metadata must be a JSON object, got {type(meta).__name__}")
+    check_meta(meta)
+    return meta
+
+
+def check_meta(meta: dict) -> None:
+    """Every number finite; ``generator`` text; a ``puff-plume`` field's ``config`` a mapping
+    whose knobs have :class:`PlumeConfig`'s types; a steady plume's ``current`` and
+    ``diffusivity`` numbers. Knobs may be missing: a reader that needs one says so."""
+    from dataclasses import fields
+
+    from mbmarl.fields.synth import PlumeConfig
+
+    stack = [(f"{k}", v) for k, v in meta.items()]
+    while stack:  # iterative: the parser bounded the depth, not the width
+        key, v = stack.pop()
+        if isinstance(v, float) and not np.isfinite(v):
+            raise FieldError(f"metadata {key} is {v}: a knob must be finite")
+        if isinstance(v, dict):
+            stack.extend((f"{key}.{k}", x) for k, x in v.items())
+        elif isinstance(v, list):
+            stack.extend((f"{key}[{i}]", x) for i, x in enumerate(v))
+    gen = meta.get("generator")
+    if gen is not None and not isinstance(gen, str):
+        raise FieldError(f"metadata generator must be text, got {type(gen).__name__}")
+    knobs = {}
+    if gen == "puff-plume" and "config" in meta:
+        cfg = meta["config"]
+        if not isinstance(cfg, dict):
+            raise FieldError("metadata config must be a mapping of the generator's knobs")
+        knobs = {f"config.{f.name}": (cfg[f.name], f.default) for f in fields(PlumeConfig)
+                 if f.name in cfg}
+    elif gen == "steady-advection-diffusion":
+        knobs = {k: (meta[k], 0.0) for k in ("current", "diffusivity") if k in meta}
+    for key, (v, like) in knobs.items():
+        if isinstance(like, tuple):
+            ok = isinstance(v, list) and len(v) == len(like) and all(map(_real, v))
+        else:
+            ok = _real(v)
+        if not ok:
+            want = f"{len(like)} numbers" if isinstance(like, tuple) else "a number"
+            raise FieldError(f"metadata {key} must be {want}, got {str(v)[:60]!r}")
+
+
+def _real(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
 
 
 def _read_netcdf(path: Path):

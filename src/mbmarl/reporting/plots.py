@@ -14,6 +14,12 @@ from mbmarl.artifacts.folders import atomic_file, check_file_out  # noqa: E402
 from mbmarl.support.errors import MbmarlError  # noqa: E402
 
 FORMATS = (".png", ".pdf", ".svg")
+MAX_SLICES = 32  # panels of one field figure (4.2 inches each: wider is no figure to read)
+
+
+def check_slices(n) -> None:
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SLICES:
+        raise MbmarlError(f"--slices must be a whole number in 1..{MAX_SLICES}, got {n!r}")
 
 
 def check_figure_out(out) -> None:
@@ -67,6 +73,7 @@ def _scatter_slice(ax, fld, mask, vmax):
 def plot_field(fld, out, maxima=(), n_slices=4, trajectories=None, title=None):
     """Horizontal slices (log concentration), the source (red star), local maxima (white x),
     and optionally searcher trajectories ``[(positions [T, 3], success), ...]`` on top."""
+    check_slices(n_slices)
     levels = _slice_levels(fld, n_slices)
     z_all = fld.points[:, 2]
     src, vmax = fld.source, fld.max_concentration

@@ -172,7 +172,9 @@ def read_text(path, limit: int) -> str:
         raise MbmarlError(f"{path}: unreadable ({why})") from None
     if len(data) > limit:  # grew, or not a regular file
         raise MbmarlError(f"{path}: larger than the maximum of {limit >> 20} MiB")
-    return data.decode("utf-8", errors="strict")
+    # -sig: a UTF-8 byte-order mark (Windows editors write one) is no part of the text;
+    # tomllib and json would report it as a bad first character
+    return data.decode("utf-8-sig", errors="strict")
 
 
 def load_json_file(path, limit: int = MAX_JSON_BYTES):
