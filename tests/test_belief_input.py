@@ -156,3 +156,17 @@ def test_impossible_settings_are_refused(bad, env):
 
     with pytest.raises(MbmarlError):
         belief_encoder(env, dataclasses.replace(CFG, **bad))
+
+
+def test_a_belief_spacing_far_below_the_field_is_refused_before_any_array():
+    # the axes of 2e20 cells used to be built (and their int64 product could wrap) first
+    from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, memory_bytes
+    from mbmarl.envs import PlumeEnv
+    from mbmarl.fields import default_field
+    from mbmarl.support.errors import MbmarlError
+
+    env = PlumeEnv(default_field(), 2)
+    cfg = BeliefInputConfig(belief_spacing=1e-5)
+    with pytest.raises(MbmarlError, match="cells at spacing 1e-05 is too large"):
+        encoder_constants(env, cfg)
+    assert memory_bytes(env, cfg, 1) > 1e20  # the estimate counts them without building them

@@ -49,7 +49,13 @@ from jax.scipy.special import logsumexp
 
 from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import recurrent, registry
-from mbmarl.algos.infotaxis import InfotaxisConfig, cell_axes, fresh_records, normalize
+from mbmarl.algos.infotaxis import (
+    InfotaxisConfig,
+    cell_axes,
+    cells_along,
+    fresh_records,
+    normalize,
+)
 from mbmarl.algos.recurrent import Encoder, RecurrentConfig
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.comm import arrivals
@@ -94,26 +100,32 @@ def box_extent(env) -> np.ndarray:
     return np.asarray(fld.extent, np.float64)
 
 
+def belief_cells(ext, spacing: float) -> int:
+    return math.prod(cells_along(e, spacing) for e in ext)
+
+
 def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     """Everything the encoder computes with, as numpy arrays: what a bundle carries, so the
     robot's numpy encoder (:mod:`mbmarl.deploy.belief_runtime`) and this one read the same."""
     cfg = cfg or BeliefInputConfig()
     cfg.validate()
     ext, step = box_extent(env), float(env.step_size)
+    # sizes counted in Python ints before any array is built (an int64 product can wrap)
+    k, c = int(cfg.hypotheses), belief_cells(ext, cfg.belief_spacing)
+    if k * c > MAX_BELIEF:
+        raise MbmarlError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
+                          f"cells at spacing {cfg.belief_spacing:g} is too large (limit "
+                          f"{MAX_BELIEF:,}); raise belief_spacing or lower hypotheses")
+    places = math.prod(cells_along(e, step) for e in ext)
+    if places > MAX_LATTICE:
+        raise MbmarlError(f"{registry.BELIEF_INPUT}: {places:,} places of "
+                          f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
+    lattice = np.round(ext / step).astype(np.int64) + 1
     axes = cell_axes(ext, cfg.belief_spacing)
     cells = np.stack(np.meshgrid(*axes, indexing="ij"), 0).reshape(3, -1)
     model = pb.plume_arrays(cells, 0.5 * step, pb.draw(cfg.infotaxis().prior(),
                                                       int(cfg.hypotheses)),
                             cfg.sigma, cfg.outlier, 1)
-    k, c = int(cfg.hypotheses), cells.shape[1]
-    if k * c > MAX_BELIEF:
-        raise MbmarlError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
-                          f"cells at spacing {cfg.belief_spacing:g} is too large (limit "
-                          f"{MAX_BELIEF:,}); raise belief_spacing or lower hypotheses")
-    lattice = np.round(ext / step).astype(np.int64) + 1
-    if int(np.prod(lattice)) > MAX_LATTICE:
-        raise MbmarlError(f"{registry.BELIEF_INPUT}: {int(np.prod(lattice)):,} places of "
-                          f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
     f32 = lambda x: np.asarray(x, np.float32)  # noqa: E731
     return {
         **{k: model[k] for k in ("cells", "r_min", "wind", "decay", "log_q", "log_tau",
@@ -203,8 +215,8 @@ def memory_bytes(env, cfg: BeliefInputConfig | None, trials: int) -> float:
     """Evaluation vmapped over trials: each agent's belief and its marks of places."""
     cfg = cfg or BeliefInputConfig()
     ext = box_extent(env)
-    cells = int(np.prod([len(a) for a in cell_axes(ext, cfg.belief_spacing)]))
-    places = int(np.prod(np.round(ext / float(env.step_size)) + 1))
+    cells = belief_cells(ext, cfg.belief_spacing)
+    places = math.prod(cells_along(e, float(env.step_size)) for e in ext)
     return float(trials) * env.num_agents * (3 * 4.0 * cfg.hypotheses * cells + places)
 
 
