@@ -100,9 +100,11 @@ from mbmarl.adapters.minari_files import (  # noqa: F401 (the names, here too)
     _encode_extra,
     _move_into_place,
     check_dataset_id,
+    check_plain_path,
     default_dataset_id,
 )
 from mbmarl.artifacts.data import ROW_KEYS, Dataset
+from mbmarl.artifacts.files import make_parents, remove_made
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.artifacts.folders import jsonable as _jsonable
 from mbmarl.support.errors import MbmarlError
@@ -207,6 +209,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
     if out.exists() and not out.is_dir():
         raise MbmarlError(f"{out}: not a folder")
     target = out / dataset_id
+    check_plain_path(out, dataset_id)
     if target.exists() and not overwrite:
         raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists (--overwrite "
                           "replaces an mbmarl export)")
@@ -217,9 +220,12 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
     buffers, ep_meta = _episode_buffers(ds)
 
     check_writable(out / dataset_id)
-    made_root = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-", dir=out))
+    made = make_parents(out / dataset_id.split("/")[0])  # out and the folders above it
+    try:
+        tmp = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-", dir=out))
+    except OSError as exc:
+        remove_made(made)
+        raise MbmarlError(f"{target}: Minari export failed ({exc.strerror})") from None
     try:
         with _datasets_root(tmp), warnings.catch_warnings():
             # Minari warns for every unset optional field (author, code_permalink, ...).
@@ -254,8 +260,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
         ) from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-        if made_root and not any(out.iterdir()):
-            out.rmdir()  # a failed export leaves no empty root behind
+        remove_made(made)  # the empty ones: a failed export leaves no folder it made behind
     return dataset_id
 
 
@@ -265,6 +270,7 @@ def import_minari(dataset_id: str, root) -> Dataset:
     root = Path(root).absolute()
     if not root.is_dir():
         raise MbmarlError(f"{root}: not a folder")
+    check_plain_path(root, dataset_id)
     try:
         with _datasets_root(root):
             mds = minari.load_dataset(dataset_id)

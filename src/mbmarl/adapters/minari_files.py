@@ -17,6 +17,7 @@ import numpy as np
 from minari.dataset.minari_dataset import parse_dataset_id
 
 from mbmarl.artifacts.data import ROW_KEYS
+from mbmarl.artifacts.files import plain_tree
 from mbmarl.support.errors import MbmarlError
 
 ENV_VAR = "MINARI_DATASETS_PATH"
@@ -95,11 +96,30 @@ def _check_ours(target: Path, dataset_id: str) -> None:
                           "(it is left as it was)")
 
 
+def check_plain_path(root: Path, dataset_id: str) -> None:
+    """Refuse a dataset id whose folders under ``root`` (its namespaces, the dataset itself) or
+    namespace files are symbolic links, or whose dataset folder holds anything but regular
+    files and folders: Minari would read and mbmarl write through them (and a FIFO would block
+    a read for ever)."""
+    parts = dataset_id.split("/")
+    node = root
+    for i, part in enumerate(parts):
+        node = node / part
+        for p in [node] + ([node / _NAMESPACE_FILE] if i < len(parts) - 1 else []):
+            if p.is_symlink():
+                raise MbmarlError(f"{p}: is a symbolic link; Minari dataset {dataset_id} is "
+                                  "not read or written through it")
+        if not node.is_dir():
+            return
+    plain_tree(node)
+
+
 def _move_into_place(tmp: Path, out: Path, dataset_id: str, replace: bool = False) -> None:
     """Create missing namespace folders (with Minari's metadata file), then rename the dataset."""
     namespace = parse_dataset_id(dataset_id)[0]
     parts = namespace.split("/") if namespace else []
     created = []
+    check_plain_path(out, dataset_id)  # again: what is there may differ from the start
     try:
         for i in range(len(parts)):
             rel = Path(*parts[: i + 1])
@@ -110,7 +130,7 @@ def _move_into_place(tmp: Path, out: Path, dataset_id: str, replace: bool = Fals
                 dst.mkdir()
                 created.append(dst)
             src_meta = tmp / rel / _NAMESPACE_FILE
-            if not (dst / _NAMESPACE_FILE).exists() and src_meta.exists():
+            if not os.path.lexists(dst / _NAMESPACE_FILE) and src_meta.exists():
                 shutil.copyfile(src_meta, dst / _NAMESPACE_FILE)
         target = out / dataset_id
         if target.exists() and not replace:

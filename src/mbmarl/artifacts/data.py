@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.artifacts.files import open_regular, write_file
 from mbmarl.artifacts.folders import atomic_folder, read_json_dict, write_json
 from mbmarl.settings.limits import check_memory, npz_members
 from mbmarl.support.errors import INT_LIMIT, MbmarlError
@@ -183,7 +184,7 @@ def sort_rows(arrays: dict) -> dict:
 def save_dataset(ds: Dataset, out) -> Path:
     """Write atomically: a half-written folder never appears under ``out``."""
     with atomic_folder(out) as tmp:
-        np.savez_compressed(tmp / "transitions.npz", **ds.arrays)
+        write_file(tmp / "transitions.npz", lambda fh: np.savez_compressed(fh, **ds.arrays))
         write_json(
             tmp / "metadata.json",
             {"format": FORMAT, "version": VERSION, "transitions": len(ds), **ds.meta},
@@ -194,9 +195,9 @@ def save_dataset(ds: Dataset, out) -> Path:
 MAX_ROW_BYTES = 4096  # far above any row of ours: obs and next_obs of a few numbers, flags
 
 
-def _check_declared_size(data_file: Path, meta: dict) -> None:
+def _check_declared_size(data_file: Path, fh, meta: dict) -> None:
     """Refuse to decompress more than the metadata declares (a small file can hide a huge
-    member)."""
+    member); ``fh``: the data file, open."""
     declared = meta.get("transitions")
     if not _is_count(declared):
         raise MbmarlError(f"{data_file.parent}: metadata declares no transition count")
@@ -208,7 +209,7 @@ def _check_declared_size(data_file: Path, meta: dict) -> None:
     agents = meta.get("agents", 1)
     bound = (declared + episodes * agents + 1) * MAX_ROW_BYTES
     try:  # what the zip and the npy headers declare (np.load allocates that much)
-        total = sum(max(m.file_size, m.nbytes) for m in npz_members(data_file))
+        total = sum(max(m.file_size, m.nbytes) for m in npz_members(fh))
     except Exception as exc:  # zip and npy errors come in many types
         raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     if total > bound:
@@ -236,12 +237,14 @@ def load_dataset(path) -> Dataset:
         raise MbmarlError(f"{path}: dataset version must be an integer, got {version!r}")
     if version > VERSION:
         raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
-    _check_declared_size(data_file, meta)
-    try:
-        with np.load(data_file, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except Exception as exc:  # zip and npy errors come in many types
-        raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
+    with open_regular(data_file) as fh:  # never a link or a FIFO; read once, checked first
+        _check_declared_size(data_file, fh, meta)
+        try:
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except Exception as exc:  # zip and npy errors come in many types
+            raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     try:
         ds = Dataset(arrays, meta)
     except MbmarlError as exc:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -13,6 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.artifacts.files import (
+    _umask,
+    check_regular,
+    identity,
+    make_parents,
+    plain_tree,
+    remove_made,
+    write_file,
+)
 from mbmarl.support import interrupts
 from mbmarl.support.errors import MbmarlError
 
@@ -95,12 +103,6 @@ def check_folder_out(out, overwrite: bool = False, kind: str | None = None) -> N
     check_writable(out)
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 MARK = ".mbmarl-partial"  # inside every temporary folder this process made
 
 
@@ -108,7 +110,8 @@ def partial_folders(out) -> list[Path]:
     """The temporary folders :func:`atomic_folder` left for ``out`` (a killed process), newest
     first."""
     out = Path(out)
-    found = [p for p in out.parent.glob(f".{out.name}.part-*") if (p / MARK).is_file()]
+    found = [p for p in out.parent.glob(f".{out.name}.part-*")
+             if not p.is_symlink() and (p / MARK).is_file()]
     return sorted(found, key=lambda p: p.stat().st_mtime, reverse=True)
 
 
@@ -124,27 +127,43 @@ def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None,
     resumable work, so an error or interrupt leaves it as it is instead of removing it."""
     out = Path(out)
     check_folder_out(out, overwrite, kind)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    made = make_parents(out)
     if reuse is not None:
         tmp = Path(reuse)
         if tmp.is_symlink() or not (tmp / MARK).is_file() or tmp.parent != out.parent:
             raise MbmarlError(f"{tmp}: not an interrupted folder of {out.name}")
+        plain_tree(tmp, owned=True)  # a link planted inside would carry our writes out of it
     else:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=out.parent))
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=out.parent))
+        except OSError as exc:
+            remove_made(made)
+            raise MbmarlError(f"{out}: cannot be written ({exc.strerror})") from None
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the artifact is not
         (tmp / MARK).touch()
+    made_as = identity(tmp)
     try:
         yield tmp
         interrupts.check()  # an interrupted process never commits its output
         check_folder_out(out, overwrite, kind)  # what is there now may differ from the start
+        if identity(tmp) != made_as:  # swapped for another folder or a link meanwhile
+            raise MbmarlError(f"{tmp}: was replaced while it was written; nothing committed")
         (tmp / MARK).unlink()
     except BaseException:
-        if reuse is None:
+        if reuse is None and _identity_or_none(tmp) == made_as:  # only the folder we made
             shutil.rmtree(tmp, ignore_errors=True)
+            remove_made(made)
         raise
     if out.is_dir():
         shutil.rmtree(out)
     os.replace(tmp, out)
+
+
+def _identity_or_none(path):
+    try:
+        return identity(path)
+    except OSError:
+        return None
 
 
 def check_file_out(out, overwrite: bool = False) -> None:
@@ -167,8 +186,12 @@ def atomic_file(out, overwrite: bool = False):
     succeeds; on any error or interrupt the temporary file is removed and ``out`` is untouched."""
     out = Path(out)
     check_file_out(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.part-", suffix=out.suffix, dir=out.parent)
+    made = make_parents(out)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.part-", suffix=out.suffix, dir=out.parent)
+    except OSError as exc:
+        remove_made(made)
+        raise MbmarlError(f"{out}: cannot be written ({exc.strerror})") from None
     os.close(fd)
     tmp = Path(tmp)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the artifact is not
@@ -178,6 +201,7 @@ def atomic_file(out, overwrite: bool = False):
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)
+        remove_made(made)
         raise
 
 
@@ -246,17 +270,8 @@ def write_json(path, obj, indent: int = 2) -> None:
     one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = dumps(obj, indent=indent)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.part-", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the file is not
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    text = dumps(obj, indent=indent).encode()
+    write_file(path, lambda fh: fh.write(text))
 
 
 def read_json_dict(path, fmt: str, what: str) -> dict:
@@ -265,6 +280,7 @@ def read_json_dict(path, fmt: str, what: str) -> dict:
     from mbmarl.settings.bounded import load_json_file
 
     path = Path(path)
+    check_regular(path)
     meta = load_json_file(path)
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__

@@ -6,13 +6,13 @@ read these files without JAX.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mbmarl.artifacts.files import open_regular, write_file
 from mbmarl.support.errors import MbmarlError
 
 
@@ -73,38 +73,39 @@ def _check_lists(node, path: str, where) -> None:
 
 
 def save_trees(path, **trees) -> Path:
-    """Write named pytrees of arrays to one ``.npz`` (atomically)."""
-    path = Path(path)
+    """Write named pytrees of arrays to one ``.npz`` (atomically, under a new name: never
+    through a link)."""
     arrays: dict = {}
     for name, tree in trees.items():
         flatten(name, jax.device_get(tree), arrays)
-    tmp = path.with_name(path.name + ".part.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-    return path
+    return write_file(path, lambda fh: np.savez(fh, **arrays))
 
 
-def load_trees(path, *names):
-    """The named pytrees of the ``.npz`` at ``path``: its arrays must be numbers (no text or
-    objects) and their size fit in memory, checked before they are decompressed."""
+def read_npz(path, what: str = "file") -> dict:
+    """The arrays of the ``.npz`` at ``path``, a regular file (no link, no FIFO: checked before
+    it is read): they must be numbers (no text or objects) and their size fit in memory, checked
+    from the zip directory and npy headers before anything is decompressed."""
     from mbmarl.settings.limits import check_memory, npz_members
 
     path = Path(path)
-    try:  # what the zip and the npy headers declare (np.load allocates that much)
-        total = sum(max(m.file_size, m.nbytes) for m in npz_members(path))
-    except FileNotFoundError:
-        raise MbmarlError(f"{path}: no such file") from None
-    except Exception as exc:  # zip and npy errors come in many types
-        raise MbmarlError(f"{path}: unreadable ({exc.__class__.__name__})") from None
-    check_memory(total, f"{path}")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: npz[k] for k in npz.files}
-    except FileNotFoundError:
-        raise MbmarlError(f"{path}: no such file") from None
-    except Exception as exc:  # zip and npy errors come in many types
-        raise MbmarlError(f"{path}: unreadable ({exc.__class__.__name__})") from None
+    with open_regular(path) as fh:
+        try:  # what the zip and the npy headers declare (np.load allocates that much)
+            total = sum(max(m.file_size, m.nbytes) for m in npz_members(fh))
+            check_memory(total, f"{path}")
+            fh.seek(0)
+            with np.load(fh, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except MbmarlError:
+            raise
+        except Exception as exc:  # zip and npy errors come in many types
+            raise MbmarlError(f"{path}: unreadable {what} ({exc.__class__.__name__})") from None
     for k, v in arrays.items():
         if v.dtype.kind not in "biuf":
             raise MbmarlError(f"{path}: array {k!r} must hold numbers, got dtype {v.dtype}")
+    return arrays
+
+
+def load_trees(path, *names):
+    """The named pytrees of the ``.npz`` at ``path`` (:func:`read_npz`)."""
+    arrays = read_npz(path)
     return tuple(unflatten(arrays, n, path) for n in names)

@@ -12,11 +12,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import os
+import json
 from pathlib import Path
 
-from mbmarl.artifacts.folders import read_json_dict, write_json
+from mbmarl.artifacts.files import plain_dir
+from mbmarl.artifacts.folders import dumps, read_json_dict, write_json
 from mbmarl.artifacts.treeio import load_trees, save_trees
 from mbmarl.support.errors import MbmarlError
 
@@ -63,6 +65,10 @@ class RunFolder:
         doc = {"format": FORMAT, "run": cfg.to_dict(), "env_spec": spec.to_dict()}
         if preset is not None:
             doc["preset"] = preset  # what the values were resolved from (they are in "run")
+        if self.config.is_file():  # a resume: left as it was when it says the same
+            with contextlib.suppress(MbmarlError):
+                if read_json_dict(self.config, FORMAT, "run folder") == json.loads(dumps(doc)):
+                    return
         write_json(self.config, doc)
 
     def preset(self) -> str | None:
@@ -110,17 +116,14 @@ class RunFolder:
         return got
 
     def write_milestones(self, milestones: dict) -> None:
-        path = self.milestones_json
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.part")  # inside our own run folder
-        write_json(tmp, {"format": MILESTONES, "milestones": milestones})
-        os.replace(tmp, path)  # a kill leaves the old file or the new, never half of one
+        plain_dir(self.metrics)
+        write_json(self.milestones_json, {"format": MILESTONES, "milestones": milestones})
 
     # ---- trained parameters ----------------------------------------------------------------
 
     def save_params(self, seed: int, trees: dict) -> None:
         if trees:
-            self.seed_dir(seed).mkdir(parents=True, exist_ok=True)
+            plain_dir(self.seed_dir(seed))
             save_trees(self.params(seed), **trees)
 
     def load_params(self, seed: int, names: list[str]) -> dict:

@@ -11,7 +11,6 @@ evaluated on the same start positions, none of which the training streams share.
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import time
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -127,8 +126,8 @@ def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder
     t0 = time.perf_counter()
     path = folder.checkpoint(algo.name) if folder is not None else None
     resume = None
-    if path is not None and path.is_file():
-        resume = checkpoint.load(path, loop.init_shapes(init, keys, inputs))
+    if path is not None and (path.exists() or path.is_symlink()):
+        resume = _resume_from(path, algo, init, run_chunk, keys, inputs, cfg.online_episodes)
         log(f"{algo.name}: resuming after episode {resume[2]}")
         if sink is not None:
             sink.write(algo.name, loop.join(resume[1]), 0)
@@ -136,11 +135,18 @@ def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder
     last = [time.perf_counter()]
 
     def save(carries, parts, done):
+        due = path is not None and (
+            done - saved[0] >= cfg.checkpoint_every or done == cfg.online_episodes
+        )
+        # nothing of a diverged state is kept: the last finite checkpoint stays as it was
+        if (due or milestone is not None and done in cfg.eval_at) and not all_finite(
+            algo.params(carries)
+        ):
+            raise MbmarlError(f"{algo.name}: online training diverged (NaN or inf parameters "
+                              f"after {done} episodes)")
         if milestone is not None:
             milestone(carries, done)
-        if path is not None and (
-            done - saved[0] >= cfg.checkpoint_every or done == cfg.online_episodes
-        ):
+        if due:
             checkpoint.save(path, algo.name, carries, parts, done)
             saved[0] = done
 
@@ -172,6 +178,19 @@ def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder
     return params, metrics
 
 
+def _resume_from(path, algo: Algorithm, init, run_chunk, keys, inputs, episodes: int):
+    """The checkpoint at ``path`` (:func:`checkpoint.load`), checked against what this run's
+    learner makes: its carries, one chunk's metrics (traced, not run) and finite parameters."""
+    like = loop.init_shapes(init, keys, inputs)
+    ks = jax.vmap(lambda k: loop.run_keys(k, 1)[1])(keys)
+    _, out = jax.eval_shape(jax.vmap(run_chunk, axis_name=loop.SEED_AXIS), like, ks, inputs)
+    metrics_like = {k: (v.shape, v.dtype) for k, v in out.items()}
+    resume = checkpoint.load(path, like, episodes, metrics_like)
+    if not all_finite(algo.params(resume[0])):
+        raise MbmarlError(f"{path}: damaged checkpoint (NaN or inf parameters)")
+    return resume
+
+
 def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print, sink=None) -> dict:
     """Phase 3 for every online learner; saves each seed's trained parameters. Returns the
     per-episode metrics ``{name: [K, episodes, ...]}`` (also handed to ``sink``, if any, as
@@ -185,8 +204,7 @@ def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print, s
                                                            at)
     for i, s in enumerate(cfg.seed_list):
         folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
-    shutil.rmtree(folder.checkpoints, ignore_errors=True)  # the parameters say it all now
-    return online
+    return online  # the checkpoints stay until the run folder is complete (pipeline.run)
 
 
 def milestone_hook(algo: Algorithm, env, cfg, inputs, folder: RunFolder, log):

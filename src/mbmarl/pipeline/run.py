@@ -11,6 +11,7 @@ same number of agents (success: any agent finds the source).
 
 from __future__ import annotations
 
+import shutil
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -52,6 +53,7 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
             _sink(board, cfg, False, log) as sink,
         ):
             summary = _run(cfg, algos, RunFolder(tmp), log, sink, preset)
+        _drop_checkpoints(out)
     summary["run_dir"] = str(out)
     return summary
 
@@ -80,8 +82,16 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
                 summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink, preset)
         except MbmarlError as exc:  # atomic_folder keeps a reused folder: say so
             raise MbmarlError(f"{exc} ({left[0].name} is kept as it was)") from None
+        _drop_checkpoints(out)
     summary["run_dir"] = str(out)
     return summary
+
+
+def _drop_checkpoints(out: Path) -> None:
+    """The checkpoints of a run folder now complete: until it was, they were what a resume
+    continues from (an interrupt during the evaluation included); its parameters say it all
+    now."""
+    shutil.rmtree(RunFolder(out).checkpoints, ignore_errors=True)
 
 
 def _board_dir(tensorboard, name: str):

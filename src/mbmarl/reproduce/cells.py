@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mbmarl import __version__
+from mbmarl.artifacts.files import plain_dir
 from mbmarl.artifacts.folders import dumps
 from mbmarl.support.names import INFOTAXIS
 
@@ -105,7 +106,7 @@ class Cell:
 
 def _link_cached(cache: Path, key: str, target: Path) -> bool:
     src = cache / key
-    if src.is_dir():
+    if src.is_dir() and not src.is_symlink():  # a link there is not ours to share
         target.parent.mkdir(parents=True, exist_ok=True)
         os.symlink(src.resolve(), target, target_is_directory=True)
         return True
@@ -114,10 +115,9 @@ def _link_cached(cache: Path, key: str, target: Path) -> bool:
 
 def _store(cache: Path, key: str, src: Path) -> None:
     dst = cache / key
-    if dst.exists() or not src.is_dir() or src.is_symlink():
+    if os.path.lexists(dst) or not src.is_dir() or src.is_symlink():
         return
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.part-", dir=cache))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{key}.part-", dir=plain_dir(cache)))
     shutil.copytree(src, tmp, dirs_exist_ok=True)
     try:
         os.replace(tmp, dst)
@@ -144,8 +144,7 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
     data_key = digest({"v": __version__, "env": spec, "collect": cfg.to_dict()["collect"],
                        "seed": cell.seed})
     beh_key = digest({"data": data_key, "offline": cfg.to_dict()["offline"]})
-    cache.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="cell-", dir=cache) as tmp:
+    with tempfile.TemporaryDirectory(prefix="cell-", dir=plain_dir(cache)) as tmp:
         folder = RunFolder(Path(tmp) / "run")
         s = cell.seed
         needs_behaviors = any("behaviors" in a.needs for a in algos)
@@ -196,6 +195,58 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
 PROTOCOL_KEYS = ("trials", "successes", "success_rate", "agent_success_rate", "mean_steps",
                  "median_steps", "avg_reward", "revisit_fraction", "censored_steps",
                  "first_censored_steps", "survival")
+
+
+# the only text in a result outside its summary: the embedded test's names (list items skipped)
+TEXT = {("embedded", "bundle"), ("embedded", "device"), ("embedded", "paper", "device"),
+        ("embedded", "results", "runtime")}
+
+
+def _leaves(node, path=()):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, (*path, k))
+    elif isinstance(node, list):
+        for v in node:
+            yield from _leaves(v, path)
+    else:
+        yield path, node
+
+
+def _row_damage(row) -> str | None:
+    """What is wrong with a protocol row (:func:`_protocol_row`, its ``explore`` too)."""
+    if not isinstance(row, dict):
+        return "a protocol row that is not a mapping"
+    for k in PROTOCOL_KEYS:
+        v = row.get(k)
+        if k == "survival" and v is not None and not (
+            isinstance(v, list) and not any(isinstance(x, list | dict) for x in v)
+        ):
+            return "f(t) that is not a list of numbers"
+        if k != "survival" and isinstance(v, list | dict):
+            return f"{k} that is not a number"
+    explore = row.get("explore")
+    return None if explore is None else _row_damage(explore)
+
+
+def result_damage(result: dict) -> str | None:
+    """What in a cell's result is not what :func:`run_cell` writes, where the reports read it
+    (``None``: nothing): every value outside its summary a number, a flag or ``None`` (a NaN,
+    as strict JSON writes it), but for the embedded test's names; every protocol row's numbers
+    single numbers and its f(t) a list of them."""
+    for path, v in _leaves({k: v for k, v in result.items() if k != "summary"}):
+        if not (v is None or isinstance(v, int | float) or path in TEXT):
+            return f"{'/'.join(map(str, path))} holds {repr(v)[:20]}, not a number"
+    rows = []
+    for a in _values(result.get("algorithms")):
+        rows += [a, *_values(a.get("milestones") if isinstance(a, dict) else None)]
+    for world in _values(result.get("worlds")):
+        rows += _values(world) if isinstance(world, dict) else [world]
+    return next((why for why in map(_row_damage, rows) if why), None)
+
+
+def _values(x) -> list:
+    return list(x.values()) if isinstance(x, dict) else []
 
 
 def _protocol_row(ev: dict) -> dict:

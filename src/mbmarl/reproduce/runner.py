@@ -22,7 +22,7 @@ from mbmarl.artifacts.folders import (
     safe_name,
     write_json,
 )
-from mbmarl.reproduce.cells import Cell, run_cell
+from mbmarl.reproduce.cells import Cell, result_damage, run_cell
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
 from mbmarl.support.errors import MbmarlError
@@ -249,7 +249,7 @@ def cell_damage(doc: dict, cell: Cell) -> str | None:
             return f"malformed {k}"
     if cell.kind == "embedded" and "embedded" not in r:
         return "no embedded test"
-    return None
+    return result_damage(r)
 
 
 def _run_on_ray(ray, todo, out, finished):
