@@ -30,6 +30,7 @@ from mbmarl.reproduce.report_kit import (
     pair_by_seed,
     protocol_row,
     seed_stat,
+    write_report_md,
 )
 
 SEARCHER, GRADIENT_ASCENT = "scale-free infotaxis", "gradient ascent"
@@ -172,9 +173,7 @@ def write_report(experiments, results, scale, out, missing=None) -> dict:
         for w, by in worlds[c].items():
             cells = [fmt_ci(by[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
             lines.append(f"| {c} | {w} | " + " | ".join(cells) + " |")
-    tmp = out / ".report.md.part"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    write_report_md(out, lines)
     return {"out": str(out), "cells": len(results),
             "verdicts": [{"family": h["family"], "id": h["id"], "protocol": h["protocol"],
                           "verdict": h["verdict"]} for h in hyp]}

@@ -27,6 +27,7 @@ from mbmarl.reproduce.report_kit import (
     seed_stat,
     step_limit,
     survival_lines,
+    write_report_md,
 )
 
 FLAT = (RANDOM_SWITCH, BEST_BEHAVIOR, BCQ, GRADIENT)  # no online training: one evaluation
@@ -279,9 +280,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
     if "survival" in figs:
         lines += ["", "## f(t) at the largest budget", "", f"![f(t)]({figs['survival']})"]
     lines += ["", "## Seeds", ""] + [f"- {k}: {v}" for k, v in s["seeds"].items()]
-    tmp = out / ".report.md.part"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    write_report_md(out, lines)
     return {"out": str(out), "cells": len(results),
             "answers": [f"{h['id']} ({h['protocol']}) {h['comparison']}: {h['verdict']} "
                         f"(Holm p {fmt_p(h['p_holm'])})" for h in hyp]}

@@ -26,6 +26,7 @@ from mbmarl.reproduce.report_kit import (
     step_limit,
     survival_lines,
     survival_stats,
+    write_report_md,
 )
 
 MB_FAMILY, MB_DEFAULT = "MBMARL (family)", "MBMARL (default field)"
@@ -357,9 +358,7 @@ def write_report(experiments: dict, results: dict, scale, out, missing=None) -> 
         lines.append(f"| {c} | {fmt_ci(st['greedy'])} | {fmt_ci(st['epsilon'])} | "
                      f"{fmt_ci(st['training']) if st['training']['n'] else '-'} |")
     lines += ["", "## Reading the rows", "", *CAVEATS]
-    tmp = out / ".report.md.part"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    write_report_md(out, lines)
     return {"out": str(out), "cells": len(results),
             "answers": [f"{h['family']} ({h['protocol']}) {h['comparison']}: {h['verdict']} "
                         f"(Holm p {fmt_p(h['p_holm'])})" for h in hyp]}

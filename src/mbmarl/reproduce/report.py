@@ -44,6 +44,7 @@ from mbmarl.reproduce.report_kit import (  # noqa: F401 (the kit, importable fro
     survival_stats,
     tables,
     with_censored,
+    write_report_md,
 )
 
 METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps",
@@ -323,8 +324,6 @@ def write_report(experiments: dict, results: dict, scale, out, note: str | None 
                              f"{e['paper']['device']}; ours on {e['device']}.")
         lines.append("")
     lines += ["## Left out", ""] + [f"- {k}: {v}" for k, v in LEFT_OUT.items()]
-    tmp = out / ".report.md.part"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    write_report_md(out, lines)
     return {"out": str(out), "claims": [{"id": c["id"], "verdict": c["verdict"]} for c in cl],
             "cells": len(results)}

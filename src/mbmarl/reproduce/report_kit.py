@@ -4,6 +4,8 @@ plan's cells, the formats of means, CIs and p-values, and the paired test by see
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from mbmarl.core.metrics import mean_ci
@@ -173,3 +175,11 @@ def fmt_stat(st) -> str:
     """``mean ± CI (n=N)`` to three significant digits (the paper reproduction's tables)."""
     return _fmt_mean_ci(st, ".3g", ".2g", "=")
 
+
+def write_report_md(out, lines) -> None:
+    """``out/report.md`` from ``lines``, through a new unique temporary file (never a fixed
+    name a link could stand at), moved into place when whole."""
+    from mbmarl.artifacts.folders import atomic_file
+
+    with atomic_file(Path(out) / "report.md", overwrite=True) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")

@@ -28,6 +28,7 @@ from mbmarl.reproduce.report_kit import (
     seed_stat,
     survival_stats,
     tables,
+    write_report_md,
 )
 from mbmarl.reproduce.science import EXPERIMENTS
 
@@ -223,8 +224,6 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
                 cells += [fmt_stat(st.get("explore", {}).get(m)) for m, _ in SHOWN[:2]]
                 lines.append(f"| {cond} | {a} | " + " | ".join(cells) + " |")
         lines.append("")
-    tmp = out / ".report.md.part"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(out / "report.md")
+    write_report_md(out, lines)
     return {"out": str(out), "cells": len(results),
             "answers": [f"{a['comparison']}: {a['answer']}" for a in ans]}
