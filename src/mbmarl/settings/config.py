@@ -3,8 +3,10 @@
 A file mirrors the dataclass: top-level keys are fields, sections are nested configs, e.g.
 
     seeds = 3
+    [comm]
+    loss = 0.2
     [selector]
-    comm_loss = 0.2
+    switch_interval = 5
     [offline.bcq]
     tau = 0.5
 
@@ -58,7 +60,7 @@ def load_config_file(path) -> dict:
 
 
 def parse_override(text: str) -> tuple[list[str], object]:
-    """``selector.comm_loss=0.2`` -> (["selector", "comm_loss"], 0.2) (values parsed as YAML,
+    """``comm.loss=0.2`` -> (["comm", "loss"], 0.2) (values parsed as YAML,
     within the bounds of config files; text that is not YAML stays text)."""
     if "=" not in text:
         raise MbmarlError(f"override {text!r} must look like key=value")
