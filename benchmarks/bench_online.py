@@ -45,7 +45,9 @@ def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
     return 2.0 * m * k * n / best / 1e9
 
 
-def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
+def _inputs(algo, env, behaviors: int, comm_loss: float):
+    """What the pipeline gives the learner for one seed: a ``RunInputs`` (a dict in the
+    revisions before it, for compare_revisions.py)."""
     from mbmarl.algos.bcq import BCQConfig, init_bcq
     from mbmarl.algos.resn import replicate_with_noise
     from mbmarl.pipeline.behaviors import PLAIN
@@ -62,7 +64,11 @@ def _inputs(algo, env, behaviors: int, comm_loss: float) -> dict:
         }
     if "comm" in algo.needs:
         inputs["comm_loss"] = jnp.float32(comm_loss)
-    return inputs
+    try:
+        from mbmarl.core.inputs import RunInputs
+    except ImportError:
+        return inputs
+    return RunInputs(**inputs)
 
 
 def learner_configs(algorithms, sets) -> dict:
@@ -114,6 +120,36 @@ def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0
     }
 
 
+MAX_SEEDS = 4096  # seeds vmapped in one call (the GPU benchmark goes to 1000)
+
+
+def check_sizes(configs: dict, seeds: int, agents: int, episodes: int, max_steps: int) -> None:
+    """Refuse before any work a call too large for this machine (every learner's networks,
+    buffers and episodes for all seeds at once, as ``mbmarl run`` estimates them) or of more
+    agent-steps than the int32 counts of one seed could hold (hours of work)."""
+    from mbmarl.algos import registry
+
+    try:
+        from mbmarl.settings import limits
+    except ImportError:  # a revision before the estimates (compare_revisions.py)
+        return
+    dims = {"obs_dim": limits.OBS_DIM, "num_actions": limits.NUM_ACTIONS, "agents": agents,
+            "steps": max_steps, "behaviors": 3}
+    for name, cfg in configs.items():
+        need = limits.trials_bytes(1, seeds, agents)  # the episodes run one after another
+        if "comm" in registry.get(name).needs:
+            need += seeds * limits.joint_input_bytes(agents)
+        estimate = getattr(cfg, "memory_bytes", None)
+        if estimate is not None:
+            need += seeds * estimate(**dims)
+        limits.check_memory(need, f"{name} with {seeds} seeds of {agents} agents")
+    work = seeds * agents * max_steps * episodes
+    if work >= limits.INT_LIMIT:
+        raise MbmarlError(f"--seeds {seeds} x --agents {agents} x --max-steps {max_steps} x "
+                          f"--episodes {episodes} = {work} agent-steps in one timed call, "
+                          f"more than the {limits.INT_LIMIT} allowed")
+
+
 def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, field=None,
                  sets=()):
     from mbmarl.envs import PlumeEnv
@@ -121,7 +157,10 @@ def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, 
 
     if agents < 1 or episodes < 1 or max_steps < 1 or min(seed_counts) < 1:
         raise MbmarlError("--agents, --episodes, --max-steps and --seeds must be >= 1")
+    if max(seed_counts) > MAX_SEEDS:
+        raise MbmarlError(f"--seeds {max(seed_counts)}: at most {MAX_SEEDS} seeds at once")
     configs = learner_configs(algorithms, sets)
+    check_sizes(configs, max(seed_counts), agents, episodes, max_steps)
     env = PlumeEnv(resolve_field(field), agents, max_steps=max_steps)
     results = []
     for name in algorithms:

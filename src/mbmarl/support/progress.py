@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 import time
 
+from mbmarl.support import interrupts
+
 
 class Progress:
     def __init__(self, total: int, label: str, quiet: bool = False):
@@ -28,6 +30,7 @@ class Progress:
             self._task = self._bar.add_task(label, total=total, note="")
 
     def update(self, done: int, note: str = "") -> None:
+        interrupts.check()  # between chunks: a safe point to deliver a swallowed interrupt
         if self.quiet:
             return
         if self._bar is not None:
