@@ -137,3 +137,14 @@ def test_bench_online_json_reports_each_learner_and_seed_count(capsys):
     for r in res["results"]:
         assert r["agent_steps_per_s"] == pytest.approx(r["seeds"] * 4 * 20 / r["seconds"])
     assert res["matmul_gflops"] > 0 and res["small_matmul_gflops"] > 0
+
+
+def test_version_is_printed_without_building_the_parser(capsys, monkeypatch):
+    from mbmarl import __version__
+
+    def unbuilt():
+        raise AssertionError("--version built the whole parser")
+
+    monkeypatch.setattr(cli, "build_parser", unbuilt)
+    assert cli.main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"mbmarl {__version__}"

@@ -40,6 +40,7 @@ def build_parser():
     from mbmarl.cli.common import ScriptParser
 
     ap = ScriptParser(prog=__name__.split(".")[0], description=__doc__.splitlines()[0])
+    ap.add_argument("--version", action="store_true", help="print the version and exit")
     sub = ap.add_subparsers(dest="command", required=True)
     for module in (fields, run, reproduce, data, deploy, bench):
         module.add_parsers(sub)
@@ -91,6 +92,11 @@ def _main(argv) -> int:
     # up like Ctrl-C, no half-written output (and never an interrupt lost, see interrupts)
     saved = interrupts.install()
     try:
+        if (sys.argv[1:] if argv is None else list(argv)) == ["--version"]:
+            from mbmarl import __version__
+
+            print(f"mbmarl {__version__}")  # answered before the parser imports every command
+            return 0
         parser = build_parser()
         args, rest = parser.parse_known_args(argv)
         if rest and not getattr(args, "takes_rest", False):
