@@ -148,3 +148,20 @@ def test_version_is_printed_without_building_the_parser(capsys, monkeypatch):
     monkeypatch.setattr(cli, "build_parser", unbuilt)
     assert cli.main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == f"mbmarl {__version__}"
+
+
+def test_every_option_of_every_command_says_what_it_is():
+    import argparse
+
+    missing = []
+
+    def walk(p, path):
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sp in a.choices.items():
+                    walk(sp, [*path, name])
+            elif a.option_strings and not a.help and "-h" not in a.option_strings:
+                missing.append(f"{' '.join(path)} {a.option_strings[-1]}")
+
+    walk(cli.build_parser(), [])
+    assert not missing, missing

@@ -57,6 +57,9 @@ def console():
     return Console() if sys.stdout.isatty() else Console(width=240)
 
 
+JSON_HELP = "print one JSON object on stdout (progress on stderr)"
+
+
 def table(title: str, rows: list[tuple[str, object]]) -> None:
     from rich.table import Table
 
@@ -69,7 +72,8 @@ def table(title: str, rows: list[tuple[str, object]]) -> None:
 
 
 def dataclass_args(p: argparse.ArgumentParser, cls, title: str, skip=()) -> None:
-    """One option per field of a config dataclass, defaults from the dataclass."""
+    """One option per field of a config dataclass, defaults from the dataclass, each option's
+    help its default (and the field's ``help`` metadata where it has one)."""
     g = p.add_argument_group(title)
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
@@ -77,16 +81,21 @@ def dataclass_args(p: argparse.ArgumentParser, cls, title: str, skip=()) -> None
             continue
         default = f.default
         flag = "--" + f.name.replace("_", "-")
+        shown = " ".join(map(str, default)) if isinstance(default, tuple) else default
+        about = f.metadata.get("help")
+        text = f"{about} (default {shown})" if about else f"default {shown}"
         if isinstance(default, bool):
-            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                           help=text)
         elif isinstance(default, tuple):
             kind = type(default[0]) if default else float
             nargs = "+" if kind is int else len(default)
-            g.add_argument(flag, type=kind, nargs=nargs, default=default, metavar="V")
+            g.add_argument(flag, type=kind, nargs=nargs, default=default, metavar="V",
+                           help=text)
         elif default is None:
-            g.add_argument(flag, type=int, default=None)
+            g.add_argument(flag, type=int, default=None, help=text)
         else:
-            g.add_argument(flag, type=type(default), default=default)
+            g.add_argument(flag, type=type(default), default=default, help=text)
 
 
 def dataclass_from_args(cls, args, **extra):

@@ -6,6 +6,7 @@ from __future__ import annotations
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli import deploy
 from mbmarl.cli.common import (
+    JSON_HELP,
     check_out_free,
     dataclass_args,
     dataclass_from_args,
@@ -149,16 +150,16 @@ def add_parsers(sub) -> None:
     col = sub.add_parser("collect", help="phase 1: collect transitions (DQN or random)")
     env_args(col, agents=4)
     col.add_argument("--out", required=True, help="dataset folder to create")
-    col.add_argument("--seed", type=int, default=0)
-    col.add_argument("--json", action="store_true")
+    col.add_argument("--seed", type=int, default=0, help="the collection stream's seed (default 0)")
+    col.add_argument("--json", action="store_true", help=JSON_HELP)
     dataclass_args(col, DQNConfig, "collection (DQN) knobs", skip=("chunk",))
     col.set_defaults(func=cmd_collect)
 
     off = sub.add_parser("offline", help="phase 2: BCQ, R&ESN and the behavior filter")
-    off.add_argument("--dataset", required=True)
+    off.add_argument("--dataset", required=True, help="data set folder (mbmarl collect --out)")
     off.add_argument("--out", required=True, help="behavior-set folder to create")
-    off.add_argument("--seed", type=int, default=0)
-    off.add_argument("--json", action="store_true")
+    off.add_argument("--seed", type=int, default=0, help="the offline stream's seed (default 0)")
+    off.add_argument("--json", action="store_true", help=JSON_HELP)
     dataclass_args(off, OfflineConfig, "R&ESN and filter knobs")
     dataclass_args(off, BCQConfig, "BCQ knobs")
     off.set_defaults(func=cmd_offline)
@@ -166,12 +167,12 @@ def add_parsers(sub) -> None:
     exp = sub.add_parser("export", help="export a data set (minari) or a trained run (onnx)")
     esub = exp.add_subparsers(dest="export_command", required=True)
     emin = esub.add_parser("minari", help="Minari (HDF5), one episode per agent-episode")
-    emin.add_argument("--dataset", required=True)
+    emin.add_argument("--dataset", required=True, help="data set folder (mbmarl collect --out)")
     emin.add_argument("--out", required=True, help="Minari root folder")
     emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
     emin.add_argument("--overwrite", action="store_true",
                       help="replace an earlier mbmarl export of the same id")
-    emin.add_argument("--json", action="store_true")
+    emin.add_argument("--json", action="store_true", help=JSON_HELP)
     emin.set_defaults(func=cmd_export_minari)
     deploy.add_export_parser(esub)
 
@@ -180,7 +181,8 @@ def add_parsers(sub) -> None:
     bplot = bhsub.add_parser("plot", help="Fig. 4(a): action distribution of each behavior")
     bplot.add_argument("behaviors")
     bplot.add_argument("--out", help="figure file (.png, .pdf, .svg)")
-    bplot.add_argument("--states", type=int, default=20000)
-    bplot.add_argument("--seed", type=int, default=0)
-    bplot.add_argument("--json", action="store_true")
+    bplot.add_argument("--states", type=int, default=20000,
+                       help="states the action distributions are drawn on (default 20000)")
+    bplot.add_argument("--seed", type=int, default=0, help="which states (default 0)")
+    bplot.add_argument("--json", action="store_true", help=JSON_HELP)
     bplot.set_defaults(func=cmd_behaviors_plot)

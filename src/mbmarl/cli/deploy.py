@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mbmarl.cli.common import console, emit, log, table
+from mbmarl.cli.common import JSON_HELP, console, emit, log, table
 from mbmarl.support.errors import MbmarlError
 
 
@@ -162,11 +162,12 @@ def _bundle_args(p, missions: int) -> None:
     p.add_argument("bundle", help="folder written by mbmarl export onnx")
     p.add_argument("--field", help="the bundle's field file where it lies on this machine (a "
                                    "policy bundle: any plume field to fly in)")
-    p.add_argument("--missions", type=int, default=missions)
+    p.add_argument("--missions", type=int, default=missions,
+                   help=f"missions to fly (default {missions})")
     p.add_argument("--seed", type=int, default=0, help="starts and link losses")
     p.add_argument("--switch-interval", type=int, default=None,
                    help="steps between selections (default: the bundle's)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
 
 
 def add_export_parser(esub) -> None:
@@ -177,8 +178,9 @@ def add_export_parser(esub) -> None:
     p.add_argument("--algorithm", default=None,
                    help="mbmarl (its behaviors and selectors), recurrent or belief-input (a "
                         "policy bundle); default: mbmarl where the run trained it")
-    p.add_argument("--overwrite", action="store_true")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a bundle of ours at --out (never another folder)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_export_onnx)
 
 
@@ -186,7 +188,8 @@ def add_bench_parser(bsub) -> None:
     p = bsub.add_parser("deploy", help="the paper's embedded test on an exported bundle")
     _bundle_args(p, missions=500)
     p.set_defaults(switch_interval=2)
-    p.add_argument("--comm-loss", type=float, default=0.8)
+    p.add_argument("--comm-loss", type=float, default=0.8,
+                   help="message loss p (default 0.8, the paper's embedded test)")
     p.add_argument("--timing-missions", type=int, default=10,
                    help="missions flown one at a time for the per-decision timing")
     p.set_defaults(func=cmd_bench_deploy)
@@ -199,6 +202,7 @@ def add_parsers(sub) -> None:
     _bundle_args(p, missions=100)
     p.add_argument("--comm-loss", type=float, default=None,
                    help="message loss p (default: the p the bundle was trained with)")
-    p.add_argument("--backend", choices=["numpy", "onnxruntime"], default="numpy")
+    p.add_argument("--backend", choices=["numpy", "onnxruntime"], default="numpy",
+                   help="what runs the models (default numpy)")
     p.add_argument("--epsilon", type=float, default=0.0, help="selector exploration")
     p.set_defaults(func=cmd_simulate)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from mbmarl.artifacts.folders import check_file_out
-from mbmarl.cli.common import dataclass_args, dataclass_from_args, emit, log, table
+from mbmarl.cli.common import JSON_HELP, dataclass_args, dataclass_from_args, emit, log, table
 from mbmarl.support.errors import MbmarlError
 
 
@@ -102,7 +102,7 @@ def add_parsers(sub) -> None:
     gen = fsub.add_parser("generate", help="synthesize a plume field (puff model)")
     gen.add_argument("--out", required=True, help="output .npz")
     gen.add_argument("--overwrite", action="store_true", help="replace an existing file")
-    gen.add_argument("--json", action="store_true")
+    gen.add_argument("--json", action="store_true", help=JSON_HELP)
     dataclass_args(gen, PlumeConfig, "plume knobs (defaults give the default field)")
     gen.set_defaults(func=cmd_generate)
     fam = fsub.add_parser("family", help="many plumes with drawn knobs: a train and a "
@@ -111,7 +111,7 @@ def add_parsers(sub) -> None:
     fam.add_argument("--n", type=int, default=16, help="fields in the train split (default 16)")
     fam.add_argument("--heldout", type=int, default=4,
                      help="fields in the held-out split (default 4)")
-    fam.add_argument("--seed", type=int, default=0)
+    fam.add_argument("--seed", type=int, default=0, help="the family's seed (default 0)")
     fam.add_argument("--range", action="append", metavar="KNOB=LO,HI",
                      help="a train range, e.g. current=0.05,0.2 (knobs: source_x, source_y, "
                           "current, current_heading, n_eddies, diffusivity, release_interval)")
@@ -123,15 +123,15 @@ def add_parsers(sub) -> None:
                      help="resample each field as an irregular cloud keeping this fraction of "
                           "its points (default 0: the grid)")
     fam.add_argument("--overwrite", action="store_true", help="replace a family folder")
-    fam.add_argument("--json", action="store_true")
+    fam.add_argument("--json", action="store_true", help=JSON_HELP)
     fam.set_defaults(func=cmd_family)
     st = fsub.add_parser("stats", help="field statistics")
-    st.add_argument("--field")
+    st.add_argument("--field", help="field file (default: the built-in plume)")
     st.add_argument("--all-maxima", action="store_true", help="list the local maxima too")
-    st.add_argument("--json", action="store_true")
+    st.add_argument("--json", action="store_true", help=JSON_HELP)
     st.set_defaults(func=cmd_stats)
     pl = fsub.add_parser("plot", help="horizontal slices with source and local maxima")
-    pl.add_argument("--field")
-    pl.add_argument("--out", required=True)
-    pl.add_argument("--slices", type=int, default=4)
+    pl.add_argument("--field", help="field file (default: the built-in plume)")
+    pl.add_argument("--out", required=True, help="figure to write (.png, .pdf, .svg)")
+    pl.add_argument("--slices", type=int, default=4, help="depth slices drawn, 1..32 (default 4)")
     pl.set_defaults(func=cmd_plot)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mbmarl.cli.common import emit, log
+from mbmarl.cli.common import JSON_HELP, emit, log
 from mbmarl.reproduce.budget import check_budgets
 from mbmarl.support.errors import MbmarlError
 
@@ -59,5 +59,5 @@ def add_parsers(sub) -> None:
                    help="output folder (default results/<scale>, results/science-<scale>)")
     p.add_argument("--backend", default="local", help="local | ray")
     p.add_argument("--address", default=None, help="Ray cluster address (auto, host:port)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_reproduce)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
-from mbmarl.cli.common import console, emit, env_args, env_from_args, log, table
+from mbmarl.cli.common import JSON_HELP, console, emit, env_args, env_from_args, log, table
 from mbmarl.core.comm import MESSAGE_LOSS
 from mbmarl.support.errors import MbmarlError
 
@@ -268,7 +268,7 @@ def add_parsers(sub) -> None:
     bl.add_argument("--video", help="animate the first trial to this file (.gif; .mp4 with "
                     "the video extra): the agents, their trails and, for infotaxis, the first "
                     "agent's belief over the source")
-    bl.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    bl.add_argument("--json", action="store_true", help=JSON_HELP)
     bl.set_defaults(func=cmd_baseline)
 
     run = sub.add_parser("run", help="the main job: collect, offline, online, evaluate")
@@ -303,7 +303,7 @@ def add_parsers(sub) -> None:
             "--" + flag.replace("_", "-"), type=kinds.get(flag, int), default=None,
             help=f"{text} [{key}; default {'none' if default is None else default}]", **kw
         )
-    run.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    run.add_argument("--json", action="store_true", help=JSON_HELP)
     run.set_defaults(func=cmd_run)
 
     ev = sub.add_parser(
@@ -319,5 +319,5 @@ def add_parsers(sub) -> None:
                     "plume-family")
     ev.add_argument("--field", default=None, help="... on another field or field family")
     ev.add_argument("--split", default=None, help="... on a family's split (train, heldout)")
-    ev.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    ev.add_argument("--json", action="store_true", help=JSON_HELP)
     ev.set_defaults(func=cmd_evaluate)
