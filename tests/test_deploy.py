@@ -156,7 +156,7 @@ for t in range(1, 40):
             agent.receive(j, states[t, j])
     acts.append(int(agent.decide(states[t, 1])))
 print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
-                   if m.split(".")[0] in ("jax", "jaxlib", "onnx", "onnxruntime")),
+                   if m.split(".")[0] in ("jax", "jaxlib", "onnx", "onnxruntime", "gymnasium")),
                    "ours": sorted(m for m in sys.modules if m.split(".")[0] == "mbmarl")}}))
 """
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
@@ -165,10 +165,12 @@ print(json.dumps({{"acts": acts, "mods": sorted(m for m in sys.modules
     assert got["mods"] == []
     # the runtime stands on the ground floor: nothing of the package but the bundle reader,
     # the error type, the algorithms' names and the npz reader, which import the standard
-    # library and numpy only
-    assert got["ours"] == ["mbmarl", "mbmarl.deploy", "mbmarl.deploy.bundle_files",
-                           "mbmarl.deploy.runtime", "mbmarl.support", "mbmarl.support.errors",
-                           "mbmarl.support.names", "mbmarl.support.npz"]
+    # library and numpy only; and what `import mbmarl` runs, the Gymnasium ids' import hook
+    # (standard library alone: it imports gymnasium only once the user has)
+    assert got["ours"] == ["mbmarl", "mbmarl.adapters", "mbmarl.adapters.ids", "mbmarl.deploy",
+                           "mbmarl.deploy.bundle_files", "mbmarl.deploy.runtime",
+                           "mbmarl.support", "mbmarl.support.errors", "mbmarl.support.names",
+                           "mbmarl.support.npz"]
     from mbmarl.algos.registry import BCQ
     from mbmarl.deploy import runtime
 
