@@ -145,3 +145,15 @@ def test_a_video_path_is_checked_before_any_work(tmp_path, capsys, monkeypatch):
                         lambda name, *a: None if name == "moviepy" else real(name, *a))
     refused([*base, "--video", str(tmp_path / "x.mp4")], tmp_path, capsys,
             "needs moviepy", "mbmarl[video]")
+
+
+def test_a_family_of_fields_renders_the_episodes_own_field(small_family):
+    p = parallel_env("plume-family", field=str(small_family), agents=2, max_steps=20,
+                     render_mode="rgb_array")
+    seen = {}
+    for seed in range(8):  # each reset draws one of the family's 2 train fields
+        p.reset(seed=seed)
+        seen.setdefault(p._s.frames.field_index, p.render())
+    assert set(seen) == {0, 1}
+    a, b = seen[0], seen[1]
+    assert a.shape == b.shape and (a != b).any(axis=2).mean() > 0.05  # two plumes, not one
