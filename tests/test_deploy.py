@@ -414,3 +414,26 @@ def test_the_robot_loop_example_flies_a_bundle(bundle_dir, capsys):
     assert done.value.code == 0
     out = capsys.readouterr().out
     assert "step 0: highest reading" in out and "step 4:" in out
+
+
+def test_evaluate_video_replays_mbmarl_with_each_agents_behavior(run_folder, tmp_path, capsys,
+                                                                 monkeypatch):
+    from hostile import refused
+    from PIL import Image
+
+    from mbmarl.reporting import replay
+
+    root = run_folder[0]
+    refused(["evaluate", str(root), "--trials", "2", "--video", str(tmp_path / "v.gif"),
+             "--video-algorithm", "nope"], tmp_path, capsys, "no 'nope' to replay")
+    shown = {}
+    real = replay.replay_frames
+    monkeypatch.setattr(replay, "replay_frames",
+                        lambda *a, **kw: shown.update(views=a[4]) or real(*a, **kw))
+    out = tmp_path / "v.gif"
+    assert cli.main(["evaluate", str(root), "--trials", "2", "--video", str(out)]) == 0
+    behaviors = np.asarray(shown["views"])  # [steps, agents]: the behavior each agent flew
+    assert behaviors.shape == (60, AGENTS) and behaviors.dtype.kind in "iu"
+    assert behaviors.min() >= 0 and behaviors.max() < BEHAVIORS
+    with Image.open(out) as gif:
+        assert gif.n_frames >= 2

@@ -278,7 +278,7 @@ def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: fl
         )
         return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
 
-    return Controller(init, act)
+    return Controller(init, act, lambda cs: cs[0].behavior)  # a replay shows each one's pick
 
 
 ALGORITHMS = [

@@ -148,8 +148,23 @@ def cmd_evaluate(args) -> int:
     from mbmarl.pipeline import evaluate_run
 
     on = {k: getattr(args, k) for k in ("env", "field", "split")}
-    out = evaluate_run(args.run, args.trials, log, args.epsilon,
-                       on if any(v is not None for v in on.values()) else None)
+    on = on if any(v is not None for v in on.values()) else None
+    if args.video:  # before the evaluation's minutes
+        from mbmarl.pipeline.run import replayed
+        from mbmarl.reporting.replay import check_video_path
+
+        check_video_path(args.video)
+        replayed(args.run, args.video_algorithm)
+    out = evaluate_run(args.run, args.trials, log, args.epsilon, on)
+    if args.video:
+        from mbmarl.pipeline.run import record_trial
+        from mbmarl.reporting.replay import replay_frames, write_video
+
+        env, name, res = record_trial(args.run, args.video_algorithm, args.trials, on)
+        views = (res.metrics or {}).get("views")
+        write_video(replay_frames(env, res.trajectory, res.steps, res.success, views,
+                                  title=name), args.video)
+        log(f"wrote {args.video}")
 
     def line(v):
         steps = "-" if v["mean_steps"] is None else round(v["mean_steps"], 1)
@@ -319,5 +334,9 @@ def add_parsers(sub) -> None:
                     "plume-family")
     ev.add_argument("--field", default=None, help="... on another field or field family")
     ev.add_argument("--split", default=None, help="... on a family's split (train, heldout)")
+    ev.add_argument("--video", help="animate the first seed's first trial to this file (.gif; "
+                    ".mp4 with the video extra), each agent's behavior in the caption")
+    ev.add_argument("--video-algorithm", default=None,
+                    help="which of the run's algorithms --video shows (default: mbmarl)")
     ev.add_argument("--json", action="store_true", help=JSON_HELP)
     ev.set_defaults(func=cmd_evaluate)

@@ -277,6 +277,20 @@ def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | N
     return jax.device_get(res.metrics)
 
 
+def record_first_trial(env, controller, seed: int, trials: int):
+    """Seed ``seed``'s first evaluation trial of ``controller`` (the start :func:`evaluate`
+    gives it with ``trials``), recorded with the controller's views: an ``EpisodeResult``
+    without a leading axis, on the host."""
+    from mbmarl.core.rollout import VIEWS, rollout
+
+    factory, trees = controller
+    ctl = factory(jax.tree_util.tree_map(lambda x: x[0], trees))  # the first seed's
+    key = jax.random.split(loop.phase_key(seed, "evaluate"), trials)[0]
+    run = jax.jit(lambda k: rollout(env, env.default_params(), ctl, k, int(env.max_steps),
+                                    VIEWS))
+    return jax.device_get(run(key))
+
+
 def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
              log=print) -> dict:
     """The evaluation protocol, the same for every controller: ``trials`` episodes per seed,

@@ -166,17 +166,8 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     return summary
 
 
-def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
-                 on: dict | None = None) -> dict:
-    """Reload a run folder and evaluate its algorithms, with the default model-based searchers
-    the environment serves beside them; pooled counts over seeds. ``on`` evaluates them in
-    another world than the one they were trained in (``{"env", "field", "split"}``, the run's
-    agents and step limit; a field family's held-out split, say): it must have the run's
-    observation and action sizes."""
-    if trials < 1:
-        raise MbmarlError(f"--trials must be >= 1, got {trials}")
-    if epsilon is not None and not 0 <= epsilon <= 1:
-        raise MbmarlError(f"--epsilon must be in [0, 1], got {epsilon}")
+def _reloaded(path, trials: int, on: dict | None):
+    """``(folder, config, spec, env)`` of a run folder, in another world with ``on``."""
     folder = RunFolder(path)
     cfg, spec = folder.read_config()
     check_memory(trials_bytes(trials, cfg.seeds, cfg.agents), f"--trials {trials}")
@@ -192,11 +183,56 @@ def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
             raise MbmarlError(f"{spec.env} has observations of {env.obs_dim} and "
                               f"{env.num_actions} actions; the run was trained with "
                               f"{trained.obs_dim} and {trained.num_actions}")
+    return folder, cfg, spec, env
+
+
+def _evaluated(cfg, spec) -> list:
+    """The run's algorithms and the default model-based searchers its world serves beside."""
     algos = cfg.chosen()
     for a in registry.algorithms():
         beside = a.default and a.standalone
         if beside and a not in algos and not a.missing(spec.capabilities):
             algos.append(a)
+    return algos
+
+
+def replayed(path, algorithm: str | None) -> str:
+    """The algorithm of the run a replay shows (``None``: MBMARL where the run trained it),
+    or one line naming the ones it has: checked before any work."""
+    cfg, spec = RunFolder(path).read_config()
+    names = [a.name for a in _evaluated(cfg, spec)]
+    name = algorithm or (registry.MBMARL if registry.MBMARL in names else names[0])
+    if name not in names:
+        raise MbmarlError(f"{path}: no {name!r} to replay (the run has {', '.join(names)})")
+    return name
+
+
+def record_trial(path, algorithm: str | None, trials: int, on: dict | None = None):
+    """The first evaluation trial of one of the run's algorithms (its first seed; the start
+    ``evaluate --trials trials`` gives it), recorded with what its controller shows after
+    each step (MBMARL: every agent's behavior): ``(env, algorithm, result)``."""
+    from mbmarl.settings.limits import rows_bytes
+
+    name = replayed(path, algorithm)
+    folder, cfg, spec, env = _reloaded(path, trials, on)
+    check_memory(rows_bytes(1, env.max_steps, env.num_agents, env.obs_dim), "the replay")
+    controller = phases.load_controllers(folder, cfg, env, [registry.get(name)])[name]
+    return env, name, phases.record_first_trial(env, controller, cfg.seed_list[0], trials)
+
+
+def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
+                 on: dict | None = None) -> dict:
+    """Reload a run folder and evaluate its algorithms, with the default model-based searchers
+    the environment serves beside them; pooled counts over seeds. ``on`` evaluates them in
+    another world than the one they were trained in (``{"env", "field", "split"}``, the run's
+    agents and step limit; a field family's held-out split, say): it must have the run's
+    observation and action sizes."""
+    if trials < 1:
+        raise MbmarlError(f"--trials must be >= 1, got {trials}")
+    if epsilon is not None and not 0 <= epsilon <= 1:
+        raise MbmarlError(f"--epsilon must be in [0, 1], got {epsilon}")
+    folder, cfg, spec, env = _reloaded(path, trials, on)
+    algos = _evaluated(cfg, spec)
     controllers = phases.load_controllers(folder, cfg, env, algos)
     eps = cfg.eval_epsilon if epsilon is None else epsilon
     evaluation = phases.evaluate(env, controllers, cfg.seed_list, trials, eps, log)

@@ -65,14 +65,18 @@ def _caption(img: np.ndarray, text: str) -> np.ndarray:
 def replay_frames(env, trajectory, steps, success, views=None, cells=None, size: int = 320,
                   title: str = "") -> list[np.ndarray]:
     """Frames of one episode: ``trajectory [T + 1, n, obs_dim]`` (the observations from the
-    reset on), each agent's ``steps [n]`` and ``success [n]``; ``views [T, C]`` over ``cells``
-    drawn beside it."""
+    reset on), each agent's ``steps [n]`` and ``success [n]``. ``views``, what the controller
+    showed after each step: a belief ``[T, C]`` over ``cells`` (drawn beside the map), or each
+    agent's behavior ``[T, n]`` (integers: in the caption)."""
     traj = np.asarray(trajectory)
     steps, success = np.asarray(steps).reshape(-1), np.asarray(success).reshape(-1)
     last = int(min(len(traj) - 1, steps.max()))
     stride = max(1, -(-(last + 1) // MAX_FRAMES))
     fr = Frames(env, size)
     fr.start(traj[0, :, :-1])
+    behaviors = None
+    if views is not None and np.asarray(views).dtype.kind in "iu":
+        behaviors, views = np.asarray(views), None
     counts = None if views is None else grid_counts(cells)
     out = []
     for t in range(0, last + 1):
@@ -85,7 +89,10 @@ def replay_frames(env, trajectory, steps, success, views=None, cells=None, size:
             panel = belief_panel(np.asarray(views)[max(t - 1, 0)], counts, fr.shape)
             img = np.concatenate([img, np.full((img.shape[0], 4, 3), 255, np.uint8), panel], 1)
         who = ", ".join(f"agent {i}" for i in np.flatnonzero(found))
-        text = f"{title}  step {t}/{last}" + (f"  found by {who}" if who else "")
+        text = f"{title}  step {t}/{last}"
+        if behaviors is not None:
+            text += "  behaviors " + " ".join(map(str, behaviors[max(t - 1, 0)]))
+        text += f"  found by {who}" if who else ""
         out.append(_caption(img, text.strip()))
     return out
 
