@@ -185,11 +185,14 @@ def add_export_parser(esub) -> None:
 
 
 def add_bench_parser(bsub) -> None:
+    from mbmarl.deploy.embedded import EMBEDDED_TEST as paper
+
     p = bsub.add_parser("deploy", help="the paper's embedded test on an exported bundle")
-    _bundle_args(p, missions=500)
-    p.set_defaults(switch_interval=2)
-    p.add_argument("--comm-loss", type=float, default=0.8,
-                   help="message loss p (default 0.8, the paper's embedded test)")
+    _bundle_args(p, missions=paper["missions"])
+    p.set_defaults(switch_interval=paper["switch_interval"])
+    p.add_argument("--comm-loss", type=float, default=paper["comm_loss"],
+                   help=f"message loss p (default {paper['comm_loss']}, the paper's embedded "
+                        "test)")
     p.add_argument("--timing-missions", type=int, default=10,
                    help="missions flown one at a time for the per-decision timing")
     p.set_defaults(func=cmd_bench_deploy)

@@ -27,11 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.core import loop
+from mbmarl.deploy.embedded import EMBEDDED_TEST as PAPER
 from mbmarl.deploy.runtime import NumpyModels
 from mbmarl.deploy.simulate import Missions, OrtModels, bundle_env, fly, summary
-
-PAPER = {"missions": 500, "agents": 6, "comm_loss": 0.8, "switch_interval": 2,
-         "seconds_per_mission": 78.7, "device": "NVIDIA Jetson TX2"}
 
 
 class JaxModels:
@@ -79,7 +77,8 @@ def _compiled_eval(bundle, env, missions, comm_loss, seed, interval):
     return summary(m), seconds
 
 
-def bench_deploy(bundle, missions=500, comm_loss=0.8, switch_interval=2, seed=0,
+def bench_deploy(bundle, missions=PAPER["missions"], comm_loss=PAPER["comm_loss"],
+                 switch_interval=PAPER["switch_interval"], seed=0,
                  timing_missions=10, field=None, log=print) -> dict:
     env = bundle_env(bundle, field)
     backends = {"numpy": NumpyModels, "onnxruntime": OrtModels, "jax": JaxModels}

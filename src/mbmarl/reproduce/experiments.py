@@ -23,6 +23,7 @@ Where the paper is ambiguous:
 from __future__ import annotations
 
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
+from mbmarl.deploy.embedded import EMBEDDED_TEST
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import Scale, config
 
@@ -84,8 +85,11 @@ def fig10(scale, seeds):
 
 
 def embedded(scale, seeds):
-    cfg = config(scale, agents=6, p=0.8, interval=2, algorithms=[MBMARL])
-    extra = {"missions": scale.embedded_missions, "comm_loss": 0.8, "switch_interval": 2,
+    test = EMBEDDED_TEST
+    cfg = config(scale, agents=test["agents"], p=test["comm_loss"],
+                 interval=test["switch_interval"], algorithms=[MBMARL])
+    extra = {"missions": scale.embedded_missions, "comm_loss": test["comm_loss"],
+             "switch_interval": test["switch_interval"],
              "timing_missions": scale.timing_missions, "action_states": scale.action_states}
     return {"n=6": [Cell("embedded", cfg, seeds[0], extra)]}  # a timing: one seed is enough
 
