@@ -315,3 +315,12 @@ def test_segment_divides_the_episode_in_whole_blocks():
 
     assert segment(1000) == 50 and segment(30) == 30 and segment(97) == 1
     assert segment(1000, block=10) == 50 and segment(25, block=10) == 30  # 3 whole blocks
+
+
+@pytest.mark.parametrize("p", [-0.1, 1.5, float("nan"), float("inf"), True, "0.5"])
+def test_one_check_refuses_every_loss_that_is_no_probability(p):
+    from mbmarl.core.comm import check_loss
+
+    with pytest.raises(MbmarlError, match=r"comm loss must be in \[0, 1\]"):
+        check_loss(p)
+    assert check_loss(0) == 0.0 and check_loss(1) == 1.0

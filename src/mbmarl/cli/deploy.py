@@ -133,8 +133,9 @@ def cmd_bench_deploy(args) -> int:
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
     _positive("timing-missions", args.timing_missions)
-    if not 0.0 <= args.comm_loss <= 1.0:
-        raise MbmarlError(f"--comm-loss must be in [0, 1], got {args.comm_loss}")
+    from mbmarl.core.comm import check_loss
+
+    check_loss(args.comm_loss, "--comm-loss")
     bundle = load_bundle(args.bundle)
     check_missions(bundle, args.missions, bundle_spec(bundle).max_steps)  # before any work
     out = bench_deploy(bundle, args.missions, args.comm_loss, args.switch_interval, args.seed,

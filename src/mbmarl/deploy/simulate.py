@@ -28,7 +28,7 @@ import numpy as np
 from mbmarl.algos.registry import BCQ
 from mbmarl.algos.selector import pick_keys
 from mbmarl.core import loop
-from mbmarl.core.comm import arrivals
+from mbmarl.core.comm import arrivals, check_loss
 from mbmarl.deploy.runtime import Agent, Bundle, BundleError, NumpyModels
 from mbmarl.support.errors import MbmarlError
 
@@ -203,8 +203,7 @@ class Missions:
 def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, backend="numpy",
         switch_interval=None, epsilon: float = 0.0, record: bool = False) -> Missions:
     """``missions`` missions at once; every agent a runtime :class:`Agent`."""
-    if not 0.0 <= comm_loss <= 1.0:
-        raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
+    check_loss(comm_loss)
     check_missions(bundle, missions, int(env.max_steps))
     loop.phase_key(seed, "evaluate")  # a seed it cannot use, before any work
     n, horizon = env.num_agents, int(env.max_steps)

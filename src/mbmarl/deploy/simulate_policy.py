@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.core.comm import check_loss
 from mbmarl.deploy.memory_runtime import check_step
 from mbmarl.deploy.runtime import BundleError, check_actions
 from mbmarl.deploy.simulate import (
@@ -151,8 +152,7 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     greedy, a simulated mission is the compiled controller's episode at any p."""
     from mbmarl.deploy.belief_runtime import BeliefEncoder
 
-    if not 0.0 <= comm_loss <= 1.0:
-        raise MbmarlError(f"comm loss must be in [0, 1], got {comm_loss}")
+    check_loss(comm_loss)
     missions = _count(missions)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
     belief = pb.belief

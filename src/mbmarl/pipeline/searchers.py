@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 
 from mbmarl.algos import registry
-from mbmarl.core.comm import MESSAGE_LOSS
+from mbmarl.core.comm import MESSAGE_LOSS, check_loss
 from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import VIEWS
 from mbmarl.settings import config as C
@@ -65,8 +65,7 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
             f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
         )
     section = searcher_section(algo, overrides)
-    if not 0 <= comm_loss <= 1:
-        raise MbmarlError(f"--comm-loss must be in [0, 1], got {comm_loss}")
+    check_loss(comm_loss, "--comm-loss")
     inputs = RunInputs(comm_loss=comm_loss if "comm" in algo.needs else None)
     need = trials_bytes(trials, 1, env.num_agents, env.obs_dim)
     if algo.memory is not None:
