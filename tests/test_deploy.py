@@ -425,13 +425,17 @@ def test_evaluate_video_replays_mbmarl_with_each_agents_behavior(run_folder, tmp
 
     root = run_folder[0]
     refused(["evaluate", str(root), "--trials", "2", "--video", str(tmp_path / "v.gif"),
-             "--video-algorithm", "nope"], tmp_path, capsys, "no 'nope' to replay")
+             "--show", "nope"], tmp_path, capsys, "no 'nope' to replay")
+    refused(["evaluate", str(root), "--trials", "2", "--plot", str(tmp_path / "v.txt")],
+            tmp_path, capsys, "figure must be .png")
     shown = {}
     real = replay.replay_frames
     monkeypatch.setattr(replay, "replay_frames",
                         lambda *a, **kw: shown.update(views=a[4]) or real(*a, **kw))
-    out = tmp_path / "v.gif"
-    assert cli.main(["evaluate", str(root), "--trials", "2", "--video", str(out)]) == 0
+    out, still = tmp_path / "v.gif", tmp_path / "paths.png"
+    assert cli.main(["evaluate", str(root), "--trials", "2", "--video", str(out),
+                     "--plot", str(still)]) == 0
+    assert still.stat().st_size > 0  # every trial of the first seed over the field
     behaviors = np.asarray(shown["views"])  # [steps, agents]: the behavior each agent flew
     assert behaviors.shape == (60, AGENTS) and behaviors.dtype.kind in "iu"
     assert behaviors.min() >= 0 and behaviors.max() < BEHAVIORS

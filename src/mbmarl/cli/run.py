@@ -149,23 +149,20 @@ def cmd_evaluate(args) -> int:
 
     on = {k: getattr(args, k) for k in ("env", "field", "split")}
     on = on if any(v is not None for v in on.values()) else None
-    if args.video:  # before the evaluation's minutes
+    shown = args.video or args.plot
+    if shown:  # checked before the evaluation's minutes
         from mbmarl.pipeline.run import replayed
+        from mbmarl.reporting.plots import check_figure_out
         from mbmarl.reporting.replay import check_video_path
 
-        check_video_path(args.video)
-        replayed(args.run, args.video_algorithm)
+        if args.video:
+            check_video_path(args.video)
+        if args.plot:
+            check_figure_out(args.plot)
+        replayed(args.run, args.show)
     out = evaluate_run(args.run, args.trials, log, args.epsilon, on)
-    if args.video:
-        from mbmarl.pipeline.run import record_trial
-        from mbmarl.reporting.replay import replay_frames, write_video
-
-        env, name, res = record_trial(args.run, args.video_algorithm, args.trials, on)
-        views = (res.metrics or {}).get("views")
-        write_video(replay_frames(env, res.trajectory, res.steps, res.success, views,
-                                  title=name), args.video)
-        log(f"wrote {args.video}")
-
+    if shown:
+        show_evaluation(args, on)
     def line(v):
         steps = "-" if v["mean_steps"] is None else round(v["mean_steps"], 1)
         return (f"{v['successes']}/{v['trials']} found (per agent "
@@ -182,6 +179,39 @@ def cmd_evaluate(args) -> int:
 
     emit(args, out, lambda s: table(f"evaluation of {args.run}", rows(s)))
     return 0
+
+
+def show_evaluation(args, on) -> None:
+    """``--video`` (the first seed's first trial) and ``--plot`` (every trial of the first seed
+    over the field) of one of the run's algorithms, recorded apart from the evaluation."""
+    import numpy as np
+
+    from mbmarl.pipeline.run import record_trials
+
+    env, name, res = record_trials(args.run, args.show, args.trials, on)
+    if args.video:
+        from mbmarl.reporting.replay import replay_frames, write_video
+
+        views = (res.metrics or {}).get("views")
+        write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0],
+                                  None if views is None else views[0], title=name), args.video)
+        log(f"wrote {args.video}")
+    if args.plot:
+        from mbmarl.reporting.plots import plot_trajectories
+
+        fld = env.fields[0] if hasattr(env, "fields") else getattr(env, "field", None)
+        if fld is None:
+            from mbmarl.support.errors import MbmarlError
+
+            raise MbmarlError(f"--plot draws plume fields; {env.name} has none (use --video)")
+        traj = np.asarray(res.trajectory)[..., :3] + fld.lower  # [trials, T + 1, n, 3]
+        paths = [(traj[t, : int(res.steps[t, i]) + 1, i], bool(res.success[t, i]))
+                 for t in range(traj.shape[0]) for i in range(traj.shape[2])]
+        found = int(np.asarray(res.success).any(1).sum())
+        plot_trajectories(fld, paths, args.plot,
+                          title=f"{name}: the source found in {found}/{traj.shape[0]} trials "
+                                f"(the first seed, every agent's path)")
+        log(f"wrote {args.plot}")
 
 
 def baseline(args):
@@ -336,7 +366,10 @@ def add_parsers(sub) -> None:
     ev.add_argument("--split", default=None, help="... on a family's split (train, heldout)")
     ev.add_argument("--video", help="animate the first seed's first trial to this file (.gif; "
                     ".mp4 with the video extra), each agent's behavior in the caption")
-    ev.add_argument("--video-algorithm", default=None,
-                    help="which of the run's algorithms --video shows (default: mbmarl)")
+    ev.add_argument("--plot", help="draw every trial of the first seed over the field to this "
+                    "figure (.png, .pdf, .svg): where the agents went, who found the source")
+    ev.add_argument("--show", default=None,
+                    help="which of the run's algorithms --video and --plot show (default: "
+                         "mbmarl)")
     ev.add_argument("--json", action="store_true", help=JSON_HELP)
     ev.set_defaults(func=cmd_evaluate)

@@ -277,18 +277,17 @@ def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | N
     return jax.device_get(res.metrics)
 
 
-def record_first_trial(env, controller, seed: int, trials: int):
-    """Seed ``seed``'s first evaluation trial of ``controller`` (the start :func:`evaluate`
-    gives it with ``trials``), recorded with the controller's views: an ``EpisodeResult``
-    without a leading axis, on the host."""
-    from mbmarl.core.rollout import VIEWS, rollout
+def record_trials(env, controller, seed: int, trials: int):
+    """Seed ``seed``'s ``trials`` evaluation trials of ``controller`` (the starts
+    :func:`evaluate` gives them), recorded with the controller's views: an ``EpisodeResult``
+    with a leading trials axis, on the host."""
+    from mbmarl.core.rollout import VIEWS, run_trials
 
     factory, trees = controller
     ctl = factory(jax.tree_util.tree_map(lambda x: x[0], trees))  # the first seed's
-    key = jax.random.split(loop.phase_key(seed, "evaluate"), trials)[0]
-    run = jax.jit(lambda k: rollout(env, env.default_params(), ctl, k, int(env.max_steps),
-                                    VIEWS))
-    return jax.device_get(run(key))
+    res = run_trials(env, env.default_params(), ctl, loop.phase_key(seed, "evaluate"), trials,
+                     int(env.max_steps), VIEWS, bool(getattr(factory, "sequential", False)))
+    return jax.device_get(res)
 
 
 def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,

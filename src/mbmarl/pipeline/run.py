@@ -207,17 +207,18 @@ def replayed(path, algorithm: str | None) -> str:
     return name
 
 
-def record_trial(path, algorithm: str | None, trials: int, on: dict | None = None):
-    """The first evaluation trial of one of the run's algorithms (its first seed; the start
-    ``evaluate --trials trials`` gives it), recorded with what its controller shows after
-    each step (MBMARL: every agent's behavior): ``(env, algorithm, result)``."""
+def record_trials(path, algorithm: str | None, trials: int, on: dict | None = None):
+    """One of the run's algorithms on its first seed's ``trials`` evaluation trials (the
+    starts ``evaluate --trials trials`` gives them), recorded with what its controller shows
+    after each step (MBMARL: every agent's behavior): ``(env, algorithm, result)``."""
     from mbmarl.settings.limits import rows_bytes
 
     name = replayed(path, algorithm)
     folder, cfg, spec, env = _reloaded(path, trials, on)
-    check_memory(rows_bytes(1, env.max_steps, env.num_agents, env.obs_dim), "the replay")
+    check_memory(rows_bytes(trials, env.max_steps, env.num_agents, env.obs_dim),
+                 f"recording --trials {trials}")
     controller = phases.load_controllers(folder, cfg, env, [registry.get(name)])[name]
-    return env, name, phases.record_first_trial(env, controller, cfg.seed_list[0], trials)
+    return env, name, phases.record_trials(env, controller, cfg.seed_list[0], trials)
 
 
 def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
