@@ -264,3 +264,22 @@ def test_train_online_resumed_after_a_kill_writes_each_episode_once(every, where
         # one SPS per chunk that was timed: the episodes of the checkpoint filled in have none
         timed = [0, 1, 2, 4, 5] if where == "checkpoint" else [0, 1, 2, 3, 4, 5]
         assert [s for s, _ in ev["charts/SPS"]] == timed
+
+
+def test_the_offline_phase_curves_are_written_once_per_epoch(tmp_path):
+    import numpy as np
+
+    history = [{"epoch": e, "q_loss": 1.0 / e, "g_loss": np.float32(2.0 / e), "note": "x"}
+               for e in (1, 2, 3)]
+    sink = TensorBoardSink(tmp_path, [3, 4], agents=2, max_steps=15)
+    sink.write_offline([history[:2], history])
+    sink.close()
+    again = TensorBoardSink(tmp_path, [3, 4], agents=2, max_steps=15, resume=True)
+    again.write_offline([history, history])  # a resume: only seed 3's epoch 3 is new
+    again.close()
+    for seed in (3, 4):
+        ev = read_events(tmp_path / "offline" / f"seed{seed}")
+        assert set(ev) == {"offline/q_loss", "offline/g_loss"}
+        assert [s for s, _ in sorted(ev["offline/q_loss"])] == [1, 2, 3]
+        np.testing.assert_allclose([v for _, v in sorted(ev["offline/g_loss"])], [2, 1, 2 / 3],
+                                   rtol=1e-6)

@@ -136,6 +136,8 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     if any("behaviors" in a.needs for a in algos):
         datasets = phases.collect_phase(env, cfg, folder, log)
         behavior_sets = phases.offline_phase(datasets, env, cfg, folder, log)
+        if sink is not None:
+            sink.write_offline([bs.info.get("training", []) for bs in behavior_sets])
 
     online = phases.online_phase(algos, env, cfg, behavior_sets, folder, log, sink)
 

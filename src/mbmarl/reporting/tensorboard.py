@@ -43,6 +43,7 @@ from mbmarl.artifacts.folders import check_writable, safe_name
 from mbmarl.core.metrics import METRIC_KEYS
 from mbmarl.support.errors import MbmarlError
 
+OFFLINE = "offline"  # the run directory of the offline phase's curves, beside the algorithms'
 TAGS = {"avg_reward": "charts/reward_per_agent_step", "episode_length": "charts/episode_length",
         "success_any": "charts/success_any"}  # fmt: skip
 LOSSES = ("td_loss", "q_values", "policy_loss", "value_loss", "entropy", "critic_loss",
@@ -144,6 +145,24 @@ class TensorBoardSink:
                     add(name, out[key][i, c], first + c)
             if sps is not None:
                 add("charts/SPS", sps, first + episodes - 1)
+            writer.flush()
+
+    def write_offline(self, histories) -> None:
+        """The offline phase's training curves, one history per seed (the behavior set's
+        ``info["training"]``: ``[{"epoch": e, metric: value, ...}, ...]``), as
+        ``offline/<metric>`` at step ``epoch`` under ``offline/seed<s>``; on a resume only
+        the epochs the event files lack."""
+        for seed, history in zip(self.seeds, histories, strict=True):
+            writer, written = self._writer(OFFLINE, seed)
+            for row in history:
+                step = int(row["epoch"])
+                for key, value in row.items():
+                    tag, v = f"offline/{key}", np.asarray(value)
+                    number = v.ndim == 0 and v.dtype.kind in "iuf"
+                    if (key != "epoch" and number and step > written.get(tag, -1)
+                            and np.isfinite(v)):
+                        writer.add_scalar(tag, float(v), step)
+                        written[tag] = step
             writer.flush()
 
     def close(self) -> None:
