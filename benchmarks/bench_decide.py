@@ -49,6 +49,7 @@ def memory_rows(env, calls: int) -> list[dict]:
 
     from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, feature_dim
     from mbmarl.algos.recurrent import RecurrentConfig, init_net
+    from mbmarl.algos.registry import BELIEF_INPUT, RECURRENT
     from mbmarl.deploy.belief_runtime import BeliefAgent
     from mbmarl.deploy.memory_runtime import MemoryAgent
 
@@ -61,9 +62,9 @@ def memory_rows(env, calls: int) -> list[dict]:
     rec = np_tree(init_net(jax.random.PRNGKey(0), env.obs_dim, a, hid))
     bel = np_tree(init_net(jax.random.PRNGKey(1), feature_dim(consts), a, hid))
     rows = []
-    for name, make, senders in (("recurrent", lambda: MemoryAgent(rec), 0),
-                                ("belief-input, alone", lambda: BeliefAgent(consts, bel), 0),
-                                (f"belief-input, {n - 1} readings arriving",
+    for name, make, senders in ((RECURRENT, lambda: MemoryAgent(rec), 0),
+                                (f"{BELIEF_INPUT}, alone", lambda: BeliefAgent(consts, bel), 0),
+                                (f"{BELIEF_INPUT}, {n - 1} readings arriving",
                                  lambda: BeliefAgent(consts, bel), n - 1)):
         agent = make()
         agent.start(states[0])

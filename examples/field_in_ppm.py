@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.fields import Field, default_field, save_field
 from mbmarl.pipeline.searchers import run_searcher
@@ -38,7 +39,7 @@ def survey_csv(folder: Path) -> Path:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--field", help="your CSV/NPZ/NetCDF field (default: a generated survey)")
-    ap.add_argument("--searcher", default="infotaxis", choices=["infotaxis", "gradient"])
+    ap.add_argument("--searcher", default=INFOTAXIS, choices=[INFOTAXIS, GRADIENT])
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--max-steps", type=int, default=1000)
@@ -47,9 +48,9 @@ def main(argv=None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         path = args.field or str(survey_csv(Path(tmp)))
         env = make_env(env_spec("plume", path, args.agents, args.max_steps))
-        overrides = [f"threshold={args.threshold}"] if args.threshold else []
-        if args.searcher != "infotaxis":
-            overrides = []
+        # a threshold is infotaxis's knob (gradient ascent reads no units)
+        given = args.threshold and args.searcher == INFOTAXIS
+        overrides = [f"threshold={args.threshold}"] if given else []
         summary, _, _ = run_searcher(args.searcher, env, seed=0, trials=args.trials,
                                      overrides=overrides)
     print(f"{args.searcher} on {Path(path).name}: found by some agent in "

@@ -52,7 +52,7 @@ from mbmarl.algos import recurrent, registry
 from mbmarl.algos.infotaxis import (
     InfotaxisConfig,
     cell_axes,
-    cells_along,
+    cell_count,
     fresh_records,
     normalize,
 )
@@ -100,10 +100,6 @@ def box_extent(env) -> np.ndarray:
     return np.asarray(fld.extent, np.float64)
 
 
-def belief_cells(ext, spacing: float) -> int:
-    return math.prod(cells_along(e, spacing) for e in ext)
-
-
 def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     """Everything the encoder computes with, as numpy arrays: what a bundle carries, so the
     robot's numpy encoder (:mod:`mbmarl.deploy.belief_runtime`) and this one read the same."""
@@ -111,12 +107,12 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     cfg.validate()
     ext, step = box_extent(env), float(env.step_size)
     # sizes counted in Python ints before any array is built (an int64 product can wrap)
-    k, c = int(cfg.hypotheses), belief_cells(ext, cfg.belief_spacing)
+    k, c = int(cfg.hypotheses), cell_count(ext, cfg.belief_spacing)
     if k * c > MAX_BELIEF:
         raise MbmarlError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
                           f"cells at spacing {cfg.belief_spacing:g} is too large (limit "
                           f"{MAX_BELIEF:,}); raise belief_spacing or lower hypotheses")
-    places = math.prod(cells_along(e, step) for e in ext)
+    places = cell_count(ext, step)
     if places > MAX_LATTICE:
         raise MbmarlError(f"{registry.BELIEF_INPUT}: {places:,} places of "
                           f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
@@ -215,8 +211,8 @@ def memory_bytes(env, cfg: BeliefInputConfig | None, trials: int) -> float:
     """Evaluation vmapped over trials: each agent's belief and its marks of places."""
     cfg = cfg or BeliefInputConfig()
     ext = box_extent(env)
-    cells = belief_cells(ext, cfg.belief_spacing)
-    places = math.prod(cells_along(e, float(env.step_size)) for e in ext)
+    cells = cell_count(ext, cfg.belief_spacing)
+    places = cell_count(ext, float(env.step_size))
     return float(trials) * env.num_agents * (3 * 4.0 * cfg.hypotheses * cells + places)
 
 

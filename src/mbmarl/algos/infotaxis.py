@@ -95,6 +95,12 @@ def cells_along(e, spacing: float) -> int:
     return int(round(min(float(e) / spacing, 1e15))) + 1 if e > 0 else 1
 
 
+def cell_count(extent, spacing: float) -> int:
+    """Cells of a grid of ``spacing`` over a box of ``extent``, counted in Python integers
+    without building its axes (an int64 product can wrap round)."""
+    return math.prod(cells_along(e, spacing) for e in extent)
+
+
 def cell_axes(extent, spacing: float) -> list[np.ndarray]:
     return [np.linspace(0.0, e, cells_along(e, spacing)) if e > 0 else np.zeros(1)
             for e in extent]
@@ -108,8 +114,7 @@ def belief_size(fld, cfg: InfotaxisConfig) -> tuple[int, int]:
     """``(hypotheses, cells)`` of one agent's belief, counted without building its axes and
     in Python integers (a tiny spacing on a wide box would allocate axes of billions of
     cells, and their product wraps round in int64)."""
-    s = _spacing(fld, cfg)
-    return cfg.count(), math.prod(cells_along(e, s) for e in fld.extent)
+    return cfg.count(), cell_count(fld.extent, _spacing(fld, cfg))
 
 
 def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:

@@ -190,12 +190,7 @@ def show_evaluation(args, on) -> None:
 
     env, name, res = record_trials(args.run, args.show, args.trials, on)
     if args.video:
-        from mbmarl.reporting.replay import replay_frames, write_video
-
-        views = (res.metrics or {}).get("views")
-        write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0],
-                                  None if views is None else views[0], title=name), args.video)
-        log(f"wrote {args.video}")
+        write_replay(args.video, env, res, name)
     if args.plot:
         from mbmarl.reporting.plots import plot_trajectories
 
@@ -237,23 +232,15 @@ def baseline(args):
     return summary, env, res, section
 
 
-def write_replay(args, env, res, section) -> None:
-    """The first trial of a recorded result as ``args.video``."""
-    import jax
-    import numpy as np
-
+def write_replay(path, env, res, title: str, cells=None) -> None:
+    """The first trial of a recorded result (a leading trials axis, on the host) as the video
+    ``path``, with what its controller showed (``cells``: the belief's, for infotaxis)."""
     from mbmarl.reporting.replay import replay_frames, write_video
 
-    res = jax.device_get(res)
     views = (res.metrics or {}).get("views")
-    cells = None
-    if views is not None:  # infotaxis: its belief's cells
-        from mbmarl.algos.infotaxis import build_model
-
-        cells, views = np.asarray(build_model(env, section).cells), views[0]
-    write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0], views,
-                              cells, title=args.searcher), args.video)
-    log(f"wrote {args.video}")
+    write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0],
+                              None if views is None else views[0], cells, title=title), path)
+    log(f"wrote {path}")
 
 
 def cmd_baseline(args) -> int:
@@ -275,7 +262,14 @@ def cmd_baseline(args) -> int:
         )
         log(f"wrote {args.plot}")
     if getattr(args, "video", None):
-        write_replay(args, env, res, section)
+        import jax
+
+        cells = None
+        if args.searcher == registry.INFOTAXIS:  # its view is a belief over these cells
+            from mbmarl.algos.infotaxis import build_model
+
+            cells = np.asarray(build_model(env, section).cells)
+        write_replay(args.video, env, jax.device_get(res), args.searcher, cells)
     emit(args, summary, lambda s: table(f"{args.searcher} searcher",  # per trial: --json only
                                         [(k, v) for k, v in s.items() if not isinstance(v, list)]))
     return 0

@@ -198,10 +198,12 @@ def _evaluated(cfg, spec) -> list:
     return algos
 
 
-def replayed(path, algorithm: str | None) -> str:
+def replayed(path, algorithm: str | None, cfg=None, spec=None) -> str:
     """The algorithm of the run a replay shows (``None``: MBMARL where the run trained it),
-    or one line naming the ones it has: checked before any work."""
-    cfg, spec = RunFolder(path).read_config()
+    or one line naming the ones it has: checked before any work (``cfg``, ``spec``: the run's,
+    when already read)."""
+    if cfg is None:
+        cfg, spec = RunFolder(path).read_config()
     names = [a.name for a in _evaluated(cfg, spec)]
     name = algorithm or (registry.MBMARL if registry.MBMARL in names else names[0])
     if name not in names:
@@ -215,8 +217,8 @@ def record_trials(path, algorithm: str | None, trials: int, on: dict | None = No
     after each step (MBMARL: every agent's behavior): ``(env, algorithm, result)``."""
     from mbmarl.settings.limits import rows_bytes
 
-    name = replayed(path, algorithm)
     folder, cfg, spec, env = _reloaded(path, trials, on)
+    name = replayed(path, algorithm, cfg, spec)
     check_memory(rows_bytes(trials, env.max_steps, env.num_agents, env.obs_dim),
                  f"recording --trials {trials}")
     controller = phases.load_controllers(folder, cfg, env, [registry.get(name)])[name]

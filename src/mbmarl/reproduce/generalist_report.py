@@ -150,7 +150,7 @@ def hypotheses(table: dict) -> list[dict]:
                             **pair_by_seed(succ(c), succ(INFOTAXIS), f"{c} vs infotaxis, "
                                            "per-agent success (H: not lower)")})
                 out.append({"id": "steps-vs-infotaxis", "protocol": proto, "controller": c,
-                            **pair_by_seed(steps(INFOTAXIS), steps(c), f"infotaxis's steps vs "
+                            **pair_by_seed(steps(INFOTAXIS), steps(c), f"{INFOTAXIS}'s steps vs "
                                     f"{c}'s, failures at the limit (H: {c} lower)")})
         return out
 
