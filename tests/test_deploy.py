@@ -226,6 +226,37 @@ def test_the_simulated_link_draws_what_the_compiled_controller_draws(run_folder)
     assert links[..., np.eye(AGENTS, dtype=bool)].all()  # an agent always has its own state
 
 
+def test_a_recorded_flight_is_the_compiled_replay(bundle_dir, run_folder):
+    """``record``: the first mission as the compiled controller's replay shows it, step by
+    step (the observations, each agent's behavior, the messages that arrived)."""
+    from mbmarl.core.rollout import VIEWS
+
+    _, env, bs, sel = run_folder
+    p = 0.5
+    ctl = mbmarl_controller(sel, bs.arrays(), SelectorConfig(switch_interval=INTERVAL), p)
+    r = jax.device_get(run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"),
+                                  2, env.max_steps, VIEWS))
+    m = fly(load_bundle(bundle_dir), env, 2, p, seed=0, record=True)
+    t = m.replay["trajectory"].shape[0] - 1  # the flight stops when every agent is done
+    np.testing.assert_allclose(m.replay["trajectory"], r.trajectory[0][: t + 1], atol=1e-5)
+    for k in ("behavior", "received"):
+        np.testing.assert_array_equal(m.replay["views"][k], r.metrics["views"][k][0][:t])
+    assert not m.replay["views"]["received"].all()  # p 0.5: some messages were lost
+
+
+def test_cli_simulate_video(bundle_dir, tmp_path, capsys):
+    from hostile import refused
+    from PIL import Image
+
+    refused(["deploy", "simulate", str(bundle_dir), "--missions", "2", "--video",
+             str(tmp_path / "v.avi")], tmp_path, capsys, "a video must end in")
+    out = tmp_path / "v.gif"
+    assert cli.main(["deploy", "simulate", str(bundle_dir), "--missions", "2",
+                     "--video", str(out)]) == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames >= 2
+
+
 def test_lost_messages_keep_the_last_state(bundle_dir):
     bundle = Bundle.load(bundle_dir)
     agent = Agent(bundle, 0)
@@ -436,8 +467,11 @@ def test_evaluate_video_replays_mbmarl_with_each_agents_behavior(run_folder, tmp
     assert cli.main(["evaluate", str(root), "--trials", "2", "--video", str(out),
                      "--plot", str(still)]) == 0
     assert still.stat().st_size > 0  # every trial of the first seed over the field
-    behaviors = np.asarray(shown["views"])  # [steps, agents]: the behavior each agent flew
+    behaviors = np.asarray(shown["views"]["behavior"])  # [steps, agents]: each one's behavior
     assert behaviors.shape == (60, AGENTS) and behaviors.dtype.kind in "iu"
     assert behaviors.min() >= 0 and behaviors.max() < BEHAVIORS
+    link = np.asarray(shown["views"]["received"])  # [steps, receiver, sender]: the link
+    assert link.shape == (60, AGENTS, AGENTS) and link.dtype == bool
+    assert link[:, np.arange(AGENTS), np.arange(AGENTS)].all()  # one's own state always
     with Image.open(out) as gif:
         assert gif.n_frames >= 2

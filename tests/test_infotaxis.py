@@ -193,8 +193,9 @@ def test_a_recorded_search_keeps_its_final_beliefs_for_the_plot(steady_env, tmp_
     cells, probs, _ = drawn["belief"]
     assert cells.shape == (probs.shape[0], 3) and np.isclose(probs.sum(), 1.0)
     # the replay: the first agent's belief over the source after each of the 5 steps
-    views = np.asarray(shown["views"])
+    views = np.asarray(shown["views"]["belief"])
     assert views.shape == (5, probs.shape[0])
+    assert np.asarray(shown["views"]["received"]).shape == (5, 1, 1)
     np.testing.assert_allclose(views.sum(-1), 1.0, atol=1e-4)
     from PIL import Image
 

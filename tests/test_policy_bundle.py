@@ -79,6 +79,26 @@ def test_simulated_missions_are_the_compiled_controllers_episodes(run_folder, bu
     assert len(np.unique(np.asarray(r.returns))) > 1  # the agents did different things
 
 
+def test_a_recorded_belief_flight_shows_the_belief_and_the_link(run_folder, bundles, tmp_path):
+    from PIL import Image
+
+    _, env, enc, params = run_folder
+    ctl = controller(params[BELIEF_INPUT], enc, 0.5)
+    r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 2, STEPS,
+                   True)
+    m = fly_policy(PolicyBundle.load(bundles / BELIEF_INPUT), env, 2, 0.5, record=True)
+    traj, views = m.replay["trajectory"], m.replay["views"]
+    np.testing.assert_allclose(traj, np.asarray(r.trajectory)[0][: len(traj)], atol=1e-5)
+    assert views["belief"].shape == (len(traj) - 1, m.replay["cells"].shape[1])
+    np.testing.assert_allclose(views["belief"].sum(-1), 1.0, atol=1e-6)
+    assert views["received"].shape == (len(traj) - 1, env.num_agents, env.num_agents)
+    out = tmp_path / "b.gif"
+    assert cli.main(["deploy", "simulate", str(bundles / BELIEF_INPUT), "--missions", "1",
+                     "--video", str(out)]) == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames == len(traj)
+
+
 def _retamper(bundle, edit_meta=None, edit_weights=None):
     """Edit a bundle and make its hashes consistent again (a forger's bundle)."""
     meta = json.loads((bundle / "bundle.json").read_text())

@@ -117,6 +117,26 @@ def test_a_replay_shows_each_step_and_says_who_found_the_source(tmp_path):
     assert [p.name for p in (tmp_path / "a").iterdir()] == ["replay.gif"]  # no temporary left
 
 
+def test_a_replay_draws_the_link_and_counts_the_lost_messages(monkeypatch):
+    from mbmarl.envs.grid import GridEnv
+    from mbmarl.reporting import replay
+    from mbmarl.reporting.frames import LINK
+
+    env = GridEnv(3)
+    traj = np.array([[[1, 1, 0.1], [5, 1, 0.1], [1, 5, 0.1]]] * 3, np.float32)
+    every = np.ones((2, 3, 3), bool)
+    cut = every.copy()
+    cut[:, 0, 1] = cut[:, 1, 0] = False  # agents 0 and 1 hear nothing of each other
+    captions = []
+    monkeypatch.setattr(replay, "_caption", lambda img, text: captions.append(text) or img)
+    full = replay.replay_frames(env, traj, [2] * 3, [False] * 3, {"received": every})
+    lost = replay.replay_frames(env, traj, [2] * 3, [False] * 3, {"received": cut})
+    assert "link 0/6 lost" in captions[1] and "link 2/6 lost" in captions[4]
+    assert "lost" not in captions[0]  # the reset: no step, no message yet
+    line = lambda f: (f == LINK).all(axis=2)  # noqa: E731
+    assert line(full[1]).sum() > line(lost[1]).sum() > 0  # one line fewer, the others stay
+
+
 def test_the_belief_panel_puts_the_belief_where_its_cell_is():
     from mbmarl.reporting.frames import colour
     from mbmarl.reporting.replay import belief_panel

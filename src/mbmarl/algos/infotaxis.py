@@ -241,6 +241,7 @@ class InfoState(NamedTuple):
     logb: jax.Array  # [n, K, C] each agent's joint belief over hypotheses and source cells
     visited: jax.Array  # [n, field points] where the agent has fused a reading (own or received)
     stats: pm.Stats | None = None  # [n, ...] the marginal belief's release statistics
+    received: jax.Array | None = None  # [receiver, sender] the last step's arrivals (a replay)
 
 
 def fresh_records(arrived, idx, visited):
@@ -277,7 +278,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             gain, stats = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll), None
         logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
-        return InfoState(logb, visited, stats)
+        return InfoState(logb, visited, stats, arrived)
 
     def init(key, obs):
         n = obs.shape[0]
@@ -285,7 +286,8 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         logb = jnp.full((n, k, c), -jnp.log(k * c), jnp.float32)
         stats = (jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n, *a.shape)),
                                         pm.empty(k, c)) if m.marginal else None)
-        return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats)
+        return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats,
+                         jnp.ones((n, n), bool))
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
@@ -295,8 +297,8 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             keys, s.logb, obs[:, :3], s.visited, s.stats)
         return acts, s
 
-    def view(s: InfoState):  # the first agent's belief over the source cells, for a replay
-        return jnp.exp(source_belief(s.logb[0]))
+    def view(s: InfoState):  # a replay: the first agent's belief over the source cells, the link
+        return {"belief": jnp.exp(source_belief(s.logb[0])), "received": s.received}
 
     return Controller(init, act, view)
 

@@ -278,7 +278,9 @@ def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: fl
         )
         return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
 
-    return Controller(init, act, lambda cs: cs[0].behavior)  # a replay shows each one's pick
+    # a replay shows each one's pick and which messages the last step's link delivered
+    return Controller(init, act, lambda cs: {"behavior": cs[0].behavior,
+                                             "received": cs[0].comm.received})
 
 
 ALGORITHMS = [

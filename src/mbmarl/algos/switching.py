@@ -41,7 +41,7 @@ def random_switch_controller(beh: dict, switch_interval) -> Controller:
         b = jnp.where(switch, jax.random.randint(key, b.shape, 0, nb), b)
         return behavior_actions(beh, b, obs), (b, t, jnp.ones((), bool))
 
-    return Controller(init, act, lambda cs: cs[0])  # a replay shows each agent's behavior
+    return Controller(init, act, lambda cs: {"behavior": cs[0]})  # a replay: each one's behavior
 
 
 def best_behavior_controller(beh: dict) -> Controller:

@@ -84,6 +84,10 @@ def cmd_simulate(args) -> int:
 
     _positive("missions", args.missions)
     _positive("switch-interval", args.switch_interval)
+    if args.video:  # its writer and folder, before any mission
+        from mbmarl.reporting.replay import check_video_path
+
+        check_video_path(args.video)
     from mbmarl.deploy.policy_bundle import FORMAT as POLICY
 
     if bundle_format(args.bundle) == POLICY:
@@ -93,7 +97,8 @@ def cmd_simulate(args) -> int:
     env = bundle_env(bundle, args.field)
     p = bundle.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
     m = fly(bundle, env, args.missions, p, args.seed, args.backend, args.switch_interval,
-            args.epsilon)
+            args.epsilon, record=bool(args.video))
+    _write_replay(args, env, m, "mbmarl bundle")
     out = {
         **summary(m),
         "runtime": args.backend,
@@ -116,7 +121,8 @@ def _simulate_policy(args) -> int:
     pb = load_policy_bundle(args.bundle)
     env, pb = policy_env(pb, args.field)
     p = pb.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
-    m = fly_policy(pb, env, args.missions, p, args.seed, args.backend)
+    m = fly_policy(pb, env, args.missions, p, args.seed, args.backend, record=bool(args.video))
+    _write_replay(args, env, m, f"{pb.algorithm} bundle")
     out = {**summary(m), "algorithm": pb.algorithm, "runtime": args.backend, "comm_loss": p,
            "field": str(args.field) if args.field else "the bundle's own",
            "seconds": m.seconds,
@@ -124,6 +130,18 @@ def _simulate_policy(args) -> int:
     log(f"{args.missions} missions with the {args.backend} runtime in {m.seconds:.1f} s")
     emit(args, out, lambda s: table("deploy simulate", list(s.items())))
     return 0
+
+
+def _write_replay(args, env, m, title: str) -> None:
+    """``--video``: the first mission as the robots flew it (behaviors, the link, a belief)."""
+    if not args.video:
+        return
+    from mbmarl.reporting.replay import replay_frames, write_video
+
+    r = m.replay
+    write_video(replay_frames(env, r["trajectory"], m.steps[0], m.success[0], r["views"],
+                              r.get("cells"), title=title), args.video)
+    log(f"wrote {args.video}")
 
 
 def cmd_bench_deploy(args) -> int:
@@ -209,4 +227,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--backend", choices=["numpy", "onnxruntime"], default="numpy",
                    help="what runs the models (default numpy)")
     p.add_argument("--epsilon", type=float, default=0.0, help="selector exploration")
+    p.add_argument("--video", default=None, metavar="PATH",
+                   help="the first mission as an animation (.gif; .mp4 with the video extra): "
+                        "paths, each agent's behavior or belief, the messages the link lost")
     p.set_defaults(func=cmd_simulate)

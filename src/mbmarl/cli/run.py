@@ -238,8 +238,9 @@ def write_replay(path, env, res, title: str, cells=None) -> None:
     from mbmarl.reporting.replay import replay_frames, write_video
 
     views = (res.metrics or {}).get("views")
-    write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0],
-                              None if views is None else views[0], cells, title=title), path)
+    first = None if views is None else {k: v[0] for k, v in views.items()}
+    write_video(replay_frames(env, res.trajectory[0], res.steps[0], res.success[0], first, cells,
+                              title=title), path)
     log(f"wrote {path}")
 
 

@@ -198,6 +198,31 @@ class Missions:
     decisions: int  # decisions made by agents still searching (all agents, all missions)
     seconds: float  # wall time of the whole simulation
     controller_seconds: float  # of which in the agents' receive / decide calls
+    # with record: the first mission for a replay, ``trajectory [T + 1, n, D]`` and ``views``
+    # as :func:`mbmarl.reporting.replay.replay_frames` reads them
+    replay: dict | None = None
+
+
+class Recorder:
+    """The first mission of a flight, step by step, for a replay: the observations from the
+    launch on, and after each step what the agents acted on (their behaviors, the link)."""
+
+    def __init__(self, obs, n: int):
+        self.obs, self.views, self.n = [np.array(obs[0])], {}, n
+
+    def acted(self, received, **views) -> None:
+        """Before a step: the messages that arrived for this decision ``[n, n]`` (``None``
+        at the launch: every state known) and what else the agents show."""
+        got = np.ones((self.n, self.n), bool) if received is None else np.asarray(received[0])
+        for k, v in {"received": got, **views}.items():
+            self.views.setdefault(k, []).append(np.array(v))
+
+    def moved(self, obs) -> None:
+        self.obs.append(np.array(obs[0]))
+
+    def result(self) -> dict:
+        return {"trajectory": np.stack(self.obs),
+                "views": {k: np.stack(v) for k, v in self.views.items()}}
 
 
 def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, backend="numpy",
@@ -222,11 +247,16 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
     controller = time.perf_counter() - t_ctl
     returns = np.zeros((missions, n), np.float32)
     recorded, decisions = [], missions * n
+    watch = Recorder(o, n) if record else None
     for t in range(horizon):
         if record:
             recorded.append(acts)
+            watch.acted(links[:, t] if t else None,
+                        behavior=np.array([a.behavior[0] for a in agents]))
         obs, state, rewards, _, _ = step(env_keys[:, t], state, acts.astype(np.int32), params)
         o, returns = np.asarray(obs), returns + np.asarray(rewards)
+        if record:
+            watch.moved(o)
         done = np.asarray(state.done)
         if done.all() or t + 1 == horizon:
             break  # every agent is done, or no step follows: nothing to decide
@@ -240,7 +270,8 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
         controller += time.perf_counter() - t_ctl
         decisions += int((~done).sum())
     return Missions(np.asarray(state.success), np.asarray(state.steps), returns, recorded,
-                    decisions, time.perf_counter() - t0, controller)
+                    decisions, time.perf_counter() - t0, controller,
+                    watch.result() if record else None)
 
 
 def summary(m: Missions) -> dict:

@@ -17,6 +17,7 @@ from mbmarl.deploy.memory_runtime import check_step
 from mbmarl.deploy.runtime import BundleError, check_actions
 from mbmarl.deploy.simulate import (
     Missions,
+    Recorder,
     _count,
     _launch,
     _step_draws,
@@ -147,9 +148,11 @@ def policy_bytes(pb, agents: int) -> float:
 
 
 def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
-               backend: str = "numpy") -> Missions:
+               backend: str = "numpy", record: bool = False) -> Missions:
     """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
-    greedy, a simulated mission is the compiled controller's episode at any p."""
+    greedy, a simulated mission is the compiled controller's episode at any p. ``record``: the
+    first mission kept for a replay (the link, and a belief-input bundle's first agent's
+    belief)."""
     from mbmarl.deploy.belief_runtime import BeliefEncoder
 
     check_loss(comm_loss)
@@ -169,6 +172,7 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     controller, decisions = 0.0, 0
     returns = np.zeros((missions, n), np.float32)
     done = np.zeros((missions, n), bool)
+    watch = Recorder(o, n) if record else None
     for t in range(horizon):
         t_ctl = time.perf_counter()
         x = o.reshape(missions * n, -1)
@@ -184,12 +188,27 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
             x = np.stack(feats)
         h, prev = step_gru(h, x, prev)
         controller += time.perf_counter() - t_ctl
+        if record:  # the arrivals this decision fused (the encoder's; the GRU alone has none)
+            more = {} if encoders is None else {"belief": belief_mass(encoders[0][0])}
+            watch.acted(links[:, t], **more)
         decisions += int((~done).sum())
         obs, state, rewards, _, _ = step(env_keys[:, t], state,
                                          prev.reshape(missions, n).astype(np.int32), params)
         o, returns = np.asarray(obs), returns + np.asarray(rewards)
+        if record:
+            watch.moved(o)
         done = np.asarray(state.done)
         if done.all():
             break
+    replay = watch.result() if record else None
+    if replay is not None and encoders is not None:
+        replay["cells"] = encoders[0][0].cells  # [3, C]: where the belief panel's mass lies
     return Missions(np.asarray(state.success), np.asarray(state.steps), returns, [],
-                    decisions, time.perf_counter() - t0, controller)
+                    decisions, time.perf_counter() - t0, controller, replay)
+
+
+def belief_mass(enc) -> np.ndarray:
+    """``[C]``: an encoder's belief over its source cells (summed over hypotheses)."""
+    w = np.exp(enc.logb.astype(np.float64) - enc.logb.max())
+    m = w.sum(0)
+    return m / m.sum()

@@ -21,8 +21,9 @@ AGENT_COLOURS = np.array([[228, 26, 28], [55, 126, 184], [255, 127, 0], [152, 78
                           [247, 129, 191], [166, 86, 40], [255, 255, 51], [77, 175, 74]],
                          np.uint8)
 EMPTY = np.array([20, 20, 28], np.uint8)  # where nothing is read
-WALL, FREE, GOAL, RING = (np.array(c, np.uint8) for c in
-                          ([110, 110, 110], [34, 34, 44], [60, 200, 90], [255, 255, 255]))
+WALL, FREE, GOAL, RING, LINK = (np.array(c, np.uint8) for c in
+                                ([110, 110, 110], [34, 34, 44], [60, 200, 90], [255, 255, 255],
+                                 [240, 240, 240]))
 MAX_PIXELS = 4096  # the longer side of a frame
 
 
@@ -161,9 +162,11 @@ class Frames:
             self._segment(self.last[i], px[i], AGENT_COLOURS[i % len(AGENT_COLOURS)])
         self.last = px
 
-    def image(self, found=None, live=None) -> np.ndarray:
+    def image(self, found=None, live=None, link=None) -> np.ndarray:
         """``[height, width, 3]`` uint8 of the agents where :meth:`move` last put them: columns
-        are x, rows y (upwards on a plume's map, downwards on the grid, as minigrid's)."""
+        are x, rows y (upwards on a plume's map, downwards on the grid, as minigrid's).
+        ``link [receiver, sender]``: the messages of the last step that arrived, a line between
+        two agents (white both ways, grey one way, none where both were lost)."""
         pos, px = self.pos, self.last
         live = np.ones(len(pos), bool) if live is None else np.asarray(live, bool)
         if self.grid:
@@ -172,6 +175,8 @@ class Frames:
             z = pos[np.argmax(live), 2] if pos.shape[1] > 2 else 0.0
             bg = self._plume_background(float(z))
         img = np.where(self.drawn, self.trail, bg)
+        if link is not None:
+            self._links(img, np.asarray(link, bool))
         r = max(1, self.size // 80)
         if found is not None and np.any(found) and not self.grid:
             self._ring(img, self._source(), 3 * r)
@@ -184,6 +189,17 @@ class Frames:
         """:meth:`move` then :meth:`image`."""
         self.move(positions)
         return self.image(found, live)
+
+    def _links(self, img, link) -> None:
+        px = self.last
+        for i in range(len(px)):
+            for j in range(i + 1, len(px)):
+                both, one = link[i, j] & link[j, i], link[i, j] | link[j, i]
+                if one:
+                    a, b = px[i].astype(float), px[j].astype(float)
+                    t = np.linspace(0.0, 1.0, int(np.abs(b - a).max()) + 1)[:, None]
+                    pts = np.round(a + t * (b - a)).astype(int)
+                    img[pts[:, 1], pts[:, 0]] = LINK if both else LINK // 2
 
     def _source(self):
         if self._targets is None:

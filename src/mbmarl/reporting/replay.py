@@ -66,32 +66,38 @@ def replay_frames(env, trajectory, steps, success, views=None, cells=None, size:
                   title: str = "") -> list[np.ndarray]:
     """Frames of one episode: ``trajectory [T + 1, n, obs_dim]`` (the observations from the
     reset on), each agent's ``steps [n]`` and ``success [n]``. ``views``, what the controller
-    showed after each step: a belief ``[T, C]`` over ``cells`` (drawn beside the map), or each
-    agent's behavior ``[T, n]`` (integers: in the caption)."""
+    showed after each step, any of: ``belief [T, C]`` over ``cells`` (drawn beside the map),
+    ``behavior [T, n]`` (each agent's, in the caption), ``received [T, n, n]`` (the link:
+    which messages the step delivered, receiver by sender; drawn between the agents, the lost
+    ones counted in the caption)."""
     traj = np.asarray(trajectory)
     steps, success = np.asarray(steps).reshape(-1), np.asarray(success).reshape(-1)
     last = int(min(len(traj) - 1, steps.max()))
     stride = max(1, -(-(last + 1) // MAX_FRAMES))
     fr = Frames(env, size)
     fr.start(traj[0, :, :-1])
-    behaviors = None
-    if views is not None and np.asarray(views).dtype.kind in "iu":
-        behaviors, views = np.asarray(views), None
-    counts = None if views is None else grid_counts(cells)
+    views = {k: np.asarray(v) for k, v in (views or {}).items()}
+    belief, behaviors, link = (views.get(k) for k in ("belief", "behavior", "received"))
+    counts = None if belief is None else grid_counts(cells)
+    n = traj.shape[1]
     out = []
     for t in range(0, last + 1):
         fr.move(traj[t, :, :-1])  # every step moves the trails; only every stride-th is shown
         if t % stride and t != last:
             continue
         found = success & (steps <= t)
-        img = fr.image(found, steps > t)
-        if views is not None:
-            panel = belief_panel(np.asarray(views)[max(t - 1, 0)], counts, fr.shape)
+        shown = max(t - 1, 0)  # the view after step t - 1 is what the controller acted on at t
+        img = fr.image(found, steps > t, None if link is None or t == 0 else link[shown])
+        if belief is not None:
+            panel = belief_panel(belief[shown], counts, fr.shape)
             img = np.concatenate([img, np.full((img.shape[0], 4, 3), 255, np.uint8), panel], 1)
         who = ", ".join(f"agent {i}" for i in np.flatnonzero(found))
         text = f"{title}  step {t}/{last}"
         if behaviors is not None:
-            text += "  behaviors " + " ".join(map(str, behaviors[max(t - 1, 0)]))
+            text += "  behaviors " + " ".join(map(str, behaviors[shown]))
+        if link is not None and n > 1 and t > 0:
+            lost = int((~link[shown].astype(bool)).sum())  # an agent's own state never is
+            text += f"  link {lost}/{n * (n - 1)} lost"
         text += f"  found by {who}" if who else ""
         out.append(_caption(img, text.strip()))
     return out
