@@ -27,3 +27,12 @@ def test_the_sb3_example_trains(capsys):
     rate = _main("train_sb3.py")(["--copies", "4", "--steps", "256", "--max-steps", "20"])
     assert 0.0 <= rate <= 1.0
     assert "PPO on grid: success rate" in capsys.readouterr().out
+
+
+def test_the_supersuit_example_trains_one_policy_for_the_team(capsys):
+    pytest.importorskip("supersuit")
+    rate = _main("train_supersuit.py")(["--agents", "2", "--copies", "2", "--steps", "128",
+                                        "--max-steps", "10", "--episodes", "2"])
+    assert rate in (0.0, 0.25, 0.5, 0.75, 1.0)  # 2 agents x 2 episodes, each found or not
+    out = capsys.readouterr().out
+    assert "PPO shared by 2 agents x 2 teams on grid (4 SB3 environments" in out
