@@ -244,12 +244,17 @@ def test_a_recorded_flight_is_the_compiled_replay(bundle_dir, run_folder):
     assert not m.replay["views"]["received"].all()  # p 0.5: some messages were lost
 
 
-def test_cli_simulate_video(bundle_dir, tmp_path, capsys):
+def test_cli_simulate_video(bundle_dir, tmp_path, capsys, small_field):
     from hostile import refused
     from PIL import Image
 
+    from mbmarl.fields.io import save_field
+
     refused(["deploy", "simulate", str(bundle_dir), "--missions", "2", "--video",
              str(tmp_path / "v.avi")], tmp_path, capsys, "a video must end in")
+    other = save_field(small_field, tmp_path / "other.npz")  # not the bundle's world
+    refused(["deploy", "simulate", str(bundle_dir), "--missions", "2", "--field", str(other),
+             "--video", str(tmp_path / "v.gif")], tmp_path, capsys, "not the field this bundle")
     out = tmp_path / "v.gif"
     assert cli.main(["deploy", "simulate", str(bundle_dir), "--missions", "2",
                      "--video", str(out)]) == 0
