@@ -94,6 +94,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 # torch intra-op threads. 1, not the machine's 2 cores: on this shared 2-core machine, while
@@ -390,7 +391,7 @@ def bench_bcq(
     progress=None,
     torch_threads: int = TORCH_THREADS,
     ours_only: bool = False,
-    max_steps: int = 1000,
+    max_steps: int = MAX_STEPS,
     epochs: int | None = None,
     d3rlpy_device: str = "auto",
 ) -> list[dict]:
@@ -623,7 +624,7 @@ def main(argv=None) -> int:
         help="end-to-end epochs (default: the whole number nearest to --updates)",
     )
     ap.add_argument("--eval-episodes", type=int, default=20)
-    ap.add_argument("--max-steps", type=int, default=1000, help="episode length of the env")
+    ap.add_argument("--max-steps", type=int, default=MAX_STEPS, help="episode length of the env")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument(
         "--torch-threads", type=int, default=TORCH_THREADS, help="torch intra-op threads"

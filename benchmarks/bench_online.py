@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 
@@ -150,7 +151,7 @@ def check_sizes(configs: dict, seeds: int, agents: int, episodes: int, max_steps
                           f"more than the {limits.INT_LIMIT} allowed")
 
 
-def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=1000, field=None,
+def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=MAX_STEPS, field=None,
                  sets=()):
     from mbmarl.envs import PlumeEnv
     from mbmarl.fields import resolve_field
@@ -190,7 +191,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 10], help="seed counts")
     ap.add_argument("--agents", type=int, default=4)
     ap.add_argument("--episodes", type=int, default=1, help="episodes per timed chunk")
-    ap.add_argument("--max-steps", type=int, default=1000)
+    ap.add_argument("--max-steps", type=int, default=MAX_STEPS)
     ap.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
     ap.add_argument("--set", action="append", default=[], metavar="LEARNER.FIELD=VALUE",
                     help="override a learner's config (repeatable), e.g. mbmarl.batch_size=1")

@@ -165,3 +165,59 @@ def test_every_option_of_every_command_says_what_it_is():
 
     walk(cli.build_parser(), [])
     assert not missing, missing
+
+
+HEAVY = ("jax", "optax", "numpy", "scipy", "rich")
+
+
+def _heavy_after(code: str) -> list[str]:
+    """The heavy modules loaded in a fresh interpreter once ``code`` ran."""
+    import subprocess
+    import sys
+
+    code += f"\nimport sys\nprint(sorted(m for m in {HEAVY!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1].replace("'", '"'))
+
+
+def test_building_the_parser_imports_nothing_heavy():
+    """``mbmarl --help`` and every ``mbmarl X --help`` in well under a second: the parser (every
+    command's, every option's help) is built without JAX, optax or numpy; each command imports
+    them when it runs."""
+    assert _heavy_after("from mbmarl.cli import build_parser\nbuild_parser().format_help()") == []
+
+
+def test_every_help_answers_without_importing_jax():
+    """``--help`` of a command goes through the same entry as the command (signal handlers
+    first), prints its usage and exits 0 without loading the library it would run."""
+    commands = [[], ["run"], ["baseline"], ["evaluate"], ["collect"], ["offline"],
+                ["field", "generate"], ["export", "onnx"], ["deploy", "simulate"],
+                ["bench", "deploy"], ["reproduce"]]
+    assert _heavy_after(
+        "import contextlib, io\nfrom mbmarl import cli\n"
+        f"for argv in {commands!r}:\n"
+        "    with contextlib.redirect_stdout(io.StringIO()) as f:\n"
+        "        assert cli.main([*argv, '--help']) == 0, argv\n"
+        "    assert 'usage: mbmarl' in f.getvalue(), argv\n"
+    ) == []
+
+
+def test_what_the_parser_shows_is_the_registrys():
+    """The light names and shortcuts the parser reads equal what the registry's records say."""
+    from mbmarl.algos import registry
+    from mbmarl.cli import run
+    from mbmarl.envs.registry import ENV_NAMES
+    from mbmarl.pipeline.searchers import searchers
+    from mbmarl.support import names
+
+    assert names.SEARCHERS == tuple(searchers())
+    assert names.ENV_NAMES == ENV_NAMES
+    shortcuts = {name: (f"{a.config_section}.{name}", getattr(a.config(), name))
+                 for a in registry.algorithms() for name in a.shortcuts}
+    assert run.SHORTCUTS == shortcuts
+    assert run.run_flags() == run.parser_flags()
+    parser = cli.build_parser()
+    args = parser.parse_args(["run"])
+    assert all(getattr(args, flag) is None for flag in run.run_flags())  # None: the config's

@@ -23,6 +23,9 @@ SPECS = {
     "two-region-blue": (4, 4),  # flat plume field: +-x, +-y
     "two-region-green": (4, 4),
     "plume-family": (6, 4),  # the plume's rules over a bank of 3D fields
+    "source-tracking": (4, 4),  # OTTO's world in 2-D: -x, +x, -y, +y; obs (x, y, 0, hits)
+    "source-tracking-1d": (2, 4),
+    "source-tracking-3d": (6, 4),
 }
 
 

@@ -70,9 +70,11 @@ def _run(tmp_path):
     return [*RUN, "--runs-dir", str(tmp_path / "runs"), "--name", "x"]
 
 
-def _generate(tmp_path):
+def _generate(tmp_path, duration: int = 40):
+    """A small field; a longer ``duration`` keeps the command at work for seconds (it imports
+    no JAX: it is done about two seconds after its first heavy import)."""
     return ["field", "generate", "--out", str(tmp_path / "f.npz"), "--extent", "20", "20", "4",
-            "--spacing", "2", "--source", "10", "10", "2", "--duration", "40",
+            "--spacing", "2", "--source", "10", "10", "2", "--duration", str(duration),
             "--average-window", "20", "--average-snapshots", "4"]
 
 
@@ -100,7 +102,8 @@ def test_run_interrupted_at_any_moment(tmp_path, sig, delay):
 @pytest.mark.parametrize("sig, delay", [(signal.SIGTERM, 0.0), (signal.SIGTERM, 2.5),
                                         (signal.SIGINT, 4.0)])
 def test_another_command_interrupted_at_any_moment(tmp_path, sig, delay):
-    _assert_interrupted(*_signalled(_generate(tmp_path), sig, delay), tmp_path)
+    # still simulating at the last delay (about 7 s of puffs here)
+    _assert_interrupted(*_signalled(_generate(tmp_path, duration=8000), sig, delay), tmp_path)
 
 
 def test_the_command_module_loads_without_jax():

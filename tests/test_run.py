@@ -165,7 +165,8 @@ def test_every_config_field_is_read_by_the_run(traced_run):
 
 ALTERNATIVES = {"name": "other", "env": "grid", "field": "leak.npz", "policy": "random",
                 "offline.bcq.target": "double", "selector.target": "max",
-                "algorithms": ["bcq", "maac"], "offline.epochs": 7}
+                "algorithms": ["bcq", "maac"], "offline.epochs": 7,
+                "selector.behaviors": ["behaviors", "bcq"]}
 
 
 def _other_value(path, cls, name):

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl.algos.candidates import candidate_set
 from mbmarl.algos.selector import SelectorConfig, make_mbmarl, mbmarl_controller
 from mbmarl.algos.switching import random_switch_controller
 from mbmarl.core.inputs import RunInputs
@@ -110,3 +111,42 @@ def test_picking_every_two_steps_it_learns_the_reward_not_the_source():
     straight_success, straight = run(random_switch_controller(_only(beh, 1), 2))
     assert straight_success == 1.0 and success < 0.1
     assert ret > straight + 2.0, (ret, straight)
+
+
+def _always(env, action):
+    """A Q-network (with G admitting every move at tau 0) that always takes ``action``."""
+    d, a = env.obs_dim, env.num_actions
+    b2 = np.full(a, -100.0)
+    b2[action] = 0.0
+    return _net(np.zeros((d, 2)), np.zeros(2), np.zeros((2, a)), b2, d)
+
+
+@pytest.mark.slow
+def test_the_selector_learns_to_pick_gradient_ascent_among_registered_candidates(small_field):
+    """Issue 35's candidates through the config (``selector.behaviors``): the random walk,
+    gradient ascent and plain BCQ planted as a walk into the wall (always move 0), on a small
+    smooth plume where gradient ascent finds the source (0.98 per agent here in 20 steps, the
+    walk 0.22, the wall-walker 0.09). One pick per episode, as above."""
+    from mbmarl.envs import PlumeEnv
+
+    env = PlumeEnv(small_field, num_agents=2, max_steps=20)
+    params = env.default_params()
+    wall = _always(env, 0)
+    beh = {"q": jax.tree_util.tree_map(lambda x: x[None], wall), "g": wall, "bcq": wall,
+           "tau": jnp.float32(0.0)}
+    cfg = SelectorConfig(hidden=(16,), lr=3e-3, batch_size=16, buffer_size=2000,
+                         target_every=20, switch_interval=env.max_steps, eps_decay=0.01,
+                         behaviors=("random", "gradient", "bcq"))
+    untrained, trained = _train(env, params, beh, cfg, 150)
+
+    def run(sel):
+        ctl = mbmarl_controller(sel, beh, cfg, 0.5, env=env)
+        res = run_trials(env, params, ctl, jax.random.PRNGKey(11), 64, env.max_steps, "views")
+        picks = np.asarray(res.metrics["views"]["behavior"])  # [trials, T, agents]
+        return float(np.asarray(res.success).mean()), float((picks == 1).mean())
+
+    alone = _per_agent(env, params, random_switch_controller(
+        beh, env.max_steps, candidate_set(("gradient",), beh, 0.5, env)))
+    before, before_share = run(untrained)
+    learned, share = run(trained)
+    assert share >= 0.8 and learned >= 0.9 * alone, (before, before_share, learned, share, alone)

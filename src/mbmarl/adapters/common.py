@@ -13,6 +13,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mbmarl.envs.registry import env_spec, make_env
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.settings.limits import check_memory
 from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
@@ -20,7 +21,7 @@ from mbmarl.support.errors import INT_LIMIT, MbmarlError
 def make(
     name: str = "plume",
     agents: int = 1,
-    max_steps: int = 1000,
+    max_steps: int = MAX_STEPS,
     field=None,
     step_size=None,
     detection_range=None,

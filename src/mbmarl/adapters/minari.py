@@ -107,6 +107,7 @@ from mbmarl.artifacts.data import ROW_KEYS, Dataset
 from mbmarl.artifacts.files import make_parents, remove_made
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.artifacts.folders import jsonable as _jsonable
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 
@@ -174,7 +175,7 @@ def _env_spec(ds: Dataset):
     if not isinstance(spec, dict) or not isinstance(spec.get("env"), str):
         return None
     name = spec["env"]
-    kwargs = {"max_steps": spec.get("max_steps", 1000)}
+    kwargs = {"max_steps": spec.get("max_steps", MAX_STEPS)}
     for k in ("field", "step_size", "detection_range"):
         if spec.get(k) is not None:
             kwargs[k] = spec[k]

@@ -25,7 +25,6 @@ Training is compiled per epoch (one ``lax.scan`` over the shuffled batches of th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache, partial
 
 import jax
@@ -33,50 +32,17 @@ import jax.numpy as jnp
 import optax
 
 from mbmarl.algos import registry
+from mbmarl.algos.bcq_config import BCQConfig
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.core.qlearn import QState, Transition, init_qstate, q_update
 from mbmarl.core.rollout import Controller
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import MbmarlError
 
 NEG = -1e9
 
 
-@dataclass(frozen=True)
-class BCQConfig:
-    hidden: tuple[int, ...] = (256,)
-    lr: float = 1e-3
-    gamma: float = 0.99
-    tau: float = 0.3
-    batch_size: int = 32
-    target_every: int = 1000
-    target: str = "paper"  # or "double"
-    huber: bool = True
-    logit_reg: float = 1e-2
 
-    def validate(self):
-        checks = {
-            "tau": 0.0 <= self.tau <= 1.0,
-            "lr": self.lr > 0,
-            "gamma": 0 <= self.gamma <= 1,
-            "batch_size": self.batch_size >= 1,
-            "target_every": self.target_every >= 1,
-            "target": self.target in ("paper", "double"),
-            "logit_reg": self.logit_reg >= 0,
-            "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
-        }
-        require(checks, "BCQ", obj=self)
-        from mbmarl.settings.limits import check_memory
-
-        check_memory(self.memory_bytes(), "BCQ (hidden, batch_size)")
-
-    def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
-        """Q and G (with targets and Adam states) and one update's activations."""
-        from mbmarl.settings import limits
-
-        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
-        sizes = [d, *self.hidden, a]
-        return 2 * (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes))
 
 
 def init_bcq(key, obs_dim, num_actions, cfg: BCQConfig, obs_scale=None) -> dict:

@@ -17,7 +17,7 @@ collection stream, ``phase_key(s, "collect")``.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -26,60 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mbmarl.algos.dqn_config import DQNConfig
 from mbmarl.artifacts.data import Dataset, sort_rows
 from mbmarl.core import buffer as rb
 from mbmarl.core import loop
 from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.core.qlearn import QState, Transition, init_qstate, q_update
-from mbmarl.support.errors import require
-
-
-@dataclass(frozen=True)
-class DQNConfig:
-    episodes: int = 200
-    policy: str = "dqn"  # or "random"
-    hidden: tuple[int, ...] = (256,)
-    lr: float = 1e-3
-    gamma: float = 0.99
-    eps_start: float = 1.0
-    eps_end: float = 0.05
-    eps_decay_frac: float = 0.5
-    buffer_size: int = 100_000
-    batch_size: int = 64
-    learning_starts: int = 1_000
-    target_every: int = 100
-    chunk: int = 10  # episodes per compiled call
-
-    def validate(self):
-        checks = {
-            "episodes": self.episodes >= 1,
-            "policy": self.policy in ("dqn", "random"),
-            "lr": self.lr > 0,
-            "gamma": 0 <= self.gamma <= 1,
-            "eps_start": 0 <= self.eps_start <= 1,
-            "eps_end": 0 <= self.eps_end <= 1,
-            "eps_decay_frac": 0 < self.eps_decay_frac <= 1,
-            "batch_size": self.batch_size >= 1,
-            "buffer_size": self.buffer_size >= self.batch_size,
-            "learning_starts": self.learning_starts >= 0,
-            "target_every": self.target_every >= 1,
-            "chunk": self.chunk >= 1,
-            "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
-        }
-        require(checks, "collection", obj=self)
-        from mbmarl.settings.limits import check_memory
-
-        check_memory(self.memory_bytes(), "the collection DQN (hidden, buffer_size, batch_size)")
-
-    def memory_bytes(self, obs_dim=None, num_actions=None, **_) -> float:
-        """The Q-network (with its target and Adam states), one update's activations and the
-        replay buffer (the collected rows: :func:`mbmarl.settings.limits.rows_bytes`)."""
-        from mbmarl.settings import limits
-
-        d, a = obs_dim or limits.OBS_DIM, num_actions or limits.NUM_ACTIONS
-        sizes = [d, *self.hidden, a]
-        return (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes)
-                + limits.buffer_bytes(self.buffer_size, 2 * d + 3))
 
 
 class CollectCarry(NamedTuple):

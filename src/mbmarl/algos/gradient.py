@@ -29,6 +29,7 @@ import jax.numpy as jnp
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.rollout import Controller
+from mbmarl.support.names import RANDOM
 
 CAST, PROBE, RETURN = 0, 1, 2
 
@@ -126,7 +127,7 @@ ALGORITHMS = [
         controller=lambda params, inputs, cfg, env: gradient_ascent(env.num_actions),
     ),
     Algorithm(
-        name="random",
+        name=RANDOM,
         summary="uniform random walk (a reference, not part of the main job)",
         default=False,
         controller=lambda params, inputs, cfg, env: random_walk(env.num_actions),

@@ -32,6 +32,7 @@ from mbmarl.algos.registry import Algorithm
 from mbmarl.core import loop
 from mbmarl.core.nets import init_mlp
 from mbmarl.core.rollout import Controller
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import require
 
 REWARDS = ("env", "search")
@@ -82,7 +83,7 @@ class RecurrentConfig:
 
         check_memory(self.memory_bytes(), f"{self.section} (hidden)")
 
-    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=1000, **_) -> float:
+    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=MAX_STEPS, **_) -> float:
         """The network (with Adam states) and an episode's activations, kept for the update."""
         from mbmarl.settings import limits
 

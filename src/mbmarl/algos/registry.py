@@ -7,7 +7,8 @@ A record says what the algorithm needs and how to build it:
 - ``needs``: ``"behaviors"`` (phases 1-2 must run first; its inputs get ``behaviors``),
   ``"comm"`` (it talks over the lossy link; its inputs get ``comm_loss``, a runtime value),
   ``"concentration"`` (the environment must offer a concentration reading), ``"one-field"``
-  (it must be one known field, not a bank drawn from per episode: a belief over its map);
+  (it must be one known field, not a bank drawn from per episode: a belief over its map),
+  ``"hits"`` (OTTO's source-tracking world: the readings are Poisson hits of a known model);
 - ``make_trainer(env, env_params, cfg) -> (init(key, inputs), run_chunk(carry, keys, inputs))``
   for an algorithm that learns online (``None`` otherwise), and ``params(carry)``: the trained
   parameters that are saved;
@@ -49,10 +50,16 @@ from mbmarl.support.names import (  # noqa: F401
     RANDOM_SWITCH,
     RECURRENT,
     REINFORCE,
+    TRACKING_INFOTAXIS,
 )
 
-NEEDS = frozenset({"behaviors", "comm", "concentration", "one-field"})
-CAPABILITIES = frozenset({"concentration", "one-field"})  # what an environment may offer
+NEEDS = frozenset({"behaviors", "comm", "concentration", "one-field", "hits"})
+# what an environment may offer; "hits": OTTO's source-tracking world (position, Poisson hits)
+CAPABILITIES = frozenset({"concentration", "one-field", "hits"})
+# built-ins whose every agent decides its own action, so one agent may follow it while the
+# others do not: what a behavior selector may pick per agent (``Algorithm.acts_per_agent``)
+PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, "random", INFOTAXIS, MAAC, REINFORCE,
+                       RECURRENT, BELIEF_INPUT})
 
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
@@ -66,6 +73,7 @@ BUILTIN = (
     "mbmarl.algos.infotaxis",
     "mbmarl.algos.recurrent",
     "mbmarl.algos.belief_input",
+    "mbmarl.algos.tracking_infotaxis",
 )
 
 
@@ -88,12 +96,19 @@ class Algorithm:
     # evaluate trials one after another, each ending when it ends (a batch of vmapped trials
     # runs as long as its slowest; on a CPU a costly controller gains nothing from the batch)
     sequential: bool = False
+    # each agent's action is its own decision, so a selector may give it to one agent alone
+    # (a candidate of ``selector.behaviors``); None: a built-in's word in :data:`PER_AGENT`
+    per_agent: bool | None = None
 
     def __post_init__(self):
         if not self.needs <= NEEDS:
             raise ValueError(f"{self.name}: unknown needs {sorted(self.needs - NEEDS)}")
         if (self.make_trainer is None) != (self.params is None):
             raise ValueError(f"{self.name}: make_trainer and params come together")
+
+    @property
+    def acts_per_agent(self) -> bool:
+        return self.name in PER_AGENT if self.per_agent is None else self.per_agent
 
     @property
     def learns_online(self) -> bool:

@@ -55,6 +55,7 @@ from mbmarl.algos.registry import Algorithm
 from mbmarl.core import loop
 from mbmarl.core.nets import init_mlp
 from mbmarl.core.rollout import Controller
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import require
 
 
@@ -82,7 +83,7 @@ class ReinforceConfig:
 
         check_memory(self.memory_bytes(), "REINFORCE (hidden)")
 
-    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=1000, **_) -> float:
+    def memory_bytes(self, obs_dim=None, num_actions=None, agents=1, steps=MAX_STEPS, **_) -> float:
         """Per agent: the network (with Adam states) and an episode's activations."""
         from mbmarl.settings import limits
 

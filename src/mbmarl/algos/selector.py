@@ -21,10 +21,15 @@ Choices the paper leaves open: epsilon starts at 0.9 and decays by 0.001 per sel
 every ``switch_interval`` steps, not per environment step, so exploration lasts 900 picks) down
 to a floor of 0.05; each agent keeps a replay buffer of its own last 10,000 transitions and
 trains on a minibatch of 32 from it after every step; rewards are the agent's own rewards.
+
+Ours (issue 35): ``behaviors`` names the candidates the selector picks among
+(:mod:`mbmarl.algos.candidates`); the default, the BCQ behaviors alone, is the paper's.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -34,8 +39,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from mbmarl.algos import candidates as cands
 from mbmarl.algos import registry
-from mbmarl.algos.bcq import bcq_act
+from mbmarl.algos.candidates import (
+    bcq_actions,
+    candidate_set,
+    num_behaviors,  # noqa: F401  (its home; used from here)
+    pick,
+)
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core import buffer as rb
 from mbmarl.core import loop
@@ -59,6 +70,41 @@ class SelectorConfig:
     target: str = "sarsa"  # or "max"
     buffer_size: int = 10_000
     batch_size: int = 32
+    # ours (issue 35): what the selector picks among; "behaviors": the BCQ behaviors (the
+    # paper's), any other name a registered controller that acts per agent
+    behaviors: tuple[str, ...] = cands.DEFAULT
+    # not an option: the run's sections of the candidates, ((name, section), ...), set by the
+    # run config (:meth:`with_sections`) so that a candidate acts as the run configures it
+    sections: tuple = ()
+
+    HIDDEN = ("sections",)  # fields no user sets, never written
+
+    def with_sections(self, sections: Mapping) -> SelectorConfig:
+        """This section with the candidates' sections taken from ``{section name: config}``."""
+        got = []
+        for name in self.behaviors:
+            if name in registry.names():
+                section = registry.get(name).config_section
+                if section in sections:
+                    got.append((name, sections[section]))
+        return dataclasses.replace(self, sections=tuple(got))
+
+    def to_dict(self) -> dict:
+        """The options as a run's config.json writes them: ``behaviors`` only where it is not
+        the default (so every config written before it reads and hashes the same)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if f.name not in self.HIDDEN}
+        if self.behaviors == cands.DEFAULT:
+            del out["behaviors"]
+        return out
+
+    @property
+    def sequential(self) -> bool:
+        """A candidate evaluates trials one after another (infotaxis): so does the selector."""
+        return cands.sequential(self.behaviors)
+
+    def check_world(self, capabilities) -> None:
+        cands.check_world(self.behaviors, capabilities)
 
     def validate(self):
         checks = {
@@ -75,6 +121,7 @@ class SelectorConfig:
             "hidden": len(self.hidden) >= 1 and all(h >= 1 for h in self.hidden),
         }
         require(checks, "selector", obj=self)
+        cands.check(self.behaviors)
         from mbmarl.settings.limits import check_memory
 
         check_memory(self.memory_bytes(), "the selector (hidden, buffer_size, batch_size)")
@@ -85,6 +132,8 @@ class SelectorConfig:
         from mbmarl.settings import limits
 
         d = agents * (obs_dim or limits.OBS_DIM)
+        others = [n for n in self.behaviors if n != cands.BEHAVIORS]
+        behaviors = behaviors * (cands.BEHAVIORS in self.behaviors) + len(others)
         sizes = [d, *self.hidden, behaviors]
         per_agent = (limits.mlp_bytes(sizes) + limits.batch_bytes(self.batch_size, sizes)
                      + limits.buffer_bytes(self.buffer_size, 2 * d + 4))
@@ -128,14 +177,14 @@ class PickState(NamedTuple):
     picks: jax.Array  # selections made so far (drives epsilon)
 
 
-def num_behaviors(beh: dict) -> int:
-    return int(jax.tree_util.tree_leaves(beh["q"])[0].shape[0])
-
-
 def behavior_actions(beh: dict, b, obs):
     """Agent i acts with behavior b[i] on its own observation (eq. 1)."""
-    acts = jax.vmap(lambda q: bcq_act(q, beh["g"], obs, beh["tau"]))(beh["q"])
-    return jnp.take_along_axis(acts, b[None, :], axis=0)[0]
+    return pick(bcq_actions(beh, obs), b)
+
+
+def candidates_of(cfg: SelectorConfig, beh, p, env) -> cands.CandidateSet:
+    """The section's candidates (:func:`mbmarl.algos.candidates.candidate_set`)."""
+    return candidate_set(cfg.behaviors, beh, p, env, cfg.sections)
 
 
 def _choose(key, sel_params, inputs, eps):
@@ -179,7 +228,9 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 
     ``inputs``: a :class:`~mbmarl.core.inputs.RunInputs` with ``behaviors``
     (``BehaviorSet.arrays()``) and ``comm_loss`` p. Pure and vmappable
-    over a leading seed axis of carry, keys and inputs (each seed its own behavior set and p)."""
+    over a leading seed axis of carry, keys and inputs (each seed its own behavior set and p).
+    The selectors pick among ``cfg.behaviors`` (:mod:`mbmarl.algos.candidates`); an episode's
+    state is (the picks, the candidates' states)."""
     cfg = cfg or SelectorConfig()
     cfg.validate()
     n, steps = env.num_agents, int(env.max_steps)
@@ -196,7 +247,7 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
     )
 
     def init(key, inputs):
-        nb = num_behaviors(inputs.behaviors)
+        nb = cands.count(cfg.behaviors, inputs.behaviors)
         sel = jax.vmap(
             lambda k: init_qstate(init_mlp(k, mlp_sizes(in_dim, cfg.hidden, nb), scale), optimizer)
         )(jax.random.split(key, n))
@@ -214,14 +265,18 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 
     def hooks(inputs):
         beh, p, st = inputs.behaviors, inputs.loss(), settings_of(cfg, inputs)
+        candidates = candidates_of(cfg, beh, p, env)
 
         def begin(key, carry, obs):
-            return pick_init(key, carry.sel.params, obs, selector_epsilon(st, carry.picks))
+            ps = pick_init(key, carry.sel.params, obs, selector_epsilon(st, carry.picks))
+            return ps, candidates.init(key, obs)
 
-        def act(key, carry, ps, obs):
-            return behavior_actions(beh, ps.behavior, obs), ps
+        def act(key, carry, ep, obs):
+            acts, states = candidates.act(key, ep[1], obs)  # every candidate, every step
+            return pick(acts, ep[0].behavior), (ep[0], states)
 
-        def learn(key, carry, ps, s: loop.Step):
+        def learn(key, carry, ep, s: loop.Step):
+            ps, states = ep
             k_pick, k_sample = jax.random.split(key)
             eps = selector_epsilon(st, carry.picks + ps.picks)
             ps2 = pick_next(k_pick, ps, s.next_obs, carry.sel.params, eps, p, st["switch_interval"])
@@ -235,10 +290,10 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
             new_sel, _ = jax.vmap(update)(carry.sel, batches)
             # an agent that is done has no step to learn from: no update (one per real step)
             sel = loop.masked((buf.size >= cfg.batch_size) & s.active, new_sel, carry.sel)
-            return MBMARLCarry(sel, buf, carry.picks), ps2, None
+            return MBMARLCarry(sel, buf, carry.picks), (ps2, states), None
 
-        def end(key, carry, ps, outs, state):
-            carry = carry._replace(picks=carry.picks + ps.picks)
+        def end(key, carry, ep, outs, state):
+            carry = carry._replace(picks=carry.picks + ep[0].picks)
             return carry, {"epsilon": selector_epsilon(st, carry.picks),
                            **diagnostics(key, carry)}
 
@@ -259,28 +314,39 @@ def make_mbmarl(env, env_params, cfg: SelectorConfig | None = None):
 
 
 def mbmarl_controller(sel_params, beh: dict, cfg: SelectorConfig, p, epsilon: float = 0.0,
-                      switch_interval=None):
+                      switch_interval=None, env=None):
     """Trained selectors (greedy by default) picking behaviors over the lossy link (message
     loss ``p``); ``beh`` is :meth:`mbmarl.pipeline.behaviors.BehaviorSet.arrays` of the
     behavior set.
-    ``switch_interval`` (may be traced) overrides the section's."""
+    ``switch_interval`` (may be traced) overrides the section's. Candidates other than the BCQ
+    behaviors (``cfg.behaviors``) need the environment ``env``. Its state: (the picks, started,
+    the candidates' states)."""
     interval = cfg.switch_interval if switch_interval is None else switch_interval
+    candidates = candidates_of(cfg, beh, p, env)
 
     def init(key, obs):
-        return pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool)
+        return (pick_init(key, sel_params, obs, epsilon), jnp.zeros((), bool),
+                candidates.init(key, obs))
 
     def act(key, cs, obs):
-        ps, started = cs  # obs: the reset state at the first call, then each step's result
+        ps, started, states = cs  # obs: the reset state at the first call, then each step's
         ps = jax.lax.cond(
             started,
             lambda: pick_next(key, ps, obs, sel_params, epsilon, p, interval),
             lambda: ps,
         )
-        return behavior_actions(beh, ps.behavior, obs), (ps, jnp.ones((), bool))
+        acts, states = candidates.act(key, states, obs)  # every candidate, every step
+        return pick(acts, ps.behavior), (ps, jnp.ones((), bool), states)
 
     # a replay shows each one's pick and which messages the last step's link delivered
     return Controller(init, act, lambda cs: {"behavior": cs[0].behavior,
                                              "received": cs[0].comm.received})
+
+
+def label(name: str, cfg: SelectorConfig) -> str:
+    """How tables name a switcher: its interval, and its candidates where not the default."""
+    over = "" if cfg.behaviors == cands.DEFAULT else f" over {'+'.join(cfg.behaviors)}"
+    return f"{name}{over} (interval {cfg.switch_interval})"
 
 
 ALGORITHMS = [
@@ -292,7 +358,7 @@ ALGORITHMS = [
         needs=frozenset({"behaviors", "comm"}),
         make_trainer=make_mbmarl,
         params=lambda carry: carry.sel.params,
-        label=lambda cfg: f"mbmarl (interval {cfg.switch_interval})",
+        label=lambda cfg: label(registry.MBMARL, cfg),
         shortcuts=("switch_interval",),
         runtime=RUNTIME,
         controller=lambda params, inputs, cfg, env: mbmarl_controller(
@@ -301,6 +367,7 @@ ALGORITHMS = [
             cfg,
             inputs.loss(),
             switch_interval=settings_of(cfg, inputs)["switch_interval"],
+            env=env,
         ),
     )
 ]

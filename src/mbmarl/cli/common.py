@@ -1,5 +1,9 @@
 """What every command shares: output (one JSON object with ``--json``, tables otherwise),
-logging to stderr, options generated from config dataclasses, environment options."""
+logging to stderr, options generated from config dataclasses, environment options.
+
+Building the parser imports nothing heavy (no JAX, no numpy): the options' choices and defaults
+come from light modules (:mod:`mbmarl.support.names`, :mod:`mbmarl.settings.defaults`, the config
+sections' own modules), and each command imports the library it runs when it runs."""
 
 from __future__ import annotations
 
@@ -8,13 +12,16 @@ import dataclasses
 import sys
 import typing
 
-from mbmarl.artifacts.folders import check_folder_out, dumps
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support import interrupts
 from mbmarl.support.errors import MbmarlError
+from mbmarl.support.names import ENV_NAMES
 
 
 def emit(args, payload: dict, human) -> None:
     if getattr(args, "json", False):
+        from mbmarl.artifacts.folders import dumps
+
         print(dumps(payload))
     else:
         human(payload)
@@ -108,11 +115,10 @@ def dataclass_from_args(cls, args, **extra):
 
 
 def env_args(p, agents: int | None = None) -> None:
-    from mbmarl.envs.registry import ENV_NAMES
-
     p.add_argument("--env", default="plume", choices=ENV_NAMES, help="the world (default plume)")
     p.add_argument("--field", help="field file (.csv, .npz, .nc); default: built-in plume")
-    p.add_argument("--max-steps", type=int, default=1000, help="steps per episode (default 1000)")
+    p.add_argument("--max-steps", type=int, default=MAX_STEPS,
+                   help=f"steps per episode (default {MAX_STEPS})")
     p.add_argument("--step-size", type=float, default=None, help="default: field spacing")
     p.add_argument("--detection-range", type=float, default=None, help="default: 2 x field spacing")
     p.add_argument("--wall", default=None, help="a move out of the box: clip (the paper's "
@@ -136,6 +142,8 @@ def env_from_args(args):
 
 
 def check_out_free(out) -> None:
+    from mbmarl.artifacts.folders import check_folder_out
+
     check_folder_out(out)
 
 

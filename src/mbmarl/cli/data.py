@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from mbmarl.artifacts.folders import check_writable
 from mbmarl.cli import deploy
 from mbmarl.cli.common import (
     JSON_HELP,
@@ -113,6 +112,7 @@ def cmd_export_minari(args) -> int:
 
 
 def cmd_behaviors_plot(args) -> int:
+    from mbmarl.artifacts.folders import check_writable
     from mbmarl.pipeline.behaviors import behavior_action_distributions, check_fits, load_behaviors
     from mbmarl.reporting.plots import plot_action_distributions
 
@@ -143,9 +143,9 @@ def cmd_behaviors_plot(args) -> int:
 
 
 def add_parsers(sub) -> None:
-    from mbmarl.algos.bcq import BCQConfig
-    from mbmarl.algos.dqn import DQNConfig
-    from mbmarl.pipeline.offline import OfflineConfig
+    from mbmarl.algos.bcq_config import BCQConfig
+    from mbmarl.algos.dqn_config import DQNConfig
+    from mbmarl.pipeline.offline_config import OfflineConfig
 
     col = sub.add_parser("collect", help="phase 1: collect transitions (DQN or random)")
     env_args(col, agents=4)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import time
 
-from mbmarl.artifacts.folders import check_file_out
 from mbmarl.cli.common import JSON_HELP, dataclass_args, dataclass_from_args, emit, log, table
 from mbmarl.support.errors import MbmarlError
 
 
 def cmd_generate(args) -> int:
+    from mbmarl.artifacts.folders import check_file_out
     from mbmarl.fields import save_field
     from mbmarl.fields.io import check_field_suffix
     from mbmarl.fields.stats import field_stats
@@ -95,7 +95,7 @@ def cmd_plot(args) -> int:
 
 
 def add_parsers(sub) -> None:
-    from mbmarl.fields.synth import PlumeConfig
+    from mbmarl.fields.plume_config import PlumeConfig
 
     fld = sub.add_parser("field", help="generate, describe and plot fields")
     fsub = fld.add_subparsers(dest="field_command", required=True)

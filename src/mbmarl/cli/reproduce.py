@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from mbmarl.cli.common import JSON_HELP, emit, log
-from mbmarl.reproduce.budget import check_budgets
 from mbmarl.support.errors import MbmarlError
 
 
 def cmd_reproduce(args) -> int:
+    from mbmarl.reproduce.budget import check_budgets
     from mbmarl.reproduce.runner import reproduce
 
     only = None  # every experiment; an empty selection (``--only ,``) is refused, not that

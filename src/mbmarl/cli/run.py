@@ -1,5 +1,9 @@
 """``mbmarl run``, ``mbmarl evaluate`` and ``mbmarl baseline``: thin faces over
-:mod:`mbmarl.pipeline` and the algorithm registry."""
+:mod:`mbmarl.pipeline` and the algorithm registry.
+
+Their parsers import nothing heavy: the registry's module is light, but its records (the
+algorithms' modules, JAX) load only when a command runs; what the parsers show of them comes
+from :mod:`mbmarl.support.names` and :data:`SHORTCUTS`."""
 
 from __future__ import annotations
 
@@ -7,8 +11,10 @@ import time
 
 from mbmarl.algos import registry
 from mbmarl.cli.common import JSON_HELP, console, emit, env_args, env_from_args, log, table
-from mbmarl.core.comm import MESSAGE_LOSS
+from mbmarl.core.comm_config import MESSAGE_LOSS
+from mbmarl.settings.defaults import SWITCH_INTERVAL
 from mbmarl.support.errors import MbmarlError
+from mbmarl.support.names import ENV_NAMES, SEARCHERS
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "name": "name",
@@ -26,6 +32,11 @@ RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
     "behaviors": "offline.behaviors",
     "collect_episodes": "collect.episodes",
 }
+
+# the built-in algorithms' shortcuts (``Algorithm.shortcuts``) as the parser offers them without
+# importing the algorithms: {flag: (dotted key, default)}; tests/test_cli.py pins them to the
+# registry's records and their sections' defaults
+SHORTCUTS = {"switch_interval": ("selector.switch_interval", SWITCH_INTERVAL)}
 
 
 FLAG_HELP = {  # what each shortcut sets; --help adds the config key and its default
@@ -48,20 +59,25 @@ FLAG_HELP = {  # what each shortcut sets; --help adds the config key and its def
 
 
 def default_of(key: str):
-    """The built-in default of a dotted run option (``comm.loss``, ``selector.switch_interval``),
-    read from the config classes so that --help cannot drift from them."""
+    """The built-in default of a dotted run option (``comm.loss``, ``collect.episodes``), read
+    from the config classes' fields so that --help cannot drift from them (without building a
+    config: that loads every algorithm's section); an algorithm's shortcut from
+    :data:`SHORTCUTS`."""
     from mbmarl.pipeline.config import RunConfig
+    from mbmarl.settings.config import default
 
-    head, *rest = key.split(".")
-    cfg = RunConfig()
-    obj = cfg.sections[head] if head in cfg.sections else getattr(cfg, head)
-    for part in rest:
-        obj = getattr(obj, part)
-    return obj
+    shortcut = dict(SHORTCUTS.values())
+    return shortcut[key] if key in shortcut else default(RunConfig, key)
+
+
+def parser_flags() -> dict:
+    """What the parser offers: :data:`RUN_FLAGS` and the built-in algorithms' shortcuts."""
+    return {**RUN_FLAGS, **{flag: key for flag, (key, _) in SHORTCUTS.items()}}
 
 
 def run_flags() -> dict:
-    flags = dict(RUN_FLAGS)
+    """:func:`parser_flags` and the shortcuts of every registered algorithm (this loads them)."""
+    flags = parser_flags()
     for a in registry.algorithms():
         for name in a.shortcuts:
             flags[name] = f"{a.config_section}.{name}"
@@ -285,17 +301,9 @@ def _final_belief(args, env, res, section):
     return (*final_belief(env, section, cs), "final belief (trial 1, agent 1)")
 
 
-def _searchers() -> list[str]:
-    from mbmarl.pipeline.searchers import searchers
-
-    return searchers()
-
-
 def add_parsers(sub) -> None:
-    from mbmarl.envs.registry import ENV_NAMES
-
     bl = sub.add_parser("baseline", help="model-based searchers")
-    bl.add_argument("searcher", choices=_searchers(), help="the model-based searcher to run")
+    bl.add_argument("searcher", choices=SEARCHERS, help="the model-based searcher to run")
     bl.add_argument("--trials", type=int, default=100, help="episodes (default 100)")
     bl.add_argument("--seed", type=int, default=0, help="the evaluation stream's seed")
     env_args(bl, agents=1)
@@ -333,9 +341,9 @@ def add_parsers(sub) -> None:
     )
     kinds = {"name": str, "env": str, "field": str, "wall": str, "split": str,
              "comm_loss": float}
-    for a in registry.algorithms():  # a shortcut takes the type of its field
-        kinds.update({name: type(getattr(a.config(), name)) for name in a.shortcuts})
-    for flag, key in run_flags().items():
+    # a shortcut takes the type of its field
+    kinds.update({flag: type(default) for flag, (_, default) in SHORTCUTS.items()})
+    for flag, key in parser_flags().items():
         kw = {"choices": ENV_NAMES} if flag == "env" else {}
         text = FLAG_HELP.get(flag, f"the option {key} (see docs/ or the section's help)")
         default = default_of(key)

@@ -9,15 +9,13 @@ stay frozen at their starts: no information after launch. p = 0 is perfect commu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from mbmarl.support.errors import MbmarlError, require
-
-MESSAGE_LOSS = 0.5  # the link's default p (the paper's middle setting); written only here
+# the link's settings, where the command line reads them without JAX (re-exported here)
+from mbmarl.core.comm_config import MESSAGE_LOSS, CommConfig, check_loss  # noqa: F401
 
 
 class CommState(NamedTuple):
@@ -55,21 +53,3 @@ def selector_inputs(cs: CommState):
     order = (jnp.arange(n)[:, None] + jnp.arange(n)[None, :]) % n  # row i: i, i+1, ...
     view = jnp.take_along_axis(cs.last, order[..., None], axis=1)
     return view.reshape(n, -1)
-
-
-def check_loss(p, what: str = "comm loss") -> float:
-    """``p`` as a float in [0, 1] (NaN and infinities fail the comparison), else one line: the
-    one check of a loss probability that every command and runtime makes."""
-    if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
-        raise MbmarlError(f"{what} must be in [0, 1], got {p}")
-    return float(p)
-
-
-@dataclass(frozen=True)
-class CommConfig:
-    """The ``[comm]`` section: what every communicating learner and controller is given."""
-
-    loss: float = MESSAGE_LOSS  # p, the probability that each directed message is lost
-
-    def validate(self):
-        require({"loss": 0.0 <= self.loss <= 1.0}, "comm", obj=self)

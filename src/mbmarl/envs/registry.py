@@ -35,6 +35,9 @@ class EnvSpec:
     detection_range: float | None = None
     wall: str | None = None  # None: the paper's rule, "clip" (see mbmarl.envs.plume.WALLS)
     split: str | None = None  # plume-family: the family's split (train, heldout)
+    # source-tracking worlds: OTTO's dimensionless physics (None: OTTO's default, 2.0)
+    lambda_over_dx: float | None = None
+    R_dt: float | None = None
 
     @property
     def capabilities(self) -> frozenset:
@@ -44,7 +47,7 @@ class EnvSpec:
         # the wall rule came after 0.2.0: written only when set, so every spec recorded before
         # it (datasets, run folders, reproduction cells and their keys) stays what it was
         out = dataclasses.asdict(self)
-        for late in ("wall", "split"):  # split: after 0.2.0 too
+        for late in ("wall", "split", "lambda_over_dx", "R_dt"):  # after 0.2.0 too
             if out[late] is None:
                 del out[late]
         return out
@@ -67,6 +70,8 @@ class EnvSpec:
             "detection_range": float,
             "wall": str,
             "split": str,
+            "lambda_over_dx": float,
+            "R_dt": float,
         }
         for key, kind in kinds.items():
             v = data.get(key)
@@ -83,6 +88,8 @@ class EnvSpec:
             field_hash=data.get("field_hash"),
             wall=data.get("wall"),
             split=data.get("split"),
+            lambda_over_dx=data.get("lambda_over_dx"),
+            R_dt=data.get("R_dt"),
         )
 
 
@@ -93,6 +100,7 @@ class EnvEntry:
     plume_options: bool = False  # takes field, step_size, detection_range, wall
     single_agent: bool = False
     family: bool = False  # its field is a field family folder, with a split
+    tracking: bool = False  # OTTO's source-tracking POMDP: takes lambda_over_dx, R_dt
 
 
 def _plume(spec: EnvSpec):
@@ -147,7 +155,19 @@ def _two_region(scenario: str):
     return build
 
 
+def _tracking(ndim: int):
+    def build(spec: EnvSpec):
+        from mbmarl.envs.source_tracking import SourceTrackingEnv
+
+        physics = {k: v for k, v in (("lambda_over_dx", spec.lambda_over_dx),
+                                     ("R_dt", spec.R_dt)) if v is not None}
+        return SourceTrackingEnv(spec.agents, ndim, max_steps=spec.max_steps, **physics), spec
+
+    return build
+
+
 CONCENTRATION = frozenset({"concentration"})
+HITS = CONCENTRATION | {"hits"}  # (position, hits) under Vergassola's Poisson model
 ONE_FIELD = CONCENTRATION | {"one-field"}  # a single known map (a belief over it: infotaxis)
 ENVS: dict[str, EnvEntry] = {
     "plume": EnvEntry(_plume, ONE_FIELD, plume_options=True),
@@ -155,6 +175,9 @@ ENVS: dict[str, EnvEntry] = {
     "grid": EnvEntry(_grid),
     "two-region-blue": EnvEntry(_two_region("blue"), ONE_FIELD, single_agent=True),
     "two-region-green": EnvEntry(_two_region("green"), ONE_FIELD, single_agent=True),
+    "source-tracking": EnvEntry(_tracking(2), HITS, tracking=True),  # OTTO's world, 2-D
+    "source-tracking-1d": EnvEntry(_tracking(1), HITS, tracking=True),
+    "source-tracking-3d": EnvEntry(_tracking(3), HITS, tracking=True),
 }
 ENV_NAMES = tuple(ENVS)
 
@@ -169,6 +192,8 @@ def env_spec(
     field_hash=None,
     wall=None,
     split=None,
+    lambda_over_dx=None,
+    R_dt=None,
 ) -> EnvSpec:
     """A checked spec (the field path made absolute, so it reloads from any directory)."""
     if name not in ENVS:
@@ -203,6 +228,12 @@ def env_spec(
     for what, v in (("step_size", step_size), ("detection_range", detection_range)):
         if v is not None and not math.isfinite(v):
             raise MbmarlError(f"environment {what} must be finite, got {v!r}")
+    if (lambda_over_dx is not None or R_dt is not None) and not entry.tracking:
+        raise MbmarlError("lambda_over_dx and R_dt apply to the source-tracking worlds only")
+    if entry.tracking:
+        from mbmarl.envs.source_tracking import check_physics
+
+        lambda_over_dx, R_dt = check_physics(lambda_over_dx, R_dt)
     return EnvSpec(
         env=name,
         agents=int(agents),
@@ -213,6 +244,8 @@ def env_spec(
         detection_range=detection_range,
         wall=None if wall == "clip" else wall,  # the paper's rule is recorded as no rule
         split=split,
+        lambda_over_dx=lambda_over_dx,
+        R_dt=R_dt,
     )
 
 

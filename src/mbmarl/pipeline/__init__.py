@@ -1,7 +1,41 @@
-"""The main job as a library: config, phases, run folder, report."""
+"""The main job as a library: config, phases, run folder, report.
 
-from mbmarl.pipeline.config import RunConfig
-from mbmarl.pipeline.folder import RunFolder
-from mbmarl.pipeline.run import evaluate_run, resume, run
+The names below load on first use (PEP 562), so that importing one light module of the package
+(its config, read by the command line while it builds its parser) does not import JAX."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import types
+
+_HOMES = {"RunConfig": "mbmarl.pipeline.config", "RunFolder": "mbmarl.pipeline.folder",
+          "evaluate_run": "mbmarl.pipeline.run", "resume": "mbmarl.pipeline.run",
+          "run": "mbmarl.pipeline.run"}
 
 __all__ = ["RunConfig", "RunFolder", "evaluate_run", "resume", "run"]
+
+
+def __getattr__(name: str):
+    if name not in _HOMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_HOMES[name]), name)
+    globals()[name] = value
+    return value
+
+
+class _Package(types.ModuleType):
+    """``mbmarl.pipeline.run`` stays the job (the function), as when this module imported it
+    eagerly: the import system's binding of the submodule of that name is replaced by it."""
+
+    def __setattr__(self, name, value):
+        if name == "run" and isinstance(value, types.ModuleType):
+            value = value.run
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

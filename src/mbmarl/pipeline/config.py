@@ -12,16 +12,26 @@ import dataclasses
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
+# light modules only (no JAX, no numpy): the command line reads the defaults below while it
+# builds its parser; the environments and the algorithms load when a config is built or checked
 from mbmarl.algos import registry
-from mbmarl.algos.dqn import DQNConfig
-from mbmarl.artifacts.folders import safe_name
-from mbmarl.core.comm import CommConfig
-from mbmarl.envs.registry import EnvSpec, env_spec
-from mbmarl.pipeline.offline import OfflineConfig
+from mbmarl.algos.dqn_config import DQNConfig
+from mbmarl.core.comm_config import CommConfig
+from mbmarl.pipeline.offline_config import OfflineConfig
 from mbmarl.settings import config as C
 from mbmarl.settings import limits
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError, require
+
+if TYPE_CHECKING:
+    from mbmarl.envs.registry import EnvSpec
+
+# ``mbmarl run``'s collection episodes: the first run's sizes (ours; the reproduction's quick
+# scale), a table in minutes. ``mbmarl collect`` on its own collects COLLECT_EPISODES (200,
+# mbmarl.algos.dqn_config), a data set worth keeping
+RUN_COLLECT_EPISODES = 60
 
 
 @dataclass(frozen=True)
@@ -32,7 +42,7 @@ class RunConfig:
     wall: str | None = None  # the plume's rule for a move out of the box; None: the paper's
     split: str | None = None  # --env plume-family: the family's split (None: train)
     agents: int = 4
-    max_steps: int = 1000
+    max_steps: int = MAX_STEPS
     seeds: int = 3
     seed: int = 0
     # the first run's sizes (ours; the reproduction's quick scale): a table in minutes; the
@@ -48,7 +58,8 @@ class RunConfig:
     chunk: int = 10  # online episodes per compiled call
     checkpoint_every: int = 10  # online episodes between checkpoints (rounded up to chunks)
     algorithms: tuple[str, ...] = ()  # empty: every default algorithm the environment serves
-    collect: DQNConfig = dc_field(default_factory=lambda: DQNConfig(episodes=60))
+    collect: DQNConfig = dc_field(
+        default_factory=lambda: DQNConfig(episodes=RUN_COLLECT_EPISODES))
     offline: OfflineConfig = dc_field(default_factory=OfflineConfig)
     comm: CommConfig = dc_field(default_factory=CommConfig)
     sections: MappingProxyType = dc_field(default_factory=lambda: MappingProxyType({}))
@@ -61,6 +72,9 @@ class RunConfig:
         if unknown:
             raise MbmarlError(f"unknown config section(s) {unknown}")
         full = {name: self.sections.get(name) or cls() for name, cls in known.items()}
+        # a section that refers to others (the selector's candidates) takes the run's
+        full = {k: s.with_sections(full) if hasattr(s, "with_sections") else s
+                for k, s in full.items()}
         object.__setattr__(self, "sections", MappingProxyType(full))
 
     @classmethod
@@ -74,7 +88,8 @@ class RunConfig:
                 value = data.pop(name)
                 if not isinstance(value, dict):
                     raise MbmarlError(f"option {name!r} is a section, not a value")
-                sections[name] = C.build(section_cls, value, f"{name}.")
+                sections[name] = C.build(section_cls, value, f"{name}.",
+                                         hidden=getattr(section_cls, "HIDDEN", ()))
         if "sections" in data:
             raise MbmarlError("unknown option 'sections'")
         return dataclasses.replace(C.build(cls, data, more=known, hidden=("sections",)),
@@ -90,7 +105,8 @@ class RunConfig:
         out = {
             k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v for k, v in out.items()
         }
-        out.update({k: dataclasses.asdict(v) for k, v in self.sections.items()})
+        out.update({k: v.to_dict() if hasattr(v, "to_dict") else dataclasses.asdict(v)
+                    for k, v in self.sections.items()})
         return out
 
     def section(self, algo: registry.Algorithm):
@@ -98,6 +114,8 @@ class RunConfig:
         return None if algo.config_section is None else self.sections[algo.config_section]
 
     def env_spec(self) -> EnvSpec:
+        from mbmarl.envs.registry import env_spec
+
         return env_spec(self.env, self.field, self.agents, self.max_steps, wall=self.wall,
                         split=self.split)
 
@@ -120,6 +138,8 @@ class RunConfig:
         }
         require(checks, "run", obj=self)
         self._check_eval_at()
+        from mbmarl.artifacts.folders import safe_name
+
         safe_name(self.name, "run name")
         for name in self.algorithms:
             registry.get(name)
@@ -129,6 +149,10 @@ class RunConfig:
         for section in self.sections.values():
             section.validate()
         algos = self.chosen()  # the environment can serve what was asked for
+        for a in algos:  # and what their sections name (the selector's candidates)
+            check = getattr(self.section(a), "check_world", None)
+            if check is not None:
+                check(self.env_spec().capabilities)
         need = limits.trials_bytes(
             max(self.eval_trials, self.online_episodes), self.seeds, self.agents
         )

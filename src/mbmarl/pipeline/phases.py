@@ -240,8 +240,8 @@ class ControllerFactory:
         return with_exploration(ctl, self.explore, self.env.num_actions)
 
     @property
-    def sequential(self) -> bool:
-        return get(self.name).sequential
+    def sequential(self) -> bool:  # or its section's (a selector over infotaxis)
+        return get(self.name).sequential or bool(getattr(self.section, "sequential", False))
 
 
 def controller_of(algo: Algorithm, env, cfg, params, inputs):

@@ -61,9 +61,11 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     algo = registry.get(name)
     missing = algo.missing(env.spec.capabilities)
     if missing:
-        raise MbmarlError(
-            f"{algo.name} needs {', '.join(missing)}: use --env plume or two-region-*"
-        )
+        where = ("source-tracking, -1d or -3d" if "hits" in missing
+                 else "plume or two-region-*")
+        raise MbmarlError(f"{algo.name} needs {', '.join(missing)}: use --env {where}")
+    if record and not getattr(env, "renders", True):
+        raise MbmarlError(f"--plot and --video draw a field; {env.name} has none")
     section = searcher_section(algo, overrides)
     check_loss(comm_loss, "--comm-loss")
     inputs = RunInputs(comm_loss=comm_loss if "comm" in algo.needs else None)

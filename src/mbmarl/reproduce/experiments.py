@@ -26,6 +26,7 @@ from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.deploy.embedded import EMBEDDED_TEST
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import Scale, config
+from mbmarl.settings.defaults import MAX_STEPS
 
 
 def _cells(scale: Scale, seeds, **kw) -> list[Cell]:
@@ -71,7 +72,7 @@ def table_ga(scale, seeds):
 
 
 def fig8(scale, seeds):
-    grid = {"env": "grid", "interval": 20, "max_steps": scale.base.get("max_steps", 1000)}
+    grid = {"env": "grid", "interval": 20, "max_steps": scale.base.get("max_steps", MAX_STEPS)}
     out = {f"n={n}": _cells(scale, seeds, agents=n, algorithms=[MBMARL, MAAC, REINFORCE],
                             **grid) for n in (4, 6)}
     out |= {f"behaviors={b}": _cells(scale, seeds, behaviors=b, algorithms=[MBMARL], **grid)
@@ -106,7 +107,9 @@ EXPERIMENTS = {
     "fig8": ("environment 2 (30x30 grid): 4 and 6 agents; steps for 3, 4, 5 behaviors", fig8),
     "fig10": ("field experiment: single vs multi-behavior from the blue and green starts",
               fig10),
-    "embedded": ("the embedded test: 6 agents, p 0.8, interval 2, time per mission", embedded),
+    "embedded": (f"the embedded test: {EMBEDDED_TEST['agents']} agents, p "
+                 f"{EMBEDDED_TEST['comm_loss']}, interval {EMBEDDED_TEST['switch_interval']}, "
+                 "time per mission", embedded),
 }
 LEFT_OUT = {"fig9": "needs Unreal Engine 4.26 and AirSim (BlueROV emulation): not reproducible "
                     "here"}

@@ -46,6 +46,7 @@ from mbmarl.reproduce.report_kit import (  # noqa: F401 (the kit, importable fro
     with_censored,
     write_report_md,
 )
+from mbmarl.settings.defaults import MAX_STEPS
 
 METRICS = ("final_avg_reward", "success_rate", "agent_success_rate", "mean_steps",
            "first_censored_steps")
@@ -267,7 +268,7 @@ def _figures(s: dict, out, limits=None) -> dict:
         if curves:
             figs[exp] = plot_curves(curves, fig_dir / f"{exp}.png",
                                     "average reward per agent per step", EXPERIMENTS[exp][0])
-        f = plot_survival(table, limits.get(exp, 1000), fig_dir / f"{exp}-survival.png",
+        f = plot_survival(table, limits.get(exp, MAX_STEPS), fig_dir / f"{exp}-survival.png",
                           f"{exp}: f(t)")
         if f is not None:  # cells made before f(t) existed have none
             figs[f"{exp}-survival"] = f
@@ -279,7 +280,7 @@ def write_report(experiments: dict, results: dict, scale, out, note: str | None 
 
     s = summarize(experiments, results)
     cl = claims(s)
-    limits = {e: int(next(iter(c.values()))[0].config.get("max_steps", 1000))
+    limits = {e: int(next(iter(c.values()))[0].config.get("max_steps", MAX_STEPS))
               for e, c in experiments.items()}
     figs = _figures(s, out, limits)
     doc = {"scale": scale.name, "seeds": scale.seeds, "experiments": s, "claims": cl,

@@ -10,6 +10,7 @@ import numpy as np
 
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
+from mbmarl.settings.defaults import MAX_STEPS
 
 # the planned studies' tables (budget, generalist): these columns under both protocols
 PROTOCOL_METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
@@ -115,7 +116,7 @@ def tables(experiments: dict, results: dict, algo_stats, more) -> dict:
         table = {}
         for cond, cells in conds.items():
             rs = [results[c.key] for c in cells]
-            limit = int(cells[0].config.get("max_steps", 1000))
+            limit = int(cells[0].config.get("max_steps", MAX_STEPS))
 
             def got(a, rs=rs, limit=limit):
                 out = []
@@ -161,7 +162,7 @@ def comparison_cells(h: dict) -> str:
 def step_limit(experiments: dict) -> int:
     """The episodes' step limit, from the first cell of the plan."""
     first = next(iter(next(iter(experiments.values())).values()))[0]
-    return int(first.config.get("max_steps", 1000))
+    return int(first.config.get("max_steps", MAX_STEPS))
 
 
 def pair_by_seed(a: dict, b: dict, what: str) -> dict:

@@ -178,8 +178,12 @@ def cell_estimate(sc, cell: Cell) -> float:
     """Rough seconds for one cell: the scale's figure, half of it fixed and half growing with
     the cell's online and collection episodes (the budget study's cells run up to 33 times the
     scale's)."""
-    base_on = sc.base.get("online_episodes", 100)
-    base_col = sc.base.get("collect", {}).get("episodes", 100)
+    from mbmarl.pipeline.config import RunConfig
+    from mbmarl.settings.config import default
+
+    # what a cell runs where neither the scale nor the cell names it: the run config's defaults
+    base_on = sc.base.get("online_episodes", default(RunConfig, "online_episodes"))
+    base_col = sc.base.get("collect", {}).get("episodes", default(RunConfig, "collect.episodes"))
     on = cell.config.get("online_episodes", base_on) / base_on
     col = cell.config.get("collect", {}).get("episodes", base_col) / base_col
     return sc.est_cell_s * (0.5 + 0.5 * max(on, col, 1.0))

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from mbmarl.algos.registry import BCQ, MAAC, MBMARL, REINFORCE
+from mbmarl.core.comm_config import MESSAGE_LOSS
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,7 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def config(scale: Scale, agents=4, p=0.5, interval=10, behaviors=3, algorithms=ALL4,
+def config(scale: Scale, agents=4, p=MESSAGE_LOSS, interval=10, behaviors=3, algorithms=ALL4,
            env="plume", **more) -> dict:
     own = {"env": env, "agents": agents, "algorithms": list(algorithms), "comm": {"loss": p},
            "selector": {"switch_interval": interval}, "offline": {"behaviors": behaviors}}

@@ -31,6 +31,7 @@ from mbmarl.reproduce.report_kit import (
     write_report_md,
 )
 from mbmarl.reproduce.science import EXPERIMENTS
+from mbmarl.settings.defaults import MAX_STEPS
 
 METRICS = ("agent_success_rate", "success_rate", "mean_steps", "median_steps",
            "first_censored_steps", "revisit_fraction")
@@ -192,7 +193,7 @@ def write_report(experiments: dict, results: dict, scale, out) -> dict:
     ans = answers(s)
     figs = {e: str(_figure(e, t, out).relative_to(out)) for e, t in s.items()}
     for e, t in s.items():  # f(t) where the cells have it
-        limit = int(next(iter(experiments[e].values()))[0].config.get("max_steps", 1000))
+        limit = int(next(iter(experiments[e].values()))[0].config.get("max_steps", MAX_STEPS))
         f = plot_survival(t, limit, out / "figures" / f"{e}-survival.png", f"{e}: f(t)")
         if f is not None:
             figs[f"{e}-survival"] = str(f.relative_to(out))

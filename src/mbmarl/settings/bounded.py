@@ -16,8 +16,6 @@ import json
 import re
 from pathlib import Path
 
-import numpy as np
-
 from mbmarl.support.errors import MbmarlError
 
 MAX_DEPTH = 64  # nesting of lists and mappings; our configs and artifacts need fewer than 10
@@ -48,6 +46,8 @@ _LONG_DIGITS = re.compile(rf"[0-9_]{{{MAX_DIGITS + 1},}}")
 
 def bracket_depth(text: str) -> int:
     """The deepest nesting of ``[`` / ``{`` in ``text`` (strings already removed)."""
+    import numpy as np  # here: the command line reads this module while it builds its parser
+
     b = np.frombuffer(text.encode("utf-8", errors="replace"), np.uint8)
     step = np.zeros(len(b), np.int64)
     step[(b == ord("[")) | (b == ord("{"))] = 1

@@ -91,6 +91,22 @@ def merge(base: dict, path: list[str], value) -> dict:
     return base
 
 
+def default(cls, dotted: str):
+    """The default of a config class's field, ``"a.b"`` through nested sections, read from the
+    fields (no instance is built: a class whose ``__post_init__`` loads more is not run)."""
+    obj = cls
+    for part in dotted.split("."):
+        if isinstance(obj, type) and dataclasses.is_dataclass(obj):
+            fields = {f.name: f for f in dataclasses.fields(obj)}
+            if part not in fields:
+                raise KeyError(f"{obj.__name__} has no field {part!r}")
+            f = fields[part]
+            obj = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        else:
+            obj = getattr(obj, part)
+    return obj
+
+
 def build(cls, data: dict, where: str = "", more=(), hidden=()):
     """Instantiate dataclass ``cls`` from nested ``data`` (missing keys keep defaults). An
     unknown key is refused naming the nearest valid one; ``more`` are valid names handled
