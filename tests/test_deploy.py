@@ -480,3 +480,42 @@ def test_evaluate_video_replays_mbmarl_with_each_agents_behavior(run_folder, tmp
     assert link[:, np.arange(AGENTS), np.arange(AGENTS)].all()  # one's own state always
     with Image.open(out) as gif:
         assert gif.n_frames >= 2
+
+
+def test_every_algorithm_says_which_bundle_it_exports_to_or_why_it_cannot():
+    from mbmarl.algos import registry
+    from mbmarl.deploy import policy_bundle
+
+    ready = {a.name: a.bundle for a in registry.algorithms() if a.bundle}
+    assert ready == {registry.MBMARL: "mbmarl", registry.RECURRENT: "policy",
+                     registry.BELIEF_INPUT: "policy"}
+    assert {n for n, b in ready.items() if b == "policy"} == set(policy_bundle.ALGORITHMS)
+    for a in registry.algorithms():
+        assert a.bundle or len(a.no_bundle) > 10, a.name  # a reason a user can read
+    with pytest.raises(ValueError, match="bundle must be one of"):
+        registry.Algorithm(name="x", summary="", controller=None, bundle="zip")
+
+
+def _retrained(run_folder, tmp_path, **edits):
+    """A copy of the run folder whose config says something else (nothing retrained)."""
+    root = tmp_path / "edited"
+    shutil.copytree(run_folder[0], root)
+    folder = RunFolder(root)
+    cfg, spec = folder.read_config()
+    folder.write_config(RunConfig.from_dict({**cfg.to_dict(), **edits}), spec)
+    return root
+
+
+def test_export_names_why_an_algorithm_has_no_bundle(run_folder, tmp_path, capsys):
+    from hostile import refused
+
+    root = _retrained(run_folder, tmp_path, algorithms=["mbmarl", "bcq"])
+    out = str(tmp_path / "b")
+    refused(["export", "onnx", str(root), "--algorithm", "bcq", "--out", out], tmp_path,
+            capsys, "bcq cannot be exported: on its own, not yet")
+    refused(["export", "onnx", str(root), "--algorithm", "maac", "--out", out], tmp_path,
+            capsys, "did not train 'maac'", "exportable: mbmarl")
+    two = {"switch_interval": INTERVAL, "behaviors": ["behaviors", "random"]}
+    picked = _retrained(run_folder, tmp_path / "p", selector=two)
+    refused(["export", "onnx", str(picked), "--out", out], tmp_path, capsys,
+            "pick among behaviors, random", "the BCQ behaviors only")

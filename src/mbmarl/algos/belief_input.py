@@ -219,6 +219,7 @@ def memory_bytes(env, cfg: BeliefInputConfig | None, trials: int) -> float:
 ALGORITHMS = [
     Algorithm(
         name=registry.BELIEF_INPUT,
+        bundle="policy",
         summary="ours: the recurrent policy over each agent's belief about the source (the "
                 "plume inferred), readings shared over the lossy link",
         config=BeliefInputConfig,

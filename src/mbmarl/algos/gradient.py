@@ -122,12 +122,14 @@ def random_walk(num_actions: int) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.GRADIENT,
+        no_bundle="it learns nothing to export, and no robot runtime of its rule exists yet",
         summary="density gradient-ascent tracking on the agent's own readings (model-based)",
         needs=frozenset({"concentration"}),
         controller=lambda params, inputs, cfg, env: gradient_ascent(env.num_actions),
     ),
     Algorithm(
         name=RANDOM,
+        no_bundle="it learns nothing to export (a robot draws its own moves)",
         summary="uniform random walk (a reference, not part of the main job)",
         default=False,
         controller=lambda params, inputs, cfg, env: random_walk(env.num_actions),

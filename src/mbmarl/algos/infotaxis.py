@@ -324,6 +324,7 @@ def _label(cfg) -> str:
 ALGORITHMS = [
     Algorithm(
         name=registry.INFOTAXIS,
+        no_bundle="its belief update and planning have no numpy runtime yet",
         summary="infotaxis on a belief over the source and the plume's physics, readings "
                 "shared over the lossy link",
         config=InfotaxisConfig,

@@ -248,6 +248,7 @@ def controller(actor) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.MAAC,
+        no_bundle="no exporter of its actors yet",
         summary="multi-agent actor-critic (MADDPG) whose updates need messages",
         config=MAACConfig,
         needs=frozenset({"comm"}),

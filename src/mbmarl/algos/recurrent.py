@@ -296,6 +296,7 @@ def controller(params, encoder: Encoder | None = None, p: float = 1.0) -> Contro
 ALGORITHMS = [
     Algorithm(
         name=registry.RECURRENT,
+        bundle="policy",
         summary="ours: a GRU policy with memory of readings and moves (recurrent PPO), one "
                 "network for every agent",
         config=RecurrentConfig,

@@ -62,6 +62,8 @@ PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, "random", INFOTAXIS, MAAC, 
                        RECURRENT, BELIEF_INPUT})
 
 
+BUNDLES = (None, "mbmarl", "policy")  # what ``Algorithm.bundle`` may name
+
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
     "mbmarl.algos.selector",
@@ -99,10 +101,17 @@ class Algorithm:
     # each agent's action is its own decision, so a selector may give it to one agent alone
     # (a candidate of ``selector.behaviors``); None: a built-in's word in :data:`PER_AGENT`
     per_agent: bool | None = None
+    # how it reaches a robot (``mbmarl export onnx``): the bundle it exports to, "mbmarl" (its
+    # behaviors and selectors: mbmarl.deploy.bundle) or "policy" (one network with memory:
+    # mbmarl.deploy.policy_bundle); None, and ``no_bundle`` says why it cannot (yet)
+    bundle: str | None = None
+    no_bundle: str = "its record names no bundle to export"
 
     def __post_init__(self):
         if not self.needs <= NEEDS:
             raise ValueError(f"{self.name}: unknown needs {sorted(self.needs - NEEDS)}")
+        if self.bundle not in BUNDLES:
+            raise ValueError(f"{self.name}: bundle must be one of {BUNDLES}, got {self.bundle!r}")
         if (self.make_trainer is None) != (self.params is None):
             raise ValueError(f"{self.name}: make_trainer and params come together")
 

@@ -236,6 +236,7 @@ def controller(params) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.REINFORCE,
+        no_bundle="no exporter of its policy yet",
         summary="decentralized REINFORCE with a value baseline, no communication",
         config=ReinforceConfig,
         make_trainer=make_reinforce,

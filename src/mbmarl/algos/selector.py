@@ -352,6 +352,7 @@ def label(name: str, cfg: SelectorConfig) -> str:
 ALGORITHMS = [
     Algorithm(
         name=registry.MBMARL,
+        bundle="mbmarl",
         summary="behavior selectors over the offline behaviors (the paper's method)",
         config=SelectorConfig,
         section="selector",

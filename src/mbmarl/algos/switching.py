@@ -68,6 +68,7 @@ def best_behavior_controller(beh: dict) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.RANDOM_SWITCH,
+        no_bundle="an ablation of MBMARL: no robot runtime switches at random yet",
         summary="MBMARL's behaviors switched uniformly at random every switch interval (ablation)",
         config=SelectorConfig,
         section="selector",
@@ -83,6 +84,7 @@ ALGORITHMS = [
     ),
     Algorithm(
         name=registry.BEST_BEHAVIOR,
+        no_bundle="an ablation of MBMARL: no robot runtime flies one behavior alone yet",
         summary="the single behavior the filter scored highest, on every agent (ablation)",
         needs=frozenset({"behaviors"}),
         default=False,

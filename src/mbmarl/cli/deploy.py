@@ -8,36 +8,40 @@ from mbmarl.cli.common import JSON_HELP, console, emit, log, table
 from mbmarl.support.errors import MbmarlError
 
 
-def _export_which(run, asked: str | None) -> str:
-    """The algorithm to export: the one asked for, else MBMARL where the run trained it, else
-    the run's one searcher with memory."""
-    from mbmarl.algos.registry import MBMARL
-    from mbmarl.deploy.policy_export import memory_algorithms
+def _export_which(run, asked: str | None):
+    """The algorithm to export (its registry record): the one asked for, else MBMARL where the
+    run trained it, else the run's one algorithm with a bundle. Each record says which bundle
+    it exports to, or why it has none (``Algorithm.bundle`` / ``no_bundle``)."""
+    from mbmarl.algos import registry
     from mbmarl.pipeline.folder import RunFolder
 
     cfg, _ = RunFolder(run).read_config()
     trained = [a.name for a in cfg.chosen()]
+    ready = [n for n in trained if registry.get(n).bundle]
     if asked is not None:
-        if asked not in (MBMARL, *memory_algorithms(cfg)):
-            raise MbmarlError(f"{run}: cannot export {asked!r} (the run trained {trained}; "
-                              "exportable: mbmarl, recurrent, belief-input)")
-        return asked
-    if MBMARL in trained:
-        return MBMARL
-    memory = memory_algorithms(cfg)
-    if len(memory) == 1:
-        return memory[0]
-    raise MbmarlError(f"{run}: name one with --algorithm (the run trained {trained}; "
-                      "exportable: mbmarl, recurrent, belief-input)")
+        if asked not in trained:
+            raise MbmarlError(f"{run}: the run did not train {asked!r} (it trained "
+                              f"{', '.join(trained)}; exportable: {', '.join(ready) or 'none'})")
+        algo = registry.get(asked)
+        if algo.bundle is None:
+            raise MbmarlError(f"{run}: {asked} cannot be exported: {algo.no_bundle}")
+        return algo
+    if registry.MBMARL in ready:
+        return registry.get(registry.MBMARL)
+    if len(ready) == 1:
+        return registry.get(ready[0])
+    why = "; ".join(f"{n}: {registry.get(n).no_bundle}" for n in trained if n not in ready)
+    raise MbmarlError(f"{run}: name one with --algorithm (exportable of this run: "
+                      f"{', '.join(ready)})" if ready else
+                      f"{run}: nothing this run trained can be exported ({why})")
 
 
 def cmd_export_onnx(args) -> int:
-    from mbmarl.algos.registry import MBMARL
-
     if not Path(args.run).is_dir():
         raise MbmarlError(f"{args.run}: no such run folder")
-    which = _export_which(args.run, args.algorithm)
-    if which != MBMARL:
+    algo = _export_which(args.run, args.algorithm)
+    which = algo.name
+    if algo.bundle == "policy":
         from mbmarl.deploy.policy_export import export_policy_bundle
 
         meta = export_policy_bundle(args.run, args.out, which, args.seed, args.overwrite)

@@ -45,6 +45,7 @@ def trained_seed(run, folder, cfg, seed: int | None) -> int:
 def load_trained(run, seed: int | None = None):
     """``(cfg, spec, env, seed, behavior_set, selector params stacked over agents)`` of a run
     folder; a one-line error when it has no trained selectors."""
+    from mbmarl.algos import candidates
     from mbmarl.algos.registry import get
     from mbmarl.envs.registry import make_env
     from mbmarl.pipeline.behaviors import check_fits, load_behaviors
@@ -55,6 +56,10 @@ def load_trained(run, seed: int | None = None):
     if LEARNER not in [a.name for a in cfg.chosen()]:
         raise MbmarlError(f"{run}: the run did not train MBMARL selectors (algorithms "
                           f"{[a.name for a in cfg.chosen()]}); nothing to export")
+    picks = tuple(cfg.section(get(LEARNER)).behaviors)
+    if picks != candidates.DEFAULT:  # the bundle holds the BCQ behaviors and nothing else
+        raise MbmarlError(f"{run}: its selectors pick among {', '.join(picks)}; a bundle holds "
+                          f"the BCQ behaviors only ({candidates.KEY} = {list(candidates.DEFAULT)})")
     seed = trained_seed(run, folder, cfg, seed)
     env = make_env(spec)
     bs = load_behaviors(folder.behaviors(seed))
