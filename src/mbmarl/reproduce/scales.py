@@ -34,7 +34,9 @@ _TINY = {  # greedy evaluation only: the smoke scale checks the machinery, in mi
 }
 
 SCALES = {
-    "smoke": Scale("smoke", 1, _TINY, 4, 4, 1, 200, 20.0),
+    # a smoke cell is compiling, not stepping: fig5's three cells (2, 4, 6 agents, each its own
+    # shapes) took 570 s beside other work; its estimate was 20 s a cell
+    "smoke": Scale("smoke", 1, _TINY, 4, 4, 1, 200, 150.0),
     # quick: the paper's networks and 1000-step episodes, fewer episodes (about two hours)
     "quick": Scale("quick", 5, {"online_episodes": 60, "eval_trials": 50,
                                 "collect": {"episodes": 60}}, 100, 50, 3, 20000, 90.0),
