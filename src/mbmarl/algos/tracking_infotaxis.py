@@ -172,7 +172,7 @@ def choose(m: Model, b, x):
     makes every move a tie once the belief has settled and every score is below it)."""
     vals = move_scores(m, b, x)
     best = vals.min()
-    return jnp.argmax(vals <= best + jnp.maximum(EPS, m.tie_tolerance * jnp.abs(best)))
+    return jnp.argmax(vals - best < jnp.maximum(EPS, m.tie_tolerance * jnp.abs(best)))
 
 
 def _cells(obs, m: Model):
