@@ -86,7 +86,8 @@ def test_run_interrupted_during_its_imports_exits_130_and_writes_nothing(tmp_pat
 
 
 def test_another_command_interrupted_during_its_imports(tmp_path):
-    _assert_interrupted(*_signalled(_generate(tmp_path), signal.SIGINT, 0.5), tmp_path)
+    # a field of seconds: with the light parser a small one is written within 0.5 s of numpy
+    _assert_interrupted(*_signalled(_generate(tmp_path, 8000), signal.SIGINT, 0.5), tmp_path)
 
 
 @pytest.mark.slow  # seconds each, up to the middle of the run's first phase
