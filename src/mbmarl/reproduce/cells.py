@@ -71,7 +71,12 @@ class Cell:
         from mbmarl.pipeline.config import RunConfig
 
         cfg = RunConfig.from_dict({**self.config, "seed": self.seed, "seeds": 1, "name": "cell"})
-        used = {a.config_section for a in cfg.chosen()}
+        chosen = cfg.chosen()
+        used = {a.config_section for a in chosen}
+        if {a.name for a in chosen} & {registry.MBMARL, registry.RANDOM_SWITCH}:
+            # a selector's candidates act with their own sections ([infotaxis]): they count
+            picks = cfg.section(registry.get(registry.MBMARL)).behaviors
+            used |= {registry.get(n).config_section for n in picks if n in registry.names()}
         return _drop_added_at_default({k: v for k, v in cfg.to_dict().items()
                                        if k not in registry.sections() or k in used})
 
