@@ -24,9 +24,14 @@ def test_a_survey_in_ppm_at_utm_coordinates_is_searched_as_it_is(capsys):
 
 def test_the_sb3_example_trains(capsys):
     pytest.importorskip("stable_baselines3")
+    import re
+
     rate = _main("train_sb3.py")(["--copies", "4", "--steps", "256", "--max-steps", "20"])
-    assert 0.0 <= rate <= 1.0
-    assert "PPO on grid: success rate" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    episodes = int(re.search(r"over the last (\d+) episodes", out).group(1))
+    # 256 steps over 4 copies of 20-step episodes: at least 3 ended in each copy, each counted
+    assert episodes >= 12 and round(rate * episodes, 6) == round(rate * episodes)
+    assert "PPO on grid: success rate" in out
 
 
 def test_the_supersuit_example_trains_one_policy_for_the_team(capsys):
