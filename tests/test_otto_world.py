@@ -180,3 +180,20 @@ def test_cli_runs_both_searchers_and_refuses_the_wrong_world(capsys):
     assert cli.main(["baseline", registry.INFOTAXIS, "--env", "source-tracking-1d"]) == 2
     assert cli.main(["baseline", registry.TRACKING_INFOTAXIS, "--env", "grid"]) == 2
     assert "hits" in capsys.readouterr().err
+
+
+def test_the_cli_sets_otto_s_physics_and_refuses_it_elsewhere(tmp_path, capsys):
+    from hostile import refused
+
+    def mean(*physics):
+        argv = ["baseline", registry.TRACKING_INFOTAXIS, "--env", "source-tracking-1d",
+                "--trials", "4", "--max-steps", "132", *physics, "--json"]
+        assert cli.main(argv) == 0
+        return json.loads(capsys.readouterr().out)["mean_steps"]
+
+    assert mean("--lambda-over-dx", "2", "--R-dt", "2") == mean()  # OTTO's defaults
+    assert mean("--lambda-over-dx", "1", "--R-dt", "1") != mean()
+    refused(["baseline", "gradient", "--lambda-over-dx", "1", "--trials", "1"], tmp_path, capsys,
+            "apply to the source-tracking worlds only")
+    refused(["baseline", registry.TRACKING_INFOTAXIS, "--env", "source-tracking", "--R-dt",
+             "nan"], tmp_path, capsys, "R_dt must be a finite number")

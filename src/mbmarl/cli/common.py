@@ -125,6 +125,11 @@ def env_args(p, agents: int | None = None) -> None:
                    "reading, default) puts the agent on the wall, stay keeps it where it was")
     p.add_argument("--split", default=None,
                    help="--env plume-family: the family's split, train (default) or heldout")
+    p.add_argument("--lambda-over-dx", type=float, default=None, dest="lambda_over_dx",
+                   help="--env source-tracking*: OTTO's dimensionless dispersion length "
+                        "(default 2, OTTO's)")
+    p.add_argument("--R-dt", type=float, default=None, dest="R_dt",
+                   help="--env source-tracking*: OTTO's dimensionless source rate (default 2)")
     if agents is not None:
         p.add_argument("--agents", type=int, default=agents,
                        help=f"number of agents (default {agents})")
@@ -137,6 +142,7 @@ def env_from_args(args):
         env_spec(
             args.env, args.field, args.agents, args.max_steps, args.step_size,
             args.detection_range, wall=args.wall, split=args.split,
+            lambda_over_dx=args.lambda_over_dx, R_dt=args.R_dt,
         )
     )
 
