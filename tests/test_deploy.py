@@ -509,13 +509,16 @@ def _retrained(run_folder, tmp_path, **edits):
 def test_export_names_why_an_algorithm_has_no_bundle(run_folder, tmp_path, capsys):
     from hostile import refused
 
-    root = _retrained(run_folder, tmp_path, algorithms=["mbmarl", "bcq"])
+    from mbmarl.algos.registry import BCQ, MAAC, MBMARL
+    from mbmarl.support.names import RANDOM
+
+    root = _retrained(run_folder, tmp_path, algorithms=[MBMARL, BCQ])
     out = str(tmp_path / "b")
-    refused(["export", "onnx", str(root), "--algorithm", "bcq", "--out", out], tmp_path,
+    refused(["export", "onnx", str(root), "--algorithm", BCQ, "--out", out], tmp_path,
             capsys, "bcq cannot be exported: on its own, not yet")
-    refused(["export", "onnx", str(root), "--algorithm", "maac", "--out", out], tmp_path,
+    refused(["export", "onnx", str(root), "--algorithm", MAAC, "--out", out], tmp_path,
             capsys, "did not train 'maac'", "exportable: mbmarl")
-    two = {"switch_interval": INTERVAL, "behaviors": ["behaviors", "random"]}
+    two = {"switch_interval": INTERVAL, "behaviors": ["behaviors", RANDOM]}
     picked = _retrained(run_folder, tmp_path / "p", selector=two)
     refused(["export", "onnx", str(picked), "--out", out], tmp_path, capsys,
             "pick among behaviors, random", "the BCQ behaviors only")

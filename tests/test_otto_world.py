@@ -193,7 +193,7 @@ def test_the_cli_sets_otto_s_physics_and_refuses_it_elsewhere(tmp_path, capsys):
 
     assert mean("--lambda-over-dx", "2", "--R-dt", "2") == mean()  # OTTO's defaults
     assert mean("--lambda-over-dx", "1", "--R-dt", "1") != mean()
-    refused(["baseline", "gradient", "--lambda-over-dx", "1", "--trials", "1"], tmp_path, capsys,
-            "apply to the source-tracking worlds only")
+    refused(["baseline", registry.GRADIENT, "--lambda-over-dx", "1", "--trials", "1"], tmp_path,
+            capsys, "apply to the source-tracking worlds only")
     refused(["baseline", registry.TRACKING_INFOTAXIS, "--env", "source-tracking", "--R-dt",
              "nan"], tmp_path, capsys, "R_dt must be a finite number")

@@ -260,13 +260,14 @@ def test_reproduce_help_names_every_study(capsys):
 def test_a_cell_key_holds_the_sections_of_its_selectors_candidates():
     """A selector over infotaxis acts with [infotaxis]: changing it changes the cell; with the
     paper's candidates [infotaxis] is not the cell's (finished cells keep their keys)."""
+    from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MBMARL
     from mbmarl.reproduce.cells import Cell
 
     def key(behaviors, infotaxis):
-        cfg = {"algorithms": ["mbmarl"], "infotaxis": infotaxis,
+        cfg = {"algorithms": [MBMARL], INFOTAXIS: infotaxis,
                "selector": {"behaviors": behaviors}}
         return Cell("run", cfg, 610).key
 
-    strong = ["gradient", "infotaxis"]
+    strong = [GRADIENT, INFOTAXIS]
     assert key(strong, {"space_aware": True}) != key(strong, {"space_aware": False})
     assert key(["behaviors"], {"space_aware": True}) == key(["behaviors"], {"space_aware": False})
