@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -252,7 +253,8 @@ def test_reproduce_help_names_every_study(capsys):
     from mbmarl.reproduce.studies import STUDIES
 
     assert cli.main(["reproduce", "--help"]) == 0
-    text = " ".join(capsys.readouterr().out.split())
+    # argparse may wrap a line at a name's hyphen
+    text = re.sub(r"-\s+", "-", " ".join(capsys.readouterr().out.split()))
     missing = [name for name in STUDIES if f"{name} (" not in text]
     assert not missing, missing
 

@@ -6,7 +6,7 @@ and scipy."""
 
 from __future__ import annotations
 
-import importlib
+from mbmarl.support.lazy import lazy_names
 
 _HOMES = {"Field": "mbmarl.fields.field", "Lookup": "mbmarl.fields.field",
           "build_lookup": "mbmarl.fields.field", "load_field": "mbmarl.fields.io",
@@ -36,14 +36,4 @@ __all__ = [
     "steady_plume",
 ]
 
-
-def __getattr__(name: str):
-    if name not in _HOMES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_HOMES[name]), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _HOMES, globals(), __all__)

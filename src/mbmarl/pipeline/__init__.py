@@ -5,23 +5,17 @@ The names below load on first use (PEP 562), so that importing one light module 
 
 from __future__ import annotations
 
-import importlib
 import sys
 import types
+
+from mbmarl.support.lazy import lazy_names
 
 _HOMES = {"RunConfig": "mbmarl.pipeline.config", "RunFolder": "mbmarl.pipeline.folder",
           "evaluate_run": "mbmarl.pipeline.run", "resume": "mbmarl.pipeline.run",
           "run": "mbmarl.pipeline.run"}
 
 __all__ = ["RunConfig", "RunFolder", "evaluate_run", "resume", "run"]
-
-
-def __getattr__(name: str):
-    if name not in _HOMES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(_HOMES[name]), name)
-    globals()[name] = value
-    return value
+__getattr__, __dir__ = lazy_names(__name__, _HOMES, globals(), __all__)
 
 
 class _Package(types.ModuleType):
@@ -35,7 +29,3 @@ class _Package(types.ModuleType):
 
 
 sys.modules[__name__].__class__ = _Package
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))

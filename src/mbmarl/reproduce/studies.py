@@ -19,6 +19,8 @@ from mbmarl.reproduce import (
     report,
     science,
     science_report,
+    strong_behaviors,
+    strong_behaviors_report,
 )
 from mbmarl.reproduce.scales import Scale
 
@@ -74,6 +76,12 @@ STUDIES = {
                           seeds=paper_budget.SEEDS, first_seed=paper_budget.FIRST_SEED,
                           check_seeds=paper_budget.check_seeds, partial_report=True,
                           default_out="results/paper-budget"),
+    "strong-behaviors": Study("strong-behaviors", strong_behaviors.EXPERIMENTS,
+                              strong_behaviors_report.write_report,
+                              seeds=strong_behaviors.SEEDS,
+                              first_seed=strong_behaviors.FIRST_SEED,
+                              check_seeds=strong_behaviors.check_seeds, partial_report=True,
+                              default_out="results/strong-behaviors"),
 }
 
 
