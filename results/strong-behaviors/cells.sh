@@ -1,6 +1,5 @@
 #!/usr/bin/env bash
-# The study's cells from a worktree of the plan's commit (plan=, to be filled in once the
-# study's code is committed), seed by seed (stage 1's three worlds x three cells for seed 610,
+# The study's cells from a worktree of the study code's commit (b9a9e9b, after the plan's), seed by seed (stage 1's three worlds x three cells for seed 610,
 # then 611, ...; then stage 2 likewise), one background process:
 # `bash results/strong-behaviors/cells.sh start [stage1|stage2|both] [first seed]`;
 # `bash results/strong-behaviors/cells.sh collect` copies the finished cells into
@@ -9,12 +8,11 @@
 # Stage 1's report is final for family S whether or not stage 2 runs.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
-study=strong-behaviors plan=${PLAN:-TODO} total=330
+study=strong-behaviors plan=b9a9e9b total=330
 out=${OUT:-$root/../strong-behaviors-run}
 . "$root/results/cells-lib.sh"
 case "${1:-}" in
 start)
-    [ "$plan" != TODO ] || { echo "cells.sh: set plan= to the study code's commit first" >&2; exit 2; }
     case "${2:-both}" in
     stage1 | stage2) stages=$2 ;;
     both) stages="stage1 stage2" ;;
