@@ -26,9 +26,14 @@ def env(small_field):
     return PlumeEnv(small_field, num_agents=3, max_steps=30)
 
 
+def _compiled(e):
+    # one program per shape: called op by op, each of these tests was seconds of small compiles
+    return e._replace(init=jax.jit(e.init), step=jax.jit(e.step))
+
+
 @pytest.fixture(scope="module")
 def enc(env):
-    return belief_encoder(env, CFG)
+    return _compiled(belief_encoder(env, CFG))
 
 
 def _obs(env, points):
@@ -139,7 +144,8 @@ def test_the_image_does_not_depend_on_the_box(env, steady_field):
     import dataclasses
 
     cfg = dataclasses.replace(CFG, view_bins=3)
-    small, big = belief_encoder(env, cfg), belief_encoder(PlumeEnv(steady_field, 2), cfg)
+    small = _compiled(belief_encoder(env, cfg))
+    big = belief_encoder(PlumeEnv(steady_field, 2), cfg)
     assert small.dim == big.dim == 9 + EXTRA
     obs = _obs(env, [0, 1])
     _, feats = small.step(jax.random.PRNGKey(0), small.init(None, obs), obs, 1.0)

@@ -425,11 +425,13 @@ def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
     ys = np.array([0.3, 0.0, 0.05, 0.2, 0.0], np.float32)
     st, total = pm.empty(1, 2), np.zeros(2)
     mus = []
+    # compiled once per shape: op by op, this test was 16 s of small compiles
+    mean_conc = jax.jit(pb.log_mean_conc)
+    fuse = jax.jit(lambda st, mu, y, on: pm.update(plume, st, pm.records(plume, mu, y), on))
     for x, y in zip(xs, ys, strict=True):
-        mu = pb.log_mean_conc(plume, jnp.asarray(x))
+        mu = mean_conc(plume, jnp.asarray(x))
         mus.append(np.asarray(mu[0], np.float64))
-        inc, st = pm.update(plume, st, pm.records(plume, mu[None], jnp.float32([y])),
-                            jnp.ones(1, bool))
+        inc, st = fuse(st, mu[None], jnp.float32([y]), jnp.ones(1, bool))
         total += np.asarray(inc[0], np.float64)
         if len(mus) == 1:  # the first reading, a detection: P(above the threshold)
             np.testing.assert_allclose(
@@ -445,9 +447,8 @@ def test_the_marginal_likelihood_is_the_exact_integral_over_the_release():
         else:
             logp += np.asarray(norm.logcdf(rho - mu))[:, None]
     ref = np.log(np.exp(logp).sum(1) * (u[1] - u[0]))
-    at_once, _ = pm.update(plume, pm.empty(1, 2),
-                           pm.records(plume, jnp.asarray(np.stack(mus)[:, None], jnp.float32),
-                                      jnp.asarray(ys)), jnp.ones(len(ys), bool))
+    at_once, _ = fuse(pm.empty(1, 2), jnp.asarray(np.stack(mus)[:, None], jnp.float32),
+                      jnp.asarray(ys), jnp.ones(len(ys), bool))
     at_once = np.asarray(at_once[0], np.float64)
     np.testing.assert_allclose(at_once - at_once[0], ref - ref[0], atol=2e-3)
     # the first detection's increment is a probability, the integral's a density over log q:
