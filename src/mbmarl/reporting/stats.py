@@ -96,6 +96,31 @@ def paired(a, b, what: str = "") -> dict:
     return row
 
 
+def non_inferior(a, b, margin: float, what: str = "") -> dict:
+    """The one-sided paired t-test of H0: mean(A - B) <= -margin against H1: mean(A - B) >
+    -margin (a small p: A is not worse than B by ``margin`` or more), with :func:`paired`'s
+    means and counts, and the Wilcoxon signed-rank p of the same one-sided question."""
+    row = {**paired(a, b, what), "margin": margin,
+           "test": f"paired t, one-sided (H0: A - B <= -{margin})", "p": None, "p_wilcoxon": None}
+    a, b = _clean(a), _clean(b)
+    keep = ~(np.isnan(a) | np.isnan(b)) if len(a) == len(b) else np.zeros(0, bool)
+    d = a[keep] - b[keep] + margin  # H0: mean(d) <= 0
+    if len(d) < 2:
+        return row
+    if np.std(d) == 0:  # every seed moved by the same amount: t is undefined
+        row["p"] = 0.0 if d[0] > 0 else 1.0
+    else:
+        row["p"] = float(stats.ttest_1samp(d, 0.0, alternative="greater").pvalue)
+    if np.any(d != 0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # ties and zeros: scipy falls back and says so
+            row["p_wilcoxon"] = float(stats.wilcoxon(d, zero_method="wilcox",
+                                                     alternative="greater").pvalue)
+    else:
+        row["p_wilcoxon"] = 1.0
+    return row
+
+
 def compare(a, b, what: str = "", same_seeds: bool = True) -> dict:
     """:func:`paired` where the two samples share their seeds, else :func:`welch`."""
     return paired(a, b, what) if same_seeds else welch(a, b, what)

@@ -24,10 +24,8 @@ counted at the step limit (a lower bound on a failed trial's time).
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
-from scipy import stats as sp
 
 from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
 from mbmarl.reporting import stats
@@ -101,46 +99,23 @@ def per_seed(table: dict, controller: str, world: str, metric: str, explore: boo
     return out
 
 
-def _paired_values(a: dict, b: dict):
+def _paired(test, a: dict, b: dict, *args) -> dict:
+    """``test`` over the seeds both ``{seed: value}`` sides have, with the mean, 95 % CI and n
+    of A, B and A - B over those seeds."""
     seeds = sorted(set(a) & set(b))
-    return seeds, np.array([a[s] for s in seeds], float), np.array([b[s] for s in seeds], float)
-
-
-def _sides(seeds, x, y) -> dict:
-    """Mean, 95 % CI and n over the paired seeds of A, B and A - B."""
-    return {"seeds": seeds, "a": seed_stat(list(x)), "b": seed_stat(list(y)),
-            "difference": seed_stat(list(x - y))}
+    x, y = np.array([a[s] for s in seeds], float), np.array([b[s] for s in seeds], float)
+    return {**test(x, y, *args), "seeds": seeds, "a": seed_stat(list(x)),
+            "b": seed_stat(list(y)), "difference": seed_stat(list(x - y))}
 
 
 def two_sided(a: dict, b: dict, what: str) -> dict:
     """The paired t-test (two-sided) of A against B over the seeds both have."""
-    seeds, x, y = _paired_values(a, b)
-    return {**stats.paired(x, y, what), **_sides(seeds, x, y)}
+    return _paired(stats.paired, a, b, what)
 
 
 def non_inferior(a: dict, b: dict, margin: float, what: str) -> dict:
-    """The one-sided paired t-test of H0: mean(A - B) <= -margin against H1: mean(A - B) >
-    -margin over the seeds both have (a small p: A is not worse than B by ``margin`` or more);
-    the Wilcoxon signed-rank p of the same one-sided question beside it."""
-    seeds, x, y = _paired_values(a, b)
-    row = {**stats.paired(x, y, what), **_sides(seeds, x, y), "margin": margin,
-           "test": f"paired t, one-sided (H0: A - B <= -{margin})", "p": None,
-           "p_wilcoxon": None}
-    d = x - y + margin  # H0: mean(d) <= 0
-    if len(d) < 2:
-        return row
-    if np.std(d) == 0:  # every seed moved by the same amount: t is undefined
-        row["p"] = 0.0 if d[0] > 0 else 1.0
-    else:
-        row["p"] = float(sp.ttest_1samp(d, 0.0, alternative="greater").pvalue)
-    if np.any(d != 0):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # ties and zeros: scipy falls back and says so
-            row["p_wilcoxon"] = float(sp.wilcoxon(d, zero_method="wilcox",
-                                                  alternative="greater").pvalue)
-    else:
-        row["p_wilcoxon"] = 1.0
-    return row
+    """The one-sided paired test of H0: A - B <= -margin over the seeds both have."""
+    return _paired(stats.non_inferior, a, b, margin, what)
 
 
 def best_candidate(table: dict, world: str, explore: bool, seeds=None) -> dict:
