@@ -66,19 +66,19 @@ def test_belief_after_a_hit_and_after_none_at_a_known_place(small):
     cells = np.stack(np.meshgrid(np.arange(9), np.arange(9), indexing="ij"), -1)
     d = np.linalg.norm(cells - 4, axis=-1)
     mu = 2.0 * k0(np.where(d == 0, 1, d) / 2.0) / math.log(4.0)
+    fuse = jax.jit(lambda h: T.update(m, T.initial_belief(m), x, h))  # one compile, not per op
     for h, lik in ((0, np.exp(-mu)), (1, mu * np.exp(-mu))):
-        b = np.asarray(T.update(m, T.initial_belief(m), x, jnp.int32(h)), float)
+        b = np.asarray(fuse(jnp.int32(h)), float)
         want = np.where(d == 0, 0.0, lik)
         np.testing.assert_allclose(b, want / want.sum(), rtol=2e-5, atol=1e-9)
     # a hit pulls the belief in, none pushes it out
-    b0 = np.asarray(T.update(m, T.initial_belief(m), x, jnp.int32(0)))
-    b1 = np.asarray(T.update(m, T.initial_belief(m), x, jnp.int32(2)))
+    b0, b1 = np.asarray(fuse(jnp.int32(0))), np.asarray(fuse(jnp.int32(2)))
     assert b1[4, 5] > b0[4, 5] and b1[0, 0] < b0[0, 0]
 
 
 def test_the_source_is_never_at_the_start_and_the_first_hit_is_at_least_one(small):
     keys = jax.random.split(jax.random.PRNGKey(3), 400)
-    _, states = jax.vmap(small.reset, in_axes=(0, None))(keys, small.default_params())
+    _, states = jax.jit(jax.vmap(small.reset, in_axes=(0, None)))(keys, small.default_params())
     src = np.asarray(states.agent.source[:, 0])
     assert not np.any(np.all(src == 4, axis=-1))
     assert np.all(np.asarray(states.agent.hit[:, 0]) >= 1)
@@ -89,13 +89,15 @@ def test_the_source_is_never_at_the_start_and_the_first_hit_is_at_least_one(smal
 
 def test_obvious_moves_and_otto_tie_rule(small):
     m = T.build_model(small)
+    choose = jax.jit(lambda b, x: T.choose(m, b, x))  # one compile, not one per op
     x = jnp.array([4, 4], jnp.int32)
     b = jnp.zeros((9, 9)).at[5, 4].set(1.0)  # surely one step along +x
-    assert int(T.choose(m, b, x)) == 1
+    assert int(choose(b, x)) == 1
     b = jnp.zeros((9, 9)).at[3, 4].set(0.5).at[5, 4].set(0.5)  # -x and +x alike: the first
-    assert int(T.choose(m, b, x)) == 0
+    assert int(choose(b, x)) == 0
     edge = jnp.array([0, 4], jnp.int32)  # -x leaves the grid: never taken
-    assert np.isinf(np.asarray(T.move_scores(m, T.initial_belief(m), edge))[0])
+    scores = jax.jit(lambda x: T.move_scores(m, T.initial_belief(m), x))
+    assert np.isinf(np.asarray(scores(edge))[0])
 
 
 def test_entropy_of_a_settled_belief_keeps_its_digits():
@@ -116,7 +118,7 @@ def test_same_seed_same_episodes_and_agents_stuck_fail(small):
     assert np.asarray(a.success).all()
     # back and forth: the tenth step is the ninth return in a row (OTTO: more than 8), a failure
     p, step = small.default_params(), jax.jit(small.step)
-    _, s = small.reset(jax.random.PRNGKey(0), p)
+    _, s = jax.jit(small.reset)(jax.random.PRNGKey(0), p)
     s = s._replace(agent=s.agent._replace(source=jnp.array([[0, 0]], jnp.int32)))
     for t in range(1, 11):
         _, s, _, done, info = step(jax.random.PRNGKey(t), s, jnp.array([t % 2]), p)
