@@ -244,20 +244,6 @@ def test_bad_parameters(env):
     CommConfig(loss=1.0).validate()
 
 
-def test_train_every_spaces_the_updates():
-    from mbmarl.envs import PlumeEnv
-    from mbmarl.fields import steady_plume
-
-    # plume episodes run to the step limit (walls do not end them), so updates are countable
-    env = PlumeEnv(steady_plume(extent=(16, 16, 4), source=(8, 8, 2)), 1, max_steps=20)
-    cfg = _tiny(train_every=3)
-    carry, _ = _drive(env, cfg, episodes=8, chunk=8, p=0.0)
-    every = _tiny(train_every=1)
-    carry1, _ = _drive(env, every, episodes=8, chunk=8, p=0.0)
-    assert 0 < int(carry.updates[0, 0]) < int(carry1.updates[0, 0])
-    assert int(carry.updates[0, 0]) <= int(carry1.updates[0, 0]) // 3 + 2
-
-
 @pytest.mark.slow  # training until it learns: about 40 s on a fresh clone
 def test_maac_learns_to_stay_on_a_tiny_grid():
     """Untrained, the greedy actor walks into the wall (about -10 per episode); after 300
@@ -296,7 +282,7 @@ def test_maac_learns_to_stay_on_a_tiny_grid():
 
 def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
     """Episodes stop after the segment in which every agent is done; networks, buffers and
-    metrics are those of running every block to max_steps."""
+    metrics are those of running every block to max_steps; train_every spaces the updates."""
     cfg = replace(SMALL, train_every=3)
     runs = {}
     for seg in (0, 6):
@@ -306,6 +292,12 @@ def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
                                        _inputs(0.5))
     (full, mf), (early, me) = runs[0], runs[6]
     assert (np.asarray(mf["episode_length"]) < MAX_STEPS - 6).any()  # some episodes end early
+    # train_every 3 spaces the updates: every step would give one per stored step from the
+    # warm-up on (test_p0_updates_every_agent), every third step a third of that
+    every_step = np.asarray(full.buf.size) - cfg.learning_starts + 1
+    updates = np.asarray(full.updates)
+    assert np.all(updates > 0) and np.all(updates < every_step), (updates, every_step)
+    assert np.all(updates <= every_step // 3 + 2), (updates, every_step)
     jax.tree_util.tree_map(np.testing.assert_array_equal, full, early)
     for k in mf:
         np.testing.assert_array_equal(mf[k], me[k])
