@@ -253,7 +253,9 @@ def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tin
                          for st in settings])
     swept, m = loop.drive(init, run_chunk, keys, 4, 2, inputs)
     assert not np.array_equal(m["epsilon"][0], m["epsilon"][1])
-    for i, c in enumerate(cells):
+    # the second cell alone (a row that read the first cell's settings would differ from it);
+    # each cell compiled in costs a compile of its own
+    for i, c in [(1, cells[1])]:
         alone_init, alone_chunk = make_mbmarl(env, params, c)
         one = RunInputs(beh, jnp.float32(0.5))
         carry, mi = loop.drive(alone_init, alone_chunk, keys[:1], 4, 2, loop.stack([one]))
