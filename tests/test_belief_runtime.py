@@ -37,12 +37,13 @@ def _recorded(env, enc, params, p):
     ep = env.default_params()
     obs, state = env.reset(jax.random.PRNGKey(5), ep)
     cs = ctl.init(None, obs)
+    act, step = jax.jit(ctl.act), jax.jit(env.step)  # one compile each, not one per op
     seen, acts = [], []
     for t in range(STEPS):
-        a, cs = ctl.act(jax.random.PRNGKey(t), cs, obs)
+        a, cs = act(jax.random.PRNGKey(t), cs, obs)
         seen.append(np.asarray(obs))
         acts.append(np.asarray(a))
-        obs, state, *_ = env.step(jax.random.PRNGKey(100 + t), state, a, ep)
+        obs, state, *_ = step(jax.random.PRNGKey(100 + t), state, a, ep)
     return np.stack(seen), np.stack(acts)
 
 
@@ -77,8 +78,8 @@ def test_the_numpy_belief_is_the_compiled_one(setup):
     pts = np.asarray(env.default_params().points)
     conc = np.asarray(env.default_params().conc)
     obs = np.concatenate([pts[[5, 300, 500]], conc[[5, 300, 500], None]], 1).astype(np.float32)
-    s = enc.init(None, obs)
-    s, feats = enc.step(jax.random.PRNGKey(0), s, obs, 0.0)
+    s = jax.jit(enc.init)(None, obs)  # compiled once: op by op this was 14 s of compiles
+    s, feats = jax.jit(enc.step)(jax.random.PRNGKey(0), s, obs, 0.0)
     ours = BeliefEncoder(consts)
     ours.start()
     ours.update([(j, obs[j]) for j in range(3)], obs[0, :3])

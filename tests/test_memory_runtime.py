@@ -39,12 +39,13 @@ def _recorded(env, params):
     p = env.default_params()
     obs, state = env.reset(jax.random.PRNGKey(5), p)
     cs = ctl.init(None, obs)
+    act, step = jax.jit(ctl.act), jax.jit(env.step)  # one compile each, not one per op
     seen, acts = [], []
     for t in range(STEPS):
-        a, cs = ctl.act(None, cs, obs)
+        a, cs = act(None, cs, obs)
         seen.append(np.asarray(obs))
         acts.append(np.asarray(a))
-        obs, state, *_ = env.step(jax.random.PRNGKey(100 + t), state, a, p)
+        obs, state, *_ = step(jax.random.PRNGKey(100 + t), state, a, p)
     return np.stack(seen), np.stack(acts)
 
 

@@ -206,10 +206,11 @@ def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(
         k_reset, k_init, k_run, _ = jax.random.split(key, 4)  # as mbmarl.core.loop.run_episode
         obs, state = env.reset(k_reset, params)
         cs = ctl.init(k_init, obs)
+        act, step = jax.jit(ctl.act), jax.jit(env.step)  # one compile each, not one per op
         for k in jax.random.split(k_run, 10):
             k_act, k_env, _ = jax.random.split(k, 3)
-            a, cs = ctl.act(k_act, cs, obs)
-            obs, state, *_ = env.step(k_env, state, a, params)
+            a, cs = act(k_act, cs, obs)
+            obs, state, *_ = step(k_env, state, a, params)
         view = np.asarray(cs[0].comm.last)
         last_seen = np.asarray(res.trajectory[-2])  # the obs the controller last acted on
         if p == 0.0:
