@@ -17,6 +17,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # process of the run (CLI subprocesses, Ray workers) inherits it, so runs compared within a
 # test are compiled alike. Library code and the studies never set it.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# SB3 makes an empty /tmp/SB3-<time> folder for every model trained without a log folder
+os.environ.setdefault("SB3_LOGDIR", os.path.join(os.path.dirname(_CACHE), "sb3"))
 
 import csv  # noqa: E402
 from pathlib import Path  # noqa: E402
