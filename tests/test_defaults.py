@@ -34,7 +34,7 @@ def test_episode_length_is_max_steps_everywhere():
     assert _parsed("collect", "--out", "x").max_steps == MAX_STEPS
     assert _parsed("baseline", "gradient").max_steps == MAX_STEPS
     assert _default(make, "max_steps") == MAX_STEPS
-    # the worlds' own signatures still write the number (envs/ is edited elsewhere): pinned
+    # the worlds read it too
     assert EnvSpec.__dataclass_fields__["max_steps"].default == MAX_STEPS
     assert EnvSpec.from_dict({"env": "grid"}).max_steps == MAX_STEPS
     for fn in (env_spec, PlumeEnv, GridEnv, PlumeBankEnv, make_two_region_env):

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 MOVES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int32)
@@ -44,7 +45,7 @@ class GridEnv(MultiAgentEnv):
         self,
         num_agents: int = 4,
         size: int = 30,
-        max_steps: int = 1000,
+        max_steps: int = MAX_STEPS,
         start_max: int | None = None,
     ):
         if num_agents < 1:

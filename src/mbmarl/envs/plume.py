@@ -33,6 +33,7 @@ import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.fields.field import Field, Lookup, build_lookup
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 _UNIT = np.eye(3)
@@ -124,7 +125,7 @@ class PlumeEnv(MultiAgentEnv):
         *,
         step_size: float | None = None,
         detection_range: float | None = None,
-        max_steps: int = 1000,
+        max_steps: int = MAX_STEPS,
         target=None,
         start_center=None,
         start_radius: float = np.inf,

@@ -18,6 +18,7 @@ import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.envs.plume import PlumeEnv, check_wall, land, move_rewards
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 
@@ -62,7 +63,7 @@ class PlumeBankEnv(MultiAgentEnv):
     obs_dim = 4
 
     def __init__(self, fields, num_agents: int = 4, *, step_size: float | None = None,
-                 detection_range: float | None = None, max_steps: int = 1000,
+                 detection_range: float | None = None, max_steps: int = MAX_STEPS,
                  wall: str = "clip"):
         from mbmarl.settings.limits import check_memory
 

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import INT_LIMIT, MbmarlError
 
 
@@ -28,7 +29,7 @@ from mbmarl.support.errors import INT_LIMIT, MbmarlError
 class EnvSpec:
     env: str = "plume"
     agents: int = 4
-    max_steps: int = 1000
+    max_steps: int = MAX_STEPS
     field: str | None = None
     field_hash: str | None = None
     step_size: float | None = None
@@ -82,7 +83,7 @@ class EnvSpec:
             data.get("env", "plume"),
             data.get("field"),
             data.get("agents", 4),
-            data.get("max_steps", 1000),
+            data.get("max_steps", MAX_STEPS),
             data.get("step_size"),
             data.get("detection_range"),
             field_hash=data.get("field_hash"),
@@ -186,7 +187,7 @@ def env_spec(
     name="plume",
     field=None,
     agents=4,
-    max_steps=1000,
+    max_steps=MAX_STEPS,
     step_size=None,
     detection_range=None,
     field_hash=None,

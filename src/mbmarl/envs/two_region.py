@@ -20,6 +20,7 @@ import numpy as np
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields.field import Field
 from mbmarl.fields.synth import grid_points
+from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support.errors import MbmarlError
 
 
@@ -51,7 +52,7 @@ def two_region_field(cfg: TwoRegionConfig | None = None) -> Field:
 
 
 def make_two_region_env(
-    scenario: str = "green", cfg: TwoRegionConfig | None = None, max_steps: int = 1000
+    scenario: str = "green", cfg: TwoRegionConfig | None = None, max_steps: int = MAX_STEPS
 ) -> PlumeEnv:
     cfg = cfg or TwoRegionConfig()
     starts = {"blue": cfg.start_near_blue, "green": cfg.start_near_green}
