@@ -185,7 +185,9 @@ def test_a_full_disk_is_one_line_and_leaves_no_partial_folder(tmp_path, capsys, 
     monkeypatch.setattr(mbmarl.artifacts.data.np, "savez_compressed", full)
     monkeypatch.setattr(mbmarl.artifacts.data.np, "savez", full)
     out = tmp_path / "data"
-    rc = cli.main(["collect", "--env", "grid", "--agents", "2", "--max-steps", "5",
+    # the settings test_bad_input's and test_hostile_artifacts' data sets are made with: the
+    # collection's compiled program is shared through the compile cache
+    rc = cli.main(["collect", "--env", "grid", "--agents", "2", "--max-steps", "10",
                    "--episodes", "2", "--hidden", "8", "--batch-size", "4",
                    "--learning-starts", "4", "--out", str(out)])  # fmt: skip
     assert rc == 2 and "No space left on device" in one_error_line(capsys)
