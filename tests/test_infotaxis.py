@@ -500,6 +500,10 @@ def test_the_fitted_oracle_finds_a_steady_plumes_current_in_any_unit(steady_fiel
     cfg = InfotaxisConfig(model="fitted")
     fit = fitted_physics(steady_field, cfg)
     assert fit.count == 1 and float(fit.release[0]) == 1.0
+    # a run builds each seed's controller inside a traced map: the fit must not be traced
+    # (it raised TracerArrayConversionError there and stopped the any-field study's oracle)
+    traced = jax.jit(lambda: jnp.asarray(fitted_physics(steady_field, cfg).current))()
+    np.testing.assert_allclose(np.asarray(traced), np.asarray(fit.current), rtol=1e-6)
     assert abs(np.angle(np.exp(1j * float(fit.heading[0])))) < 0.3
     scaled = Field.from_arrays(steady_field.points, np.asarray(steady_field.conc) * 1000.0)
     again = fitted_physics(scaled, cfg)

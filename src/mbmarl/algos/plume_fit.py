@@ -45,7 +45,14 @@ def _log_lik(m: pb.Plume, y):
 
 
 def fitted_physics(fld, cfg) -> pb.Physics:
-    """One hypothesis (release 1, threshold slot = contrast) fitted to the whole field."""
+    """One hypothesis (release 1, threshold slot = contrast) fitted to the whole field. It may
+    be called while a program is traced (a run builds each seed's controller inside a
+    ``lax.map``): the fit reads only the field, so it runs at once, with numbers, not traced."""
+    with jax.ensure_compile_time_eval():
+        return _fit(fld, cfg)
+
+
+def _fit(fld, cfg) -> pb.Physics:
     from scipy.optimize import minimize
 
     pts = np.asarray(fld.points, np.float64) - np.asarray(fld.lower)
