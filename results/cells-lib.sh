@@ -5,8 +5,14 @@
 cells=$root/results/$study/cells
 wt=${WORKTREE:-/tmp/mbmarl-$study-$plan}
 
+# results/$study/worktree.patch, where there is one: a fix the plan's commit needs to run at all
+# (a crash; nothing that changes a cell that runs without it), applied once to the worktree
 cells_prepare() {
     [ -d "$wt/src" ] || git -C "$root" worktree add -f "$wt" "$plan" --detach
+    local patch=$root/results/$study/worktree.patch
+    if [ -f "$patch" ] && ! git -C "$wt" apply --reverse --check "$patch" 2>/dev/null; then
+        git -C "$wt" apply "$patch"
+    fi
     if [ -f "$root/results/$study/reproduce.json" ]; then  # cells made earlier
         mkdir -p "$out/cells"
         cp -n "$root/results/$study/reproduce.json" "$out/"
