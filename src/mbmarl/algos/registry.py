@@ -42,6 +42,7 @@ from mbmarl.support.errors import MbmarlError
 from mbmarl.support.names import (  # noqa: F401
     BCQ,
     BELIEF_INPUT,
+    BELIEF_VALUE,
     BEST_BEHAVIOR,
     GRADIENT,
     INFOTAXIS,
@@ -76,6 +77,7 @@ BUILTIN = (
     "mbmarl.algos.recurrent",
     "mbmarl.algos.belief_input",
     "mbmarl.algos.tracking_infotaxis",
+    "mbmarl.algos.belief_value",
 )
 
 

@@ -209,8 +209,10 @@ class BayesResult(NamedTuple):
 
 
 def bayes_episode(m: Model, key, p_init, max_steps: int, stop_p: float = 1e-6,
-                  stuck_limit: int = 8):
-    """One episode of OTTO's ``evaluate.py`` protocol (no source drawn; hits from the belief)."""
+                  stuck_limit: int = 8, decide=None):
+    """One episode of OTTO's ``evaluate.py`` protocol (no source drawn; hits from the belief);
+    ``decide(belief, x) -> move`` is the searcher (default: this model's heuristic)."""
+    decide = (lambda b, x: choose(m, b, x)) if decide is None else decide
     n, nd = m.env.Ngrid, m.env.ndim
     k0, key = jax.random.split(key)
     start = jnp.full((nd,), n // 2, jnp.int32)
@@ -225,7 +227,7 @@ def bayes_episode(m: Model, key, p_init, max_steps: int, stop_p: float = 1e-6,
     def body(c):
         t, key, b, x, prev, rep, pnf, arr, wsum, _ = c
         key, k_hit = jax.random.split(key)
-        a = choose(m, b, x)
+        a = decide(b, x)
         ys, ok = _landing(m, x)
         y = jnp.where(ok[a], ys[a], x)
         p_end, p_miss, p_hit, post = after_move(m, b, y)

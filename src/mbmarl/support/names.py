@@ -8,12 +8,13 @@ INFOTAXIS = "infotaxis"
 RECURRENT = "recurrent"  # ours: a GRU policy with memory (issue 22)
 BELIEF_INPUT = "belief-input"  # ours: the recurrent policy over a belief (issue 22)
 TRACKING_INFOTAXIS = "tracking-infotaxis"  # infotaxis in OTTO's source-tracking world (issue 36)
+BELIEF_VALUE = "belief-value"  # a learned value of that world's belief, by lookahead (issue 36)
 
 # the built-in searchers that run on their own (``mbmarl baseline``: needing neither training
 # nor behaviors) and the registered environments' names, as the command line offers them
 # without importing the algorithms or JAX; tests/test_cli.py pins them to
 # mbmarl.pipeline.searchers.searchers() and mbmarl.envs.registry.ENV_NAMES
 RANDOM = "random"  # a random walk (mbmarl.algos.gradient)
-SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS)
+SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS, BELIEF_VALUE)
 ENV_NAMES = ("plume", "plume-family", "grid", "two-region-blue", "two-region-green",
              "source-tracking", "source-tracking-1d", "source-tracking-3d")
