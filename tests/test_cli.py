@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.registry import GRADIENT, REINFORCE
 from mbmarl.fields import load_field, save_field
 
 
@@ -47,7 +48,7 @@ def test_field_stats_all_maxima_lists_them(capsys, tmp_path, small_field):
 
 
 def test_baseline_gradient_json(capsys):
-    summary, err = _run_json(capsys, ["baseline", "gradient", "--trials", "5", "--json"])
+    summary, err = _run_json(capsys, ["baseline", GRADIENT, "--trials", "5", "--json"])
     assert set(summary) >= {"trials", "successes", "success_rate", "mean_steps"}
     assert summary["trials"] == 5
     assert 0 <= summary["successes"] <= 5
@@ -60,7 +61,7 @@ def test_baseline_gradient_json(capsys):
 
 
 def test_baseline_rejects_zero_trials(capsys):
-    rc = cli.main(["baseline", "gradient", "--trials", "0", "--json"])
+    rc = cli.main(["baseline", GRADIENT, "--trials", "0", "--json"])
     out, err = capsys.readouterr()
     assert rc == 2 and out == "" and len(err.splitlines()) == 1
 
@@ -130,10 +131,10 @@ def test_bench_env_rejects_zero_repeats(capsys, small_field, tmp_path):
 
 
 def test_bench_online_json_reports_each_learner_and_seed_count(capsys):
-    res, _ = _run_json(capsys, ["bench", "online", "--algorithms", "reinforce", "--seeds", "1",
+    res, _ = _run_json(capsys, ["bench", "online", "--algorithms", REINFORCE, "--seeds", "1",
                                 "2", "--max-steps", "20", "--json"])
-    assert [(r["algorithm"], r["seeds"]) for r in res["results"]] == [("reinforce", 1),
-                                                                      ("reinforce", 2)]
+    assert [(r["algorithm"], r["seeds"]) for r in res["results"]] == [(REINFORCE, 1),
+                                                                      (REINFORCE, 2)]
     for r in res["results"]:
         assert r["agent_steps_per_s"] == pytest.approx(r["seeds"] * 4 * 20 / r["seconds"])
     assert res["matmul_gflops"] > 0 and res["small_matmul_gflops"] > 0
