@@ -21,6 +21,7 @@ import pytest
 
 from mbmarl import cli
 from mbmarl.algos.bcq import admitted, bcq_act
+from mbmarl.algos.candidates import BEHAVIORS as BEHAVIOR_SET
 from mbmarl.algos.selector import SelectorConfig, mbmarl_controller
 from mbmarl.core import loop
 from mbmarl.core.nets import apply_mlp, init_mlp
@@ -518,7 +519,7 @@ def test_export_names_why_an_algorithm_has_no_bundle(run_folder, tmp_path, capsy
             capsys, "bcq cannot be exported: on its own, not yet")
     refused(["export", "onnx", str(root), "--algorithm", MAAC, "--out", out], tmp_path,
             capsys, "did not train 'maac'", "exportable: mbmarl")
-    two = {"switch_interval": INTERVAL, "behaviors": ["behaviors", RANDOM]}
+    two = {"switch_interval": INTERVAL, "behaviors": [BEHAVIOR_SET, RANDOM]}
     picked = _retrained(run_folder, tmp_path / "p", selector=two)
     refused(["export", "onnx", str(picked), "--out", out], tmp_path, capsys,
             "pick among behaviors, random", "the BCQ behaviors only")

@@ -18,6 +18,7 @@ import time
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.candidates import BEHAVIORS
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import EXPERIMENTS
@@ -272,4 +273,4 @@ def test_a_cell_key_holds_the_sections_of_its_selectors_candidates():
 
     strong = [GRADIENT, INFOTAXIS]
     assert key(strong, {"space_aware": True}) != key(strong, {"space_aware": False})
-    assert key(["behaviors"], {"space_aware": True}) == key(["behaviors"], {"space_aware": False})
+    assert key([BEHAVIORS], {"space_aware": True}) == key([BEHAVIORS], {"space_aware": False})

@@ -45,11 +45,11 @@ def main() -> None:
     t = time.time()
     batch = 8 if args.worlds == "tune" else 1  # tune: train()'s batches, so train()'s worlds
     r = BV.value_episodes(env, params, key, args.episodes, batch=batch, average=args.average)
-    name = "belief-value" + (" (symmetry-averaged)" if args.average else "")
+    name = registry.BELIEF_VALUE + (" (symmetry-averaged)" if args.average else "")
     out[name] = {**BV.protocol_summary(r, env.max_steps), "seconds": round(time.time() - t, 1)}
     print(name, json.dumps(out[name]), flush=True)
     if args.heuristics:
-        for label, sa in (("infotaxis", False), ("space-aware infotaxis", True)):
+        for label, sa in ((registry.INFOTAXIS, False), (f"space-aware {registry.INFOTAXIS}", True)):
             t = time.time()
             r = bayes_episodes(env, TrackingInfotaxisConfig(space_aware=sa), key, args.episodes,
                                batch=batch)

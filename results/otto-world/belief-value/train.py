@@ -29,6 +29,7 @@ import jax
 from mbmarl.algos import belief_value as BV
 from mbmarl.algos import belief_value_train as BVT
 from mbmarl.algos.belief_value_config import BeliefValueConfig
+from mbmarl.algos.registry import INFOTAXIS
 from mbmarl.algos.tracking_infotaxis import TrackingInfotaxisConfig, bayes_episodes
 from mbmarl.core.loop import phase_key
 from mbmarl.envs.registry import env_spec, make_env
@@ -99,7 +100,7 @@ def main() -> None:
         results[name] = {**BV.protocol_summary(r, env.max_steps),
                          "seconds": round(time.time() - te, 1)}
         print(name, json.dumps(results[name]), flush=True)
-    for name, sa in (("infotaxis", False), ("space-aware infotaxis", True)):
+    for name, sa in ((INFOTAXIS, False), (f"space-aware {INFOTAXIS}", True)):
         te = time.time()
         r = bayes_episodes(env, TrackingInfotaxisConfig(space_aware=sa), key, n)
         results[name] = {**BV.protocol_summary(r, env.max_steps),

@@ -51,7 +51,7 @@ NO_DIFFERENCE = "no difference shown"
 NOT_TESTED = "not tested (fewer than 2 paired seeds)"
 
 MB_S, RS_S, MB_SB, RS_SB = "MBMARL-S", "RS-S", "MBMARL-SB", "RS-SB"
-GA, IT = "gradient ascent", "infotaxis"
+GA, IT = "gradient ascent", INFOTAXIS
 MB_P, RS_P = "MBMARL (paper)", "RS (paper)"
 CONTROLLERS = (MB_S, RS_S, GA, IT, MB_SB, RS_SB, MB_P, RS_P)
 LABELS = {(sb.STRONG, MBMARL): MB_S, (sb.STRONG, RANDOM_SWITCH): RS_S,
