@@ -1,12 +1,16 @@
 # What every study's cells.sh shares (sourced; the study sets root, study, plan, out, total):
 # a worktree of the plan's commit, a run folder seeded with the committed cells, one background
 # process, and copying the finished cells back. A cell is written whole the moment it finishes
-# and a run skips the cells already in its folder, so a stopped study goes on where it was.
+# and a run skips the cells already in its folder, so a stopped study goes on where it was; a
+# cell cut off mid-way continues from its phases, checkpoints and finished evaluations (its
+# folder under $out/cache/partial), where the code that runs it has main's mid-cell resume
+# (the paper-budget and strong-behaviors worktrees: their worktree.patch).
 cells=$root/results/$study/cells
 wt=${WORKTREE:-/tmp/mbmarl-$study-$plan}
 
 # results/$study/worktree.patch, where there is one: a fix the plan's commit needs to run at all
-# (a crash; nothing that changes a cell that runs without it), applied once to the worktree
+# (a crash, or a cell longer than a working session that could never finish; nothing that
+# changes a cell's numbers), applied once to the worktree
 cells_prepare() {
     [ -d "$wt/src" ] || git -C "$root" worktree add -f "$wt" "$plan" --detach
     local patch=$root/results/$study/worktree.patch

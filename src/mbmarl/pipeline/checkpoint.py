@@ -102,3 +102,31 @@ def load(path: Path, like, episodes: int, metrics_like):
                               f"{list(metrics[k].shape)}, not {np.dtype(dtype)} {list(want)})")
     carries = jax.tree_util.tree_unflatten(treedef, [jax.numpy.asarray(x) for x in leaves])
     return carries, [metrics], done
+
+
+def kept(path: Path, compute, kind: str, fits=lambda got: True):
+    """``compute()``, kept at ``path`` beside the checkpoints so that a resumed run (a killed
+    ``mbmarl run``, a study's cell cut off by the end of a session) does not compute it again:
+    a controller's episodes that train nothing (``kind`` "npz": a flat dict of arrays) or its
+    evaluation rows ("json"). The work is deterministic (each episode's key comes from the
+    seed's stream), so the copy is what a rerun would compute; a file that cannot be read as
+    one, or that does not ``fits``, is computed again and replaced."""
+    from mbmarl.artifacts.folders import dumps
+    from mbmarl.settings.bounded import load_json_file
+
+    if path.is_file() and not path.is_symlink():
+        try:
+            got = read_npz(path, "kept episodes") if kind == "npz" else load_json_file(path)
+            if fits(got):
+                return got
+        except (MbmarlError, ValueError):
+            pass
+    out = compute()
+    plain_dir(path.parent)
+    if kind == "npz":
+        arrays = {k: np.asarray(v) for k, v in out.items()}
+        write_file(path, lambda fh: np.savez(fh, **arrays))
+    else:
+        text = dumps(out).encode()
+        write_file(path, lambda fh: fh.write(text))
+    return out

@@ -290,20 +290,44 @@ def record_trials(env, controller, seed: int, trials: int):
     return jax.device_get(res)
 
 
+def curve_episodes(folder, env, controller, seeds, episodes: int, name: str) -> dict:
+    """The online episodes of a controller that learns nothing (its curve), kept in the run's
+    checkpoints once flown (:func:`mbmarl.pipeline.checkpoint.kept`)."""
+    def fits(got):
+        return got.keys() >= {"avg_reward", "success_any"} and all(
+            np.shape(v)[:2] == (len(seeds), episodes) for v in got.values())
+
+    return checkpoint.kept(folder.checkpoints / f"{name}.curve.npz",
+                           lambda: episodes_of(env, controller, seeds, episodes, "online", name),
+                           "npz", fits)
+
+
 def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
-             log=print) -> dict:
+             log=print, keep=None) -> dict:
     """The evaluation protocol, the same for every controller: ``trials`` episodes per seed,
     the same starts for every algorithm of a seed, greedy and (``epsilon > 0``) again with each
-    action replaced by a uniform one with probability ``epsilon`` (under ``"explore"``)."""
+    action replaced by a uniform one with probability ``epsilon`` (under ``"explore"``). With
+    ``keep`` (a run's checkpoints folder) each controller's rows are kept there as they are
+    made, and a rerun reads them instead of flying the trials again."""
     out = {}
     for name, ctl in controllers.items():
-        rows = _protocol_rows(env, ctl, seeds, trials)
-        if epsilon > 0:
-            factory, trees = ctl
-            wild = _protocol_rows(env, (replace(factory, explore=float(epsilon)), trees),
-                                  seeds, trials)
-            for row, w in zip(rows, wild, strict=True):
-                row["explore"] = {"epsilon": float(epsilon), **w}
+        def rows_of(ctl=ctl):
+            rows = _protocol_rows(env, ctl, seeds, trials)
+            if epsilon > 0:
+                factory, trees = ctl
+                wild = _protocol_rows(env, (replace(factory, explore=float(epsilon)), trees),
+                                      seeds, trials)
+                for row, w in zip(rows, wild, strict=True):
+                    row["explore"] = {"epsilon": float(epsilon), **w}
+            return rows
+
+        def fits(got):
+            return (isinstance(got, list) and [r.get("seed") for r in got] == list(seeds)
+                    and all(r.get("trials") == trials and ("explore" in r) == (epsilon > 0)
+                            for r in got))
+
+        rows = (rows_of() if keep is None
+                else checkpoint.kept(keep / f"{name}.eval.json", rows_of, "json", fits))
         out[name] = rows
         found = ", ".join(f"{x['successes']}/{trials}" for x in rows)
         if epsilon > 0:

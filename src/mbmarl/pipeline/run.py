@@ -6,7 +6,9 @@ trains BCQ, R&ESN and the filter on it, phase 3 trains every online learner for
 ``online_episodes`` episodes, all seeds at once (vmapped). Algorithms that do not learn online
 (plain BCQ, model-based searchers) are run for the same number of episodes so every algorithm
 has a curve. Then every algorithm is evaluated over ``eval_trials`` episodes per seed with the
-same number of agents (success: any agent finds the source).
+same number of agents (success: any agent finds the source). Each of those two kinds of work is
+kept in the run's checkpoints as it finishes, controller by controller, so a resumed run does
+not do it again.
 """
 
 from __future__ import annotations
@@ -145,16 +147,15 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     for a in algos:
         if not a.learns_online:
             t0 = time.perf_counter()
-            online[a.name] = phases.episodes_of(
-                env, controllers[a.name], seeds, cfg.online_episodes, "online", a.name
-            )
+            online[a.name] = phases.curve_episodes(folder, env, controllers[a.name], seeds,
+                                                   cfg.online_episodes, a.name)
             seconds = time.perf_counter() - t0
             if sink is not None:
                 sink.write(a.name, online[a.name], 0, seconds)
             log(f"{a.name}: {cfg.online_episodes} episodes x {len(seeds)} seeds ({seconds:.0f} s)")
 
     evaluation = phases.evaluate(
-        env, controllers, seeds, cfg.eval_trials, cfg.eval_epsilon, log
+        env, controllers, seeds, cfg.eval_trials, cfg.eval_epsilon, log, keep=folder.checkpoints
     )
     report.write_metrics(folder, online, seeds, evaluation)
     summary = report.summarize_run(cfg, algos, online, evaluation)

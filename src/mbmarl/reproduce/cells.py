@@ -18,12 +18,14 @@ import json
 import os
 import shutil
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mbmarl import __version__
 from mbmarl.artifacts.files import plain_dir
-from mbmarl.artifacts.folders import dumps
+from mbmarl.artifacts.folders import dumps, name_lock
+from mbmarl.support.errors import MbmarlError
 from mbmarl.support.names import INFOTAXIS
 
 # Options added after cells were committed, left out of a cell's key while at their default,
@@ -130,6 +132,22 @@ def _store(cache: Path, key: str, src: Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+@contextmanager
+def _partial(cache: Path, key: str):
+    """The cell's own folder, ``<cache>/partial/<key>``: kept when the process dies (a study
+    cut off by the end of a session), so the next run of the cell continues from its phases,
+    checkpoints and finished evaluations (the same numbers as a run never stopped: tested);
+    removed once the cell's result is made. One process at a time holds it."""
+    root = plain_dir(plain_dir(cache) / "partial")
+    with name_lock(root, key):
+        tmp = root / key
+        if os.path.lexists(tmp) and (tmp.is_symlink() or not tmp.is_dir()):
+            raise MbmarlError(f"{tmp}: not a folder of this study's (a link or a file)")
+        tmp.mkdir(exist_ok=True)
+        yield tmp
+        shutil.rmtree(tmp)
+
+
 def run_cell(cell: Cell, cache_dir, log=print) -> dict:
     """Run one cell; returns its result (JSON-able numbers only)."""
     import numpy as np
@@ -149,13 +167,15 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
     data_key = digest({"v": __version__, "env": spec, "collect": cfg.to_dict()["collect"],
                        "seed": cell.seed})
     beh_key = digest({"data": data_key, "offline": cfg.to_dict()["offline"]})
-    with tempfile.TemporaryDirectory(prefix="cell-", dir=plain_dir(cache)) as tmp:
+    with _partial(cache, cell.key) as tmp:
         folder = RunFolder(Path(tmp) / "run")
         s = cell.seed
         needs_behaviors = any("behaviors" in a.needs for a in algos)
         if needs_behaviors:
-            _link_cached(cache / "datasets", data_key, folder.dataset(s))
-            _link_cached(cache / "behaviors", beh_key, folder.behaviors(s))
+            for shared, key, where in (("datasets", data_key, folder.dataset(s)),
+                                       ("behaviors", beh_key, folder.behaviors(s))):
+                if not os.path.lexists(where):  # a resumed cell has its own already
+                    _link_cached(cache / shared, key, where)
         summary = execute(cfg, algos, folder, log)
         summary.pop("seconds", None)  # a cell's result is its numbers, the same on every rerun
         result = {"summary": summary, "algorithms": {}}
