@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
-from mbmarl.support.names import RANDOM, REINFORCE
 from mbmarl.pipeline import phases
 from mbmarl.reproduce.cells import Cell, run_cell
 from mbmarl.reproduce.scales import SCALES, config
+from mbmarl.support.names import RANDOM, REINFORCE
 
 
 class Cut(BaseException):
