@@ -12,7 +12,8 @@ the compiled MBMARL controller makes (:func:`mbmarl.algos.selector.pick_keys` of
 key). So with greedy selectors a simulated mission is the JAX controller's episode, step for
 step, at any p; only the runtime's own exploration (``epsilon``, numpy's generator, seeded) is
 drawn apart. A searcher with memory (a policy bundle) flies in
-:mod:`mbmarl.deploy.simulate_policy`, on the same keys and link.
+:mod:`mbmarl.deploy.simulate_policy`, on the same keys and link, through the same loop
+(:func:`fly_team`: a :class:`Team` of agents is all a controller needs to be flown).
 """
 
 from __future__ import annotations
@@ -225,53 +226,102 @@ class Recorder:
                 "views": {k: np.stack(v) for k, v in self.views.items()}}
 
 
+class Team:
+    """The agents of one flight, over the missions flown at once: what :func:`fly_team` asks of
+    every controller that reaches a robot (each agent's ``start`` / ``receive`` / ``decide``
+    underneath; a team may batch its agents, as a policy bundle's GRU does).
+
+    - ``start(o, arrived)``: the launch, ``o [M, n, D]`` every agent's first state and
+      ``arrived [M, receiver, sender]`` the launch step's draw of the link -> actions ``[M, n]``;
+    - ``step(o, arrived)``: after a step, the messages that arrived -> actions ``[M, n]``;
+    - ``shown(t, arrived)``: ``(received or None, {view: array})`` for a replay;
+    - ``from_act_key``: the link drawn from the compiled act key itself (the belief encoder)
+      rather than from the selector's first pick key (MBMARL's)."""
+
+    from_act_key = False
+
+    def start(self, o, arrived):
+        raise NotImplementedError
+
+    def step(self, o, arrived):
+        raise NotImplementedError
+
+    def shown(self, t: int, arrived):
+        return arrived, {}
+
+
+def fly_team(team: Team, env, missions: int, comm_loss: float, seed: int = 0,
+             record: bool = False) -> Missions:
+    """The one flight loop: ``missions`` missions at once on the compiled evaluation's keys and
+    link, the team deciding before every step until every agent is done."""
+    n, horizon = env.num_agents, int(env.max_steps)
+    t0 = time.perf_counter()
+    params, keys, o, state, step = _launch(env, seed, missions)
+    env_keys, links = _step_draws(keys, horizon, n, comm_loss, team.from_act_key)
+    links = np.asarray(links)
+    returns = np.zeros((missions, n), np.float32)
+    recorded, decisions, controller = [], 0, 0.0
+    done = np.zeros((missions, n), bool)
+    watch = Recorder(o, n) if record else None
+    for t in range(horizon):
+        t_ctl = time.perf_counter()
+        acts = team.start(o, links[:, 0]) if t == 0 else team.step(o, links[:, t])
+        controller += time.perf_counter() - t_ctl
+        decisions += int((~done).sum())
+        if record:
+            recorded.append(acts)
+            received, views = team.shown(t, links[:, t])
+            watch.acted(received, **views)
+        obs, state, rewards, _, _ = step(env_keys[:, t], state, acts.astype(np.int32), params)
+        o, returns = np.asarray(obs), returns + np.asarray(rewards)
+        if record:
+            watch.moved(o)
+        done = np.asarray(state.done)
+        if done.all():
+            break  # every agent is done: nothing to decide
+    return Missions(np.asarray(state.success), np.asarray(state.steps), returns, recorded,
+                    decisions, time.perf_counter() - t0, controller,
+                    watch.result() if record else None)
+
+
+class BundleTeam(Team):
+    """An MBMARL bundle's agents, each a runtime :class:`Agent` (every start state is known at
+    launch, so the launch's link changes nothing)."""
+
+    def __init__(self, agents):
+        self.agents = agents
+
+    def start(self, o, arrived):
+        return np.stack([a.start(o) for a in self.agents], axis=-1)
+
+    def step(self, o, arrived):
+        n = len(self.agents)
+        acts = np.empty(o.shape[:2], np.int64)
+        for i, agent in enumerate(self.agents):
+            for j in range(n):
+                agent.receive(j, o[:, j], arrived[:, i, j])
+            acts[:, i] = agent.decide(o[:, i])
+        return acts
+
+    def shown(self, t: int, arrived):
+        return (arrived if t else None), {"behavior": np.array([a.behavior[0]
+                                                               for a in self.agents])}
+
+
 def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, backend="numpy",
         switch_interval=None, epsilon: float = 0.0, record: bool = False) -> Missions:
     """``missions`` missions at once; every agent a runtime :class:`Agent`."""
     check_loss(comm_loss)
     check_missions(bundle, missions, int(env.max_steps))
     loop.phase_key(seed, "evaluate")  # a seed it cannot use, before any work
-    n, horizon = env.num_agents, int(env.max_steps)
     models = (BACKENDS[backend] if isinstance(backend, str) else backend)(bundle)
     rng = np.random.default_rng(seed)
     try:
-        agents = [Agent(bundle, i, models, switch_interval, epsilon, rng) for i in range(n)]
+        agents = [Agent(bundle, i, models, switch_interval, epsilon, rng)
+                  for i in range(env.num_agents)]
     except BundleError as exc:
         raise MbmarlError(str(exc)) from None
-    t0 = time.perf_counter()
-    params, keys, o, state, step = _launch(env, seed, missions)
-    env_keys, links = _step_draws(keys, horizon, n, comm_loss)
-    links = np.asarray(links)
-    t_ctl = time.perf_counter()
-    acts = np.stack([a.start(o) for a in agents], axis=-1)
-    controller = time.perf_counter() - t_ctl
-    returns = np.zeros((missions, n), np.float32)
-    recorded, decisions = [], missions * n
-    watch = Recorder(o, n) if record else None
-    for t in range(horizon):
-        if record:
-            recorded.append(acts)
-            watch.acted(links[:, t] if t else None,
-                        behavior=np.array([a.behavior[0] for a in agents]))
-        obs, state, rewards, _, _ = step(env_keys[:, t], state, acts.astype(np.int32), params)
-        o, returns = np.asarray(obs), returns + np.asarray(rewards)
-        if record:
-            watch.moved(o)
-        done = np.asarray(state.done)
-        if done.all() or t + 1 == horizon:
-            break  # every agent is done, or no step follows: nothing to decide
-        arrived = links[:, t + 1]  # [mission, receiver, sender]
-        acts = np.empty((missions, n), np.int64)
-        t_ctl = time.perf_counter()
-        for i, agent in enumerate(agents):
-            for j in range(n):
-                agent.receive(j, o[:, j], arrived[:, i, j])
-            acts[:, i] = agent.decide(o[:, i])
-        controller += time.perf_counter() - t_ctl
-        decisions += int((~done).sum())
-    return Missions(np.asarray(state.success), np.asarray(state.steps), returns, recorded,
-                    decisions, time.perf_counter() - t0, controller,
-                    watch.result() if record else None)
+    return fly_team(BundleTeam(agents), env, missions, comm_loss, seed, record)
 
 
 def summary(m: Missions) -> dict:

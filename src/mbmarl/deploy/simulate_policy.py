@@ -2,12 +2,11 @@
 ``belief-input``): the bundle loaded and recognized, the world it flies in (its own, or any
 plume field of the same sizes), and missions flown by the numpy or ONNX runtime on the compiled
 evaluation's keys, the lossy link played as :mod:`mbmarl.deploy.simulate` plays it for MBMARL's
-bundles."""
+bundles (its :func:`~mbmarl.deploy.simulate.fly_team`, with a :class:`PolicyTeam`)."""
 
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -17,12 +16,11 @@ from mbmarl.deploy.memory_runtime import check_step
 from mbmarl.deploy.runtime import BundleError, check_actions
 from mbmarl.deploy.simulate import (
     Missions,
-    Recorder,
+    Team,
     _count,
-    _launch,
-    _step_draws,
     bundle_spec,
     check_flight,
+    fly_team,
 )
 from mbmarl.support.errors import MbmarlError
 
@@ -147,64 +145,64 @@ def policy_bytes(pb, agents: int) -> float:
     return agents * per + once
 
 
+class PolicyTeam(Team):
+    """A policy bundle's agents over the missions at once: one GRU step for every agent of
+    every mission (a batch), each agent's belief encoder (belief-input) fed what arrived."""
+
+    from_act_key = True
+
+    def __init__(self, pb, step_gru, missions: int, n: int):
+        from mbmarl.deploy.belief_runtime import BeliefEncoder
+
+        hid = int(pb.meta["hidden"])
+        self.step_gru, self.n = step_gru, n
+        self.encoders = ([[BeliefEncoder(pb.belief) for _ in range(n)] for _ in range(missions)]
+                         if pb.belief is not None else None)
+        self.h = np.zeros((missions * n, hid), np.float32)
+        self.prev = np.full(missions * n, pb.num_actions, np.int64)
+
+    def start(self, o, arrived):
+        if self.encoders is not None:
+            for row in self.encoders:
+                for enc in row:
+                    enc.start()
+        return self.step(o, arrived)
+
+    def step(self, o, arrived):
+        missions, n = o.shape[:2]
+        x = o.reshape(missions * n, -1)
+        if self.encoders is not None:
+            feats = []
+            for m in range(missions):
+                for i, enc in enumerate(self.encoders[m]):
+                    enc.update([(j, o[m, j]) for j in range(n) if arrived[m, i, j]], o[m, i, :3])
+                    feats.append(enc.features(o[m, i, :3], o[m, i, 3]))
+            x = np.stack(feats)
+        self.h, self.prev = self.step_gru(self.h, x, self.prev)
+        return self.prev.reshape(missions, n)
+
+    def shown(self, t: int, arrived):
+        # the arrivals this decision fused (the encoder's; the GRU alone has none)
+        return arrived, ({} if self.encoders is None
+                         else {"belief": belief_mass(self.encoders[0][0])})
+
+
 def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
                backend: str = "numpy", record: bool = False) -> Missions:
     """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
     greedy, a simulated mission is the compiled controller's episode at any p. ``record``: the
     first mission kept for a replay (the link, and a belief-input bundle's first agent's
     belief)."""
-    from mbmarl.deploy.belief_runtime import BeliefEncoder
-
     check_loss(comm_loss)
     missions = _count(missions)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
-    belief = pb.belief
     check_flight(missions, n, horizon, pb.obs_dim, hid, policy_bytes(pb, missions * n))
-    step_gru = _gru_backend(pb, backend)
-    t0 = time.perf_counter()
-    params, keys, o, state, step = _launch(env, seed, missions)
-    env_keys, links = _step_draws(keys, horizon, n, comm_loss, True)
-    links = np.asarray(links)
-    encoders = [[BeliefEncoder(belief) for _ in range(n)] for _ in range(missions)] if belief \
-        else None
-    h = np.zeros((missions * n, hid), np.float32)
-    prev = np.full(missions * n, pb.num_actions, np.int64)
-    controller, decisions = 0.0, 0
-    returns = np.zeros((missions, n), np.float32)
-    done = np.zeros((missions, n), bool)
-    watch = Recorder(o, n) if record else None
-    for t in range(horizon):
-        t_ctl = time.perf_counter()
-        x = o.reshape(missions * n, -1)
-        if encoders is not None:
-            feats = []
-            for m in range(missions):
-                for i, enc in enumerate(encoders[m]):
-                    if t == 0:
-                        enc.start()
-                    got = [(j, o[m, j]) for j in range(n) if links[m, t, i, j]]
-                    enc.update(got, o[m, i, :3])
-                    feats.append(enc.features(o[m, i, :3], o[m, i, 3]))
-            x = np.stack(feats)
-        h, prev = step_gru(h, x, prev)
-        controller += time.perf_counter() - t_ctl
-        if record:  # the arrivals this decision fused (the encoder's; the GRU alone has none)
-            more = {} if encoders is None else {"belief": belief_mass(encoders[0][0])}
-            watch.acted(links[:, t], **more)
-        decisions += int((~done).sum())
-        obs, state, rewards, _, _ = step(env_keys[:, t], state,
-                                         prev.reshape(missions, n).astype(np.int32), params)
-        o, returns = np.asarray(obs), returns + np.asarray(rewards)
-        if record:
-            watch.moved(o)
-        done = np.asarray(state.done)
-        if done.all():
-            break
-    replay = watch.result() if record else None
-    if replay is not None and encoders is not None:
-        replay["cells"] = encoders[0][0].cells  # [3, C]: where the belief panel's mass lies
-    return Missions(np.asarray(state.success), np.asarray(state.steps), returns, [],
-                    decisions, time.perf_counter() - t0, controller, replay)
+    team = PolicyTeam(pb, _gru_backend(pb, backend), missions, n)
+    m = fly_team(team, env, missions, comm_loss, seed, record)
+    m.actions = []  # the GRU's actions are in the replay; none is kept per step
+    if m.replay is not None and team.encoders is not None:
+        m.replay["cells"] = team.encoders[0][0].cells  # [3, C]: where the belief panel lies
+    return m
 
 
 def belief_mass(enc) -> np.ndarray:
