@@ -509,3 +509,34 @@ def test_the_fitted_oracle_finds_a_steady_plumes_current_in_any_unit(steady_fiel
     again = fitted_physics(scaled, cfg)
     for k in ("current", "heading", "diffusivity", "threshold"):
         np.testing.assert_allclose(getattr(again, k), getattr(fit, k), rtol=1e-2, atol=1e-3)
+
+
+def _corner_field():
+    """A 2 m grid (11 x 11 x 3) whose plume is a patch in one corner: every other point reads
+    0, as most of a held-out field does where its plume leaves the box."""
+    from mbmarl.fields import Field
+
+    axes = [np.arange(n) * 2.0 for n in (11, 11, 3)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    d = np.linalg.norm(pts - np.array([2.0, 18.0, 2.0]), axis=1)
+    return Field.from_arrays(pts, np.where(d <= 6.0, np.exp(-d / 3.0), 0.0), name="corner")
+
+
+def test_cast_until_detection_goes_straight_until_a_reading_is_heard():
+    env = PlumeEnv(_corner_field(), num_agents=3, max_steps=60)
+    cfg = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0, cast_until_detection=True)
+    flight = _fly(env, infotaxis_controller(build_model(env, cfg), 0.0), jax.random.PRNGKey(4),
+                  30)
+    before, casting, ever = np.zeros(3, bool), 0, False
+    for t, (obs, a, cs) in enumerate(flight):
+        heard = np.asarray(cs.cast[0])
+        assert (heard >= before).all()  # once heard, an agent searches by infotaxis for good
+        # p 0: every agent fuses every new reading, so each has heard once anyone read > 0
+        ever |= bool((np.asarray(obs)[:, 3] > 0).any())
+        assert (heard == ever).all(), t
+        if t and not heard.any():
+            moved = np.any(np.asarray(obs)[:, :3] != np.asarray(flight[t - 1][0])[:, :3], -1)
+            assert np.all((np.asarray(a) == np.asarray(flight[t - 1][1])) | ~moved), t
+            casting += 1
+        before = heard
+    assert casting >= 3 and ever  # it cast for a while, then someone read the plume

@@ -83,6 +83,7 @@ class Model(NamedTuple):
     bins: int  # planning bins of a detection (static)
     stay: bool  # the environment's wall rule: a move out of the box stays (static)
     env_params: object  # the environment's params: where moves land, the detection range
+    cast: bool = False  # cast until a detection (InfotaxisConfig.cast_until_detection; static)
 
     @property
     def cells(self):
@@ -139,7 +140,8 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     return Model(pb.plume(cells, 0.5 * fld.spacing, phys, cfg.sigma, cfg.outlier, cfg.bins,
                           top),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
-                 is_marginal(cfg), int(cfg.bins), env.wall == "stay", p)
+                 is_marginal(cfg), int(cfg.bins), env.wall == "stay", p,
+                 bool(cfg.cast_until_detection))
 
 
 def _near(m: Model, x):
@@ -242,6 +244,7 @@ class InfoState(NamedTuple):
     visited: jax.Array  # [n, field points] where the agent has fused a reading (own or received)
     stats: pm.Stats | None = None  # [n, ...] the marginal belief's release statistics
     received: jax.Array | None = None  # [receiver, sender] the last step's arrivals (a replay)
+    cast: tuple | None = None  # Model.cast: (heard [n], heading [n], last position [n, 3])
 
 
 def fresh_records(arrived, idx, visited):
@@ -278,7 +281,10 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             gain, stats = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll), None
         logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
-        return InfoState(logb, visited, stats, arrived)
+        cast = s.cast
+        if cast is not None:  # an agent has heard once it fused a reading above 0
+            cast = (cast[0] | (use & (y > 0)[None, :]).any(1), *cast[1:])
+        return InfoState(logb, visited, stats, arrived, cast)
 
     def init(key, obs):
         n = obs.shape[0]
@@ -286,8 +292,10 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         logb = jnp.full((n, k, c), -jnp.log(k * c), jnp.float32)
         stats = (jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n, *a.shape)),
                                         pm.empty(k, c)) if m.marginal else None)
+        cast = ((jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.full((n, 3), jnp.inf))
+                if m.cast else None)
         return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats,
-                         jnp.ones((n, n), bool))
+                         jnp.ones((n, n), bool), cast)
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
@@ -295,6 +303,15 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         keys = jax.random.split(k_tie, obs.shape[0])
         acts = jax.vmap(lambda k, lb, x, v, st: choose_move(m, k, lb, x, v, space_aware, st))(
             keys, s.logb, obs[:, :3], s.visited, s.stats)
+        if s.cast is not None:
+            heard, heading, last = s.cast
+            # a new heading at the start and wherever the last move did not move the agent
+            blocked = jnp.all(obs[:, :3] == last, axis=-1) | ~jnp.isfinite(last).all(-1)
+            turn = jax.random.randint(jax.random.fold_in(k_tie, 1), heading.shape, 0,
+                                      m.env_params.moves.shape[0])
+            heading = jnp.where(blocked, turn, heading).astype(jnp.int32)
+            acts = jnp.where(heard, acts, heading)
+            s = s._replace(cast=(heard, heading, obs[:, :3]))
         return acts, s
 
     def view(s: InfoState):  # a replay: the first agent's belief over the source cells, the link

@@ -60,6 +60,11 @@ class InfotaxisConfig:
     heading: float | None = None
     diffusivity: float | None = None
     threshold: float | None = None
+    # ours (issue 34): until the agent holds a detection (its own or a teammate's reading
+    # above 0), cast as gradient ascent does (straight on in a random direction, a new one when
+    # a wall blocks it) instead of the infotactic move, which on a near-flat belief walks the
+    # team to the box's centre and keeps it there when the plume is elsewhere
+    cast_until_detection: bool = False
 
     def validate(self):
         def ok(v, cond):
