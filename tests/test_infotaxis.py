@@ -522,9 +522,9 @@ def _corner_field():
     return Field.from_arrays(pts, np.where(d <= 6.0, np.exp(-d / 3.0), 0.0), name="corner")
 
 
-def test_cast_until_detection_goes_straight_until_a_reading_is_heard():
+def test_a_cast_before_detection_goes_straight_until_a_reading_is_heard():
     env = PlumeEnv(_corner_field(), num_agents=3, max_steps=60)
-    cfg = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0, cast_until_detection=True)
+    cfg = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0, before_detection="cast")
     flight = _fly(env, infotaxis_controller(build_model(env, cfg), 0.0), jax.random.PRNGKey(4),
                   30)
     before, casting, ever = np.zeros(3, bool), 0, False
@@ -540,3 +540,21 @@ def test_cast_until_detection_goes_straight_until_a_reading_is_heard():
             casting += 1
         before = heard
     assert casting >= 3 and ever  # it cast for a while, then someone read the plume
+
+
+def test_an_idle_cast_leaves_the_infotactic_move_only_for_one_that_reads_nothing_new():
+    from mbmarl.envs.plume import land, snap
+
+    env = PlumeEnv(_corner_field(), num_agents=3, max_steps=60)
+    cfg = InfotaxisConfig(hypotheses=4, belief_coarsening=1.0, before_detection="idle-cast")
+    ctl = infotaxis_controller(build_model(env, cfg), 0.0)
+    p = env.default_params()
+    idle = 0
+    for obs, a, cs in _fly(env, ctl, jax.random.PRNGKey(4), 25):
+        heard, heading = np.asarray(cs.cast[0]), np.asarray(cs.cast[1])
+        to = np.asarray(land(p, snap(p, obs[:, :3]), a)[0])
+        new = ~np.asarray(cs.visited)[np.arange(3), to]
+        # before a detection: the cast's heading, or a move to a point with no reading yet
+        assert np.all(heard | (np.asarray(a) == heading) | new)
+        idle += int((~heard & (np.asarray(a) != heading)).sum())
+    assert idle > 0  # it did take infotactic moves before any detection

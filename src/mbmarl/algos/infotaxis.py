@@ -83,7 +83,7 @@ class Model(NamedTuple):
     bins: int  # planning bins of a detection (static)
     stay: bool  # the environment's wall rule: a move out of the box stays (static)
     env_params: object  # the environment's params: where moves land, the detection range
-    cast: bool = False  # cast until a detection (InfotaxisConfig.cast_until_detection; static)
+    cast: str = "infotaxis"  # until a detection (InfotaxisConfig.before_detection; static)
 
     @property
     def cells(self):
@@ -141,7 +141,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
                           top),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
                  is_marginal(cfg), int(cfg.bins), env.wall == "stay", p,
-                 bool(cfg.cast_until_detection))
+                 cfg.before_detection)
 
 
 def _near(m: Model, x):
@@ -244,7 +244,7 @@ class InfoState(NamedTuple):
     visited: jax.Array  # [n, field points] where the agent has fused a reading (own or received)
     stats: pm.Stats | None = None  # [n, ...] the marginal belief's release statistics
     received: jax.Array | None = None  # [receiver, sender] the last step's arrivals (a replay)
-    cast: tuple | None = None  # Model.cast: (heard [n], heading [n], last position [n, 3])
+    cast: tuple | None = None  # a cast (Model.cast): (heard [n], heading [n], last position)
 
 
 def fresh_records(arrived, idx, visited):
@@ -293,7 +293,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         stats = (jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n, *a.shape)),
                                         pm.empty(k, c)) if m.marginal else None)
         cast = ((jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.full((n, 3), jnp.inf))
-                if m.cast else None)
+                if m.cast != "infotaxis" else None)
         return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats,
                          jnp.ones((n, n), bool), cast)
 
@@ -310,7 +310,12 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
             turn = jax.random.randint(jax.random.fold_in(k_tie, 1), heading.shape, 0,
                                       m.env_params.moves.shape[0])
             heading = jnp.where(blocked, turn, heading).astype(jnp.int32)
-            acts = jnp.where(heard, acts, heading)
+            cast = ~heard
+            if m.cast == "idle-cast":  # only where the infotactic move brings no new reading
+                at = snap(m.env_params, obs[:, :3])
+                to, _ = land(m.env_params, at, acts, m.stay)
+                cast &= s.visited[jnp.arange(acts.shape[0]), to]
+            acts = jnp.where(cast, heading, acts)
             s = s._replace(cast=(heard, heading, obs[:, :3]))
         return acts, s
 

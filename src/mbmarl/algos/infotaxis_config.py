@@ -32,6 +32,7 @@ DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold"
 MODELS = ("inferred", "known", "fitted")
 AMPLITUDES = ("marginal", "prior")
 DISTANCES = ("moves", "manhattan")
+BEFORE_DETECTION = ("infotaxis", "cast", "idle-cast")
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
@@ -60,18 +61,21 @@ class InfotaxisConfig:
     heading: float | None = None
     diffusivity: float | None = None
     threshold: float | None = None
-    # ours (issue 34): until the agent holds a detection (its own or a teammate's reading
-    # above 0), cast as gradient ascent does (straight on in a random direction, a new one when
-    # a wall blocks it) instead of the infotactic move, which on a near-flat belief walks the
-    # team to the box's centre and keeps it there when the plume is elsewhere
-    cast_until_detection: bool = False
+    # ours (issue 34): what an agent does until it holds a detection (its own or a teammate's
+    # reading above 0). "infotaxis": the infotactic move, which on a near-flat belief walks the
+    # team to the box's centre and keeps it there when the plume is elsewhere; "cast": cast as
+    # gradient ascent does (straight on in a random direction, a new one when a wall blocks
+    # it); "idle-cast": the infotactic move unless it lands where the agent has a reading
+    # already (it would learn nothing new there), then the cast's move
+    before_detection: str = "infotaxis"
 
     def validate(self):
         def ok(v, cond):
             return v is None or (math.isfinite(v) and cond(v))
 
         for name, allowed in (("model", MODELS), ("distance", DISTANCES),
-                              ("amplitude", AMPLITUDES)):
+                              ("amplitude", AMPLITUDES),
+                              ("before_detection", BEFORE_DETECTION)):
             if getattr(self, name) not in allowed:
                 raise MbmarlError(f"{registry.INFOTAXIS}: {name} must be one of "
                                   f"{', '.join(allowed)}, got {getattr(self, name)!r}")
