@@ -26,10 +26,11 @@ from mbmarl.reproduce.report_kit import (
     PROTOCOL_METRICS,
     PROTOCOLS,
     comparison_cells,
-    fmt_ci,
     pair_by_seed,
     protocol_row,
     seed_stat,
+    target_lines,
+    world_lines,
     write_report_md,
 )
 
@@ -160,19 +161,9 @@ def write_report(experiments, results, scale, out, missing=None) -> dict:
     lines += ["", "## Targets, world by world (the searcher; means over seeds)", "",
               "| world | protocol | per agent | any agent | >= 0.95 and >= 0.99 |",
               "| --- | --- | --- | --- | --- |"]
-    yn = {True: "yes", False: "no", None: "-"}
-    for t in tgt:
-        f = (lambda v: "-" if v is None else f"{v:.3f}")  # noqa: E731
-        lines.append(f"| {t['world']} | {t['protocol']} | {f(t['agent'])} | {f(t['any'])} | "
-                     f"{yn[t['met']]} |")
+    lines += target_lines(tgt)
     lines += ["", "## Every controller in every world (mean ± 95 % CI over seeds, n)", ""]
-    cols = [f"{label}, {p}" for p, _ in PROTOCOLS for _, label in PROTOCOL_METRICS]
-    lines += ["| controller | world | " + " | ".join(cols) + " |",
-              "| --- | --- | " + "--- | " * len(cols)]
-    for c in CONTROLLERS:
-        for w, by in worlds[c].items():
-            cells = [fmt_ci(by[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
-            lines.append(f"| {c} | {w} | " + " | ".join(cells) + " |")
+    lines += world_lines(worlds, CONTROLLERS)
     write_report_md(out, lines)
     return {"out": str(out), "cells": len(results),
             "verdicts": [{"family": h["family"], "id": h["id"], "protocol": h["protocol"],

@@ -23,7 +23,7 @@ from mbmarl.support.errors import MbmarlError
 FIRST_SEED = 600
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}
 # earlier studies' seeds (0-509) and the ones other plans hold (610-619, 700-709)
-TAKEN = (range(0, 510), range(610, 620), range(700, 710))
+TAKEN = (range(0, 510), range(610, 620), range(700, 710), range(800, 810))
 CONTROLLERS = [*ALL4, GRADIENT, RANDOM_SWITCH]
 AGENTS = (2, 4, 6)
 
@@ -32,8 +32,8 @@ def check_seeds(seeds) -> None:
     clash = sorted(s for s in seeds if any(s in r for r in TAKEN))
     if clash:
         raise MbmarlError(f"seeds {clash[:5]}{'...' if len(clash) > 5 else ''} belong to "
-                          f"other studies (0-509, 610-619, 700-709); the paper-budget study "
-                          f"starts at seed {FIRST_SEED}")
+                          f"other studies (0-509, 610-619, 700-709, 800-809); the paper-budget "
+                          f"study starts at seed {FIRST_SEED}")
 
 
 def _cells(scale, seeds, agents) -> list[Cell]:

@@ -184,3 +184,25 @@ def write_report_md(out, lines) -> None:
 
     with atomic_file(Path(out) / "report.md", overwrite=True) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
+
+
+def target_lines(targets: list[dict]) -> list[str]:
+    """The rows of a targets table (``world | protocol | per agent | any agent | met``)."""
+    yn = {True: "yes", False: "no", None: "-"}
+    f = (lambda v: "-" if v is None else f"{v:.3f}")  # noqa: E731
+    return [f"| {t['world']} | {t['protocol']} | {f(t['agent'])} | {f(t['any'])} | "
+            f"{yn[t['met']]} |" for t in targets]
+
+
+def world_lines(worlds: dict, controllers, label=str) -> list[str]:
+    """The table of every controller in every world, each protocol's metrics as mean ± 95 %
+    CI over seeds (``worlds``: ``{controller: {world: {protocol: {metric: seed stat}}}}``;
+    ``label``: how a world is named)."""
+    cols = [f"{name}, {p}" for p, _ in PROTOCOLS for _, name in PROTOCOL_METRICS]
+    lines = ["| controller | world | " + " | ".join(cols) + " |",
+             "| --- | --- | " + "--- | " * len(cols)]
+    for c in controllers:
+        for w, by in worlds[c].items():
+            cells = [fmt_ci(by[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
+            lines.append(f"| {c} | {label(w)} | " + " | ".join(cells) + " |")
+    return lines
