@@ -193,8 +193,7 @@ def no_flight(monkeypatch):
         raise AssertionError("missions flown before their size was checked")
 
     monkeypatch.setattr(limits, "machine_memory", lambda: 16 << 30)
-    monkeypatch.setattr(simulate, "_launch", no_work)
-    monkeypatch.setattr(simulate_policy, "_launch", no_work)
+    monkeypatch.setattr(simulate, "_launch", no_work)  # every flight's (fly_team's) launch
 
 
 @pytest.mark.parametrize("algo", [RECURRENT, BELIEF_INPUT])
