@@ -45,7 +45,9 @@ def add_parsers(sub) -> None:
                    "(results/generalist/PLAN.md) | any-field (the searcher for readings in "
                    "any unit, results/any-field/PLAN.md) | paper-budget (the whole pipeline at "
                    "the paper's budget, results/paper-budget/PLAN.md) | strong-behaviors (MBMARL "
-                   "over strong candidates, results/strong-behaviors/PLAN.md)")
+                   "over strong candidates, results/strong-behaviors/PLAN.md) | "
+                   "before-detection (the searcher casting before its first detection, "
+                   "results/before-detection/PLAN.md)")
     p.add_argument("--only", help="comma-separated experiment ids (fig5,fig6,...)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per cell (scale's default)")
     p.add_argument("--first-seed", type=int, default=None,
