@@ -36,8 +36,8 @@ def test_the_plan_is_two_cells_per_world_on_the_plans_seeds():
         with pytest.raises(MbmarlError, match="800-809"):
             st.plan(SCALES["quick"], first_seed=bad)
     idle, plain = plan["searchers"]["new held-out 3"][0], plan["default"]["new held-out 3"][0]
-    assert idle.config["infotaxis"] == {"before_detection": "idle-cast"}
-    assert "infotaxis" not in plain.config and idle.seed == plain.seed
+    assert idle.config[INFOTAXIS] == {"before_detection": "idle-cast"}
+    assert INFOTAXIS not in plain.config and idle.seed == plain.seed
     for c in (idle, plain, plan["default"]["default field"][0]):
         RunConfig.from_dict({**c.config, "name": "x"}).validate()
         if "field" in c.config:

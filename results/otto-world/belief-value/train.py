@@ -29,7 +29,7 @@ import jax
 from mbmarl.algos import belief_value as BV
 from mbmarl.algos import belief_value_train as BVT
 from mbmarl.algos.belief_value_config import BeliefValueConfig
-from mbmarl.algos.registry import INFOTAXIS
+from mbmarl.algos.registry import BELIEF_VALUE, INFOTAXIS
 from mbmarl.algos.tracking_infotaxis import TrackingInfotaxisConfig, bayes_episodes
 from mbmarl.core.loop import phase_key
 from mbmarl.envs.registry import env_spec, make_env
@@ -93,8 +93,8 @@ def main() -> None:
     key, n = phase_key(args.seed, "evaluate"), args.final_episodes
     results = {"protocol": "OTTO's evaluate.py (hits from the belief; expected arrival time)",
                "episodes": n, "seed": args.seed, "key": "phase_key(seed, 'evaluate')"}
-    for name, params in (("belief-value (best on tuning worlds)", best),
-                         ("belief-value (final)", final)):
+    for name, params in ((f"{BELIEF_VALUE} (best on tuning worlds)", best),
+                         (f"{BELIEF_VALUE} (final)", final)):
         te = time.time()
         r = BV.value_episodes(env, params, key, n, batch=args.final_batch)
         results[name] = {**BV.protocol_summary(r, env.max_steps),

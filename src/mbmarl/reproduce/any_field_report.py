@@ -30,6 +30,7 @@ from mbmarl.reproduce.report_kit import (
     protocol_row,
     seed_stat,
     target_lines,
+    target_rows,
     world_lines,
     write_report_md,
 )
@@ -37,7 +38,7 @@ from mbmarl.reproduce.report_kit import (
 SEARCHER, GRADIENT_ASCENT = "scale-free infotaxis", "gradient ascent"
 TODAY, ORACLE = "infotaxis before issue 34", "fitted-model oracle"
 CONTROLLERS = (SEARCHER, GRADIENT_ASCENT, TODAY, ORACLE)
-STEPS, SUCCESS, ANY = "first_censored_steps", "agent_success_rate", "success_rate"
+STEPS, SUCCESS = "first_censored_steps", "agent_success_rate"
 TARGET_AGENT, TARGET_ANY = 0.95, 0.99
 
 
@@ -129,14 +130,7 @@ def hypotheses(table: dict) -> list[dict]:
 def targets(worlds: dict) -> list[dict]:
     """Per world (the scaled copies too), greedy and epsilon: the searcher's per-agent success
     >= 0.95 and any-agent >= 0.99 (means over seeds)."""
-    out = []
-    for w, by in worlds[SEARCHER].items():
-        for proto, _ in PROTOCOLS:
-            a, y = by[proto][SUCCESS]["mean"], by[proto][ANY]["mean"]
-            out.append({"world": w, "protocol": proto, "agent": a, "any": y,
-                        "met": None if a is None or y is None
-                        else bool(a >= TARGET_AGENT and y >= TARGET_ANY)})
-    return out
+    return target_rows(worlds[SEARCHER], list(worlds[SEARCHER]), TARGET_AGENT, TARGET_ANY)
 
 
 def write_report(experiments, results, scale, out, missing=None) -> dict:

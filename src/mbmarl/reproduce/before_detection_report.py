@@ -28,13 +28,14 @@ from mbmarl.reproduce.report_kit import (
     pair_by_seed,
     seed_stat,
     target_lines,
+    target_rows,
     world_lines,
     write_report_md,
 )
 
-IDLE, DEFAULT, GRADIENT_ASCENT = "idle-cast infotaxis", "default infotaxis", "gradient ascent"
+IDLE, DEFAULT, GRADIENT_ASCENT = f"idle-cast {INFOTAXIS}", f"default {INFOTAXIS}", "gradient ascent"
 CONTROLLERS = (IDLE, DEFAULT, GRADIENT_ASCENT)
-STEPS, SUCCESS, ANY = "first_censored_steps", "agent_success_rate", "success_rate"
+STEPS, SUCCESS = "first_censored_steps", "agent_success_rate"
 MARGIN, TARGET_AGENT, TARGET_ANY = 0.05, 0.95, 0.99
 NAMES = {("searchers", INFOTAXIS): IDLE, ("searchers", GRADIENT): GRADIENT_ASCENT,
          ("default", INFOTAXIS): DEFAULT}
@@ -101,16 +102,7 @@ def hypotheses(table: dict) -> list[dict]:
 def targets(worlds: dict) -> list[dict]:
     """Family P's worlds one by one, greedy and epsilon: idle-cast's per-agent success >= 0.95
     and any-agent >= 0.99 (means over seeds)."""
-    out = []
-    for w in PRIMARY:
-        by = worlds[IDLE].get(w)
-        for proto, _ in PROTOCOLS:
-            a = by[proto][SUCCESS]["mean"] if by else None
-            y = by[proto][ANY]["mean"] if by else None
-            out.append({"world": w, "protocol": proto, "agent": a, "any": y,
-                        "met": None if a is None or y is None
-                        else bool(a >= TARGET_AGENT and y >= TARGET_ANY)})
-    return out
+    return target_rows(worlds[IDLE], list(PRIMARY), TARGET_AGENT, TARGET_ANY)
 
 
 def _world_label(w: str) -> str:

@@ -206,3 +206,19 @@ def world_lines(worlds: dict, controllers, label=str) -> list[str]:
             cells = [fmt_ci(by[p][m]) for p, _ in PROTOCOLS for m, _ in PROTOCOL_METRICS]
             lines.append(f"| {c} | {label(w)} | " + " | ".join(cells) + " |")
     return lines
+
+
+def target_rows(by_world: dict, worlds, agent: float = 0.95, any_agent: float = 0.99) -> list:
+    """Per world of ``worlds`` and protocol, one controller's mean per-agent and any-agent
+    success (``by_world``: ``{world: {protocol: {metric: seed stat}}}``) and whether both
+    reach their targets (``None`` where a world has no seed yet)."""
+    out = []
+    for w in worlds:
+        by = by_world.get(w)
+        for proto, _ in PROTOCOLS:
+            a = by[proto]["agent_success_rate"]["mean"] if by else None
+            y = by[proto]["success_rate"]["mean"] if by else None
+            out.append({"world": w, "protocol": proto, "agent": a, "any": y,
+                        "met": None if a is None or y is None
+                        else bool(a >= agent and y >= any_agent)})
+    return out
