@@ -171,8 +171,13 @@ def final_belief(env, cfg, controller_state):
 
 
 def rule_out(m: Model, logb, x):
-    """Not found from ``x``: the cells within the detection range have probability 0."""
-    return normalize(jnp.where(_near(m, x)[None], NEG, logb))
+    """Not found from ``x``: the cells within the detection range have probability 0.
+    ``(normalized logb, [K] log posterior mass of each hypothesis)``: one pass of ``exp`` over
+    the belief gives both (planning picks its hypotheses by the masses)."""
+    logb = jnp.where(_near(m, x)[None], NEG, logb)
+    mass = logsumexp(logb, axis=-1)
+    total = logsumexp(mass)
+    return logb - total, mass - total
 
 
 def _spread(weights):
@@ -184,18 +189,20 @@ def _spread(weights):
     return z, jnp.where(z > 0, jnp.log(safe) - s / safe, 0.0)
 
 
-def _most_probable(m: Model, logb, stats=None):
-    """The M hypotheses of most posterior mass, their joint renormalized, and their release
-    statistics (marginal belief): planning is M / K of the cost, and after a few readings the
-    posterior leaves the rest with nothing (the belief itself keeps all K)."""
+def _most_probable(m: Model, logb, stats=None, mass=None):
+    """The M hypotheses of most posterior mass (``mass [K]``, their log masses, where known),
+    their joint renormalized, and their release statistics (marginal belief): planning is
+    M / K of the cost, and after a few readings the posterior leaves the rest with nothing
+    (the belief itself keeps all K)."""
     if m.plan >= logb.shape[0]:
         return m.plume, logb, stats
-    _, top = jax.lax.top_k(logsumexp(logb, axis=-1), m.plan)
-    return (pb.hypotheses(m.plume, top), normalize(logb[top]),
+    mass = logsumexp(logb, axis=-1) if mass is None else mass
+    best, top = jax.lax.top_k(mass, m.plan)
+    return (pb.hypotheses(m.plume, top), logb[top] - logsumexp(best),
             None if stats is None else pm.top(stats, top))
 
 
-def choose_move(m: Model, key, logb, x, visited, space_aware: bool, stats=None):
+def choose_move(m: Model, key, logb, x, visited, space_aware: bool, stats=None, mass=None):
     """The action minimizing the expected entropy of the source (or the space-aware
     objective) after it. A move to a point whose reading the agent already has brings no new
     reading, only the not-found evidence there; exact ties are broken at random. The
@@ -206,7 +213,7 @@ def choose_move(m: Model, key, logb, x, visited, space_aware: bool, stats=None):
     to, _ = land(m.env_params, at, jnp.arange(m.env_params.moves.shape[0]), m.stay)  # [A]
     targets = m.env_params.points[to]  # [A, 3]
     known = visited[to]
-    plume, logb, stats = _most_probable(m, logb, stats)
+    plume, logb, stats = _most_probable(m, logb, stats, mass)
     b = jnp.exp(logb)  # [M, C]
 
     def score(xa, seen, to):
@@ -265,8 +272,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         """Each receiver fuses its records in one update (the release's statistics merged);
         the unit release's plume and a zero's increment at each sender are computed once."""
         mus = jax.vmap(lambda x: pb.log_mean_conc(m.plume, x))(pos)  # [sender, K, C]
-        rec = pm.records(m.plume, mus, y)
-        return jax.vmap(lambda st, u: pm.update(m.plume, st, rec, u))(s.stats, use)
+        return pm.update_all(m.plume, s.stats, pm.records(m.plume, mus, y), use)
 
     def fuse(key, s: InfoState, obs):
         n = obs.shape[0]
@@ -279,12 +285,12 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         else:
             ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [s, K, C]
             gain, stats = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll), None
-        logb = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
+        logb, mass = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
         cast = s.cast
         if cast is not None:  # an agent has heard once it fused a reading above 0
             cast = (cast[0] | (use & (y > 0)[None, :]).any(1), *cast[1:])
-        return InfoState(logb, visited, stats, arrived, cast)
+        return InfoState(logb, visited, stats, arrived, cast), mass
 
     def init(key, obs):
         n = obs.shape[0]
@@ -299,10 +305,11 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
-        s = fuse(k_link, s, obs)
+        s, mass = fuse(k_link, s, obs)
         keys = jax.random.split(k_tie, obs.shape[0])
-        acts = jax.vmap(lambda k, lb, x, v, st: choose_move(m, k, lb, x, v, space_aware, st))(
-            keys, s.logb, obs[:, :3], s.visited, s.stats)
+        acts = jax.vmap(lambda k, lb, x, v, st, w: choose_move(m, k, lb, x, v, space_aware, st,
+                                                               w))(
+            keys, s.logb, obs[:, :3], s.visited, s.stats, mass)
         if s.cast is not None:
             heard, heading, last = s.cast
             # a new heading at the start and wherever the last move did not move the agent

@@ -92,10 +92,24 @@ def _mixed(m: pb.Plume, log_model, log_bg):
                      log_model)
 
 
+def _known_positive(x) -> bool | None:
+    """Whether ``x > 0``, where ``x`` is known while tracing (None: a traced value)."""
+    return None if isinstance(x, jax.core.Tracer) else bool(np.asarray(x) > 0)
+
+
 def zero_increment(m: pb.Plume, mu):
     """``[K, C]`` log-likelihood increment of a zero where the unit release's log mean
-    concentration is ``mu``: the same for every receiver (it reads no statistics)."""
-    return _mixed(m, norm.logcdf((m.log_tau[:, None] - mu) / m.sigma), math.log(0.5))
+    concentration is ``mu``: the same for every receiver (it reads no statistics).
+
+    With a background (eps > 0) the mixture ``(1 - eps) Phi(z) + eps / 2`` is never below
+    ``eps / 2``, so ``Phi`` from ``erfc`` (relative error ~1e-7, no tail series) and one log
+    give it to float32's precision at a quarter of ``logcdf`` and ``logaddexp``'s time: every
+    sender's zero is computed for every hypothesis and cell at every step."""
+    z = (m.log_tau[:, None] - mu) / m.sigma
+    if _known_positive(m.outlier):
+        phi = 0.5 * jax.lax.erfc(-z * (1.0 / math.sqrt(2.0)))
+        return jnp.log((1.0 - m.outlier) * phi + 0.5 * m.outlier)
+    return _mixed(m, norm.logcdf(z), math.log(0.5))
 
 
 class Records(NamedTuple):
@@ -148,6 +162,19 @@ def update(m: pb.Plume, st: Stats, rec: Records, use):
     after = Stats(total, mean, m2, lm, low, high)
     new = jax.tree_util.tree_map(lambda a, b: jnp.where(count > 0, a, b), after, st)
     return det + jnp.einsum("s,skc->kc", miss.astype(f32), rec.zeros), new
+
+
+def update_all(m: pb.Plume, st: Stats, rec: Records, use):
+    """:func:`update` for every receiver (``st`` and ``use [R, S]`` with a leading receiver
+    axis). Where no receiver fuses a detection this step (every step before the first one)
+    the statistics stay and only the zeros' increments are summed: the marginal, the
+    statistics' merge and the mixture are skipped (under a ``vmap`` over teams both run)."""
+    def zeros_only():
+        miss = (use & ~rec.hit[None]).astype(rec.zeros.dtype)
+        return jnp.einsum("rs,skc->rkc", miss, rec.zeros), st
+
+    return jax.lax.cond((use & rec.hit[None]).any(),
+                        lambda: jax.vmap(lambda s, u: update(m, s, rec, u))(st, use), zeros_only)
 
 
 def top(st: Stats, idx) -> Stats:
