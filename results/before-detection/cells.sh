@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The study's cells from a worktree of the study code's commit (434ea14, after the plan's
+# The study's cells from a worktree of the study code's commit (b0e2414, after the plan's
 # d8a9266), seed by seed (both experiments of seed 800, then 801, ...), one background
 # process: `bash results/before-detection/cells.sh start [first seed]`;
 # `bash results/before-detection/cells.sh collect` copies the finished cells into
@@ -7,7 +7,7 @@
 # holds the run; a cell cut off by the end of a session continues on the next start.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
-study=before-detection plan=${PLAN:-434ea14} total=380
+study=before-detection plan=${PLAN:-b0e2414} total=380
 out=${OUT:-$root/../before-detection-run}
 . "$root/results/cells-lib.sh"
 case "${1:-}" in
