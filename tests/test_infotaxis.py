@@ -387,9 +387,32 @@ def test_readings_in_any_unit_give_the_same_search(small_field):
         assert sum(same) >= 3, same
         assert abs(float(np.asarray(r.success).mean())
                    - float(np.asarray(runs[0].success).mean())) <= 0.125
+        # the model's fit is scale-free too: where a whole path is the same, so is its fit
+        fit, fit0 = (np.asarray(x.metrics["report_model_fit"]) for x in (r, runs[0]))
+        np.testing.assert_allclose(fit[same], fit0[same], atol=2e-4)
     old = _searches(env, InfotaxisConfig(amplitude="prior", hypotheses=3,
                                          belief_coarsening=2.0), scaled[:1] + scaled[2:3])
     assert not np.array_equal(np.asarray(old[0].trajectory), np.asarray(old[1].trajectory))
+
+
+def test_the_model_fit_tells_a_plume_from_its_readings_scrambled(small_field):
+    """The same readings moved to other places (a permutation over the field's points) have
+    nothing a plume explains: every agent's belief predicts them worse than readings with no
+    place in them (fit below 0), where on the plume itself the fit is above 0 on average. Over
+    searches this short (tens of readings) the margins are hundredths of a nat per reading:
+    the belief pays for not knowing the source, so one trial on the plume may fall below 0
+    (docs/worlds.md); the mean over trials tells them apart."""
+    from mbmarl.core.rollout import summarize_report
+
+    env = PlumeEnv(small_field, num_agents=2, max_steps=30)
+    base = env.default_params()
+    rng = np.random.default_rng(0)
+    scrambled = base._replace(conc=base.conc[rng.permutation(base.conc.shape[0])])
+    cfg = InfotaxisConfig(hypotheses=8, belief_coarsening=2.0)  # 3: too few to fit the plume
+    plume, scr = (summarize_report(jax.device_get(r.metrics))
+                  for r in _searches(env, cfg, [base, scrambled], trials=4, steps=30))
+    assert plume["model_fit"] > 0.01 and scr["model_fit"] < -0.01
+    assert scr["model_fit_below_zero"] == 1.0 and plume["model_fit_below_zero"] <= 0.5
 
 
 def test_coordinates_in_any_frame_give_the_same_search(small_field, make_grid_field):

@@ -252,6 +252,7 @@ class InfoState(NamedTuple):
     stats: pm.Stats | None = None  # [n, ...] the marginal belief's release statistics
     received: jax.Array | None = None  # [receiver, sender] the last step's arrivals (a replay)
     cast: tuple | None = None  # a cast (Model.cast): (heard [n], heading [n], last position)
+    fit: pm.Fit | None = None  # [n] each agent's model fit (marginal belief)
 
 
 def fresh_records(arrived, idx, visited):
@@ -290,7 +291,10 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         cast = s.cast
         if cast is not None:  # an agent has heard once it fused a reading above 0
             cast = (cast[0] | (use & (y > 0)[None, :]).any(1), *cast[1:])
-        return InfoState(logb, visited, stats, arrived, cast), mass
+        fit = s.fit
+        if fit is not None:  # the log predictive of the records under the belief, per agent
+            fit = pm.fit_update(m.plume, fit, y, use, jax.vmap(logsumexp)(s.logb + gain))
+        return InfoState(logb, visited, stats, arrived, cast, fit), mass
 
     def init(key, obs):
         n = obs.shape[0]
@@ -301,7 +305,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         cast = ((jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.full((n, 3), jnp.inf))
                 if m.cast != "infotaxis" else None)
         return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats,
-                         jnp.ones((n, n), bool), cast)
+                         jnp.ones((n, n), bool), cast, pm.fit_empty(n) if m.marginal else None)
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
@@ -329,7 +333,8 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
     def view(s: InfoState):  # a replay: the first agent's belief over the source cells, the link
         return {"belief": jnp.exp(source_belief(s.logb[0])), "received": s.received}
 
-    return Controller(init, act, view)
+    report = (lambda s: {"model_fit": pm.fit_per_reading(s.fit)}) if m.marginal else None
+    return Controller(init, act, view, report)
 
 
 def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:

@@ -46,6 +46,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.scipy.special import betaln
 from jax.scipy.stats import norm
 
 from mbmarl.algos import plume_belief as pb
@@ -198,3 +199,59 @@ def outcome_probs(m: pb.Plume, st: Stats, x, bins: int):
                         0.0)
     bg = jnp.concatenate([jnp.array([0.5]), jnp.full(bins + 2, 0.5 / (bins + 2))])
     return (1.0 - m.outlier) * probs + m.outlier * bg[:, None, None]
+
+
+class Fit(NamedTuple):
+    """How well the belief predicts an agent's readings against readings with no place in
+    them (each an array ``[n]``, one per agent): what the readings so far were, and the sum of
+    the log ratio. The reference draws every reading alike, wherever it is taken: a zero or a
+    detection with a probability learned by Laplace's rule, a detection's log ``Normal(u,
+    sigma)`` with ``u`` integrated out over the line as the belief's release is (so its first
+    detection, like the belief's, says only that something was read)."""
+
+    zeros: jax.Array
+    hits: jax.Array
+    mean: jax.Array  # the mean log detection
+    m2: jax.Array  # its sum of squared deviations
+    ratio: jax.Array  # sum of log P(records | belief) - log P(records | reference)
+
+
+def fit_empty(n: int) -> Fit:
+    z = jnp.zeros(n, jnp.float32)
+    return Fit(z, z, z, z, z)
+
+
+def _gauss(sigma, w, m2):
+    """Log marginal of ``w`` log detections (sum of squared deviations ``m2``) under
+    ``Normal(u, sigma)`` with a flat prior over ``u`` (up to a constant; 0 for none or one)."""
+    s2 = sigma * sigma
+    val = -m2 / (2 * s2) - 0.5 * jnp.log(jnp.maximum(w, 1.0)) - 0.5 * (w - 1) * jnp.log(
+        2 * math.pi * s2)
+    return jnp.where(w > 0, val, 0.0)
+
+
+def fit_update(m: pb.Plume, f: Fit, ys, use, log_pred) -> Fit:
+    """``f`` after each receiver (``use [R, S]``) fused the readings ``ys [S]`` whose log
+    predictive probability under its belief was ``log_pred [R]``."""
+    ly = jnp.log(jnp.maximum(ys, 1e-37))
+    hit = use & (ys > 0)[None]
+    w = hit.astype(jnp.float32)
+    d = w.sum(1)
+    z = (use & (ys <= 0)[None]).sum(1).astype(jnp.float32)
+    mean_b = (w * ly[None]).sum(1) / jnp.maximum(d, 1.0)
+    m2_b = (w * (ly[None] - mean_b[:, None]) ** 2).sum(1)
+    total = f.hits + d
+    delta = mean_b - f.mean
+    mean = jnp.where(d > 0, f.mean + delta * d / jnp.maximum(total, 1.0), f.mean)
+    m2 = f.m2 + m2_b + delta * delta * f.hits * d / jnp.maximum(total, 1.0)
+    ref = (betaln(f.zeros + z + 1, total + 1) - betaln(f.zeros + 1, f.hits + 1)
+           + _gauss(m.sigma, total, m2) - _gauss(m.sigma, f.hits, f.m2))
+    return Fit(f.zeros + z, total, mean, m2, f.ratio + log_pred - ref)
+
+
+def fit_per_reading(f: Fit):
+    """``[n]`` nats per reading by which each agent's belief predicted its readings better
+    than the reference (NaN for an agent that fused none): below 0, the plume model explains
+    the readings worse than readings with no place in them."""
+    n = f.zeros + f.hits
+    return jnp.where(n > 0, f.ratio / jnp.maximum(n, 1.0), jnp.nan)

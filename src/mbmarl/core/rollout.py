@@ -22,6 +22,9 @@ class Controller(NamedTuple):
     # what a replay shows of the controller's state after each step (infotaxis: the first
     # agent's belief over the source); recorded with the trajectory
     view: Callable[[Any], Any] | None = None
+    # numbers per agent the controller reports of its final state (infotaxis: how well its
+    # model fits the readings); a result's ``metrics[REPORT + name]``
+    report: Callable[[Any], dict] | None = None
 
 
 class EpisodeResult(NamedTuple):
@@ -32,6 +35,7 @@ class EpisodeResult(NamedTuple):
     metrics: dict | None = None  # :func:`mbmarl.core.metrics.episode_metrics`
 
 
+REPORT = "report_"  # the metrics a controller reports (Controller.report), by this prefix
 REVISIT_WINDOW = 4  # a new observation equal to one of the last 4: a loop of 1 to 4 steps
 
 
@@ -104,6 +108,8 @@ def controller_hooks(controller: Controller, record: bool | str = False) -> loop
     def end(key, carry, ep, outs, state):
         w = ep[1]
         more = {"revisit_fraction": w.revisits.sum() / jnp.maximum(w.active.sum(), 1)}
+        if controller.report is not None:  # flat, as every metric (a run keeps them as npz)
+            more.update({REPORT + k: v for k, v in controller.report(ep[0]).items()})
         if record:  # what a plot may show beside the path (infotaxis: the final beliefs)
             more["controller_state"] = ep[0]
         return carry, more
@@ -167,6 +173,31 @@ def summarize(result: EpisodeResult, limit: int | None = None) -> dict:
         out["agent_steps_failures_at_limit"] = float(np.where(success, steps, limit).mean())
         # per trial (the unit a paired comparison on the same starts needs)
         out["agent_success_by_trial"] = [float(v) for v in success.mean(axis=1)]
+    return out
+
+
+def summarize_report(metrics: dict) -> dict:
+    """A controller's reported numbers (the metrics ``REPORT + name``, each ``[trials, n]``,
+    NaN where an agent has none) as the mean over trials and agents, the mean per trial, and
+    the share of agents below 0 (where the one reported today, infotaxis's ``model_fit``,
+    says its model explains the readings worse than readings with no place in them); None
+    where nothing is finite."""
+    import numpy as np
+
+    def mean(v):
+        v = v[np.isfinite(v)]
+        return float(v.mean()) if v.size else None
+
+    out = {}
+    for key, v in metrics.items():
+        if not key.startswith(REPORT):
+            continue
+        name = key[len(REPORT):]
+        v = np.asarray(v, np.float64).reshape(np.shape(v)[0], -1)
+        out[name] = mean(v)
+        ok = v[np.isfinite(v)]
+        out[f"{name}_below_zero"] = float((ok < 0).mean()) if ok.size else None
+        out[f"{name}_by_trial"] = [mean(row) for row in v]
     return out
 
 

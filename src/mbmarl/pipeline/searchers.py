@@ -54,7 +54,7 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     import jax
 
     from mbmarl.core.loop import phase_key
-    from mbmarl.core.rollout import run_trials, summarize
+    from mbmarl.core.rollout import run_trials, summarize, summarize_report
 
     if trials < 1:
         raise MbmarlError(f"--trials must be >= 1, got {trials}")
@@ -82,5 +82,6 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     res = run_trials(env, env.default_params(), ctl, phase_key(seed, "evaluate"), trials,
                      env.max_steps, record, algo.sequential)
     summary = summarize(jax.device_get(res), env.max_steps)
+    summary.update(summarize_report(jax.device_get(res.metrics or {})))
     log(f"{trials} trials of {algo.name} in {time.perf_counter() - t0:.1f} s")
     return summary, res, section
