@@ -136,6 +136,15 @@ def records(m: pb.Plume, mus, ys) -> Records:
                    (e[pairs[0]] - e[pairs[1]]) ** 2)
 
 
+def merge(w_a, mean_a, m2_a, w_b, mean_b, m2_b):
+    """``(count, mean, M2)`` of two batches' counts, means and sums of squared deviations
+    (Chan et al.'s merge: stable in float32; a batch of 0 leaves the other as it was)."""
+    total = w_a + w_b
+    delta = mean_b - mean_a
+    share = 1.0 / jnp.maximum(total, 1.0)
+    return total, mean_a + delta * (w_b * share), m2_a + m2_b + delta * delta * (w_a * w_b * share)
+
+
 def update(m: pb.Plume, st: Stats, rec: Records, use):
     """``(log-likelihood increment [K, C], new stats)`` of the records ``use [S]`` says to fuse.
 
@@ -150,10 +159,7 @@ def update(m: pb.Plume, st: Stats, rec: Records, use):
     safe = jnp.maximum(count, 1.0)
     mean_b = jnp.einsum("s,skc->kc", w, rec.e) / safe
     m2_b = jnp.einsum("p,pkc->kc", w[rec.pairs[0]] * w[rec.pairs[1]], rec.spread) / safe
-    total = st.weight + count
-    delta = mean_b - st.mean
-    mean = st.mean + delta * (count / jnp.maximum(total, 1.0))
-    m2 = st.m2 + m2_b + delta * delta * (st.weight * count / jnp.maximum(total, 1.0))
+    total, mean, m2 = merge(st.weight, st.mean, st.m2, count, mean_b, m2_b)
     low = jnp.minimum(st.low, jnp.where(hit, rec.ly, NONE_YET).min())
     high = jnp.maximum(st.high, jnp.where(hit, rec.ly, -NONE_YET).max())
     lm = log_marginal(m, total, mean, m2, low)
@@ -240,10 +246,7 @@ def fit_update(m: pb.Plume, f: Fit, ys, use, log_pred) -> Fit:
     z = (use & (ys <= 0)[None]).sum(1).astype(jnp.float32)
     mean_b = (w * ly[None]).sum(1) / jnp.maximum(d, 1.0)
     m2_b = (w * (ly[None] - mean_b[:, None]) ** 2).sum(1)
-    total = f.hits + d
-    delta = mean_b - f.mean
-    mean = jnp.where(d > 0, f.mean + delta * d / jnp.maximum(total, 1.0), f.mean)
-    m2 = f.m2 + m2_b + delta * delta * f.hits * d / jnp.maximum(total, 1.0)
+    total, mean, m2 = merge(f.hits, f.mean, f.m2, d, mean_b, m2_b)
     ref = (betaln(f.zeros + z + 1, total + 1) - betaln(f.zeros + 1, f.hits + 1)
            + _gauss(m.sigma, total, m2) - _gauss(m.sigma, f.hits, f.m2))
     return Fit(f.zeros + z, total, mean, m2, f.ratio + log_pred - ref)
