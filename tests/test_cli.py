@@ -131,12 +131,14 @@ def test_bench_env_rejects_zero_repeats(capsys, small_field, tmp_path):
 
 
 def test_bench_online_json_reports_each_learner_and_seed_count(capsys):
+    # small networks and 2 agents: what is tested is the counting, not the speed
     res, _ = _run_json(capsys, ["bench", "online", "--algorithms", REINFORCE, "--seeds", "1",
-                                "2", "--max-steps", "20", "--json"])
+                                "2", "--max-steps", "20", "--agents", "2", "--set",
+                                f"{REINFORCE}.hidden=16", "--json"])
     assert [(r["algorithm"], r["seeds"]) for r in res["results"]] == [(REINFORCE, 1),
                                                                       (REINFORCE, 2)]
     for r in res["results"]:
-        assert r["agent_steps_per_s"] == pytest.approx(r["seeds"] * 4 * 20 / r["seconds"])
+        assert r["agent_steps_per_s"] == pytest.approx(r["seeds"] * 2 * 20 / r["seconds"])
     assert res["matmul_gflops"] > 0 and res["small_matmul_gflops"] > 0
 
 
