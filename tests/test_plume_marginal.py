@@ -85,3 +85,29 @@ def test_rule_out_gives_the_normalized_belief_and_each_hypothesis_mass():
     assert (b[:, np.asarray(np.linalg.norm(np.asarray(m.cells).T - [10, 10, 4], axis=1)
                             <= float(env.default_params().detection_range))] == 0).all()
     np.testing.assert_allclose(np.asarray(mass), np.asarray(logsumexp(out, axis=-1)), atol=1e-5)
+
+
+def test_the_fits_reference_on_a_known_sequence():
+    """Readings 0, 0.3, 0.5 at one agent: the reference gives the zero 1/2 (Laplace), the first
+    detection 1/3 (one zero seen) and no density (its level is unknown), the second 2/4 times
+    the density of its log around the first's, Normal(l1, sigma sqrt 2); the fit is the sum of
+    the belief's log predictive less these, per reading; an agent that fused nothing is NaN
+    and a report of nothing finite is None."""
+    from mbmarl.core.rollout import summarize_report
+
+    m = _plume(0.05)
+    f = pm.fit_empty(1)
+    preds = [math.log(0.8), math.log(0.1), math.log(0.05)]
+    for y, lp in zip((0.0, 0.3, 0.5), preds, strict=True):
+        f = pm.fit_update(m, f, jnp.float32([y]), jnp.ones((1, 1), bool), jnp.float32([lp]))
+    d = math.log(0.5) - math.log(0.3)
+    second = math.log(0.5) - d * d / 4 - 0.5 * math.log(4 * math.pi)  # sigma = 1
+    ref = math.log(0.5) + math.log(1 / 3) + second
+    assert float(f.zeros[0]) == 1 and float(f.hits[0]) == 2
+    np.testing.assert_allclose(float(pm.fit_per_reading(f)[0]), (sum(preds) - ref) / 3,
+                               rtol=1e-5)
+    assert np.isnan(np.asarray(pm.fit_per_reading(pm.fit_empty(2)))).all()
+    out = summarize_report({"report_fit": np.array([[np.nan, -1.0], [2.0, 4.0]]),
+                            "success": np.ones((2, 2), bool)})
+    assert out == {"fit": 5.0 / 3, "fit_below_zero": 1 / 3, "fit_by_trial": [-1.0, 3.0]}
+    assert summarize_report({"report_fit": np.full((1, 2), np.nan)})["fit"] is None
