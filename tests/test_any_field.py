@@ -12,6 +12,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.pipeline import RunConfig
 from mbmarl.reproduce import any_field as af
 from mbmarl.reproduce import any_field_report as ar
+from mbmarl.reproduce.report_kit import STEPS_VS_GRADIENT_EPS
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
 from mbmarl.support.errors import MbmarlError
@@ -38,7 +39,7 @@ def test_the_plan_is_every_world_and_copy_on_fresh_seeds():
         cfg = RunConfig.from_dict({**c.config, "name": "x"})
         cfg.validate()
         assert (ROOT / c.config["field"]).is_file()  # the committed fields
-    assert plan["today"]["plume-b"][0].config["infotaxis"] == {"amplitude": "prior"}
+    assert plan["today"]["plume-b"][0].config[INFOTAXIS] == {"amplitude": "prior"}
     assert len(af.HELD_OUT) == 18
 
 
@@ -59,8 +60,8 @@ def test_the_report_rules_known_numbers(tmp_path):
                 table[ar.SEARCHER].setdefault(af.scaled_name(w, tag), {})[seed] = _row(
                     low + n, 100)
     hyp = {(h["family"], h["id"], h["protocol"]): h for h in ar.hypotheses(table)}
-    assert hyp["A", "steps-vs-gradient-eps", "greedy"]["verdict"] == "reproduced"
-    assert hyp["A", "success-vs-gradient", "epsilon"]["verdict"] == "reproduced"
+    assert hyp["A", STEPS_VS_GRADIENT_EPS, "greedy"]["verdict"] == "reproduced"
+    assert hyp["A", f"success-vs-{GRADIENT}", "epsilon"]["verdict"] == "reproduced"
     assert hyp["B", "success-vs-today", "greedy"]["verdict"] == "reproduced"
     assert hyp["C", "scale-x1000", "greedy"]["verdict"] == "inconclusive"
     assert hyp["C", "scale-x1000", "greedy"]["n"] == [10, 10]
@@ -87,5 +88,5 @@ def test_the_report_writes_from_cells(tmp_path):
     missing = ["one"]
     summary = st.write_report(plan, results, SCALES["smoke"], tmp_path, missing=missing)
     text = (tmp_path / "report.md").read_text()
-    assert "Partial report" in text and "| scale-free infotaxis | new held-out 7 |" in text
+    assert "Partial report" in text and f"| {ar.SEARCHER} | new held-out 7 |" in text
     assert len(summary["verdicts"]) == 14

@@ -13,6 +13,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.pipeline import RunConfig
 from mbmarl.reproduce import before_detection as bd
 from mbmarl.reproduce import before_detection_report as br
+from mbmarl.reproduce.report_kit import STEPS_VS_GRADIENT_EPS
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
 from mbmarl.support.errors import MbmarlError
@@ -65,7 +66,7 @@ def test_the_report_rules_a_clear_gain_and_no_harm(tmp_path):
     got = {(v["family"], v["id"], v["protocol"]): v["verdict"] for v in summary["verdicts"]}
     assert got[("P", "success-vs-default", "greedy")] == "reproduced"
     assert got[("P", "steps-vs-default", "greedy")] == "reproduced"  # idle-cast's lower
-    assert got[("P", "steps-vs-gradient-eps", "greedy")] == "reproduced"
+    assert got[("P", STEPS_VS_GRADIENT_EPS, "greedy")] == "reproduced"
     assert all(got[("N", f"not-worse-{w}", "greedy")] == "not worse by 0.05 (shown)"
                for w in bd.NO_HARM)
     report = (tmp_path / "report.md").read_text()

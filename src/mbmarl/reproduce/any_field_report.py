@@ -23,8 +23,10 @@ from mbmarl.artifacts.folders import write_json
 from mbmarl.reporting import stats
 from mbmarl.reproduce.any_field import HELD_OUT, SCALES, WORLDS, scaled_name
 from mbmarl.reproduce.report_kit import (
+    GRADIENT_ASCENT,
     PROTOCOL_METRICS,
     PROTOCOLS,
+    STEPS_VS_GRADIENT_EPS,
     comparison_cells,
     pair_by_seed,
     protocol_row,
@@ -35,8 +37,8 @@ from mbmarl.reproduce.report_kit import (
     write_report_md,
 )
 
-SEARCHER, GRADIENT_ASCENT = "scale-free infotaxis", "gradient ascent"
-TODAY, ORACLE = "infotaxis before issue 34", "fitted-model oracle"
+SEARCHER = f"scale-free {INFOTAXIS}"
+TODAY, ORACLE = f"{INFOTAXIS} before issue 34", "fitted-model oracle"
 CONTROLLERS = (SEARCHER, GRADIENT_ASCENT, TODAY, ORACLE)
 STEPS, SUCCESS = "first_censored_steps", "agent_success_rate"
 TARGET_AGENT, TARGET_ANY = 0.95, 0.99
@@ -95,13 +97,13 @@ def hypotheses(table: dict) -> list[dict]:
 
     gr_eps_steps = per_seed(table, GRADIENT_ASCENT, HELD_OUT, STEPS, True)
     for proto, e in PROTOCOLS:
-        add("A", "steps-vs-gradient-eps", proto, gr_eps_steps,
+        add("A", STEPS_VS_GRADIENT_EPS, proto, gr_eps_steps,
             per_seed(table, SEARCHER, HELD_OUT, STEPS, e),
-            f"gradient ascent with epsilon's team steps vs the searcher's ({proto}), held-out "
+            f"{GRADIENT_ASCENT} with epsilon's team steps vs the searcher's ({proto}), held-out "
             "(H: the searcher's lower)")
-        add("A", "success-vs-gradient", proto, per_seed(table, SEARCHER, HELD_OUT, SUCCESS, e),
+        add("A", f"success-vs-{GRADIENT}", proto, per_seed(table, SEARCHER, HELD_OUT, SUCCESS, e),
             per_seed(table, GRADIENT_ASCENT, HELD_OUT, SUCCESS, e),
-            f"per-agent success, searcher vs gradient ascent ({proto}), held-out")
+            f"per-agent success, searcher vs {GRADIENT_ASCENT} ({proto}), held-out")
     for proto, e in PROTOCOLS:
         add("B", "success-vs-today", proto, per_seed(table, SEARCHER, HELD_OUT, SUCCESS, e),
             per_seed(table, TODAY, HELD_OUT, SUCCESS, e),

@@ -22,8 +22,10 @@ from mbmarl.reporting import stats
 from mbmarl.reproduce.any_field_report import per_seed
 from mbmarl.reproduce.before_detection import NO_HARM, PRIMARY, TUNED_ON, WORLDS
 from mbmarl.reproduce.report_kit import (
+    GRADIENT_ASCENT,
     PROTOCOL_METRICS,
     PROTOCOLS,
+    STEPS_VS_GRADIENT_EPS,
     comparison_cells,
     pair_by_seed,
     seed_stat,
@@ -33,7 +35,7 @@ from mbmarl.reproduce.report_kit import (
     write_report_md,
 )
 
-IDLE, DEFAULT, GRADIENT_ASCENT = f"idle-cast {INFOTAXIS}", f"default {INFOTAXIS}", "gradient ascent"
+IDLE, DEFAULT = f"idle-cast {INFOTAXIS}", f"default {INFOTAXIS}"
 CONTROLLERS = (IDLE, DEFAULT, GRADIENT_ASCENT)
 STEPS, SUCCESS = "first_censored_steps", "agent_success_rate"
 MARGIN, TARGET_AGENT, TARGET_ANY = 0.05, 0.95, 0.99
@@ -81,10 +83,10 @@ def hypotheses(table: dict) -> list[dict]:
                                  per_seed(table, IDLE, primary, STEPS, False),
                                  "team steps, default vs idle-cast (greedy), new held-out "
                                  "family (H: idle-cast's lower)")})
-    fam_p.append({"family": "P", "id": "steps-vs-gradient-eps", "protocol": "greedy",
+    fam_p.append({"family": "P", "id": STEPS_VS_GRADIENT_EPS, "protocol": "greedy",
                   **pair_by_seed(per_seed(table, GRADIENT_ASCENT, primary, STEPS, True),
                                  per_seed(table, IDLE, primary, STEPS, False),
-                                 "team steps, gradient ascent with epsilon vs idle-cast "
+                                 f"team steps, {GRADIENT_ASCENT} with epsilon vs idle-cast "
                                  "(greedy), new held-out family (H: idle-cast's lower)")})
     fam_n = [{"family": "N", "id": f"not-worse-{w}", "protocol": "greedy",
               **_non_inferior(per_seed(table, IDLE, [w], SUCCESS, False),

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbmarl.algos.registry import GRADIENT
 from mbmarl.core.metrics import mean_ci
 from mbmarl.reporting import stats
 from mbmarl.settings.defaults import MAX_STEPS
@@ -16,6 +17,8 @@ from mbmarl.settings.defaults import MAX_STEPS
 PROTOCOL_METRICS = (("agent_success_rate", "per agent"), ("success_rate", "any agent"),
                     ("first_censored_steps", "steps (failures at limit)"))
 PROTOCOLS = (("greedy", False), ("epsilon", True))
+GRADIENT_ASCENT = f"{GRADIENT} ascent"  # how the field studies' tables name it
+STEPS_VS_GRADIENT_EPS = f"steps-vs-{GRADIENT}-eps"  # their hypothesis against it, with epsilon
 
 
 def protocol_row(row: dict, explore: bool) -> dict:
