@@ -99,7 +99,8 @@ def test_the_fits_reference_on_a_known_sequence():
     f = pm.fit_empty(1)
     preds = [math.log(0.8), math.log(0.1), math.log(0.05)]
     for y, lp in zip((0.0, 0.3, 0.5), preds, strict=True):
-        f = pm.fit_update(m, f, jnp.float32([y]), jnp.ones((1, 1), bool), jnp.float32([lp]))
+        rec = pm.records(m, jnp.zeros((1, 3, 5), jnp.float32), jnp.float32([y]))
+        f = pm.fit_update(m, f, rec, jnp.ones((1, 1), bool), jnp.float32([lp]))
     d = math.log(0.5) - math.log(0.3)
     second = math.log(0.5) - d * d / 4 - 0.5 * math.log(4 * math.pi)  # sigma = 1
     ref = math.log(0.5) + math.log(1 / 3) + second

@@ -273,7 +273,8 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         """Each receiver fuses its records in one update (the release's statistics merged);
         the unit release's plume and a zero's increment at each sender are computed once."""
         mus = jax.vmap(lambda x: pb.log_mean_conc(m.plume, x))(pos)  # [sender, K, C]
-        return pm.update_all(m.plume, s.stats, pm.records(m.plume, mus, y), use)
+        rec = pm.records(m.plume, mus, y)
+        return (*pm.update_all(m.plume, s.stats, rec, use), rec)
 
     def fuse(key, s: InfoState, obs):
         n = obs.shape[0]
@@ -282,18 +283,19 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         idx = snap(m.env_params, pos)  # [sender]
         use = fresh_records(arrived, idx, s.visited)  # [receiver, sender]
         if m.marginal:
-            gain, stats = marginal_gain(s, pos, y, use)
+            gain, stats, rec = marginal_gain(s, pos, y, use)
         else:
             ll = jax.vmap(lambda x, v: pb.log_likelihood(m.plume, x, v))(pos, y)  # [s, K, C]
             gain, stats = jnp.einsum("rs,skc->rkc", use.astype(ll.dtype), ll), None
-        logb, mass = jax.vmap(lambda lb, x: rule_out(m, lb, x))(s.logb + gain, pos)
+        joint = s.logb + gain
+        logb, mass = jax.vmap(lambda lb, x: rule_out(m, lb, x))(joint, pos)
         visited = s.visited.at[jnp.arange(n)[:, None], idx[None, :]].max(use)
         cast = s.cast
         if cast is not None:  # an agent has heard once it fused a reading above 0
             cast = (cast[0] | (use & (y > 0)[None, :]).any(1), *cast[1:])
         fit = s.fit
         if fit is not None:  # the log predictive of the records under the belief, per agent
-            fit = pm.fit_update(m.plume, fit, y, use, jax.vmap(logsumexp)(s.logb + gain))
+            fit = pm.fit_update(m.plume, fit, rec, use, jax.vmap(logsumexp)(joint))
         return InfoState(logb, visited, stats, arrived, cast, fit), mass
 
     def init(key, obs):

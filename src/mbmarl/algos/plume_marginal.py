@@ -236,16 +236,14 @@ def _gauss(sigma, w, m2):
     return jnp.where(w > 0, val, 0.0)
 
 
-def fit_update(m: pb.Plume, f: Fit, ys, use, log_pred) -> Fit:
-    """``f`` after each receiver (``use [R, S]``) fused the readings ``ys [S]`` whose log
+def fit_update(m: pb.Plume, f: Fit, rec: Records, use, log_pred) -> Fit:
+    """``f`` after each receiver (``use [R, S]``) fused the records ``rec`` whose log
     predictive probability under its belief was ``log_pred [R]``."""
-    ly = jnp.log(jnp.maximum(ys, 1e-37))
-    hit = use & (ys > 0)[None]
-    w = hit.astype(jnp.float32)
+    w = (use & rec.hit[None]).astype(jnp.float32)
     d = w.sum(1)
-    z = (use & (ys <= 0)[None]).sum(1).astype(jnp.float32)
-    mean_b = (w * ly[None]).sum(1) / jnp.maximum(d, 1.0)
-    m2_b = (w * (ly[None] - mean_b[:, None]) ** 2).sum(1)
+    z = (use & ~rec.hit[None]).sum(1).astype(jnp.float32)
+    mean_b = (w * rec.ly[None]).sum(1) / jnp.maximum(d, 1.0)
+    m2_b = (w * (rec.ly[None] - mean_b[:, None]) ** 2).sum(1)
     total, mean, m2 = merge(f.hits, f.mean, f.m2, d, mean_b, m2_b)
     ref = (betaln(f.zeros + z + 1, total + 1) - betaln(f.zeros + 1, f.hits + 1)
            + _gauss(m.sigma, total, m2) - _gauss(m.sigma, f.hits, f.m2))
