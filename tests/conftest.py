@@ -17,6 +17,11 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 # process of the run (CLI subprocesses, Ray workers) inherits it, so runs compared within a
 # test are compiled alike. Library code and the studies never set it.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# XLA's newer CPU fusion emitters compile about 3x slower than the older ones for these programs
+# (the tiny run of tests/test_run.py: 121 -> 44 s of backend compiling, same cores, one run).
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    _FLAGS = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
+    os.environ["XLA_FLAGS"] = _FLAGS.strip()
 # SB3 makes an empty /tmp/SB3-<time> folder for every model trained without a log folder
 os.environ.setdefault("SB3_LOGDIR", os.path.join(os.path.dirname(_CACHE), "sb3"))
 

@@ -282,7 +282,8 @@ def test_maac_learns_to_stay_on_a_tiny_grid():
 
 def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
     """Episodes stop after the segment in which every agent is done; networks, buffers and
-    metrics are those of running every block to max_steps; train_every spaces the updates."""
+    metrics are those of running every block to max_steps (floats to a rounding); train_every
+    spaces the updates."""
     cfg = replace(SMALL, train_every=3)
     runs = {}
     for seg in (0, 6):
@@ -298,6 +299,16 @@ def test_stopping_when_every_agent_is_done_changes_nothing(env, monkeypatch):
     updates = np.asarray(full.updates)
     assert np.all(updates > 0) and np.all(updates < every_step), (updates, every_step)
     assert np.all(updates <= every_step // 3 + 2), (updates, every_step)
-    jax.tree_util.tree_map(np.testing.assert_array_equal, full, early)
+    # the two programs differ, so XLA may fuse their float sums differently (a rounding apart
+    # under the suite's compile settings); every count, index and action must match exactly
+    jax.tree_util.tree_map(_same, full, early)
     for k in mf:
-        np.testing.assert_array_equal(mf[k], me[k])
+        _same(mf[k], me[k])
+
+
+def _same(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    if np.issubdtype(a.dtype, np.floating):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    else:
+        np.testing.assert_array_equal(a, b)
