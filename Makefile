@@ -33,9 +33,11 @@ test: $(TEST_STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks examples
 	$(VENV)/bin/pytest -n 2 --dist loadfile -m "not slow"
 
-# The tests marked slow (a minute or more each: Ray, the SIGKILL resumes, the GPU script).
+# The tests marked slow (a minute or more each: Ray, the SIGKILL resumes, the GPU script), with
+# XLA's own CPU fusion emitters (tests/conftest.py picks the faster-compiling older ones unless
+# told): their long trainings check bit-identity across program shapes as the library compiles.
 test-slow: $(TEST_STAMP)
-	$(VENV)/bin/pytest -n 2 --dist loadfile -m slow
+	XLA_FLAGS="$(XLA_FLAGS) --xla_cpu_use_fusion_emitters=true" $(VENV)/bin/pytest -n 2 --dist loadfile -m slow
 
 # Plume environment agent-steps per second (benchmarks/bench_env.py).
 bench-env: $(STAMP)

@@ -19,6 +19,8 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "-1")
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # XLA's newer CPU fusion emitters compile about 3x slower than the older ones for these programs
 # (the tiny run of tests/test_run.py: 121 -> 44 s of backend compiling, same cores, one run).
+# They may round a float sum differently between two shapes of one program, so `make test-slow`
+# (long trainings compared bit for bit across vmap widths) keeps XLA's own by naming the flag.
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
     _FLAGS = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false"
     os.environ["XLA_FLAGS"] = _FLAGS.strip()
