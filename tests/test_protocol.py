@@ -48,6 +48,46 @@ def test_exploration_replaces_about_epsilon_of_the_actions():
     np.testing.assert_allclose(np.bincount(everything, minlength=4) / 1000, 0.25, atol=0.05)
 
 
+def random_walk() -> Controller:
+    """Draws its moves from its key: a greedy run that gets another key moves elsewhere."""
+    return Controller(lambda k, o: (),
+                      lambda k, s, o: (jax.random.randint(k, (o.shape[0],), 0, 4), s))
+
+
+def test_greedy_and_explored_trials_are_one_program_and_greedy_draws_are_the_controllers(grid):
+    """A traced epsilon: epsilon 0 flies what the bare controller flies (its own draws, so
+    the same moves), epsilon 0.3 other moves from the same starts, both from one compile."""
+    from mbmarl.core.rollout import run_seed_trials
+
+    params = grid.default_params()
+    keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2)])
+    factory = _Walks()
+    before = run_seed_trials._cache_size()
+    greedy = run_seed_trials(grid, params, factory, jnp.zeros(2), keys, 3, 40, jnp.float32(0.0))
+    wild = run_seed_trials(grid, params, factory, jnp.zeros(2), keys, 3, 40, jnp.float32(0.3))
+    assert run_seed_trials._cache_size() == before + 1
+    for i in range(2):
+        bare = run_trials(grid, params, random_walk(), keys[i], 3, 40)
+        np.testing.assert_array_equal(np.asarray(greedy.steps[i]), np.asarray(bare.steps))
+        for k, v in bare.metrics.items():
+            np.testing.assert_array_equal(np.asarray(greedy.metrics[k][i]), np.asarray(v))
+    assert not np.array_equal(np.asarray(greedy.metrics["revisit_fraction"]),
+                              np.asarray(wild.metrics["revisit_fraction"]))
+
+
+class _Walks:
+    """A hashable factory (one compile per factory) of the random walk."""
+
+    def __call__(self, tree):
+        return random_walk()
+
+    def __hash__(self):
+        return 7
+
+    def __eq__(self, other):
+        return isinstance(other, _Walks)
+
+
 def test_revisits_count_loops_and_not_straight_lines(grid):
     params = grid.default_params()
     key = jax.random.PRNGKey(3)

@@ -62,17 +62,20 @@ def watch_step(w: Watch, s: loop.Step) -> Watch:
     return Watch(recent, w.revisits + again, w.active + s.active)
 
 
-def with_exploration(controller: Controller, epsilon: float, num_actions: int) -> Controller:
+def with_exploration(controller: Controller, epsilon, num_actions: int) -> Controller:
     """The controller with each agent's action replaced by a uniform one with probability
-    ``epsilon`` (the evaluation protocol's small fixed exploration; ``0`` returns it as is)."""
-    if epsilon <= 0:
+    ``epsilon`` (the evaluation protocol's small fixed exploration). A number ``<= 0`` returns
+    it as is; a traced ``epsilon`` gives one program for every value, whose draws at 0 are
+    the controller's own (it gets the step's key unsplit, as without exploration)."""
+    if isinstance(epsilon, int | float) and epsilon <= 0:
         return controller
 
     def act(key, cs, obs):
         k_ctl, k_coin, k_rand = jax.random.split(key, 3)
-        actions, cs = controller.act(k_ctl, cs, obs)
+        eps = jnp.asarray(epsilon, jnp.float32)
+        actions, cs = controller.act(jnp.where(eps > 0, k_ctl, key), cs, obs)
         n = actions.shape[0]
-        coin = jax.random.uniform(k_coin, (n,)) < epsilon
+        coin = jax.random.uniform(k_coin, (n,)) < eps
         rand = jax.random.randint(k_rand, (n,), 0, num_actions)
         return jnp.where(coin, rand, actions).astype(actions.dtype), cs
 
@@ -202,17 +205,19 @@ def summarize_report(metrics: dict) -> dict:
 
 
 @partial(jax.jit, static_argnums=(0, 2, 5, 6))
-def run_seed_trials(env, params, factory, trees, keys, trials: int, num_steps: int):
+def run_seed_trials(env, params, factory, trees, keys, trials: int, num_steps: int,
+                    epsilon=0.0):
     """``trials`` episodes for each seed at once: ``factory(tree) -> Controller`` builds the
-    controller from one seed's parameters; ``trees`` and ``keys`` have a leading seed axis.
-    Compiles once per factory, however many seeds."""
+    controller from one seed's parameters; ``trees`` and ``keys`` have a leading seed axis;
+    ``epsilon`` the protocol's exploration (:func:`with_exploration`). Compiles once per
+    factory, however many seeds and whichever epsilon (greedy and explored: one program)."""
 
     # a factory that asks for it (``sequential``) runs its seeds and trials one after another,
     # each episode ending when it ends; the same keys, so the same starts
     each = over(getattr(factory, "sequential", False))
 
     def one(tree, key):
-        ctl = factory(tree)
+        ctl = with_exploration(factory(tree), epsilon, env.num_actions)
         ks = jax.random.split(key, trials)
         return each(lambda k: rollout(env, params, ctl, k, num_steps))(ks)
 

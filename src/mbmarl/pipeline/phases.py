@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import jax
@@ -24,7 +24,7 @@ from mbmarl.algos.registry import Algorithm, get
 from mbmarl.artifacts.data import load_dataset, save_dataset
 from mbmarl.core import loop
 from mbmarl.core.inputs import RunInputs
-from mbmarl.core.rollout import run_seed_trials, with_exploration
+from mbmarl.core.rollout import run_seed_trials
 from mbmarl.pipeline import checkpoint
 from mbmarl.pipeline.behaviors import check_fits, load_behaviors, save_behaviors
 from mbmarl.pipeline.folder import RunFolder
@@ -233,11 +233,9 @@ class ControllerFactory:
     name: str
     section: object
     env: object
-    explore: float = 0.0  # the evaluation protocol's epsilon on actions
 
     def __call__(self, tree):
-        ctl = get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
-        return with_exploration(ctl, self.explore, self.env.num_actions)
+        return get(self.name).controller(tree["params"], tree["inputs"], self.section, self.env)
 
     @property
     def sequential(self) -> bool:  # or its section's (a selector over infotaxis)
@@ -266,14 +264,14 @@ def load_controllers(folder: RunFolder, cfg, env, algos) -> dict:
     return out
 
 
-def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | None = None):
+def episodes_of(env, controller, seeds, episodes: int, phase: str, name: str | None = None,
+                epsilon: float = 0.0):
     """Per-episode metrics ``[K, episodes, ...]`` of a controller, seed s drawing from
-    ``phase_key(s, phase, name)``."""
+    ``phase_key(s, phase, name)``, each action uniform with probability ``epsilon``."""
     factory, trees = controller
     keys = jnp.stack([loop.phase_key(s, phase, name) for s in seeds])
-    res = run_seed_trials(
-        env, env.default_params(), factory, trees, keys, int(episodes), int(env.max_steps)
-    )
+    res = run_seed_trials(env, env.default_params(), factory, trees, keys, int(episodes),
+                          int(env.max_steps), jnp.float32(epsilon))
     return jax.device_get(res.metrics)
 
 
@@ -314,9 +312,7 @@ def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
         def rows_of(ctl=ctl):
             rows = _protocol_rows(env, ctl, seeds, trials)
             if epsilon > 0:
-                factory, trees = ctl
-                wild = _protocol_rows(env, (replace(factory, explore=float(epsilon)), trees),
-                                      seeds, trials)
+                wild = _protocol_rows(env, ctl, seeds, trials, float(epsilon))
                 for row, w in zip(rows, wild, strict=True):
                     row["explore"] = {"epsilon": float(epsilon), **w}
             return rows
@@ -337,8 +333,8 @@ def evaluate(env, controllers: dict, seeds, trials: int, epsilon: float = 0.0,
     return out
 
 
-def _protocol_rows(env, ctl, seeds, trials: int) -> list[dict]:
-    m = episodes_of(env, ctl, seeds, trials, "evaluate")
+def _protocol_rows(env, ctl, seeds, trials: int, epsilon: float = 0.0) -> list[dict]:
+    m = episodes_of(env, ctl, seeds, trials, "evaluate", epsilon=epsilon)
     limit = int(env.max_steps)
     rows = []
     for i, s in enumerate(seeds):
