@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.registry import GRADIENT
 from mbmarl.artifacts.folders import name_lock
 
 GRID = ["--env", "grid", "--agents", "2", "--max-steps", "10"]
@@ -100,7 +101,7 @@ CASES = [
     ("run lr inf", ["run", "--set", "maac.actor_lr=.inf"], None, "finite"),
     ("run same name at once", TINY_RUN, "locked", "another process"),
     ("field generate over a file", ["field", "generate", "--out", "afile"], "file", "exists"),
-    ("baseline needs concentration", ["baseline", "gradient", "--env", "grid"], None,
+    ("baseline needs concentration", ["baseline", GRADIENT, "--env", "grid"], None,
      "concentration"),
 ]  # fmt: skip
 
@@ -203,4 +204,4 @@ def test_gradient_only_and_random_only_runs_need_no_training(made, tmp_path, cap
     run = [*TINY_RUN[:-4], "--runs-dir", str(tmp_path), "--name", "g", "--json"]
     rc = cli.main([*run, "--env", "plume", "--agents", "2", "--set", "algorithms=[gradient]"])
     assert rc == 0, capsys.readouterr().err
-    assert set(json.loads(capsys.readouterr().out)["algorithms"]) == {"gradient"}
+    assert set(json.loads(capsys.readouterr().out)["algorithms"]) == {GRADIENT}

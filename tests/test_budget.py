@@ -13,6 +13,15 @@ import pytest
 
 from mbmarl import cli
 from mbmarl.algos.bcq import BCQConfig, init_bcq, make_bcq_trainer
+from mbmarl.algos.registry import (
+    BCQ,
+    BEST_BEHAVIOR,
+    GRADIENT,
+    MAAC,
+    MBMARL,
+    RANDOM_SWITCH,
+    REINFORCE,
+)
 from mbmarl.core.qlearn import Transition
 from mbmarl.reporting import stats
 from mbmarl.reproduce import budget, budget_report
@@ -43,7 +52,7 @@ def test_checkpoint_evaluations_do_not_disturb_the_run(tmp_path):
         at / "metrics/online.jsonl").read_text()
     doc = json.loads((at / "metrics/milestones.json").read_text())
     assert doc["format"] == "mbmarl.milestones"
-    (row,) = doc["milestones"]["reinforce"]["2"]
+    (row,) = doc["milestones"][REINFORCE]["2"]
     assert row["trials"] == 3 and len(row["survival"]) == 21
     assert row["survival"][0] == 1.0 and row["survival"][-1] == pytest.approx(
         1 - row["agent_success_rate"])
@@ -89,7 +98,7 @@ def test_the_plan_uses_fresh_seeds_and_one_run_per_seed():
     assert [c.seed for c in online] == list(range(100, 110))
     assert online[0].config["online_episodes"] == 2000
     assert online[0].config["eval_at"] == [60, 250, 500, 1000]
-    (maac,) = p["maac"].values()
+    (maac,) = p[MAAC].values()
     assert maac[0].config["online_episodes"] == 1000
     assert [int(k.split()[0]) for k in p["collection"]] == [60, 250, 1000, 2000]
     assert len({c.key for cs in p["collection"].values() for c in cs}) == 40
@@ -136,9 +145,9 @@ def test_the_report_rules_the_planned_hypotheses_with_paired_tests_and_holm(tmp_
     cfg = {"online_episodes": 10, "max_steps": 30}
     online = [Cell("run", cfg, s) for s in seeds]
     results = {c.key: {"algorithms": {
-        "mbmarl": _algo(mb[i], milestones={2: early[i]}),
-        "random-switch": _algo(rnd[i]), "best-behavior": _algo(0.1), "bcq": _algo(0.2),
-        "gradient": _algo(mb[i] - 0.1)}} for i, c in enumerate(online)}
+        MBMARL: _algo(mb[i], milestones={2: early[i]}),
+        RANDOM_SWITCH: _algo(rnd[i]), BEST_BEHAVIOR: _algo(0.1), BCQ: _algo(0.2),
+        GRADIENT: _algo(mb[i] - 0.1)}} for i, c in enumerate(online)}
     experiments = {"online": {"10 episodes": online}}
     doc = budget_report.write_report(experiments, results, scale, tmp_path)
     assert doc["cells"] == 4
@@ -181,12 +190,12 @@ def test_a_partial_report_pairs_only_the_seeds_both_sides_have(tmp_path):
     scale = SCALES["smoke"]
     cfg = {"online_episodes": 10, "max_steps": 30}
     online = [Cell("run", cfg, s) for s in (100, 101, 102)]
-    maac = [Cell("run", {**cfg, "algorithms": ["maac"]}, s) for s in (100, 102)]
+    maac = [Cell("run", {**cfg, "algorithms": [MAAC]}, s) for s in (100, 102)]
     mb = {100: 0.5, 101: 0.9, 102: 0.7}
-    results = {c.key: {"algorithms": {"mbmarl": _algo(mb[c.seed]), "bcq": _algo(0.1)}}
+    results = {c.key: {"algorithms": {MBMARL: _algo(mb[c.seed]), BCQ: _algo(0.1)}}
                for c in online}
-    results |= {c.key: {"algorithms": {"maac": _algo(0.2 + 0.01 * c.seed)}} for c in maac}
-    experiments = {"online": {"10 episodes": online}, "maac": {"10 episodes": maac}}
+    results |= {c.key: {"algorithms": {MAAC: _algo(0.2 + 0.01 * c.seed)}} for c in maac}
+    experiments = {"online": {"10 episodes": online}, MAAC: {"10 episodes": maac}}
     budget_report.write_report(experiments, results, scale, tmp_path, missing=["101: maac"])
     doc = json.loads((tmp_path / "results.json").read_text())
     a5 = next(h for h in doc["hypotheses"] if h["id"] == "A5" and h["protocol"] == "greedy")

@@ -8,6 +8,7 @@ import inspect
 
 from mbmarl import cli
 from mbmarl.algos.dqn_config import COLLECT_EPISODES, DQNConfig
+from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.core.comm_config import MESSAGE_LOSS, CommConfig
 from mbmarl.deploy.embedded import EMBEDDED_TEST
 from mbmarl.pipeline.config import RUN_COLLECT_EPISODES, RunConfig
@@ -32,7 +33,7 @@ def test_episode_length_is_max_steps_everywhere():
 
     assert RunConfig().max_steps == MAX_STEPS
     assert _parsed("collect", "--out", "x").max_steps == MAX_STEPS
-    assert _parsed("baseline", "gradient").max_steps == MAX_STEPS
+    assert _parsed("baseline", GRADIENT).max_steps == MAX_STEPS
     assert _default(make, "max_steps") == MAX_STEPS
     # the worlds read it too
     assert EnvSpec.__dataclass_fields__["max_steps"].default == MAX_STEPS
@@ -62,7 +63,7 @@ def test_message_loss_is_one_default():
     assert CommConfig().loss == RunConfig().comm.loss == MESSAGE_LOSS
     assert RunInputs().loss() == MESSAGE_LOSS
     assert _default(run_searcher, "comm_loss") == MESSAGE_LOSS
-    assert _parsed("baseline", "infotaxis").comm_loss == MESSAGE_LOSS
+    assert _parsed("baseline", INFOTAXIS).comm_loss == MESSAGE_LOSS
     assert config(SCALES["smoke"])["comm"]["loss"] == MESSAGE_LOSS
 
 

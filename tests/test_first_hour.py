@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.fields import load_field, save_field
 from mbmarl.pipeline import RunConfig
 from mbmarl.support.errors import MbmarlError
@@ -105,11 +106,11 @@ def test_the_table_preset_is_the_former_default_job():
     from mbmarl.pipeline.presets import preset_values
 
     default = RunConfig()
-    assert [a.name for a in default.chosen()] == ["mbmarl", "bcq", "gradient"]
+    assert [a.name for a in default.chosen()] == [MBMARL, BCQ, GRADIENT]
     former = dataclasses.replace(
         default, online_episodes=100, eval_trials=100,
         collect=dataclasses.replace(default.collect, episodes=100),
-        algorithms=("mbmarl", "bcq", "maac", "reinforce", "gradient"))
+        algorithms=(MBMARL, BCQ, MAAC, REINFORCE, GRADIENT))
     assert RunConfig.from_dict(preset_values("table")) == former
 
 

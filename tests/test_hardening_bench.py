@@ -15,6 +15,7 @@ from hostile import refused
 
 from mbmarl import cli
 from mbmarl.algos import registry
+from mbmarl.algos.registry import MAAC, MBMARL, REINFORCE
 from mbmarl.cli.bench import benchmarks_dir
 from mbmarl.envs import PlumeEnv
 
@@ -31,7 +32,7 @@ def test_every_online_learner_starts_from_the_benchmarks_inputs(small_field):
     bench = _script("bench_online")
     env = PlumeEnv(small_field, 2, max_steps=3)
     online = [a for a in registry.algorithms() if a.learns_online]
-    assert {"mbmarl", "maac", "reinforce"} <= {a.name for a in online}
+    assert {MBMARL, MAAC, REINFORCE} <= {a.name for a in online}
     for algo in online:
         init, _ = algo.make_trainer(env, env.default_params(), algo.config())
         carry = init(jax.random.PRNGKey(0), bench._inputs(algo, env, 3, 0.5))
@@ -40,11 +41,11 @@ def test_every_online_learner_starts_from_the_benchmarks_inputs(small_field):
 
 @pytest.mark.slow  # compiles MBMARL's training chunk: about 20 s of CPU
 def test_bench_online_json_on_a_tiny_input(capsys):
-    argv = ["bench", "online", "--json", "--algorithms", "mbmarl", "--seeds", "1", "2",
+    argv = ["bench", "online", "--json", "--algorithms", MBMARL, "--seeds", "1", "2",
             "--agents", "2", "--max-steps", "2", "--set", "mbmarl.hidden=[8]"]
     assert cli.main(argv) == 0, capsys.readouterr().err
     out = json.loads(capsys.readouterr().out)
-    assert [(r["algorithm"], r["seeds"]) for r in out["results"]] == [("mbmarl", 1), ("mbmarl", 2)]
+    assert [(r["algorithm"], r["seeds"]) for r in out["results"]] == [(MBMARL, 1), (MBMARL, 2)]
     assert all(r["agent_steps_per_s"] > 0 for r in out["results"])
     assert out["agents"] == 2 and out["max_steps"] == 2
 

@@ -19,6 +19,7 @@ import pytest
 from hostile import snapshot
 
 from mbmarl import cli
+from mbmarl.algos.registry import REINFORCE
 from mbmarl.artifacts.folders import MARK, partial_folders
 from mbmarl.pipeline import checkpoint, phases
 from mbmarl.pipeline.config import RunConfig
@@ -28,7 +29,7 @@ from mbmarl.support.errors import MbmarlError
 
 CFG = {"name": "cut", "env": "grid", "agents": 2, "max_steps": 10, "seeds": 1,
        "online_episodes": 4, "eval_trials": 2, "chunk": 1, "checkpoint_every": 2,
-       "algorithms": ["reinforce"], "eval_epsilon": 0, "reinforce": {"hidden": 4}}
+       "algorithms": [REINFORCE], "eval_epsilon": 0, REINFORCE: {"hidden": 4}}
 CK = "checkpoints/reinforce.npz"
 
 
@@ -157,7 +158,7 @@ def test_a_partial_folder_that_is_a_link_is_not_resumed(runs, tmp_path, capsys):
 def test_a_diverging_resume_keeps_the_last_finite_checkpoint(runs, capsys):
     left = _left(runs)
     config = json.loads((left / "config.json").read_text())
-    config["run"]["reinforce"]["lr"] = 1e38  # what a bad edit (or bad luck) does to training
+    config["run"][REINFORCE]["lr"] = 1e38  # what a bad edit (or bad luck) does to training
     (left / "config.json").write_text(json.dumps(config))
     kept = (left / CK).read_bytes()
     capsys.readouterr()
@@ -247,6 +248,6 @@ def test_a_checkpoint_is_never_replaced_by_an_older_one(runs):
     left = _left(runs)
     kept = (left / CK).read_bytes()
     with pytest.raises(MbmarlError, match="holds 2 episodes"):
-        checkpoint.save(left / CK, "reinforce", [], [{}], 2)
+        checkpoint.save(left / CK, REINFORCE, [], [{}], 2)
     assert (left / CK).read_bytes() == kept
     assert sorted(p.name for p in (left / "checkpoints").iterdir()) == ["reinforce.npz"]

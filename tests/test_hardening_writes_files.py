@@ -17,6 +17,7 @@ import pytest
 from test_minari_export import _synthetic
 
 from mbmarl.adapters import minari as mm
+from mbmarl.algos.registry import REINFORCE
 from mbmarl.artifacts.data import load_dataset, save_dataset
 from mbmarl.artifacts.folders import write_json
 from mbmarl.artifacts.treeio import load_trees, save_trees
@@ -129,7 +130,7 @@ def test_an_npz_that_is_a_fifo_is_not_opened_for_its_members(tmp_path):
 
 # ---- reproduction cells ------------------------------------------------------------------
 
-CELL_ = Cell("run", {"env": "grid", "algorithms": ["reinforce"]}, 0)
+CELL_ = Cell("run", {"env": "grid", "algorithms": [REINFORCE]}, 0)
 ROW = {"trials": 2, "successes": 1, "success_rate": 0.5, "agent_success_rate": 0.5,
        "mean_steps": 3.0, "median_steps": 3.0, "avg_reward": 0.1, "revisit_fraction": 0.0,
        "censored_steps": 6.0, "first_censored_steps": 6.5, "survival": [1.0, 0.5],
@@ -138,7 +139,7 @@ ROW = {"trials": 2, "successes": 1, "success_rate": 0.5, "agent_success_rate": 0
 
 def _cell(path, **row):
     result = {"summary": {"name": "cell"},
-              "algorithms": {"reinforce": {"final_avg_reward": 0.1, "curve": [0.1, 0.2],
+              "algorithms": {REINFORCE: {"final_avg_reward": 0.1, "curve": [0.1, 0.2],
                                            "success_curve": [False, True], **ROW, **row}}}
     path.write_text(json.dumps({"format": CELL, "cell": CELL_.to_dict(), "result": result}))
     return path

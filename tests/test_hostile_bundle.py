@@ -21,6 +21,7 @@ import pytest
 from hostile import refused
 
 from mbmarl import cli
+from mbmarl.algos.registry import MBMARL
 from mbmarl.core.nets import init_mlp
 from mbmarl.deploy.bundle import export_bundle
 from mbmarl.deploy.bundle_files import bundle_hash
@@ -38,7 +39,7 @@ def made(tmp_path_factory) -> Path:
     """A valid bundle of a hand-made run (no training)."""
     root = tmp_path_factory.mktemp("hostile_bundle")
     cfg = RunConfig.from_dict({"env": "grid", "agents": AGENTS, "max_steps": 10, "seeds": 1,
-                               "algorithms": ["mbmarl"]})
+                               "algorithms": [MBMARL]})
     env = make_env(cfg.env_spec())
     folder = RunFolder(root / "run")
     folder.write_config(cfg, env.spec)
@@ -55,7 +56,7 @@ def made(tmp_path_factory) -> Path:
     save_behaviors(bs, folder.behaviors(0))
     sel = stack([net(k, [AGENTS * d, 8, BEHAVIORS], np.tile(scale, AGENTS))
                  for k in jax.random.split(keys[6], AGENTS)])
-    folder.save_params(0, {"mbmarl": sel})
+    folder.save_params(0, {MBMARL: sel})
     export_bundle(root / "run", root / "bundle")
     return root / "bundle"
 

@@ -20,6 +20,7 @@ from mbmarl.algos.maac import (
     ou_step,
     rotate,
 )
+from mbmarl.algos.registry import MAAC
 from mbmarl.core import loop
 from mbmarl.core.comm import CommConfig, CommState, selector_inputs
 from mbmarl.core.inputs import RunInputs
@@ -71,7 +72,7 @@ def _inputs(p):
 def _drive(env, cfg, episodes, chunk, p, seed=0):
     """Train one seed with the loop kit's driver (leading seed axis of 1)."""
     init, run_chunk = make_maac(env, env.default_params(), cfg)
-    keys = jnp.stack([loop.phase_key(seed, "online", "maac")])
+    keys = jnp.stack([loop.phase_key(seed, "online", MAAC)])
     inputs = RunInputs(comm_loss=jnp.full(1, p, jnp.float32))
     return loop.drive(init, run_chunk, keys, episodes, chunk, inputs)
 
@@ -261,7 +262,7 @@ def test_maac_learns_to_stay_on_a_tiny_grid():
         train_every=1,
     )
     init, run_chunk = make_maac(env, env.default_params(), cfg)
-    keys = jnp.stack([loop.phase_key(s, "online", "maac") for s in (0, 1)])
+    keys = jnp.stack([loop.phase_key(s, "online", MAAC) for s in (0, 1)])
     inputs = RunInputs(comm_loss=jnp.zeros(2))
     carries, m = loop.drive(init, run_chunk, keys, 300, 50, inputs)
     assert (m["avg_reward"][:, -50:].mean(1) > m["avg_reward"][:, :50].mean(1) + 2).all()

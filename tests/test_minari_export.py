@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from mbmarl.adapters.minari import default_dataset_id, export_minari, import_minari
+from mbmarl.algos.registry import MBMARL
 from mbmarl.artifacts.data import ROW_KEYS, Dataset
 from mbmarl.support.errors import MbmarlError
 
@@ -139,7 +140,7 @@ def test_export_twice_raises(ds, tmp_path):
     export_minari(ds, tmp_path)
     with pytest.raises(MbmarlError, match="already exists"):
         export_minari(ds, tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["mbmarl"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [MBMARL]
 
 
 @pytest.mark.parametrize("bad", ["no-version", "a/x-v0", "mbmarl/with space-v0", "../up-v0",

@@ -16,6 +16,7 @@ from mbmarl import cli
 from mbmarl.algos.bcq import BCQConfig
 from mbmarl.algos.behavior_filter import reward_filter, sample_test_states, select_diverse
 from mbmarl.algos.dqn import DQNConfig, collect
+from mbmarl.algos.registry import BCQ
 from mbmarl.artifacts.data import load_dataset
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.plume import PlumeEnv
@@ -158,7 +159,7 @@ def test_save_load_behaviors_round_trip(trained, env, tmp_path):
     assert not (tmp_path / "beh.part").exists()
     back = load_behaviors(out)
     assert back.n == bs.n and back.tau == bs.tau
-    for name in ("q", "g", "bcq"):
+    for name in ("q", "g", BCQ):
         for x, y in zip(_leaves(getattr(back, name)), _leaves(getattr(bs, name)), strict=True):
             np.testing.assert_array_equal(x, y)
     states = sample_test_states(env, env.default_params(), jax.random.PRNGKey(3), 200)
@@ -295,7 +296,7 @@ def test_cli_offline(cli_runs):
     assert bs.n == 2
     np.testing.assert_allclose(bs.info["kl_matrix"], res["kl_matrix"])
     np.testing.assert_allclose(bs.info["rewards"], res["rewards"])
-    assert bs.info["config"]["bcq"]["hidden"] == [16]
+    assert bs.info["config"][BCQ]["hidden"] == [16]
     assert bs.info["config"]["pool_size"] == 4 and bs.info["config"]["replicas"] == 2
     assert bs.info["env_spec"]["env"] == "grid"
     assert bs.info["provenance"]["dataset_hash"]

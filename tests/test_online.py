@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos.bcq import BCQConfig, init_bcq
+from mbmarl.algos.registry import BCQ, MBMARL
 from mbmarl.algos.resn import replicate_with_noise
 from mbmarl.algos.selector import (
     SelectorConfig,
@@ -131,7 +132,7 @@ def tiny():
     beh = {
         "q": replicate_with_noise(jax.random.PRNGKey(1), net["q"], 3),
         "g": net["g"],
-        "bcq": net["q"],
+        BCQ: net["q"],
         "tau": jnp.float32(0.3),
     }
     return env, env.default_params(), beh
@@ -245,7 +246,7 @@ def test_a_sweep_over_runtime_settings_is_one_program_equal_to_separate_runs(tin
     base = SelectorConfig(hidden=(16,), batch_size=8, buffer_size=200, target_every=7)
     cells = [dataclasses.replace(base, switch_interval=3, eps_decay=0.01),
              dataclasses.replace(base, switch_interval=7, eps_start=0.5, eps_floor=0.2)]
-    algo = registry.get("mbmarl")
+    algo = registry.get(MBMARL)
     assert _trainer(algo, env, cells[0]) is _trainer(algo, env, cells[1])  # one program
     init, run_chunk = _trainer(algo, env, cells[0])
     keys = jnp.stack([jax.random.PRNGKey(11), jax.random.PRNGKey(11)])

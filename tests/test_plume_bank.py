@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MBMARL
 from mbmarl.envs.base import EnvState
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.envs.plume_bank import BankAgents, PlumeBankEnv
@@ -130,7 +131,7 @@ def test_infotaxis_is_refused_on_a_bank_and_collection_runs_on_one(small_family,
     from mbmarl import cli
 
     base = ["--env", "plume-family", "--field", str(small_family), "--max-steps", "20"]
-    assert cli.main(["baseline", "infotaxis", *base, "--trials", "2"]) == 2
+    assert cli.main(["baseline", INFOTAXIS, *base, "--trials", "2"]) == 2
     assert "one-field" in capsys.readouterr().err
     assert cli.main(["collect", *base, "--agents", "2", "--episodes", "2", "--hidden", "16",
                      "--batch-size", "8", "--learning-starts", "16", "--out",
@@ -151,13 +152,13 @@ def test_the_pipeline_trains_mbmarl_over_a_family(small_family, tmp_path, capsys
                      str(small_family), "--set", "algorithms=[mbmarl, gradient]", "--runs-dir",
                      str(tmp_path), "--name", "fam", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out["algorithms"]) == {"mbmarl", "gradient"}
+    assert set(out["algorithms"]) == {MBMARL, GRADIENT}
     saved = json.loads((tmp_path / "fam" / "config.json").read_text())
     assert saved["env_spec"]["split"] == "train" and saved["env_spec"]["env"] == "plume-family"
     # trained on the train split, evaluated on the held-out one (and refused where sizes differ)
     run = str(tmp_path / "fam")
     assert cli.main(["evaluate", run, "--split", "heldout", "--trials", "2", "--json"]) == 0
     held = json.loads(capsys.readouterr().out)
-    assert held["mbmarl"]["trials"] == 2
+    assert held[MBMARL]["trials"] == 2
     assert cli.main(["evaluate", run, "--env", "grid", "--trials", "2"]) == 2
     assert "the run was trained with 4 and 6" in capsys.readouterr().err

@@ -13,7 +13,7 @@ import pytest
 from mbmarl import cli
 from mbmarl.algos.belief_input import BeliefInputConfig, belief_encoder
 from mbmarl.algos.recurrent import controller, init_net
-from mbmarl.algos.registry import BELIEF_INPUT, RECURRENT
+from mbmarl.algos.registry import BELIEF_INPUT, MBMARL, RECURRENT
 from mbmarl.core import loop
 from mbmarl.core.rollout import run_trials
 from mbmarl.deploy import policy_bundle
@@ -150,7 +150,7 @@ def test_a_tampered_bundle_is_one_line(bundles, tmp_path, how, message):
         _retamper(b, edit_meta=lambda m: m["files"].__setitem__(
             "../secret.npz", m["files"]["weights.npz"]))
     elif how == "algorithm":
-        _retamper(b, edit_meta=lambda m: m.__setitem__("algorithm", "mbmarl"))
+        _retamper(b, edit_meta=lambda m: m.__setitem__("algorithm", MBMARL))
     elif how == "list":
         _retamper(b, edit_weights=lambda a: (a.clear(), a.__setitem__("0", np.zeros(1))))
     elif how == "array on the path":
@@ -182,7 +182,7 @@ def test_cli_exports_and_simulates_and_refuses(run_folder, tmp_path, capsys):
     out = tmp_path / "b"
     assert cli.main(["export", "onnx", root, "--out", str(out), "--json"]) == 2  # two to pick
     assert "--algorithm" in capsys.readouterr().err
-    assert cli.main(["export", "onnx", root, "--algorithm", "mbmarl", "--out", str(out)]) == 2
+    assert cli.main(["export", "onnx", root, "--algorithm", MBMARL, "--out", str(out)]) == 2
     assert not out.exists()
     assert cli.main(["export", "onnx", root, "--algorithm", BELIEF_INPUT, "--out", str(out),
                      "--json"]) == 0
@@ -192,7 +192,7 @@ def test_cli_exports_and_simulates_and_refuses(run_folder, tmp_path, capsys):
     assert got["missions"] == 2 and got["algorithm"] == BELIEF_INPUT
     assert cli.main(["deploy", "simulate", str(out), "--epsilon", "0.1"]) == 2
     with pytest.raises(MbmarlError, match="did not train"):
-        export_policy_bundle(root, tmp_path / "c", "mbmarl")
+        export_policy_bundle(root, tmp_path / "c", MBMARL)
 
 
 def test_a_bad_model_and_odd_files_are_one_line(bundles, tmp_path):

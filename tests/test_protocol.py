@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos import registry
+from mbmarl.algos.registry import BCQ
 from mbmarl.algos.switching import best_behavior_controller, random_switch_controller
 from mbmarl.core.rollout import Controller, run_trials, with_exploration
 from mbmarl.envs.grid import GridEnv
@@ -116,7 +117,7 @@ def _behaviors(nb: int):
     q = {"scale": jnp.ones(3), "layers": [
         {"w": jnp.zeros((nb, 3, 4)), "b": jax.nn.one_hot(jnp.arange(nb) % 4, 4) * 10.0}]}
     g = {"scale": jnp.ones(3), "layers": [{"w": jnp.zeros((3, 4)), "b": jnp.zeros(4)}]}
-    return {"q": q, "g": g, "bcq": jax.tree_util.tree_map(lambda x: x[0], q),
+    return {"q": q, "g": g, BCQ: jax.tree_util.tree_map(lambda x: x[0], q),
             "tau": jnp.float32(0.3), "score": jnp.array([0.1, 5.0, -3.0][:nb])}
 
 

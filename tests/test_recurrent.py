@@ -19,6 +19,7 @@ from mbmarl.algos.recurrent import (
     ppo_loss,
     replay,
 )
+from mbmarl.algos.registry import RECURRENT
 from mbmarl.core import loop
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
@@ -97,7 +98,7 @@ def test_it_learns_an_easy_grid_and_a_seed_gives_the_same_run():
     plume's 5 to 100, so its rewards are taken as they are."""
     env = GridEnv(num_agents=2, size=6, max_steps=20)
     init, run_chunk = make_recurrent(env, env.default_params(), RecurrentConfig(reward_scale=1.0))
-    keys = jnp.stack([loop.phase_key(s, "online", "recurrent") for s in (0, 1)])
+    keys = jnp.stack([loop.phase_key(s, "online", RECURRENT) for s in (0, 1)])
     carry, m = loop.drive(init, run_chunk, keys, 200, 50)
     r = np.asarray(m["avg_reward"])
     first, last = r[:, :50].mean(1), r[:, -50:].mean(1)

@@ -14,6 +14,7 @@ import pytest
 from mbmarl import cli
 from mbmarl.algos import registry
 from mbmarl.algos.dqn import DQNConfig, collect
+from mbmarl.algos.registry import GRADIENT, MAAC, MBMARL
 from mbmarl.core import loop
 from mbmarl.core.rollout import Controller
 from mbmarl.envs.grid import GridEnv
@@ -135,15 +136,15 @@ def test_registry_refuses_duplicates_and_unknown_names(bandit):
 def test_default_algorithms_the_env_cannot_serve_are_dropped_with_a_note():
     notes = []
     chosen = [a.name for a in RunConfig(env="grid").chosen(notes.append)]
-    assert "gradient" not in chosen and "mbmarl" in chosen
-    assert any("gradient" in n and "concentration" in n for n in notes)
-    assert "gradient" in [a.name for a in RunConfig(env="plume").chosen()]
+    assert GRADIENT not in chosen and MBMARL in chosen
+    assert any(GRADIENT in n and "concentration" in n for n in notes)
+    assert GRADIENT in [a.name for a in RunConfig(env="plume").chosen()]
 
 
 def test_an_explicit_algorithm_the_env_cannot_serve_fails_at_once(tmp_path, capsys):
     rc = cli.main(_run_args(tmp_path, "--set", "algorithms=[mbmarl, gradient]"))
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "gradient" in err[0] and "concentration" in err[0]
+    assert rc == 2 and len(err) == 1 and GRADIENT in err[0] and "concentration" in err[0]
     assert not any(tmp_path.iterdir())  # nothing collected, nothing written
 
 
@@ -192,7 +193,7 @@ def test_phase_keys_differ_by_seed_phase_and_name():
         loop.phase_key(s, p, n)
         for s in (0, 1)
         for p in loop.PHASES
-        for n in (None, "mbmarl", "maac")
+        for n in (None, MBMARL, MAAC)
     ]
     raw = {tuple(np.asarray(jax.random.key_data(k)).ravel().tolist()) for k in keys}
     assert len(raw) == len(keys)

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mbmarl.algos.registry import REINFORCE
 from mbmarl.algos.reinforce import (
     ReinforceConfig,
     apply_net,
@@ -196,7 +197,7 @@ def test_controller_is_greedy(env, compiled):
 def test_drive_chunks_and_progress(env, compiled):
     init, run_chunk = compiled
     calls = []
-    keys = jnp.stack([loop.phase_key(3, "online", "reinforce")])
+    keys = jnp.stack([loop.phase_key(3, "online", REINFORCE)])
     carry, m = loop.drive(
         init,
         run_chunk,

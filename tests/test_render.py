@@ -11,6 +11,7 @@ import pytest
 import mbmarl.adapters.gymnasium  # noqa: F401 (registers the ids)
 from mbmarl import MbmarlError
 from mbmarl.adapters.pettingzoo import parallel_env
+from mbmarl.algos.registry import GRADIENT
 from mbmarl.reporting.frames import Frames
 
 
@@ -156,7 +157,7 @@ def test_a_video_path_is_checked_before_any_work(tmp_path, capsys, monkeypatch):
 
     from hostile import refused
 
-    base = ["baseline", "gradient", "--trials", "1", "--max-steps", "5"]
+    base = ["baseline", GRADIENT, "--trials", "1", "--max-steps", "5"]
     refused([*base, "--video", str(tmp_path / "x.avi")], tmp_path, capsys, "must end in .gif")
     (tmp_path / "d.gif").mkdir()
     refused([*base, "--video", str(tmp_path / "d.gif")], tmp_path, capsys, "is a folder")

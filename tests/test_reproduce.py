@@ -39,8 +39,8 @@ def test_report_rules_on_the_claims_and_keeps_every_cell(uninterrupted):
     assert set(res["experiments"]) == {"fig10"}
     assert set(res["experiments"]["fig10"]) == {"blue", "green"}
     algos = res["experiments"]["fig10"]["blue"]["algorithms"]
-    assert set(algos) == {"mbmarl", "bcq"}
-    assert algos["mbmarl"]["success_rate"]["n"] == 1
+    assert set(algos) == {MBMARL, BCQ}
+    assert algos[MBMARL]["success_rate"]["n"] == 1
     assert [c["id"] for c in res["claims"]] == ["C10"]
     assert res["claims"][0]["verdict"] == "inconclusive"  # one seed decides nothing
     assert len(list((uninterrupted / "cells").glob("*.json"))) == 2
@@ -181,7 +181,7 @@ def test_a_cell_without_result_is_rerun(smoke_fig10, tmp_path, capsys):
 
 
 def _wrong_types(d):
-    d["result"]["algorithms"] = {"mbmarl": {"curve": "up"}, "bcq": []}
+    d["result"]["algorithms"] = {MBMARL: {"curve": "up"}, BCQ: []}
 
 
 def _other_cell(d):
@@ -196,10 +196,10 @@ DAMAGE = {  # what a killed disk, an editor or a stranger can leave (each: rerun
     "wrong format": lambda p: _json(p, lambda d: d.update(format="other")),
     "wrong types": lambda p: _json(p, _wrong_types),
     "result of other algorithms": lambda p: _json(
-        p, lambda d: d["result"]["algorithms"].pop("bcq")),
+        p, lambda d: d["result"]["algorithms"].pop(BCQ)),
     "another cell's": lambda p: _json(p, _other_cell),
     "curve of text": lambda p: _json(
-        p, lambda d: d["result"]["algorithms"]["bcq"].update(curve=["a"])),
+        p, lambda d: d["result"]["algorithms"][BCQ].update(curve=["a"])),
     "100000 deep": lambda p: p.write_text("[" * DEEP + "]" * DEEP),
 }
 

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
+from mbmarl.algos.registry import MBMARL
 from mbmarl.artifacts.folders import partial_folders
 from mbmarl.pipeline.checkpoint import CRASH_VAR
 
@@ -62,7 +63,7 @@ def test_sigkill_mid_online_then_resume_gives_the_uninterrupted_result(tmp_path,
         assert (whole / rel).read_bytes() == (cut / rel).read_bytes(), rel
     for seed in (0, 1):
         a, b = _npz(whole / f"seed_{seed}/params.npz"), _npz(cut / f"seed_{seed}/params.npz")
-        assert a.keys() == b.keys() and any(k.startswith("mbmarl") for k in a)
+        assert a.keys() == b.keys() and any(k.startswith(MBMARL) for k in a)
         for k in a:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
     assert not (cut / "checkpoints").exists()

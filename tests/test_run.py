@@ -11,6 +11,7 @@ import pytest
 
 from mbmarl import cli
 from mbmarl.algos import registry
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, RECURRENT, REINFORCE
 from mbmarl.cli.run import resolve_run_config
 from mbmarl.pipeline import RunConfig
 from mbmarl.pipeline.offline import file_hash
@@ -165,8 +166,8 @@ def test_every_config_field_is_read_by_the_run(traced_run):
 
 ALTERNATIVES = {"name": "other", "env": "grid", "field": "leak.npz", "policy": "random",
                 "offline.bcq.target": "double", "selector.target": "max",
-                "algorithms": ["bcq", "maac"], "offline.epochs": 7,
-                "selector.behaviors": ["behaviors", "bcq"]}
+                "algorithms": [BCQ, MAAC], "offline.epochs": 7,
+                "selector.behaviors": ["behaviors", BCQ]}
 
 
 def _other_value(path, cls, name):
@@ -228,7 +229,7 @@ def test_run_folder_holds_everything(run_dir):
 
 def test_summary_has_every_algorithm_with_cis(run_dir):
     s = json.loads((run_dir / "summary.json").read_text())
-    assert set(s["algorithms"]) == {"mbmarl", "bcq", "maac", "reinforce", "recurrent"}
+    assert set(s["algorithms"]) == {MBMARL, BCQ, MAAC, REINFORCE, RECURRENT}
     for row in s["algorithms"].values():
         assert len(row["final_avg_reward"]["per_seed"]) == 2
         assert 0.0 <= row["success_rate"]["mean"] <= 1.0
@@ -258,7 +259,7 @@ def test_same_seed_same_numbers(run_dir, tmp_path):
     assert rc == 0
     a = json.loads((run_dir / "summary.json").read_text())["algorithms"]
     b = json.loads((tmp_path / "again/summary.json").read_text())["algorithms"]
-    assert set(b) == {"bcq", "reinforce", "recurrent"}
+    assert set(b) == {BCQ, REINFORCE, RECURRENT}
     for algo in b:
         assert a[algo]["final_avg_reward"]["per_seed"] == b[algo]["final_avg_reward"]["per_seed"]
         assert a[algo]["success_rate"]["per_seed"] == b[algo]["success_rate"]["per_seed"]
@@ -268,7 +269,7 @@ def test_evaluate_reloads_the_run(run_dir, capsys):
     rc = cli.main(["evaluate", str(run_dir), "--trials", "3", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    assert set(out) == {"mbmarl", "bcq", "maac", "reinforce", "recurrent"}
+    assert set(out) == {MBMARL, BCQ, MAAC, REINFORCE, RECURRENT}
     for v in out.values():
         assert v["trials"] == 6 and 0 <= v["successes"] <= 6
         assert set(v) >= {"trials", "successes", "success_rate", "mean_steps"}
@@ -347,7 +348,7 @@ def test_config_files_toml_and_yaml_with_overrides(tmp_path):
         data = C.load_config_file(tmp_path / name)
         C.merge(data, *C.parse_override("selector.switch_interval=20"))
         cfg = RunConfig.from_dict(data)
-        assert cfg.seeds == 5 and cfg.comm.loss == 0.2 and cfg.sections["maac"].train_every == 3
+        assert cfg.seeds == 5 and cfg.comm.loss == 0.2 and cfg.sections[MAAC].train_every == 3
         assert cfg.offline.bcq.tau == 0.5 and cfg.sections["selector"].switch_interval == 20
         assert RunConfig.from_dict(cfg.to_dict()).to_dict() == cfg.to_dict()
         assert cfg.offline.behaviors == RunConfig().offline.behaviors
@@ -400,10 +401,10 @@ def test_the_library_resolves_a_config_in_layers_and_runs_a_searcher():
     assert resolve(values={"agents": 2}, overrides=["agents=3"]).agents == 3
     with pytest.raises(MbmarlError):
         resolve(overrides=["agents=0"])
-    assert "random" in searchers() and "mbmarl" not in searchers()
+    assert "random" in searchers() and MBMARL not in searchers()
     env = make_env(env_spec("grid", None, 2, 20, None, None))
     got = [run_searcher("random", env, seed=1, trials=3, log=lambda m: None)[0]
            for _ in range(2)]
     assert got[0]["trials"] == 3 and got[0] == got[1]  # the evaluation stream of seed 1
     with pytest.raises(MbmarlError, match="needs concentration"):
-        run_searcher("gradient", env, trials=1)
+        run_searcher(GRADIENT, env, trials=1)

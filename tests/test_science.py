@@ -53,9 +53,9 @@ def test_plan_shares_the_base_and_changes_one_option_per_condition():
     unknown = p.pop("unknown-plume")  # searchers only, on seeds no choice was made on
     assert len(unknown) == 10 and {c.seed for cs in unknown.values() for c in cs} == set(
         range(300, 310))
-    assert all(c.config["infotaxis"].get("model", "inferred") == "inferred"
+    assert all(c.config[INFOTAXIS].get("model", "inferred") == "inferred"
                for label, cs in unknown.items() if label.startswith("withheld") for c in cs)
-    info = [c for cells in p.pop("infotaxis").values() for c in cells]  # trains nothing
+    info = [c for cells in p.pop(INFOTAXIS).values() for c in cells]  # trains nothing
     assert {tuple(c.config["algorithms"]) for c in info} == {(INFOTAXIS, GRADIENT)}
     assert {c.config["agents"] for c in info} == {1, 4} and len({c.key for c in info}) == 150
     for exp, conds in p.items():

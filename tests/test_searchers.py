@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos.gradient import gradient_ascent, random_walk
+from mbmarl.algos.registry import GRADIENT
 from mbmarl.core.rollout import run_trials, summarize
 from mbmarl.envs import PlumeEnv, make_two_region_env
 from mbmarl.envs.two_region import TwoRegionConfig
@@ -150,6 +151,24 @@ def test_readme_calibration_numbers_hold(default_fld, capsys):
     stats = field_stats(default_fld)
     assert round(stats["near_zero_fraction"], 3) == 0.721
     assert stats["local_maxima"] == 6
-    assert cli.main(["baseline", "gradient", "--trials", "100", "--seed", "0", "--json"]) == 0
+    assert cli.main(["baseline", GRADIENT, "--trials", "100", "--seed", "0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["successes"] == 33 and round(out["mean_steps"], 1) == 81.7
+
+
+def test_a_searchers_option_may_name_its_section_as_run_s_do():
+    """``mbmarl baseline infotaxis --set infotaxis.threshold=0.5`` (as ``mbmarl run`` spells
+    it) sets what ``--set threshold=0.5`` sets; an unknown one is still refused."""
+    from mbmarl.algos import registry
+    from mbmarl.algos.registry import INFOTAXIS
+    from mbmarl.pipeline.searchers import searcher_section
+    from mbmarl.support.errors import MbmarlError
+
+    algo = registry.get(INFOTAXIS)
+    short = searcher_section(algo, ["threshold=0.5", "hypotheses=27"])
+    long = searcher_section(algo, [f"{INFOTAXIS}.threshold=0.5", f"{INFOTAXIS}.hypotheses=27"])
+    assert long == short and long.threshold == 0.5 and long.hypotheses == 27
+    with pytest.raises(MbmarlError, match="unknown option"):
+        searcher_section(algo, [f"{INFOTAXIS}.no_such=1"])
+    with pytest.raises(MbmarlError, match="threshold"):
+        searcher_section(algo, [f"{INFOTAXIS}.threshold=0"])

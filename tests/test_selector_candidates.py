@@ -13,7 +13,7 @@ from mbmarl import cli
 from mbmarl.algos import registry
 from mbmarl.algos.candidates import candidate_set
 from mbmarl.algos.gradient import gradient_ascent, random_walk
-from mbmarl.algos.registry import Algorithm
+from mbmarl.algos.registry import BCQ, GRADIENT, INFOTAXIS, Algorithm
 from mbmarl.algos.selector import (
     SelectorConfig,
     behavior_actions,
@@ -36,7 +36,7 @@ def _behaviors(d, a, n=3):
     ks = jax.random.split(jax.random.PRNGKey(0), n + 1)
     q = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[init_mlp(k, [d, 8, a]) for k in ks[:n]])
     g = init_mlp(ks[n], [d, 8, a])
-    return {"q": q, "g": g, "bcq": g, "tau": jnp.float32(0.3), "score": jnp.arange(n) * 1.0}
+    return {"q": q, "g": g, BCQ: g, "tau": jnp.float32(0.3), "score": jnp.arange(n) * 1.0}
 
 
 def _selectors(n, d, k, seed=1):
@@ -84,7 +84,7 @@ def test_the_default_candidates_act_exactly_as_the_selector_did_before():
     _same(runs[0][:4], runs[1][:4])
     # the config writes and hashes as before: no new key at the default
     assert "behaviors" not in SelectorConfig().to_dict()
-    assert "behaviors" in SelectorConfig(behaviors=("gradient",)).to_dict()
+    assert "behaviors" in SelectorConfig(behaviors=(GRADIENT,)).to_dict()
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +116,7 @@ def _steps(env, ctl, key, steps):
 
 def test_a_selector_forced_to_pick_k_gives_each_agent_candidate_ks_actions(plume):
     env = plume
-    cfg = SelectorConfig(switch_interval=2, behaviors=("gradient", "random"))
+    cfg = SelectorConfig(switch_interval=2, behaviors=(GRADIENT, "random"))
     sel = _selectors(2, env.obs_dim, 2)
     good, bad = gradient_ascent(env.num_actions), random_walk(env.num_actions)
     good_act = jax.jit(good.act)
@@ -140,7 +140,7 @@ def test_a_selector_forced_to_pick_k_gives_each_agent_candidate_ks_actions(plume
 def test_each_candidate_keeps_its_own_state_while_another_acts(plume):
     env = plume
     good, bad = gradient_ascent(env.num_actions), random_walk(env.num_actions)
-    cfg = SelectorConfig(switch_interval=2, behaviors=("random", "gradient"))
+    cfg = SelectorConfig(switch_interval=2, behaviors=("random", GRADIENT))
     sel = _forced(_selectors(2, env.obs_dim, 2), [0, 0])  # both agents follow the random walk
     ctl = mbmarl_controller(sel, None, cfg, P, env=env)
     k_init, steps = _steps(env, ctl, jax.random.PRNGKey(9), 12)
@@ -160,9 +160,9 @@ def test_random_switching_and_training_pick_among_the_same_candidates(plume):
     env = plume
     beh = _behaviors(env.obs_dim, env.num_actions)
     cfg = SelectorConfig(switch_interval=3, hidden=(8,), batch_size=8, buffer_size=100,
-                         behaviors=("gradient", "behaviors", "bcq"))
+                         behaviors=(GRADIENT, "behaviors", BCQ))
     cands = candidate_set(cfg.behaviors, beh, P, env)
-    assert cands.labels == ("gradient", "behavior 0", "behavior 1", "behavior 2", "bcq")
+    assert cands.labels == (GRADIENT, "behavior 0", "behavior 1", "behavior 2", BCQ)
     ctl = random_switch_controller(beh, 3, cands)
     res = run_trials(env, env.default_params(), ctl, jax.random.PRNGKey(2), 4, 12)
     assert res.success.shape == (4, 2)
@@ -221,7 +221,7 @@ def test_the_run_config_gives_candidates_the_runs_sections():
     cfg = resolve(overrides=["selector.behaviors=[behaviors, infotaxis]",
                              "infotaxis.space_aware=false"])
     sel = cfg.sections["selector"]
-    assert dict(sel.sections)["infotaxis"].space_aware is False and sel.sequential
+    assert dict(sel.sections)[INFOTAXIS].space_aware is False and sel.sequential
     back = RunConfig.from_dict(cfg.to_dict())
     assert back.sections["selector"] == sel and back.to_dict() == cfg.to_dict()
     with pytest.raises(MbmarlError, match="unknown option 'selector.sections'"):

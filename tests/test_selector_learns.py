@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos.candidates import candidate_set
+from mbmarl.algos.registry import BCQ, GRADIENT
 from mbmarl.algos.selector import SelectorConfig, make_mbmarl, mbmarl_controller
 from mbmarl.algos.switching import random_switch_controller
 from mbmarl.core.inputs import RunInputs
@@ -45,7 +46,7 @@ def planted(env):
 
     nets = [always(LEFT), good, always(UP)]
     q = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *nets)
-    return {"q": q, "g": good, "bcq": good, "tau": jnp.float32(0.0)}  # tau 0: all admitted
+    return {"q": q, "g": good, BCQ: good, "tau": jnp.float32(0.0)}  # tau 0: all admitted
 
 
 def _per_agent(env, params, ctl, trials=64):
@@ -132,11 +133,11 @@ def test_the_selector_learns_to_pick_gradient_ascent_among_registered_candidates
     env = PlumeEnv(small_field, num_agents=2, max_steps=20)
     params = env.default_params()
     wall = _always(env, 0)
-    beh = {"q": jax.tree_util.tree_map(lambda x: x[None], wall), "g": wall, "bcq": wall,
+    beh = {"q": jax.tree_util.tree_map(lambda x: x[None], wall), "g": wall, BCQ: wall,
            "tau": jnp.float32(0.0)}
     cfg = SelectorConfig(hidden=(16,), lr=3e-3, batch_size=16, buffer_size=2000,
                          target_every=20, switch_interval=env.max_steps, eps_decay=0.01,
-                         behaviors=("random", "gradient", "bcq"))
+                         behaviors=("random", GRADIENT, BCQ))
     untrained, trained = _train(env, params, beh, cfg, 150)
 
     def run(sel):
@@ -146,7 +147,7 @@ def test_the_selector_learns_to_pick_gradient_ascent_among_registered_candidates
         return float(np.asarray(res.success).mean()), float((picks == 1).mean())
 
     alone = _per_agent(env, params, random_switch_controller(
-        beh, env.max_steps, candidate_set(("gradient",), beh, 0.5, env)))
+        beh, env.max_steps, candidate_set((GRADIENT,), beh, 0.5, env)))
     before, before_share = run(untrained)
     learned, share = run(trained)
     assert share >= 0.8 and learned >= 0.9 * alone, (before, before_share, learned, share, alone)

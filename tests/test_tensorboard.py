@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.algos.registry import Algorithm
+from mbmarl.algos.registry import REINFORCE, Algorithm
 from mbmarl.core import loop
 from mbmarl.reporting.tensorboard import TensorBoardSink
 
@@ -24,7 +24,7 @@ TINY = [  # an online learner and a searcher that does not learn: no collection,
     "--set", "reinforce.hidden=8", "--set", "algorithms=[reinforce, random]",
     "--set", "eval_epsilon=0",  # greedy only: the evaluation protocol is tested in test_run
 ]  # fmt: skip
-ALGOS = ("random", "reinforce")
+ALGOS = ("random", REINFORCE)
 
 
 def read_events(folder) -> dict:
@@ -102,7 +102,7 @@ def test_scalars_are_the_runs_own_metrics_per_episode(tb_run):
             # shows the terms it optimizes
             losses = {f"losses/{k}" for k in ("policy_loss", "value_loss", "entropy")}
             extra = {"charts/revisit_fraction"} if algo == "random" else losses
-            if algo == "reinforce":
+            if algo == REINFORCE:
                 steps = [[s for s, _ in ev[t]] for t in sorted(losses)]
                 assert steps == [[0, 1, 2, 3]] * 3
                 assert all(v >= 0 for _, v in ev["losses/value_loss"])
@@ -225,7 +225,7 @@ def test_train_online_resumed_after_a_kill_writes_each_episode_once(every, where
     from mbmarl.pipeline import RunConfig, RunFolder, phases
 
     cfg = RunConfig(env="grid", agents=2, max_steps=15, seeds=2, seed=3, online_episodes=6,
-                    chunk=1, checkpoint_every=every, algorithms=("reinforce",))  # fmt: skip
+                    chunk=1, checkpoint_every=every, algorithms=(REINFORCE,))  # fmt: skip
     env, folder = make_env(cfg.env_spec()), RunFolder(tmp_path / "run")
     board = tmp_path / "board"
     real_save = phases.checkpoint.save

@@ -48,6 +48,7 @@ from mbmarl.support.names import (  # noqa: F401
     INFOTAXIS,
     MAAC,
     MBMARL,
+    RANDOM,
     RANDOM_SWITCH,
     RECURRENT,
     REINFORCE,
@@ -59,7 +60,7 @@ NEEDS = frozenset({"behaviors", "comm", "concentration", "one-field", "hits"})
 CAPABILITIES = frozenset({"concentration", "one-field", "hits"})
 # built-ins whose every agent decides its own action, so one agent may follow it while the
 # others do not: what a behavior selector may pick per agent (``Algorithm.acts_per_agent``)
-PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, "random", INFOTAXIS, MAAC, REINFORCE,
+PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, RANDOM, INFOTAXIS, MAAC, REINFORCE,
                        RECURRENT, BELIEF_INPUT})
 
 

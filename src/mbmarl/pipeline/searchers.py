@@ -21,14 +21,18 @@ def searchers() -> list[str]:
 
 def searcher_section(algo, overrides=()):
     """The searcher's options from ``"key=value"`` overrides (``None`` for a searcher that has
-    none; an override for it is refused)."""
+    none; an override for it is refused). A key may name its section as ``mbmarl run``'s do
+    (``infotaxis.threshold=0.5`` or ``threshold=0.5``)."""
     if algo.config is None:
         if overrides:
             raise MbmarlError(f"{algo.name} has no options to --set")
         return None
     data = {}
     for text in overrides:
-        C.merge(data, *C.parse_override(text))
+        path, value = C.parse_override(text)
+        if len(path) > 1 and path[0] == algo.config_section:
+            path = path[1:]
+        C.merge(data, path, value)
     section = C.build(algo.config, data, f"{algo.config_section}.")
     section.validate()
     return section
