@@ -11,7 +11,7 @@ import pytest
 
 from mbmarl import cli
 from mbmarl.algos import registry
-from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, RECURRENT, REINFORCE
+from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, RANDOM, RECURRENT, REINFORCE
 from mbmarl.cli.run import resolve_run_config
 from mbmarl.pipeline import RunConfig
 from mbmarl.pipeline.offline import file_hash
@@ -401,9 +401,9 @@ def test_the_library_resolves_a_config_in_layers_and_runs_a_searcher():
     assert resolve(values={"agents": 2}, overrides=["agents=3"]).agents == 3
     with pytest.raises(MbmarlError):
         resolve(overrides=["agents=0"])
-    assert "random" in searchers() and MBMARL not in searchers()
+    assert RANDOM in searchers() and MBMARL not in searchers()
     env = make_env(env_spec("grid", None, 2, 20, None, None))
-    got = [run_searcher("random", env, seed=1, trials=3, log=lambda m: None)[0]
+    got = [run_searcher(RANDOM, env, seed=1, trials=3, log=lambda m: None)[0]
            for _ in range(2)]
     assert got[0]["trials"] == 3 and got[0] == got[1]  # the evaluation stream of seed 1
     with pytest.raises(MbmarlError, match="needs concentration"):

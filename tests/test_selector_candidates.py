@@ -13,7 +13,7 @@ from mbmarl import cli
 from mbmarl.algos import registry
 from mbmarl.algos.candidates import candidate_set
 from mbmarl.algos.gradient import gradient_ascent, random_walk
-from mbmarl.algos.registry import BCQ, GRADIENT, INFOTAXIS, Algorithm
+from mbmarl.algos.registry import BCQ, GRADIENT, INFOTAXIS, RANDOM, Algorithm
 from mbmarl.algos.selector import (
     SelectorConfig,
     behavior_actions,
@@ -116,7 +116,7 @@ def _steps(env, ctl, key, steps):
 
 def test_a_selector_forced_to_pick_k_gives_each_agent_candidate_ks_actions(plume):
     env = plume
-    cfg = SelectorConfig(switch_interval=2, behaviors=(GRADIENT, "random"))
+    cfg = SelectorConfig(switch_interval=2, behaviors=(GRADIENT, RANDOM))
     sel = _selectors(2, env.obs_dim, 2)
     good, bad = gradient_ascent(env.num_actions), random_walk(env.num_actions)
     good_act = jax.jit(good.act)
@@ -140,7 +140,7 @@ def test_a_selector_forced_to_pick_k_gives_each_agent_candidate_ks_actions(plume
 def test_each_candidate_keeps_its_own_state_while_another_acts(plume):
     env = plume
     good, bad = gradient_ascent(env.num_actions), random_walk(env.num_actions)
-    cfg = SelectorConfig(switch_interval=2, behaviors=("random", GRADIENT))
+    cfg = SelectorConfig(switch_interval=2, behaviors=(RANDOM, GRADIENT))
     sel = _forced(_selectors(2, env.obs_dim, 2), [0, 0])  # both agents follow the random walk
     ctl = mbmarl_controller(sel, None, cfg, P, env=env)
     k_init, steps = _steps(env, ctl, jax.random.PRNGKey(9), 12)
@@ -190,7 +190,7 @@ def walker():
 
 
 def test_any_registered_controller_that_acts_per_agent_is_a_candidate(plume, walker):
-    cands = candidate_set(("test-walker", "random"), None, P, plume)
+    cands = candidate_set(("test-walker", RANDOM), None, P, plume)
     acts, _ = cands.act(jax.random.PRNGKey(0), cands.init(jax.random.PRNGKey(1), None),
                         jnp.zeros((2, plume.obs_dim)))
     assert acts.shape == (2, 2) and not np.asarray(acts[0]).any()

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from mbmarl.algos.candidates import candidate_set
-from mbmarl.algos.registry import BCQ, GRADIENT
+from mbmarl.algos.registry import BCQ, GRADIENT, RANDOM
 from mbmarl.algos.selector import SelectorConfig, make_mbmarl, mbmarl_controller
 from mbmarl.algos.switching import random_switch_controller
 from mbmarl.core.inputs import RunInputs
@@ -137,7 +137,7 @@ def test_the_selector_learns_to_pick_gradient_ascent_among_registered_candidates
            "tau": jnp.float32(0.0)}
     cfg = SelectorConfig(hidden=(16,), lr=3e-3, batch_size=16, buffer_size=2000,
                          target_every=20, switch_interval=env.max_steps, eps_decay=0.01,
-                         behaviors=("random", GRADIENT, BCQ))
+                         behaviors=(RANDOM, GRADIENT, BCQ))
     untrained, trained = _train(env, params, beh, cfg, 150)
 
     def run(sel):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mbmarl import cli
-from mbmarl.algos.registry import REINFORCE, Algorithm
+from mbmarl.algos.registry import RANDOM, REINFORCE, Algorithm
 from mbmarl.core import loop
 from mbmarl.reporting.tensorboard import TensorBoardSink
 
@@ -24,7 +24,7 @@ TINY = [  # an online learner and a searcher that does not learn: no collection,
     "--set", "reinforce.hidden=8", "--set", "algorithms=[reinforce, random]",
     "--set", "eval_epsilon=0",  # greedy only: the evaluation protocol is tested in test_run
 ]  # fmt: skip
-ALGOS = ("random", REINFORCE)
+ALGOS = (RANDOM, REINFORCE)
 
 
 def read_events(folder) -> dict:
@@ -96,12 +96,12 @@ def test_scalars_are_the_runs_own_metrics_per_episode(tb_run):
                 np.testing.assert_array_equal(np.float32([v for _, v in ev[tag]]), want)
             sps = ev["charts/SPS"]
             # the learner: one value per compiled chunk of 2 episodes; the searcher: one call
-            assert [s for s, _ in sps] == ([3] if algo == "random" else [1, 3])
+            assert [s for s, _ in sps] == ([3] if algo == RANDOM else [1, 3])
             assert all(v > 0 for _, v in sps)
             # a controller's episodes (not a learner's) also count its revisits; a learner
             # shows the terms it optimizes
             losses = {f"losses/{k}" for k in ("policy_loss", "value_loss", "entropy")}
-            extra = {"charts/revisit_fraction"} if algo == "random" else losses
+            extra = {"charts/revisit_fraction"} if algo == RANDOM else losses
             if algo == REINFORCE:
                 steps = [[s for s, _ in ev[t]] for t in sorted(losses)]
                 assert steps == [[0, 1, 2, 3]] * 3
