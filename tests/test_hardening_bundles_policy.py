@@ -218,11 +218,12 @@ def test_steps_no_array_can_index_are_refused_whatever_the_memory(monkeypatch):
         simulate.check_flight(1, 2, 300_000_000, 4, 8)
 
 
-@pytest.mark.parametrize("from_act_key, missions, steps, n", [
-    (False, 2, 2000, 2), (True, 1, 4, 1024)], ids=["mbmarl-long", "memory-many"])
-def test_the_step_draws_estimate_covers_what_xla_allocates(from_act_key, missions, steps, n):
+@pytest.mark.parametrize("link, missions, steps, n", [
+    ("pick", 2, 2000, 2), ("act", 1, 4, 1024), ("split", 1, 4, 1024)],
+    ids=["mbmarl-long", "memory-many", "infotaxis-many"])
+def test_the_step_draws_estimate_covers_what_xla_allocates(link, missions, steps, n):
     keys = simulate.mission_keys(0, missions)
-    mem = simulate._step_draws.lower(keys, steps, n, 0.5, from_act_key).compile() \
+    mem = simulate._step_draws.lower(keys, steps, n, 0.5, link).compile() \
         .memory_analysis()
     allocated = mem.temp_size_in_bytes + mem.output_size_in_bytes
     assert simulate.draws_bytes(missions, steps, n) >= allocated

@@ -360,7 +360,7 @@ def _label(cfg) -> str:
 ALGORITHMS = [
     Algorithm(
         name=registry.INFOTAXIS,
-        no_bundle="its belief update and planning have no numpy runtime yet",
+        bundle="planner",  # mbmarl.deploy.infotaxis_runtime flies it in numpy
         summary="infotaxis on a belief over the source and the plume's physics, readings "
                 "shared over the lossy link",
         config=InfotaxisConfig,

@@ -64,7 +64,7 @@ PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, RANDOM, INFOTAXIS, MAAC, RE
                        RECURRENT, BELIEF_INPUT})
 
 
-BUNDLES = (None, "mbmarl", "policy")  # what ``Algorithm.bundle`` may name
+BUNDLES = (None, "mbmarl", "policy", "planner")  # what ``Algorithm.bundle`` may name
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -106,7 +106,9 @@ class Algorithm:
     per_agent: bool | None = None
     # how it reaches a robot (``mbmarl export onnx``): the bundle it exports to, "mbmarl" (its
     # behaviors and selectors: mbmarl.deploy.bundle) or "policy" (one network with memory:
-    # mbmarl.deploy.policy_bundle); None, and ``no_bundle`` says why it cannot (yet)
+    # mbmarl.deploy.policy_bundle) or "planner" (a searcher that plans on its belief, in the
+    # same bundle format: mbmarl.deploy.infotaxis_export); None, and ``no_bundle`` says why
+    # it cannot (yet)
     bundle: str | None = None
     no_bundle: str = "its record names no bundle to export"
 

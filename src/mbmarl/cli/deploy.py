@@ -41,6 +41,11 @@ def cmd_export_onnx(args) -> int:
         raise MbmarlError(f"{args.run}: no such run folder")
     algo = _export_which(args.run, args.algorithm)
     which = algo.name
+    if algo.bundle == "planner":
+        from mbmarl.deploy.infotaxis_export import export_run_planner
+
+        return _said_planner(args, export_run_planner(args.run, args.out, which,
+                                                      args.overwrite))
     if algo.bundle == "policy":
         from mbmarl.deploy.policy_export import export_policy_bundle
 
@@ -68,6 +73,34 @@ def cmd_export_onnx(args) -> int:
     emit(args, out, lambda s: table("ONNX bundle", [(k, v) for k, v in s.items()
                                                      if k != "files"]))
     return 0
+
+
+def _said_planner(args, meta: dict) -> int:
+    out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": meta["algorithm"],
+           "agents": meta["num_agents"], "comm_loss": meta["trained_comm_loss"],
+           "files": sorted(meta["files"])}
+    emit(args, out, lambda s: table("planner bundle", [(k, v) for k, v in s.items()
+                                                       if k != "files"]))
+    return 0
+
+
+def cmd_export_searcher(args) -> int:
+    """A model-based searcher as a bundle for the world the flags give (nothing to train)."""
+    from mbmarl.algos import registry
+    from mbmarl.cli.common import env_from_args
+    from mbmarl.core.comm import check_loss
+    from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
+    from mbmarl.pipeline.searchers import searcher_section
+
+    algo = registry.get(args.searcher)
+    if algo.bundle != "planner":
+        raise MbmarlError(f"{args.searcher} cannot be exported on its own: {algo.no_bundle}")
+    check_loss(args.comm_loss)
+    section = searcher_section(algo, args.set or ())
+    env = env_from_args(args)
+    meta = export_infotaxis_bundle(env, env.spec, section, args.out, args.comm_loss,
+                                   {"source": "mbmarl export searcher"}, args.overwrite)
+    return _said_planner(args, meta)
 
 
 def _positive(name, value):
@@ -182,7 +215,7 @@ def cmd_bench_deploy(args) -> int:
 
 
 def _bundle_args(p, missions: int) -> None:
-    p.add_argument("bundle", help="folder written by mbmarl export onnx")
+    p.add_argument("bundle", help="folder written by mbmarl export onnx or export searcher")
     p.add_argument("--field", help="the bundle's field file where it lies on this machine (a "
                                    "policy bundle: any plume field to fly in)")
     p.add_argument("--missions", type=int, default=missions,
@@ -205,6 +238,25 @@ def add_export_parser(esub) -> None:
                    help="replace a bundle of ours at --out (never another folder)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)
     p.set_defaults(func=cmd_export_onnx)
+
+    from mbmarl.cli.common import env_args
+    from mbmarl.core.comm_config import MESSAGE_LOSS
+    from mbmarl.support.names import INFOTAXIS
+
+    p = esub.add_parser("searcher", help="a model-based searcher as a bundle for a world "
+                        "(nothing to train: its map, its moves and its options)")
+    p.add_argument("searcher", choices=[INFOTAXIS], help="the searcher")
+    env_args(p, agents=1)
+    p.add_argument("--comm-loss", type=float, default=MESSAGE_LOSS,
+                   help=f"the link's message loss it is meant for (default {MESSAGE_LOSS}; "
+                        "deploy simulate flies at it unless told otherwise)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="an option of the searcher's section, e.g. threshold=0.5")
+    p.add_argument("--out", required=True, help="bundle folder to create")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a bundle of ours at --out (never another folder)")
+    p.add_argument("--json", action="store_true", help=JSON_HELP)
+    p.set_defaults(func=cmd_export_searcher)
 
 
 def add_bench_parser(bsub) -> None:

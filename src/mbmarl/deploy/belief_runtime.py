@@ -135,6 +135,21 @@ class BeliefEncoder:
                               ).astype(np.float32)
 
 
+def message(agent, sender, state) -> tuple[int, np.ndarray]:
+    """``(sender, state)`` of a message to ``agent`` (its ``index``, ``num_agents`` or None,
+    ``obs_dim``), checked: a sender ``0..num_agents - 1`` other than the agent, a state of
+    ``obs_dim`` finite numbers; a ``BundleError`` line otherwise."""
+    n = agent.num_agents
+    if isinstance(sender, bool) or not isinstance(sender, int | np.integer) or (
+            n is not None and not 0 <= sender < n) or sender < 0:
+        top = "" if n is None else f" in 0..{n - 1}"
+        raise BundleError(f"sender must be an agent index{top}, got {sender!r}")
+    if int(sender) == agent.index:
+        raise BundleError(f"agent {agent.index} received a message from itself")
+    return int(sender), check_state(state, agent.obs_dim,
+                                    f"the state received from agent {sender}", ())
+
+
 class BeliefAgent:
     """One agent: its belief (own and received readings) and the GRU policy over it, greedy.
 
@@ -150,15 +165,7 @@ class BeliefAgent:
         self.inbox: list = []
 
     def receive(self, sender: int, state) -> None:
-        n = self.num_agents
-        if isinstance(sender, bool) or not isinstance(sender, int | np.integer) or (
-                n is not None and not 0 <= sender < n) or sender < 0:
-            top = "" if n is None else f" in 0..{n - 1}"
-            raise BundleError(f"sender must be an agent index{top}, got {sender!r}")
-        if int(sender) == self.index:
-            raise BundleError(f"agent {self.index} received a message from itself")
-        state = check_state(state, self.obs_dim, f"the state received from agent {sender}", ())
-        self.inbox.append((int(sender), state))
+        self.inbox.append(message(self, sender, state))
 
     def start(self, own_state):
         own = check_state(own_state, self.obs_dim, "own state", ())

@@ -31,11 +31,12 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
-from mbmarl.support.names import BELIEF_INPUT, RECURRENT
+from mbmarl.support.names import BELIEF_INPUT, INFOTAXIS, RECURRENT
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
-ALGORITHMS = (RECURRENT, BELIEF_INPUT)
+ALGORITHMS = (RECURRENT, BELIEF_INPUT)  # a network with memory (an ONNX model)
+PLANNERS = (INFOTAXIS,)  # a searcher that plans on its belief (numpy only, no model)
 MAX_LATTICE = 4_000_000  # as the encoder's
 MAX_BELIEF = 2_000_000  # hypotheses x cells, as the encoder's (and infotaxis's)
 BELIEF_EXTRA = 4  # features after the belief image (as the encoder's, tested)
@@ -111,12 +112,20 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
     return out
 
 
+def _check_loss(meta_path, meta) -> None:
+    p = meta.get("trained_comm_loss")
+    if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
+        raise BundleError(f"{meta_path}: trained_comm_loss must be a number in [0, 1], got "
+                          f"{shown(p)}")
+
+
 class PolicyBundle:
     """A verified policy bundle: ``meta``, the GRU ``params`` and (belief-input) the
     ``belief`` constants, all numpy."""
 
-    def __init__(self, root, meta: dict, params: dict, belief: dict | None):
+    def __init__(self, root, meta: dict, params: dict, belief: dict | None, planner=None):
         self.root, self.meta, self.params, self.belief = Path(root), meta, params, belief
+        self.planner = planner  # infotaxis: (constants, settings)
         self.algorithm = meta["algorithm"]
         self.num_agents = int(meta["num_agents"])
         self.obs_dim = int(meta["obs_dim"])
@@ -129,6 +138,10 @@ class PolicyBundle:
 
         if not 0 <= int(index) < self.num_agents:
             raise BundleError(f"agent index {index} outside 0..{self.num_agents - 1}")
+        if self.planner is not None:
+            from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
+
+            return InfotaxisAgent(*self.planner, index, self.num_agents, self.obs_dim)
         where = f"{self.root / 'weights.npz'}: policy"
         if self.belief is None:
             return MemoryAgent(self.params, where)
@@ -138,6 +151,10 @@ class PolicyBundle:
         """The same bundle with other belief constants (those of another world)."""
         return PolicyBundle(self.root, self.meta, self.params, belief)
 
+    def with_planner(self, planner) -> PolicyBundle:
+        """The same bundle with other planner constants (those of another world)."""
+        return PolicyBundle(self.root, self.meta, self.params, None, planner)
+
     def read(self, name: str) -> bytes:
         return read_listed(self.root, self.meta["files"], name)
 
@@ -145,9 +162,12 @@ class PolicyBundle:
     def load(cls, path, verify: bool = True) -> PolicyBundle:
         root = Path(path)
         meta_path, meta, files = read_meta_checked(root, FORMAT, VERSION, verify)
-        if meta.get("algorithm") not in ALGORITHMS:
-            raise BundleError(f"{meta_path}: algorithm must be one of {', '.join(ALGORITHMS)}, "
-                              f"got {shown(meta.get('algorithm'))}")
+        if meta.get("algorithm") not in ALGORITHMS + PLANNERS:
+            raise BundleError(f"{meta_path}: algorithm must be one of "
+                              f"{', '.join(ALGORITHMS + PLANNERS)}, got "
+                              f"{shown(meta.get('algorithm'))}")
+        if meta["algorithm"] in PLANNERS:
+            return cls._load_planner(root, meta_path, meta, verify)
         if meta.get("model") != MODEL or MODEL not in files:
             raise BundleError(f"{meta_path}: model must be {MODEL}, a file of the bundle")
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
@@ -155,10 +175,7 @@ class PolicyBundle:
         a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
         h = _whole(meta_path, meta, "hidden", 1, 1 << 16)
         f = _whole(meta_path, meta, "feature_dim", 1, 1 << 20)
-        p = meta.get("trained_comm_loss")
-        if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
-            raise BundleError(f"{meta_path}: trained_comm_loss must be a number in [0, 1], got "
-                              f"{shown(p)}")
+        _check_loss(meta_path, meta)
         if meta["algorithm"] == BELIEF_INPUT:
             cfg = meta.get("belief_config")
             if not isinstance(cfg, dict) or not all(
@@ -180,3 +197,22 @@ class PolicyBundle:
         if meta["algorithm"] == BELIEF_INPUT:
             belief = check_belief(tree.get("belief"), f, str(weights_path))
         return cls(root, meta, tree["policy"], belief)
+
+    @classmethod
+    def _load_planner(cls, root, meta_path, meta, verify) -> PolicyBundle:
+        from mbmarl.deploy.infotaxis_runtime import check_constants
+
+        _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
+        _whole(meta_path, meta, "obs_dim", 4, 1 << 16)  # a position and a reading
+        a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
+        _check_loss(meta_path, meta)
+        weights_path = root / "weights.npz"
+        tree = read_weights_checked(root, meta, verify)
+        if not isinstance(tree, dict):
+            raise BundleError(f"{weights_path}: missing the planner's arrays")
+        consts, settings = check_constants(tree.get(meta["algorithm"]), meta.get("planner"),
+                                           str(weights_path))
+        if consts["moves"].shape[0] != a:
+            raise BundleError(f"{weights_path}: {consts['moves'].shape[0]} moves, the bundle "
+                              f"says {a} actions")
+        return cls(root, meta, {}, None, (consts, settings))

@@ -178,15 +178,20 @@ def mission_keys(seed: int, missions: int):
     return jax.random.split(loop.phase_key(seed, "evaluate"), missions)
 
 
+LINKS = {  # where a controller's act draws the link from its step's act key
+    "pick": lambda k: pick_keys(k)[0],  # MBMARL: the first of the selector's pick keys
+    "act": lambda k: k,  # the belief encoder: the act key itself
+    "split": lambda k: jax.random.split(k)[0],  # infotaxis: the first of its split
+}
+
+
 @partial(jax.jit, static_argnums=(1, 2, 4))
-def _step_draws(keys, horizon: int, n: int, p, from_act_key: bool = False):
+def _step_draws(keys, horizon: int, n: int, p, link: str = "pick"):
     """``(env keys [M, T], link arrivals [M, T, receiver, sender])``: what each step of the
-    compiled episode draws (the link at step t is what the controller's act at t sees): MBMARL
-    draws it from the first of :func:`pick_keys` of its act key, the belief encoder from the
-    act key itself (``from_act_key``)."""
+    compiled episode draws (the link at step t is what the controller's act at t sees), from
+    the act key as :data:`LINKS` says the controller draws it."""
     steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)  # [M, T, 3]
-    link_key = (lambda k: k) if from_act_key else (lambda k: pick_keys(k)[0])
-    links = jax.vmap(jax.vmap(lambda k: arrivals(link_key(k), n, p)))(steps[:, :, 0])
+    links = jax.vmap(jax.vmap(lambda k: arrivals(LINKS[link](k), n, p)))(steps[:, :, 0])
     return steps[:, :, 1], links
 
 
@@ -235,10 +240,14 @@ class Team:
       ``arrived [M, receiver, sender]`` the launch step's draw of the link -> actions ``[M, n]``;
     - ``step(o, arrived)``: after a step, the messages that arrived -> actions ``[M, n]``;
     - ``shown(t, arrived)``: ``(received or None, {view: array})`` for a replay;
-    - ``from_act_key``: the link drawn from the compiled act key itself (the belief encoder)
-      rather than from the selector's first pick key (MBMARL's)."""
+    - ``link``: where the compiled controller draws the link from its act key (:data:`LINKS`);
+    - ``prepare(keys, horizon)``: before the launch, the missions' keys (a team that draws
+      what its compiled controller draws, as infotaxis's tie-breaks)."""
 
-    from_act_key = False
+    link = "pick"
+
+    def prepare(self, keys, horizon: int) -> None:
+        pass
 
     def start(self, o, arrived):
         raise NotImplementedError
@@ -257,7 +266,8 @@ def fly_team(team: Team, env, missions: int, comm_loss: float, seed: int = 0,
     n, horizon = env.num_agents, int(env.max_steps)
     t0 = time.perf_counter()
     params, keys, o, state, step = _launch(env, seed, missions)
-    env_keys, links = _step_draws(keys, horizon, n, comm_loss, team.from_act_key)
+    env_keys, links = _step_draws(keys, horizon, n, comm_loss, team.link)
+    team.prepare(keys, horizon)
     links = np.asarray(links)
     returns = np.zeros((missions, n), np.float32)
     recorded, decisions, controller = [], 0, 0.0

@@ -1,0 +1,132 @@
+"""Inferred-plume infotaxis on a robot: its numpy runtime flies the compiled searcher's missions
+(the same steps and successes on a small field, its belief a distribution), a bundle is
+exported for a world from the command line and flown by ``deploy simulate``, and a tampered
+bundle or a backend it lacks is one line, exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from test_policy_bundle import _retamper
+
+from mbmarl import cli
+from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_controller
+from mbmarl.core import loop
+from mbmarl.core.rollout import run_trials
+from mbmarl.deploy.bundle_files import BundleError
+from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
+from mbmarl.deploy.policy_bundle import PolicyBundle
+from mbmarl.deploy.simulate_policy import fly_policy
+from mbmarl.envs.plume import PlumeEnv
+from mbmarl.fields import save_field
+
+AGENTS, STEPS, P = 3, 30, 0.5
+CONFIGS = {
+    # the default model (the release integrated out, moves on the landing graph), planned on
+    # 4 of 12 hypotheses
+    "marginal-moves": InfotaxisConfig(hypotheses=12, plan_hypotheses=4, belief_coarsening=1.0),
+    # a threshold the user states (the release among the hypotheses), Manhattan distances
+    "threshold-manhattan": InfotaxisConfig(hypotheses=6, belief_coarsening=2.0, threshold=1e-3,
+                                           distance="manhattan"),
+}
+
+
+class _Spec:
+    def to_dict(self):
+        return {"env": "plume", "note": "a test's field"}
+
+
+@pytest.fixture(scope="module")
+def env(small_field):
+    return PlumeEnv(small_field, num_agents=AGENTS, max_steps=STEPS)
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_numpy_flies_the_compiled_searchers_missions(env, tmp_path, name):
+    cfg = CONFIGS[name]
+    ctl = infotaxis_controller(build_model(env, cfg), P, cfg.space_aware)
+    r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 3, STEPS)
+    export_infotaxis_bundle(env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
+    pb = PolicyBundle.load(tmp_path / "b")
+    m = fly_policy(pb, env, 3, P, seed=0, record=True)
+    np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+    np.testing.assert_array_equal(m.success, np.asarray(r.success))
+    np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
+    assert len(np.unique(np.asarray(r.steps))) > 1  # the agents did different things
+    belief = m.replay["views"]["belief"]
+    np.testing.assert_allclose(belief.sum(-1), 1.0, atol=1e-6)
+    assert belief.shape[1] == m.replay["cells"].shape[1]
+
+
+def test_a_robot_agent_is_a_distribution_that_rules_out_where_it_stands(env, tmp_path):
+    cfg = CONFIGS["marginal-moves"]
+    export_infotaxis_bundle(env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
+    agent = PolicyBundle.load(tmp_path / "b").agent(1)
+    pts, conc = np.asarray(env.field.points - env.field.lower), np.asarray(env.field.conc)
+    own = np.array([*pts[100], conc[100]], np.float32)
+    a = agent.start(own)
+    assert 0 <= a < env.num_actions
+    agent.receive(0, np.array([*pts[400], conc[400]], np.float32))
+    agent.decide(own)
+    pl = agent.planner
+    np.testing.assert_allclose(np.exp(pl.logb.astype(np.float64)).sum(), 1.0, atol=1e-5)
+    near = ((pl.c["cells"] - pts[100][:, None]) ** 2).sum(0) <= pl.c["detect2"]
+    assert near.any() and np.exp(pl.logb[:, near]).max() == 0.0  # not found where it stands
+    assert pl.visited.sum() == 2  # its own point and the one received, each once
+    with pytest.raises(BundleError, match="received a message from itself"):
+        agent.receive(1, own)
+    with pytest.raises(BundleError, match="NaN or inf"):
+        agent.receive(2, np.array([1.0, 2.0, np.nan, 0.0]))
+
+
+def test_export_searcher_and_simulate_from_the_command_line(small_field, tmp_path, capsys):
+    field = save_field(small_field, tmp_path / "small.npz")
+    out = tmp_path / "bundle"
+    args = ["export", "searcher", "infotaxis", "--field", str(field), "--agents", "2",
+            "--max-steps", "15", "--set", "hypotheses=4", "--set", "belief_coarsening=2",
+            "--out", str(out), "--json"]
+    assert cli.main(args) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert said["algorithm"] == "infotaxis" and said["agents"] == 2
+    assert cli.main(args) == 2  # the folder exists
+    assert "exists" in capsys.readouterr().err
+    assert cli.main(["deploy", "simulate", str(out), "--missions", "2", "--json"]) == 0
+    flown = json.loads(capsys.readouterr().out)
+    assert flown["missions"] == 2 and flown["algorithm"] == "infotaxis"
+    assert flown["comm_loss"] == 0.5 and flown["ms_per_decision"] > 0
+    assert cli.main(["deploy", "simulate", str(out), "--backend", "onnxruntime"]) == 2
+    err = capsys.readouterr().err
+    assert "no ONNX graph" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (dict(edit_weights=lambda a: a.update({"infotaxis/table": a["infotaxis/table"] + 1e6})),
+     "table must hold whole numbers"),
+    (dict(edit_weights=lambda a: a.pop("infotaxis/points")), "infotaxis/points must be"),
+    (dict(edit_weights=lambda a: a.update({"infotaxis/decay": a["infotaxis/decay"][:2]})),
+     "infotaxis/decay must be an array of shape"),
+    (dict(edit_weights=lambda a: a.update({"infotaxis/sigma": np.float32(-1.0)})),
+     "sigma must be positive"),
+    (dict(edit_meta=lambda m: m["planner"].update(plan=0)), "plan must be >= 1"),
+    (dict(edit_meta=lambda m: m["planner"].pop("stay")), "planner must give"),
+    (dict(edit_meta=lambda m: m.update(num_actions=5)), "6 moves, the bundle says 5"),
+], ids=["table", "no-points", "decay-shape", "sigma", "plan", "settings", "actions"])
+def test_a_tampered_planner_bundle_is_one_line(env, tmp_path, capsys, edit, needle):
+    b = tmp_path / "b"
+    export_infotaxis_bundle(env, _Spec(), InfotaxisConfig(hypotheses=4, belief_coarsening=2.0),
+                            b, P, {"source": "test"})
+    _retamper(b, **edit)
+    assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_the_planner_runtime_imports_numpy_alone():
+    code = ("import sys, mbmarl.deploy.infotaxis_runtime, mbmarl.deploy.policy_bundle; "
+            "bad = [m for m in ('jax', 'scipy', 'onnxruntime') if m in sys.modules]; "
+            "sys.exit(1 if bad else 0)")
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0
