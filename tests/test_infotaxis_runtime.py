@@ -22,7 +22,11 @@ from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
 from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.simulate_policy import fly_policy
 from mbmarl.envs.plume import PlumeEnv
+from mbmarl.envs.registry import make_env
 from mbmarl.fields import save_field
+from mbmarl.fields.synth import steady_plume
+from mbmarl.pipeline.config import RunConfig
+from mbmarl.pipeline.folder import RunFolder
 
 AGENTS, STEPS, P = 3, 30, 0.5
 CONFIGS = {
@@ -101,6 +105,26 @@ def test_export_searcher_and_simulate_from_the_command_line(small_field, tmp_pat
     assert cli.main(["deploy", "simulate", str(out), "--backend", "onnxruntime"]) == 2
     err = capsys.readouterr().err
     assert "no ONNX graph" in err and "Traceback" not in err and len(err.splitlines()) == 1
+    # another field of other points: the planner is rebuilt there from the bundle's options
+    other = save_field(steady_plume(extent=(16.0, 24.0, 6.0), spacing=2.0,
+                                    source=(8.0, 12.0, 2.0)), tmp_path / "other.npz")
+    assert cli.main(["deploy", "simulate", str(out), "--field", str(other), "--missions", "1",
+                     "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["field"] == str(other)
+
+
+def test_export_onnx_of_a_run_that_evaluated_it(small_field, tmp_path, capsys):
+    field = save_field(small_field, tmp_path / "small.npz")
+    cfg = RunConfig.from_dict({"env": "plume", "field": str(field), "agents": 2, "seeds": 1,
+                               "max_steps": 15, "algorithms": ["infotaxis"],
+                               "infotaxis": {"hypotheses": 3, "belief_coarsening": 2.0}})
+    folder = RunFolder(tmp_path / "run")
+    folder.write_config(cfg, make_env(cfg.env_spec()).spec)
+    assert cli.main(["export", "onnx", str(tmp_path / "run"), "--algorithm", "infotaxis",
+                     "--out", str(tmp_path / "b"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["agents"] == 2
+    pb = PolicyBundle.load(tmp_path / "b")
+    assert pb.planner[0]["log_q"].shape == (3,) and pb.meta["source_run"]
 
 
 @pytest.mark.parametrize("edit, needle", [

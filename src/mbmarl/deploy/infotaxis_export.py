@@ -36,6 +36,7 @@ def planner_constants(env, section) -> tuple[dict, dict]:
                "lut_shape": f32(p.lut_shape), "cell": f32(p.cell), "table": f32(p.table)}
     if m.reach is not None:
         consts["reach"] = f32(m.reach)
+    consts = {k: np.asarray(v, np.float32) for k, v in consts.items()}  # 0-d arrays, as loaded
     settings = {"plan": int(m.plan), "bins": int(m.bins), "marginal": bool(m.marginal),
                 "space_aware": bool(cfg.space_aware), "aware_offset": float(m.aware_offset),
                 "stay": bool(m.stay)}
