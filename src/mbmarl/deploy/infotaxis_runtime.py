@@ -40,6 +40,7 @@ SETTINGS = {"plan": int, "bins": int, "marginal": bool, "space_aware": bool,
             "aware_offset": float, "stay": bool}
 MAX_BELIEF = 2_000_000  # hypotheses x cells, as the compiled searcher's
 MAX_POINTS = 4_000_000
+CACHE_ENTRIES = 32  # places' plumes and zeros kept (a step's records, for every receiver)
 
 
 def _need(consts, name, shape, where):
@@ -110,8 +111,9 @@ class InfotaxisPlanner:
     """One agent's belief (hypotheses x cells, in log space) and its planning, as
     ``infotaxis_controller``'s ``fuse`` and ``choose_move``."""
 
-    def __init__(self, consts: dict, settings: dict):
+    def __init__(self, consts: dict, settings: dict, cache: dict | None = None):
         self.c, self.s = consts, settings
+        self.cache = {} if cache is None else cache
         self.p = {k: consts[k] for k in PLUME}
         self.k, self.n_cells = consts["log_q"].shape[0], consts["cells"].shape[1]
         self.num_actions = consts["moves"].shape[0]
@@ -151,8 +153,10 @@ class InfotaxisPlanner:
         p = self.p
         if used:
             if self.stats is not None:
-                mus = np.stack([pn.log_mean_conc(p, st[:3]) for st in used])
-                gain, self.stats = pn.marginal_gain(p, self.stats, mus, [st[3] for st in used])
+                mus = np.stack([self._cached(st[:3], "plume") for st in used])
+                gain, self.stats = pn.marginal_gain(
+                    p, self.stats, mus, [st[3] for st in used],
+                    lambda s: self._cached(used[s][:3], "zero", mus[s]))
             else:
                 gain = sum(pn.log_likelihood(p, st[:3], float(st[3])) for st in used)
             self.logb = (self.logb + gain).astype(F32)
@@ -162,6 +166,20 @@ class InfotaxisPlanner:
         total = pn.logsumexp(mass)
         self.logb = (logb - total).astype(F32)
         return (mass - total).astype(F32)
+
+    def _cached(self, x, what: str, mu=None):
+        """The unit release's log plume at ``x`` (``plume``) or a zero's increment there
+        (``zero``): a place's readings never change, so agents that share ``cache`` (a team
+        in the simulator) compute each once for every receiver."""
+        key = (np.asarray(x, F32).tobytes(), what)
+        hit = self.cache.get(key)
+        if hit is None:
+            hit = (pn.log_mean_conc(self.p, x) if what == "plume"
+                   else pn.zero_increment(self.p, mu))
+            self.cache[key] = hit
+            while len(self.cache) > CACHE_ENTRIES:
+                self.cache.pop(next(iter(self.cache)))
+        return hit
 
     def _most_probable(self, mass):
         m = min(self.s["plan"], self.k)
@@ -225,8 +243,8 @@ class InfotaxisAgent:
     ``obs_dim`` finite numbers, from a sender ``0..num_agents - 1`` other than this agent."""
 
     def __init__(self, consts: dict, settings: dict, index: int = 0, num_agents=None,
-                 obs_dim: int = 4, rng=None):
-        self.planner = InfotaxisPlanner(consts, settings)
+                 obs_dim: int = 4, rng=None, cache: dict | None = None):
+        self.planner = InfotaxisPlanner(consts, settings, cache)
         self.index, self.num_agents, self.obs_dim = int(index), num_agents, int(obs_dim)
         self.rng = rng if rng is not None else np.random.default_rng()
         self.inbox: list = []

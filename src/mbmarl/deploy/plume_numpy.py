@@ -155,15 +155,15 @@ def log_marginal(p: dict, weight, mean, m2, low):
         F32(2 * math.pi) * s2) + log_ndtr(u.astype(F32))).astype(F32)
 
 
-def marginal_gain(p: dict, st: Stats, mus, ys) -> tuple[np.ndarray, Stats]:
+def marginal_gain(p: dict, st: Stats, mus, ys, zero=None) -> tuple[np.ndarray, Stats]:
     """``(log-likelihood increment [K, C], stats after)`` of fusing the readings ``ys [S]``
     whose unit release's log mean concentrations are ``mus [S, K, C]``, as one
-    ``plume_marginal.update``."""
+    ``plume_marginal.update``; ``zero(s)``: record s's zero increment, where known."""
     ys = np.asarray(ys, F32)
     ly = np.log(np.maximum(ys, F32(1e-37)))
     gain = np.zeros(st.mean.shape, F32)
     for s in np.flatnonzero(ys <= 0):
-        gain += zero_increment(p, mus[s])
+        gain += zero_increment(p, mus[s]) if zero is None else zero(int(s))
     hits = np.flatnonzero(ys > 0)
     if not len(hits):
         return gain, st

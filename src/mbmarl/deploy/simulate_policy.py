@@ -215,7 +215,13 @@ class InfotaxisTeam(Team):
     link = "split"
 
     def __init__(self, pb, missions: int, n: int):
-        self.agents = [[pb.agent(i) for i in range(n)] for _ in range(missions)]
+        from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
+
+        def team():  # a mission's agents share what each place's readings give
+            shared = {}
+            return [InfotaxisAgent(*pb.planner, i, n, pb.obs_dim, cache=shared)
+                    for i in range(n)]
+        self.agents = [team() for _ in range(missions)]
         self.ties = None
 
     def prepare(self, keys, horizon: int) -> None:
