@@ -489,7 +489,8 @@ def test_every_algorithm_says_which_bundle_it_exports_to_or_why_it_cannot():
 
     ready = {a.name: a.bundle for a in registry.algorithms() if a.bundle}
     assert ready == {registry.MBMARL: "mbmarl", registry.RECURRENT: "policy",
-                     registry.BELIEF_INPUT: "policy", registry.INFOTAXIS: "planner"}
+                     registry.BELIEF_INPUT: "policy", registry.INFOTAXIS: "planner",
+                     registry.GRADIENT: "planner"}
     assert {n for n, b in ready.items() if b == "policy"} == set(policy_bundle.ALGORITHMS)
     assert {n for n, b in ready.items() if b == "planner"} == set(policy_bundle.PLANNERS)
     for a in registry.algorithms():

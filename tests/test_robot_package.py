@@ -91,7 +91,7 @@ def test_the_robot_package_flies_a_bundle_without_jax(bundle_dir, small_field,  
     assert len({a for row in there["actions"] for a in row}) > 1  # it did decide something
 
     from mbmarl.algos.infotaxis import InfotaxisConfig
-    from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
+    from mbmarl.deploy.planner_export import export_infotaxis_bundle
     from mbmarl.envs.plume import PlumeEnv
     from mbmarl.envs.registry import env_spec
 

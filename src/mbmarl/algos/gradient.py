@@ -122,7 +122,7 @@ def random_walk(num_actions: int) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.GRADIENT,
-        no_bundle="it learns nothing to export, and no robot runtime of its rule exists yet",
+        bundle="planner",  # mbmarl.deploy.gradient_runtime flies its rule in numpy
         summary="density gradient-ascent tracking on the agent's own readings (model-based)",
         needs=frozenset({"concentration"}),
         controller=lambda params, inputs, cfg, env: gradient_ascent(env.num_actions),

@@ -106,9 +106,9 @@ class Algorithm:
     per_agent: bool | None = None
     # how it reaches a robot (``mbmarl export onnx``): the bundle it exports to, "mbmarl" (its
     # behaviors and selectors: mbmarl.deploy.bundle) or "policy" (one network with memory:
-    # mbmarl.deploy.policy_bundle) or "planner" (a searcher that plans on its belief, in the
-    # same bundle format: mbmarl.deploy.infotaxis_export); None, and ``no_bundle`` says why
-    # it cannot (yet)
+    # mbmarl.deploy.policy_bundle) or "planner" (a model-based searcher's rule and constants,
+    # in the same bundle format: mbmarl.deploy.planner_export); None, and ``no_bundle`` says
+    # why it cannot (yet)
     bundle: str | None = None
     no_bundle: str = "its record names no bundle to export"
 

@@ -42,7 +42,7 @@ def cmd_export_onnx(args) -> int:
     algo = _export_which(args.run, args.algorithm)
     which = algo.name
     if algo.bundle == "planner":
-        from mbmarl.deploy.infotaxis_export import export_run_planner
+        from mbmarl.deploy.planner_export import export_run_planner
 
         return _said_planner(args, export_run_planner(args.run, args.out, which,
                                                       args.overwrite))
@@ -89,7 +89,7 @@ def cmd_export_searcher(args) -> int:
     from mbmarl.algos import registry
     from mbmarl.cli.common import env_from_args
     from mbmarl.core.comm import check_loss
-    from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
+    from mbmarl.deploy.planner_export import export_planner_bundle
     from mbmarl.pipeline.searchers import searcher_section
 
     algo = registry.get(args.searcher)
@@ -98,8 +98,9 @@ def cmd_export_searcher(args) -> int:
     check_loss(args.comm_loss)
     section = searcher_section(algo, args.set or ())
     env = env_from_args(args)
-    meta = export_infotaxis_bundle(env, env.spec, section, args.out, args.comm_loss,
-                                   {"source": "mbmarl export searcher"}, args.overwrite)
+    meta = export_planner_bundle(args.searcher, env, env.spec, section, args.out,
+                                 args.comm_loss, {"source": "mbmarl export searcher"},
+                                 args.overwrite)
     return _said_planner(args, meta)
 
 
@@ -241,11 +242,11 @@ def add_export_parser(esub) -> None:
 
     from mbmarl.cli.common import env_args
     from mbmarl.core.comm_config import MESSAGE_LOSS
-    from mbmarl.support.names import INFOTAXIS
+    from mbmarl.support.names import PLANNERS
 
     p = esub.add_parser("searcher", help="a model-based searcher as a bundle for a world "
                         "(nothing to train: its map, its moves and its options)")
-    p.add_argument("searcher", choices=[INFOTAXIS], help="the searcher")
+    p.add_argument("searcher", choices=PLANNERS, help="the searcher")
     env_args(p, agents=1)
     p.add_argument("--comm-loss", type=float, default=MESSAGE_LOSS,
                    help=f"the link's message loss it is meant for (default {MESSAGE_LOSS}; "

@@ -31,12 +31,12 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
-from mbmarl.support.names import BELIEF_INPUT, INFOTAXIS, RECURRENT
+from mbmarl.support.names import BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
 ALGORITHMS = (RECURRENT, BELIEF_INPUT)  # a network with memory (an ONNX model)
-PLANNERS = (INFOTAXIS,)  # a searcher that plans on its belief (numpy only, no model)
+# PLANNERS (mbmarl.support.names): a model-based searcher's rule (numpy only, no model)
 MAX_LATTICE = 4_000_000  # as the encoder's
 MAX_BELIEF = 2_000_000  # hypotheses x cells, as the encoder's (and infotaxis's)
 BELIEF_EXTRA = 4  # features after the belief image (as the encoder's, tested)
@@ -112,6 +112,26 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
     return out
 
 
+def planner_agent(algorithm: str):
+    """The numpy agent class of a planner bundle's ``algorithm``."""
+    if algorithm == GRADIENT:
+        from mbmarl.deploy.gradient_runtime import GradientAgent
+
+        return GradientAgent
+    from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
+
+    return InfotaxisAgent
+
+
+def check_planner(algorithm: str, consts, settings, where: str) -> tuple[dict, dict]:
+    """A planner bundle's constants and settings, checked by its runtime's rules."""
+    if algorithm == GRADIENT:
+        from mbmarl.deploy.gradient_runtime import check_constants
+    else:
+        from mbmarl.deploy.infotaxis_runtime import check_constants
+    return check_constants(consts, settings, where)
+
+
 def _check_loss(meta_path, meta) -> None:
     p = meta.get("trained_comm_loss")
     if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
@@ -139,9 +159,8 @@ class PolicyBundle:
         if not 0 <= int(index) < self.num_agents:
             raise BundleError(f"agent index {index} outside 0..{self.num_agents - 1}")
         if self.planner is not None:
-            from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
-
-            return InfotaxisAgent(*self.planner, index, self.num_agents, self.obs_dim)
+            return planner_agent(self.algorithm)(*self.planner, index, self.num_agents,
+                                                 self.obs_dim)
         where = f"{self.root / 'weights.npz'}: policy"
         if self.belief is None:
             return MemoryAgent(self.params, where)
@@ -200,8 +219,6 @@ class PolicyBundle:
 
     @classmethod
     def _load_planner(cls, root, meta_path, meta, verify) -> PolicyBundle:
-        from mbmarl.deploy.infotaxis_runtime import check_constants
-
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
         _whole(meta_path, meta, "obs_dim", 4, 1 << 16)  # a position and a reading
         a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
@@ -210,8 +227,8 @@ class PolicyBundle:
         tree = read_weights_checked(root, meta, verify)
         if not isinstance(tree, dict):
             raise BundleError(f"{weights_path}: missing the planner's arrays")
-        consts, settings = check_constants(tree.get(meta["algorithm"]), meta.get("planner"),
-                                           str(weights_path))
+        consts, settings = check_planner(meta["algorithm"], tree.get(meta["algorithm"]),
+                                         meta.get("planner"), str(weights_path))
         if consts["moves"].shape[0] != a:
             raise BundleError(f"{weights_path}: {consts['moves'].shape[0]} moves, the bundle "
                               f"says {a} actions")

@@ -7,10 +7,8 @@ bundles (its :func:`~mbmarl.deploy.simulate.fly_team`, with a :class:`PolicyTeam
 from __future__ import annotations
 
 import math
-from functools import partial
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from mbmarl.core.comm import check_loss
@@ -69,7 +67,7 @@ def policy_env(pb, field=None):
         raise MbmarlError(f"{pb.root}: the bundle's agents, observations or actions do not "
                           f"fit {spec.field or spec.env}")
     if field is not None and pb.planner is not None:
-        from mbmarl.deploy.infotaxis_export import planner_from_meta
+        from mbmarl.deploy.planner_export import planner_from_meta
 
         pb = pb.with_planner(planner_from_meta(pb, env))
     if field is not None and pb.belief is not None:
@@ -193,66 +191,6 @@ class PolicyTeam(Team):
                          else {"belief": belief_mass(self.encoders[0][0])})
 
 
-@partial(jax.jit, static_argnums=(1, 2, 3))
-def tie_draws(keys, horizon: int, n: int, actions: int):
-    """``[M, T, n, A]``: the uniform draws with which compiled infotaxis breaks exact ties
-    between moves at each step (its act key split into link and ties, the ties split over
-    agents)."""
-    from mbmarl.core import loop
-
-    def one(k):
-        per_agent = jax.random.split(jax.random.split(k)[1], n)
-        return jax.vmap(lambda a: jax.random.uniform(a, (actions,)))(per_agent)
-
-    steps = jax.vmap(lambda k: loop.per_step_keys(k, horizon))(keys)
-    return jax.vmap(jax.vmap(one))(steps[:, :, 0])
-
-
-class InfotaxisTeam(Team):
-    """An infotaxis bundle's agents, one numpy :class:`~mbmarl.deploy.infotaxis_runtime.
-    InfotaxisAgent` each per mission, breaking ties with the compiled evaluation's draws."""
-
-    link = "split"
-
-    def __init__(self, pb, missions: int, n: int):
-        from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
-
-        def team():  # a mission's agents share what each place's readings give
-            shared = {}
-            return [InfotaxisAgent(*pb.planner, i, n, pb.obs_dim, cache=shared)
-                    for i in range(n)]
-        self.agents = [team() for _ in range(missions)]
-        self.ties = None
-
-    def prepare(self, keys, horizon: int) -> None:
-        n, a = len(self.agents[0]), self.agents[0][0].planner.num_actions
-        self.ties = np.asarray(tie_draws(keys, horizon, n, a))
-        self.t = 0
-
-    def _decide(self, o, arrived, first: bool):
-        acts = np.empty(o.shape[:2], np.int64)
-        for m, row in enumerate(self.agents):
-            for i, agent in enumerate(row):
-                for j in range(len(row)):
-                    if j != i and arrived[m, i, j]:
-                        agent.receive(j, o[m, j])
-                tie = self.ties[m, self.t, i]
-                acts[m, i] = agent.start(o[m, i], tie) if first else agent.decide(o[m, i], tie)
-        self.t += 1
-        return acts
-
-    def start(self, o, arrived):
-        return self._decide(o, arrived, True)
-
-    def step(self, o, arrived):
-        return self._decide(o, arrived, False)
-
-    def shown(self, t: int, arrived):
-        pl = self.agents[0][0].planner
-        w = np.exp(pl.logb.astype(np.float64) - pl.logb.max()).sum(0)
-        return arrived, {"belief": w / w.sum()}
-
-
 def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
                backend: str = "numpy", record: bool = False) -> Missions:
     """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
@@ -262,7 +200,9 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     check_loss(comm_loss)
     missions = _count(missions)
     if pb.planner is not None:
-        return _fly_planner(pb, env, missions, comm_loss, seed, backend, record)
+        from mbmarl.deploy.simulate_planner import fly_planner
+
+        return fly_planner(pb, env, missions, comm_loss, seed, backend, record)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
     check_flight(missions, n, horizon, pb.obs_dim, hid, policy_bytes(pb, missions * n))
     team = PolicyTeam(pb, _gru_backend(pb, backend), missions, n)
@@ -270,26 +210,6 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     m.actions = []  # the GRU's actions are in the replay; none is kept per step
     if m.replay is not None and team.encoders is not None:
         m.replay["cells"] = team.encoders[0][0].cells  # [3, C]: where the belief panel lies
-    return m
-
-
-def _fly_planner(pb, env, missions, comm_loss, seed, backend, record) -> Missions:
-    if backend != "numpy":
-        raise MbmarlError(f"{pb.root}: an {pb.algorithm} bundle has no ONNX graph; its runtime "
-                          "is numpy (--backend numpy)")
-    n, horizon = env.num_agents, int(env.max_steps)
-    consts, _ = pb.planner
-    k, c = consts["log_q"].shape[0], consts["cells"].shape[1]
-    points, actions = consts["points"].shape[0], consts["moves"].shape[0]
-    # each agent's belief, its release statistics and temporaries, where it fused; the ties
-    per_agent = 4.0 * 8 * k * c + points
-    check_flight(missions, n, horizon, pb.obs_dim, 1,
-                 missions * n * (per_agent + 4.0 * horizon * actions))
-    team = InfotaxisTeam(pb, missions, n)
-    m = fly_team(team, env, missions, comm_loss, seed, record)
-    m.actions = []
-    if m.replay is not None:
-        m.replay["cells"] = team.agents[0][0].planner.c["cells"]
     return m
 
 

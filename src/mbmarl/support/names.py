@@ -16,5 +16,9 @@ BELIEF_VALUE = "belief-value"  # a learned value of that world's belief, by look
 # mbmarl.pipeline.searchers.searchers() and mbmarl.envs.registry.ENV_NAMES
 RANDOM = "random"  # a random walk (mbmarl.algos.gradient)
 SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS, BELIEF_VALUE)
+# the searchers ``mbmarl export searcher`` writes as planner bundles (a rule and its constants,
+# no model: mbmarl.deploy.policy_bundle); tests/test_deploy.py pins them to the registry's
+# ``bundle = "planner"``
+PLANNERS = (INFOTAXIS, GRADIENT)
 ENV_NAMES = ("plume", "plume-family", "grid", "two-region-blue", "two-region-green",
              "source-tracking", "source-tracking-1d", "source-tracking-3d")

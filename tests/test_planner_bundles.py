@@ -1,7 +1,8 @@
-"""Inferred-plume infotaxis on a robot: its numpy runtime flies the compiled searcher's missions
-(the same steps and successes on a small field, its belief a distribution), a bundle is
-exported for a world from the command line and flown by ``deploy simulate``, and a tampered
-bundle or a backend it lacks is one line, exit 2."""
+"""The model-based searchers on a robot (planner bundles): infotaxis's and gradient ascent's
+numpy runtimes fly the compiled searchers' missions (the same steps and successes on a small
+field; infotaxis's belief a distribution), a bundle is exported for a world from the command
+line or a run and flown by ``deploy simulate`` (in another field too), and a tampered bundle or
+a backend it lacks is one line, exit 2."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_contr
 from mbmarl.core import loop
 from mbmarl.core.rollout import run_trials
 from mbmarl.deploy.bundle_files import BundleError
-from mbmarl.deploy.infotaxis_export import export_infotaxis_bundle
+from mbmarl.deploy.planner_export import export_infotaxis_bundle
 from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.simulate_policy import fly_policy
 from mbmarl.envs.plume import PlumeEnv
@@ -150,7 +151,29 @@ def test_a_tampered_planner_bundle_is_one_line(env, tmp_path, capsys, edit, need
 
 
 def test_the_planner_runtime_imports_numpy_alone():
-    code = ("import sys, mbmarl.deploy.infotaxis_runtime, mbmarl.deploy.policy_bundle; "
+    code = ("import sys, mbmarl.deploy.infotaxis_runtime, mbmarl.deploy.gradient_runtime, "
+            "mbmarl.deploy.policy_bundle; "
             "bad = [m for m in ('jax', 'scipy', 'onnxruntime') if m in sys.modules]; "
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys):
+    """Its numpy rule, on the compiled evaluation's Gumbel draws: the same steps, successes
+    and returns; exported and flown from the command line too."""
+    from mbmarl.algos.gradient import gradient_ascent
+    from mbmarl.deploy.planner_export import export_planner_bundle
+
+    ctl = gradient_ascent(env.num_actions)
+    r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 4, STEPS)
+    export_planner_bundle("gradient", env, _Spec(), None, tmp_path / "g", P, {"source": "t"})
+    m = fly_policy(PolicyBundle.load(tmp_path / "g"), env, 4, P, seed=0)
+    np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+    np.testing.assert_array_equal(m.success, np.asarray(r.success))
+    np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
+    assert len(np.unique(np.asarray(r.steps))) > 1
+    assert cli.main(["export", "searcher", "gradient", "--agents", "2", "--out",
+                     str(tmp_path / "g2"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["algorithm"] == "gradient"
+    assert cli.main(["deploy", "simulate", str(tmp_path / "g2"), "--missions", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["missions"] == 1
