@@ -10,8 +10,9 @@ planned on the 8 most probable (the default) or on all 125, on a belief
 of 3 field spacings (the default) and at full resolution (1 spacing; Manhattan distance
 there, since the table of moves to every cell would not fit).
 
-The searchers with memory (``recurrent``, ``belief-input``) are timed in their numpy runtimes,
-one agent at a time, as a robot runs them (networks of the default sizes).
+The searchers with memory (``recurrent``, ``belief-input``), default infotaxis and gradient
+ascent are also timed in their numpy runtimes, one agent at a time, as a robot runs them
+(networks of the default sizes).
 
 Each other controller's ``act`` for ``--agents`` agents is jitted and called ``--calls`` times on
 observations from reset (after a warm-up call); the number is wall time per call over the
@@ -79,6 +80,43 @@ def memory_rows(env, calls: int) -> list[dict]:
     return rows
 
 
+def planner_rows(env, calls: int) -> list[dict]:
+    """Default infotaxis and gradient ascent in their numpy runtimes (what a robot runs), one
+    agent: a new random place of the field each call, alone and, for infotaxis, with the
+    others' readings at new places arriving (all of them)."""
+    import numpy as np
+
+    from mbmarl.algos.registry import GRADIENT, INFOTAXIS
+    from mbmarl.deploy.gradient_runtime import GradientAgent
+    from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent, check_constants
+    from mbmarl.deploy.planner_export import planner_constants
+
+    p = env.default_params()
+    states = np.concatenate([np.asarray(p.points), np.asarray(p.conc)[:, None]], 1)
+    states = states.astype(np.float32)
+    rng = np.random.default_rng(0)
+    n = env.num_agents
+    consts, settings = check_constants(*planner_constants(env, None), "the default")
+    moves = {"moves": np.asarray(p.moves, np.float32)}
+    rows = []
+    for name, make, senders in (
+            (f"{INFOTAXIS}, alone", lambda: InfotaxisAgent(consts, settings, 0, n), 0),
+            (f"{INFOTAXIS}, {n - 1} readings arriving",
+             lambda: InfotaxisAgent(consts, settings, 0, n), n - 1),
+            (GRADIENT, lambda: GradientAgent(moves, None, 0, n), 0)):
+        agent = make()
+        agent.start(states[0])
+        idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)
+        t0 = time.perf_counter()
+        for row in idx:
+            for j, k in enumerate(row[1:], start=1):
+                agent.receive(j, states[k])
+            agent.decide(states[row[0]])
+        rows.append({"controller": f"{name} (numpy runtime, default settings)", "agents": 1,
+                     "per_agent_decision_us": 1e6 * (time.perf_counter() - t0) / calls})
+    return rows
+
+
 def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
     from mbmarl.algos.gradient import gradient_ascent
     from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_controller
@@ -118,7 +156,7 @@ def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:
             tree = jax.tree_util.tree_map(lambda x: x[0], trees)
             ctls[f"{name} (run {run})"] = factory(tree)
         obs_run, _ = renv.reset(jax.random.PRNGKey(0), renv.default_params())
-    rows = memory_rows(env, calls)
+    rows = memory_rows(env, calls) + planner_rows(env, calls)
     for name, ctl in ctls.items():
         o = obs_run if "(run " in name else obs
         per_call = _time(ctl, o, calls)
