@@ -124,12 +124,14 @@ class InfotaxisPlanner:
         self.visited = np.zeros(self.c["points"].shape[0], bool)
         self.stats = pn.Stats(self.k, self.n_cells) if self.s["marginal"] else None
 
-    def snap(self, pos) -> int:
+    def snap(self, pos):
+        """The point index of a position ``[3]`` (an int), or of positions ``[..., 3]``."""
         c = self.c
         ijk = np.floor(np.asarray(pos, F32) / c["cell"]).astype(np.int64)
         ijk = np.clip(ijk, 0, c["lut_shape"] - 1)
         shape = c["lut_shape"]
-        return int(c["table"][(ijk[0] * shape[1] + ijk[1]) * shape[2] + ijk[2]])
+        at = c["table"][(ijk[..., 0] * shape[1] + ijk[..., 1]) * shape[2] + ijk[..., 2]]
+        return int(at) if at.ndim == 0 else at
 
     def landings(self, at: int) -> np.ndarray:
         """``[A]``: where each move from point ``at`` lands (``plume.land``)."""
@@ -137,7 +139,7 @@ class InfotaxisPlanner:
         want = c["points"][at] + c["moves"] * c["step_size"]
         tol = F32(1e-4) * c["step_size"]
         out = ((want < -tol) | (want > c["upper"] + tol)).any(-1)
-        to = np.array([self.snap(w) for w in np.clip(want, 0, c["upper"])])
+        to = self.snap(np.clip(want, 0, c["upper"]))
         return np.where(out, at, to) if self.s["stay"] else to
 
     def fuse(self, records, own) -> np.ndarray:

@@ -60,14 +60,20 @@ def logsumexp(x, axis=None):
 
 
 def log_mean_conc(p: dict, x):
-    """``[K, C]`` as ``plume_belief.log_mean_conc``."""
+    """``[K, C]`` as ``plume_belief.log_mean_conc`` (in place: the records' plumes are the
+    runtime's largest arrays)."""
     c = p["cells"]
     dx, dy, dz = F32(x[0]) - c[0], F32(x[1]) - c[1], F32(x[2]) - c[2]
     r = np.maximum(np.sqrt(dx * dx + dy * dy + dz * dz), p["r_min"])
     w = p["wind"][:, :, None]
-    along = w[:, 0] * dx + w[:, 1] * dy + w[:, 2] * dz
-    value = -p["decay"][:, None] * (r - along) + np.log(p["r_min"] / r) + p["log_q"][:, None]
-    return np.maximum(value, F32(-80.0))
+    value = w[:, 0] * dx
+    value += w[:, 1] * dy
+    value += w[:, 2] * dz  # along the current
+    np.subtract(r, value, out=value)
+    value *= -p["decay"][:, None]
+    value += np.log(p["r_min"] / r)
+    value += p["log_q"][:, None]
+    return np.maximum(value, F32(-80.0), out=value)
 
 
 def near(p: dict, x, detect2: float):
