@@ -158,7 +158,7 @@ def test_the_planner_runtime_imports_numpy_alone():
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
-def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys):
+def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys, monkeypatch):
     """Its numpy rule, on the compiled evaluation's Gumbel draws: the same steps, successes
     and returns; exported and flown from the command line too."""
     from mbmarl.algos.gradient import gradient_ascent
@@ -175,5 +175,10 @@ def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys
     assert cli.main(["export", "searcher", "gradient", "--agents", "2", "--out",
                      str(tmp_path / "g2"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["algorithm"] == "gradient"
+    from mbmarl.deploy import simulate
+
+    monkeypatch.setattr(simulate, "PROGRESS_S", -1.0)  # a long flight says how far it is
     assert cli.main(["deploy", "simulate", str(tmp_path / "g2"), "--missions", "1", "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["missions"] == 1
+    out = capsys.readouterr()
+    assert json.loads(out.out)["missions"] == 1
+    assert "step 1/1000: 2 of 2 agents still searching" in out.err

@@ -159,7 +159,8 @@ def _simulate_policy(args) -> int:
     pb = load_policy_bundle(args.bundle)
     env, pb = policy_env(pb, args.field)
     p = pb.meta["trained_comm_loss"] if args.comm_loss is None else args.comm_loss
-    m = fly_policy(pb, env, args.missions, p, args.seed, args.backend, record=bool(args.video))
+    m = fly_policy(pb, env, args.missions, p, args.seed, args.backend, record=bool(args.video),
+                   progress=log)
     _write_replay(args, env, m, f"{pb.algorithm} bundle")
     out = {**summary(m), "algorithm": pb.algorithm, "runtime": args.backend, "comm_loss": p,
            "field": str(args.field) if args.field else "the bundle's own",

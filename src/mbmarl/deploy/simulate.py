@@ -259,10 +259,14 @@ class Team:
         return arrived, {}
 
 
+PROGRESS_S = 10.0  # a long flight says how far it is at most this often
+
+
 def fly_team(team: Team, env, missions: int, comm_loss: float, seed: int = 0,
-             record: bool = False) -> Missions:
+             record: bool = False, progress=None) -> Missions:
     """The one flight loop: ``missions`` missions at once on the compiled evaluation's keys and
-    link, the team deciding before every step until every agent is done."""
+    link, the team deciding before every step until every agent is done. ``progress(line)``:
+    told every :data:`PROGRESS_S` seconds how many agents are still searching."""
     n, horizon = env.num_agents, int(env.max_steps)
     t0 = time.perf_counter()
     params, keys, o, state, step = _launch(env, seed, missions)
@@ -273,7 +277,12 @@ def fly_team(team: Team, env, missions: int, comm_loss: float, seed: int = 0,
     recorded, decisions, controller = [], 0, 0.0
     done = np.zeros((missions, n), bool)
     watch = Recorder(o, n) if record else None
+    said = time.perf_counter()
     for t in range(horizon):
+        if progress is not None and time.perf_counter() - said > PROGRESS_S:
+            said = time.perf_counter()
+            progress(f"step {t}/{horizon}: {int((~done).sum())} of {done.size} agents still "
+                     "searching")
         t_ctl = time.perf_counter()
         acts = team.start(o, links[:, 0]) if t == 0 else team.step(o, links[:, t])
         controller += time.perf_counter() - t_ctl

@@ -105,14 +105,14 @@ def planner_bytes(pb, missions: int, n: int, horizon: int) -> float:
     return missions * n * (per_agent + 4.0 * 2 * horizon * pb.num_actions)
 
 
-def fly_planner(pb, env, missions, comm_loss, seed, backend, record) -> Missions:
+def fly_planner(pb, env, missions, comm_loss, seed, backend, record, progress=None) -> Missions:
     if backend != "numpy":
         raise MbmarlError(f"{pb.root}: an {pb.algorithm} bundle has no ONNX graph; its runtime "
                           "is numpy (--backend numpy)")
     n, horizon = env.num_agents, int(env.max_steps)
     check_flight(missions, n, horizon, pb.obs_dim, 1, planner_bytes(pb, missions, n, horizon))
     team = PlannerTeam(pb, missions, n)
-    m = fly_team(team, env, missions, comm_loss, seed, record)
+    m = fly_team(team, env, missions, comm_loss, seed, record, progress)
     m.actions = []
     if m.replay is not None and pb.algorithm != GRADIENT:
         m.replay["cells"] = team.agents[0][0].planner.c["cells"]

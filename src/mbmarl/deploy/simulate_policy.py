@@ -192,7 +192,7 @@ class PolicyTeam(Team):
 
 
 def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
-               backend: str = "numpy", record: bool = False) -> Missions:
+               backend: str = "numpy", record: bool = False, progress=None) -> Missions:
     """``missions`` missions of a policy bundle's agents, on the compiled evaluation's keys:
     greedy, a simulated mission is the compiled controller's episode at any p. ``record``: the
     first mission kept for a replay (the link, and a belief-input bundle's first agent's
@@ -202,11 +202,11 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     if pb.planner is not None:
         from mbmarl.deploy.simulate_planner import fly_planner
 
-        return fly_planner(pb, env, missions, comm_loss, seed, backend, record)
+        return fly_planner(pb, env, missions, comm_loss, seed, backend, record, progress)
     n, horizon, hid = env.num_agents, int(env.max_steps), int(pb.meta["hidden"])
     check_flight(missions, n, horizon, pb.obs_dim, hid, policy_bytes(pb, missions * n))
     team = PolicyTeam(pb, _gru_backend(pb, backend), missions, n)
-    m = fly_team(team, env, missions, comm_loss, seed, record)
+    m = fly_team(team, env, missions, comm_loss, seed, record, progress)
     m.actions = []  # the GRU's actions are in the replay; none is kept per step
     if m.replay is not None and team.encoders is not None:
         m.replay["cells"] = team.encoders[0][0].cells  # [3, C]: where the belief panel lies
