@@ -99,11 +99,11 @@ def planner_rows(env, calls: int) -> list[dict]:
     consts, settings = check_constants(*planner_constants(env, None), "the default")
     moves = {"moves": np.asarray(p.moves, np.float32)}
     rows = []
-    for name, make, senders in (
-            (f"{INFOTAXIS}, alone", lambda: InfotaxisAgent(consts, settings, 0, n), 0),
-            (f"{INFOTAXIS}, {n - 1} readings arriving",
-             lambda: InfotaxisAgent(consts, settings, 0, n), n - 1),
-            (GRADIENT, lambda: GradientAgent(moves, None, 0, n), 0)):
+    cases = [(f"{INFOTAXIS}, alone", lambda: InfotaxisAgent(consts, settings, 0, n), 0),
+             (f"{INFOTAXIS}, {n - 1} readings arriving",
+              lambda: InfotaxisAgent(consts, settings, 0, n), n - 1),
+             (GRADIENT, lambda: GradientAgent(moves, None, 0, n), 0)]
+    for name, make, senders in cases[::2] if n == 1 else cases:
         agent = make()
         agent.start(states[0])
         idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)

@@ -284,6 +284,7 @@ def fly_team(team: Team, env, missions: int, comm_loss: float, seed: int = 0,
             progress(f"step {t}/{horizon}: {int((~done).sum())} of {done.size} agents still "
                      "searching")
         t_ctl = time.perf_counter()
+        team.searching = ~done  # a done agent stays where it is: a team may skip its decision
         acts = team.start(o, links[:, 0]) if t == 0 else team.step(o, links[:, t])
         controller += time.perf_counter() - t_ctl
         decisions += int((~done).sum())

@@ -69,8 +69,11 @@ class PlannerTeam(Team):
 
     def _decide(self, o, arrived, first: bool):
         acts = np.empty(o.shape[:2], np.int64)
+        acts[:] = 0
         for m, row in enumerate(self.agents):
             for i, agent in enumerate(row):
+                if not (first or self.searching[m, i]):
+                    continue  # done: it stays where it is, and its belief is no one's
                 for j in range(len(row)):
                     if j != i and arrived[m, i, j]:
                         agent.receive(j, o[m, j])
