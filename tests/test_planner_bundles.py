@@ -182,3 +182,7 @@ def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys
     out = capsys.readouterr()
     assert json.loads(out.out)["missions"] == 1
     assert "step 1/1000: 2 of 2 agents still searching" in out.err
+    assert cli.main(["bench", "deploy", str(tmp_path / "g2"), "--missions", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "deploy simulate reports this bundle's time per decision" in err
+    assert len(err.splitlines()) == 1

@@ -193,6 +193,13 @@ def cmd_bench_deploy(args) -> int:
     from mbmarl.core.comm import check_loss
 
     check_loss(args.comm_loss, "--comm-loss")
+    from mbmarl.deploy.policy_bundle import FORMAT as POLICY
+    from mbmarl.deploy.simulate_policy import bundle_format
+
+    if bundle_format(args.bundle) == POLICY:
+        raise MbmarlError(f"{args.bundle}: a policy bundle; bench deploy times the paper's "
+                          "embedded test on an MBMARL bundle (deploy simulate reports this "
+                          "bundle's time per decision)")
     bundle = load_bundle(args.bundle)
     check_missions(bundle, args.missions, bundle_spec(bundle).max_steps)  # before any work
     out = bench_deploy(bundle, args.missions, args.comm_loss, args.switch_interval, args.seed,
