@@ -1,20 +1,27 @@
 """The loop a robot runs: one agent of an exported bundle, in plain Python and numpy.
 
-    mbmarl export onnx runs/NAME --out bundle/
+    mbmarl export onnx runs/NAME --out bundle/     # or: mbmarl export searcher infotaxis ...
     python examples/robot_loop.py bundle/ --field leak.csv --steps 200
 
 Each step the robot moves by its last action, reads its sensor, takes whatever messages
 arrived over the link (a lost one is simply absent) and decides. The sensor and the other
 robots are simulated here from a field file; on a robot they are the hardware and the radio.
-Only ``mbmarl.deploy.runtime`` runs on the robot (numpy; no JAX).
+Only the numpy runtimes run on the robot (``mbmarl.deploy.runtime`` for an MBMARL bundle,
+``mbmarl.deploy.policy_bundle`` for a policy bundle: a searcher with memory, infotaxis,
+gradient ascent; no JAX). An MBMARL agent starts from every robot's launch state; a policy
+bundle's agent from its own, the others' arriving as messages.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
+from mbmarl.deploy.bundle_files import read_meta
+from mbmarl.deploy.policy_bundle import FORMAT as POLICY
+from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.runtime import Agent, Bundle
 
 
@@ -48,13 +55,21 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--loss", type=float, default=0.5, help="message loss of the radio")
     args = ap.parse_args(argv)
-    bundle = Bundle.load(args.bundle)
+    policy = read_meta(Path(args.bundle) / "bundle.json").get("format") == POLICY
+    bundle = (PolicyBundle if policy else Bundle).load(args.bundle)
     n = bundle.num_agents
-    read, move, fld = simulated_world(args.field or bundle.meta["env_spec"]["field"], n)
-    robots = [Agent(bundle, index=i) for i in range(n)]
+    read, move, fld = simulated_world(args.field or bundle.meta["env_spec"].get("field"), n)
+    robots = [bundle.agent(i) if policy else Agent(bundle, index=i) for i in range(n)]
     launch = np.stack([read(i) for i in range(n)])
-    actions = [r.start(launch) for r in robots]
     rng = np.random.default_rng(1)
+    if policy:  # the others' launch states arrive as messages (each may be lost)
+        for i, robot in enumerate(robots):
+            for j in range(n):
+                if j != i and rng.random() >= args.loss:
+                    robot.receive(j, launch[j])
+        actions = [r.start(launch[i]) for i, r in enumerate(robots)]
+    else:
+        actions = [r.start(launch) for r in robots]
     for step in range(args.steps):
         for i in range(n):
             move(i, actions[i])

@@ -186,3 +186,22 @@ def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys
     err = capsys.readouterr().err
     assert "deploy simulate reports this bundle's time per decision" in err
     assert len(err.splitlines()) == 1
+
+
+def test_the_robot_loop_example_flies_a_planner_bundle(small_field, tmp_path, capsys,
+                                                       monkeypatch):
+    """examples/robot_loop.py as a user runs it, on an infotaxis bundle of a field file."""
+    import runpy
+    from pathlib import Path
+
+    field = save_field(small_field, tmp_path / "small.npz")
+    assert cli.main(["export", "searcher", "infotaxis", "--field", str(field), "--agents", "2",
+                     "--set", "hypotheses=4", "--out", str(tmp_path / "b")]) == 0
+    capsys.readouterr()
+    script = Path(__file__).resolve().parents[1] / "examples" / "robot_loop.py"
+    monkeypatch.setattr(sys, "argv", [str(script), str(tmp_path / "b"), "--steps", "4"])
+    with pytest.raises(SystemExit) as done:
+        runpy.run_path(str(script), run_name="__main__")
+    assert done.value.code == 0
+    out = capsys.readouterr().out
+    assert "step 0: highest reading" in out and "step 3:" in out
