@@ -490,9 +490,11 @@ def test_every_algorithm_says_which_bundle_it_exports_to_or_why_it_cannot():
     ready = {a.name: a.bundle for a in registry.algorithms() if a.bundle}
     assert ready == {registry.MBMARL: "mbmarl", registry.RECURRENT: "policy",
                      registry.BELIEF_INPUT: "policy", registry.INFOTAXIS: "planner",
-                     registry.GRADIENT: "planner"}
+                     registry.GRADIENT: "planner", registry.MAAC: "actor",
+                     registry.REINFORCE: "actor"}
     assert {n for n, b in ready.items() if b == "policy"} == set(policy_bundle.ALGORITHMS)
     assert {n for n, b in ready.items() if b == "planner"} == set(policy_bundle.PLANNERS)
+    assert {n for n, b in ready.items() if b == "actor"} == set(policy_bundle.ACTORS)
     for a in registry.algorithms():
         assert a.bundle or len(a.no_bundle) > 10, a.name  # a reason a user can read
     with pytest.raises(ValueError, match="bundle must be one of"):

@@ -152,7 +152,7 @@ def test_a_tampered_planner_bundle_is_one_line(env, tmp_path, capsys, edit, need
 
 def test_the_planner_runtime_imports_numpy_alone():
     code = ("import sys, mbmarl.deploy.infotaxis_runtime, mbmarl.deploy.gradient_runtime, "
-            "mbmarl.deploy.policy_bundle; "
+            "mbmarl.deploy.actor_runtime, mbmarl.deploy.policy_bundle; "
             "bad = [m for m in ('jax', 'scipy', 'onnxruntime') if m in sys.modules]; "
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
@@ -205,3 +205,50 @@ def test_the_robot_loop_example_flies_a_planner_bundle(small_field, tmp_path, ca
     assert done.value.code == 0
     out = capsys.readouterr().out
     assert "step 0: highest reading" in out and "step 3:" in out
+
+
+@pytest.mark.parametrize("algo", ["maac", "reinforce"])
+def test_an_actor_bundle_flies_the_compiled_controllers_missions(tmp_path, capsys, algo):
+    """MAAC's actors and REINFORCE's policies exported from a run (weights spread so that the
+    agents' moves vary) fly the compiled greedy controller's missions in numpy."""
+    import jax
+
+    from mbmarl.algos import maac, maac_update, reinforce
+    from mbmarl.algos.registry import get
+    from mbmarl.deploy.actor_export import OUT
+
+    cfg = RunConfig.from_dict({"env": "plume", "agents": 2, "max_steps": 20, "seeds": 1,
+                               "algorithms": [algo]})
+    renv = make_env(cfg.env_spec())
+    folder = RunFolder(tmp_path / "run")
+    folder.write_config(cfg, renv.spec)
+    section = cfg.section(get(algo))
+    key = jax.random.PRNGKey(3)
+    if algo == "maac":
+        params = jax.tree_util.tree_map(np.asarray,
+                                        maac_update.init_agents(key, renv, section)[0])
+        params["layers"][-1]["w"] = params["layers"][-1]["w"] * 30.0  # saturated ties too
+        ctl = maac.controller(params)
+    else:
+        params = jax.tree_util.tree_map(np.asarray, reinforce.init_agents(key, renv, section))
+        params["policy"]["w"] = params["policy"]["w"] * 30.0
+        ctl = reinforce.controller(params)
+    folder.save_params(0, {algo: params})
+    assert cli.main(["export", "onnx", str(tmp_path / "run"), "--algorithm", algo, "--out",
+                     str(tmp_path / "b"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["algorithm"] == algo
+    r = run_trials(renv, renv.default_params(), ctl, loop.phase_key(0, "evaluate"), 3, 20)
+    m = fly_policy(PolicyBundle.load(tmp_path / "b"), renv, 3, 0.5, seed=0)
+    np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+    np.testing.assert_array_equal(m.success, np.asarray(r.success))
+    np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
+    assert len(np.unique(np.asarray(r.returns))) > 1  # the agents did different things
+    b = tmp_path / "b"
+    _retamper(b, edit_meta=lambda meta: meta.update(actor_out="sigmoid"))
+    assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
+    assert "actor_out must be one of tanh, none" in capsys.readouterr().err
+    _retamper(b, edit_meta=lambda meta: meta.update(actor_out=OUT[algo]),
+              edit_weights=lambda a: a.update({"actor/scale": a["actor/scale"][:1]}))
+    assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "actor/scale must be [2, 4]" in err and len(err.splitlines()) == 1

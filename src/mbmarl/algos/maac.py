@@ -248,7 +248,7 @@ def controller(actor) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.MAAC,
-        no_bundle="no exporter of its actors yet",
+        bundle="actor",  # mbmarl.deploy.actor_runtime flies each agent's network in numpy
         summary="multi-agent actor-critic (MADDPG) whose updates need messages",
         config=MAACConfig,
         needs=frozenset({"comm"}),

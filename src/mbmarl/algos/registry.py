@@ -64,7 +64,7 @@ PER_AGENT = frozenset({BCQ, BEST_BEHAVIOR, GRADIENT, RANDOM, INFOTAXIS, MAAC, RE
                        RECURRENT, BELIEF_INPUT})
 
 
-BUNDLES = (None, "mbmarl", "policy", "planner")  # what ``Algorithm.bundle`` may name
+BUNDLES = (None, "mbmarl", "policy", "planner", "actor")  # what ``Algorithm.bundle`` may name
 
 # modules whose ``ALGORITHMS`` list holds their records, in the order tables show them
 BUILTIN = (
@@ -107,8 +107,9 @@ class Algorithm:
     # how it reaches a robot (``mbmarl export onnx``): the bundle it exports to, "mbmarl" (its
     # behaviors and selectors: mbmarl.deploy.bundle) or "policy" (one network with memory:
     # mbmarl.deploy.policy_bundle) or "planner" (a model-based searcher's rule and constants,
-    # in the same bundle format: mbmarl.deploy.planner_export); None, and ``no_bundle`` says
-    # why it cannot (yet)
+    # in the same bundle format: mbmarl.deploy.planner_export) or "actor" (each agent's own
+    # network on its own state, the same format: mbmarl.deploy.actor_export); None, and
+    # ``no_bundle`` says why it cannot (yet)
     bundle: str | None = None
     no_bundle: str = "its record names no bundle to export"
 

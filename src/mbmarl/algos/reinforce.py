@@ -236,7 +236,7 @@ def controller(params) -> Controller:
 ALGORITHMS = [
     Algorithm(
         name=registry.REINFORCE,
-        no_bundle="no exporter of its policy yet",
+        bundle="actor",  # mbmarl.deploy.actor_runtime flies each agent's network in numpy
         summary="decentralized REINFORCE with a value baseline, no communication",
         config=ReinforceConfig,
         make_trainer=make_reinforce,

@@ -41,6 +41,11 @@ def cmd_export_onnx(args) -> int:
         raise MbmarlError(f"{args.run}: no such run folder")
     algo = _export_which(args.run, args.algorithm)
     which = algo.name
+    if algo.bundle == "actor":
+        from mbmarl.deploy.actor_export import export_run_actor
+
+        return _said_planner(args, export_run_actor(args.run, args.out, which, args.seed,
+                                                    args.overwrite))
     if algo.bundle == "planner":
         from mbmarl.deploy.planner_export import export_run_planner
 
@@ -79,8 +84,8 @@ def _said_planner(args, meta: dict) -> int:
     out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": meta["algorithm"],
            "agents": meta["num_agents"], "comm_loss": meta["trained_comm_loss"],
            "files": sorted(meta["files"])}
-    emit(args, out, lambda s: table("planner bundle", [(k, v) for k, v in s.items()
-                                                       if k != "files"]))
+    emit(args, out, lambda s: table(f"{meta['algorithm']} bundle",
+                                    [(k, v) for k, v in s.items() if k != "files"]))
     return 0
 
 
@@ -241,8 +246,9 @@ def add_export_parser(esub) -> None:
     p.add_argument("--out", required=True, help="bundle folder to create")
     p.add_argument("--seed", type=int, default=None, help="which seed's policies (first)")
     p.add_argument("--algorithm", default=None,
-                   help="mbmarl (its behaviors and selectors), recurrent or belief-input (a "
-                        "policy bundle); default: mbmarl where the run trained it")
+                   help="mbmarl (its behaviors and selectors), or a policy bundle of "
+                        "recurrent, belief-input, maac, reinforce, infotaxis or gradient; "
+                        "default: mbmarl where the run trained it")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a bundle of ours at --out (never another folder)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)

@@ -121,6 +121,16 @@ def provenance(run, seed: int, spec) -> dict:
             "env_spec": spec.to_dict()}
 
 
+def policy_head(algorithm: str, env, comm_loss: float, source: dict) -> dict:
+    """What every policy bundle's bundle.json begins with: its format, the algorithm, where it
+    came from (``source``), the sizes and the link's loss it was made for."""
+    from mbmarl.deploy.policy_bundle import FORMAT, VERSION
+
+    return {"format": FORMAT, "version": VERSION, "algorithm": algorithm, **source,
+            "num_agents": int(env.num_agents), "obs_dim": int(env.obs_dim),
+            "num_actions": int(env.num_actions), "trained_comm_loss": float(comm_loss)}
+
+
 def seal(folder: Path, meta: dict) -> dict:
     """``meta`` with the sha256 of every model and weights file in ``folder`` and one hash
     over all of it, written as the folder's bundle.json."""

@@ -65,8 +65,8 @@ def export_planner_bundle(algorithm: str, env, spec, section, out, comm_loss: fl
     bundle.json as a dict."""
     from mbmarl.artifacts.folders import atomic_folder, check_folder_out
     from mbmarl.artifacts.treeio import flatten
-    from mbmarl.deploy.bundle import seal
-    from mbmarl.deploy.policy_bundle import FORMAT, PLANNERS, VERSION
+    from mbmarl.deploy.bundle import policy_head, seal
+    from mbmarl.deploy.policy_bundle import FORMAT, PLANNERS
 
     if algorithm not in PLANNERS:
         raise MbmarlError(f"{algorithm} has no planner bundle (those: {', '.join(PLANNERS)})")
@@ -76,15 +76,8 @@ def export_planner_bundle(algorithm: str, env, spec, section, out, comm_loss: fl
     with atomic_folder(out, overwrite=overwrite, kind=FORMAT) as tmp:
         np.savez_compressed(tmp / "weights.npz", **arrays)
         meta = {
-            "format": FORMAT,
-            "version": VERSION,
-            "algorithm": algorithm,
-            **source,
+            **policy_head(algorithm, env, comm_loss, source),
             "env_spec": spec.to_dict(),
-            "num_agents": int(env.num_agents),
-            "obs_dim": int(env.obs_dim),
-            "num_actions": int(env.num_actions),
-            "trained_comm_loss": float(comm_loss),
             "state": STATE,
             "planner": settings,
             **more,

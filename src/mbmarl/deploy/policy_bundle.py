@@ -31,7 +31,7 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
-from mbmarl.support.names import BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
+from mbmarl.support.names import ACTORS, BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
@@ -143,9 +143,11 @@ class PolicyBundle:
     """A verified policy bundle: ``meta``, the GRU ``params`` and (belief-input) the
     ``belief`` constants, all numpy."""
 
-    def __init__(self, root, meta: dict, params: dict, belief: dict | None, planner=None):
+    def __init__(self, root, meta: dict, params: dict, belief: dict | None, planner=None,
+                 actor=None):
         self.root, self.meta, self.params, self.belief = Path(root), meta, params, belief
-        self.planner = planner  # infotaxis: (constants, settings)
+        self.planner = planner  # a planner's (constants, settings)
+        self.actor = actor  # maac / reinforce: the agents' networks stacked [n, ...]
         self.algorithm = meta["algorithm"]
         self.num_agents = int(meta["num_agents"])
         self.obs_dim = int(meta["obs_dim"])
@@ -161,6 +163,11 @@ class PolicyBundle:
         if self.planner is not None:
             return planner_agent(self.algorithm)(*self.planner, index, self.num_agents,
                                                  self.obs_dim)
+        if self.actor is not None:
+            from mbmarl.deploy.actor_runtime import ActorAgent, agent_params
+
+            return ActorAgent(agent_params(self.actor, int(index)), self.meta["actor_out"],
+                              index, self.num_agents, self.obs_dim)
         where = f"{self.root / 'weights.npz'}: policy"
         if self.belief is None:
             return MemoryAgent(self.params, where)
@@ -181,11 +188,11 @@ class PolicyBundle:
     def load(cls, path, verify: bool = True) -> PolicyBundle:
         root = Path(path)
         meta_path, meta, files = read_meta_checked(root, FORMAT, VERSION, verify)
-        if meta.get("algorithm") not in ALGORITHMS + PLANNERS:
+        if meta.get("algorithm") not in ALGORITHMS + PLANNERS + ACTORS:
             raise BundleError(f"{meta_path}: algorithm must be one of "
-                              f"{', '.join(ALGORITHMS + PLANNERS)}, got "
+                              f"{', '.join(ALGORITHMS + PLANNERS + ACTORS)}, got "
                               f"{shown(meta.get('algorithm'))}")
-        if meta["algorithm"] in PLANNERS:
+        if meta["algorithm"] in PLANNERS + ACTORS:
             return cls._load_planner(root, meta_path, meta, verify)
         if meta.get("model") != MODEL or MODEL not in files:
             raise BundleError(f"{meta_path}: model must be {MODEL}, a file of the bundle")
@@ -220,13 +227,19 @@ class PolicyBundle:
     @classmethod
     def _load_planner(cls, root, meta_path, meta, verify) -> PolicyBundle:
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
-        _whole(meta_path, meta, "obs_dim", 4, 1 << 16)  # a position and a reading
+        d = _whole(meta_path, meta, "obs_dim", 4, 1 << 16)  # a position and a reading
         a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)
         _check_loss(meta_path, meta)
         weights_path = root / "weights.npz"
         tree = read_weights_checked(root, meta, verify)
         if not isinstance(tree, dict):
             raise BundleError(f"{weights_path}: missing the planner's arrays")
+        if meta["algorithm"] in ACTORS:
+            from mbmarl.deploy.actor_runtime import check_actors
+
+            actor = check_actors(tree.get("actor"), int(meta["num_agents"]), d, a,
+                                 meta.get("actor_out"), str(weights_path))
+            return cls(root, meta, {}, None, None, actor)
         consts, settings = check_planner(meta["algorithm"], tree.get(meta["algorithm"]),
                                          meta.get("planner"), str(weights_path))
         if consts["moves"].shape[0] != a:

@@ -9,9 +9,9 @@ import onnx
 
 from mbmarl.artifacts.folders import atomic_folder, check_folder_out
 from mbmarl.artifacts.treeio import flatten
-from mbmarl.deploy.bundle import provenance, seal, trained_seed
+from mbmarl.deploy.bundle import policy_head, provenance, seal, trained_seed
 from mbmarl.deploy.onnx_graphs import OPSET, recurrent_model
-from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL, VERSION
+from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL
 from mbmarl.support.errors import MbmarlError
 
 
@@ -54,16 +54,9 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
         onnx.save(model, tmp / MODEL)
         np.savez(tmp / "weights.npz", **{k: np.asarray(v, np.float32) for k, v in arrays.items()})
         meta = {
-            "format": FORMAT,
-            "version": VERSION,
-            "algorithm": algorithm,
-            **provenance(run, seed, spec),
-            "num_agents": int(env.num_agents),
-            "obs_dim": int(env.obs_dim),
-            "num_actions": int(env.num_actions),
+            **policy_head(algorithm, env, cfg.comm.loss, provenance(run, seed, spec)),
             "hidden": int(np.shape(params["gru"]["u"])[0]),
             "feature_dim": features,
-            "trained_comm_loss": float(cfg.comm.loss),
             "state": "each agent's own observation (position in the box's frame, reading); "
                      "belief-input also fuses the states the others send",
             **more,

@@ -1,5 +1,6 @@
-"""``mbmarl deploy simulate`` for a planner bundle (``infotaxis`` or ``gradient``): each
-agent a numpy runtime agent, its random choices the compiled evaluation's own draws, so a
+"""``mbmarl deploy simulate`` for a policy bundle with no model (a planner, ``infotaxis`` or
+``gradient``; an actor, ``maac`` or ``reinforce``): each agent a numpy runtime agent, a
+planner's random choices the compiled evaluation's own draws, so a
 simulated mission is the compiled searcher's episode wherever no two moves tie to within
 float32's rounding (:mod:`mbmarl.deploy.simulate` plays the link)."""
 
@@ -12,7 +13,7 @@ import numpy as np
 
 from mbmarl.deploy.simulate import Missions, Team, check_flight, fly_team
 from mbmarl.support.errors import MbmarlError
-from mbmarl.support.names import GRADIENT
+from mbmarl.support.names import GRADIENT, MAAC, REINFORCE
 
 
 def _infotaxis_draws(k, n: int, actions: int):
@@ -29,7 +30,7 @@ def _gradient_draws(k, n: int, actions: int):
 
 
 DRAWS = {GRADIENT: _gradient_draws}  # else infotaxis's
-LINKS = {GRADIENT: "act"}  # gradient ascent hears nothing: any draw of the link will do
+LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act"}  # they hear nothing: any link will do
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3, 4))
@@ -50,22 +51,24 @@ class PlannerTeam(Team):
         from mbmarl.deploy.policy_bundle import planner_agent
 
         self.link = LINKS.get(pb.algorithm, "split")
-        cls = planner_agent(pb.algorithm)
+        self.draws_nothing = pb.actor is not None  # a greedy network draws nothing
 
         def team():
-            if pb.algorithm == GRADIENT:
-                return [cls(*pb.planner, i, n, pb.obs_dim) for i in range(n)]
+            if pb.actor is not None or pb.algorithm == GRADIENT:
+                return [pb.agent(i) for i in range(n)]
             shared = {}  # a mission's infotaxis agents share what each place's readings give
+            cls = planner_agent(pb.algorithm)
             return [cls(*pb.planner, i, n, pb.obs_dim, cache=shared) for i in range(n)]
         self.agents = [team() for _ in range(missions)]
         self.algorithm, self.num_actions = pb.algorithm, pb.num_actions
+        self.belief = pb.planner is not None and pb.algorithm != GRADIENT
         self.draws, self.t = None, 0
 
     def prepare(self, keys, horizon: int) -> None:
-        n = len(self.agents[0])
-        self.draws = np.asarray(planner_draws(keys, horizon, n, self.num_actions,
-                                              self.algorithm))
         self.t = 0
+        if not self.draws_nothing:
+            self.draws = np.asarray(planner_draws(keys, horizon, len(self.agents[0]),
+                                                  self.num_actions, self.algorithm))
 
     def _decide(self, o, arrived, first: bool):
         acts = np.empty(o.shape[:2], np.int64)
@@ -77,8 +80,8 @@ class PlannerTeam(Team):
                 for j in range(len(row)):
                     if j != i and arrived[m, i, j]:
                         agent.receive(j, o[m, j])
-                d = self.draws[m, self.t, i]
-                acts[m, i] = agent.start(o[m, i], d) if first else agent.decide(o[m, i], d)
+                d = () if self.draws is None else (self.draws[m, self.t, i],)
+                acts[m, i] = agent.start(o[m, i], *d) if first else agent.decide(o[m, i], *d)
         self.t += 1
         return acts
 
@@ -89,10 +92,9 @@ class PlannerTeam(Team):
         return self._decide(o, arrived, False)
 
     def shown(self, t: int, arrived):
-        first = self.agents[0][0]
-        if self.algorithm == GRADIENT:
+        if not self.belief:
             return arrived, {}
-        pl = first.planner
+        pl = self.agents[0][0].planner
         w = np.exp(pl.logb.astype(np.float64) - pl.logb.max()).sum(0)
         return arrived, {"belief": w / w.sum()}
 
@@ -100,9 +102,11 @@ class PlannerTeam(Team):
 def planner_bytes(pb, missions: int, n: int, horizon: int) -> float:
     """What the agents hold over the missions flown at once (infotaxis: each agent's belief,
     its release statistics and temporaries, where it fused) and the draws."""
-    consts, _ = pb.planner
     per_agent = 64.0
-    if pb.algorithm != GRADIENT:
+    if pb.actor is not None:  # a layer's activations at a time
+        per_agent = 8.0 * max(ly["w"].shape[2] for ly in pb.actor["layers"])
+    elif pb.algorithm != GRADIENT:
+        consts, _ = pb.planner
         k, c = consts["log_q"].shape[0], consts["cells"].shape[1]
         per_agent = 4.0 * 8 * k * c + consts["points"].shape[0]
     return missions * n * (per_agent + 4.0 * 2 * horizon * pb.num_actions)
@@ -117,6 +121,6 @@ def fly_planner(pb, env, missions, comm_loss, seed, backend, record, progress=No
     team = PlannerTeam(pb, missions, n)
     m = fly_team(team, env, missions, comm_loss, seed, record, progress)
     m.actions = []
-    if m.replay is not None and pb.algorithm != GRADIENT:
+    if m.replay is not None and team.belief:
         m.replay["cells"] = team.agents[0][0].planner.c["cells"]
     return m

@@ -199,7 +199,7 @@ def fly_policy(pb, env, missions: int, comm_loss: float, seed: int = 0,
     belief)."""
     check_loss(comm_loss)
     missions = _count(missions)
-    if pb.planner is not None:
+    if pb.planner is not None or pb.actor is not None:
         from mbmarl.deploy.simulate_planner import fly_planner
 
         return fly_planner(pb, env, missions, comm_loss, seed, backend, record, progress)

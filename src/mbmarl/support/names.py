@@ -20,5 +20,8 @@ SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS, BELIEF_VALUE)
 # no model: mbmarl.deploy.policy_bundle); tests/test_deploy.py pins them to the registry's
 # ``bundle = "planner"``
 PLANNERS = (INFOTAXIS, GRADIENT)
+# the learned baselines exported as per-agent networks on the agent's own state (policy bundles
+# with no model: mbmarl.deploy.actor_runtime); pinned to the registry's ``bundle = "actor"``
+ACTORS = (MAAC, REINFORCE)
 ENV_NAMES = ("plume", "plume-family", "grid", "two-region-blue", "two-region-green",
              "source-tracking", "source-tracking-1d", "source-tracking-3d")
