@@ -491,7 +491,7 @@ def test_every_algorithm_says_which_bundle_it_exports_to_or_why_it_cannot():
     assert ready == {registry.MBMARL: "mbmarl", registry.RECURRENT: "policy",
                      registry.BELIEF_INPUT: "policy", registry.INFOTAXIS: "planner",
                      registry.GRADIENT: "planner", registry.MAAC: "actor",
-                     registry.REINFORCE: "actor"}
+                     registry.REINFORCE: "actor", registry.BCQ: "actor"}
     assert {n for n, b in ready.items() if b == "policy"} == set(policy_bundle.ALGORITHMS)
     assert {n for n, b in ready.items() if b == "planner"} == set(policy_bundle.PLANNERS)
     assert {n for n, b in ready.items() if b == "actor"} == set(policy_bundle.ACTORS)
@@ -514,16 +514,40 @@ def _retrained(run_folder, tmp_path, **edits):
 def test_export_names_why_an_algorithm_has_no_bundle(run_folder, tmp_path, capsys):
     from hostile import refused
 
-    from mbmarl.algos.registry import BCQ, MAAC, MBMARL
+    from mbmarl.algos.registry import BCQ, MAAC, MBMARL, RANDOM_SWITCH
     from mbmarl.support.names import RANDOM
 
-    root = _retrained(run_folder, tmp_path, algorithms=[MBMARL, BCQ])
+    root = _retrained(run_folder, tmp_path, algorithms=[MBMARL, BCQ, RANDOM_SWITCH])
     out = str(tmp_path / "b")
-    refused(["export", "onnx", str(root), "--algorithm", BCQ, "--out", out], tmp_path,
-            capsys, "bcq cannot be exported: on its own, not yet")
+    refused(["export", "onnx", str(root), "--algorithm", RANDOM_SWITCH, "--out", out],
+            tmp_path, capsys, "random-switch cannot be exported: an ablation of MBMARL")
     refused(["export", "onnx", str(root), "--algorithm", MAAC, "--out", out], tmp_path,
-            capsys, "did not train 'maac'", "exportable: mbmarl")
+            capsys, "did not train 'maac'", "exportable: mbmarl, bcq")
     two = {"switch_interval": INTERVAL, "behaviors": [BEHAVIOR_SET, RANDOM]}
     picked = _retrained(run_folder, tmp_path / "p", selector=two)
     refused(["export", "onnx", str(picked), "--out", out], tmp_path, capsys,
             "pick among behaviors, random", "the BCQ behaviors only")
+
+
+def test_plain_bcq_exports_and_flies_the_compiled_controllers_missions(run_folder, tmp_path,
+                                                                       capsys):
+    """The behavior set's plain BCQ, one policy for every agent, as a policy bundle: numpy
+    agents fly the compiled greedy controller's missions."""
+    from mbmarl.algos.bcq import greedy_controller
+    from mbmarl.algos.registry import BCQ, MBMARL
+    from mbmarl.deploy.policy_bundle import PolicyBundle
+    from mbmarl.deploy.simulate_policy import fly_policy
+
+    _, env, bs, _ = run_folder
+    root = _retrained(run_folder, tmp_path, algorithms=[MBMARL, BCQ])
+    assert cli.main(["export", "onnx", str(root), "--algorithm", BCQ, "--out",
+                     str(tmp_path / "b"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["algorithm"] == BCQ
+    pb = PolicyBundle.load(tmp_path / "b")
+    assert pb.meta["tau"] == 0.3 and pb.meta["actor_out"] == "bcq"
+    r = run_trials(env, env.default_params(), greedy_controller(bs.bcq, bs.g, 0.3),
+                   loop.phase_key(0, "evaluate"), 3, 60)
+    m = fly_policy(pb, env, 3, 0.5, seed=0)
+    np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
+    np.testing.assert_array_equal(m.success, np.asarray(r.success))
+    assert len(np.unique(np.asarray(r.returns))) > 1

@@ -252,3 +252,4 @@ def test_an_actor_bundle_flies_the_compiled_controllers_missions(tmp_path, capsy
     assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
     err = capsys.readouterr().err
     assert "actor/scale must be [2, 4]" in err and len(err.splitlines()) == 1
+    assert "Traceback" not in err

@@ -158,7 +158,7 @@ def dataset_transitions(ds) -> Transition:
 ALGORITHMS = [
     Algorithm(
         name=registry.BCQ,
-        no_bundle="on its own, not yet; the MBMARL bundle of the same run carries it (bcq.onnx)",
+        bundle="actor",  # one policy for every agent: mbmarl.deploy.actor_runtime
         summary="the single plain BCQ policy: no R&ESN, no filter, no selector (the ablation)",
         needs=frozenset({"behaviors"}),
         controller=lambda params, inputs, cfg, env: greedy_controller(

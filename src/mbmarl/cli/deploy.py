@@ -247,7 +247,7 @@ def add_export_parser(esub) -> None:
     p.add_argument("--seed", type=int, default=None, help="which seed's policies (first)")
     p.add_argument("--algorithm", default=None,
                    help="mbmarl (its behaviors and selectors), or a policy bundle of "
-                        "recurrent, belief-input, maac, reinforce, infotaxis or gradient; "
+                        "recurrent, belief-input, maac, reinforce, bcq, infotaxis or gradient; "
                         "default: mbmarl where the run trained it")
     p.add_argument("--overwrite", action="store_true",
                    help="replace a bundle of ours at --out (never another folder)")

@@ -8,7 +8,9 @@ actors, REINFORCE's policies), numpy alone: each agent's own network, greedy::
         action = agent.decide(own_state)      # receive(sender, state) is accepted and unused
 
 ``out = "tanh"`` (MAAC: its actor's output is squashed, and saturated outputs tie, broken to the
-lowest index as the compiled ``argmax`` breaks them) or ``"none"`` (REINFORCE's logits).
+lowest index as the compiled ``argmax`` breaks them), ``"none"`` (REINFORCE's logits) or
+``"bcq"`` (plain BCQ: ``params`` its Q and generative networks, shared by every agent, and
+``tau`` its filter).
 Imports numpy and the standard library only.
 """
 
@@ -21,33 +23,44 @@ from mbmarl.deploy.bundle_files import BundleError
 from mbmarl.deploy.memory_runtime import check_state
 from mbmarl.deploy.runtime import mlp
 
-OUTS = ("tanh", "none")
+OUTS = ("tanh", "none", "bcq")
 
 
 def check_actors(tree, n: int, d: int, a: int, out, where: str) -> dict:
-    """The agents' networks stacked ``[n, ...]``: a scale ``[n, D]`` and layers whose sizes
-    chain ``D -> ... -> A``; a :class:`BundleError` line otherwise."""
+    """The agents' networks stacked ``[n, ...]`` (plain BCQ: its two networks, one for every
+    agent), each a scale and layers whose sizes chain ``D -> ... -> A``; a
+    :class:`BundleError` line otherwise."""
     if out not in OUTS:
         raise BundleError(f"{where}: actor_out must be one of {', '.join(OUTS)}, got {out!r}")
+    if out == "bcq":
+        if not isinstance(tree, dict):
+            raise BundleError(f"{where}: missing actor/q and actor/g")
+        return {k: _check_mlp(tree.get(k), (), d, a, f"{where}: actor/{k}") for k in "qg"}
+    return _check_mlp(tree, (n,), d, a, f"{where}: actor")
+
+
+def _check_mlp(tree, lead: tuple, d: int, a: int, where: str) -> dict:
+    """An MLP (a leading ``lead`` axis on every array): ``scale [*lead, D]``, layers
+    ``w [*lead, in, out]``, ``b [*lead, out]`` chaining ``D -> ... -> A``."""
     layers = tree.get("layers") if isinstance(tree, dict) else None
     scale = tree.get("scale") if isinstance(tree, dict) else None
-    if not isinstance(scale, np.ndarray) or scale.shape != (n, d) or not isinstance(
+    if not isinstance(scale, np.ndarray) or scale.shape != (*lead, d) or not isinstance(
             layers, list) or not layers:
-        raise BundleError(f"{where}: actor/scale must be [{n}, {d}] and actor/layers a list")
+        raise BundleError(f"{where}/scale must be {[*lead, d]} and {where}/layers a list")
     if not (scale > 0).all():
-        raise BundleError(f"{where}: actor/scale must be positive")
+        raise BundleError(f"{where}/scale must be positive")
     width = d
     for k, layer in enumerate(layers):
         w = layer.get("w") if isinstance(layer, dict) else None
         b = layer.get("b") if isinstance(layer, dict) else None
-        if not isinstance(w, np.ndarray) or w.ndim != 3 or w.shape[:2] != (n, width) or \
-                not isinstance(b, np.ndarray) or b.shape != (n, w.shape[2]):
-            raise BundleError(f"{where}: actor/layers/{k} must be w [{n}, {width}, H] and b "
-                              f"[{n}, H]")
-        width = w.shape[2]
+        if not isinstance(w, np.ndarray) or w.ndim != len(lead) + 2 or \
+                w.shape[:-1] != (*lead, width) or not isinstance(b, np.ndarray) or \
+                b.shape != (*lead, w.shape[-1]):
+            raise BundleError(f"{where}/layers/{k} must be w {[*lead, width, 'H']} and b "
+                              f"{[*lead, 'H']}")
+        width = w.shape[-1]
     if width != a:
-        raise BundleError(f"{where}: the actors give {width} outputs, the bundle says {a} "
-                          "actions")
+        raise BundleError(f"{where}: {width} outputs, the bundle says {a} actions")
     return {"scale": scale, "layers": layers}
 
 
@@ -60,8 +73,8 @@ class ActorAgent:
     """One agent's own network, greedy on its own state."""
 
     def __init__(self, params: dict, out: str = "none", index: int = 0, num_agents=None,
-                 obs_dim: int = 4):
-        self.params, self.out = params, out
+                 obs_dim: int = 4, tau: float = 0.0):
+        self.params, self.out, self.tau = params, out, float(tau)
         self.index, self.num_agents, self.obs_dim = int(index), num_agents, int(obs_dim)
 
     def receive(self, sender: int, state) -> None:
@@ -73,9 +86,19 @@ class ActorAgent:
     def decide(self, own_state) -> int:
         own = check_state(own_state, self.obs_dim, "own state", ())
         with np.errstate(all="ignore"):  # an overflow is refused just below
+            if self.out == "bcq":  # Eq. 1: argmax of Q over the actions G admits
+                return int(self._bcq(own))
             z = mlp(self.params, own)
             if self.out == "tanh":
                 z = np.tanh(z)
         if not np.isfinite(z).all():
             raise BundleError(f"agent {self.index}'s actor gave NaN or inf")
         return int(np.argmax(z))
+
+    def _bcq(self, own):
+        from mbmarl.deploy.runtime import bcq_action
+
+        action, masked = bcq_action(self.params["q"], self.params["g"], self.tau, own)
+        if not np.isfinite(masked).any():
+            raise BundleError(f"agent {self.index}'s BCQ admitted no action with a finite value")
+        return action

@@ -166,8 +166,10 @@ class PolicyBundle:
         if self.actor is not None:
             from mbmarl.deploy.actor_runtime import ActorAgent, agent_params
 
-            return ActorAgent(agent_params(self.actor, int(index)), self.meta["actor_out"],
-                              index, self.num_agents, self.obs_dim)
+            out = self.meta["actor_out"]
+            params = self.actor if out == "bcq" else agent_params(self.actor, int(index))
+            return ActorAgent(params, out, index, self.num_agents, self.obs_dim,
+                              self.meta.get("tau", 0.0))
         where = f"{self.root / 'weights.npz'}: policy"
         if self.belief is None:
             return MemoryAgent(self.params, where)
@@ -239,6 +241,10 @@ class PolicyBundle:
 
             actor = check_actors(tree.get("actor"), int(meta["num_agents"]), d, a,
                                  meta.get("actor_out"), str(weights_path))
+            tau = meta.get("tau", 0.0)
+            if isinstance(tau, bool) or not isinstance(tau, int | float) or not 0 <= tau <= 1:
+                raise BundleError(f"{meta_path}: tau must be a number in [0, 1], got "
+                                  f"{shown(tau)}")
             return cls(root, meta, {}, None, None, actor)
         consts, settings = check_planner(meta["algorithm"], tree.get(meta["algorithm"]),
                                          meta.get("planner"), str(weights_path))

@@ -13,7 +13,7 @@ import numpy as np
 
 from mbmarl.deploy.simulate import Missions, Team, check_flight, fly_team
 from mbmarl.support.errors import MbmarlError
-from mbmarl.support.names import GRADIENT, MAAC, REINFORCE
+from mbmarl.support.names import BCQ, GRADIENT, MAAC, REINFORCE
 
 
 def _infotaxis_draws(k, n: int, actions: int):
@@ -30,7 +30,7 @@ def _gradient_draws(k, n: int, actions: int):
 
 
 DRAWS = {GRADIENT: _gradient_draws}  # else infotaxis's
-LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act"}  # they hear nothing: any link will do
+LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act", BCQ: "act"}  # they hear nothing
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3, 4))
@@ -104,7 +104,8 @@ def planner_bytes(pb, missions: int, n: int, horizon: int) -> float:
     its release statistics and temporaries, where it fused) and the draws."""
     per_agent = 64.0
     if pb.actor is not None:  # a layer's activations at a time
-        per_agent = 8.0 * max(ly["w"].shape[2] for ly in pb.actor["layers"])
+        nets = [pb.actor] if "layers" in pb.actor else list(pb.actor.values())
+        per_agent = 8.0 * max(ly["w"].shape[-1] for net in nets for ly in net["layers"])
     elif pb.algorithm != GRADIENT:
         consts, _ = pb.planner
         k, c = consts["log_q"].shape[0], consts["cells"].shape[1]

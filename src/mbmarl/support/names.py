@@ -22,6 +22,6 @@ SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS, BELIEF_VALUE)
 PLANNERS = (INFOTAXIS, GRADIENT)
 # the learned baselines exported as per-agent networks on the agent's own state (policy bundles
 # with no model: mbmarl.deploy.actor_runtime); pinned to the registry's ``bundle = "actor"``
-ACTORS = (MAAC, REINFORCE)
+ACTORS = (MAAC, REINFORCE, BCQ)
 ENV_NAMES = ("plume", "plume-family", "grid", "two-region-blue", "two-region-green",
              "source-tracking", "source-tracking-1d", "source-tracking-3d")
