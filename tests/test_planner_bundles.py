@@ -99,6 +99,11 @@ def test_export_searcher_and_simulate_from_the_command_line(small_field, tmp_pat
     assert said["algorithm"] == "infotaxis" and said["agents"] == 2
     assert cli.main(args) == 2  # the folder exists
     assert "exists" in capsys.readouterr().err
+    assert cli.main(["export", "searcher", "infotaxis", "--env", "grid", "--out",
+                     str(tmp_path / "g")]) == 2
+    err = capsys.readouterr().err
+    assert "needs concentration, one-field, which --env grid lacks" in err
+    assert len(err.splitlines()) == 1 and not (tmp_path / "g").exists()
     assert cli.main(["deploy", "simulate", str(out), "--missions", "2", "--json"]) == 0
     flown = json.loads(capsys.readouterr().out)
     assert flown["missions"] == 2 and flown["algorithm"] == "infotaxis"

@@ -103,6 +103,10 @@ def cmd_export_searcher(args) -> int:
     check_loss(args.comm_loss)
     section = searcher_section(algo, args.set or ())
     env = env_from_args(args)
+    missing = algo.missing(env.spec.capabilities)
+    if missing:
+        raise MbmarlError(f"{algo.name} needs {', '.join(missing)}, which --env {env.name} "
+                          "lacks (use --env plume or two-region-*)")
     meta = export_planner_bundle(args.searcher, env, env.spec, section, args.out,
                                  args.comm_loss, {"source": "mbmarl export searcher"},
                                  args.overwrite)
