@@ -62,22 +62,26 @@ def memory_rows(env, calls: int) -> list[dict]:
     np_tree = lambda t: jax.tree_util.tree_map(np.asarray, t)  # noqa: E731
     rec = np_tree(init_net(jax.random.PRNGKey(0), env.obs_dim, a, hid))
     bel = np_tree(init_net(jax.random.PRNGKey(1), feature_dim(consts), a, hid))
-    rows = []
-    for name, make, senders in ((RECURRENT, lambda: MemoryAgent(rec), 0),
-                                (f"{BELIEF_INPUT}, alone", lambda: BeliefAgent(consts, bel), 0),
-                                (f"{BELIEF_INPUT}, {n - 1} readings arriving",
-                                 lambda: BeliefAgent(consts, bel), n - 1)):
-        agent = make()
-        agent.start(states[0])
-        idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)
-        t0 = time.perf_counter()
-        for row in idx:
-            for j, k in enumerate(row[1:], start=1):
-                agent.receive(j, states[k])
-            agent.decide(states[row[0]])
-        rows.append({"controller": f"{name} (numpy runtime, hidden {hid})", "agents": 1,
-                     "per_agent_decision_us": 1e6 * (time.perf_counter() - t0) / calls})
-    return rows
+    cases = ((RECURRENT, lambda: MemoryAgent(rec), 0),
+             (f"{BELIEF_INPUT}, alone", lambda: BeliefAgent(consts, bel), 0),
+             (f"{BELIEF_INPUT}, {n - 1} readings arriving", lambda: BeliefAgent(consts, bel),
+              n - 1))
+    return [{"controller": f"{name} (numpy runtime, hidden {hid})", "agents": 1,
+             "per_agent_decision_us": _time_agent(make(), states, calls, senders, rng)}
+            for name, make, senders in cases]
+
+
+def _time_agent(agent, states, calls: int, senders: int, rng) -> float:
+    """Microseconds per decision of one numpy agent: each call at a new random place of the
+    field, ``senders`` others' readings at new places arriving before it."""
+    agent.start(states[0])
+    idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)
+    t0 = time.perf_counter()
+    for row in idx:
+        for j, k in enumerate(row[1:], start=1):
+            agent.receive(j, states[k])
+        agent.decide(states[row[0]])
+    return 1e6 * (time.perf_counter() - t0) / calls
 
 
 def planner_rows(env, calls: int) -> list[dict]:
@@ -98,23 +102,13 @@ def planner_rows(env, calls: int) -> list[dict]:
     n = env.num_agents
     consts, settings = check_constants(*planner_constants(env, None), "the default")
     moves = {"moves": np.asarray(p.moves, np.float32)}
-    rows = []
     cases = [(f"{INFOTAXIS}, alone", lambda: InfotaxisAgent(consts, settings, 0, n), 0),
              (f"{INFOTAXIS}, {n - 1} readings arriving",
               lambda: InfotaxisAgent(consts, settings, 0, n), n - 1),
              (GRADIENT, lambda: GradientAgent(moves, None, 0, n), 0)]
-    for name, make, senders in cases[::2] if n == 1 else cases:
-        agent = make()
-        agent.start(states[0])
-        idx = rng.permutation(len(states))[: calls * (senders + 1)].reshape(calls, -1)
-        t0 = time.perf_counter()
-        for row in idx:
-            for j, k in enumerate(row[1:], start=1):
-                agent.receive(j, states[k])
-            agent.decide(states[row[0]])
-        rows.append({"controller": f"{name} (numpy runtime, default settings)", "agents": 1,
-                     "per_agent_decision_us": 1e6 * (time.perf_counter() - t0) / calls})
-    return rows
+    return [{"controller": f"{name} (numpy runtime, default settings)", "agents": 1,
+             "per_agent_decision_us": _time_agent(make(), states, calls, senders, rng)}
+            for name, make, senders in (cases[::2] if n == 1 else cases)]
 
 
 def bench_decide(agents: int = 4, calls: int = 200, run=None) -> dict:

@@ -544,7 +544,7 @@ def test_plain_bcq_exports_and_flies_the_compiled_controllers_missions(run_folde
                      str(tmp_path / "b"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["algorithm"] == BCQ
     pb = PolicyBundle.load(tmp_path / "b")
-    assert pb.meta["tau"] == 0.3 and pb.meta["actor_out"] == "bcq"
+    assert pb.meta["tau"] == 0.3 and pb.meta["actor_out"] == BCQ  # its rule: Eq. 1
     r = run_trials(env, env.default_params(), greedy_controller(bs.bcq, bs.g, 0.3),
                    loop.phase_key(0, "evaluate"), 3, 60)
     m = fly_policy(pb, env, 3, 0.5, seed=0)

@@ -16,10 +16,11 @@ from test_policy_bundle import _retamper
 
 from mbmarl import cli
 from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_controller
+from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MAAC, REINFORCE
 from mbmarl.core import loop
 from mbmarl.core.rollout import run_trials
 from mbmarl.deploy.bundle_files import BundleError
-from mbmarl.deploy.planner_export import export_infotaxis_bundle
+from mbmarl.deploy.planner_export import export_planner_bundle
 from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.simulate_policy import fly_policy
 from mbmarl.envs.plume import PlumeEnv
@@ -55,7 +56,7 @@ def test_numpy_flies_the_compiled_searchers_missions(env, tmp_path, name):
     cfg = CONFIGS[name]
     ctl = infotaxis_controller(build_model(env, cfg), P, cfg.space_aware)
     r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 3, STEPS)
-    export_infotaxis_bundle(env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
+    export_planner_bundle(INFOTAXIS, env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
     pb = PolicyBundle.load(tmp_path / "b")
     m = fly_policy(pb, env, 3, P, seed=0, record=True)
     np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
@@ -69,7 +70,7 @@ def test_numpy_flies_the_compiled_searchers_missions(env, tmp_path, name):
 
 def test_a_robot_agent_is_a_distribution_that_rules_out_where_it_stands(env, tmp_path):
     cfg = CONFIGS["marginal-moves"]
-    export_infotaxis_bundle(env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
+    export_planner_bundle(INFOTAXIS, env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
     agent = PolicyBundle.load(tmp_path / "b").agent(1)
     pts, conc = np.asarray(env.field.points - env.field.lower), np.asarray(env.field.conc)
     own = np.array([*pts[100], conc[100]], np.float32)
@@ -91,22 +92,22 @@ def test_a_robot_agent_is_a_distribution_that_rules_out_where_it_stands(env, tmp
 def test_export_searcher_and_simulate_from_the_command_line(small_field, tmp_path, capsys):
     field = save_field(small_field, tmp_path / "small.npz")
     out = tmp_path / "bundle"
-    args = ["export", "searcher", "infotaxis", "--field", str(field), "--agents", "2",
+    args = ["export", "searcher", INFOTAXIS, "--field", str(field), "--agents", "2",
             "--max-steps", "15", "--set", "hypotheses=4", "--set", "belief_coarsening=2",
             "--out", str(out), "--json"]
     assert cli.main(args) == 0
     said = json.loads(capsys.readouterr().out)
-    assert said["algorithm"] == "infotaxis" and said["agents"] == 2
+    assert said["algorithm"] == INFOTAXIS and said["agents"] == 2
     assert cli.main(args) == 2  # the folder exists
     assert "exists" in capsys.readouterr().err
-    assert cli.main(["export", "searcher", "infotaxis", "--env", "grid", "--out",
+    assert cli.main(["export", "searcher", INFOTAXIS, "--env", "grid", "--out",
                      str(tmp_path / "g")]) == 2
     err = capsys.readouterr().err
     assert "needs concentration, one-field, which --env grid lacks" in err
     assert len(err.splitlines()) == 1 and not (tmp_path / "g").exists()
     assert cli.main(["deploy", "simulate", str(out), "--missions", "2", "--json"]) == 0
     flown = json.loads(capsys.readouterr().out)
-    assert flown["missions"] == 2 and flown["algorithm"] == "infotaxis"
+    assert flown["missions"] == 2 and flown["algorithm"] == INFOTAXIS
     assert flown["comm_loss"] == 0.5 and flown["ms_per_decision"] > 0
     assert cli.main(["deploy", "simulate", str(out), "--backend", "onnxruntime"]) == 2
     err = capsys.readouterr().err
@@ -122,11 +123,11 @@ def test_export_searcher_and_simulate_from_the_command_line(small_field, tmp_pat
 def test_export_onnx_of_a_run_that_evaluated_it(small_field, tmp_path, capsys):
     field = save_field(small_field, tmp_path / "small.npz")
     cfg = RunConfig.from_dict({"env": "plume", "field": str(field), "agents": 2, "seeds": 1,
-                               "max_steps": 15, "algorithms": ["infotaxis"],
-                               "infotaxis": {"hypotheses": 3, "belief_coarsening": 2.0}})
+                               "max_steps": 15, "algorithms": [INFOTAXIS],
+                               INFOTAXIS: {"hypotheses": 3, "belief_coarsening": 2.0}})
     folder = RunFolder(tmp_path / "run")
     folder.write_config(cfg, make_env(cfg.env_spec()).spec)
-    assert cli.main(["export", "onnx", str(tmp_path / "run"), "--algorithm", "infotaxis",
+    assert cli.main(["export", "onnx", str(tmp_path / "run"), "--algorithm", INFOTAXIS,
                      "--out", str(tmp_path / "b"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["agents"] == 2
     pb = PolicyBundle.load(tmp_path / "b")
@@ -147,8 +148,9 @@ def test_export_onnx_of_a_run_that_evaluated_it(small_field, tmp_path, capsys):
 ], ids=["table", "no-points", "decay-shape", "sigma", "plan", "settings", "actions"])
 def test_a_tampered_planner_bundle_is_one_line(env, tmp_path, capsys, edit, needle):
     b = tmp_path / "b"
-    export_infotaxis_bundle(env, _Spec(), InfotaxisConfig(hypotheses=4, belief_coarsening=2.0),
-                            b, P, {"source": "test"})
+    export_planner_bundle(INFOTAXIS, env, _Spec(),
+                          InfotaxisConfig(hypotheses=4, belief_coarsening=2.0), b, P,
+                          {"source": "test"})
     _retamper(b, **edit)
     assert cli.main(["deploy", "simulate", str(b), "--missions", "1"]) == 2
     err = capsys.readouterr().err
@@ -167,19 +169,18 @@ def test_gradient_ascent_flies_the_compiled_rules_missions(env, tmp_path, capsys
     """Its numpy rule, on the compiled evaluation's Gumbel draws: the same steps, successes
     and returns; exported and flown from the command line too."""
     from mbmarl.algos.gradient import gradient_ascent
-    from mbmarl.deploy.planner_export import export_planner_bundle
 
     ctl = gradient_ascent(env.num_actions)
     r = run_trials(env, env.default_params(), ctl, loop.phase_key(0, "evaluate"), 4, STEPS)
-    export_planner_bundle("gradient", env, _Spec(), None, tmp_path / "g", P, {"source": "t"})
+    export_planner_bundle(GRADIENT, env, _Spec(), None, tmp_path / "g", P, {"source": "t"})
     m = fly_policy(PolicyBundle.load(tmp_path / "g"), env, 4, P, seed=0)
     np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
     np.testing.assert_array_equal(m.success, np.asarray(r.success))
     np.testing.assert_allclose(m.returns, np.asarray(r.returns), rtol=1e-6, atol=1e-3)
     assert len(np.unique(np.asarray(r.steps))) > 1
-    assert cli.main(["export", "searcher", "gradient", "--agents", "2", "--out",
+    assert cli.main(["export", "searcher", GRADIENT, "--agents", "2", "--out",
                      str(tmp_path / "g2"), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["algorithm"] == "gradient"
+    assert json.loads(capsys.readouterr().out)["algorithm"] == GRADIENT
     from mbmarl.deploy import simulate
 
     monkeypatch.setattr(simulate, "PROGRESS_S", -1.0)  # a long flight says how far it is
@@ -200,7 +201,7 @@ def test_the_robot_loop_example_flies_a_planner_bundle(small_field, tmp_path, ca
     from pathlib import Path
 
     field = save_field(small_field, tmp_path / "small.npz")
-    assert cli.main(["export", "searcher", "infotaxis", "--field", str(field), "--agents", "2",
+    assert cli.main(["export", "searcher", INFOTAXIS, "--field", str(field), "--agents", "2",
                      "--set", "hypotheses=4", "--out", str(tmp_path / "b")]) == 0
     capsys.readouterr()
     script = Path(__file__).resolve().parents[1] / "examples" / "robot_loop.py"
@@ -212,7 +213,7 @@ def test_the_robot_loop_example_flies_a_planner_bundle(small_field, tmp_path, ca
     assert "step 0: highest reading" in out and "step 3:" in out
 
 
-@pytest.mark.parametrize("algo", ["maac", "reinforce"])
+@pytest.mark.parametrize("algo", [MAAC, REINFORCE])
 def test_an_actor_bundle_flies_the_compiled_controllers_missions(tmp_path, capsys, algo):
     """MAAC's actors and REINFORCE's policies exported from a run (weights spread so that the
     agents' moves vary) fly the compiled greedy controller's missions in numpy."""
@@ -229,7 +230,7 @@ def test_an_actor_bundle_flies_the_compiled_controllers_missions(tmp_path, capsy
     folder.write_config(cfg, renv.spec)
     section = cfg.section(get(algo))
     key = jax.random.PRNGKey(3)
-    if algo == "maac":
+    if algo == MAAC:
         params = jax.tree_util.tree_map(np.asarray,
                                         maac_update.init_agents(key, renv, section)[0])
         params["layers"][-1]["w"] = params["layers"][-1]["w"] * 30.0  # saturated ties too

@@ -91,13 +91,14 @@ def test_the_robot_package_flies_a_bundle_without_jax(bundle_dir, small_field,  
     assert len({a for row in there["actions"] for a in row}) > 1  # it did decide something
 
     from mbmarl.algos.infotaxis import InfotaxisConfig
-    from mbmarl.deploy.planner_export import export_infotaxis_bundle
+    from mbmarl.algos.registry import INFOTAXIS
+    from mbmarl.deploy.planner_export import export_planner_bundle
     from mbmarl.envs.plume import PlumeEnv
     from mbmarl.envs.registry import env_spec
 
     planner = tmp_path / "infotaxis-bundle"
     env = PlumeEnv(small_field, num_agents=AGENTS, max_steps=40)
-    export_infotaxis_bundle(env, env_spec("plume", agents=AGENTS), InfotaxisConfig(
+    export_planner_bundle(INFOTAXIS, env, env_spec("plume", agents=AGENTS), InfotaxisConfig(
         hypotheses=6, belief_coarsening=2.0), planner, 0.5, {"source": "test"})
     there = _fly(python, planner, tmp_path, FLY_PLANNER, (20, 20, 8))
     here = _fly(sys.executable, planner, tmp_path, FLY_PLANNER, (20, 20, 8))

@@ -44,12 +44,12 @@ def cmd_export_onnx(args) -> int:
     if algo.bundle == "actor":
         from mbmarl.deploy.actor_export import export_run_actor
 
-        return _said_planner(args, export_run_actor(args.run, args.out, which, args.seed,
+        return _said_bundle(args, export_run_actor(args.run, args.out, which, args.seed,
                                                     args.overwrite))
     if algo.bundle == "planner":
         from mbmarl.deploy.planner_export import export_run_planner
 
-        return _said_planner(args, export_run_planner(args.run, args.out, which,
+        return _said_bundle(args, export_run_planner(args.run, args.out, which,
                                                       args.overwrite))
     if algo.bundle == "policy":
         from mbmarl.deploy.policy_export import export_policy_bundle
@@ -80,7 +80,7 @@ def cmd_export_onnx(args) -> int:
     return 0
 
 
-def _said_planner(args, meta: dict) -> int:
+def _said_bundle(args, meta: dict) -> int:
     out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": meta["algorithm"],
            "agents": meta["num_agents"], "comm_loss": meta["trained_comm_loss"],
            "files": sorted(meta["files"])}
@@ -110,7 +110,7 @@ def cmd_export_searcher(args) -> int:
     meta = export_planner_bundle(args.searcher, env, env.spec, section, args.out,
                                  args.comm_loss, {"source": "mbmarl export searcher"},
                                  args.overwrite)
-    return _said_planner(args, meta)
+    return _said_bundle(args, meta)
 
 
 def _positive(name, value):

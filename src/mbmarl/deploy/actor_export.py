@@ -13,7 +13,7 @@ import numpy as np
 from mbmarl.support.errors import MbmarlError
 from mbmarl.support.names import BCQ, MAAC, REINFORCE
 
-OUT = {MAAC: "tanh", REINFORCE: "none", BCQ: "bcq"}
+OUT = {MAAC: "tanh", REINFORCE: "none", BCQ: BCQ}  # BCQ: its rule, Eq. 1
 
 
 def actor_layers(algorithm: str, params) -> dict:

@@ -9,7 +9,7 @@ actors, REINFORCE's policies), numpy alone: each agent's own network, greedy::
 
 ``out = "tanh"`` (MAAC: its actor's output is squashed, and saturated outputs tie, broken to the
 lowest index as the compiled ``argmax`` breaks them), ``"none"`` (REINFORCE's logits) or
-``"bcq"`` (plain BCQ: ``params`` its Q and generative networks, shared by every agent, and
+``BCQ`` (plain BCQ, Eq. 1: ``params`` its Q and generative networks, shared by every agent, and
 ``tau`` its filter).
 Imports numpy and the standard library only.
 """
@@ -22,8 +22,9 @@ from mbmarl.deploy.belief_runtime import message
 from mbmarl.deploy.bundle_files import BundleError
 from mbmarl.deploy.memory_runtime import check_state
 from mbmarl.deploy.runtime import mlp
+from mbmarl.support.names import BCQ
 
-OUTS = ("tanh", "none", "bcq")
+OUTS = ("tanh", "none", BCQ)
 
 
 def check_actors(tree, n: int, d: int, a: int, out, where: str) -> dict:
@@ -32,7 +33,7 @@ def check_actors(tree, n: int, d: int, a: int, out, where: str) -> dict:
     :class:`BundleError` line otherwise."""
     if out not in OUTS:
         raise BundleError(f"{where}: actor_out must be one of {', '.join(OUTS)}, got {out!r}")
-    if out == "bcq":
+    if out == BCQ:
         if not isinstance(tree, dict):
             raise BundleError(f"{where}: missing actor/q and actor/g")
         return {k: _check_mlp(tree.get(k), (), d, a, f"{where}: actor/{k}") for k in "qg"}
@@ -86,7 +87,7 @@ class ActorAgent:
     def decide(self, own_state) -> int:
         own = check_state(own_state, self.obs_dim, "own state", ())
         with np.errstate(all="ignore"):  # an overflow is refused just below
-            if self.out == "bcq":  # Eq. 1: argmax of Q over the actions G admits
+            if self.out == BCQ:  # Eq. 1: argmax of Q over the actions G admits
                 return int(self._bcq(own))
             z = mlp(self.params, own)
             if self.out == "tanh":

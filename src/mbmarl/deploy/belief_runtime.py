@@ -34,17 +34,30 @@ READING_FLOOR = 1e-5  # as the compiled encoder's
 _LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
+_ERFC = (0.17087277, -0.82215223, 1.48851587, -1.13520398, 0.27886807, -0.18628806,
+         0.09678418, 0.37409196, 1.00002368, -1.26551223)  # highest power first
+
+
+def erfc_series(t):
+    """Numerical Recipes' Chebyshev fit of erfc: ``erfc(x) = t exp(-x^2 + series(t))`` with
+    ``t = 1 / (1 + x / 2)``, ``x >= 0`` (fractional error below 1.2e-7 everywhere); by Horner's
+    rule in place, in the dtype of ``t`` (the belief's arrays are large: each temporary costs a
+    pass)."""
+    poly = np.full_like(t, _ERFC[0])
+    for c in _ERFC[1:]:
+        poly *= t
+        poly += t.dtype.type(c)
+    return poly
+
+
 def log_ndtr(z):
-    """``log Phi(z)``, finite far into the lower tail: erfc by Numerical Recipes' Chebyshev
-    fit (fractional error below 1.2e-7 everywhere), whose logarithm is taken in closed form.
-    In the dtype of ``z`` (float32 on the robot's hot path)."""
+    """``log Phi(z)``, finite far into the lower tail: erfc by :func:`erfc_series`, whose
+    logarithm is taken in closed form. In the dtype of ``z`` (float32 on the robot's hot
+    path)."""
     z = np.asarray(z)
     x = np.abs(z) * z.dtype.type(1 / math.sqrt(2.0))
     t = 1 / (1 + z.dtype.type(0.5) * x)
-    poly = (-1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (
-        -0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (
-            -0.82215223 + t * 0.17087277)))))))))
-    log_erfc = np.log(t) - x * x + poly.astype(z.dtype)  # log erfc(|z| / sqrt 2)
+    log_erfc = np.log(t) - x * x + erfc_series(t)  # log erfc(|z| / sqrt 2)
     lower = z.dtype.type(math.log(0.5)) + log_erfc  # z < 0: Phi = erfc / 2
     upper = np.log1p(-0.5 * np.exp(log_erfc)).astype(z.dtype)  # z >= 0: Phi = 1 - erfc / 2
     return np.where(z < 0, lower, upper)

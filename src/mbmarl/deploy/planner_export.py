@@ -28,10 +28,11 @@ STATE = ("each agent's own observation (position in the box's frame, reading in 
 def planner_constants(env, section) -> tuple[dict, dict]:
     """``(constants, settings)`` of the infotaxis ``section`` configures in ``env``."""
     from mbmarl.algos.infotaxis import InfotaxisConfig, build_model
+    from mbmarl.algos.infotaxis_config import BEFORE_DETECTION
 
     cfg = section or InfotaxisConfig()
     m = build_model(env, cfg)
-    if m.cast != "infotaxis":
+    if m.cast != BEFORE_DETECTION[0]:  # planning from the first step, the default
         raise MbmarlError(f"infotaxis: before_detection = {m.cast} has no robot runtime yet "
                           "(export the default, before_detection = infotaxis)")
     p = m.env_params
@@ -83,12 +84,6 @@ def export_planner_bundle(algorithm: str, env, spec, section, out, comm_loss: fl
             **more,
         }
         return seal(tmp, meta)
-
-
-def export_infotaxis_bundle(env, spec, section, out, comm_loss: float, source: dict,
-                            overwrite: bool = False) -> dict:
-    return export_planner_bundle(INFOTAXIS, env, spec, section, out, comm_loss, source,
-                                 overwrite)
 
 
 def export_run_planner(run, out, algorithm: str, overwrite: bool = False) -> dict:

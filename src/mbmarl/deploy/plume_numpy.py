@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from mbmarl.deploy.belief_runtime import log_ndtr
+from mbmarl.deploy.belief_runtime import erfc_series, log_ndtr
 
 F32 = np.float32
 NONE_YET = F32(1e30)  # as plume_marginal's
@@ -20,21 +20,13 @@ EDGE_RANGE = (-8.0, 1.0)  # as plume_marginal's
 _SQRT_HALF = F32(1 / math.sqrt(2.0))
 
 
-_ERFC = (0.17087277, -0.82215223, 1.48851587, -1.13520398, 0.27886807, -0.18628806,
-         0.09678418, 0.37409196, 1.00002368, -1.26551223)  # highest power first
-
-
 def _erfc_abs(a):
-    """``erfc(a)`` for ``a >= 0`` (Numerical Recipes' fit, as ``log_ndtr``'s), by Horner's
-    rule in place (the belief's arrays are large: each temporary costs a pass)."""
+    """``erfc(a)`` for ``a >= 0`` (the fit of ``belief_runtime.erfc_series``), in place."""
     a = np.asarray(a, F32)
     t = F32(0.5) * a
     t += 1
     np.reciprocal(t, out=t)
-    poly = np.full_like(t, _ERFC[0])
-    for c in _ERFC[1:]:
-        poly *= t
-        poly += F32(c)
+    poly = erfc_series(t)
     poly -= a * a
     np.exp(poly, out=poly)
     poly *= t

@@ -31,7 +31,7 @@ from mbmarl.deploy.bundle_files import (
     read_weights_checked,
     shown,
 )
-from mbmarl.support.names import ACTORS, BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
+from mbmarl.support.names import ACTORS, BCQ, BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
@@ -167,7 +167,7 @@ class PolicyBundle:
             from mbmarl.deploy.actor_runtime import ActorAgent, agent_params
 
             out = self.meta["actor_out"]
-            params = self.actor if out == "bcq" else agent_params(self.actor, int(index))
+            params = self.actor if out == BCQ else agent_params(self.actor, int(index))
             return ActorAgent(params, out, index, self.num_agents, self.obs_dim,
                               self.meta.get("tau", 0.0))
         where = f"{self.root / 'weights.npz'}: policy"
@@ -195,7 +195,7 @@ class PolicyBundle:
                               f"{', '.join(ALGORITHMS + PLANNERS + ACTORS)}, got "
                               f"{shown(meta.get('algorithm'))}")
         if meta["algorithm"] in PLANNERS + ACTORS:
-            return cls._load_planner(root, meta_path, meta, verify)
+            return cls._load_without_model(root, meta_path, meta, verify)
         if meta.get("model") != MODEL or MODEL not in files:
             raise BundleError(f"{meta_path}: model must be {MODEL}, a file of the bundle")
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
@@ -227,7 +227,7 @@ class PolicyBundle:
         return cls(root, meta, tree["policy"], belief)
 
     @classmethod
-    def _load_planner(cls, root, meta_path, meta, verify) -> PolicyBundle:
+    def _load_without_model(cls, root, meta_path, meta, verify) -> PolicyBundle:
         _whole(meta_path, meta, "num_agents", 1, MAX_AGENTS)
         d = _whole(meta_path, meta, "obs_dim", 4, 1 << 16)  # a position and a reading
         a = _whole(meta_path, meta, "num_actions", 1, 1 << 16)

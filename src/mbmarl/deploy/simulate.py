@@ -245,6 +245,7 @@ class Team:
       what its compiled controller draws, as infotaxis's tie-breaks)."""
 
     link = "pick"
+    searching = None  # [M, n] set by fly_team before each decision: the agents not yet done
 
     def prepare(self, keys, horizon: int) -> None:
         pass
