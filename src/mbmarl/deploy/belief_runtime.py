@@ -29,38 +29,10 @@ import numpy as np
 
 from mbmarl.deploy.bundle_files import BundleError
 from mbmarl.deploy.memory_runtime import MemoryAgent, check_state
+from mbmarl.deploy.plume_numpy import PLUME_LIKELIHOOD, log_likelihood
+from mbmarl.deploy.plume_numpy import log_ndtr as log_ndtr  # its home before the planner
 
 READING_FLOOR = 1e-5  # as the compiled encoder's
-_LOG_2PI = 0.5 * math.log(2 * math.pi)
-
-
-_ERFC = (0.17087277, -0.82215223, 1.48851587, -1.13520398, 0.27886807, -0.18628806,
-         0.09678418, 0.37409196, 1.00002368, -1.26551223)  # highest power first
-
-
-def erfc_series(t):
-    """Numerical Recipes' Chebyshev fit of erfc: ``erfc(x) = t exp(-x^2 + series(t))`` with
-    ``t = 1 / (1 + x / 2)``, ``x >= 0`` (fractional error below 1.2e-7 everywhere); by Horner's
-    rule in place, in the dtype of ``t`` (the belief's arrays are large: each temporary costs a
-    pass)."""
-    poly = np.full_like(t, _ERFC[0])
-    for c in _ERFC[1:]:
-        poly *= t
-        poly += t.dtype.type(c)
-    return poly
-
-
-def log_ndtr(z):
-    """``log Phi(z)``, finite far into the lower tail: erfc by :func:`erfc_series`, whose
-    logarithm is taken in closed form. In the dtype of ``z`` (float32 on the robot's hot
-    path)."""
-    z = np.asarray(z)
-    x = np.abs(z) * z.dtype.type(1 / math.sqrt(2.0))
-    t = 1 / (1 + z.dtype.type(0.5) * x)
-    log_erfc = np.log(t) - x * x + erfc_series(t)  # log erfc(|z| / sqrt 2)
-    lower = z.dtype.type(math.log(0.5)) + log_erfc  # z < 0: Phi = erfc / 2
-    upper = np.log1p(-0.5 * np.exp(log_erfc)).astype(z.dtype)  # z >= 0: Phi = 1 - erfc / 2
-    return np.where(z < 0, lower, upper)
 
 
 class BeliefEncoder:
@@ -70,16 +42,9 @@ class BeliefEncoder:
     def __init__(self, consts: dict):
         c = {k: np.asarray(v) for k, v in consts.items()}
         f32 = np.float32
-        self.cells = c["cells"].astype(f32)
+        self.plume = {k: c[k].astype(f32) for k in PLUME_LIKELIHOOD}  # the reading's model
+        self.cells = self.plume["cells"]
         self.k, self.n_cells = c["log_q"].shape[0], self.cells.shape[1]
-        self.wind = c["wind"].astype(f32)
-        self.decay, self.log_q = c["decay"].astype(f32)[:, None], c["log_q"].astype(f32)[:, None]
-        self.log_tau = c["log_tau"].astype(f32)[:, None]
-        self.r_min, self.sigma = f32(c["r_min"]), f32(c["sigma"])
-        self.log_r_min = np.log(self.r_min)
-        eps = float(c["outlier"])
-        self.mix = (f32(math.log1p(-eps)), f32(math.log(eps) + float(c["log_bg_pos"])),
-                    f32(math.log(eps) + math.log(0.5))) if eps > 0 else None
         self.step, self.view = float(c["step"]), float(c["view_spacing"])
         self.detect2, self.height = float(c["detect2"]), float(c["height"])
         self.lattice = [int(v) for v in c["lattice"]]
@@ -98,21 +63,7 @@ class BeliefEncoder:
 
     def log_likelihood(self, x, y):
         """``[K, C]`` as :func:`mbmarl.algos.plume_belief.log_likelihood`."""
-        d = np.asarray(x, np.float32)[:, None] - self.cells  # [3, C]
-        r = np.maximum(np.sqrt((d * d).sum(0)), self.r_min)
-        mu = -self.decay * (r - self.wind @ d) + (self.log_r_min - np.log(r)) + self.log_q
-        mu = np.maximum(mu, np.float32(-80.0))
-        if y > 0:
-            ly = np.float32(math.log(max(float(y), 1e-30)))
-            zz = (ly - mu) / self.sigma
-            model = np.where(ly >= self.log_tau,
-                             np.float32(-0.5) * zz * zz - np.log(self.sigma) - np.float32(_LOG_2PI),
-                             np.float32(-np.inf))
-        else:
-            model = log_ndtr((self.log_tau - mu) / self.sigma)
-        if self.mix is not None:
-            model = np.logaddexp(self.mix[0] + model, self.mix[1] if y > 0 else self.mix[2])
-        return np.maximum(model, np.float32(-1e30))
+        return log_likelihood(self.plume, x, float(y))
 
     def update(self, records, own):
         """Fuse ``records`` ([(sender, state)], in sender order, own included) that bring a new

@@ -12,16 +12,46 @@ import math
 
 import numpy as np
 
-from mbmarl.deploy.belief_runtime import erfc_series, log_ndtr
-
 F32 = np.float32
 NONE_YET = F32(1e30)  # as plume_marginal's
 EDGE_RANGE = (-8.0, 1.0)  # as plume_marginal's
 _SQRT_HALF = F32(1 / math.sqrt(2.0))
+# the constants a reading's likelihood reads (plume_belief.Plume's fields but the bins' edges)
+PLUME_LIKELIHOOD = ("cells", "r_min", "wind", "decay", "log_q", "log_tau", "sigma", "outlier",
+                    "log_bg_pos")
+
+
+_ERFC = (0.17087277, -0.82215223, 1.48851587, -1.13520398, 0.27886807, -0.18628806,
+         0.09678418, 0.37409196, 1.00002368, -1.26551223)  # highest power first
+
+
+def erfc_series(t):
+    """Numerical Recipes' Chebyshev fit of erfc: ``erfc(x) = t exp(-x^2 + series(t))`` with
+    ``t = 1 / (1 + x / 2)``, ``x >= 0`` (fractional error below 1.2e-7 everywhere); by Horner's
+    rule in place, in the dtype of ``t`` (the belief's arrays are large: each temporary costs a
+    pass)."""
+    poly = np.full_like(t, _ERFC[0])
+    for c in _ERFC[1:]:
+        poly *= t
+        poly += t.dtype.type(c)
+    return poly
+
+
+def log_ndtr(z):
+    """``log Phi(z)``, finite far into the lower tail: erfc by :func:`erfc_series`, whose
+    logarithm is taken in closed form. In the dtype of ``z`` (float32 on the robot's hot
+    path)."""
+    z = np.asarray(z)
+    x = np.abs(z) * z.dtype.type(1 / math.sqrt(2.0))
+    t = 1 / (1 + z.dtype.type(0.5) * x)
+    log_erfc = np.log(t) - x * x + erfc_series(t)  # log erfc(|z| / sqrt 2)
+    lower = z.dtype.type(math.log(0.5)) + log_erfc  # z < 0: Phi = erfc / 2
+    upper = np.log1p(-0.5 * np.exp(log_erfc)).astype(z.dtype)  # z >= 0: Phi = 1 - erfc / 2
+    return np.where(z < 0, lower, upper)
 
 
 def _erfc_abs(a):
-    """``erfc(a)`` for ``a >= 0`` (the fit of ``belief_runtime.erfc_series``), in place."""
+    """``erfc(a)`` for ``a >= 0`` (the fit of :func:`erfc_series`), in place."""
     a = np.asarray(a, F32)
     t = F32(0.5) * a
     t += 1
