@@ -522,7 +522,7 @@ def test_export_names_why_an_algorithm_has_no_bundle(run_folder, tmp_path, capsy
     refused(["export", "onnx", str(root), "--algorithm", RANDOM_SWITCH, "--out", out],
             tmp_path, capsys, "random-switch cannot be exported: an ablation of MBMARL")
     refused(["export", "onnx", str(root), "--algorithm", MAAC, "--out", out], tmp_path,
-            capsys, "did not train 'maac'", "exportable: mbmarl, bcq")
+            capsys, f"did not train '{MAAC}'", f"exportable: {MBMARL}, {BCQ}")
     two = {"switch_interval": INTERVAL, "behaviors": [BEHAVIOR_SET, RANDOM]}
     picked = _retrained(run_folder, tmp_path / "p", selector=two)
     refused(["export", "onnx", str(picked), "--out", out], tmp_path, capsys,
