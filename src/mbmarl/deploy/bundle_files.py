@@ -69,6 +69,14 @@ MAX_AGENTS = 4096  # far above any team; bounds the per-agent work a bundle.json
 _HEX = frozenset("0123456789abcdef")
 
 
+def whole_numbers(v: np.ndarray, lo: int, hi: int, what: str) -> np.ndarray:
+    """``v`` as int64 when every entry is a whole number in ``[lo, hi]`` (a bundle stores its
+    indices and sizes as floats); a :class:`BundleError` naming ``what`` otherwise."""
+    if (v != np.round(v)).any() or (v < lo).any() or (v > hi).any():
+        raise BundleError(f"{what} must hold whole numbers in [{lo}, {hi}]")
+    return v.astype(np.int64)
+
+
 def shown(name) -> str:
     """A name from bundle.json as an error shows it: quoted, escaped, at most 80 characters."""
     text = repr(name)

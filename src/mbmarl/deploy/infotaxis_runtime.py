@@ -29,7 +29,7 @@ import numpy as np
 
 from mbmarl.deploy import plume_numpy as pn
 from mbmarl.deploy.belief_runtime import message
-from mbmarl.deploy.bundle_files import BundleError
+from mbmarl.deploy.bundle_files import BundleError, whole_numbers
 from mbmarl.deploy.memory_runtime import check_state
 
 F32 = np.float32
@@ -50,12 +50,6 @@ def _need(consts, name, shape, where):
         got = "missing" if v is None else f"shape {getattr(v, 'shape', None)}"
         raise BundleError(f"{where}: infotaxis/{name} must be an array{want}, got {got}")
     return v
-
-
-def _whole(v, lo, hi, name, where):
-    if (v != np.round(v)).any() or (v < lo).any() or (v > hi).any():
-        raise BundleError(f"{where}: infotaxis/{name} must hold whole numbers in [{lo}, {hi}]")
-    return v.astype(np.int64)
 
 
 def check_constants(consts, settings, where: str) -> tuple[dict, dict]:
@@ -97,13 +91,14 @@ def check_constants(consts, settings, where: str) -> tuple[dict, dict]:
             or (out["upper"] < 0).any():
         raise BundleError(f"{where}: infotaxis/outlier must lie in [0, 1), detect2 and upper "
                           "not be negative, cell be positive")
-    out["lut_shape"] = _whole(out["lut_shape"], 1, MAX_POINTS, "lut_shape", where)
+    out["lut_shape"] = whole_numbers(out["lut_shape"], 1, MAX_POINTS,
+                                     f"{where}: infotaxis/lut_shape")
     if out["table"].shape != (int(np.prod(out["lut_shape"])),):
         raise BundleError(f"{where}: infotaxis/table must hold one point per lookup cell")
-    out["table"] = _whole(out["table"], 0, n - 1, "table", where)
+    out["table"] = whole_numbers(out["table"], 0, n - 1, f"{where}: infotaxis/table")
     if "reach" in consts:
-        out["reach"] = _whole(_need(consts, "reach", (n, c), where), 0, 255, "reach",
-                              where).astype(np.uint8)
+        out["reach"] = whole_numbers(_need(consts, "reach", (n, c), where), 0, 255,
+                                     f"{where}: infotaxis/reach").astype(np.uint8)
     return out, s
 
 

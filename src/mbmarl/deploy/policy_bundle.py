@@ -30,6 +30,7 @@ from mbmarl.deploy.bundle_files import (
     read_meta_checked,
     read_weights_checked,
     shown,
+    whole_numbers,
 )
 from mbmarl.support.names import ACTORS, BCQ, BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
 
@@ -101,10 +102,7 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
         raise BundleError(f"{where}: belief/detect2 must not be negative, got "
                           f"{float(out['detect2']):g}")
     for name, lo, hi in (("lattice", 1, MAX_LATTICE), ("half", 0, 1 << 10)):
-        v = out[name]
-        if (v != np.round(v)).any() or (v < lo).any() or (v > hi).any():
-            raise BundleError(f"{where}: belief/{name} must hold whole numbers in [{lo}, {hi}]")
-        out[name] = v.astype(np.int64)
+        out[name] = whole_numbers(out[name], lo, hi, f"{where}: belief/{name}")
     if math.prod(int(v) for v in out["lattice"]) > MAX_LATTICE:
         raise BundleError(f"{where}: belief/lattice marks more than {MAX_LATTICE:,} places")
     if math.prod(2 * int(v) + 1 for v in out["half"]) + BELIEF_EXTRA != feature_dim:
