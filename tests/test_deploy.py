@@ -491,7 +491,8 @@ def test_every_algorithm_says_which_bundle_it_exports_to_or_why_it_cannot():
     assert ready == {registry.MBMARL: "mbmarl", registry.RECURRENT: "policy",
                      registry.BELIEF_INPUT: "policy", registry.INFOTAXIS: "planner",
                      registry.GRADIENT: "planner", registry.MAAC: "actor",
-                     registry.REINFORCE: "actor", registry.BCQ: "actor"}
+                     registry.REINFORCE: "actor", registry.BCQ: "actor",
+                     registry.TRACKING_INFOTAXIS: "planner", registry.BELIEF_VALUE: "planner"}
     assert {n for n, b in ready.items() if b == "policy"} == set(policy_bundle.ALGORITHMS)
     assert {n for n, b in ready.items() if b == "planner"} == set(policy_bundle.PLANNERS)
     assert {n for n, b in ready.items() if b == "actor"} == set(policy_bundle.ACTORS)

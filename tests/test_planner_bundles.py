@@ -159,7 +159,8 @@ def test_a_tampered_planner_bundle_is_one_line(env, tmp_path, capsys, edit, need
 
 def test_the_planner_runtime_imports_numpy_alone():
     code = ("import sys, mbmarl.deploy.infotaxis_runtime, mbmarl.deploy.gradient_runtime, "
-            "mbmarl.deploy.actor_runtime, mbmarl.deploy.policy_bundle; "
+            "mbmarl.deploy.actor_runtime, mbmarl.deploy.tracking_runtime, "
+            "mbmarl.deploy.policy_bundle; "
             "bad = [m for m in ('jax', 'scipy', 'onnxruntime') if m in sys.modules]; "
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

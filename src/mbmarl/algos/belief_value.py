@@ -297,7 +297,6 @@ ALGORITHMS = [
         sequential=True,
         controller=lambda params, inputs, cfg, env: value_controller(
             load_model((cfg or BeliefValueConfig()).model, env), env),
-        no_bundle="the numpy runtime of the belief-value searcher (its belief update and "
-                  "lookahead) is not written yet (issue 36)",
+        bundle="planner",  # mbmarl.deploy.tracking_runtime flies its lookahead in numpy
     ),
 ]

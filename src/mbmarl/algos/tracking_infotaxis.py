@@ -290,6 +290,7 @@ ALGORITHMS = [
         default=False,
         memory=memory_bytes,
         sequential=True,  # measured: 640 trials one after another 4x faster than vmapped
+        bundle="planner",  # mbmarl.deploy.tracking_runtime flies it in numpy
         label=_label,
         controller=lambda params, inputs, cfg, env: tracking_controller(build_model(env, cfg)),
     ),

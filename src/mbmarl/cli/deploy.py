@@ -105,8 +105,10 @@ def cmd_export_searcher(args) -> int:
     env = env_from_args(args)
     missing = algo.missing(env.spec.capabilities)
     if missing:
+        where = ("source-tracking, -1d or -3d" if "hits" in missing
+                 else "plume or two-region-*")
         raise MbmarlError(f"{algo.name} needs {', '.join(missing)}, which --env {env.name} "
-                          "lacks (use --env plume or two-region-*)")
+                          f"lacks (use --env {where})")
     meta = export_planner_bundle(args.searcher, env, env.spec, section, args.out,
                                  args.comm_loss, {"source": "mbmarl export searcher"},
                                  args.overwrite)

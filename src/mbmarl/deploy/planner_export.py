@@ -19,7 +19,7 @@ from dataclasses import asdict
 import numpy as np
 
 from mbmarl.support.errors import MbmarlError
-from mbmarl.support.names import GRADIENT, INFOTAXIS
+from mbmarl.support.names import BELIEF_VALUE, GRADIENT, INFOTAXIS, TRACKING_INFOTAXIS
 
 STATE = ("each agent's own observation (position in the box's frame, reading in the sensor's "
          "units); infotaxis also fuses the states the others send")
@@ -49,10 +49,43 @@ def planner_constants(env, section) -> tuple[dict, dict]:
     return consts, settings
 
 
+def tracking_constants(algorithm: str, env, section) -> tuple[dict, dict]:
+    """``(constants, settings)`` of a searcher of OTTO's source-tracking world: the world's hit
+    table and moves, and the belief-value searcher's trained network (``section.model``)."""
+    from mbmarl.algos import tracking_infotaxis as T
+
+    if not hasattr(env, "Ngrid"):
+        raise MbmarlError(f"{algorithm} searches OTTO's source-tracking worlds only (--env "
+                          "source-tracking, -1d, -3d)")
+    moves = np.zeros((env.num_actions, 3), np.float32)
+    moves[np.arange(env.num_actions), np.arange(env.num_actions) // 2] = \
+        2 * (np.arange(env.num_actions) % 2) - 1
+    consts = {"table": np.asarray(env.default_params().hit_table, np.float32), "moves": moves}
+    if algorithm == BELIEF_VALUE:
+        from mbmarl.algos.belief_value import load_model
+        from mbmarl.algos.belief_value_config import BeliefValueConfig
+
+        params = load_model((section or BeliefValueConfig()).model, env)
+        consts["value"] = {"scale": np.asarray(params["scale"], np.float32),
+                           "layers": [{k: np.asarray(v, np.float32) for k, v in ly.items()}
+                                      for ly in params["layers"]]}
+        cfg = T.TrackingInfotaxisConfig()
+    else:
+        cfg = section or T.TrackingInfotaxisConfig()
+        cfg.validate()
+    settings = {"ndim": int(env.ndim), "Ngrid": int(env.Ngrid),
+                "space_aware": bool(cfg.space_aware), "tie_tolerance": float(cfg.tie_tolerance),
+                "value": algorithm == BELIEF_VALUE}
+    return consts, settings
+
+
 def _planner(algorithm: str, env, section) -> tuple[dict, dict, dict]:
     """``(constants, settings, more of bundle.json)``."""
     if algorithm == GRADIENT:
         return {"moves": np.asarray(env.default_params().moves, np.float32)}, {}, {}
+    if algorithm in (TRACKING_INFOTAXIS, BELIEF_VALUE):
+        consts, settings = tracking_constants(algorithm, env, section)
+        return consts, settings, {}
     from mbmarl.algos.infotaxis import InfotaxisConfig
 
     consts, settings = planner_constants(env, section)

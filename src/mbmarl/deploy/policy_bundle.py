@@ -32,7 +32,17 @@ from mbmarl.deploy.bundle_files import (
     shown,
     whole_numbers,
 )
-from mbmarl.support.names import ACTORS, BCQ, BELIEF_INPUT, GRADIENT, PLANNERS, RECURRENT
+from mbmarl.support.names import (
+    ACTORS,
+    BCQ,
+    BELIEF_INPUT,
+    BELIEF_VALUE,
+    GRADIENT,
+    INFOTAXIS,
+    PLANNERS,
+    RECURRENT,
+    TRACKING_INFOTAXIS,
+)
 
 FORMAT = "mbmarl.policy_bundle"
 VERSION = 1
@@ -110,24 +120,27 @@ def check_belief(consts: dict, feature_dim: int, where: str) -> dict:
     return out
 
 
+def _runtime(algorithm: str):
+    """The numpy runtime module of a planner bundle's ``algorithm``."""
+    if algorithm == GRADIENT:
+        from mbmarl.deploy import gradient_runtime as rt
+    elif algorithm in (TRACKING_INFOTAXIS, BELIEF_VALUE):
+        from mbmarl.deploy import tracking_runtime as rt
+    else:
+        from mbmarl.deploy import infotaxis_runtime as rt
+    return rt
+
+
 def planner_agent(algorithm: str):
     """The numpy agent class of a planner bundle's ``algorithm``."""
-    if algorithm == GRADIENT:
-        from mbmarl.deploy.gradient_runtime import GradientAgent
-
-        return GradientAgent
-    from mbmarl.deploy.infotaxis_runtime import InfotaxisAgent
-
-    return InfotaxisAgent
+    rt = _runtime(algorithm)
+    return getattr(rt, {GRADIENT: "GradientAgent", INFOTAXIS: "InfotaxisAgent"}.get(
+        algorithm, "TrackingAgent"))
 
 
 def check_planner(algorithm: str, consts, settings, where: str) -> tuple[dict, dict]:
     """A planner bundle's constants and settings, checked by its runtime's rules."""
-    if algorithm == GRADIENT:
-        from mbmarl.deploy.gradient_runtime import check_constants
-    else:
-        from mbmarl.deploy.infotaxis_runtime import check_constants
-    return check_constants(consts, settings, where)
+    return _runtime(algorithm).check_constants(consts, settings, where)
 
 
 def _check_loss(meta_path, meta) -> None:

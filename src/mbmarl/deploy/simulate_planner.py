@@ -13,7 +13,7 @@ import numpy as np
 
 from mbmarl.deploy.simulate import Missions, Team, check_flight, fly_team
 from mbmarl.support.errors import MbmarlError
-from mbmarl.support.names import BCQ, GRADIENT, MAAC, REINFORCE
+from mbmarl.support.names import BCQ, BELIEF_VALUE, GRADIENT, MAAC, REINFORCE, TRACKING_INFOTAXIS
 
 
 def _infotaxis_draws(k, n: int, actions: int):
@@ -30,7 +30,9 @@ def _gradient_draws(k, n: int, actions: int):
 
 
 DRAWS = {GRADIENT: _gradient_draws}  # else infotaxis's
-LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act", BCQ: "act"}  # they hear nothing
+LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act", BCQ: "act", TRACKING_INFOTAXIS: "act",
+         BELIEF_VALUE: "act"}  # they hear nothing
+TRACKING = (TRACKING_INFOTAXIS, BELIEF_VALUE)  # OTTO's world: no draws, each belief its own
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3, 4))
@@ -51,17 +53,18 @@ class PlannerTeam(Team):
         from mbmarl.deploy.policy_bundle import planner_agent
 
         self.link = LINKS.get(pb.algorithm, "split")
-        self.draws_nothing = pb.actor is not None  # a greedy network draws nothing
+        # a greedy network draws nothing, nor do OTTO's world's searchers (first of ties)
+        self.draws_nothing = pb.actor is not None or pb.algorithm in TRACKING
 
         def team():
-            if pb.actor is not None or pb.algorithm == GRADIENT:
+            if pb.actor is not None or pb.algorithm in (GRADIENT, *TRACKING):
                 return [pb.agent(i) for i in range(n)]
             shared = {}  # a mission's infotaxis agents share what each place's readings give
             cls = planner_agent(pb.algorithm)
             return [cls(*pb.planner, i, n, pb.obs_dim, cache=shared) for i in range(n)]
         self.agents = [team() for _ in range(missions)]
         self.algorithm, self.num_actions = pb.algorithm, pb.num_actions
-        self.belief = pb.planner is not None and pb.algorithm != GRADIENT
+        self.belief = pb.planner is not None and pb.algorithm not in (GRADIENT, *TRACKING)
         self.draws, self.t = None, 0
 
     def prepare(self, keys, horizon: int) -> None:
@@ -106,6 +109,9 @@ def planner_bytes(pb, missions: int, n: int, horizon: int) -> float:
     if pb.actor is not None:  # a layer's activations at a time
         nets = [pb.actor] if "layers" in pb.actor else list(pb.actor.values())
         per_agent = 8.0 * max(ly["w"].shape[-1] for net in nets for ly in net["layers"])
+    elif pb.algorithm in TRACKING:  # the belief, one move's posteriors, the network's layer
+        consts, _ = pb.planner
+        per_agent = 4.0 * (3 * consts["table"][0].size + 2 * consts["table"].size)
     elif pb.algorithm != GRADIENT:
         consts, _ = pb.planner
         k, c = consts["log_q"].shape[0], consts["cells"].shape[1]

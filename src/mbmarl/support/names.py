@@ -19,7 +19,7 @@ SEARCHERS = (GRADIENT, RANDOM, INFOTAXIS, TRACKING_INFOTAXIS, BELIEF_VALUE)
 # the searchers ``mbmarl export searcher`` writes as planner bundles (a rule and its constants,
 # no model: mbmarl.deploy.policy_bundle); tests/test_deploy.py pins them to the registry's
 # ``bundle = "planner"``
-PLANNERS = (INFOTAXIS, GRADIENT)
+PLANNERS = (INFOTAXIS, GRADIENT, TRACKING_INFOTAXIS, BELIEF_VALUE)
 # the learned baselines exported as per-agent networks on the agent's own state (policy bundles
 # with no model: mbmarl.deploy.actor_runtime); pinned to the registry's ``bundle = "actor"``
 ACTORS = (MAAC, REINFORCE, BCQ)
