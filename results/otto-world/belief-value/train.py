@@ -5,9 +5,10 @@ infotaxis and space-aware infotaxis under OTTO's evaluation protocol, on the sam
 Writes into --out (made if missing): ``run.json`` (the command, config, world, machine load and
 times), ``curves.json`` (the value loss per iteration and the mean arrival time on the fixed
 tuning worlds every --eval-every iterations; rewritten after every evaluation),
-``model.npz`` (the network best on the tuning worlds), ``model_final.npz`` (the last) and
+``model.npz`` (the network best on the tuning worlds), ``model_final.npz`` (the last),
 ``results.json`` (the final evaluation: --final-episodes episodes of OTTO's protocol from the
-evaluation stream of --seed, the same keys for every searcher).
+evaluation stream of --seed, the same keys for every searcher) and ``episodes.npz`` (each
+searcher's per-episode arrival, P(not found) at the end, failure and steps, for paired tests).
 
     nice -n 5 .venv/bin/python results/otto-world/belief-value/train.py \\
         --out results/otto-world/belief-value --budget-min 100
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from mbmarl.algos import belief_value as BV
 from mbmarl.algos import belief_value_train as BVT
@@ -93,16 +95,26 @@ def main() -> None:
     key, n = phase_key(args.seed, "evaluate"), args.final_episodes
     results = {"protocol": "OTTO's evaluate.py (hits from the belief; expected arrival time)",
                "episodes": n, "seed": args.seed, "key": "phase_key(seed, 'evaluate')"}
+    per_episode = {}
+
+    def keep(name, r):
+        r = jax.device_get(r)
+        for f in ("arrival", "p_not_found", "failed", "steps"):
+            per_episode[f"{name}/{f}"] = np.asarray(getattr(r, f))
+        np.savez(out / "episodes.npz", **per_episode)
+
     for name, params in ((f"{BELIEF_VALUE} (best on tuning worlds)", best),
                          (f"{BELIEF_VALUE} (final)", final)):
         te = time.time()
         r = BV.value_episodes(env, params, key, n, batch=args.final_batch)
+        keep(name, r)
         results[name] = {**BV.protocol_summary(r, env.max_steps),
                          "seconds": round(time.time() - te, 1)}
         print(name, json.dumps(results[name]), flush=True)
     for name, sa in ((INFOTAXIS, False), (f"space-aware {INFOTAXIS}", True)):
         te = time.time()
         r = bayes_episodes(env, TrackingInfotaxisConfig(space_aware=sa), key, n)
+        keep(name, r)
         results[name] = {**BV.protocol_summary(r, env.max_steps),
                          "seconds": round(time.time() - te, 1)}
         print(name, json.dumps(results[name]), flush=True)

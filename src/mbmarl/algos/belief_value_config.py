@@ -18,6 +18,11 @@ class BeliefValueConfig:
     batch_size: int = 64  # beliefs per gradient step (OTTO's BATCH_SIZE)
     gd_steps: int = 4  # gradient steps per iteration (OTTO: 12)
     lanes: int = 64  # searches run side by side, one step each per iteration
+    # of them, those that run OTTO's evaluation protocol, as OTTO's learn.py trains: no source
+    # drawn, hits from the belief's prediction, a miss goes on until P(not found) < 1e-6 (the
+    # others, at least one, draw a source and end on it); 0 in the first training run
+    protocol_lanes: int = 0
+    init_model: str = ""  # start from this trained network (.npz) instead of a random one
     buffer_size: int = 50_000  # beliefs kept (each with its agent's cell)
     learning_starts: int = 2_000  # beliefs collected before the first gradient step
     target_every: int = 1  # iterations between loads of the target network (OTTO: 1)
@@ -39,6 +44,9 @@ class BeliefValueConfig:
             "batch_size": 1 <= self.batch_size <= 65_536,
             "gd_steps": 0 <= self.gd_steps <= 1_000,
             "lanes": 1 <= self.lanes <= 65_536,
+            "protocol_lanes": isinstance(self.protocol_lanes, int)
+            and 0 <= self.protocol_lanes < self.lanes,
+            "init_model": isinstance(self.init_model, str),
             "buffer_size": self.buffer_size >= max(self.batch_size, self.lanes),
             "learning_starts": 0 <= self.learning_starts <= self.buffer_size,
             "target_every": self.target_every >= 1,

@@ -43,6 +43,20 @@ class Lanes(NamedTuple):
     belief: jax.Array  # [L, N, ..., N]
 
 
+PROTOCOL_STREAM = 0x6F74746F  # fold_in tag of the protocol lanes' keys (apart from the rest)
+
+
+class ProtocolLanes(NamedTuple):
+    """Searches under OTTO's evaluation protocol (no source: hits from the belief)."""
+
+    x: jax.Array  # [P, ndim] the agent's cell
+    prev: jax.Array  # [P, ndim] its cell one step before
+    repeats: jax.Array  # [P] steps in a row back where it was two steps before
+    t: jax.Array  # [P] steps taken
+    p_not_found: jax.Array  # [P]
+    belief: jax.Array  # [P, N, ..., N]
+
+
 class TrainState(NamedTuple):
     params: dict
     target: dict
@@ -51,6 +65,7 @@ class TrainState(NamedTuple):
     lanes: Lanes
     key: jax.Array
     it: jax.Array  # iterations done
+    protocol: ProtocolLanes | None = None  # cfg.protocol_lanes of them (None: none)
 
 
 def training_world(env, cfg: BeliefValueConfig):
@@ -96,22 +111,56 @@ def make_trainer(env, cfg: BeliefValueConfig):
         x, h = T._cells(obs, m)
         return st, obs, T.update(m, T.initial_belief(m), x[0], h[0])
 
-    def init(key):
+    drawn = cfg.lanes - cfg.protocol_lanes  # lanes whose source is drawn
+
+    def fresh_protocol(key):
+        start = jnp.full((nd,), n // 2, jnp.int32)
+        h0 = jax.random.categorical(key, jnp.log(wp.initial_hit)).astype(jnp.int32)
+        zero = jnp.zeros((), jnp.int32)
+        return ProtocolLanes(start, jnp.full((nd,), -1, jnp.int32), zero, zero,
+                             jnp.ones((), jnp.float32),
+                             T.update(m, T.initial_belief(m), start, h0))
+
+    def init(key, start=None):
         k_net, k_lanes, key = jax.random.split(key, 3)
-        params = init_value(k_net, world, cfg.hidden, cfg.input_gain)
-        st, obs, b = jax.vmap(fresh)(jax.random.split(k_lanes, cfg.lanes))
+        params = init_value(k_net, world, cfg.hidden, cfg.input_gain) if start is None \
+            else start
+        st, obs, b = jax.vmap(fresh)(jax.random.split(k_lanes, drawn))
+        protocol = None
+        if cfg.protocol_lanes:  # a stream of their own (the drawn lanes' as without them)
+            protocol = jax.vmap(fresh_protocol)(jax.random.split(
+                jax.random.fold_in(k_lanes, PROTOCOL_STREAM), cfg.protocol_lanes))
         item = {"belief": jnp.zeros((n,) * nd, jnp.float32), "pos": jnp.zeros(nd, jnp.int32)}
         return TrainState(params, params, opt.init(params), replay.init(item, cfg.buffer_size),
-                          Lanes(st, obs, b), key, jnp.zeros((), jnp.int32))
+                          Lanes(st, obs, b), key, jnp.zeros((), jnp.int32), protocol)
+
+    def explore(params, eps, b, x, k_coin, k_rand):
+        q = lookahead(m, params, b, x)
+        rand = jax.random.categorical(k_rand, jnp.where(jnp.isfinite(q), 0.0, -jnp.inf))
+        return jnp.where(jax.random.uniform(k_coin) < eps, rand, jnp.argmin(q)).astype(jnp.int32)
+
+    def protocol_step(params, eps, lane: ProtocolLanes, key):
+        """One step of OTTO's protocol: the hit drawn from the belief's prediction; a search
+        ends when P(not found) < 1e-6, the belief holds nothing but the landing cell, at
+        ``episode_limit`` or stuck, and restarts."""
+        k_coin, k_rand, k_hit, k_new = jax.random.split(key, 4)
+        a = explore(params, eps, lane.belief, lane.x, k_coin, k_rand)
+        ys, ok = T._landing(m, lane.x)
+        y = jnp.where(ok[a], ys[a], lane.x)
+        _, p_miss, p_hit, post = T.after_move(m, lane.belief, y)
+        h = jax.random.categorical(k_hit, jnp.log(jnp.maximum(p_hit, 0.0)))
+        rep = jnp.where(jnp.all(lane.prev == y), lane.repeats + 1, 0)
+        moved = ProtocolLanes(y, lane.x, rep, lane.t + 1, lane.p_not_found * p_miss, post[h])
+        done = ((moved.p_not_found < 1e-6) | (p_miss <= T.EPS) | (moved.t >= cfg.episode_limit)
+                | ((world.stuck_limit > 0) & (rep > world.stuck_limit)))
+        new = fresh_protocol(k_new)
+        return jax.tree_util.tree_map(lambda u, v: jnp.where(done, u, v), new, moved), lane.x
 
     def lane_step(params, eps, st, obs, b, key):
         k_coin, k_rand, k_env, k_new = jax.random.split(key, 4)
         x, _ = T._cells(obs, m)
         x = x[0]
-        q = lookahead(m, params, b, x)
-        greedy = jnp.argmin(q)
-        rand = jax.random.categorical(k_rand, jnp.where(jnp.isfinite(q), 0.0, -jnp.inf))
-        a = jnp.where(jax.random.uniform(k_coin) < eps, rand, greedy).astype(jnp.int32)
+        a = explore(params, eps, b, x, k_coin, k_rand)
         obs2, st2, _, _, info = world.step(k_env, st, a[None], wp)
         x2, h2 = T._cells(obs2, m)
         b2 = T.update(m, b, x2[0], h2[0])
@@ -150,7 +199,14 @@ def make_trainer(env, cfg: BeliefValueConfig):
         held = ln.belief
         (st, obs, b), seen, ended = jax.vmap(
             lambda s, o, bb, k: lane_step(ts.params, eps, s, o, bb, k))(
-            ln.state, ln.obs, ln.belief, jax.random.split(k_lanes, cfg.lanes))
+            ln.state, ln.obs, ln.belief, jax.random.split(k_lanes, drawn))
+        protocol = ts.protocol
+        if protocol is not None:  # their beliefs join the replay after the drawn lanes'
+            held = jnp.concatenate([held, protocol.belief])
+            k_protocol = jax.random.fold_in(ts.key, PROTOCOL_STREAM)
+            protocol, at = jax.vmap(lambda ln, k: protocol_step(ts.params, eps, ln, k))(
+                protocol, jax.random.split(k_protocol, cfg.protocol_lanes))
+            seen = jnp.concatenate([seen, at])
         buf = replay.add(ts.buffer, {"belief": held, "pos": seen})
         sync = ts.it % cfg.target_every == 0
         target = jax.tree_util.tree_map(lambda p, t: jnp.where(sync, p, t), ts.params, ts.target)
@@ -170,7 +226,8 @@ def make_trainer(env, cfg: BeliefValueConfig):
         metrics = {**out, "eps": eps, "episodes": ended["done"].sum(), "found": found,
                    "found_length": ended["length"].sum() / jnp.maximum(found, 1),
                    "buffer": buf.size}
-        ts = TrainState(params, target, opt_state, buf, Lanes(st, obs, b), key, ts.it + 1)
+        ts = TrainState(params, target, opt_state, buf, Lanes(st, obs, b), key, ts.it + 1,
+                        protocol)
         return ts, metrics
 
     init = jax.jit(init)  # one program (eagerly, the vmapped resets dispatch op by op)
@@ -202,7 +259,17 @@ def train(env, cfg: BeliefValueConfig, seed: int = 0, log=print, tune_key=None,
     init, run = make_trainer(env, cfg)
     key = phase_key(seed, "online", registry.BELIEF_VALUE)
     tune_key = jax.random.fold_in(key, 1) if tune_key is None else tune_key
-    ts = init(key)
+    if cfg.init_model:
+        from mbmarl.algos.belief_value import load_model
+
+        start = load_model(cfg.init_model, env)
+        sizes = [int(ly["w"].shape[1]) for ly in start["layers"][:-1]]
+        if tuple(sizes) != tuple(cfg.hidden):
+            raise MbmarlError(f"{cfg.init_model}: hidden layers {sizes}, the config says "
+                              f"{list(cfg.hidden)}")
+        ts = init(key, jax.tree_util.tree_map(jnp.asarray, start))
+    else:
+        ts = init(key)
     history = {"iterations": [], "loss": [], "value": [], "target": [], "eps": [],
                "found_per_iteration": [], "found_length": [], "eval": []}
     best, best_mean = ts.params, math.inf
