@@ -143,6 +143,28 @@ def test_a_briefly_trained_tiny_model_beats_a_random_walk(line, trained):
     assert mine < 0.6 * theirs, (mine, theirs)
 
 
+def test_protocol_lanes_learn_and_a_warm_start_begins_from_the_saved_network(line, tmp_path):
+    """Half the lanes under OTTO's protocol (no source drawn): the network still learns (no
+    failure left, the charged mean below the untrained one's); a run from that saved network
+    with no gradient step ends with exactly it."""
+    import dataclasses
+
+    cfg = dataclasses.replace(TINY, protocol_lanes=8)
+    final, _, history = BVT.train(line, cfg, seed=0, log=lambda s: None)
+    first, last = history["eval"][0], history["eval"][-1]
+    assert np.isfinite(history["loss"][-1]) and last["failed"] == 0 < first["failed"]
+    assert last["mean_failures_at_limit"] < first["mean_failures_at_limit"]
+    path = BV.save_model(tmp_path / "m.npz", final, line)
+    warm = dataclasses.replace(cfg, init_model=str(path), gd_steps=0, iterations=2,
+                               eval_every=2)
+    again, _, _ = BVT.train(line, warm, seed=5, log=lambda s: None)
+    for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(again),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(MbmarlError, match="hidden layers"):
+        BVT.train(line, dataclasses.replace(warm, hidden=(8,)), log=lambda s: None)
+
+
 def test_a_model_for_another_world_is_refused_in_one_line(line, tmp_path):
     params = BV.init_value(jax.random.PRNGKey(0), line, (4,))
     path = BV.save_model(tmp_path / "m.npz", params, line)
