@@ -95,7 +95,7 @@ import numpy as np
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # torch intra-op threads. 1, not the machine's 2 cores: on this shared 2-core machine, while
 # anything else runs, torch's OpenMP threads spin-wait on each other and 2 threads collapse
@@ -133,7 +133,7 @@ def collect_bench_dataset(env, transitions: int, seed: int = 0, progress=None):
         if len(ds) >= transitions:
             return ds, episodes
         episodes = math.ceil(episodes * max(1.2, 1.2 * transitions / max(len(ds), 1)))
-    raise MbmarlError(f"could not collect {transitions} transitions")
+    raise InputError(f"could not collect {transitions} transitions")
 
 
 def _d3rlpy_arrays(ds, obs_scale):
@@ -141,7 +141,7 @@ def _d3rlpy_arrays(ds, obs_scale):
     obs = ds["obs"] / obs_scale
     ends = ds["terminals"] | ds["truncations"]
     if not ends[-1]:
-        raise MbmarlError("the data set's last agent-episode has no end")
+        raise InputError("the data set's last agent-episode has no end")
     trunc = np.flatnonzero(ds["truncations"] & ~ds["terminals"])
     at = trunc + 1
     observations = np.insert(obs, at, ds["next_obs"][trunc] / obs_scale, axis=0)
@@ -163,7 +163,7 @@ def _linears(module, torch):
         and isinstance(module._fc, torch.nn.Linear)
     )
     if not ok:
-        raise MbmarlError(f"unexpected d3rlpy network {module}: not Linear -> ReLU -> Linear")
+        raise InputError(f"unexpected d3rlpy network {module}: not Linear -> ReLU -> Linear")
     return layers[0], module._fc
 
 
@@ -209,7 +209,7 @@ def _train_ours(cfg, params0, data, updates, key):
     n = int(data.action.shape[0])
     per_epoch = n // cfg.batch_size
     if per_epoch < 1:
-        raise MbmarlError(f"data set of {n} transitions is smaller than one batch")
+        raise InputError(f"data set of {n} transitions is smaller than one batch")
     full, rest = divmod(updates, per_epoch)
     k_sub, k_epochs = jax.random.split(key)
     keys = jax.random.split(k_epochs, full + 1)
@@ -230,7 +230,7 @@ def _train_ours(cfg, params0, data, updates, key):
     jax.block_until_ready(qs)
     seconds = time.perf_counter() - t0
     if int(qs.updates) != updates:
-        raise MbmarlError(f"ours ran {int(qs.updates)} updates, not {updates}")
+        raise InputError(f"ours ran {int(qs.updates)} updates, not {updates}")
     return qs, seconds
 
 
@@ -296,9 +296,9 @@ def _train_offline_timed(ds, env, ocfg, seed, params0, cold: bool):
         off.init_bcq = real_init
     epochs = ocfg.total_epochs
     if len(seen) != 1 or not _same_tree(seen[0], params0):
-        raise MbmarlError("train_offline did not start from the weights given to d3rlpy")
+        raise InputError("train_offline did not start from the weights given to d3rlpy")
     if sorted(marks) != list(range(1, epochs + 1)):
-        raise MbmarlError(f"train_offline reported epochs {sorted(marks)}, not 1..{epochs}")
+        raise InputError(f"train_offline reported epochs {sorted(marks)}, not 1..{epochs}")
     return bset, marks[epochs] - t0, marks[1] - t0
 
 
@@ -404,11 +404,11 @@ def bench_bcq(
     ``epochs``:
     end-to-end epochs (default: the whole number nearest to ``updates`` / updates per epoch)."""
     if min(updates, transitions, eval_episodes, torch_threads, max_steps) < 1:
-        raise MbmarlError(
+        raise InputError(
             "updates, transitions, eval_episodes, torch_threads and max_steps must be >= 1"
         )
     if epochs is not None and epochs < 1:
-        raise MbmarlError("epochs must be >= 1")
+        raise InputError("epochs must be >= 1")
     d3rlpy = torch = device = None
     if not ours_only:
         try:
@@ -416,7 +416,7 @@ def bench_bcq(
                 import d3rlpy
                 import torch
         except ImportError as e:
-            raise MbmarlError(
+            raise InputError(
                 "d3rlpy is not installed: run `make bench-bcq` (the 'bench' extra in "
                 ".venv-bench), or pass --ours-only"
             ) from e
@@ -449,7 +449,7 @@ def bench_bcq(
             )
             d3_dataset_s = time.perf_counter() - t0
         if dataset.transition_count != n:
-            raise MbmarlError(f"d3rlpy sees {dataset.transition_count} transitions, ours {n}")
+            raise InputError(f"d3rlpy sees {dataset.transition_count} transitions, ours {n}")
 
     key = jax.random.PRNGKey(seed)
     _, k_train, k_eval, k_states = jax.random.split(key, 4)
@@ -474,7 +474,7 @@ def bench_bcq(
         params0 = _offline_init(ds, cfg, seed)
         per_epoch = n // bs
         if per_epoch < 1:
-            raise MbmarlError(f"data set of {n} transitions is smaller than one batch of {bs}")
+            raise InputError(f"data set of {n} transitions is smaller than one batch of {bs}")
         e2e_epochs = epochs if epochs is not None else max(1, round(updates / per_epoch))
         e2e_updates = e2e_epochs * per_epoch
 
@@ -524,7 +524,7 @@ def bench_bcq(
                 d3_e2e_s, d3_e2e_updates = _fit_d3rlpy(d3rlpy, algo, dataset, e2e_epochs, per_epoch)
                 d3e_q, d3e_g = _d3rlpy_policy(algo, obs_scale, torch)
             if d3_e2e_updates != e2e_updates:
-                raise MbmarlError(f"d3rlpy's fit ran {d3_e2e_updates} updates, not {e2e_updates}")
+                raise InputError(f"d3rlpy's fit ran {d3_e2e_updates} updates, not {e2e_updates}")
             d3e_ret, d3e_succ = evaluate(d3e_q, d3e_g)
             d3.update(
                 d3rlpy_end_to_end_seconds=d3_e2e_s,

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.cli.common import ScriptParser, run_script, table
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 MAX_REPEATS = 100
 BYTES_PER_AGENT_STEP = 24  # the drawn actions and their generator's temporaries (measured peak)
@@ -34,12 +34,12 @@ def check_sizes(agents: int, steps: int, repeats: int) -> None:
     from mbmarl.settings import limits
 
     if agents < 1 or steps < 1 or not 1 <= repeats <= MAX_REPEATS:
-        raise MbmarlError(f"--agents and --steps must be >= 1 and --repeats in "
+        raise InputError(f"--agents and --steps must be >= 1 and --repeats in "
                           f"[1, {MAX_REPEATS}], got {agents}, {steps} and {repeats}")
     need = BYTES_PER_AGENT_STEP * agents * steps + limits.trials_bytes(1, 1, agents)
     limits.check_memory(need, f"--agents {agents} x --steps {steps}")
     if agents * steps >= limits.INT_LIMIT:
-        raise MbmarlError(f"--agents {agents} x --steps {steps} = {agents * steps} agent-steps, "
+        raise InputError(f"--agents {agents} x --steps {steps} = {agents * steps} agent-steps, "
                           f"more than the {limits.INT_LIMIT} allowed (the compiled code "
                           f"counts in int32)")
 
@@ -54,9 +54,9 @@ def bench_env(agents: int = 4096, steps: int = 1000, repeats: int = 3, field=Non
     fld = resolve_field(field)
     try:
         env = PlumeEnv(fld, agents, max_steps=10**9)
-    except MbmarlError as exc:  # the step and range were the field's own, not a user's
+    except InputError as exc:  # the step and range were the field's own, not a user's
         extent = [float(f"{x:.6g}") for x in fld.extent]
-        raise MbmarlError(f"field {fld.name!r} (spacing {fld.spacing:g}, extent {extent}) "
+        raise InputError(f"field {fld.name!r} (spacing {fld.spacing:g}, extent {extent}) "
                           f"cannot be searched with its default step and detection range "
                           f"(bench env takes neither option): {exc}") from None
     params = env.default_params()

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 
 from mbmarl.cli.common import ScriptParser, log, run_script, table
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def matmul_gflops(m: int, k: int, n: int, repeats: int = 20) -> float:
@@ -75,13 +75,13 @@ def _inputs(algo, env, behaviors: int, comm_loss: float):
 def learner_configs(algorithms, sets) -> dict:
     """``{name: config}`` with ``--set NAME.FIELD=VALUE`` overrides (YAML values) applied."""
     from mbmarl.algos import registry
-    from mbmarl.settings.config import build, merge, parse_override
+    from mbmarl.settings.config_files import build, merge, parse_override
 
     data = {name: {} for name in algorithms}
     for text in sets:
         path, value = parse_override(text)
         if len(path) < 2 or path[0] not in data:
-            raise MbmarlError(f"--set {text}: must name one of the benchmarked learners "
+            raise InputError(f"--set {text}: must name one of the benchmarked learners "
                               f"({', '.join(algorithms)}) then a field, e.g. mbmarl.batch_size=1")
         merge(data[path[0]], path[1:], value)
     return {n: build(registry.get(n).config, d, f"{n}.") for n, d in data.items()}
@@ -94,7 +94,7 @@ def bench_learner(name, env, seeds: int, episodes: int, behaviors=3, comm_loss=0
 
     algo = registry.get(name)
     if not algo.learns_online:
-        raise MbmarlError(f"{name} does not learn online")
+        raise InputError(f"{name} does not learn online")
     cfg = algo.config() if config is None else config
     init, run_chunk = algo.make_trainer(env, env.default_params(), cfg)
     one = _inputs(algo, env, behaviors, comm_loss)
@@ -146,7 +146,7 @@ def check_sizes(configs: dict, seeds: int, agents: int, episodes: int, max_steps
         limits.check_memory(need, f"{name} with {seeds} seeds of {agents} agents")
     work = seeds * agents * max_steps * episodes
     if work >= limits.INT_LIMIT:
-        raise MbmarlError(f"--seeds {seeds} x --agents {agents} x --max-steps {max_steps} x "
+        raise InputError(f"--seeds {seeds} x --agents {agents} x --max-steps {max_steps} x "
                           f"--episodes {episodes} = {work} agent-steps in one timed call, "
                           f"more than the {limits.INT_LIMIT} allowed")
 
@@ -157,9 +157,9 @@ def bench_online(algorithms, seed_counts, agents=4, episodes=1, max_steps=MAX_ST
     from mbmarl.fields import resolve_field
 
     if agents < 1 or episodes < 1 or max_steps < 1 or min(seed_counts) < 1:
-        raise MbmarlError("--agents, --episodes, --max-steps and --seeds must be >= 1")
+        raise InputError("--agents, --episodes, --max-steps and --seeds must be >= 1")
     if max(seed_counts) > MAX_SEEDS:
-        raise MbmarlError(f"--seeds {max(seed_counts)}: at most {MAX_SEEDS} seeds at once")
+        raise InputError(f"--seeds {max(seed_counts)}: at most {MAX_SEEDS} seeds at once")
     configs = learner_configs(algorithms, sets)
     check_sizes(configs, max(seed_counts), agents, episodes, max_steps)
     env = PlumeEnv(resolve_field(field), agents, max_steps=max_steps)

@@ -91,11 +91,11 @@ def test_vector_env_copies_are_the_single_envs_and_autoreset_in_the_same_step():
 
 @pytest.mark.parametrize("bad", [99, -1, 1.5, "a", np.nan, [0, 1]])
 def test_gymnasium_refuses_an_action_outside_the_space(bad):
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     env = gymnasium.make("mbmarl/Grid-v0", max_steps=20)
     env.reset(seed=0)
-    with pytest.raises(MbmarlError, match="action must"):
+    with pytest.raises(InputError, match="action must"):
         env.step(bad)
 
 
@@ -115,22 +115,22 @@ def test_gymnasium_reports_success_and_gives_writable_observations():
 
 
 def test_gymnasium_ids_are_single_agent_and_render_only_to_arrays():
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
-    with pytest.raises(MbmarlError, match="single-agent"):
+    with pytest.raises(InputError, match="single-agent"):
         gymnasium.make("mbmarl/Plume-v0", agents=2)
     from mbmarl.adapters.gymnasium import MbmarlEnv
 
     # (gymnasium.make turns "human" into rgb_array frames shown by its HumanRendering)
-    with pytest.raises(MbmarlError, match="'human' is not offered"):
+    with pytest.raises(InputError, match="'human' is not offered"):
         MbmarlEnv("grid", render_mode="human")
-    with pytest.raises(MbmarlError, match="unknown render_mode 'ansi'"):
+    with pytest.raises(InputError, match="unknown render_mode 'ansi'"):
         gymnasium.make("mbmarl/Grid-v0", render_mode="ansi")
 
 
 def test_make_vec_reaches_the_jax_vector_env():
     from mbmarl.adapters.gymnasium import MbmarlVectorEnv
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     v = gymnasium.make_vec("mbmarl/Grid-v0", num_envs=3, vectorization_mode="vector_entry_point",
                            max_steps=20)
@@ -139,7 +139,7 @@ def test_make_vec_reaches_the_jax_vector_env():
     assert obs.shape[0] == 3 and obs.flags.writeable
     _, _, _, _, infos = v.step(np.array([0, 1, 2]))
     assert infos["is_success"].shape == (3,)
-    with pytest.raises(MbmarlError, match="actions must be 3 integers"):
+    with pytest.raises(InputError, match="actions must be 3 integers"):
         v.step(np.array([0, 1, 9]))
 
 
@@ -149,11 +149,11 @@ def test_make_vec_reaches_the_jax_vector_env():
     ({"agent_0": 0, "agent_1": 0, "agent_7": 1}, "unknown agent"),
 ])  # fmt: skip
 def test_pettingzoo_refuses_bad_action_dicts_and_reports_success(actions, why):
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     env = parallel_env("grid", agents=2, max_steps=20)
     env.reset(seed=0)
-    with pytest.raises(MbmarlError, match=why):
+    with pytest.raises(InputError, match=why):
         env.step(actions)
     *_, infos = env.step({"agent_0": 0, "agent_1": 1})
     assert infos["agent_0"]["is_success"] in (True, False)

@@ -15,7 +15,7 @@ from mbmarl.reproduce import any_field_report as ar
 from mbmarl.reproduce.report_kit import STEPS_VS_GRADIENT_EPS
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 ROOT = Path(__file__).parents[1]
 
@@ -33,7 +33,7 @@ def test_the_plan_is_every_world_and_copy_on_fresh_seeds():
     cells = [c for conds in plan.values() for cs in conds.values() for c in cs]
     assert {c.seed for c in cells} == set(range(500, 510))
     assert len({c.key for c in cells}) == len(cells) == 10 * (22 + 44 + 22 + 22)
-    with pytest.raises(MbmarlError, match="tuning seeds"):
+    with pytest.raises(InputError, match="tuning seeds"):
         st.plan(SCALES["quick"], first_seed=5)
     for c in (plan["oracle"]["new held-out 3"][0], plan["scaled"]["cloud 1 x1000"][0]):
         cfg = RunConfig.from_dict({**c.config, "name": "x"})

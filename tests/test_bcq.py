@@ -26,7 +26,7 @@ from mbmarl.artifacts.data import Dataset
 from mbmarl.core.nets import apply_mlp
 from mbmarl.core.qlearn import Transition, init_qstate, max_next, q_update
 from mbmarl.envs.grid import MOVES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 OBS_DIM, A = 3, 4
 SMALL = BCQConfig(hidden=(16,), batch_size=16)
@@ -290,7 +290,7 @@ def test_train_epoch_is_deterministic_for_a_key(trainer):
 
 def test_train_epoch_rejects_data_smaller_than_a_batch(trainer):
     init, train_epoch, p = trainer
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         train_epoch(init(p), _batch(0, n=8), jax.random.PRNGKey(0))
 
 
@@ -300,9 +300,9 @@ def test_train_epoch_rejects_data_smaller_than_a_batch(trainer):
 )
 def test_bcq_config_validation(bad):
     cfg = BCQConfig(**bad)
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         cfg.validate()
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         make_bcq_trainer(cfg)
 
 

@@ -16,7 +16,7 @@ from mbmarl.reproduce import before_detection_report as br
 from mbmarl.reproduce.report_kit import STEPS_VS_GRADIENT_EPS
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 ROOT = Path(__file__).parents[1]
 
@@ -34,7 +34,7 @@ def test_the_plan_is_two_cells_per_world_on_the_plans_seeds():
     assert {c.seed for c in cells} == set(range(800, 810))
     assert len({c.key for c in cells}) == len(cells) == 10 * 2 * len(bd.WORLDS) == 380
     for bad in (5, 500, 811):
-        with pytest.raises(MbmarlError, match="800-809"):
+        with pytest.raises(InputError, match="800-809"):
             st.plan(SCALES["quick"], first_seed=bad)
     idle, plain = plan["searchers"]["new held-out 3"][0], plan["default"]["new held-out 3"][0]
     assert idle.config[INFOTAXIS] == {"before_detection": "idle-cast"}

@@ -14,9 +14,9 @@ from mbmarl.core import loop
 from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.plume import PlumeEnv
-from mbmarl.envs.plume_bank import PlumeBankEnv
+from mbmarl.envs.plume_family import PlumeBankEnv
 from mbmarl.fields.family import load_family
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 CFG = BeliefInputConfig(hypotheses=8, belief_spacing=4.0, view_spacing=4.0, hidden=16)
 
@@ -160,7 +160,7 @@ def test_the_image_does_not_depend_on_the_box(env, steady_field):
 def test_impossible_settings_are_refused(bad, env):
     import dataclasses
 
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         belief_encoder(env, dataclasses.replace(CFG, **bad))
 
 
@@ -169,10 +169,10 @@ def test_a_belief_spacing_far_below_the_field_is_refused_before_any_array():
     from mbmarl.algos.belief_input import BeliefInputConfig, encoder_constants, memory_bytes
     from mbmarl.envs import PlumeEnv
     from mbmarl.fields import default_field
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     env = PlumeEnv(default_field(), 2)
     cfg = BeliefInputConfig(belief_spacing=1e-5)
-    with pytest.raises(MbmarlError, match="cells at spacing 1e-05 is too large"):
+    with pytest.raises(InputError, match="cells at spacing 1e-05 is too large"):
         encoder_constants(env, cfg)
     assert memory_bytes(env, cfg, 1) > 1e20  # the estimate counts them without building them

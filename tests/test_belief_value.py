@@ -18,7 +18,7 @@ from mbmarl.algos import tracking_infotaxis as T
 from mbmarl.algos.belief_value_config import BeliefValueConfig
 from mbmarl.core.rollout import run_trials, summarize
 from mbmarl.envs.source_tracking import SourceTrackingEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import RANDOM
 
 V0 = 1.0 + math.log(2.0)  # the value every belief gets from a network whose parameters are 0
@@ -161,7 +161,7 @@ def test_protocol_lanes_learn_and_a_warm_start_begins_from_the_saved_network(lin
     for a, b in zip(jax.tree_util.tree_leaves(final), jax.tree_util.tree_leaves(again),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    with pytest.raises(MbmarlError, match="hidden layers"):
+    with pytest.raises(InputError, match="hidden layers"):
         BVT.train(line, dataclasses.replace(warm, hidden=(8,)), log=lambda s: None)
 
 
@@ -172,10 +172,10 @@ def test_a_model_for_another_world_is_refused_in_one_line(line, tmp_path):
     np.testing.assert_array_equal(np.asarray(back["layers"][0]["w"]),
                                   np.asarray(params["layers"][0]["w"]))
     other = SourceTrackingEnv(1, ndim=1, lambda_over_dx=2.0, R_dt=2.0, Ngrid=13)
-    with pytest.raises(MbmarlError, match="belief window") as exc:
+    with pytest.raises(InputError, match="belief window") as exc:
         BV.load_model(path, other)
     assert "\n" not in str(exc.value)
-    with pytest.raises(MbmarlError, match="another world"):
+    with pytest.raises(InputError, match="another world"):
         BV.load_model(path, SourceTrackingEnv(1, ndim=1, lambda_over_dx=2.0, R_dt=1.0, Ngrid=11))
-    with pytest.raises(MbmarlError, match="model=PATH"):
+    with pytest.raises(InputError, match="model=PATH"):
         registry.get(registry.BELIEF_VALUE).controller(None, None, BeliefValueConfig(), line)

@@ -123,11 +123,11 @@ def test_bench_online_set_overrides_a_learner_and_rejects_others():
         from bench_online import learner_configs
     finally:
         sys.path.remove(str(ROOT / "benchmarks"))
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     cfgs = learner_configs(["mbmarl", "maac"], ["mbmarl.batch_size=1", "mbmarl.hidden=[8]"])
     assert cfgs["mbmarl"].batch_size == 1 and tuple(cfgs["mbmarl"].hidden) == (8,)
     assert cfgs["maac"] == type(cfgs["maac"])()  # untouched
     for bad in ("reinforce.lr=1", "mbmarl", "mbmarl.no_such_field=1"):
-        with pytest.raises(MbmarlError):
+        with pytest.raises(InputError):
             learner_configs(["mbmarl", "maac"], [bad])

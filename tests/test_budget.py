@@ -28,7 +28,7 @@ from mbmarl.reproduce import budget, budget_report
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import plan
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # REINFORCE learns online and needs no data set: the cheapest run with an online learner
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "12", "--seeds", "1",
@@ -170,7 +170,7 @@ def test_the_report_rules_the_planned_hypotheses_with_paired_tests_and_holm(tmp_
 
 
 def test_censored_steps_are_derived_for_cells_made_before_them():
-    from mbmarl.reproduce.report import with_censored
+    from mbmarl.reproduce.paper_report import with_censored
 
     g = {"trials": 4, "successes": 1, "mean_steps": 10.0}
     assert with_censored(g, 100)["first_censored_steps"] == pytest.approx((10 + 300) / 4)
@@ -231,5 +231,5 @@ def test_paper_budget_plan_is_the_whole_pipeline_on_fresh_seeds():
     assert cell.config["online_episodes"] == 2000 and cell.config["collect"]["episodes"] == 2000
     assert set(cell.config["algorithms"]) == set(paper_budget.CONTROLLERS)
     for bad in (105, 612, 705):
-        with pytest.raises(MbmarlError, match="other studies"):
+        with pytest.raises(InputError, match="other studies"):
             paper_budget.check_seeds([600, bad])

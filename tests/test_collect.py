@@ -14,7 +14,7 @@ from mbmarl.artifacts.data import EPISODE_KEYS, ROW_KEYS, Dataset, load_dataset,
 from mbmarl.core import loop
 from mbmarl.core.nets import init_mlp, mlp_sizes
 from mbmarl.envs.grid import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 EPISODES, AGENTS, MAX_STEPS = 3, 2, 30
 BASE = dict(hidden=(16,), batch_size=8, learning_starts=16, buffer_size=500)
@@ -203,7 +203,7 @@ def test_random_policy_collects_without_learning(short_random):
 def test_invalid_config_is_rejected(env):
     for bad in (dict(policy="greedy"), dict(episodes=0), dict(batch_size=600),
                 dict(eps_decay_frac=0.0), dict(hidden=())):
-        with pytest.raises(MbmarlError):
+        with pytest.raises(InputError):
             collect(env, DQNConfig(**{**BASE, "episodes": 1, **bad}))
 
 
@@ -256,7 +256,7 @@ def test_save_into_non_empty_folder_raises_and_leaves_it_alone(ds, tmp_path):
     out = tmp_path / "busy"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         save_dataset(ds, out)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     assert (out / "keep.txt").read_text() == "mine"
@@ -273,7 +273,7 @@ def saved(ds, tmp_path):
 )
 def test_load_rejects_corrupt_metadata(saved, text):
     (saved / "metadata.json").write_bytes(text.encode("latin-1"))
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_dataset(saved)
 
 
@@ -282,29 +282,29 @@ def test_load_rejects_corrupt_metadata(saved, text):
              '{"format": "mbmarl.dataset", "version": null}']
 )
 def test_load_rejects_metadata_of_the_wrong_json_type(saved, text):
-    """Valid JSON of the wrong shape is still a corrupt file: MbmarlError, not a crash."""
+    """Valid JSON of the wrong shape is still a corrupt file: InputError, not a crash."""
     (saved / "metadata.json").write_text(text)
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_dataset(saved)
 
 
 @pytest.mark.parametrize("missing", ["metadata.json", "transitions.npz"])
 def test_load_rejects_missing_files(saved, missing):
     (saved / missing).unlink()
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_dataset(saved)
 
 
 def test_load_rejects_corrupt_npz_and_missing_folder(saved, tmp_path):
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_dataset(tmp_path / "nowhere")
     (saved / "transitions.npz").write_bytes(b"PK\x03\x04 not really a zip")
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_dataset(saved)
 
 
 def test_load_rejects_npz_missing_an_array(ds, saved):
     arrays = {k: v for k, v in ds.arrays.items() if k != "next_obs"}
     np.savez(saved / "transitions.npz", **arrays)
-    with pytest.raises(MbmarlError, match="next_obs"):
+    with pytest.raises(InputError, match="next_obs"):
         load_dataset(saved)

@@ -11,7 +11,7 @@ from mbmarl.algos.dqn_config import COLLECT_EPISODES, DQNConfig
 from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.core.comm_config import MESSAGE_LOSS, CommConfig
 from mbmarl.deploy.embedded import EMBEDDED_TEST
-from mbmarl.pipeline.config import RUN_COLLECT_EPISODES, RunConfig
+from mbmarl.pipeline.run_config import RUN_COLLECT_EPISODES, RunConfig
 from mbmarl.settings.defaults import MAX_STEPS, SWITCH_INTERVAL
 
 
@@ -27,7 +27,7 @@ def test_episode_length_is_max_steps_everywhere():
     from mbmarl.adapters.common import make
     from mbmarl.envs.grid import GridEnv
     from mbmarl.envs.plume import PlumeEnv
-    from mbmarl.envs.plume_bank import PlumeBankEnv
+    from mbmarl.envs.plume_family import PlumeBankEnv
     from mbmarl.envs.registry import EnvSpec, env_spec
     from mbmarl.envs.two_region import make_two_region_env
 

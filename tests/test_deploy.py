@@ -31,9 +31,9 @@ from mbmarl.deploy.runtime import Agent, Bundle, NumpyModels
 from mbmarl.deploy.simulate import _step_draws, bundle_env, fly, load_bundle, mission_keys, summary
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.support.errors import MbmarlError
+from mbmarl.pipeline.run_config import RunConfig
+from mbmarl.support.errors import InputError
 
 AGENTS, BEHAVIORS, INTERVAL = 3, 3, 3
 
@@ -339,7 +339,7 @@ def test_export_refuses_runs_without_trained_parameters(run_folder, tmp_path, ca
 
 def test_a_field_the_bundle_was_not_trained_for_is_refused(bundle_dir, utm_cloud_csv):
     bundle = load_bundle(bundle_dir)
-    with pytest.raises(MbmarlError, match="not the field this bundle was trained for"):
+    with pytest.raises(InputError, match="not the field this bundle was trained for"):
         bundle_env(bundle, utm_cloud_csv[0])
     assert summary(fly(bundle, bundle_env(bundle), 2, 0.5)).keys() >= {"success_rate"}
 

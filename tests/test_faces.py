@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import mbmarl
-from mbmarl import MbmarlError
+from mbmarl import InputError
 from mbmarl.adapters.pettingzoo import parallel_env
 
 
@@ -31,7 +31,7 @@ def test_the_ids_work_after_import_mbmarl_alone_which_imports_neither_jax_nor_gy
 def test_make_gives_the_jax_environment_and_the_spec_its_step_limit():
     env = mbmarl.make("grid", agents=3, max_steps=25)
     assert env.num_agents == 3 and env.max_steps == 25
-    with pytest.raises(MbmarlError, match="scenario"):
+    with pytest.raises(InputError, match="scenario"):
         mbmarl.make("two-region", scenario="red")
     assert gymnasium.make("mbmarl/Grid-v0").spec.max_episode_steps == 1000
     e = gymnasium.make("mbmarl/Grid-v0", max_steps=12)
@@ -46,7 +46,7 @@ def test_make_gives_the_jax_environment_and_the_spec_its_step_limit():
 
 def test_pettingzoo_state_is_every_agents_observation():
     env = parallel_env("grid", agents=3, max_steps=20)
-    with pytest.raises(MbmarlError, match=r"state\(\) before reset\(\)"):
+    with pytest.raises(InputError, match=r"state\(\) before reset\(\)"):
         env.state()
     obs, _ = env.reset(seed=4)
     state = env.state()
@@ -57,5 +57,5 @@ def test_pettingzoo_state_is_every_agents_observation():
 
 
 def test_an_async_vector_env_that_would_fork_is_refused_before_it_forks():
-    with pytest.raises(MbmarlError, match=r"forked process .*'context': 'spawn'"):
+    with pytest.raises(InputError, match=r"forked process .*'context': 'spawn'"):
         gymnasium.make_vec("mbmarl/Grid-v0", num_envs=2, vectorization_mode="async")

@@ -20,7 +20,7 @@ from mbmarl.fields.family import (
     save_family,
 )
 from mbmarl.fields.synth import PlumeConfig
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # a small, short plume (about a tenth of a second each) with the generator's physics
 BASE = PlumeConfig(extent=(40.0, 40.0, 6.0), source=(8.0, 20.0, 2.0), spacing=2.0, duration=240.0,
@@ -68,12 +68,12 @@ def test_a_family_folder_round_trips_and_refuses_a_tampered_field(tmp_path):
     assert got == json.loads((out / "family.json").read_text()) == json.loads(json.dumps(meta))
     assert [f.digest for f in train] == [r["digest"] for r in meta["fields"][:2]]
     assert len(load_family(out, "heldout")[1]) == 1 and len(load_family(out)[1]) == 3
-    with pytest.raises(MbmarlError, match="already exists|exists and is not empty"):
+    with pytest.raises(InputError, match="already exists|exists and is not empty"):
         save_family(_spec(train=2, heldout=1), out)
     data = dict(np.load(out / "train/field_001.npz", allow_pickle=False))
     data["c"] = data["c"][::-1].copy()
     np.savez(out / "train/field_001.npz", **data)
-    with pytest.raises(MbmarlError, match="does not match its digest"):
+    with pytest.raises(InputError, match="does not match its digest"):
         load_family(out, "train")
 
 
@@ -99,7 +99,7 @@ def test_a_cloud_keeps_a_fraction_of_the_points_the_maximum_and_the_box(family):
     ({"cloud": float("nan")}, "cloud must be"),
 ])
 def test_an_impossible_family_is_refused_before_any_work(kw, message, tmp_path):
-    with pytest.raises(MbmarlError, match=message):
+    with pytest.raises(InputError, match=message):
         save_family(_spec(**kw), tmp_path / "f")
     assert not list(tmp_path.iterdir())
 
@@ -114,7 +114,7 @@ def test_a_family_too_large_for_the_disk_is_refused_after_its_first_field(tmp_pa
     drawn = []
     usage = namedtuple("usage", "total used free")
     monkeypatch.setattr(shutil, "disk_usage", lambda _: usage(10**6, 0, 10_000))
-    with pytest.raises(MbmarlError, match="a family of 7 fields needs about .* of disk"):
+    with pytest.raises(InputError, match="a family of 7 fields needs about .* of disk"):
         save_family(_spec(), tmp_path / "f", progress=lambda i, n: drawn.append(i))
     assert drawn == [1] and not list(tmp_path.iterdir())
 

@@ -10,7 +10,7 @@ from mbmarl import cli
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
 from mbmarl.fields import load_field, save_field
 from mbmarl.pipeline import RunConfig
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 @pytest.mark.parametrize("data, near", [
@@ -19,14 +19,14 @@ from mbmarl.support.errors import MbmarlError
     ({"agnets": 2}, "did you mean 'agents'?"),
 ])  # fmt: skip
 def test_an_unknown_option_names_the_nearest(data, near):
-    with pytest.raises(MbmarlError, match="unknown option") as exc:
+    with pytest.raises(InputError, match="unknown option") as exc:
         RunConfig.from_dict(data)
     assert near in str(exc.value)
     assert "sections" not in str(exc.value)  # an internal field, not a user's option
 
 
 def test_the_valid_names_list_the_registry_sections():
-    with pytest.raises(MbmarlError) as exc:
+    with pytest.raises(InputError) as exc:
         RunConfig.from_dict({"zzz": 1})
     assert "selector" in str(exc.value) and "did you mean" not in str(exc.value)
 
@@ -35,7 +35,7 @@ def test_a_field_is_written_as_its_suffix_says(small_field, tmp_path):
     back = load_field(save_field(small_field, tmp_path / "leak.csv"))
     np.testing.assert_allclose(back.points, small_field.points, rtol=1e-8)
     np.testing.assert_allclose(back.conc, small_field.conc, rtol=1e-8)
-    with pytest.raises(MbmarlError, match="written as .npz or .csv"):
+    with pytest.raises(InputError, match="written as .npz or .csv"):
         save_field(small_field, tmp_path / "leak.bin")
     assert not (tmp_path / "leak.bin").exists()
 
@@ -49,8 +49,8 @@ def test_field_generate_refuses_a_suffix_before_any_work(tmp_path, capsys):
 
 
 def test_no_confidence_interval_over_one_seed():
-    from mbmarl.pipeline.report import _cell
-    from mbmarl.reproduce.report import fmt_stat, seed_stat
+    from mbmarl.pipeline.run_report import _cell
+    from mbmarl.reproduce.paper_report import fmt_stat, seed_stat
 
     assert _cell([0.5])["ci95"] is None and _cell([0.5, 0.7])["ci95"] > 0
     one = seed_stat([0.5])

@@ -15,7 +15,7 @@ from mbmarl.reproduce import generalist_report as gr
 from mbmarl.reproduce.cells import Cell, run_cell
 from mbmarl.reproduce.scales import SCALES, config
 from mbmarl.reproduce.studies import STUDIES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def test_a_transfer_cell_meets_the_starts_of_a_run_in_that_world(small_family, tmp_path):
@@ -44,7 +44,7 @@ def test_the_plan_keeps_off_the_tuning_seeds():
     plan = st.plan(SCALES["quick"])
     seeds = {c.seed for conds in plan.values() for cells in conds.values() for c in cells}
     assert seeds == set(range(400, 410))
-    with pytest.raises(MbmarlError, match="tune"):
+    with pytest.raises(InputError, match="tune"):
         st.plan(SCALES["quick"], first_seed=388)
     kinds = {c.kind for cells in plan["learned"].values() for c in cells}
     assert kinds == {"transfer"}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mbmarl.envs import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 minigrid_envs = pytest.importorskip("minigrid.envs")
 minigrid_constants = pytest.importorskip("minigrid.core.constants")
@@ -129,5 +129,5 @@ def test_starts_in_the_upper_left_part(start_max):
 @pytest.mark.parametrize("kw", [{"num_agents": 0}, {"size": 3}, {"start_max": 0},
                                 {"start_max": SIZE - 1}])
 def test_invalid_construction(kw):
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         GridEnv(**kw)

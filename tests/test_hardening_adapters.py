@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbmarl import MbmarlError
+from mbmarl import InputError
 from mbmarl.adapters.gymnasium import MbmarlEnv, MbmarlVectorEnv
 from mbmarl.adapters.pettingzoo import parallel_env
 
@@ -18,7 +18,7 @@ def grid():
 
 @pytest.mark.parametrize("seed", [2**64, 1.7, -1, True, "3"])
 def test_a_seed_that_would_be_truncated_or_overflow_is_refused(grid, seed):
-    with pytest.raises(MbmarlError, match=r"seed must be None or an integer in 0\.\.2\*\*64-1"):
+    with pytest.raises(InputError, match=r"seed must be None or an integer in 0\.\.2\*\*64-1"):
         grid.reset(seed=seed)
 
 
@@ -39,7 +39,7 @@ def test_large_seeds_are_streams_of_their_own():
 
 def test_pettingzoo_refuses_the_negative_seed_gymnasium_refuses():
     env = parallel_env("grid", agents=2, max_steps=20)
-    with pytest.raises(MbmarlError, match="seed must be"):
+    with pytest.raises(InputError, match="seed must be"):
         env.reset(seed=-1)
     obs, _ = env.reset(seed=2**31 - 1)  # the largest seed is a seed
     assert len(obs) == 2
@@ -50,24 +50,24 @@ def test_stepping_before_reset_is_refused_in_every_adapter():
                  lambda: MbmarlVectorEnv(2, "grid", max_steps=20).step([0, 0]),
                  lambda: parallel_env("grid", agents=2, max_steps=20).step(
                      {"agent_0": 0, "agent_1": 0})):
-        with pytest.raises(MbmarlError, match=r"step\(\) before reset\(\)"):
+        with pytest.raises(InputError, match=r"step\(\) before reset\(\)"):
             step()
 
 
 def test_sizes_are_estimated_before_anything_is_allocated():
     # 2**31 - 1 copies used to try to allocate 32 GiB of keys; 2**30 agents the same
-    with pytest.raises(MbmarlError, match="copies of the environment needs about .* GiB"):
+    with pytest.raises(InputError, match="copies of the environment needs about .* GiB"):
         MbmarlVectorEnv(2**31 - 1, "grid", max_steps=20)
-    with pytest.raises(MbmarlError, match="with 1,073,741,824 agents needs about"):
+    with pytest.raises(InputError, match="with 1,073,741,824 agents needs about"):
         parallel_env("grid", agents=2**30, max_steps=20)
     for bad in (0, -3, 2**31, 2.0, True):
-        with pytest.raises(MbmarlError, match="num_envs must be an integer"):
+        with pytest.raises(InputError, match="num_envs must be an integer"):
             MbmarlVectorEnv(bad, "grid", max_steps=20)
 
 
 def test_vector_seeds_that_would_pass_2_64_are_refused():
     env = MbmarlVectorEnv(4, "grid", max_steps=20)
-    with pytest.raises(MbmarlError, match="seed \\+ num_envs"):
+    with pytest.raises(InputError, match="seed \\+ num_envs"):
         env.reset(seed=2**64 - 2)
     obs, _ = env.reset(seed=2**64 - 4)
     assert obs.shape[0] == 4

@@ -27,8 +27,8 @@ from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.policy_export import export_policy_bundle
 from mbmarl.envs.registry import make_env
 from mbmarl.fields.io import save_field
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
+from mbmarl.pipeline.run_config import RunConfig
 from mbmarl.settings import limits
 
 AGENTS = 3

@@ -16,8 +16,8 @@ from hostile import refused
 from mbmarl.algos.registry import INFOTAXIS
 from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields import Field, load_field
-from mbmarl.settings.config import load_config_file
-from mbmarl.support.errors import MbmarlError
+from mbmarl.settings.config_files import load_config_file
+from mbmarl.support.errors import InputError
 
 
 def _grid(n=20):
@@ -170,7 +170,7 @@ def test_the_oracle_refuses_knobs_no_search_can_use(meta, needle):
 
     pts, conc = _grid(6)
     fld = Field.from_arrays(pts, conc, meta=meta)  # a field built in code is not checked
-    with pytest.raises(MbmarlError, match="model = known") as err:
+    with pytest.raises(InputError, match="model = known") as err:
         physics(fld, InfotaxisConfig(model="known"))
     assert needle in str(err.value)
 
@@ -198,7 +198,7 @@ def test_a_knob_the_user_gives_is_not_needed_from_the_field():
 ], ids=["huge-step", "subnormal-step", "inf-step", "huge-range", "nan-range"])
 def test_step_and_detection_range_are_bounded_by_the_field(kw, needle):
     pts, conc = _grid()
-    with pytest.raises(MbmarlError) as err:
+    with pytest.raises(InputError) as err:
         PlumeEnv(Field.from_arrays(pts, conc), 1, **kw)
     assert needle in str(err.value)
 
@@ -208,7 +208,7 @@ def test_a_step_float32_cannot_add_is_refused():
     axes = np.arange(0.0, 1e6 + 1, 1e4)
     pts = np.stack(np.meshgrid(axes, axes, indexing="ij"), -1).reshape(-1, 2)
     fld = Field.from_arrays(pts, np.exp(-(pts**2).sum(1) / 1e11))
-    with pytest.raises(MbmarlError, match=r"step_size must lie in \[10, "):
+    with pytest.raises(InputError, match=r"step_size must lie in \[10, "):
         PlumeEnv(fld, 1, step_size=0.05)
     assert PlumeEnv(fld, 1, step_size=10.0).step_size == 10.0
 

@@ -22,10 +22,10 @@ from mbmarl import cli
 from mbmarl.algos.registry import REINFORCE
 from mbmarl.artifacts.folders import MARK, partial_folders
 from mbmarl.pipeline import checkpoint, phases
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.pipeline.run import execute
-from mbmarl.support.errors import MbmarlError
+from mbmarl.pipeline.job import execute
+from mbmarl.pipeline.run_config import RunConfig
+from mbmarl.support.errors import InputError
 
 CFG = {"name": "cut", "env": "grid", "agents": 2, "max_steps": 10, "seeds": 1,
        "online_episodes": 4, "eval_trials": 2, "chunk": 1, "checkpoint_every": 2,
@@ -247,7 +247,7 @@ def test_a_tampered_checkpoint_is_one_line(runs, capsys, case):
 def test_a_checkpoint_is_never_replaced_by_an_older_one(runs):
     left = _left(runs)
     kept = (left / CK).read_bytes()
-    with pytest.raises(MbmarlError, match="holds 2 episodes"):
+    with pytest.raises(InputError, match="holds 2 episodes"):
         checkpoint.save(left / CK, REINFORCE, [], [{}], 2)
     assert (left / CK).read_bytes() == kept
     assert sorted(p.name for p in (left / "checkpoints").iterdir()) == ["reinforce.npz"]

@@ -24,7 +24,7 @@ from mbmarl.artifacts.treeio import load_trees, save_trees
 from mbmarl.pipeline.behaviors import load_behaviors
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.runner import CELL, finished_result
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.npz import npz_members
 
 
@@ -72,7 +72,7 @@ def test_a_full_disk_names_the_file_and_leaves_no_temporary(tmp_path, monkeypatc
     import mbmarl.artifacts.treeio
 
     monkeypatch.setattr(mbmarl.artifacts.treeio.np, "savez", _full)
-    with pytest.raises(MbmarlError) as got:
+    with pytest.raises(InputError) as got:
         save_trees(tmp_path / "params.npz", q={"w": np.ones(3)})
     want = f"{tmp_path / 'params.npz'}: cannot be written (No space left on device)"
     assert str(got.value) == want
@@ -83,7 +83,7 @@ def test_a_failed_dataset_write_removes_the_folders_it_made(tmp_path, monkeypatc
     import mbmarl.artifacts.data
 
     monkeypatch.setattr(mbmarl.artifacts.data.np, "savez_compressed", _full)
-    with pytest.raises(MbmarlError, match="transitions.npz: cannot be written"):
+    with pytest.raises(InputError, match="transitions.npz: cannot be written"):
         save_dataset(_synthetic(), tmp_path / "a" / "b" / "data")
     assert list(tmp_path.iterdir()) == []
 
@@ -106,7 +106,7 @@ def test_a_dataset_member_that_is_not_a_regular_file_is_not_read(dataset, tmp_pa
         os.mkfifo(path)
     else:
         os.symlink(_victim(tmp_path), path)
-    with pytest.raises(MbmarlError, match=re.escape(f"{path}: unreadable ({special}")):
+    with pytest.raises(InputError, match=re.escape(f"{path}: unreadable ({special}")):
         load_dataset(dataset)
 
 
@@ -118,7 +118,7 @@ def test_a_behavior_set_member_that_is_a_fifo_is_not_read(tmp_path, member):
     (folder / "behaviors.npz").write_bytes(b"")
     (folder / member).unlink()
     os.mkfifo(folder / member)
-    with pytest.raises(MbmarlError, match="unreadable \\(a FIFO, not a regular file\\)"):
+    with pytest.raises(InputError, match="unreadable \\(a FIFO, not a regular file\\)"):
         load_behaviors(folder)
 
 
@@ -171,7 +171,7 @@ def test_a_cell_that_is_a_link_is_not_read(tmp_path):
 
 def test_a_cell_that_is_a_fifo_is_one_line(tmp_path):
     os.mkfifo(tmp_path / "c.json")
-    with pytest.raises(MbmarlError, match="must be a file"):
+    with pytest.raises(InputError, match="must be a file"):
         finished_result(tmp_path / "c.json", CELL_, print)
 
 
@@ -183,11 +183,11 @@ def test_an_id_through_a_linked_namespace_is_refused(tmp_path):
     elsewhere.mkdir()
     (tmp_path / "root").mkdir()
     os.symlink(elsewhere, tmp_path / "root" / "ns")
-    with pytest.raises(MbmarlError, match="ns: is a symbolic link"):
+    with pytest.raises(InputError, match="ns: is a symbolic link"):
         mm.export_minari(_synthetic(), tmp_path / "root", "ns/x-v0")
     assert list(elsewhere.iterdir()) == []
     assert sorted(p.name for p in (tmp_path / "root").iterdir()) == ["ns"]
-    with pytest.raises(MbmarlError, match="ns: is a symbolic link"):
+    with pytest.raises(InputError, match="ns: is a symbolic link"):
         mm.import_minari("ns/x-v0", tmp_path / "root")
 
 
@@ -195,14 +195,14 @@ def test_a_linked_namespace_file_is_not_written_through(tmp_path):
     victim = _victim(tmp_path)
     (tmp_path / "root" / "ns").mkdir(parents=True)
     os.symlink(victim, tmp_path / "root" / "ns" / "namespace_metadata.json")
-    with pytest.raises(MbmarlError, match="namespace_metadata.json: is a symbolic link"):
+    with pytest.raises(InputError, match="namespace_metadata.json: is a symbolic link"):
         mm.export_minari(_synthetic(), tmp_path / "root", "ns/x-v0")
     assert victim.read_bytes() == b"years of work"
 
 
 def test_a_failed_export_removes_the_folders_it_made(tmp_path, monkeypatch):
     monkeypatch.setattr(mm.minari, "create_dataset_from_buffers", _full)
-    with pytest.raises(MbmarlError, match="No space left on device"):
+    with pytest.raises(InputError, match="No space left on device"):
         mm.export_minari(_synthetic(), tmp_path / "a" / "b" / "root", "ns/x-v0")
     assert list(tmp_path.iterdir()) == []
 
@@ -213,7 +213,7 @@ def test_a_minari_dataset_holding_a_fifo_is_not_read(tmp_path):
     meta = root / "ns" / "x-v0" / "data" / "metadata.json"
     meta.unlink()
     os.mkfifo(meta)
-    with pytest.raises(MbmarlError, match="metadata.json: is a FIFO"):
+    with pytest.raises(InputError, match="metadata.json: is a FIFO"):
         mm.import_minari("ns/x-v0", root)
 
 
@@ -225,7 +225,7 @@ def test_a_temporary_folder_swapped_while_it_is_written_is_not_committed(tmp_pat
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
-    with pytest.raises(MbmarlError, match="was replaced while it was written"):
+    with pytest.raises(InputError, match="was replaced while it was written"):
         with atomic_folder(tmp_path / "out") as tmp:
             (tmp / "a.json").write_text("{}")
             os.rename(tmp, tmp_path / "moved")
@@ -240,7 +240,7 @@ def test_a_linked_cache_entry_is_neither_shared_nor_written_through(tmp_path):
     elsewhere.mkdir()
     (tmp_path / "src").mkdir()
     os.symlink(elsewhere, tmp_path / "cache")
-    with pytest.raises(MbmarlError, match="cache: is a symbolic link"):
+    with pytest.raises(InputError, match="cache: is a symbolic link"):
         cells._store(tmp_path / "cache", "k", tmp_path / "src")
     assert list(elsewhere.iterdir()) == []
     (tmp_path / "shared").mkdir()

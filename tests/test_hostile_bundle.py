@@ -27,8 +27,8 @@ from mbmarl.deploy.bundle import export_bundle
 from mbmarl.deploy.bundle_files import bundle_hash
 from mbmarl.envs.registry import make_env
 from mbmarl.pipeline.behaviors import BehaviorSet, save_behaviors
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
+from mbmarl.pipeline.run_config import RunConfig
 
 AGENTS, BEHAVIORS = 2, 2
 

@@ -10,7 +10,7 @@ from hostile import one_error_line
 
 from mbmarl import cli
 from mbmarl.artifacts.folders import inside, name_lock, safe_name
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 TINY = ["--env", "grid", "--agents", "2", "--max-steps", "5", "--seeds", "1",
         "--online-episodes", "1", "--eval-trials", "1", "--set", "algorithms=[random]"]  # fmt: skip
@@ -67,13 +67,13 @@ def test_the_lock_is_never_truncated_nor_followed(tmp_path):
     victim = tmp_path / "victim.txt"
     victim.write_text("a user's file")
     os.symlink(victim, tmp_path / ".s.lock")
-    with pytest.raises(MbmarlError, match="cannot be used as a lock"), name_lock(tmp_path, "s"):
+    with pytest.raises(InputError, match="cannot be used as a lock"), name_lock(tmp_path, "s"):
         pass
     assert victim.read_text() == "a user's file"
 
 
 def test_a_second_holder_of_a_lock_fails_at_once(tmp_path):
-    with name_lock(tmp_path, "r"), pytest.raises(MbmarlError, match="another process"):
+    with name_lock(tmp_path, "r"), pytest.raises(InputError, match="another process"):
         with name_lock(tmp_path, "r"):
             pass
 
@@ -84,8 +84,8 @@ def test_safe_names_pass_and_inside_refuses_escapes(tmp_path):
     (tmp_path / "sub").mkdir()
     assert inside(tmp_path, "sub", "f.onnx") == (tmp_path / "sub" / "f.onnx").resolve()
     for bad in ("../x", "/etc/passwd", "sub/../../x"):
-        with pytest.raises(MbmarlError, match="outside"):
+        with pytest.raises(InputError, match="outside"):
             inside(tmp_path / "sub", bad)
     os.symlink(tmp_path, tmp_path / "sub" / "up")
-    with pytest.raises(MbmarlError, match="outside"):
+    with pytest.raises(InputError, match="outside"):
         inside(tmp_path / "sub", "up", "x")

@@ -27,7 +27,7 @@ from mbmarl.core.inputs import RunInputs
 from mbmarl.core.metrics import METRIC_KEYS
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = MAACConfig(
@@ -231,16 +231,16 @@ def test_train_single_agent_is_never_isolated():
 
 
 def test_bad_parameters(env):
-    with pytest.raises(MbmarlError, match="tau"):
+    with pytest.raises(InputError, match="tau"):
         MAACConfig(tau=0.0).validate()
-    with pytest.raises(MbmarlError, match="buffer_size"):
+    with pytest.raises(InputError, match="buffer_size"):
         make_maac(env, env.default_params(), MAACConfig(batch_size=10, buffer_size=5))
-    with pytest.raises(MbmarlError, match="batch_size"):
+    with pytest.raises(InputError, match="batch_size"):
         MAACConfig(batch_size=0).validate()
     # p is a runtime input now; the [comm] section rejects an impossible one
-    with pytest.raises(MbmarlError, match="loss"):
+    with pytest.raises(InputError, match="loss"):
         CommConfig(loss=1.5).validate()
-    with pytest.raises(MbmarlError, match="loss"):
+    with pytest.raises(InputError, match="loss"):
         CommConfig(loss=-0.1).validate()
     CommConfig(loss=1.0).validate()
 

@@ -13,7 +13,7 @@ import pytest
 from mbmarl.adapters.minari import default_dataset_id, export_minari, import_minari
 from mbmarl.algos.registry import MBMARL
 from mbmarl.artifacts.data import ROW_KEYS, Dataset
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 OBS_DIM, N_ACTIONS = 4, 6
 # rows per (collection episode, agent), and how each agent-episode ends
@@ -138,7 +138,7 @@ def test_second_dataset_in_same_namespace(ds, tmp_path):
 
 def test_export_twice_raises(ds, tmp_path):
     export_minari(ds, tmp_path)
-    with pytest.raises(MbmarlError, match="already exists"):
+    with pytest.raises(InputError, match="already exists"):
         export_minari(ds, tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == [MBMARL]
 
@@ -146,20 +146,20 @@ def test_export_twice_raises(ds, tmp_path):
 @pytest.mark.parametrize("bad", ["no-version", "a/x-v0", "mbmarl/with space-v0", "../up-v0",
                                  "mbmarl//x-v0", ""])
 def test_bad_id_raises(ds, tmp_path, bad):
-    with pytest.raises(MbmarlError, match="bad Minari dataset id"):
+    with pytest.raises(InputError, match="bad Minari dataset id"):
         export_minari(ds, tmp_path, bad)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_failed_export_leaves_nothing(ds, tmp_path):
     ds.arrays["next_obs"][0] += 1.0  # breaks next_obs[t] == obs[t + 1] in the first episode
-    with pytest.raises(MbmarlError, match="next_obs"):
+    with pytest.raises(InputError, match="next_obs"):
         export_minari(ds, tmp_path)
     assert list(tmp_path.iterdir()) == []
 
 
 def test_import_missing_raises(tmp_path):
-    with pytest.raises(MbmarlError, match="no Minari dataset"):
+    with pytest.raises(InputError, match="no Minari dataset"):
         import_minari("mbmarl/missing-v0", tmp_path)
 
 
@@ -198,14 +198,14 @@ def test_spaces_dtype_and_env_spec_are_the_adapters(tmp_path, monkeypatch):
 
 def test_overwrite_replaces_only_an_mbmarl_export(ds, tmp_path):
     first = export_minari(ds, tmp_path)
-    with pytest.raises(MbmarlError, match="--overwrite"):
+    with pytest.raises(InputError, match="--overwrite"):
         export_minari(ds, tmp_path)
     assert export_minari(ds, tmp_path, overwrite=True) == first
     assert len(import_minari(first, tmp_path)) == len(ds)
     other = tmp_path / "someone" / "else-v0"
     (other / "data").mkdir(parents=True)
     (other / "data" / "metadata.json").write_text("{}")
-    with pytest.raises(MbmarlError, match="not a Minari dataset mbmarl wrote"):
+    with pytest.raises(InputError, match="not a Minari dataset mbmarl wrote"):
         export_minari(ds, tmp_path, "someone/else-v0", overwrite=True)
     assert (other / "data" / "metadata.json").read_text() == "{}"
     assert not list(tmp_path.glob(".mbmarl-minari-*"))

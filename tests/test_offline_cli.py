@@ -23,7 +23,7 @@ from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields import steady_plume
 from mbmarl.pipeline.behaviors import load_behaviors, save_behaviors
 from mbmarl.pipeline.offline import OfflineConfig, train_offline
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 N_BEHAVIORS, POOL, REPLICAS = 2, 4, 2
 
@@ -174,7 +174,7 @@ def test_save_behaviors_refuses_a_non_empty_folder(trained, tmp_path):
     _, bs, _ = trained
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "x").write_text("x")
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         save_behaviors(bs, tmp_path / "busy")
     assert [p.name for p in (tmp_path / "busy").iterdir()] == ["x"]
 
@@ -184,17 +184,17 @@ def test_load_behaviors_rejects_bad_metadata(trained, tmp_path, text):
     _, bs, _ = trained
     out = save_behaviors(bs, tmp_path / "beh")
     (out / "behaviors.json").write_text(text)
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_behaviors(out)
 
 
 def test_load_behaviors_rejects_missing_or_corrupt_arrays(trained, tmp_path):
     _, bs, _ = trained
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_behaviors(tmp_path / "nowhere")
     out = save_behaviors(bs, tmp_path / "beh")
     (out / "behaviors.npz").write_bytes(b"not a zip file")
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         load_behaviors(out)
 
 
@@ -204,15 +204,15 @@ def test_load_behaviors_rejects_missing_or_corrupt_arrays(trained, tmp_path):
 )
 def test_offline_config_validation(kw, dataset, env):
     cfg = small_offline_config(**kw)
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         cfg.validate()
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         train_offline(dataset, env, cfg)
 
 
 def test_offline_rejects_a_dataset_of_another_environment(dataset):
     plume = PlumeEnv(steady_plume(extent=(16, 16, 4), spacing=2, source=(8, 8, 2)), 2, max_steps=40)
-    with pytest.raises(MbmarlError, match="does not match"):
+    with pytest.raises(InputError, match="does not match"):
         train_offline(dataset, plume, small_offline_config())
 
 

@@ -26,7 +26,7 @@ from mbmarl.core.nets import apply_mlp, init_mlp
 from mbmarl.core.qlearn import max_next
 from mbmarl.core.rollout import rollout
 from mbmarl.envs import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def _obs(key, n=3, d=4):
@@ -222,14 +222,14 @@ def test_controller_under_p0_sees_current_states_and_under_p1_only_start_states(
 
 
 def test_selector_config_rejects_impossible_values():
-    with pytest.raises(MbmarlError, match="loss"):
+    with pytest.raises(InputError, match="loss"):
         CommConfig(loss=1.5).validate()
     for kw in (
         {"switch_interval": 0},
         {"target": "nope"},
         {"batch_size": 64, "buffer_size": 10},
     ):
-        with pytest.raises(MbmarlError):
+        with pytest.raises(InputError):
             SelectorConfig(**kw).validate()
 
 
@@ -325,6 +325,6 @@ def test_segment_divides_the_episode_in_whole_blocks():
 def test_one_check_refuses_every_loss_that_is_no_probability(p):
     from mbmarl.core.comm import check_loss
 
-    with pytest.raises(MbmarlError, match=r"comm loss must be in \[0, 1\]"):
+    with pytest.raises(InputError, match=r"comm loss must be in \[0, 1\]"):
         check_loss(p)
     assert check_loss(0) == 0.0 and check_loss(1) == 1.0

@@ -19,7 +19,7 @@ from mbmarl.core.loop import phase_key
 from mbmarl.core.rollout import run_trials
 from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.envs.source_tracking import SourceTrackingEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 @pytest.fixture(scope="module")
@@ -147,16 +147,16 @@ def test_otto_protocol_and_the_drawn_world_agree_on_a_tiny_case():
 def test_impossible_physics_is_one_line(kwargs):
     for make in (lambda: env_spec("source-tracking", **kwargs),
                  lambda: SourceTrackingEnv(1, **kwargs)):
-        with pytest.raises(MbmarlError) as err:
+        with pytest.raises(InputError) as err:
             make()
         assert "\n" not in str(err.value) and next(iter(kwargs)) in str(err.value)
 
 
 def test_bad_grid_and_physics_on_other_worlds_are_refused():
     for kw in ({"Ngrid": 2}, {"Nhits": 1}, {"ndim": 4}, {"norm": "taxicab"}):
-        with pytest.raises(MbmarlError):
+        with pytest.raises(InputError):
             SourceTrackingEnv(1, **kw)
-    with pytest.raises(MbmarlError, match="source-tracking worlds only"):
+    with pytest.raises(InputError, match="source-tracking worlds only"):
         env_spec("plume", lambda_over_dx=2.0)
     spec = env_spec("source-tracking", lambda_over_dx=3.0, R_dt=1.0)
     assert make_env(spec.to_dict()).lambda_over_dx == 3.0  # recorded and rebuilt

@@ -27,8 +27,8 @@ from mbmarl.envs.plume import PlumeEnv
 from mbmarl.envs.registry import make_env
 from mbmarl.fields import save_field
 from mbmarl.fields.synth import steady_plume
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
+from mbmarl.pipeline.run_config import RunConfig
 
 AGENTS, STEPS, P = 3, 30, 0.5
 CONFIGS = {

@@ -9,7 +9,7 @@ import pytest
 
 from mbmarl.envs import PlumeEnv
 from mbmarl.fields import Field
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 KEY = jax.random.PRNGKey(0)
 SPACING = 2.0
@@ -125,7 +125,7 @@ def test_the_stay_wall_rule_keeps_the_agent_where_it_was(flat_field):
     np.testing.assert_array_equal(rewards[:3], [-100.0, -100.0, -100.0])
     np.testing.assert_allclose(obs[:, :2], [(2, 4), (12, 4), (4, 8), (10, 4)], atol=1e-5)
     assert not dones.any()
-    with pytest.raises(MbmarlError, match="wall rule"):
+    with pytest.raises(InputError, match="wall rule"):
         _env(flat_field, 1, wall="bounce")
 
 
@@ -201,7 +201,7 @@ def test_starts_inside_start_region(flat_field, rel_centre, radius):
 
 
 def test_start_region_within_detection_range_is_an_error(flat_field):
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         PlumeEnv(flat_field, start_center=flat_field.source, start_radius=3.0)
 
 

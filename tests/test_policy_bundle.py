@@ -22,9 +22,9 @@ from mbmarl.deploy.policy_bundle import PolicyBundle
 from mbmarl.deploy.policy_export import export_policy_bundle
 from mbmarl.deploy.simulate_policy import fly_policy
 from mbmarl.envs.registry import make_env
-from mbmarl.pipeline.config import RunConfig
 from mbmarl.pipeline.folder import RunFolder
-from mbmarl.support.errors import MbmarlError
+from mbmarl.pipeline.run_config import RunConfig
+from mbmarl.support.errors import InputError
 
 AGENTS, STEPS = 3, 40
 
@@ -191,7 +191,7 @@ def test_cli_exports_and_simulates_and_refuses(run_folder, tmp_path, capsys):
     got = json.loads(capsys.readouterr().out)
     assert got["missions"] == 2 and got["algorithm"] == BELIEF_INPUT
     assert cli.main(["deploy", "simulate", str(out), "--epsilon", "0.1"]) == 2
-    with pytest.raises(MbmarlError, match="did not train"):
+    with pytest.raises(InputError, match="did not train"):
         export_policy_bundle(root, tmp_path / "c", MBMARL)
 
 

@@ -23,7 +23,7 @@ from mbmarl.algos.registry import RECURRENT
 from mbmarl.core import loop
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 T, N, D, A = 7, 3, 3, 4
 
@@ -115,11 +115,11 @@ def test_it_learns_an_easy_grid_and_a_seed_gives_the_same_run():
 
 
 def test_impossible_settings_are_one_line():
-    with pytest.raises(MbmarlError, match="epochs"):
+    with pytest.raises(InputError, match="epochs"):
         RecurrentConfig(epochs=0).validate()
-    with pytest.raises(MbmarlError, match="gae_lambda"):
+    with pytest.raises(InputError, match="gae_lambda"):
         RecurrentConfig(gae_lambda=1.5).validate()
-    with pytest.raises(MbmarlError, match="reward_scale"):
+    with pytest.raises(InputError, match="reward_scale"):
         RecurrentConfig(reward_scale=0.0).validate()
 
 
@@ -130,5 +130,5 @@ def test_the_search_reward_is_the_time_to_the_source():
                   info={"reached": jnp.asarray([True, False, False])},
                   active=jnp.asarray([True, True, False]))
     np.testing.assert_allclose(search_reward(s), [FOUND - STEP_COST, -STEP_COST, 0.0])
-    with pytest.raises(MbmarlError, match="reward"):
+    with pytest.raises(InputError, match="reward"):
         RecurrentConfig(reward="gradient").validate()

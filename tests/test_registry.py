@@ -20,7 +20,7 @@ from mbmarl.core.rollout import Controller
 from mbmarl.envs.grid import GridEnv
 from mbmarl.envs.registry import ENV_NAMES, ENVS, env_spec, make_env
 from mbmarl.pipeline import RunConfig
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # ---- an extra algorithm: one file's worth of code plus one register() call --------------------
 
@@ -32,7 +32,7 @@ class BanditConfig:
 
     def validate(self):
         if not (0 < self.lr <= 1 and 0 <= self.epsilon <= 1):
-            raise MbmarlError("impossible bandit parameter(s): lr, epsilon")
+            raise InputError("impossible bandit parameter(s): lr, epsilon")
 
 
 def make_bandit(env, env_params, cfg: BanditConfig):
@@ -126,7 +126,7 @@ def test_a_section_of_an_unregistered_algorithm_is_refused(tmp_path, capsys):
 def test_registry_refuses_duplicates_and_unknown_names(bandit):
     with pytest.raises(ValueError, match="registered already"):
         registry.register(BANDIT)
-    with pytest.raises(MbmarlError, match="unknown algorithm 'nope'"):
+    with pytest.raises(InputError, match="unknown algorithm 'nope'"):
         registry.get("nope")
 
 
@@ -203,7 +203,7 @@ def test_the_wall_rule_is_recorded_only_when_it_is_not_the_papers(tmp_path):
     """Specs and run configs made before the rule existed keep their exact form (and so every
     reproduction cell its key); "clip" is the paper's rule spelled out, not a new setting."""
     from mbmarl.envs.registry import EnvSpec, env_spec, make_env
-    from mbmarl.pipeline.config import RunConfig
+    from mbmarl.pipeline.run_config import RunConfig
 
     assert "wall" not in env_spec("plume").to_dict()
     assert env_spec("plume", wall="clip") == env_spec("plume")
@@ -215,5 +215,5 @@ def test_the_wall_rule_is_recorded_only_when_it_is_not_the_papers(tmp_path):
     assert RunConfig.from_dict(cfg.to_dict()) == cfg and cfg.env_spec().wall == "stay"
     for bad, msg in (({"name": "grid", "wall": "stay"}, "plume environment only"),
                      ({"wall": "bounce"}, "unknown wall rule")):
-        with pytest.raises(MbmarlError, match=msg):
+        with pytest.raises(InputError, match=msg):
             env_spec(**bad)

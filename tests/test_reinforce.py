@@ -23,7 +23,7 @@ from mbmarl.core import loop
 from mbmarl.core.metrics import METRIC_KEYS
 from mbmarl.core.rollout import rollout
 from mbmarl.envs.grid import GridEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 AGENTS, MAX_STEPS, EPISODES = 2, 30, 3
 SMALL = ReinforceConfig(hidden=16)
@@ -214,9 +214,9 @@ def test_drive_chunks_and_progress(env, compiled):
 
 
 def test_bad_config():
-    with pytest.raises(MbmarlError, match="lr"):
+    with pytest.raises(InputError, match="lr"):
         ReinforceConfig(lr=0.0).validate()
-    with pytest.raises(MbmarlError, match="gamma"):
+    with pytest.raises(InputError, match="gamma"):
         make_reinforce(GridEnv(num_agents=1, size=6), None, ReinforceConfig(gamma=1.5))
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mbmarl.adapters.gymnasium  # noqa: F401 (registers the ids)
-from mbmarl import MbmarlError
+from mbmarl import InputError
 from mbmarl.adapters.pettingzoo import parallel_env
 from mbmarl.algos.registry import GRADIENT
 from mbmarl.reporting.frames import Frames
@@ -68,7 +68,7 @@ def test_pettingzoo_and_the_vector_env_render_one_frame_per_world_and_copy():
     v.step(np.zeros(3, int))
     frames = v.render()
     assert len(frames) == 3 and all(f.shape == (320, 320, 3) for f in frames)
-    with pytest.raises(MbmarlError, match=r"render\(\) before reset\(\)"):
+    with pytest.raises(InputError, match=r"render\(\) before reset\(\)"):
         gymnasium.make("mbmarl/Grid-v0", render_mode="rgb_array").unwrapped.render()
 
 

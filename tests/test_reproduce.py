@@ -22,7 +22,7 @@ from mbmarl.algos.candidates import BEHAVIORS
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.experiments import EXPERIMENTS
-from mbmarl.reproduce.report import claims, combine, welch
+from mbmarl.reproduce.paper_report import claims, combine, welch
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import plan
 
@@ -229,7 +229,7 @@ def test_a_damaged_cell_reads_as_missing(damage, smoke_fig10, tmp_path):
 
 
 def test_c2_compares_both_sides_on_the_last_fifth_and_claims_share_one_holm_family():
-    from mbmarl.reproduce.report import _last
+    from mbmarl.reproduce.paper_report import _last
 
     assert _last([0.0] * 8 + [10.0, 10.0]) == 10.0  # the last 20 % of 10 episodes
     per = {"per_seed": [-1.0, -1.1, -0.9]}

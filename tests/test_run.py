@@ -15,8 +15,8 @@ from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, RANDOM, RECURRENT
 from mbmarl.cli.run import resolve_run_config
 from mbmarl.pipeline import RunConfig
 from mbmarl.pipeline.offline import file_hash
-from mbmarl.settings import config as C
-from mbmarl.support.errors import MbmarlError
+from mbmarl.settings import config_files as C
+from mbmarl.support.errors import InputError
 
 TINY = [
     "--env",
@@ -194,7 +194,7 @@ def test_every_option_is_set_through_set_or_rejected_by_name(path):
     args = cli.build_parser().parse_args(["run", "--set", f"{path}={json.dumps(value)}"])
     try:
         cfg = resolve_run_config(args)
-    except MbmarlError as exc:
+    except InputError as exc:
         assert name in str(exc)
         return
     node = cfg
@@ -356,9 +356,9 @@ def test_config_files_toml_and_yaml_with_overrides(tmp_path):
 
 def test_malformed_config_file_is_an_error(tmp_path):
     (tmp_path / "bad.toml").write_text("seeds = = 3\n")
-    with pytest.raises(MbmarlError, match="bad.toml"):
+    with pytest.raises(InputError, match="bad.toml"):
         C.load_config_file(tmp_path / "bad.toml")
-    with pytest.raises(MbmarlError, match="must be an integer"):
+    with pytest.raises(InputError, match="must be an integer"):
         RunConfig.from_dict({"seeds": 2.5})
 
 
@@ -393,18 +393,18 @@ def test_a_preset_applies_first_and_everything_else_overrides_it(tmp_path, monke
 def test_the_library_resolves_a_config_in_layers_and_runs_a_searcher():
     """What the CLI parses goes to the library: preset, then flags' values, then overrides."""
     from mbmarl.envs.registry import env_spec, make_env
-    from mbmarl.pipeline.config import RunConfig, resolve
+    from mbmarl.pipeline.run_config import RunConfig, resolve
     from mbmarl.pipeline.searchers import run_searcher, searchers
 
     assert resolve().agents == RunConfig().agents
     assert resolve(values={"agents": 2, "seeds": None}).agents == 2  # None: the flag not given
     assert resolve(values={"agents": 2}, overrides=["agents=3"]).agents == 3
-    with pytest.raises(MbmarlError):
+    with pytest.raises(InputError):
         resolve(overrides=["agents=0"])
     assert RANDOM in searchers() and MBMARL not in searchers()
     env = make_env(env_spec("grid", None, 2, 20, None, None))
     got = [run_searcher(RANDOM, env, seed=1, trials=3, log=lambda m: None)[0]
            for _ in range(2)]
     assert got[0]["trials"] == 3 and got[0] == got[1]  # the evaluation stream of seed 1
-    with pytest.raises(MbmarlError, match="needs concentration"):
+    with pytest.raises(InputError, match="needs concentration"):
         run_searcher(GRADIENT, env, trials=1)

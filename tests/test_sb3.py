@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor  # noqa: E402
 
 from mbmarl.adapters.gymnasium import MbmarlEnv  # noqa: E402
 from mbmarl.adapters.sb3 import SB3VecEnv  # noqa: E402
-from mbmarl.support.errors import MbmarlError  # noqa: E402
+from mbmarl.support.errors import InputError  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -61,9 +61,9 @@ def test_copies_are_the_single_env_episodes_with_sb3_end_markers():
 def test_bad_actions_and_per_copy_methods_are_one_line_errors():
     venv = SB3VecEnv(2, **GRID)
     venv.reset()
-    with pytest.raises(MbmarlError, match="actions must be 2 integers"):
+    with pytest.raises(InputError, match="actions must be 2 integers"):
         venv.step(np.array([0, 99]))
-    with pytest.raises(MbmarlError, match="env_method"):
+    with pytest.raises(InputError, match="env_method"):
         venv.env_method("reset")
     assert venv.get_attr("render_mode") == [None, None]
     assert venv.env_is_wrapped(VecMonitor, indices=[1]) == [False]

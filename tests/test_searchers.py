@@ -162,13 +162,13 @@ def test_a_searchers_option_may_name_its_section_as_run_s_do():
     from mbmarl.algos import registry
     from mbmarl.algos.registry import INFOTAXIS
     from mbmarl.pipeline.searchers import searcher_section
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     algo = registry.get(INFOTAXIS)
     short = searcher_section(algo, ["threshold=0.5", "hypotheses=27"])
     long = searcher_section(algo, [f"{INFOTAXIS}.threshold=0.5", f"{INFOTAXIS}.hypotheses=27"])
     assert long == short and long.threshold == 0.5 and long.hypotheses == 27
-    with pytest.raises(MbmarlError, match="unknown option"):
+    with pytest.raises(InputError, match="unknown option"):
         searcher_section(algo, [f"{INFOTAXIS}.no_such=1"])
-    with pytest.raises(MbmarlError, match="threshold"):
+    with pytest.raises(InputError, match="threshold"):
         searcher_section(algo, [f"{INFOTAXIS}.threshold=0"])

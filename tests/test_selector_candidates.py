@@ -27,7 +27,7 @@ from mbmarl.core.inputs import RunInputs
 from mbmarl.core.nets import init_mlp
 from mbmarl.core.rollout import Controller, run_trials
 from mbmarl.envs import GridEnv, PlumeEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 P = 0.5
 
@@ -194,7 +194,7 @@ def test_any_registered_controller_that_acts_per_agent_is_a_candidate(plume, wal
     acts, _ = cands.act(jax.random.PRNGKey(0), cands.init(jax.random.PRNGKey(1), None),
                         jnp.zeros((2, plume.obs_dim)))
     assert acts.shape == (2, 2) and not np.asarray(acts[0]).any()
-    with pytest.raises(MbmarlError, match="cannot act per agent"):
+    with pytest.raises(InputError, match="cannot act per agent"):
         candidate_set(("test-team",), None, P, plume)
 
 
@@ -216,7 +216,7 @@ def test_bad_candidates_give_one_line_exit_2_and_write_nothing(value, needle, tm
 
 
 def test_the_run_config_gives_candidates_the_runs_sections():
-    from mbmarl.pipeline.config import RunConfig, resolve
+    from mbmarl.pipeline.run_config import RunConfig, resolve
 
     cfg = resolve(overrides=["selector.behaviors=[behaviors, infotaxis]",
                              "infotaxis.space_aware=false"])
@@ -224,5 +224,5 @@ def test_the_run_config_gives_candidates_the_runs_sections():
     assert dict(sel.sections)[INFOTAXIS].space_aware is False and sel.sequential
     back = RunConfig.from_dict(cfg.to_dict())
     assert back.sections["selector"] == sel and back.to_dict() == cfg.to_dict()
-    with pytest.raises(MbmarlError, match="unknown option 'selector.sections'"):
+    with pytest.raises(InputError, match="unknown option 'selector.sections'"):
         resolve(overrides=["selector.sections=[1]"])

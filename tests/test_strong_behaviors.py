@@ -18,7 +18,7 @@ from mbmarl.reproduce import strong_behaviors as sb
 from mbmarl.reproduce import strong_behaviors_report as sr
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 ROOT = Path(__file__).parents[1]
 STUDY = STUDIES["strong-behaviors"]
@@ -99,7 +99,7 @@ def test_seeds_outside_the_reservation_are_refused_with_one_line():
     assert all(any(s in r for r in paper_budget.TAKEN) for s in SEEDS)  # held for this plan
     assert STUDY.seed_list(SCALES["quick"]) == list(SEEDS)
     for first, count in ((600, 1), (500, 2), (0, 1), (620, 1), (615, 6), (700, 1)):
-        with pytest.raises(MbmarlError) as got:
+        with pytest.raises(InputError) as got:
             STUDY.plan(SCALES["quick"], seeds=count, first_seed=first)
         assert "\n" not in str(got.value) and "610-619" in str(got.value)
     STUDY.plan(SCALES["smoke"], seeds=3, first_seed=617)  # inside: fine

@@ -1,10 +1,10 @@
 """mbmarl: Multi-Behavior Multi-Agent Reinforcement Learning for informed search."""
 
 from mbmarl.adapters.ids import register_when_imported
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 __version__ = "0.2.0"
-__all__ = ["MbmarlError", "__version__", "make"]
+__all__ = ["InputError", "__version__", "make"]
 
 
 def make(name: str = "plume", **options):

@@ -15,7 +15,7 @@ from gymnasium import spaces
 from mbmarl.envs.registry import env_spec, make_env
 from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.settings.limits import check_memory
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 
 
 def make(
@@ -30,7 +30,7 @@ def make(
     """``name``: a registered environment; ``"two-region"`` takes ``scenario`` (blue/green)."""
     if name == "two-region":
         if scenario not in ("blue", "green"):
-            raise MbmarlError(f"scenario must be 'blue' or 'green', got {scenario!r}")
+            raise InputError(f"scenario must be 'blue' or 'green', got {scenario!r}")
         name = f"two-region-{scenario}"
     return make_env(env_spec(name, field, agents, max_steps, step_size, detection_range))
 
@@ -44,7 +44,7 @@ def check_seed(seed):
         return None
     whole = isinstance(seed, int | np.integer) and not isinstance(seed, bool)
     if not whole or not 0 <= seed < SEED_LIMIT:
-        raise MbmarlError(f"seed must be None or an integer in 0..2**64-1, got {seed!r}")
+        raise InputError(f"seed must be None or an integer in 0..2**64-1, got {seed!r}")
     return int(seed)
 
 
@@ -59,10 +59,10 @@ def seed_keys(seed: int, n: int = 1):
 
 def check_copies(env, copies: int) -> int:
     """``copies`` episodes of ``env`` at once fit in memory (their states sized without
-    allocating them: the JAX step's shapes), or one :class:`MbmarlError` line."""
+    allocating them: the JAX step's shapes), or one :class:`InputError` line."""
     if isinstance(copies, bool) or not isinstance(copies, int | np.integer) or not (
             1 <= copies < INT_LIMIT):
-        raise MbmarlError(f"num_envs must be an integer in 1..2**31-1, got {copies!r}")
+        raise InputError(f"num_envs must be an integer in 1..2**31-1, got {copies!r}")
     key = jax.ShapeDtypeStruct((2,), np.uint32)
     shapes = jax.eval_shape(env.reset, key, env.default_params())
     one = sum(int(np.prod(x.shape)) * x.dtype.itemsize for x in jax.tree_util.tree_leaves(shapes))
@@ -80,9 +80,9 @@ def check_render_mode(mode):
     if mode is None or mode == "rgb_array":
         return mode
     if mode == "human":
-        raise MbmarlError("render_mode 'human' is not offered (mbmarl opens no window): use "
+        raise InputError("render_mode 'human' is not offered (mbmarl opens no window): use "
                           "'rgb_array' and show or record the frames (gymnasium's RecordVideo)")
-    raise MbmarlError(f"unknown render_mode {mode!r} (None or 'rgb_array')")
+    raise InputError(f"unknown render_mode {mode!r} (None or 'rgb_array')")
 
 
 def positions(obs):
@@ -127,7 +127,7 @@ class Stepper:
         if not self.render_mode:
             return None
         if self.state is None:
-            raise MbmarlError("render() before reset(): reset the environment first")
+            raise InputError("render() before reset(): reset the environment first")
         return self.frames.image(np.asarray(self.state.success), ~np.asarray(self.state.done))
 
     def _next_key(self):
@@ -145,7 +145,7 @@ class Stepper:
 
     def step(self, actions):
         if self.state is None:
-            raise MbmarlError("step() before reset(): reset the environment first")
+            raise InputError("step() before reset(): reset the environment first")
         obs, self.state, rewards, _, info = self._step(
             self._next_key(), self.state, np.asarray(actions, np.int32), self.params
         )
@@ -157,15 +157,15 @@ class Stepper:
 
 
 def check_action(action, n: int, who: str = "action") -> int:
-    """An action of ``Discrete(n)`` as an int, or one :class:`MbmarlError` line: a JAX step
+    """An action of ``Discrete(n)`` as an int, or one :class:`InputError` line: a JAX step
     would silently clip 99 or -1 to a legal move."""
     a = np.asarray(action)
     if a.size != 1 or a.dtype.kind not in "iuf" or (a.dtype.kind == "f" and
                                                     not float(a.ravel()[0]).is_integer()):
-        raise MbmarlError(f"{who} must be one integer in 0..{n - 1}, got {action!r}")
+        raise InputError(f"{who} must be one integer in 0..{n - 1}, got {action!r}")
     v = int(a.ravel()[0])
     if not 0 <= v < n:
-        raise MbmarlError(f"{who} must be in 0..{n - 1}, got {v}")
+        raise InputError(f"{who} must be in 0..{n - 1}, got {v}")
     return v
 
 

@@ -12,7 +12,7 @@ added). The ids are **single-agent** (``agents`` is not an option here): for sev
 ``vmap`` of the JAX step, also reached by ``gymnasium.make_vec(id, num_envs,
 vectorization_mode="vector_entry_point")``). ``info["is_success"]`` says whether the agent found
 the source (Stable-Baselines3 reads it). An action outside ``Discrete(n)`` is refused with
-:class:`~mbmarl.support.errors.MbmarlError`. ``render_mode="rgb_array"`` gives ``render()``
+:class:`~mbmarl.support.errors.InputError`. ``render_mode="rgb_array"`` gives ``render()``
 frames (:mod:`mbmarl.reporting.frames`: the field from above, the agents and their trails), so
 ``gymnasium.wrappers.RecordVideo`` records episodes; the vector environment's ``render()``
 gives one frame per copy.
@@ -41,7 +41,7 @@ from mbmarl.adapters.common import (
     seed_keys,
 )
 from mbmarl.adapters.ids import IDS, register  # noqa: F401 (IDS: the ids, here too)
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 _IMPORTED_BY = os.getpid()
 FORKED = ("an mbmarl environment cannot run in a forked process (JAX would hang): use "
@@ -61,19 +61,19 @@ def _not_forked() -> None:
         return (context or mp.get_start_method(allow_none=True) or "fork") == "fork"
 
     if os.getpid() != _IMPORTED_BY:  # a fork of the process that imported this module
-        raise MbmarlError(FORKED)
+        raise InputError(FORKED)
     frame = sys._getframe(1)
     while frame is not None:
         owner = frame.f_locals.get("self")
         if isinstance(owner, gym.vector.AsyncVectorEnv) and forks(owner.context):
-            raise MbmarlError(FORKED)
+            raise InputError(FORKED)
         frame = frame.f_back
 
 
 def _single_agent(options):
     _not_forked()
     if "agents" in options:
-        raise MbmarlError("the mbmarl Gymnasium ids are single-agent; for several agents use "
+        raise InputError("the mbmarl Gymnasium ids are single-agent; for several agents use "
                           "mbmarl.adapters.pettingzoo.parallel_env(name, agents=N)")
 
 
@@ -158,7 +158,7 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         seed = check_seed(seed)
         if seed is not None:
             if seed + self.num_envs > SEED_LIMIT:  # copy i's seed is seed + i
-                raise MbmarlError(f"seed + num_envs must be at most 2**64, got {seed} + "
+                raise InputError(f"seed + num_envs must be at most 2**64, got {seed} + "
                                   f"{self.num_envs}")
             self._keys = seed_keys(seed, self.num_envs)
         obs, self._state = self._reset(self._next_keys(), self._params)
@@ -182,7 +182,7 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         if not self.render_mode:
             return None
         if self._state is None:
-            raise MbmarlError("render() before reset(): reset the environment first")
+            raise InputError("render() before reset(): reset the environment first")
         success, done = np.asarray(self._state.success), np.asarray(self._state.done)
         return tuple(f.image(success[i], ~done[i]) for i, f in enumerate(self._frames))
 
@@ -190,12 +190,12 @@ class MbmarlVectorEnv(gym.vector.VectorEnv):
         import jax
 
         if self._state is None:
-            raise MbmarlError("step() before reset(): reset the environment first")
+            raise InputError("step() before reset(): reset the environment first")
         acts = np.asarray(actions)
         if acts.shape != (self.num_envs,) or acts.dtype.kind not in "iu" or (
             acts.size and (acts.min() < 0 or acts.max() >= self._env.num_actions)
         ):
-            raise MbmarlError(f"actions must be {self.num_envs} integers in 0.."
+            raise InputError(f"actions must be {self.num_envs} integers in 0.."
                               f"{self._env.num_actions - 1}, got shape {acts.shape} dtype "
                               f"{acts.dtype}")
         acts = acts.astype(np.int32).reshape(self.num_envs, 1)

@@ -108,7 +108,7 @@ from mbmarl.artifacts.files import make_parents, remove_made
 from mbmarl.artifacts.folders import check_writable
 from mbmarl.artifacts.folders import jsonable as _jsonable
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def _episode_buffers(ds: Dataset) -> tuple[list[EpisodeBuffer], list[dict]]:
@@ -117,7 +117,7 @@ def _episode_buffers(ds: Dataset) -> tuple[list[EpisodeBuffer], list[dict]]:
     for episode, agent, sl in ds.trajectories():
         obs, nxt = a["obs"][sl], a["next_obs"][sl]
         if not np.array_equal(obs[1:], nxt[:-1]):
-            raise MbmarlError(
+            raise InputError(
                 f"episode {episode} agent {agent}: next_obs[t] != obs[t + 1], "
                 "cannot be stored as one Minari episode"
             )
@@ -199,20 +199,20 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
     """
     dataset_id = check_dataset_id(default_dataset_id(ds.meta) if dataset_id is None else dataset_id)
     if len(ds) == 0:
-        raise MbmarlError("dataset is empty: nothing to export")
+        raise InputError("dataset is empty: nothing to export")
     a = ds.arrays
     if a["obs"].ndim != 2:
-        raise MbmarlError(f"obs must be [T, D], got shape {a['obs'].shape}")
+        raise InputError(f"obs must be [T, D], got shape {a['obs'].shape}")
     n_actions = ds.num_actions
     if a["actions"].min() < 0 or a["actions"].max() >= n_actions:
-        raise MbmarlError(f"actions outside 0..{n_actions - 1}")
+        raise InputError(f"actions outside 0..{n_actions - 1}")
     out = Path(out_dir).absolute()  # Minari joins a relative root onto paths under it again
     if out.exists() and not out.is_dir():
-        raise MbmarlError(f"{out}: not a folder")
+        raise InputError(f"{out}: not a folder")
     target = out / dataset_id
     check_plain_path(out, dataset_id)
     if target.exists() and not overwrite:
-        raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists (--overwrite "
+        raise InputError(f"{target}: Minari dataset {dataset_id} already exists (--overwrite "
                           "replaces an mbmarl export)")
     if target.exists() or target.is_symlink():
         _check_ours(target, dataset_id)
@@ -226,7 +226,7 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
         tmp = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-", dir=out))
     except OSError as exc:
         remove_made(made)
-        raise MbmarlError(f"{target}: Minari export failed ({exc.strerror})") from None
+        raise InputError(f"{target}: Minari export failed ({exc.strerror})") from None
     try:
         with _datasets_root(tmp), warnings.catch_warnings():
             # Minari warns for every unset optional field (author, code_permalink, ...).
@@ -252,10 +252,10 @@ def export_minari(ds: Dataset, out_dir, dataset_id: str | None = None,
                 }
             )
         _move_into_place(tmp, out, dataset_id, replace=overwrite)
-    except MbmarlError:
+    except InputError:
         raise
     except Exception as exc:  # h5py, OS and Minari errors come in many types
-        raise MbmarlError(
+        raise InputError(
             f"{target}: Minari export failed ({exc.__class__.__name__}: "
             f"{str(exc).splitlines()[0] if str(exc) else ''})"
         ) from None
@@ -270,7 +270,7 @@ def import_minari(dataset_id: str, root) -> Dataset:
     check_dataset_id(dataset_id)
     root = Path(root).absolute()
     if not root.is_dir():
-        raise MbmarlError(f"{root}: not a folder")
+        raise InputError(f"{root}: not a folder")
     check_plain_path(root, dataset_id)
     try:
         with _datasets_root(root):
@@ -278,9 +278,9 @@ def import_minari(dataset_id: str, root) -> Dataset:
         md = mds.storage.metadata
         episodes = list(mds.iterate_episodes())
     except FileNotFoundError:
-        raise MbmarlError(f"no Minari dataset {dataset_id} under {root}") from None
+        raise InputError(f"no Minari dataset {dataset_id} under {root}") from None
     except Exception as exc:  # h5py, JSON and Minari errors come in many types
-        raise MbmarlError(
+        raise InputError(
             f"{root / dataset_id}: unreadable Minari dataset ({exc.__class__.__name__})"
         ) from None
     obs_space, act_space = mds.observation_space, mds.action_space
@@ -289,22 +289,22 @@ def import_minari(dataset_id: str, root) -> Dataset:
         and len(obs_space.shape) == 1
         and isinstance(act_space, gym.spaces.Discrete)
     ):
-        raise MbmarlError(
+        raise InputError(
             f"{dataset_id}: needs a 1-D Box observation space and a Discrete "
             f"action space, got {obs_space} and {act_space}"
         )
     if not episodes:
-        raise MbmarlError(f"{dataset_id}: has no episodes")
+        raise InputError(f"{dataset_id}: has no episodes")
     ours = md.get("mbmarl_format") == FORMAT
     if ours and md.get("mbmarl_layout", 0) > LAYOUT:
-        raise MbmarlError(f"{dataset_id}: layout {md['mbmarl_layout']} is newer than {LAYOUT}")
+        raise InputError(f"{dataset_id}: layout {md['mbmarl_layout']} is newer than {LAYOUT}")
 
     parts: dict[str, list] = {k: [] for k in ROW_KEYS}
     for ep in episodes:
         t = len(ep.rewards)
         o = np.asarray(ep.observations)
         if o.shape[0] != t + 1:
-            raise MbmarlError(
+            raise InputError(
                 f"{dataset_id}: episode {ep.id} has {o.shape[0]} observations for {t} steps"
             )
         infos = ep.infos or {}
@@ -318,7 +318,7 @@ def import_minari(dataset_id: str, root) -> Dataset:
         for k, d in defaults.items():
             v = np.asarray(infos[k])[:t] if ours and k in infos else d
             if len(v) != t:
-                raise MbmarlError(f"{dataset_id}: episode {ep.id} infos[{k!r}] is too short")
+                raise InputError(f"{dataset_id}: episode {ep.id} infos[{k!r}] is too short")
             parts[k].append(v)
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
     meta: dict = {}
@@ -327,7 +327,7 @@ def import_minari(dataset_id: str, root) -> Dataset:
             meta = json.loads(md["mbmarl_meta"])
             arrays.update(_decode_extra(md.get("mbmarl_arrays", {})))
         except (KeyError, TypeError, ValueError) as exc:
-            raise MbmarlError(
+            raise InputError(
                 f"{dataset_id}: malformed mbmarl metadata ({exc.__class__.__name__})"
             ) from None
     else:

@@ -18,7 +18,7 @@ from minari.dataset.minari_dataset import parse_dataset_id
 
 from mbmarl.artifacts.data import ROW_KEYS
 from mbmarl.artifacts.files import plain_tree
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 ENV_VAR = "MINARI_DATASETS_PATH"
 FORMAT = "mbmarl.minari"
@@ -37,18 +37,18 @@ def default_dataset_id(meta: dict) -> str:
 
 
 def check_dataset_id(dataset_id) -> str:
-    """Return ``dataset_id`` if Minari accepts it, else raise :class:`MbmarlError`."""
+    """Return ``dataset_id`` if Minari accepts it, else raise :class:`InputError`."""
     hint = "expected (namespace/)name-v<N>, e.g. mbmarl/plume-dqn-v0"
     if (
         not isinstance(dataset_id, str)
         or not _VERSION_SUFFIX.search(dataset_id)
         or "//" in dataset_id
     ):
-        raise MbmarlError(f"bad Minari dataset id {dataset_id!r}: {hint}")
+        raise InputError(f"bad Minari dataset id {dataset_id!r}: {hint}")
     try:
         parse_dataset_id(dataset_id)
     except (ValueError, TypeError):
-        raise MbmarlError(f"bad Minari dataset id {dataset_id!r}: {hint}") from None
+        raise InputError(f"bad Minari dataset id {dataset_id!r}: {hint}") from None
     return dataset_id
 
 
@@ -73,7 +73,7 @@ def _encode_extra(arrays: dict) -> dict:
             continue
         v = np.asarray(v)
         if v.dtype.kind not in "biuf":
-            raise MbmarlError(f"dataset array {k!r} has dtype {v.dtype}, cannot export it")
+            raise InputError(f"dataset array {k!r} has dtype {v.dtype}, cannot export it")
         out[k] = {"dtype": v.dtype.str, "shape": list(v.shape), "data": v.tolist()}
     return out
 
@@ -92,7 +92,7 @@ def _check_ours(target: Path, dataset_id: str) -> None:
     except (OSError, ValueError):
         doc = {}
     if doc.get("mbmarl_format") != FORMAT:
-        raise MbmarlError(f"{target}: not a Minari dataset mbmarl wrote; --overwrite refused "
+        raise InputError(f"{target}: not a Minari dataset mbmarl wrote; --overwrite refused "
                           "(it is left as it was)")
 
 
@@ -107,7 +107,7 @@ def check_plain_path(root: Path, dataset_id: str) -> None:
         node = node / part
         for p in [node] + ([node / _NAMESPACE_FILE] if i < len(parts) - 1 else []):
             if p.is_symlink():
-                raise MbmarlError(f"{p}: is a symbolic link; Minari dataset {dataset_id} is "
+                raise InputError(f"{p}: is a symbolic link; Minari dataset {dataset_id} is "
                                   "not read or written through it")
         if not node.is_dir():
             return
@@ -125,7 +125,7 @@ def _move_into_place(tmp: Path, out: Path, dataset_id: str, replace: bool = Fals
             rel = Path(*parts[: i + 1])
             dst = out / rel
             if (dst / "data").exists():
-                raise MbmarlError(f"{dst}: is a Minari dataset, cannot be a namespace")
+                raise InputError(f"{dst}: is a Minari dataset, cannot be a namespace")
             if not dst.exists():
                 dst.mkdir()
                 created.append(dst)
@@ -134,7 +134,7 @@ def _move_into_place(tmp: Path, out: Path, dataset_id: str, replace: bool = Fals
                 shutil.copyfile(src_meta, dst / _NAMESPACE_FILE)
         target = out / dataset_id
         if target.exists() and not replace:
-            raise MbmarlError(f"{target}: Minari dataset {dataset_id} already exists")
+            raise InputError(f"{target}: Minari dataset {dataset_id} already exists")
         if target.exists():  # checked as ours before any work; swapped in, then the old removed
             old = Path(tempfile.mkdtemp(prefix=".mbmarl-minari-old-", dir=out))
             os.rename(target, old / "d")

@@ -11,7 +11,7 @@ it) is terminated, every agent is truncated at ``max_steps``, and a finished age
 (``(x, y, z, c)`` on a plume field, ``(x, y, v)`` on the grid) as ``Box(0, obs_scale)``; actions
 ``Discrete(num_actions)``; every live agent needs an action in range (an unknown agent, a missing
 one or an action out of range is refused with
-:class:`~mbmarl.support.errors.MbmarlError`; a finished
+:class:`~mbmarl.support.errors.InputError`; a finished
 agent's action is ignored), and ``infos[agent]["is_success"]`` says whether it found the
 source. With SuperSuit's vector wrappers, add ``supersuit.black_death_v3`` first (it keeps
 finished agents in the arrays). ``render_mode="rgb_array"``: ``render()`` returns the frame
@@ -25,7 +25,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from mbmarl.adapters.common import RENDER_FPS, Stepper, agent_infos, check_action, check_seed, make
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 class MbmarlParallelEnv(ParallelEnv):
@@ -51,7 +51,7 @@ class MbmarlParallelEnv(ParallelEnv):
     def state(self):
         """The global state a centralized critic reads: :attr:`state_space`'s array."""
         if self._s.state is None:
-            raise MbmarlError("state() before reset(): reset the environment first")
+            raise InputError("state() before reset(): reset the environment first")
         return self._obs.reshape(-1).copy()
 
     def observation_space(self, agent):
@@ -67,16 +67,16 @@ class MbmarlParallelEnv(ParallelEnv):
 
     def step(self, actions: dict):
         if self._s.state is None:
-            raise MbmarlError("step() before reset(): reset the environment first")
+            raise InputError("step() before reset(): reset the environment first")
         if not self.agents:
             return {}, {}, {}, {}, {}
         unknown = [k for k in actions if k not in self.possible_agents]
         if unknown:
-            raise MbmarlError(f"unknown agent(s) {unknown[:3]} (the agents are "
+            raise InputError(f"unknown agent(s) {unknown[:3]} (the agents are "
                               f"{self.possible_agents[0]}..{self.possible_agents[-1]})")
         missing = [ag for ag in self.agents if ag not in actions]
         if missing:  # the JAX step needs an action for every live agent: none is guessed
-            raise MbmarlError(f"no action for live agent(s) {missing[:3]}")
+            raise InputError(f"no action for live agent(s) {missing[:3]}")
         a = np.zeros(len(self.possible_agents), np.int32)
         for i, agent in enumerate(self.possible_agents):
             if agent in self.agents:  # a finished agent's action is ignored: it is frozen

@@ -23,7 +23,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from mbmarl.adapters.gymnasium import MbmarlVectorEnv
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 class SB3VecEnv(VecEnv):
@@ -45,7 +45,7 @@ class SB3VecEnv(VecEnv):
 
     def step_wait(self):
         if self._actions is None:
-            raise MbmarlError("step_wait() without step_async(actions) first")
+            raise InputError("step_wait() without step_async(actions) first")
         obs, rewards, term, trunc, infos = self.venv.step(self._actions)
         self._actions = None
         done = term | trunc
@@ -72,11 +72,11 @@ class SB3VecEnv(VecEnv):
 
     def set_attr(self, attr_name, value, indices=None) -> None:
         if len(self._get_indices(indices)) != self.num_envs:
-            raise MbmarlError("the copies are one vmapped environment: set_attr applies to all")
+            raise InputError("the copies are one vmapped environment: set_attr applies to all")
         setattr(self.venv, attr_name, value)
 
     def env_method(self, method_name, *args, indices=None, **kwargs):
-        raise MbmarlError(f"env_method({method_name!r}): the copies are one vmapped environment "
+        raise InputError(f"env_method({method_name!r}): the copies are one vmapped environment "
                           "with no per-copy methods")
 
     def env_is_wrapped(self, wrapper_class, indices=None):

@@ -37,7 +37,7 @@ from mbmarl.algos.registry import Algorithm
 from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.core.qlearn import QState, Transition, init_qstate, q_update
 from mbmarl.core.rollout import Controller
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 NEG = -1e9
 
@@ -124,7 +124,7 @@ def make_bcq_trainer(cfg: BCQConfig, epoch_batches: int | None = None):
         n = data.action.shape[0]
         nb = n // cfg.batch_size
         if nb < 1:
-            raise MbmarlError(f"data set of {n} transitions is smaller than one batch")
+            raise InputError(f"data set of {n} transitions is smaller than one batch")
         if epoch_batches is None:
             perm = jax.random.permutation(key, n)[: nb * cfg.batch_size]
         else:

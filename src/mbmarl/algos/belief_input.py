@@ -59,7 +59,7 @@ from mbmarl.algos.infotaxis import (
 from mbmarl.algos.recurrent import Encoder, RecurrentConfig
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.comm import arrivals
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 READING_FLOOR = 1e-5  # relative to the field's maximum: the reading feature's 0
 MAX_LATTICE = 4_000_000  # places marked per agent
@@ -109,12 +109,12 @@ def encoder_constants(env, cfg: BeliefInputConfig | None = None) -> dict:
     # sizes counted in Python ints before any array is built (an int64 product can wrap)
     k, c = int(cfg.hypotheses), cell_count(ext, cfg.belief_spacing)
     if k * c > MAX_BELIEF:
-        raise MbmarlError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
+        raise InputError(f"{registry.BELIEF_INPUT}: a belief of {k:,} hypotheses x {c:,} "
                           f"cells at spacing {cfg.belief_spacing:g} is too large (limit "
                           f"{MAX_BELIEF:,}); raise belief_spacing or lower hypotheses")
     places = cell_count(ext, step)
     if places > MAX_LATTICE:
-        raise MbmarlError(f"{registry.BELIEF_INPUT}: {places:,} places of "
+        raise InputError(f"{registry.BELIEF_INPUT}: {places:,} places of "
                           f"{step:g} m in the box are too many to mark (limit {MAX_LATTICE:,})")
     lattice = np.round(ext / step).astype(np.int64) + 1
     axes = cell_axes(ext, cfg.belief_spacing)

@@ -53,7 +53,7 @@ from mbmarl.algos.belief_value_config import BeliefValueConfig
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.nets import apply_mlp, init_mlp, mlp_sizes
 from mbmarl.core.rollout import Controller
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # ---- what the network reads ------------------------------------------------------------------
 
@@ -247,7 +247,7 @@ def load_model(path, env) -> dict:
     from mbmarl.artifacts.treeio import load_trees
 
     if not path:
-        raise MbmarlError(f"{registry.BELIEF_VALUE} needs its trained value network: --set "
+        raise InputError(f"{registry.BELIEF_VALUE} needs its trained value network: --set "
                           "model=PATH (results/otto-world/belief-value/train.py writes one)")
     try:
         params, meta = load_trees(path, "value", "world")
@@ -255,16 +255,16 @@ def load_model(path, env) -> dict:
         sizes = [int(layers[0]["w"].shape[0])] + [int(layer["w"].shape[1]) for layer in layers]
         meta = {k: float(np.asarray(v)) for k, v in meta.items()}
     except (KeyError, TypeError, IndexError):
-        raise MbmarlError(f"{path}: not a {registry.BELIEF_VALUE} model (value network and "
+        raise InputError(f"{path}: not a {registry.BELIEF_VALUE} model (value network and "
                           "world expected)") from None
     want = {k: float(v) for k, v in _meta(env).items()}
     if sizes[0] != window_cells(env) or sizes[-1] != 1 or meta.get("window") != sizes[0]:
-        raise MbmarlError(f"{path}: the network reads {sizes[0]} cells and gives "
+        raise InputError(f"{path}: the network reads {sizes[0]} cells and gives "
                           f"{sizes[-1]} value(s); this world's belief window is "
                           f"{window_cells(env)} cells (Ngrid {env.Ngrid}, {env.ndim}-D)")
     bad = [k for k in want if k != "window" and not math.isclose(meta.get(k, math.nan), want[k])]
     if bad:
-        raise MbmarlError(f"{path}: trained for another world ({', '.join(bad)}: "
+        raise InputError(f"{path}: trained for another world ({', '.join(bad)}: "
                           + ", ".join(f"{meta.get(k)} not {want[k]}" for k in bad) + ")")
     return params
 

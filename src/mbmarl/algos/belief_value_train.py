@@ -32,7 +32,7 @@ from mbmarl.algos.belief_value import (
 from mbmarl.algos.belief_value_config import BeliefValueConfig
 from mbmarl.core import buffer as replay
 from mbmarl.core.nets import mlp_sizes
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # ---- training --------------------------------------------------------------------------------
 
@@ -74,7 +74,7 @@ def training_world(env, cfg: BeliefValueConfig):
     from mbmarl.envs.source_tracking import SourceTrackingEnv
 
     if not hasattr(env, "Ngrid"):
-        raise MbmarlError(f"{registry.BELIEF_VALUE} searches OTTO's source-tracking worlds only "
+        raise InputError(f"{registry.BELIEF_VALUE} searches OTTO's source-tracking worlds only "
                           "(--env source-tracking, -1d, -3d)")
     return SourceTrackingEnv(1, ndim=env.ndim, lambda_over_dx=env.lambda_over_dx, R_dt=env.R_dt,
                              Ngrid=env.Ngrid, Nhits=env.Nhits, norm=env.norm,
@@ -265,7 +265,7 @@ def train(env, cfg: BeliefValueConfig, seed: int = 0, log=print, tune_key=None,
         start = load_model(cfg.init_model, env)
         sizes = [int(ly["w"].shape[1]) for ly in start["layers"][:-1]]
         if tuple(sizes) != tuple(cfg.hidden):
-            raise MbmarlError(f"{cfg.init_model}: hidden layers {sizes}, the config says "
+            raise InputError(f"{cfg.init_model}: hidden layers {sizes}, the config says "
                               f"{list(cfg.hidden)}")
         ts = init(key, jax.tree_util.tree_map(jnp.asarray, start))
     else:
@@ -312,5 +312,5 @@ def train(env, cfg: BeliefValueConfig, seed: int = 0, log=print, tune_key=None,
             log(f"stopped after {done} iterations: the budget of {budget_s:.0f} s is spent")
             break
     if not all(bool(jnp.all(jnp.isfinite(v))) for v in jax.tree_util.tree_leaves(ts.params)):
-        raise MbmarlError(f"{registry.BELIEF_VALUE}: training diverged (NaN or inf parameters)")
+        raise InputError(f"{registry.BELIEF_VALUE}: training diverged (NaN or inf parameters)")
     return ts.params, best, history

@@ -41,7 +41,7 @@ import jax.numpy as jnp
 from mbmarl.algos import registry
 from mbmarl.algos.bcq import bcq_act
 from mbmarl.core.inputs import RunInputs
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 BEHAVIORS = "behaviors"  # the n BCQ behaviors of phase 2, the paper's candidates
 DEFAULT = (BEHAVIORS,)
@@ -73,23 +73,23 @@ def check(names) -> None:
     registered controller, one that cannot act per agent or that learns online."""
     names = tuple(names)
     if not names:
-        raise MbmarlError(f"{KEY} is empty: name at least one candidate (choose from "
+        raise InputError(f"{KEY} is empty: name at least one candidate (choose from "
                           f"{', '.join(eligible())})")
     twice = sorted({n for n in names if names.count(n) > 1})
     if twice:
-        raise MbmarlError(f"{KEY} names {', '.join(map(repr, twice))} more than once")
+        raise InputError(f"{KEY} names {', '.join(map(repr, twice))} more than once")
     for name in names:
         if name == BEHAVIORS:
             continue
         if name not in registry.names():
-            raise MbmarlError(f"{KEY}: {name!r} is not a registered controller (choose from "
+            raise InputError(f"{KEY}: {name!r} is not a registered controller (choose from "
                               f"{', '.join(eligible())})")
         algo = registry.get(name)
         if not algo.acts_per_agent:
-            raise MbmarlError(f"{KEY}: {name!r} cannot act per agent, so a selector cannot "
+            raise InputError(f"{KEY}: {name!r} cannot act per agent, so a selector cannot "
                               f"give it to one agent alone (choose from {', '.join(eligible())})")
         if algo.learns_online:
-            raise MbmarlError(f"{KEY}: {name!r} learns online; a selector cannot take a "
+            raise InputError(f"{KEY}: {name!r} learns online; a selector cannot take a "
                               "trained candidate yet (choose from " + ", ".join(eligible()) + ")")
 
 
@@ -108,7 +108,7 @@ def check_world(names, capabilities) -> None:
             continue
         missing = registry.get(name).missing(capabilities)
         if missing:
-            raise MbmarlError(f"{KEY}: candidate {name!r} needs {', '.join(missing)}, which "
+            raise InputError(f"{KEY}: candidate {name!r} needs {', '.join(missing)}, which "
                               "this environment does not offer")
 
 
@@ -144,12 +144,12 @@ def candidate_set(names=DEFAULT, beh=None, p=None, env=None, sections=()) -> Can
     for name in names:
         if name == BEHAVIORS:
             if beh is None:
-                raise MbmarlError(f"{KEY}: {BEHAVIORS!r} needs a behavior set")
+                raise InputError(f"{KEY}: {BEHAVIORS!r} needs a behavior set")
             labels += [f"behavior {i}" for i in range(num_behaviors(beh))]
             parts.append(None)
             continue
         if env is None:
-            raise MbmarlError(f"{KEY}: candidate {name!r} needs the environment")
+            raise InputError(f"{KEY}: candidate {name!r} needs the environment")
         algo = registry.get(name)
         section = given.get(name, algo.config() if algo.config is not None else None)
         inputs = RunInputs(behaviors=beh if "behaviors" in algo.needs else None,

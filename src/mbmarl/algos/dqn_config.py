@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from mbmarl.support.errors import require
 
 # ``mbmarl collect``'s episodes: a data set on its own, worth collecting well. ``mbmarl run``
-# collects fewer (its own named default, mbmarl.pipeline.config.RUN_COLLECT_EPISODES): the
+# collects fewer (its own named default, mbmarl.pipeline.run_config.RUN_COLLECT_EPISODES): the
 # first run's sizes, a table in minutes
 COLLECT_EPISODES = 200
 

@@ -68,7 +68,7 @@ from mbmarl.algos.registry import Algorithm
 from mbmarl.core.comm import arrivals
 from mbmarl.core.rollout import Controller
 from mbmarl.envs.plume import land, snap
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 MAX_CELLS = 2_000_000
 NEG = -1e30  # log of a probability that is zero (finite, so that sums stay finite)
@@ -124,7 +124,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
     fld = env.field
     k, count = belief_size(fld, cfg)
     if k * count > MAX_CELLS:
-        raise MbmarlError(f"infotaxis: a belief of {k:,} hypotheses x {count:,} cells at "
+        raise InputError(f"infotaxis: a belief of {k:,} hypotheses x {count:,} cells at "
                           f"spacing {_spacing(fld, cfg):g} is too large (limit {MAX_CELLS:,}); "
                           "raise infotaxis.belief_coarsening or lower infotaxis.hypotheses")
     axes = cell_axes(fld.extent, _spacing(fld, cfg))

@@ -26,7 +26,7 @@ import numpy as np
 
 from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import registry
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 DEFAULT_KNOBS = {"current": 0.1, "heading": 0.0, "diffusivity": 1.0, "threshold": 1e-3}
 MODELS = ("inferred", "known", "fitted")
@@ -77,7 +77,7 @@ class InfotaxisConfig:
                               ("amplitude", AMPLITUDES),
                               ("before_detection", BEFORE_DETECTION)):
             if getattr(self, name) not in allowed:
-                raise MbmarlError(f"{registry.INFOTAXIS}: {name} must be one of "
+                raise InputError(f"{registry.INFOTAXIS}: {name} must be one of "
                                   f"{', '.join(allowed)}, got {getattr(self, name)!r}")
         require({
             "belief_spacing": ok(self.belief_spacing, lambda v: v > 0),
@@ -94,13 +94,13 @@ class InfotaxisConfig:
             "threshold": ok(self.threshold, lambda v: v > 0 and (self.marginal() or v < 1)),
         }, registry.INFOTAXIS, obj=self)
         if self.model == "fitted" and not self.marginal():
-            raise MbmarlError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
+            raise InputError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
                               "(amplitude = marginal)")
         if self.marginal():
             moved = [k for k in ("release", "threshold") if tuple(getattr(self, f"prior_{k}"))
                      != tuple(_FIELDS[f"prior_{k}"].default)]
             if moved:
-                raise MbmarlError(
+                raise InputError(
                     f"{registry.INFOTAXIS}: prior_{moved[0]} is relative to the field's maximum "
                     "and used only with amplitude = prior; the default searcher infers the "
                     "release in the sensor's units (give a known threshold as threshold = V, "
@@ -173,7 +173,7 @@ def field_knobs(fld, given=()) -> tuple[dict, bool]:
 def _need(fld, where: dict, keys, prefix: str) -> None:
     missing = [k for k in keys if not _number(where.get(k))]
     if missing:
-        raise MbmarlError(f"{registry.INFOTAXIS}: model = known needs a generated field's "
+        raise InputError(f"{registry.INFOTAXIS}: model = known needs a generated field's "
                           f"knobs, and field {fld.name!r}'s metadata has no number "
                           f"{prefix}{missing[0]}")
 
@@ -192,7 +192,7 @@ def _checked(fld, knobs: dict) -> dict:
     for k, v in knobs.items():
         rule, text = _RULES[k]
         if not (_number(v) and math.isfinite(v) and rule(v)):
-            raise MbmarlError(f"{registry.INFOTAXIS}: model = known reads {k} = {v!r} from field "
+            raise InputError(f"{registry.INFOTAXIS}: model = known reads {k} = {v!r} from field "
                               f"{fld.name!r}'s metadata; the oracle needs it finite and {text}")
     return knobs
 

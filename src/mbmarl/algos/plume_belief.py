@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.stats import norm
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 KNOBS = ("current", "heading", "diffusivity", "release", "threshold")
 LOG_SCALE = frozenset({"diffusivity", "release", "threshold"})  # spread evenly in log
@@ -68,22 +68,22 @@ def check_prior(prior: dict[str, tuple[float, float]], count: int, section: str,
     """Bounds that can hold a hypothesis, and a count that can be drawn (``labels``: what a
     knob's bounds are called where they are not ``prior_<knob>``)."""
     if not 1 <= count <= MAX_HYPOTHESES:
-        raise MbmarlError(f"{section}: hypotheses must be 1..{MAX_HYPOTHESES}, got {count}")
+        raise InputError(f"{section}: hypotheses must be 1..{MAX_HYPOTHESES}, got {count}")
     for k, (lo, hi) in prior.items():
         name = (labels or {}).get(k, f"prior_{k}")
         if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise MbmarlError(f"{section}: {name} must be finite, got [{lo}, {hi}]")
+            raise InputError(f"{section}: {name} must be finite, got [{lo}, {hi}]")
         if lo > hi:
-            raise MbmarlError(f"{section}: {name} [{lo}, {hi}] excludes every hypothesis "
+            raise InputError(f"{section}: {name} [{lo}, {hi}] excludes every hypothesis "
                               "(lower bound above the upper)")
         floor = {"current": 0.0, "heading": -math.inf}.get(k)
         if floor is not None and lo < floor:
-            raise MbmarlError(f"{section}: {name} must be >= {floor:g}, got [{lo}, {hi}]")
+            raise InputError(f"{section}: {name} must be >= {floor:g}, got [{lo}, {hi}]")
         if floor is None and lo <= 0:
-            raise MbmarlError(f"{section}: {name} must be positive, got [{lo}, {hi}]")
+            raise InputError(f"{section}: {name} must be positive, got [{lo}, {hi}]")
         if k == "threshold" and hi >= 1:
             why = "the release" if labels and k in labels else "the field's maximum"
-            raise MbmarlError(f"{section}: {name} must lie below 1 ({why}), got [{lo}, {hi}]")
+            raise InputError(f"{section}: {name} must lie below 1 ({why}), got [{lo}, {hi}]")
 
 
 def draw(prior: dict[str, tuple[float, float]], count: int) -> Physics:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.plume import land
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 MAX_BYTES = 256 * 2**20  # the table is a constant of the compiled search
 
@@ -47,7 +47,7 @@ def moves_to_cells(env, cells: np.ndarray) -> np.ndarray:
     fld = env.field
     n, c = len(fld.points), cells.shape[1]
     if table_bytes(n, c) > MAX_BYTES:
-        raise MbmarlError(f"infotaxis: moves from {n:,} points to {c:,} cells need "
+        raise InputError(f"infotaxis: moves from {n:,} points to {c:,} cells need "
                           f"{table_bytes(n, c) / 2**20:,.0f} MiB (limit "
                           f"{MAX_BYTES / 2**20:.0f}); raise infotaxis.belief_coarsening or "
                           "set infotaxis.distance=manhattan")

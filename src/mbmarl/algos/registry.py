@@ -36,7 +36,7 @@ import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 # the built-in algorithms' names, written once on the ground floor (re-exported here)
 from mbmarl.support.names import (  # noqa: F401
@@ -189,7 +189,7 @@ def algorithms() -> tuple[Algorithm, ...]:
 def get(name: str) -> Algorithm:
     _load()
     if name not in _REGISTRY:
-        raise MbmarlError(f"unknown algorithm {name!r} (choose from {', '.join(_REGISTRY)})")
+        raise InputError(f"unknown algorithm {name!r} (choose from {', '.join(_REGISTRY)})")
     return _REGISTRY[name]
 
 
@@ -207,7 +207,7 @@ def choose(requested: tuple[str, ...], capabilities, log=None) -> list[Algorithm
         chosen = [get(n) for n in dict.fromkeys(requested)]
         for a in chosen:
             if a.missing(capabilities):
-                raise MbmarlError(
+                raise InputError(
                     f"algorithm {a.name!r} needs {', '.join(a.missing(capabilities))}, which "
                     "this environment does not offer"
                 )

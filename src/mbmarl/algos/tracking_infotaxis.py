@@ -43,7 +43,7 @@ import numpy as np
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
 from mbmarl.core.rollout import Controller
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 EPS = 1e-10  # OTTO's EPSILON: a probability this small is zero
 
@@ -55,7 +55,7 @@ class TrackingInfotaxisConfig:
 
     def validate(self):
         if not isinstance(self.space_aware, bool):
-            raise MbmarlError(f"{registry.TRACKING_INFOTAXIS}: space_aware must be true or "
+            raise InputError(f"{registry.TRACKING_INFOTAXIS}: space_aware must be true or "
                               f"false, got {self.space_aware!r}")
         tol = self.tie_tolerance
         require({"tie_tolerance": isinstance(tol, int | float) and math.isfinite(tol)
@@ -74,7 +74,7 @@ def build_model(env, cfg: TrackingInfotaxisConfig | None = None, table=None) -> 
     cfg = cfg or TrackingInfotaxisConfig()
     cfg.validate()
     if not hasattr(env, "Ngrid"):
-        raise MbmarlError(f"{registry.TRACKING_INFOTAXIS} searches OTTO's source-tracking "
+        raise InputError(f"{registry.TRACKING_INFOTAXIS} searches OTTO's source-tracking "
                           "worlds only (--env source-tracking, -1d, -3d)")
     ax = np.abs(np.arange(-(env.Ngrid - 1), env.Ngrid))
     man = sum(np.meshgrid(*([ax] * env.ndim), indexing="ij"))

@@ -26,7 +26,7 @@ import numpy as np
 from mbmarl.artifacts.files import open_regular, write_file
 from mbmarl.artifacts.folders import atomic_folder, read_json_dict, write_json
 from mbmarl.settings.limits import check_memory, npz_members
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 
 FORMAT = "mbmarl.dataset"
 VERSION = 1
@@ -63,25 +63,25 @@ class Dataset:
     def __post_init__(self):
         for k in ROW_KEYS:
             if k not in self.arrays:
-                raise MbmarlError(f"dataset is missing array {k!r}")
+                raise InputError(f"dataset is missing array {k!r}")
             _check_row_array(k, self.arrays[k])
             self.arrays[k] = np.asarray(self.arrays[k], DTYPES[k])
         _check_episode_arrays(self.arrays)
         t = len(self.arrays["actions"])
         bad = [k for k in ROW_KEYS if len(self.arrays[k]) != t]
         if bad:
-            raise MbmarlError(f"dataset arrays {bad} do not have {t} rows")
+            raise InputError(f"dataset arrays {bad} do not have {t} rows")
         for k in ("obs", "next_obs", "rewards"):
             if not np.isfinite(self.arrays[k]).all():
-                raise MbmarlError(f"dataset array {k!r} holds NaN or inf")
+                raise InputError(f"dataset array {k!r} holds NaN or inf")
         a = self.arrays
         if a["obs"].ndim != 2 or a["next_obs"].shape != a["obs"].shape or t < 1:
-            raise MbmarlError("dataset obs and next_obs must be [rows, obs_dim] of the same shape")
+            raise InputError("dataset obs and next_obs must be [rows, obs_dim] of the same shape")
         na = self.meta.get("num_actions")
         if na is not None and (not isinstance(na, int) or isinstance(na, bool) or na < 1):
-            raise MbmarlError(f"dataset num_actions must be a positive integer, got {na!r}")
+            raise InputError(f"dataset num_actions must be a positive integer, got {na!r}")
         if ((a["actions"] < 0) | (a["actions"] >= self.num_actions)).any():
-            raise MbmarlError(f"dataset actions outside 0..{self.num_actions - 1}")
+            raise InputError(f"dataset actions outside 0..{self.num_actions - 1}")
         scale = self.meta.get("obs_scale")
         if scale is not None:
             scale = np.asarray(scale, dtype=float) if _is_numbers(scale) else None
@@ -90,12 +90,12 @@ class Dataset:
                 or scale.shape != (self.obs_dim,)
                 or not (np.isfinite(scale).all() and (scale > 0).all())
             ):
-                raise MbmarlError(
+                raise InputError(
                     f"dataset obs_scale must be {self.obs_dim} positive finite numbers"
                 )
         same = (a["episode"][1:] == a["episode"][:-1]) & (a["agent"][1:] == a["agent"][:-1])
         if not np.array_equal(a["obs"][1:][same], a["next_obs"][:-1][same]):
-            raise MbmarlError("dataset next_obs chain is broken (next_obs[t] != obs[t + 1])")
+            raise InputError("dataset next_obs chain is broken (next_obs[t] != obs[t + 1])")
 
     def __len__(self) -> int:
         return len(self.arrays["actions"])
@@ -135,18 +135,18 @@ def _check_row_array(k: str, x) -> None:
     within int32 (indices not negative), flags 0 or 1."""
     x = np.asarray(x)
     if x.dtype.kind not in "biuf":
-        raise MbmarlError(f"dataset array {k!r} must hold numbers, got dtype {x.dtype}")
+        raise InputError(f"dataset array {k!r} must hold numbers, got dtype {x.dtype}")
     ndim = 2 if k in ("obs", "next_obs") else 1
     if x.ndim != ndim:
         want = "[rows, obs_dim]" if ndim == 2 else "[rows]"
-        raise MbmarlError(f"dataset array {k!r} must be {want}, got shape {list(x.shape)}")
+        raise InputError(f"dataset array {k!r} must be {want}, got shape {list(x.shape)}")
     if k not in INT_KEYS and k not in FLAG_KEYS or x.size == 0:
         return
     if x.dtype.kind == "f" and not (np.isfinite(x).all() and (x == np.round(x)).all()):
-        raise MbmarlError(f"dataset array {k!r} must hold whole numbers")
+        raise InputError(f"dataset array {k!r} must hold whole numbers")
     lo, hi = (0, 1) if k in FLAG_KEYS else (-INT_LIMIT if k == "actions" else 0, INT_LIMIT - 1)
     if x.dtype.kind != "b" and (x.min() < lo or x.max() > hi):
-        raise MbmarlError(f"dataset array {k!r} holds values outside {lo}..{hi}")
+        raise InputError(f"dataset array {k!r} holds values outside {lo}..{hi}")
 
 
 def _check_episode_arrays(arrays: dict) -> None:
@@ -159,15 +159,15 @@ def _check_episode_arrays(arrays: dict) -> None:
         x = np.asarray(arrays[k])
         if x.dtype.kind not in "biuf" or x.ndim != ndim:
             want = "[episodes, agents]" if ndim == 2 else "[episodes]"
-            raise MbmarlError(
+            raise InputError(
                 f"dataset array {k!r} must be numbers {want}, got {x.dtype} {list(x.shape)}"
             )
         if not np.isfinite(x).all():
-            raise MbmarlError(f"dataset array {k!r} holds NaN or inf")
+            raise InputError(f"dataset array {k!r} holds NaN or inf")
         shapes[k] = x.shape
     if len({s[0] for s in shapes.values()}) > 1 or len({s for s in shapes.values()
                                                           if len(s) == 2}) > 1:
-        raise MbmarlError(f"dataset episode arrays disagree in shape: {shapes}")
+        raise InputError(f"dataset episode arrays disagree in shape: {shapes}")
 
 
 def _is_numbers(x) -> bool:
@@ -200,10 +200,10 @@ def _check_declared_size(data_file: Path, fh, meta: dict) -> None:
     member); ``fh``: the data file, open."""
     declared = meta.get("transitions")
     if not _is_count(declared):
-        raise MbmarlError(f"{data_file.parent}: metadata declares no transition count")
+        raise InputError(f"{data_file.parent}: metadata declares no transition count")
     for k in ("episodes", "agents"):
         if k in meta and not _is_count(meta[k]):
-            raise MbmarlError(f"{data_file.parent}: metadata {k} must be a count, got "
+            raise InputError(f"{data_file.parent}: metadata {k} must be a count, got "
                               f"{repr(meta[k])[:40]}")
     episodes = meta.get("episodes", 0)
     agents = meta.get("agents", 1)
@@ -211,9 +211,9 @@ def _check_declared_size(data_file: Path, fh, meta: dict) -> None:
     try:  # what the zip and the npy headers declare (np.load allocates that much)
         total = sum(max(m.file_size, m.nbytes) for m in npz_members(fh))
     except Exception as exc:  # zip and npy errors come in many types
-        raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
+        raise InputError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     if total > bound:
-        raise MbmarlError(
+        raise InputError(
             f"{data_file}: holds {total} bytes uncompressed, more than {declared} declared "
             "transitions can need"
         )
@@ -228,15 +228,15 @@ def load_dataset(path) -> Dataset:
     path = Path(path)
     meta_file, data_file = path / "metadata.json", path / "transitions.npz"
     if not path.is_dir():
-        raise MbmarlError(f"{path}: not a dataset folder")
+        raise InputError(f"{path}: not a dataset folder")
     if not meta_file.exists() or not data_file.exists():
-        raise MbmarlError(f"{path}: not a dataset folder (needs metadata.json, transitions.npz)")
+        raise InputError(f"{path}: not a dataset folder (needs metadata.json, transitions.npz)")
     meta = read_json_dict(meta_file, FORMAT, "dataset")
     version = meta.get("version", 0)
     if not isinstance(version, int) or isinstance(version, bool):
-        raise MbmarlError(f"{path}: dataset version must be an integer, got {version!r}")
+        raise InputError(f"{path}: dataset version must be an integer, got {version!r}")
     if version > VERSION:
-        raise MbmarlError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
+        raise InputError(f"{path}: dataset version {meta['version']} is newer than {VERSION}")
     with open_regular(data_file) as fh:  # never a link or a FIFO; read once, checked first
         _check_declared_size(data_file, fh, meta)
         try:
@@ -244,13 +244,13 @@ def load_dataset(path) -> Dataset:
             with np.load(fh, allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
         except Exception as exc:  # zip and npy errors come in many types
-            raise MbmarlError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
+            raise InputError(f"{data_file}: unreadable ({exc.__class__.__name__})") from None
     try:
         ds = Dataset(arrays, meta)
-    except MbmarlError as exc:
-        raise MbmarlError(f"{path}: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
     if len(ds) != meta["transitions"]:
-        raise MbmarlError(
+        raise InputError(
             f"{path}: holds {len(ds)} transitions, metadata declares {meta['transitions']}"
         )
     return ds

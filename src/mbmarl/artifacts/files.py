@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 
 from mbmarl.support import npz
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def _umask() -> int:
@@ -34,13 +34,13 @@ def open_regular(path):
     try:
         return npz.open_regular(path, follow=False)
     except FileNotFoundError:
-        raise MbmarlError(f"{path}: no such file") from None
+        raise InputError(f"{path}: no such file") from None
     except ValueError as exc:
-        raise MbmarlError(f"{path}: unreadable ({exc})") from None
+        raise InputError(f"{path}: unreadable ({exc})") from None
     except OSError as exc:
         if exc.errno == errno.ELOOP:
-            raise MbmarlError(f"{path}: unreadable (a symbolic link, not followed)") from None
-        raise MbmarlError(f"{path}: unreadable ({exc.strerror})") from None
+            raise InputError(f"{path}: unreadable (a symbolic link, not followed)") from None
+        raise InputError(f"{path}: unreadable ({exc.strerror})") from None
 
 
 def check_regular(path) -> None:
@@ -58,16 +58,16 @@ def plain_tree(root, owned: bool = False) -> None:
         folder = stack.pop()
         st = os.lstat(folder)
         if not stat.S_ISDIR(st.st_mode):
-            raise MbmarlError(f"{folder}: is {npz.file_kind(st.st_mode)}, not a folder")
+            raise InputError(f"{folder}: is {npz.file_kind(st.st_mode)}, not a folder")
         if owned and st.st_uid != os.geteuid():
-            raise MbmarlError(f"{folder}: belongs to another user")
+            raise InputError(f"{folder}: belongs to another user")
         with os.scandir(folder) as entries:
             for e in entries:
                 mode = e.stat(follow_symlinks=False).st_mode
                 if stat.S_ISDIR(mode):
                     stack.append(Path(e.path))
                 elif not stat.S_ISREG(mode):
-                    raise MbmarlError(f"{e.path}: is {npz.file_kind(mode)}; a folder of ours holds "
+                    raise InputError(f"{e.path}: is {npz.file_kind(mode)}; a folder of ours holds "
                                       "regular files and folders only")
 
 
@@ -83,10 +83,10 @@ def plain_dir(path) -> Path:
     except FileExistsError:
         mode = os.lstat(path).st_mode
         if not stat.S_ISDIR(mode):
-            raise MbmarlError(f"{path}: is {npz.file_kind(mode)}, not a folder; nothing written "
+            raise InputError(f"{path}: is {npz.file_kind(mode)}, not a folder; nothing written "
                               "through it") from None
     except OSError as exc:
-        raise MbmarlError(f"{path}: cannot be made ({exc.strerror})") from None
+        raise InputError(f"{path}: cannot be made ({exc.strerror})") from None
     return path
 
 
@@ -104,7 +104,7 @@ def make_parents(path) -> list[Path]:
             p.mkdir(exist_ok=True)
     except OSError as exc:
         remove_made(made)
-        raise MbmarlError(f"{p}: cannot be made ({exc.strerror})") from None
+        raise InputError(f"{p}: cannot be made ({exc.strerror})") from None
     return made
 
 
@@ -125,7 +125,7 @@ def write_file(path, write, verify=None) -> Path:
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.part-", dir=path.parent)
     except OSError as exc:
-        raise MbmarlError(f"{path}: cannot be written ({exc.strerror})") from None
+        raise InputError(f"{path}: cannot be written ({exc.strerror})") from None
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes it private; the file is not
         with os.fdopen(fd, "wb") as fh:
@@ -137,7 +137,7 @@ def write_file(path, write, verify=None) -> Path:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         why = exc.strerror or exc.__class__.__name__
-        raise MbmarlError(f"{path}: cannot be written ({why})") from None
+        raise InputError(f"{path}: cannot be written ({why})") from None
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)

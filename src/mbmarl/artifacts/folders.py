@@ -22,7 +22,7 @@ from mbmarl.artifacts.files import (
     write_file,
 )
 from mbmarl.support import interrupts
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def check_writable(out) -> None:
@@ -33,9 +33,9 @@ def check_writable(out) -> None:
     while not probe.exists():
         probe = probe.parent
     if not probe.is_dir():
-        raise MbmarlError(f"{out}: cannot be created, {probe} is a file")
+        raise InputError(f"{out}: cannot be created, {probe} is a file")
     if not os.access(probe, os.W_OK | os.X_OK):
-        raise MbmarlError(f"{out}: cannot be created, {probe} is not writable")
+        raise InputError(f"{out}: cannot be created, {probe} is not writable")
 
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+=-]{0,127}")
@@ -47,7 +47,7 @@ def safe_name(text, what: str) -> str:
     becomes a file or folder name, so it must not reach outside the folder it is put in."""
     if not isinstance(text, str) or not NAME_PATTERN.fullmatch(text):
         shown = text if not isinstance(text, str) or len(text) <= 40 else text[:40] + "..."
-        raise MbmarlError(
+        raise InputError(
             f"{what} {shown!r} must be a plain name: letters, digits and _ . + = - "
             "(not starting with '.' or '-'), at most 128 characters"
         )
@@ -59,7 +59,7 @@ def inside(root, *parts) -> Path:
     base = Path(root).resolve()
     path = base.joinpath(*parts).resolve()
     if path != base and base not in path.parents:
-        raise MbmarlError(f"{Path(root)}: a member points outside this folder")
+        raise InputError(f"{Path(root)}: a member points outside this folder")
     return path
 
 
@@ -89,17 +89,17 @@ def check_folder_out(out, overwrite: bool = False, kind: str | None = None) -> N
     seed folder, or the run an export reads from."""
     out = Path(out)
     if out.is_symlink():
-        raise MbmarlError(f"{out}: is a symbolic link; give the folder it points to")
+        raise InputError(f"{out}: is a symbolic link; give the folder it points to")
     if out.exists() and not out.is_dir():
-        raise MbmarlError(f"{out}: exists and is not a folder")
+        raise InputError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):
         if not overwrite:
-            raise MbmarlError(f"{out}: output folder exists and is not empty")
+            raise InputError(f"{out}: output folder exists and is not empty")
         found = artifact_format(out)
         if found is None or (kind is not None and found != kind):
             what = f"a {found} folder" if found else "not a folder mbmarl wrote"
             want = f" ({kind})" if kind else ""
-            raise MbmarlError(f"{out}: --overwrite refused, it is {what}{want}")
+            raise InputError(f"{out}: --overwrite refused, it is {what}{want}")
     check_writable(out)
 
 
@@ -131,14 +131,14 @@ def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None,
     if reuse is not None:
         tmp = Path(reuse)
         if tmp.is_symlink() or not (tmp / MARK).is_file() or tmp.parent != out.parent:
-            raise MbmarlError(f"{tmp}: not an interrupted folder of {out.name}")
+            raise InputError(f"{tmp}: not an interrupted folder of {out.name}")
         plain_tree(tmp, owned=True)  # a link planted inside would carry our writes out of it
     else:
         try:
             tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=out.parent))
         except OSError as exc:
             remove_made(made)
-            raise MbmarlError(f"{out}: cannot be written ({exc.strerror})") from None
+            raise InputError(f"{out}: cannot be written ({exc.strerror})") from None
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private; the artifact is not
         (tmp / MARK).touch()
     made_as = identity(tmp)
@@ -147,7 +147,7 @@ def atomic_folder(out, overwrite: bool = False, reuse: Path | None = None,
         interrupts.check()  # an interrupted process never commits its output
         check_folder_out(out, overwrite, kind)  # what is there now may differ from the start
         if identity(tmp) != made_as:  # swapped for another folder or a link meanwhile
-            raise MbmarlError(f"{tmp}: was replaced while it was written; nothing committed")
+            raise InputError(f"{tmp}: was replaced while it was written; nothing committed")
         (tmp / MARK).unlink()
     except BaseException:
         if reuse is None and _identity_or_none(tmp) == made_as:  # only the folder we made
@@ -171,11 +171,11 @@ def check_file_out(out, overwrite: bool = False) -> None:
     one), not an existing file unless ``overwrite``, and its folder creatable."""
     out = Path(out)
     if out.is_dir():
-        raise MbmarlError(f"{out}: is a folder; give a file name")
+        raise InputError(f"{out}: is a folder; give a file name")
     if out.is_symlink() and not out.exists():
-        raise MbmarlError(f"{out}: is a dangling symbolic link")
+        raise InputError(f"{out}: is a dangling symbolic link")
     if out.exists() and not overwrite:
-        raise MbmarlError(f"{out}: exists (pass --overwrite to replace it)")
+        raise InputError(f"{out}: exists (pass --overwrite to replace it)")
     check_writable(out)
 
 
@@ -191,7 +191,7 @@ def atomic_file(out, overwrite: bool = False):
         fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.part-", suffix=out.suffix, dir=out.parent)
     except OSError as exc:
         remove_made(made)
-        raise MbmarlError(f"{out}: cannot be written ({exc.strerror})") from None
+        raise InputError(f"{out}: cannot be written ({exc.strerror})") from None
     os.close(fd)
     tmp = Path(tmp)
     os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; the artifact is not
@@ -213,19 +213,19 @@ def name_lock(folder, name: str):
 
     folder = Path(folder)
     if name in ("", ".", "..") or "/" in name or "\0" in name:
-        raise MbmarlError(f"{name!r}: not a plain name")
+        raise InputError(f"{name!r}: not a plain name")
     check_writable(folder / name)
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f".{name}.lock"
     try:  # never truncated, never through a link: the lock may only ever be a file of ours
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     except OSError as exc:
-        raise MbmarlError(f"{path}: cannot be used as a lock ({exc.strerror})") from None
+        raise InputError(f"{path}: cannot be used as a lock ({exc.strerror})") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         os.close(fd)
-        raise MbmarlError(f"{folder / name}: another process is writing this run now") from None
+        raise InputError(f"{folder / name}: another process is writing this run now") from None
     try:
         yield
     finally:
@@ -284,5 +284,5 @@ def read_json_dict(path, fmt: str, what: str) -> dict:
     meta = load_json_file(path)
     if not isinstance(meta, dict) or meta.get("format") != fmt:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise MbmarlError(f"{path.parent}: not an mbmarl {what} (format {repr(got)[:80]})")
+        raise InputError(f"{path.parent}: not an mbmarl {what} (format {repr(got)[:80]})")
     return meta

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.artifacts.files import open_regular, write_file
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def flatten(prefix: str, tree, out: dict) -> dict:
@@ -49,9 +49,9 @@ def unflatten(arrays: dict, prefix: str, where=""):
         for p in parts[1:-1]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
-                raise MbmarlError(f"{where}: array {key!r} lies under another array")
+                raise InputError(f"{where}: array {key!r} lies under another array")
         if not isinstance(node, dict) or parts[-1] in node:
-            raise MbmarlError(f"{where}: array {key!r} clashes with another")
+            raise InputError(f"{where}: array {key!r} clashes with another")
         node[parts[-1]] = jnp.asarray(val)
     _check_lists(tree, prefix, where)
     return listify(tree)
@@ -67,7 +67,7 @@ def _check_lists(node, path: str, where) -> None:
         keys = list(node)
         if keys and all(k.isdigit() for k in keys):
             if sorted(keys) != [str(i) for i in range(len(keys))]:
-                raise MbmarlError(f"{where}: {path} is a list with items missing "
+                raise InputError(f"{where}: {path} is a list with items missing "
                                   f"(has {sorted(keys, key=lambda k: (len(k), k))[:10]})")
         stack.extend((v, f"{path}/{k}") for k, v in node.items())
 
@@ -95,13 +95,13 @@ def read_npz(path, what: str = "file") -> dict:
             fh.seek(0)
             with np.load(fh, allow_pickle=False) as npz:
                 arrays = {k: npz[k] for k in npz.files}
-        except MbmarlError:
+        except InputError:
             raise
         except Exception as exc:  # zip and npy errors come in many types
-            raise MbmarlError(f"{path}: unreadable {what} ({exc.__class__.__name__})") from None
+            raise InputError(f"{path}: unreadable {what} ({exc.__class__.__name__})") from None
     for k, v in arrays.items():
         if v.dtype.kind not in "biuf":
-            raise MbmarlError(f"{path}: array {k!r} must hold numbers, got dtype {v.dtype}")
+            raise InputError(f"{path}: array {k!r} must hold numbers, got dtype {v.dtype}")
     return arrays
 
 

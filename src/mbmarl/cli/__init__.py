@@ -1,7 +1,7 @@
 """The ``mbmarl`` command: a thin face over the library API.
 
 Numbers go to stdout (one JSON object with ``--json``); progress and logs go to stderr.
-Any :class:`MbmarlError` becomes one line on stderr and exit code 2.
+Any :class:`InputError` becomes one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ _compile_cache()
 # only what installing the interrupt handlers needs, before JAX loads (see entry): the
 # subcommands' modules, which import it (seconds), are imported by build_parser
 from mbmarl.support import interrupts  # noqa: E402
-from mbmarl.support.errors import MbmarlError  # noqa: E402
+from mbmarl.support.errors import InputError  # noqa: E402
 
 # what the machine, not the input, can make fail at any write: reported, not a traceback
 SYSTEM_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM,
@@ -36,13 +36,13 @@ SYSTEM_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EP
 
 def build_parser():
     """The whole command line (an ``argparse.ArgumentParser``); this imports JAX."""
-    from mbmarl.cli import bench, data, deploy, fields, reproduce, run
+    from mbmarl.cli import bench, data, deploy, export, fields, reproduce, run
     from mbmarl.cli.common import ScriptParser
 
     ap = ScriptParser(prog=__name__.split(".")[0], description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="store_true", help="print the version and exit")
     sub = ap.add_subparsers(dest="command", required=True)
-    for module in (fields, run, reproduce, data, deploy, bench):
+    for module in (fields, run, reproduce, data, export, deploy, bench):
         module.add_parsers(sub)
     return ap
 
@@ -82,7 +82,7 @@ def _interrupted(exc) -> int:
     """An interrupt, or whatever it broke on its way (an import cut in half, an error JAX
     made of it): one line and exit code 130; an error of ours keeps its words. It stays
     pending, so that a second signal cannot cut short the way out (see interrupts.handler)."""
-    why = f" ({exc})" if isinstance(exc, MbmarlError) else ""
+    why = f" ({exc})" if isinstance(exc, InputError) else ""
     print(f"mbmarl: interrupted{why}", file=sys.stderr)
     return 130
 
@@ -117,7 +117,7 @@ def _main(argv) -> int:
 
 
 def _failed(exc: BaseException) -> int:
-    if isinstance(exc, MbmarlError):
+    if isinstance(exc, InputError):
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         return 2
     if isinstance(exc, SystemExit):  # argparse: --help (0), or its one-line error (2)

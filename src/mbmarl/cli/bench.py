@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mbmarl.algos.registry import BCQ
 from mbmarl.cli import deploy
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 SCRIPTS = {
     "env": ("bench_env.py", "plume environment agent-steps per second"),
@@ -27,7 +27,7 @@ def benchmarks_dir() -> Path:
 def cmd_bench(args) -> int:
     script = benchmarks_dir() / SCRIPTS[args.bench_command][0]
     if not script.is_file():
-        raise MbmarlError(f"{script}: benchmarks run from a source checkout (not found)")
+        raise InputError(f"{script}: benchmarks run from a source checkout (not found)")
     argv = sys.argv
     sys.argv = [str(script), *args.rest]
     try:

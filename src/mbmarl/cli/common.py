@@ -14,7 +14,7 @@ import typing
 
 from mbmarl.settings.defaults import MAX_STEPS
 from mbmarl.support import interrupts
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import ENV_NAMES
 
 
@@ -39,10 +39,10 @@ class ScriptParser(argparse.ArgumentParser):
 
 def run_script(args, compute, human) -> int:
     """The end of a benchmark script: ``compute()``, then :func:`emit`; an
-    :class:`MbmarlError` is one line on stderr and exit code 2."""
+    :class:`InputError` is one line on stderr and exit code 2."""
     try:
         out = compute()
-    except MbmarlError as exc:
+    except InputError as exc:
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
     emit(args, out, human)
@@ -158,5 +158,5 @@ def env_from_meta(meta: dict, what: str):
 
     spec = meta.get("env_spec")
     if not spec:
-        raise MbmarlError(f"{what} records no environment spec; it was not made by mbmarl collect")
+        raise InputError(f"{what} records no environment spec; it was not made by mbmarl collect")
     return make_env(spec)

@@ -1,9 +1,7 @@
-"""Phases 1 and 2 on their own: ``mbmarl collect``, ``offline``, ``export minari``,
-``behaviors plot``."""
+"""Phases 1 and 2 on their own: ``mbmarl collect``, ``offline``, ``behaviors plot``."""
 
 from __future__ import annotations
 
-from mbmarl.cli import deploy
 from mbmarl.cli.common import (
     JSON_HELP,
     check_out_free,
@@ -17,7 +15,7 @@ from mbmarl.cli.common import (
     table,
 )
 from mbmarl.settings.limits import check_memory, rows_bytes
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def cmd_collect(args) -> int:
@@ -94,30 +92,13 @@ def cmd_offline(args) -> int:
     return 0
 
 
-def cmd_export_minari(args) -> int:
-    from mbmarl.adapters.minari import export_minari
-    from mbmarl.artifacts.data import load_dataset
-
-    ds = load_dataset(args.dataset)
-    dataset_id = export_minari(ds, args.out, args.id, overwrite=args.overwrite)
-    out = {
-        "dataset_id": dataset_id,
-        "root": str(args.out),
-        "episodes": sum(1 for _ in ds.trajectories()),
-        "transitions": len(ds),
-    }
-    title = "Minari export (load with MINARI_DATASETS_PATH=root)"
-    emit(args, out, lambda s: table(title, list(s.items())))
-    return 0
-
-
 def cmd_behaviors_plot(args) -> int:
     from mbmarl.artifacts.folders import check_writable
     from mbmarl.pipeline.behaviors import behavior_action_distributions, check_fits, load_behaviors
     from mbmarl.reporting.plots import plot_action_distributions
 
     if args.states < 1:
-        raise MbmarlError(f"--states must be >= 1, got {args.states}")
+        raise InputError(f"--states must be >= 1, got {args.states}")
     if args.out:
         check_writable(args.out)
     bs = load_behaviors(args.behaviors)
@@ -163,18 +144,6 @@ def add_parsers(sub) -> None:
     dataclass_args(off, OfflineConfig, "R&ESN and filter knobs")
     dataclass_args(off, BCQConfig, "BCQ knobs")
     off.set_defaults(func=cmd_offline)
-
-    exp = sub.add_parser("export", help="export a data set (minari) or a trained run (onnx)")
-    esub = exp.add_subparsers(dest="export_command", required=True)
-    emin = esub.add_parser("minari", help="Minari (HDF5), one episode per agent-episode")
-    emin.add_argument("--dataset", required=True, help="data set folder (mbmarl collect --out)")
-    emin.add_argument("--out", required=True, help="Minari root folder")
-    emin.add_argument("--id", default=None, help="dataset id (default mbmarl/<env>-<policy>-v0)")
-    emin.add_argument("--overwrite", action="store_true",
-                      help="replace an earlier mbmarl export of the same id")
-    emin.add_argument("--json", action="store_true", help=JSON_HELP)
-    emin.set_defaults(func=cmd_export_minari)
-    deploy.add_export_parser(esub)
 
     beh = sub.add_parser("behaviors", help="inspect a behavior set")
     bhsub = beh.add_subparsers(dest="behaviors_command", required=True)

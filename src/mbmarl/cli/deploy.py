@@ -1,123 +1,15 @@
-"""A trained run on a robot: ``mbmarl export onnx``, ``deploy simulate``, ``bench deploy``."""
+"""A bundle on a simulated robot: ``mbmarl deploy simulate``, ``bench deploy`` (``mbmarl export``
+writes bundles: :mod:`mbmarl.cli.export`)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from mbmarl.cli.common import JSON_HELP, console, emit, log, table
-from mbmarl.support.errors import MbmarlError
-
-
-def _export_which(run, asked: str | None):
-    """The algorithm to export (its registry record): the one asked for, else MBMARL where the
-    run trained it, else the run's one algorithm with a bundle. Each record says which bundle
-    it exports to, or why it has none (``Algorithm.bundle`` / ``no_bundle``)."""
-    from mbmarl.algos import registry
-    from mbmarl.pipeline.folder import RunFolder
-
-    cfg, _ = RunFolder(run).read_config()
-    trained = [a.name for a in cfg.chosen()]
-    ready = [n for n in trained if registry.get(n).bundle]
-    if asked is not None:
-        if asked not in trained:
-            raise MbmarlError(f"{run}: the run did not train {asked!r} (it trained "
-                              f"{', '.join(trained)}; exportable: {', '.join(ready) or 'none'})")
-        algo = registry.get(asked)
-        if algo.bundle is None:
-            raise MbmarlError(f"{run}: {asked} cannot be exported: {algo.no_bundle}")
-        return algo
-    if registry.MBMARL in ready:
-        return registry.get(registry.MBMARL)
-    if len(ready) == 1:
-        return registry.get(ready[0])
-    why = "; ".join(f"{n}: {registry.get(n).no_bundle}" for n in trained if n not in ready)
-    raise MbmarlError(f"{run}: name one with --algorithm (exportable of this run: "
-                      f"{', '.join(ready)})" if ready else
-                      f"{run}: nothing this run trained can be exported ({why})")
-
-
-def cmd_export_onnx(args) -> int:
-    if not Path(args.run).is_dir():
-        raise MbmarlError(f"{args.run}: no such run folder")
-    algo = _export_which(args.run, args.algorithm)
-    which = algo.name
-    if algo.bundle == "actor":
-        from mbmarl.deploy.actor_export import export_run_actor
-
-        return _said_bundle(args, export_run_actor(args.run, args.out, which, args.seed,
-                                                    args.overwrite))
-    if algo.bundle == "planner":
-        from mbmarl.deploy.planner_export import export_run_planner
-
-        return _said_bundle(args, export_run_planner(args.run, args.out, which,
-                                                      args.overwrite))
-    if algo.bundle == "policy":
-        from mbmarl.deploy.policy_export import export_policy_bundle
-
-        meta = export_policy_bundle(args.run, args.out, which, args.seed, args.overwrite)
-        out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": which,
-               "source_run": meta["source_run"], "seed": meta["source_seed"],
-               "agents": meta["num_agents"], "features": meta["feature_dim"],
-               "files": sorted(meta["files"])}
-        emit(args, out, lambda s: table("ONNX bundle", [(k, v) for k, v in s.items()
-                                                         if k != "files"]))
-        return 0
-    from mbmarl.deploy.bundle import export_bundle
-
-    meta = export_bundle(args.run, args.out, args.seed, overwrite=args.overwrite)
-    out = {
-        "bundle": str(args.out),
-        "hash": meta["hash"],
-        "source_run": meta["source_run"],
-        "seed": meta["source_seed"],
-        "agents": meta["num_agents"],
-        "behaviors": meta["num_behaviors"],
-        "switch_interval": meta["switch_interval"],
-        "files": sorted(meta["files"]),
-    }
-    emit(args, out, lambda s: table("ONNX bundle", [(k, v) for k, v in s.items()
-                                                     if k != "files"]))
-    return 0
-
-
-def _said_bundle(args, meta: dict) -> int:
-    out = {"bundle": str(args.out), "hash": meta["hash"], "algorithm": meta["algorithm"],
-           "agents": meta["num_agents"], "comm_loss": meta["trained_comm_loss"],
-           "files": sorted(meta["files"])}
-    emit(args, out, lambda s: table(f"{meta['algorithm']} bundle",
-                                    [(k, v) for k, v in s.items() if k != "files"]))
-    return 0
-
-
-def cmd_export_searcher(args) -> int:
-    """A model-based searcher as a bundle for the world the flags give (nothing to train)."""
-    from mbmarl.algos import registry
-    from mbmarl.cli.common import env_from_args
-    from mbmarl.core.comm import check_loss
-    from mbmarl.deploy.planner_export import export_planner_bundle
-    from mbmarl.pipeline.searchers import searcher_section
-
-    algo = registry.get(args.searcher)
-    if algo.bundle != "planner":
-        raise MbmarlError(f"{args.searcher} cannot be exported on its own: {algo.no_bundle}")
-    check_loss(args.comm_loss)
-    section = searcher_section(algo, args.set or ())
-    env = env_from_args(args)
-    missing = algo.missing(env.spec.capabilities)
-    if missing:
-        where = ("source-tracking, -1d or -3d" if "hits" in missing
-                 else "plume or two-region-*")
-        raise MbmarlError(f"{algo.name} needs {', '.join(missing)}, which --env {env.name} "
-                          f"lacks (use --env {where})")
-    meta = export_planner_bundle(args.searcher, env, env.spec, section, args.out,
-                                 args.comm_loss, {"source": "mbmarl export searcher"},
-                                 args.overwrite)
-    return _said_bundle(args, meta)
+from mbmarl.support.errors import InputError
 
 
 def _positive(name, value):
     if value is not None and value < 1:
-        raise MbmarlError(f"--{name} must be >= 1, got {value}")
+        raise InputError(f"--{name} must be >= 1, got {value}")
 
 
 def cmd_simulate(args) -> int:
@@ -165,7 +57,7 @@ def _simulate_policy(args) -> int:
     from mbmarl.deploy.simulate_policy import fly_policy, load_policy_bundle, policy_env
 
     if args.switch_interval is not None or args.epsilon:
-        raise MbmarlError("--switch-interval and --epsilon are MBMARL's; a searcher with "
+        raise InputError("--switch-interval and --epsilon are MBMARL's; a searcher with "
                           "memory has no behaviors to switch")
     pb = load_policy_bundle(args.bundle)
     env, pb = policy_env(pb, args.field)
@@ -208,7 +100,7 @@ def cmd_bench_deploy(args) -> int:
     from mbmarl.deploy.simulate_policy import bundle_format
 
     if bundle_format(args.bundle) == POLICY:
-        raise MbmarlError(f"{args.bundle}: a policy bundle; bench deploy times the paper's "
+        raise InputError(f"{args.bundle}: a policy bundle; bench deploy times the paper's "
                           "embedded test on an MBMARL bundle (deploy simulate reports this "
                           "bundle's time per decision)")
     bundle = load_bundle(args.bundle)
@@ -244,40 +136,6 @@ def _bundle_args(p, missions: int) -> None:
     p.add_argument("--switch-interval", type=int, default=None,
                    help="steps between selections (default: the bundle's)")
     p.add_argument("--json", action="store_true", help=JSON_HELP)
-
-
-def add_export_parser(esub) -> None:
-    p = esub.add_parser("onnx", help="a trained run as ONNX models + a numpy-runtime bundle")
-    p.add_argument("run", help="run folder (runs/<name>)")
-    p.add_argument("--out", required=True, help="bundle folder to create")
-    p.add_argument("--seed", type=int, default=None, help="which seed's policies (first)")
-    p.add_argument("--algorithm", default=None,
-                   help="mbmarl (its behaviors and selectors), or a policy bundle of "
-                        "recurrent, belief-input, maac, reinforce, bcq, infotaxis or gradient; "
-                        "default: mbmarl where the run trained it")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a bundle of ours at --out (never another folder)")
-    p.add_argument("--json", action="store_true", help=JSON_HELP)
-    p.set_defaults(func=cmd_export_onnx)
-
-    from mbmarl.cli.common import env_args
-    from mbmarl.core.comm_config import MESSAGE_LOSS
-    from mbmarl.support.names import PLANNERS
-
-    p = esub.add_parser("searcher", help="a model-based searcher as a bundle for a world "
-                        "(nothing to train: its map, its moves and its options)")
-    p.add_argument("searcher", choices=PLANNERS, help="the searcher")
-    env_args(p, agents=1)
-    p.add_argument("--comm-loss", type=float, default=MESSAGE_LOSS,
-                   help=f"the link's message loss it is meant for (default {MESSAGE_LOSS}; "
-                        "deploy simulate flies at it unless told otherwise)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="an option of the searcher's section, e.g. threshold=0.5")
-    p.add_argument("--out", required=True, help="bundle folder to create")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a bundle of ours at --out (never another folder)")
-    p.add_argument("--json", action="store_true", help=JSON_HELP)
-    p.set_defaults(func=cmd_export_searcher)
 
 
 def add_bench_parser(bsub) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from mbmarl.cli.common import JSON_HELP, dataclass_args, dataclass_from_args, emit, log, table
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def cmd_generate(args) -> int:
@@ -37,7 +37,7 @@ def _ranges(items, what: str) -> dict:
     for text in items or ():
         name, sep, value = text.partition("=")
         if not sep:
-            raise MbmarlError(f"{what} {text!r}: write knob=lo,hi")
+            raise InputError(f"{what} {text!r}: write knob=lo,hi")
         out[name.strip()] = tuple(v.strip() for v in value.split(",")) if value else ()
     return out
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from mbmarl.cli.common import JSON_HELP, emit, log
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def cmd_reproduce(args) -> int:
@@ -18,7 +18,7 @@ def cmd_reproduce(args) -> int:
         try:
             budgets = [int(x) for x in args.budgets.split(",") if x.strip()]
         except ValueError:
-            raise MbmarlError(f"--budgets {args.budgets!r}: give comma-separated whole "
+            raise InputError(f"--budgets {args.budgets!r}: give comma-separated whole "
                               "numbers of online episodes (60,250,500)") from None
         budgets = check_budgets(budgets)
     out = reproduce(args.scale, only, args.seeds, args.out, args.backend, args.address, log,

@@ -13,7 +13,7 @@ from mbmarl.algos import registry
 from mbmarl.cli.common import JSON_HELP, console, emit, env_args, env_from_args, log, table
 from mbmarl.core.comm_config import MESSAGE_LOSS
 from mbmarl.settings.defaults import SWITCH_INTERVAL
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import ENV_NAMES, SEARCHERS
 
 RUN_FLAGS = {  # flag -> dotted config key; algorithms add their own shortcuts
@@ -63,8 +63,8 @@ def default_of(key: str):
     from the config classes' fields so that --help cannot drift from them (without building a
     config: that loads every algorithm's section); an algorithm's shortcut from
     :data:`SHORTCUTS`."""
-    from mbmarl.pipeline.config import RunConfig
-    from mbmarl.settings.config import default
+    from mbmarl.pipeline.run_config import RunConfig
+    from mbmarl.settings.config_files import default
 
     shortcut = dict(SHORTCUTS.values())
     return shortcut[key] if key in shortcut else default(RunConfig, key)
@@ -85,8 +85,8 @@ def run_flags() -> dict:
 
 
 def resolve_run_config(args):
-    """The run config the parsed ``args`` ask for (:func:`mbmarl.pipeline.config.resolve`)."""
-    from mbmarl.pipeline.config import resolve
+    """The run config the parsed ``args`` ask for (:func:`mbmarl.pipeline.run_config.resolve`)."""
+    from mbmarl.pipeline.run_config import resolve
 
     values = {key: getattr(args, flag, None) for flag, key in run_flags().items()}
     return resolve(getattr(args, "preset", None), args.config, values, args.set or [])
@@ -137,7 +137,7 @@ def cmd_run(args) -> int:
     if args.resume is not None:
         given = [f for f in run_flags() if getattr(args, f, None) is not None]
         if given or args.config or args.set or args.preset:
-            raise MbmarlError("--resume continues with the saved config: drop the other options")
+            raise InputError("--resume continues with the saved config: drop the other options")
         summary = resume(
             args.resume, args.runs_dir, args.overwrite, log=timed, tensorboard=args.tensorboard
         )
@@ -167,7 +167,7 @@ def cmd_evaluate(args) -> int:
     on = on if any(v is not None for v in on.values()) else None
     shown = args.video or args.plot
     if shown:  # checked before the evaluation's minutes
-        from mbmarl.pipeline.run import replayed
+        from mbmarl.pipeline.job import replayed
         from mbmarl.reporting.plots import check_figure_out
         from mbmarl.reporting.replay import check_video_path
 
@@ -202,7 +202,7 @@ def show_evaluation(args, on) -> None:
     over the field) of one of the run's algorithms, recorded apart from the evaluation."""
     import numpy as np
 
-    from mbmarl.pipeline.run import record_trials
+    from mbmarl.pipeline.job import record_trials
 
     env, name, res = record_trials(args.run, args.show, args.trials, on)
     if args.video:
@@ -212,9 +212,9 @@ def show_evaluation(args, on) -> None:
 
         fld = env.fields[0] if hasattr(env, "fields") else getattr(env, "field", None)
         if fld is None:
-            from mbmarl.support.errors import MbmarlError
+            from mbmarl.support.errors import InputError
 
-            raise MbmarlError(f"--plot draws plume fields; {env.name} has none (use --video)")
+            raise InputError(f"--plot draws plume fields; {env.name} has none (use --video)")
         traj = np.asarray(res.trajectory)[..., :3] + fld.lower  # [trials, T + 1, n, 3]
         paths = [(traj[t, : int(res.steps[t, i]) + 1, i], bool(res.success[t, i]))
                  for t in range(traj.shape[0]) for i in range(traj.shape[2])]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 MESSAGE_LOSS = 0.5  # the link's default p (the paper's middle setting); written only here
 
@@ -15,7 +15,7 @@ def check_loss(p, what: str = "comm loss") -> float:
     """``p`` as a float in [0, 1] (NaN and infinities fail the comparison), else one line: the
     one check of a loss probability that every command and runtime makes."""
     if isinstance(p, bool) or not isinstance(p, int | float) or not 0.0 <= p <= 1.0:
-        raise MbmarlError(f"{what} must be in [0, 1], got {p}")
+        raise InputError(f"{what} must be in [0, 1], got {p}")
     return float(p)
 
 

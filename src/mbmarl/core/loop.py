@@ -24,7 +24,7 @@ import numpy as np
 import optax
 
 from mbmarl.core.metrics import episode_metrics
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 PHASES = {"collect": 1, "offline": 2, "online": 3, "evaluate": 4}
 
@@ -39,7 +39,7 @@ SEED_AXIS = "seeds"
 def phase_key(seed: int, phase: str, name: str | None = None):
     """The key of one (seed, phase[, algorithm]) stream."""
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**31:
-        raise MbmarlError(f"seed must be an integer in 0..2**31-1, got {seed!r}")
+        raise InputError(f"seed must be an integer in 0..2**31-1, got {seed!r}")
     key = jax.random.fold_in(jax.random.PRNGKey(int(seed)), PHASES[phase])
     if name is not None:
         key = jax.random.fold_in(key, zlib.crc32(name.encode()) & 0x7FFFFFFF)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import BCQ, MAAC, REINFORCE
 
 OUT = {MAAC: "tanh", REINFORCE: "none", BCQ: BCQ}  # BCQ: its rule, Eq. 1
@@ -34,7 +34,7 @@ def export_run_actor(run, out, algorithm: str, seed: int | None = None,
     from mbmarl.pipeline.folder import RunFolder
 
     if algorithm not in OUT:
-        raise MbmarlError(f"{algorithm} has no actor bundle (those: {', '.join(OUT)})")
+        raise InputError(f"{algorithm} has no actor bundle (those: {', '.join(OUT)})")
     check_folder_out(out, overwrite, kind=FORMAT)  # before any work
     folder = RunFolder(run)
     cfg, spec = folder.read_config()
@@ -44,7 +44,7 @@ def export_run_actor(run, out, algorithm: str, seed: int | None = None,
 
         seed = cfg.seed_list[0] if seed is None else int(seed)
         if seed not in cfg.seed_list:
-            raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
+            raise InputError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
         bs = load_behaviors(folder.behaviors(seed))
         tree = jax.tree_util.tree_map(np.asarray, {"q": bs.bcq, "g": bs.g})
         more["tau"] = float(bs.info["tau"])
@@ -52,7 +52,7 @@ def export_run_actor(run, out, algorithm: str, seed: int | None = None,
         seed = trained_seed(run, folder, cfg, seed)
         params = folder.load_params(seed, [algorithm]).get(algorithm)
         if not params:
-            raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")
+            raise InputError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")
         tree = actor_layers(algorithm, params)
     env = make_env(spec)
     arrays = flatten("actor", tree, {})

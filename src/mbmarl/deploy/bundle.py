@@ -23,7 +23,7 @@ from mbmarl.artifacts.treeio import flatten
 from mbmarl.deploy.bundle_files import bundle_hash, sha256_file
 from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.deploy.runtime import FORMAT, VERSION
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 LEARNER = MBMARL
 
@@ -36,9 +36,9 @@ def trained_seed(run, folder, cfg, seed: int | None) -> int:
     """The seed to export (the run's first by default), one the run has parameters of."""
     seed = cfg.seed_list[0] if seed is None else int(seed)
     if seed not in cfg.seed_list:
-        raise MbmarlError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
+        raise InputError(f"{run}: no seed {seed} (seeds {cfg.seed_list})")
     if not folder.params(seed).is_file():
-        raise MbmarlError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
+        raise InputError(f"{run}: seed_{seed}/params.npz is missing (no trained parameters)")
     return seed
 
 
@@ -54,11 +54,11 @@ def load_trained(run, seed: int | None = None):
     folder = RunFolder(run)
     cfg, spec = folder.read_config()
     if LEARNER not in [a.name for a in cfg.chosen()]:
-        raise MbmarlError(f"{run}: the run did not train MBMARL selectors (algorithms "
+        raise InputError(f"{run}: the run did not train MBMARL selectors (algorithms "
                           f"{[a.name for a in cfg.chosen()]}); nothing to export")
     picks = tuple(cfg.section(get(LEARNER)).behaviors)
     if picks != candidates.DEFAULT:  # the bundle holds the BCQ behaviors and nothing else
-        raise MbmarlError(f"{run}: its selectors pick among {', '.join(picks)}; a bundle holds "
+        raise InputError(f"{run}: its selectors pick among {', '.join(picks)}; a bundle holds "
                           f"the BCQ behaviors only ({candidates.KEY} = {list(candidates.DEFAULT)})")
     seed = trained_seed(run, folder, cfg, seed)
     env = make_env(spec)
@@ -66,7 +66,7 @@ def load_trained(run, seed: int | None = None):
     check_fits(bs, env, folder.behaviors(seed))
     sel = folder.load_params(seed, [LEARNER])[LEARNER]
     if not sel:
-        raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{LEARNER}' parameters")
+        raise InputError(f"{run}: seed_{seed}/params.npz holds no '{LEARNER}' parameters")
     return cfg, spec, env, seed, bs, sel, cfg.section(get(LEARNER))
 
 

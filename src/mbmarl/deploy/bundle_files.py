@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
-class BundleError(MbmarlError, ValueError):
+class BundleError(InputError, ValueError):
     """A bundle that cannot be used (missing file, mismatched hash, wrong format, a model that
     decides nonsense): one line, wherever it is raised (the CLI's exit 2)."""
 

@@ -18,7 +18,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import BELIEF_VALUE, GRADIENT, INFOTAXIS, TRACKING_INFOTAXIS
 
 STATE = ("each agent's own observation (position in the box's frame, reading in the sensor's "
@@ -33,7 +33,7 @@ def planner_constants(env, section) -> tuple[dict, dict]:
     cfg = section or InfotaxisConfig()
     m = build_model(env, cfg)
     if m.cast != BEFORE_DETECTION[0]:  # planning from the first step, the default
-        raise MbmarlError(f"infotaxis: before_detection = {m.cast} has no robot runtime yet "
+        raise InputError(f"infotaxis: before_detection = {m.cast} has no robot runtime yet "
                           "(export the default, before_detection = infotaxis)")
     p = m.env_params
     consts = dict(m.plume._asdict())
@@ -55,7 +55,7 @@ def tracking_constants(algorithm: str, env, section) -> tuple[dict, dict]:
     from mbmarl.algos import tracking_infotaxis as T
 
     if not hasattr(env, "Ngrid"):
-        raise MbmarlError(f"{algorithm} searches OTTO's source-tracking worlds only (--env "
+        raise InputError(f"{algorithm} searches OTTO's source-tracking worlds only (--env "
                           "source-tracking, -1d, -3d)")
     moves = np.zeros((env.num_actions, 3), np.float32)
     moves[np.arange(env.num_actions), np.arange(env.num_actions) // 2] = \
@@ -103,7 +103,7 @@ def export_planner_bundle(algorithm: str, env, spec, section, out, comm_loss: fl
     from mbmarl.deploy.policy_bundle import FORMAT, PLANNERS
 
     if algorithm not in PLANNERS:
-        raise MbmarlError(f"{algorithm} has no planner bundle (those: {', '.join(PLANNERS)})")
+        raise InputError(f"{algorithm} has no planner bundle (those: {', '.join(PLANNERS)})")
     check_folder_out(out, overwrite, kind=FORMAT)  # before any work
     consts, settings, more = _planner(algorithm, env, section)
     arrays = flatten(algorithm, consts, {})
@@ -146,16 +146,16 @@ def planner_from_meta(pb, env) -> tuple[dict, dict]:
     if pb.algorithm == INFOTAXIS:
         opts = pb.meta.get("infotaxis_config")
         if not isinstance(opts, dict):
-            raise MbmarlError(f"{pb.root}: infotaxis_config must map infotaxis's options to "
+            raise InputError(f"{pb.root}: infotaxis_config must map infotaxis's options to "
                               "values")
         try:
             section = InfotaxisConfig(**{k: tuple(v) if isinstance(v, list) else v
                                          for k, v in opts.items()})
         except TypeError as exc:
-            raise MbmarlError(f"{pb.root}: infotaxis_config is not infotaxis's ({exc})") \
+            raise InputError(f"{pb.root}: infotaxis_config is not infotaxis's ({exc})") \
                 from None
     consts, settings, _ = _planner(pb.algorithm, env, section)
     try:
         return check_planner(pb.algorithm, consts, settings, f"{pb.root} in {env.field.name}")
     except BundleError as exc:
-        raise MbmarlError(str(exc)) from None
+        raise InputError(str(exc)) from None

@@ -12,7 +12,7 @@ from mbmarl.artifacts.treeio import flatten
 from mbmarl.deploy.bundle import policy_head, provenance, seal, trained_seed
 from mbmarl.deploy.onnx_graphs import OPSET, recurrent_model
 from mbmarl.deploy.policy_bundle import ALGORITHMS, FORMAT, MODEL
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def memory_algorithms(cfg) -> list[str]:
@@ -31,12 +31,12 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
     folder = RunFolder(run)
     cfg, spec = folder.read_config()
     if algorithm not in memory_algorithms(cfg):
-        raise MbmarlError(f"{run}: the run did not train {algorithm!r} (algorithms "
+        raise InputError(f"{run}: the run did not train {algorithm!r} (algorithms "
                           f"{[a.name for a in cfg.chosen()]})")
     seed = trained_seed(run, folder, cfg, seed)
     params = jax.device_get(folder.load_params(seed, [algorithm])[algorithm])
     if not params:
-        raise MbmarlError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")
+        raise InputError(f"{run}: seed_{seed}/params.npz holds no '{algorithm}' parameters")
     env = make_env(spec)
     features = int(np.shape(params["scale"])[0])
     arrays = flatten("policy", params, {})
@@ -46,7 +46,7 @@ def export_policy_bundle(run, out, algorithm: str, seed: int | None = None,
         consts = encoder_constants(env, section)
         more["belief_config"] = belief_settings(section)  # to rebuild it for another box
         if feature_dim(consts) != features:
-            raise MbmarlError(f"{run}: the policy reads {features} features, its belief "
+            raise InputError(f"{run}: the policy reads {features} features, its belief "
                               f"gives {feature_dim(consts)} (trained by another version?)")
         flatten("belief", consts, arrays)
     model = recurrent_model(params, algorithm.replace("-", "_"))

@@ -31,14 +31,14 @@ from mbmarl.algos.selector import pick_keys
 from mbmarl.core import loop
 from mbmarl.core.comm import arrivals, check_loss
 from mbmarl.deploy.runtime import Agent, Bundle, BundleError, NumpyModels
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def load_bundle(path) -> Bundle:
     try:
         return Bundle.load(path)
     except BundleError as exc:
-        raise MbmarlError(str(exc)) from None
+        raise InputError(str(exc)) from None
 
 
 class OrtModels:
@@ -59,7 +59,7 @@ class OrtModels:
             ins = s.sess.get_inputs()
             if (len(ins) != 1 or ins[0].shape[-1:] != [inputs]
                     or not set(outputs) <= {o.name for o in s.sess.get_outputs()}):
-                raise MbmarlError(f"{bundle.root}: {name}: not a model of [N, {inputs}] "
+                raise InputError(f"{bundle.root}: {name}: not a model of [N, {inputs}] "
                                   f"inputs with outputs {', '.join(outputs)}")
             return s
 
@@ -110,18 +110,18 @@ def bundle_env(bundle: Bundle, field=None):
     spec = bundle_spec(bundle)
     if field is not None:
         if spec.env != "plume":
-            raise MbmarlError(f"--field: the bundle's environment {spec.env!r} has no field")
+            raise InputError(f"--field: the bundle's environment {spec.env!r} has no field")
         spec = dataclasses.replace(spec, field=str(Path(field).resolve()))
     try:
         env = make_env(spec)
-    except MbmarlError as exc:
+    except InputError as exc:
         if "has changed" in str(exc):
-            raise MbmarlError(f"{field or spec.field or 'default field'}: not the field this "
+            raise InputError(f"{field or spec.field or 'default field'}: not the field this "
                               f"bundle was trained for (hash {spec.field_hash})") from None
         raise
     if (env.num_agents != bundle.num_agents or env.obs_dim != bundle.obs_dim
             or env.num_actions != int(bundle.meta["num_actions"])):
-        raise MbmarlError(f"{bundle.root}: bundle does not fit its own environment spec")
+        raise InputError(f"{bundle.root}: bundle does not fit its own environment spec")
     return env
 
 
@@ -146,7 +146,7 @@ def check_flight(missions: int, n: int, steps: int, obs_dim: int, hidden: int,
                  + draws_bytes(missions, steps, n) + more, what)
     # a machine with the memory for more still cannot index it: XLA aborts the process
     if float(missions) * steps * (n * n + 12) >= INT_LIMIT:
-        raise MbmarlError(f"{what}: more link and key draws than one array may hold "
+        raise InputError(f"{what}: more link and key draws than one array may hold "
                           f"({INT_LIMIT:,}); fly fewer missions at once")
 
 
@@ -159,7 +159,7 @@ def draws_bytes(missions: int, steps: int, n: int) -> float:
 
 def _count(missions) -> int:
     if isinstance(missions, bool) or not isinstance(missions, int | np.integer) or missions < 1:
-        raise MbmarlError(f"missions must be a whole number >= 1, got {missions!r}")
+        raise InputError(f"missions must be a whole number >= 1, got {missions!r}")
     return int(missions)
 
 
@@ -341,7 +341,7 @@ def fly(bundle: Bundle, env, missions: int, comm_loss: float, seed: int = 0, bac
         agents = [Agent(bundle, i, models, switch_interval, epsilon, rng)
                   for i in range(env.num_agents)]
     except BundleError as exc:
-        raise MbmarlError(str(exc)) from None
+        raise InputError(str(exc)) from None
     return fly_team(BundleTeam(agents), env, missions, comm_loss, seed, record)
 
 

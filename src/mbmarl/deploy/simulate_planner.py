@@ -12,7 +12,7 @@ import jax
 import numpy as np
 
 from mbmarl.deploy.simulate import Missions, Team, check_flight, fly_team
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import BCQ, BELIEF_VALUE, GRADIENT, MAAC, REINFORCE, TRACKING_INFOTAXIS
 
 
@@ -121,7 +121,7 @@ def planner_bytes(pb, missions: int, n: int, horizon: int) -> float:
 
 def fly_planner(pb, env, missions, comm_loss, seed, backend, record, progress=None) -> Missions:
     if backend != "numpy":
-        raise MbmarlError(f"{pb.root}: an {pb.algorithm} bundle has no ONNX graph; its runtime "
+        raise InputError(f"{pb.root}: an {pb.algorithm} bundle has no ONNX graph; its runtime "
                           "is numpy (--backend numpy)")
     n, horizon = env.num_agents, int(env.max_steps)
     check_flight(missions, n, horizon, pb.obs_dim, 1, planner_bytes(pb, missions, n, horizon))

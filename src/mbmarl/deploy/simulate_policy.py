@@ -22,7 +22,7 @@ from mbmarl.deploy.simulate import (
     check_flight,
     fly_team,
 )
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def load_policy_bundle(path):
@@ -31,7 +31,7 @@ def load_policy_bundle(path):
     try:
         return PolicyBundle.load(path)
     except BundleError as exc:
-        raise MbmarlError(str(exc)) from None
+        raise InputError(str(exc)) from None
 
 
 def bundle_format(path) -> str | None:
@@ -64,7 +64,7 @@ def policy_env(pb, field=None):
     env = make_env(spec)
     if (env.num_agents, env.obs_dim, env.num_actions) != (pb.num_agents, pb.obs_dim,
                                                          pb.num_actions):
-        raise MbmarlError(f"{pb.root}: the bundle's agents, observations or actions do not "
+        raise InputError(f"{pb.root}: the bundle's agents, observations or actions do not "
                           f"fit {spec.field or spec.env}")
     if field is not None and pb.planner is not None:
         from mbmarl.deploy.planner_export import planner_from_meta
@@ -76,11 +76,11 @@ def policy_env(pb, field=None):
         try:
             cfg = BeliefInputConfig(**pb.meta["belief_config"])
         except TypeError as exc:
-            raise MbmarlError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
+            raise InputError(f"{pb.root}: belief_config is not belief-input's ({exc})") from None
         _check_belief_size(pb, env, cfg)
         belief = encoder_constants(env, cfg)
         if feature_dim(belief) != int(pb.meta["feature_dim"]):
-            raise MbmarlError(f"{pb.root}: its belief_config gives other features than its "
+            raise InputError(f"{pb.root}: its belief_config gives other features than its "
                               "policy reads")
         pb = pb.with_belief(belief)
     return env, pb
@@ -97,7 +97,7 @@ def _check_belief_size(pb, env, cfg) -> None:
     # here, and above the bound the encoder's own exact check allocates a few times the limit
     cells = math.prod(max(1.0, float(e) / cfg.belief_spacing + 0.5) for e in box_extent(env))
     if cfg.hypotheses * cells > MAX_BELIEF:
-        raise MbmarlError(f"{pb.root}: its belief_config gives a belief of {cfg.hypotheses:,} "
+        raise InputError(f"{pb.root}: its belief_config gives a belief of {cfg.hypotheses:,} "
                           f"hypotheses x {cells:,.0f} cells or more in this box (limit "
                           f"{MAX_BELIEF:,})")
 
@@ -116,7 +116,7 @@ def _gru_backend(pb, backend: str):
             return h, logits.argmax(-1).astype(np.int64)
         return step
     if backend != "onnxruntime":
-        raise MbmarlError(f"unknown backend {backend!r} (numpy or onnxruntime)")
+        raise InputError(f"unknown backend {backend!r} (numpy or onnxruntime)")
     from mbmarl.deploy.onnx_graphs import Session
 
     name = pb.meta["model"]

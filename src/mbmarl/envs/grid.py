@@ -22,7 +22,7 @@ import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 MOVES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.int32)
 
@@ -49,17 +49,17 @@ class GridEnv(MultiAgentEnv):
         start_max: int | None = None,
     ):
         if num_agents < 1:
-            raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
+            raise InputError(f"num_agents must be >= 1, got {num_agents}")
         if size < 4:
-            raise MbmarlError(f"grid size must be >= 4, got {size}")
+            raise InputError(f"grid size must be >= 4, got {size}")
         self.num_agents = int(num_agents)
         self.size = int(size)
         self.max_steps = int(max_steps)
         self.start_max = int(start_max) if start_max is not None else (size - 2) // 2
         if not 1 <= self.start_max <= size - 3:  # size - 2 would allow starting on the goal
-            raise MbmarlError(f"start_max must be in 1..{size - 3}, got {self.start_max}")
+            raise InputError(f"start_max must be in 1..{size - 3}, got {self.start_max}")
         if self.max_steps < 1:
-            raise MbmarlError(f"max_steps must be >= 1, got {self.max_steps}")
+            raise InputError(f"max_steps must be >= 1, got {self.max_steps}")
 
     def default_params(self) -> GridParams:
         return GridParams(

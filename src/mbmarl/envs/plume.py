@@ -34,7 +34,7 @@ import numpy as np
 from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.fields.field import Field, Lookup, build_lookup
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 _UNIT = np.eye(3)
 WALLS = ("clip", "stay")  # what a move out of the box does; see the module docstring
@@ -42,7 +42,7 @@ WALLS = ("clip", "stay")  # what a move out of the box does; see the module docs
 
 def check_wall(wall: str) -> None:
     if wall not in WALLS:
-        raise MbmarlError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
+        raise InputError(f"unknown wall rule {wall!r} (choose from {', '.join(WALLS)})")
 
 
 MIN_STEP = 1e-3  # of the field's spacing: a shorter move snaps back to the point it left
@@ -58,12 +58,12 @@ def check_scales(fld: Field, step: float, detection: float) -> None:
     ulp = float(np.spacing(np.float32(fld.extent.max())))
     low = max(MIN_STEP * fld.spacing, ulp)
     if not (np.isfinite(step) and low <= step <= diag):
-        raise MbmarlError(f"step_size must lie in [{low:.3g}, {diag:.3g}] on field "
+        raise InputError(f"step_size must lie in [{low:.3g}, {diag:.3g}] on field "
                           f"{fld.name!r} (at least 1/1000 of its spacing {fld.spacing:.3g} and "
                           f"what float32 positions resolve across its box, at most the box's "
                           f"diagonal), got {step:g}")
     if not (np.isfinite(detection) and 0 <= detection <= diag):
-        raise MbmarlError(f"detection_range must lie in [0, {diag:.3g}] on field {fld.name!r} "
+        raise InputError(f"detection_range must lie in [0, {diag:.3g}] on field {fld.name!r} "
                           f"(at most its box's diagonal), got {detection:g}")
 
 
@@ -133,9 +133,9 @@ class PlumeEnv(MultiAgentEnv):
         wall: str = "clip",
     ):
         if num_agents < 1:
-            raise MbmarlError(f"num_agents must be >= 1, got {num_agents}")
+            raise InputError(f"num_agents must be >= 1, got {num_agents}")
         if max_steps < 1:
-            raise MbmarlError(f"max_steps must be >= 1, got {max_steps}")
+            raise InputError(f"max_steps must be >= 1, got {max_steps}")
         check_wall(wall)
         self.wall = wall
         self.field = fld
@@ -160,7 +160,7 @@ class PlumeEnv(MultiAgentEnv):
             np.linalg.norm(fld.points - self.target, axis=1) > self.detection_range
         )
         if not start_ok.any():
-            raise MbmarlError(
+            raise InputError(
                 "no field point is a valid start (start region empty or all in range)"
             )
         self.start_indices = np.flatnonzero(start_ok).astype(np.int32)

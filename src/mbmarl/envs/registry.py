@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 
 
 @dataclass(frozen=True)
@@ -58,11 +58,11 @@ class EnvSpec:
         if isinstance(data, EnvSpec):
             return data
         if not isinstance(data, dict):
-            raise MbmarlError(f"{what} must be a mapping, got {type(data).__name__}")
+            raise InputError(f"{what} must be a mapping, got {type(data).__name__}")
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise MbmarlError(f"{what}: unknown key(s) {unknown}")
+            raise InputError(f"{what}: unknown key(s) {unknown}")
         kinds = {
             "env": str,
             "field": str,
@@ -78,7 +78,7 @@ class EnvSpec:
             v = data.get(key)
             number = isinstance(v, int | float) and not isinstance(v, bool)
             if v is not None and not (isinstance(v, str) if kind is str else number):
-                raise MbmarlError(f"{what}: {key} must be {'text' if kind is str else 'a number'}")
+                raise InputError(f"{what}: {key} must be {'text' if kind is str else 'a number'}")
         return env_spec(
             data.get("env", "plume"),
             data.get("field"),
@@ -110,7 +110,7 @@ def _plume(spec: EnvSpec):
 
     fld = resolve_field(spec.field)
     if spec.field_hash and spec.field_hash != fld.digest:
-        raise MbmarlError(
+        raise InputError(
             f"field {spec.field or 'default'} has changed since it was "
             f"recorded (hash {fld.digest} != {spec.field_hash})"
         )
@@ -128,13 +128,13 @@ def _plume(spec: EnvSpec):
 def _plume_family(spec: EnvSpec):
     import hashlib
 
-    from mbmarl.envs.plume_bank import PlumeBankEnv
+    from mbmarl.envs.plume_family import PlumeBankEnv
     from mbmarl.fields.family import load_family
 
     _, fields = load_family(spec.field, spec.split)
     digest = hashlib.sha256("".join(f.digest for f in fields).encode()).hexdigest()[:16]
     if spec.field_hash and spec.field_hash != digest:
-        raise MbmarlError(f"field family {spec.field} ({spec.split}) has changed since it was "
+        raise InputError(f"field family {spec.field} ({spec.split}) has changed since it was "
                           f"recorded (hash {digest} != {spec.field_hash})")
     env = PlumeBankEnv(fields, spec.agents, max_steps=spec.max_steps, step_size=spec.step_size,
                        detection_range=spec.detection_range, wall=spec.wall or "clip")
@@ -198,39 +198,39 @@ def env_spec(
 ) -> EnvSpec:
     """A checked spec (the field path made absolute, so it reloads from any directory)."""
     if name not in ENVS:
-        raise MbmarlError(f"unknown environment {name!r} (choose from {', '.join(ENV_NAMES)})")
+        raise InputError(f"unknown environment {name!r} (choose from {', '.join(ENV_NAMES)})")
     entry = ENVS[name]
     if entry.family:
         from mbmarl.fields.family import SPLITS
 
         if not field:
-            raise MbmarlError(f"--env {name} needs --field, a field family folder "
+            raise InputError(f"--env {name} needs --field, a field family folder "
                               "(mbmarl field family)")
         split = "train" if split is None else split
         if split not in SPLITS:
-            raise MbmarlError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
+            raise InputError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
     elif split is not None:
-        raise MbmarlError("--split applies to --env plume-family only")
+        raise InputError("--split applies to --env plume-family only")
     if not entry.plume_options and field:
-        raise MbmarlError("--field applies to the plume environment only")
+        raise InputError("--field applies to the plume environment only")
     if not entry.plume_options and (step_size is not None or detection_range is not None):
-        raise MbmarlError("--step-size and --detection-range apply to the plume environment only")
+        raise InputError("--step-size and --detection-range apply to the plume environment only")
     if wall is not None:
         from mbmarl.envs.plume import check_wall
 
         if not entry.plume_options:
-            raise MbmarlError("--wall applies to the plume environment only")
+            raise InputError("--wall applies to the plume environment only")
         check_wall(wall)
     if entry.single_agent and agents != 1:
-        raise MbmarlError("the two-region field experiment has a single agent (--agents 1)")
+        raise InputError("the two-region field experiment has a single agent (--agents 1)")
     for what, v in (("agents", agents), ("max_steps", max_steps)):
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v < INT_LIMIT:
-            raise MbmarlError(f"environment {what} must be an integer in 1..2**31-1, got {v!r}")
+            raise InputError(f"environment {what} must be an integer in 1..2**31-1, got {v!r}")
     for what, v in (("step_size", step_size), ("detection_range", detection_range)):
         if v is not None and not math.isfinite(v):
-            raise MbmarlError(f"environment {what} must be finite, got {v!r}")
+            raise InputError(f"environment {what} must be finite, got {v!r}")
     if (lambda_over_dx is not None or R_dt is not None) and not entry.tracking:
-        raise MbmarlError("lambda_over_dx and R_dt apply to the source-tracking worlds only")
+        raise InputError("lambda_over_dx and R_dt apply to the source-tracking worlds only")
     if entry.tracking:
         from mbmarl.envs.source_tracking import check_physics
 

@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mbmarl.envs.base import MultiAgentEnv
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 
 NORMS = ("Euclidean", "Manhattan", "Chebyshev")
 STUCK_LIMIT = 8  # OTTO's evaluate.py: more than 8 repeated back-and-forth visits is a failure
@@ -54,16 +54,16 @@ MAX_WINDOW = 4_000_000  # cells of the likelihood window (2 Ngrid - 1)^ndim x Nh
 def _check(ndim, lambda_over_dx, R_dt, norm):
     for what, v in (("lambda_over_dx", lambda_over_dx), ("R_dt", R_dt)):
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise MbmarlError(f"source-tracking: {what} must be a finite number, got {v!r}")
+            raise InputError(f"source-tracking: {what} must be a finite number, got {v!r}")
     if ndim not in (1, 2, 3):
-        raise MbmarlError(f"source-tracking: ndim must be 1, 2 or 3, got {ndim!r}")
+        raise InputError(f"source-tracking: ndim must be 1, 2 or 3, got {ndim!r}")
     if lambda_over_dx < 1.0 or lambda_over_dx > 1e3:
-        raise MbmarlError(f"source-tracking: lambda_over_dx must be in 1..1000 (OTTO: >= 1), "
+        raise InputError(f"source-tracking: lambda_over_dx must be in 1..1000 (OTTO: >= 1), "
                           f"got {lambda_over_dx}")
     if not 0.0 < R_dt <= 1e3:
-        raise MbmarlError(f"source-tracking: R_dt must be in (0, 1000] (OTTO: > 0), got {R_dt}")
+        raise InputError(f"source-tracking: R_dt must be in (0, 1000] (OTTO: > 0), got {R_dt}")
     if norm not in NORMS:
-        raise MbmarlError(f"source-tracking: norm must be one of {', '.join(NORMS)}, got {norm!r}")
+        raise InputError(f"source-tracking: norm must be one of {', '.join(NORMS)}, got {norm!r}")
 
 
 def check_physics(lambda_over_dx=None, R_dt=None):
@@ -194,7 +194,7 @@ class SourceTrackingEnv(MultiAgentEnv):
                              ("stuck_limit", stuck_limit, 0)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, int)
                                   or not low <= v < INT_LIMIT):
-                raise MbmarlError(f"source-tracking: {what} must be an integer >= {low}, "
+                raise InputError(f"source-tracking: {what} must be an integer >= {low}, "
                                   f"got {v!r}")
         self.ndim, self.num_agents = ndim, num_agents
         self.name = "source-tracking" if ndim == 2 else f"source-tracking-{ndim}d"
@@ -203,7 +203,7 @@ class SourceTrackingEnv(MultiAgentEnv):
         n = self.physics.auto_ngrid(self.Nhits) if Ngrid is None else int(Ngrid)
         self.Ngrid = (n // 2) * 2 + 1  # odd, as OTTO makes it
         if self.Nhits * (2 * self.Ngrid - 1) ** ndim > MAX_WINDOW:
-            raise MbmarlError(f"source-tracking: a grid of {self.Ngrid}^{ndim} cells with "
+            raise InputError(f"source-tracking: a grid of {self.Ngrid}^{ndim} cells with "
                               f"{self.Nhits} hit values is too large (limit {MAX_WINDOW:,})")
         self.num_actions = 2 * ndim
         self.mu0_Poisson = self.physics.mu0

@@ -21,7 +21,7 @@ from mbmarl.envs.plume import PlumeEnv
 from mbmarl.fields.field import Field
 from mbmarl.fields.synth import grid_points
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -57,7 +57,7 @@ def make_two_region_env(
     cfg = cfg or TwoRegionConfig()
     starts = {"blue": cfg.start_near_blue, "green": cfg.start_near_green}
     if scenario not in starts:
-        raise MbmarlError(f"unknown scenario {scenario!r} (use 'blue' or 'green')")
+        raise InputError(f"unknown scenario {scenario!r} (use 'blue' or 'green')")
     fld = two_region_field(cfg)
     return PlumeEnv(
         fld,

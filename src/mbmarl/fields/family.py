@@ -21,7 +21,7 @@ import numpy as np
 
 from mbmarl.fields.field import Field
 from mbmarl.fields.synth import PlumeConfig, check_plume_size, generate_plume
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FORMAT, VERSION = "mbmarl.field_family", 1
 SPLITS = ("train", "heldout")
@@ -64,28 +64,28 @@ class FamilySpec:
     def validate(self) -> None:
         for name, count in (("train", self.train), ("heldout", self.heldout)):
             if isinstance(count, bool) or not isinstance(count, int) or count < 1:
-                raise MbmarlError(f"a family needs at least one {name} field, got {count!r}")
+                raise InputError(f"a family needs at least one {name} field, got {count!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise MbmarlError(f"seed must be a whole number >= 0, got {self.seed!r}")
+            raise InputError(f"seed must be a whole number >= 0, got {self.seed!r}")
         if not (self.cloud == 0 or 0 < self.cloud <= 1):  # NaN fails both
-            raise MbmarlError(f"cloud must be 0 (the grid) or a fraction in (0, 1], got "
+            raise InputError(f"cloud must be 0 (the grid) or a fraction in (0, 1], got "
                               f"{self.cloud}")
         missing = sorted(set(KNOBS) - set(self.train_ranges))
         if missing:
-            raise MbmarlError(f"train ranges lack {', '.join(missing)}")
+            raise InputError(f"train ranges lack {', '.join(missing)}")
         for attr, split in (("train_ranges", "train"), ("heldout_ranges", "held-out")):
             given = getattr(self, attr)
             if not isinstance(given, dict):
-                raise MbmarlError(f"{split} ranges must map knobs to lo,hi pairs")
+                raise InputError(f"{split} ranges must map knobs to lo,hi pairs")
             # numbers from here on (a range may come as text from the command line)
             object.__setattr__(self, attr, {k: check_range(k, v, split) for k, v in given.items()})
         if not self.heldout_ranges:
-            raise MbmarlError("the held-out split names no knob outside the train ranges, so "
+            raise InputError("the held-out split names no knob outside the train ranges, so "
                               "its fields would not be unseen")
         for name, (lo, hi) in self.heldout_ranges.items():
             tlo, thi = self.train_ranges[name]
             if lo <= thi and tlo <= hi:
-                raise MbmarlError(f"held-out {name} [{lo:g}, {hi:g}] overlaps the train range "
+                raise InputError(f"held-out {name} [{lo:g}, {hi:g}] overlaps the train range "
                                   f"[{tlo:g}, {thi:g}]")
         self.base.validate()
         check_plume_size(self.base)
@@ -100,19 +100,19 @@ class FamilySpec:
 
 def check_range(name: str, rng, split: str = "train") -> tuple[float, float]:
     if name not in KNOBS:
-        raise MbmarlError(f"unknown knob {name!r} (choose from {', '.join(KNOBS)})")
+        raise InputError(f"unknown knob {name!r} (choose from {', '.join(KNOBS)})")
     try:
         lo, hi = (float(v) for v in rng)
     except (TypeError, ValueError, RecursionError):
-        raise MbmarlError(f"{split} {name}: a range is two numbers lo,hi, got {rng!r}") from None
+        raise InputError(f"{split} {name}: a range is two numbers lo,hi, got {rng!r}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)):
-        raise MbmarlError(f"{split} {name}: range [{lo}, {hi}] is not finite")
+        raise InputError(f"{split} {name}: range [{lo}, {hi}] is not finite")
     if lo > hi:
-        raise MbmarlError(f"{split} {name}: range [{lo:g}, {hi:g}] is inverted")
+        raise InputError(f"{split} {name}: range [{lo:g}, {hi:g}] is inverted")
     if KNOBS[name][1] and math.floor(hi) < math.ceil(lo):
-        raise MbmarlError(f"{split} {name}: range [{lo:g}, {hi:g}] holds no whole number")
+        raise InputError(f"{split} {name}: range [{lo:g}, {hi:g}] holds no whole number")
     if name in ("source_x", "source_y") and not (0 <= lo and hi <= 1):
-        raise MbmarlError(f"{split} {name}: a fraction of the box, in [0, 1], got "
+        raise InputError(f"{split} {name}: a fraction of the box, in [0, 1], got "
                           f"[{lo:g}, {hi:g}]")
     return lo, hi
 
@@ -221,21 +221,21 @@ def load_family(path, split: str | None = None) -> tuple[dict, list[Field]]:
 
     path = Path(path)
     if split is not None and split not in SPLITS:
-        raise MbmarlError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
+        raise InputError(f"unknown split {split!r} (choose from {', '.join(SPLITS)})")
     meta = read_json_dict(path / "family.json", FORMAT, "field family")
     records = meta.get("fields")
     if not isinstance(records, list) or not records:
-        raise MbmarlError(f"{path}: the family holds no field")
+        raise InputError(f"{path}: the family holds no field")
     out = []
     for r in records:
         if not isinstance(r, dict) or r.get("split") not in SPLITS:
-            raise MbmarlError(f"{path}/family.json: a field record is malformed")
+            raise InputError(f"{path}/family.json: a field record is malformed")
         if split is not None and r["split"] != split:
             continue
         fld = load_field(inside(path, str(r.get("file"))))
         if fld.digest != r.get("digest"):
-            raise MbmarlError(f"{path}/{r['file']}: does not match its digest in family.json")
+            raise InputError(f"{path}/{r['file']}: does not match its digest in family.json")
         out.append(fld)
     if not out:
-        raise MbmarlError(f"{path}: no field in the {split} split")
+        raise InputError(f"{path}: no field in the {split} split")
     return meta, out

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 
 @dataclass(frozen=True)
@@ -53,4 +53,4 @@ class PlumeConfig:
         }
         require(checks, "plume", obj=self)
         if not all(0 <= s <= e for s, e in zip(self.source, self.extent, strict=True)):
-            raise MbmarlError(f"source {self.source} lies outside the box {self.extent}")
+            raise InputError(f"source {self.source} lies outside the box {self.extent}")

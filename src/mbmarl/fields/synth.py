@@ -20,7 +20,7 @@ import numpy as np
 
 from mbmarl.fields.field import Field
 from mbmarl.fields.plume_config import PlumeConfig
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def grid_points(extent, spacing) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -133,11 +133,11 @@ def check_plume_size(cfg: PlumeConfig, block: int = 2048) -> None:
     dims = [float(np.floor(e / cfg.spacing)) + 1 if e > 0 else 1.0 for e in cfg.extent]
     points = dims[0] * dims[1] * dims[2]
     if points > MAX_POINTS:
-        raise MbmarlError(f"a plume grid of extent {list(cfg.extent)} at spacing {cfg.spacing:g} "
+        raise InputError(f"a plume grid of extent {list(cfg.extent)} at spacing {cfg.spacing:g} "
                           f"has {points:.3g} points, more than a field may have ({MAX_POINTS:,})")
     steps = cfg.duration / cfg.dt
     if steps > MAX_PUFF_STEPS:
-        raise MbmarlError(f"a plume of duration {cfg.duration:g} s at dt {cfg.dt:g} s takes "
+        raise InputError(f"a plume of duration {cfg.duration:g} s at dt {cfg.dt:g} s takes "
                           f"{steps:.3g} steps, more than {MAX_PUFF_STEPS:,}")
     puffs = (cfg.duration // cfg.release_interval + 1) * cfg.average_snapshots
     need = 8.0 * (dims[0] * dims[1] * min(block, puffs) * 2 + points * 6 + puffs * 8
@@ -153,7 +153,7 @@ def generate_plume(cfg: PlumeConfig | None = None) -> Field:
     points, axes = grid_points(cfg.extent, cfg.spacing)
     conc = puff_concentration(axes, simulate_puffs(cfg))
     if conc.max() <= 0:
-        raise MbmarlError("the plume left the box: no point has a positive concentration")
+        raise InputError("the plume left the box: no point has a positive concentration")
     conc = conc / conc.max()
     conc[conc < cfg.threshold] = 0.0
     meta = {"generator": "puff-plume", "config": asdict(cfg), "release": list(cfg.source)}
@@ -173,7 +173,7 @@ def steady_plume(
     control case on which a fair gradient ascent must succeed.
     """
     if not all(0 <= s <= e for s, e in zip(source, extent, strict=True)):
-        raise MbmarlError(f"source {source} lies outside the box {extent}")
+        raise InputError(f"source {source} lies outside the box {extent}")
     points, _ = grid_points(extent, spacing)
     d = points - np.asarray(source, dtype=np.float64)
     r = np.maximum(np.linalg.norm(d, axis=1), 0.5 * spacing)

@@ -23,7 +23,7 @@ from mbmarl.algos.registry import BCQ
 from mbmarl.artifacts.folders import atomic_folder, read_json_dict, write_json
 from mbmarl.artifacts.treeio import load_trees, save_trees
 from mbmarl.core.nets import apply_mlp
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FORMAT = "mbmarl.behaviors"
 PLAIN = BCQ  # the plain BCQ network's key in the artifact: the algorithm's name
@@ -84,7 +84,7 @@ def load_behaviors(path) -> BehaviorSet:
     path = Path(path)
     meta, data = path / "behaviors.json", path / "behaviors.npz"
     if not meta.exists() or not data.exists():
-        raise MbmarlError(f"{path}: not a behavior set (needs behaviors.json, behaviors.npz)")
+        raise InputError(f"{path}: not a behavior set (needs behaviors.json, behaviors.npz)")
     info = read_json_dict(meta, FORMAT, "behavior set")
     q, g, bcq = load_trees(data, "q", "g", PLAIN)
     bs = BehaviorSet(q, g, bcq, info)
@@ -96,17 +96,17 @@ def _check(bs: BehaviorSet, path) -> None:
     """Everything acting relies on: tau in [0, 1], finite weights, MLPs whose shapes agree."""
     tau = bs.info.get("tau")
     if isinstance(tau, bool) or not isinstance(tau, int | float) or not 0 <= tau <= 1:
-        raise MbmarlError(f"{path}: tau must be a number in [0, 1], got {tau!r}")
+        raise InputError(f"{path}: tau must be a number in [0, 1], got {tau!r}")
     for name, tree in (("q", bs.q), ("g", bs.g), (PLAIN, bs.bcq)):
         if not isinstance(tree, dict) or not isinstance(tree.get("layers"), list):
-            raise MbmarlError(f"{path}: behaviors.npz has no MLP {name!r}")
+            raise InputError(f"{path}: behaviors.npz has no MLP {name!r}")
         _check_mlp(tree, name, 1 if name == "q" else 0, path)
         for x in jax.tree_util.tree_leaves(tree):
             if not np.isfinite(np.asarray(x)).all():
-                raise MbmarlError(f"{path}: the weights of {name!r} hold NaN or inf")
+                raise InputError(f"{path}: the weights of {name!r} hold NaN or inf")
     n = bs.n
     if n < 1:
-        raise MbmarlError(f"{path}: behaviors.npz holds no behaviors (q has 0 networks)")
+        raise InputError(f"{path}: behaviors.npz holds no behaviors (q has 0 networks)")
     for key in ("scores", "rewards", "chosen"):
         got = bs.info.get(key)
         if got is None:
@@ -115,7 +115,7 @@ def _check(bs: BehaviorSet, path) -> None:
             isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
             for v in got
         ):
-            raise MbmarlError(f"{path}: behaviors.json {key} must be {n} finite numbers (one "
+            raise InputError(f"{path}: behaviors.json {key} must be {n} finite numbers (one "
                               f"per behavior), got {repr(got)[:60]}")
     try:
         obs = jnp.zeros((1, mlp_in_dim(bs.g)))
@@ -125,9 +125,9 @@ def _check(bs: BehaviorSet, path) -> None:
             "q": jax.vmap(lambda q: apply_mlp(q, obs))(bs.q).shape[1:],
         }
     except (TypeError, ValueError, KeyError, IndexError) as exc:
-        raise MbmarlError(f"{path}: behavior networks of inconsistent shapes ({exc})") from None
+        raise InputError(f"{path}: behavior networks of inconsistent shapes ({exc})") from None
     if len(set(shapes.values())) != 1:
-        raise MbmarlError(f"{path}: behavior networks of inconsistent shapes {shapes}")
+        raise InputError(f"{path}: behavior networks of inconsistent shapes {shapes}")
 
 
 def _check_mlp(tree: dict, name: str, lead: int, path) -> None:
@@ -135,39 +135,39 @@ def _check_mlp(tree: dict, name: str, lead: int, path) -> None:
     leading stacking axes, the same on every array), each layer's ``i`` the last's ``o``."""
     layers = tree["layers"]
     if not layers:
-        raise MbmarlError(f"{path}: MLP {name!r} has no layers")
+        raise InputError(f"{path}: MLP {name!r} has no layers")
     stack, width = None, None
     for i, layer in enumerate(layers):
         if not isinstance(layer, dict) or set(layer) != {"w", "b"}:
             got = sorted(layer) if isinstance(layer, dict) else type(layer).__name__
-            raise MbmarlError(f"{path}: MLP {name!r} layer {i} must hold w and b, has {got}")
+            raise InputError(f"{path}: MLP {name!r} layer {i} must hold w and b, has {got}")
         w, b = layer["w"], layer["b"]
         if w.ndim != lead + 2 or b.ndim != lead + 1:
-            raise MbmarlError(f"{path}: MLP {name!r} layer {i} has w {list(w.shape)}, b "
+            raise InputError(f"{path}: MLP {name!r} layer {i} has w {list(w.shape)}, b "
                               f"{list(b.shape)}: not a layer" + (" stack" if lead else ""))
         if stack is None:
             stack = w.shape[:lead]
         if w.shape[:lead] != stack or b.shape[:lead] != stack or b.shape[-1] != w.shape[-1]:
-            raise MbmarlError(f"{path}: MLP {name!r} layer {i}: w {list(w.shape)} and b "
+            raise InputError(f"{path}: MLP {name!r} layer {i}: w {list(w.shape)} and b "
                               f"{list(b.shape)} do not agree")
         if width is not None and w.shape[-2] != width:
-            raise MbmarlError(f"{path}: MLP {name!r} layer {i} takes {w.shape[-2]} inputs, "
+            raise InputError(f"{path}: MLP {name!r} layer {i} takes {w.shape[-2]} inputs, "
                               f"the layer before gives {width}")
         width = w.shape[-1]
         if min(w.shape[lead:]) < 1:
-            raise MbmarlError(f"{path}: MLP {name!r} layer {i} is empty {list(w.shape)}")
+            raise InputError(f"{path}: MLP {name!r} layer {i} is empty {list(w.shape)}")
     scale = tree.get("scale")
     want = [*stack, layers[0]["w"].shape[-2]]
     if not hasattr(scale, "shape") or list(scale.shape) != want:
         got = list(scale.shape) if hasattr(scale, "shape") else scale
-        raise MbmarlError(f"{path}: MLP {name!r} needs an input scale {want}, has {got}")
+        raise InputError(f"{path}: MLP {name!r} needs an input scale {want}, has {got}")
 
 
 def check_fits(bs: BehaviorSet, env, what) -> None:
     """The behaviors read the environment's observations and give its actions."""
     d, a = mlp_in_dim(bs.g), int(bs.g["layers"][-1]["b"].shape[-1])
     if (d, a) != (env.obs_dim, env.num_actions):
-        raise MbmarlError(
+        raise InputError(
             f"{what}: behaviors for obs {d} / {a} actions do not fit the environment "
             f"(obs {env.obs_dim}, {env.num_actions} actions)"
         )

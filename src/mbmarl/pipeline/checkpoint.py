@@ -24,7 +24,7 @@ import numpy as np
 from mbmarl.artifacts.files import open_regular, plain_dir, write_file
 from mbmarl.artifacts.treeio import read_npz
 from mbmarl.core import loop
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.npz import npz_members
 
 CRASH_VAR = "MBMARL_CRASH_AFTER_CHECKPOINT"
@@ -36,7 +36,7 @@ def save(path: Path, name: str, carries, parts, done: int) -> None:
     plain_dir(path.parent)
     before = _stored_done(path) if path.is_file() else 0
     if done <= before:
-        raise MbmarlError(f"{path}: holds {before} episodes; not replaced by {done}")
+        raise InputError(f"{path}: holds {before} episodes; not replaced by {done}")
     leaves = jax.tree_util.tree_leaves(jax.device_get(carries))
     arrays = {f"carry_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
     arrays.update({f"metric_{k}": np.asarray(v) for k, v in loop.join(parts).items()})
@@ -49,7 +49,7 @@ def save(path: Path, name: str, carries, parts, done: int) -> None:
         except Exception:  # zip and npy errors come in many types
             got = None
         if got != shapes or _stored_done(tmp) != done:
-            raise MbmarlError(f"{path}: the checkpoint read back is not the one written")
+            raise InputError(f"{path}: the checkpoint read back is not the one written")
 
     write_file(path, lambda fh: np.savez(fh, **arrays), verify)
     if os.environ.get(CRASH_VAR) == f"{name}:{done}":
@@ -64,7 +64,7 @@ def _done(arrays: dict, path, episodes: int | None = None) -> int:
     ):
         shown = "none" if d is None else np.array2string(d, threshold=4)[:40]
         most = episodes if episodes is not None else "2**31-1"
-        raise MbmarlError(f"{path}: damaged checkpoint (done {shown}, not one count of "
+        raise InputError(f"{path}: damaged checkpoint (done {shown}, not one count of "
                           f"1..{most} episodes)")
     return int(d)
 
@@ -76,7 +76,7 @@ def _stored_done(path) -> int:
             with np.load(fh, allow_pickle=False) as z:
                 arrays = {"done": z["done"]} if "done" in z.files else {}
         except Exception as exc:  # zip and npy errors come in many types
-            raise MbmarlError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
+            raise InputError(f"{path}: unreadable checkpoint ({exc.__class__.__name__})") from None
     return _done(arrays, path)
 
 
@@ -90,15 +90,15 @@ def load(path: Path, like, episodes: int, metrics_like):
     leaves = [arrays.get(f"carry_{i:05d}") for i in range(len(wanted))]
     for got, want in zip(leaves, wanted, strict=True):
         if got is None or got.shape != want.shape or got.dtype != want.dtype:
-            raise MbmarlError(f"{path}: checkpoint does not fit this run's learner")
+            raise InputError(f"{path}: checkpoint does not fit this run's learner")
     metrics = {k[len("metric_") :]: v for k, v in arrays.items() if k.startswith("metric_")}
     if metrics.keys() != metrics_like.keys():
-        raise MbmarlError(f"{path}: damaged checkpoint (metrics {sorted(metrics)[:8]}, not "
+        raise InputError(f"{path}: damaged checkpoint (metrics {sorted(metrics)[:8]}, not "
                           f"{sorted(metrics_like)[:8]})")
     for k, (shape, dtype) in metrics_like.items():
         want = (shape[0], done, *shape[2:])
         if metrics[k].shape != want or metrics[k].dtype != dtype:
-            raise MbmarlError(f"{path}: damaged checkpoint (metric {k!r} is {metrics[k].dtype} "
+            raise InputError(f"{path}: damaged checkpoint (metric {k!r} is {metrics[k].dtype} "
                               f"{list(metrics[k].shape)}, not {np.dtype(dtype)} {list(want)})")
     carries = jax.tree_util.tree_unflatten(treedef, [jax.numpy.asarray(x) for x in leaves])
     return carries, [metrics], done
@@ -119,7 +119,7 @@ def kept(path: Path, compute, kind: str, fits=lambda got: True):
             got = read_npz(path, "kept episodes") if kind == "npz" else load_json_file(path)
             if fits(got):
                 return got
-        except (MbmarlError, ValueError):
+        except (InputError, ValueError):
             pass
     out = compute()
     plain_dir(path.parent)

@@ -20,7 +20,7 @@ from pathlib import Path
 from mbmarl.artifacts.files import plain_dir
 from mbmarl.artifacts.folders import dumps, read_json_dict, write_json
 from mbmarl.artifacts.treeio import load_trees, save_trees
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FORMAT = "mbmarl.run"
 MILESTONES = "mbmarl.milestones"
@@ -66,7 +66,7 @@ class RunFolder:
         if preset is not None:
             doc["preset"] = preset  # what the values were resolved from (they are in "run")
         if self.config.is_file():  # a resume: left as it was when it says the same
-            with contextlib.suppress(MbmarlError):
+            with contextlib.suppress(InputError):
                 if read_json_dict(self.config, FORMAT, "run folder") == json.loads(dumps(doc)):
                     return
         write_json(self.config, doc)
@@ -75,32 +75,32 @@ class RunFolder:
         """The preset named in config.json, if any."""
         try:
             return read_json_dict(self.config, FORMAT, "run folder").get("preset")
-        except MbmarlError:
+        except InputError:
             return None
 
     def read_config(self, complete: bool = True):
         """``(RunConfig, EnvSpec)`` as recorded, validated like a new run's (a ``complete``
         run also has every seed's folder)."""
         from mbmarl.envs.registry import EnvSpec
-        from mbmarl.pipeline.config import RunConfig
+        from mbmarl.pipeline.run_config import RunConfig
 
         if not self.config.is_file():
-            raise MbmarlError(f"{self.root}: not a run folder (no config.json)")
+            raise InputError(f"{self.root}: not a run folder (no config.json)")
         saved = read_json_dict(self.config, FORMAT, "run folder")
         if not isinstance(saved.get("run"), dict):
-            raise MbmarlError(f"{self.config}: holds no run config")
+            raise InputError(f"{self.config}: holds no run config")
         try:
             cfg = RunConfig.from_dict(saved["run"])
             cfg.validate()
-        except MbmarlError as exc:
-            raise MbmarlError(f"{self.config}: {exc}") from None
+        except InputError as exc:
+            raise InputError(f"{self.config}: {exc}") from None
         spec = EnvSpec.from_dict(saved.get("env_spec"), f"{self.config}: env_spec")
         if spec != dataclasses.replace(cfg.env_spec(), field_hash=spec.field_hash):
-            raise MbmarlError(f"{self.config}: env_spec does not match the run config")
+            raise InputError(f"{self.config}: env_spec does not match the run config")
         per_seed = any(a.learns_online or "behaviors" in a.needs for a in cfg.chosen())
         for s in cfg.seed_list if complete and per_seed else []:
             if not self.seed_dir(s).is_dir():
-                raise MbmarlError(f"{self.root}: seed_{s}/ is missing")
+                raise InputError(f"{self.root}: seed_{s}/ is missing")
         return cfg, spec
 
     # ---- evaluations at checkpoints of the online phase (``eval_at``) ----------------------
@@ -112,7 +112,7 @@ class RunFolder:
         doc = read_json_dict(self.milestones_json, MILESTONES, "milestones file")
         got = doc.get("milestones")
         if not isinstance(got, dict) or not all(isinstance(v, dict) for v in got.values()):
-            raise MbmarlError(f"{self.milestones_json}: damaged (no milestones mapping)")
+            raise InputError(f"{self.milestones_json}: damaged (no milestones mapping)")
         return got
 
     def write_milestones(self, milestones: dict) -> None:

@@ -22,7 +22,7 @@ from mbmarl.algos.resn import action_agreement, calibrated_scale, replicate_with
 from mbmarl.core import loop
 from mbmarl.pipeline.behaviors import BehaviorSet
 from mbmarl.pipeline.offline_config import OfflineConfig
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def train_offline(
@@ -33,7 +33,7 @@ def train_offline(
     cfg = cfg or OfflineConfig()
     cfg.validate()
     if ds.obs_dim != env.obs_dim or ds.num_actions != env.num_actions:
-        raise MbmarlError(
+        raise InputError(
             f"dataset (obs {ds.obs_dim}, actions {ds.num_actions}) does not match "
             f"the environment (obs {env.obs_dim}, actions {env.num_actions})"
         )
@@ -68,7 +68,7 @@ def train_offline(
             progress("train", epoch, epochs, history[-1])
     pool_q = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[: cfg.pool_size], *pool)
     if not all_finite(qs.params) or not all_finite(pool_q):
-        raise MbmarlError(
+        raise InputError(
             "offline training diverged: the networks hold NaN or inf (try a smaller lr or "
             "noise scale)"
         )

@@ -30,7 +30,7 @@ from mbmarl.pipeline.behaviors import check_fits, load_behaviors, save_behaviors
 from mbmarl.pipeline.folder import RunFolder
 from mbmarl.pipeline.offline import all_finite, dataset_provenance, train_offline
 from mbmarl.reporting import stats
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def collect_phase(env, cfg, folder: RunFolder, log=print) -> list:
@@ -142,7 +142,7 @@ def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder
         if (due or milestone is not None and done in cfg.eval_at) and not all_finite(
             algo.params(carries)
         ):
-            raise MbmarlError(f"{algo.name}: online training diverged (NaN or inf parameters "
+            raise InputError(f"{algo.name}: online training diverged (NaN or inf parameters "
                               f"after {done} episodes)")
         if milestone is not None:
             milestone(carries, done)
@@ -174,7 +174,7 @@ def train_online(algo: Algorithm, env, cfg, inputs: RunInputs, log=print, folder
     )
     params = algo.params(carries)
     if not all_finite(params):
-        raise MbmarlError(f"{algo.name}: online training diverged (NaN or inf parameters)")
+        raise InputError(f"{algo.name}: online training diverged (NaN or inf parameters)")
     return params, metrics
 
 
@@ -187,7 +187,7 @@ def _resume_from(path, algo: Algorithm, init, run_chunk, keys, inputs, episodes:
     metrics_like = {k: (v.shape, v.dtype) for k, v in out.items()}
     resume = checkpoint.load(path, like, episodes, metrics_like)
     if not all_finite(algo.params(resume[0])):
-        raise MbmarlError(f"{path}: damaged checkpoint (NaN or inf parameters)")
+        raise InputError(f"{path}: damaged checkpoint (NaN or inf parameters)")
     return resume
 
 
@@ -204,7 +204,7 @@ def online_phase(algos, env, cfg, behavior_sets, folder: RunFolder, log=print, s
                                                            at)
     for i, s in enumerate(cfg.seed_list):
         folder.save_params(s, {name: loop.unstack(p, i) for name, p in trained.items()})
-    return online  # the checkpoints stay until the run folder is complete (pipeline.run)
+    return online  # the checkpoints stay until the run folder is complete (pipeline.job)
 
 
 def milestone_hook(algo: Algorithm, env, cfg, inputs, folder: RunFolder, log):

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from mbmarl.algos.registry import BCQ, GRADIENT, MAAC, MBMARL, REINFORCE
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 class Preset(NamedTuple):
@@ -56,7 +56,7 @@ PRESETS: dict[str, Preset] = {
 
 def preset_values(name: str) -> dict:
     if name not in PRESETS:
-        raise MbmarlError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
+        raise InputError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})")
     import copy
 
     return copy.deepcopy(PRESETS[name].values)

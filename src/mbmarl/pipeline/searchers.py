@@ -9,9 +9,9 @@ from mbmarl.algos import registry
 from mbmarl.core.comm import MESSAGE_LOSS, check_loss
 from mbmarl.core.inputs import RunInputs
 from mbmarl.core.rollout import VIEWS
-from mbmarl.settings import config as C
+from mbmarl.settings import config_files as C
 from mbmarl.settings.limits import check_memory, rows_bytes, trials_bytes
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def searchers() -> list[str]:
@@ -25,7 +25,7 @@ def searcher_section(algo, overrides=()):
     (``infotaxis.threshold=0.5`` or ``threshold=0.5``)."""
     if algo.config is None:
         if overrides:
-            raise MbmarlError(f"{algo.name} has no options to --set")
+            raise InputError(f"{algo.name} has no options to --set")
         return None
     data = {}
     for text in overrides:
@@ -61,15 +61,15 @@ def run_searcher(name: str, env, seed: int = 0, trials: int = 100, comm_loss: fl
     from mbmarl.core.rollout import run_trials, summarize, summarize_report
 
     if trials < 1:
-        raise MbmarlError(f"--trials must be >= 1, got {trials}")
+        raise InputError(f"--trials must be >= 1, got {trials}")
     algo = registry.get(name)
     missing = algo.missing(env.spec.capabilities)
     if missing:
         where = ("source-tracking, -1d or -3d" if "hits" in missing
                  else "plume or two-region-*")
-        raise MbmarlError(f"{algo.name} needs {', '.join(missing)}: use --env {where}")
+        raise InputError(f"{algo.name} needs {', '.join(missing)}: use --env {where}")
     if record and not getattr(env, "renders", True):
-        raise MbmarlError(f"--plot and --video draw a field; {env.name} has none")
+        raise InputError(f"--plot and --video draw a field; {env.name} has none")
     section = searcher_section(algo, overrides)
     check_loss(comm_loss, "--comm-loss")
     inputs = RunInputs(comm_loss=comm_loss if "comm" in algo.needs else None)

@@ -43,11 +43,11 @@ def colour(values: np.ndarray) -> np.ndarray:
 
 
 def check_size(size) -> int:
-    from mbmarl.support.errors import MbmarlError
+    from mbmarl.support.errors import InputError
 
     if isinstance(size, bool) or not isinstance(size, int | np.integer) or not (
             16 <= size <= MAX_PIXELS):
-        raise MbmarlError(f"a frame's size must be an integer in 16..{MAX_PIXELS}, got {size!r}")
+        raise InputError(f"a frame's size must be an integer in 16..{MAX_PIXELS}, got {size!r}")
     return int(size)
 
 

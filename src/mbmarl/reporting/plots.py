@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mbmarl.artifacts.folders import atomic_file, check_file_out  # noqa: E402
-from mbmarl.support.errors import MbmarlError  # noqa: E402
+from mbmarl.support.errors import InputError  # noqa: E402
 
 FORMATS = (".png", ".pdf", ".svg")
 MAX_SLICES = 32  # panels of one field figure (4.2 inches each: wider is no figure to read)
@@ -19,7 +19,7 @@ MAX_SLICES = 32  # panels of one field figure (4.2 inches each: wider is no figu
 
 def check_slices(n) -> None:
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SLICES:
-        raise MbmarlError(f"--slices must be a whole number in 1..{MAX_SLICES}, got {n!r}")
+        raise InputError(f"--slices must be a whole number in 1..{MAX_SLICES}, got {n!r}")
 
 
 def check_figure_out(out) -> None:
@@ -27,7 +27,7 @@ def check_figure_out(out) -> None:
     a folder above it that cannot be made (an existing figure is replaced)."""
     out = Path(out)
     if out.suffix.lower() not in FORMATS:
-        raise MbmarlError(f"{out}: figure must be .png, .pdf or .svg")
+        raise InputError(f"{out}: figure must be .png, .pdf or .svg")
     check_file_out(out, overwrite=True)
 
 

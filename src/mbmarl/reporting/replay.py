@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mbmarl.reporting.frames import Frames, colour
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 WRITERS = {".gif": "Pillow", ".mp4": "moviepy"}
 MAX_FRAMES = 400  # a longer episode is shown every k-th step
@@ -29,10 +29,10 @@ def check_video_path(path) -> Path:
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix not in WRITERS:
-        raise MbmarlError(f"a video must end in {' or '.join(WRITERS)}, got {p.name!r}")
+        raise InputError(f"a video must end in {' or '.join(WRITERS)}, got {p.name!r}")
     module = {"Pillow": "PIL", "moviepy": "moviepy"}[WRITERS[suffix]]
     if importlib.util.find_spec(module) is None:
-        raise MbmarlError(f"writing {suffix} needs {WRITERS[suffix]}: pip install "
+        raise InputError(f"writing {suffix} needs {WRITERS[suffix]}: pip install "
                           f"'mbmarl[video]', or write a .gif")
     check_file_out(p, overwrite=True)
     return p

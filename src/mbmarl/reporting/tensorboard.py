@@ -41,7 +41,7 @@ import numpy as np
 
 from mbmarl.artifacts.folders import check_writable, safe_name
 from mbmarl.core.metrics import METRIC_KEYS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 OFFLINE = "offline"  # the run directory of the offline phase's curves, beside the algorithms'
 TAGS = {"avg_reward": "charts/reward_per_agent_step", "episode_length": "charts/episode_length",
@@ -55,13 +55,13 @@ def check_dir(root, name: str) -> Path:
     """Fail before any work unless ``root/name`` is or can be made a writable folder and
     tensorboardX is there; returns ``root/name``."""
     if importlib.util.find_spec("tensorboardX") is None:
-        raise MbmarlError("--tensorboard needs tensorboardX (pip install tensorboardX)")
+        raise InputError("--tensorboard needs tensorboardX (pip install tensorboardX)")
     safe_name(name, "run name")
     out = Path(root) / name
     try:
         check_writable(out / "events")
-    except MbmarlError as exc:
-        raise MbmarlError(f"--tensorboard {root}: {exc}") from None
+    except InputError as exc:
+        raise InputError(f"--tensorboard {root}: {exc}") from None
     return out
 
 

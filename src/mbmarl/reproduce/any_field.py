@@ -18,7 +18,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.reproduce import generalist
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 500
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}
@@ -51,7 +51,7 @@ def scaled_path(world: str, tag: str) -> str:
 def check_seeds(seeds) -> None:
     clash = sorted(set(seeds) & set(TUNING_SEEDS))
     if clash:
-        raise MbmarlError(f"seeds {clash[:5]} are the searcher's tuning seeds (0-19); the "
+        raise InputError(f"seeds {clash[:5]} are the searcher's tuning seeds (0-19); the "
                           f"any-field study starts at seed {FIRST_SEED}")
 
 

@@ -20,7 +20,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.reproduce import generalist
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 800
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}
@@ -43,7 +43,7 @@ def check_seeds(seeds) -> None:
     """Only the plan's seeds (800-809): every other range belongs to a study or to tuning."""
     bad = sorted(s for s in seeds if s not in RESERVED)
     if bad:
-        raise MbmarlError(f"seeds {bad[:5]}{'...' if len(bad) > 5 else ''} are not the "
+        raise InputError(f"seeds {bad[:5]}{'...' if len(bad) > 5 else ''} are not the "
                           f"before-detection plan's (800-809): it starts at seed {FIRST_SEED}, "
                           f"at most {len(RESERVED)} seeds")
 

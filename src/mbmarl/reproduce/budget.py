@@ -21,7 +21,7 @@ from __future__ import annotations
 from mbmarl.algos.registry import BCQ, BEST_BEHAVIOR, GRADIENT, MAAC, MBMARL, RANDOM_SWITCH
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 100
 # seeds the quick reproduction (0-4) and the science study (0-19, our preset chosen on them)
@@ -40,13 +40,13 @@ def check_budgets(budgets, chunk: int = 1) -> tuple[int, ...]:
     """An increasing list of positive episode counts, each a multiple of ``chunk``."""
     b = tuple(budgets)
     if not b:
-        raise MbmarlError("--budgets names no budget")
+        raise InputError("--budgets names no budget")
     if any(isinstance(x, bool) or not isinstance(x, int) or x < 1 for x in b):
-        raise MbmarlError(f"--budgets {list(b)}: every budget must be a whole number >= 1")
+        raise InputError(f"--budgets {list(b)}: every budget must be a whole number >= 1")
     if any(y <= x for x, y in zip(b, b[1:], strict=False)):
-        raise MbmarlError(f"--budgets {list(b)} must be increasing")
+        raise InputError(f"--budgets {list(b)} must be increasing")
     if any(x % chunk for x in b):
-        raise MbmarlError(f"--budgets {list(b)}: every budget must be a multiple of the "
+        raise InputError(f"--budgets {list(b)}: every budget must be a multiple of the "
                           f"chunk of {chunk} online episodes")
     return b
 
@@ -55,7 +55,7 @@ def check_seeds(seeds) -> None:
     """Refuse seeds an earlier study used or tuned on (they cannot settle anything)."""
     clash = sorted(set(seeds) & set(USED_SEEDS))
     if clash:
-        raise MbmarlError(f"seeds {clash[:5]}{'...' if len(clash) > 5 else ''} were used to "
+        raise InputError(f"seeds {clash[:5]}{'...' if len(clash) > 5 else ''} were used to "
                           f"tune or by earlier studies (0-{USED_SEEDS[-1]}); the budget study "
                           f"starts at seed {FIRST_SEED} or above")
 

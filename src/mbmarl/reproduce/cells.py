@@ -2,7 +2,7 @@
 
 A cell is keyed by its resolved configuration (every default filled in), its seed, its kind and
 the project's version, so a cell made under any other setting is never reused. A ``run`` cell
-is the main job for one seed (:func:`mbmarl.pipeline.run.execute`); an ``embedded`` cell also
+is the main job for one seed (:func:`mbmarl.pipeline.job.execute`); an ``embedded`` cell also
 exports its policies and times them as the paper's embedded test (:mod:`mbmarl.deploy.bench`);
 a ``transfer`` cell also evaluates its controllers in other worlds than it trained in.
 
@@ -25,7 +25,7 @@ from pathlib import Path
 from mbmarl import __version__
 from mbmarl.artifacts.files import plain_dir
 from mbmarl.artifacts.folders import dumps, name_lock
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 from mbmarl.support.names import INFOTAXIS
 
 # Options added after cells were committed, left out of a cell's key while at their default,
@@ -38,7 +38,7 @@ ADDED_AT_OLD_VALUE = {(INFOTAXIS, "amplitude"): "prior"}  # the model before iss
 
 
 def _drop_added_at_default(resolved: dict) -> dict:
-    from mbmarl.pipeline.config import RunConfig
+    from mbmarl.pipeline.run_config import RunConfig
 
     default = RunConfig().to_dict()
     for path in ADDED_LATER:
@@ -71,7 +71,7 @@ class Cell:
         """The resolved configuration, less the sections of algorithms the cell does not run
         (they cannot change its result, and a new algorithm must not orphan finished cells)."""
         from mbmarl.algos import registry
-        from mbmarl.pipeline.config import RunConfig
+        from mbmarl.pipeline.run_config import RunConfig
 
         cfg = RunConfig.from_dict({**self.config, "seed": self.seed, "seeds": 1, "name": "cell"})
         chosen = cfg.chosen()
@@ -143,7 +143,7 @@ def _partial(cache: Path, key: str):
     with name_lock(root, key):
         tmp = root / key
         if os.path.lexists(tmp) and (tmp.is_symlink() or not tmp.is_dir()):
-            raise MbmarlError(f"{tmp}: not a folder of this study's (a link or a file)")
+            raise InputError(f"{tmp}: not a folder of this study's (a link or a file)")
         tmp.mkdir(exist_ok=True)
         yield tmp
         shutil.rmtree(tmp)
@@ -156,9 +156,9 @@ def run_cell(cell: Cell, cache_dir, log=print) -> dict:
     from mbmarl.artifacts.data import load_dataset
     from mbmarl.envs.registry import make_env
     from mbmarl.pipeline.behaviors import behavior_action_distributions, load_behaviors
-    from mbmarl.pipeline.config import RunConfig
     from mbmarl.pipeline.folder import RunFolder
-    from mbmarl.pipeline.run import execute
+    from mbmarl.pipeline.job import execute
+    from mbmarl.pipeline.run_config import RunConfig
 
     cfg = RunConfig.from_dict({**cell.config, "seed": cell.seed, "seeds": 1, "name": "cell"})
     cfg.validate()
@@ -284,7 +284,7 @@ def _transfer(folder, cell: Cell, log) -> dict:
     """The run's controllers evaluated in each of ``extra["worlds"]`` (``{label: {"env",
     "field", "split"}}``), ``extra["trials"]`` trials each, on the starts a run in that world
     draws for the seed (so a searcher run there meets the same ones)."""
-    from mbmarl.pipeline.run import evaluate_run
+    from mbmarl.pipeline.job import evaluate_run
 
     out = {}
     for label, world in cell.extra["worlds"].items():

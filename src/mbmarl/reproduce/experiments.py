@@ -1,6 +1,6 @@
 """The paper's experiments (Sect. III) as lists of cells, at three scales.
 
-Every experiment's cells are ordinary run configurations (:mod:`mbmarl.pipeline.config`) with
+Every experiment's cells are ordinary run configurations (:mod:`mbmarl.pipeline.run_config`) with
 one seed each; two experiments that need the same configuration share its cell (the key is the
 resolved configuration). The paper's settings are in :data:`EXPERIMENTS`; a scale
 (:mod:`mbmarl.reproduce.scales`) only sets the episode counts, trial counts and, for ``smoke``,

@@ -15,7 +15,7 @@ from __future__ import annotations
 from mbmarl.algos.registry import BELIEF_INPUT, GRADIENT, INFOTAXIS, MBMARL, RECURRENT
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 400
 TUNING_SEEDS = range(390, 395)  # every setting of the learners was chosen on these
@@ -39,7 +39,7 @@ MEMORY_EPISODES = {"smoke": 4, "quick": 1000, "paper": 1000}
 def check_seeds(seeds) -> None:
     clash = sorted(set(seeds) & set(TUNING_SEEDS))
     if clash:
-        raise MbmarlError(f"seeds {clash} were used to tune the learners (390-394); the "
+        raise InputError(f"seeds {clash} were used to tune the learners (390-394); the "
                           f"generalist study starts at seed {FIRST_SEED}")
 
 

@@ -2,7 +2,7 @@
 the paper's whole pipeline at its whole budget, never run before: 2000 collection episodes,
 offline training until the pool is full, 2000 online episodes, with MAAC and REINFORCE trained
 for as long. Planned first: ``results/paper-budget/PLAN.md``, which rules C2, C4, C5 and C8
-with the paper report's own claims (:func:`mbmarl.reproduce.report.claims`, one Holm family).
+with the paper report's own claims (:func:`mbmarl.reproduce.paper_report.claims`, one Holm family).
 
 Every cell of a seed and an agent count holds every controller, so the collection DQN, MBMARL,
 plain BCQ, MAAC, REINFORCE, gradient ascent and random switching share the seed's data set and
@@ -15,10 +15,10 @@ runs the cells that settle C2 and C8 first.
 from __future__ import annotations
 
 from mbmarl.algos.registry import GRADIENT, RANDOM_SWITCH
-from mbmarl.reproduce import report
+from mbmarl.reproduce import paper_report
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import ALL4, config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 600
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}
@@ -31,7 +31,7 @@ AGENTS = (2, 4, 6)
 def check_seeds(seeds) -> None:
     clash = sorted(s for s in seeds if any(s in r for r in TAKEN))
     if clash:
-        raise MbmarlError(f"seeds {clash[:5]}{'...' if len(clash) > 5 else ''} belong to "
+        raise InputError(f"seeds {clash[:5]}{'...' if len(clash) > 5 else ''} belong to "
                           f"other studies (0-509, 610-619, 700-709, 800-809); the paper-budget "
                           f"study starts at seed {FIRST_SEED}")
 
@@ -61,4 +61,4 @@ def write_report(experiments, results, scale, out, missing=None) -> dict:
     """The paper's report on the finished cells; a partial one says so at its top."""
     note = (f"**Partial report**: {len(missing)} cells of the plan are missing (not run yet "
             "or damaged); every verdict below is partial.") if missing else None
-    return report.write_report(experiments, results, scale, out, note=note)
+    return paper_report.write_report(experiments, results, scale, out, note=note)

@@ -25,7 +25,7 @@ from mbmarl.artifacts.folders import (
 from mbmarl.reproduce.cells import Cell, result_damage, run_cell
 from mbmarl.reproduce.scales import SCALES
 from mbmarl.reproduce.studies import STUDIES
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FORMAT = "mbmarl.reproduce"
 CELL = "mbmarl.reproduce.cell"
@@ -34,49 +34,49 @@ CELL = "mbmarl.reproduce.cell"
 def check_request(scale: str, only, out: Path, seeds, study: str = "paper",
                   first_seed=None, budgets=None, report_only: bool = False) -> None:
     if scale not in SCALES:
-        raise MbmarlError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
+        raise InputError(f"unknown scale {scale!r} (choose from {', '.join(SCALES)})")
     if study not in STUDIES:
-        raise MbmarlError(f"unknown study {study!r} (choose from {', '.join(STUDIES)})")
+        raise InputError(f"unknown study {study!r} (choose from {', '.join(STUDIES)})")
     st = STUDIES[study]
     table = st.experiments
     if only is not None and not list(only):
-        raise MbmarlError(f"--only names no experiment (give comma-separated ids from "
+        raise InputError(f"--only names no experiment (give comma-separated ids from "
                           f"{', '.join(table)})")
     unknown = [e for e in only or [] if e not in table]
     if unknown:
-        raise MbmarlError(f"unknown experiment id(s) {unknown} (choose from "
+        raise InputError(f"unknown experiment id(s) {unknown} (choose from "
                           f"{', '.join(table)})")
     if seeds is not None and seeds < 1:
-        raise MbmarlError(f"--seeds must be >= 1, got {seeds}")
+        raise InputError(f"--seeds must be >= 1, got {seeds}")
     if first_seed is not None and not 0 <= first_seed < 2**30:
-        raise MbmarlError(f"--first-seed must be between 0 and 2**30, got {first_seed}")
+        raise InputError(f"--first-seed must be between 0 and 2**30, got {first_seed}")
     partial = [n for n, s in STUDIES.items() if s.partial_report]
     if budgets is not None and not st.takes_budgets:
-        raise MbmarlError(f"--budgets is for --study "
+        raise InputError(f"--budgets is for --study "
                           f"{', '.join(n for n, s in STUDIES.items() if s.takes_budgets)}")
     if report_only and not st.partial_report:  # only such a report pairs cells by seed
-        raise MbmarlError(f"--report-only is for --study {', '.join(partial)} (the other "
+        raise InputError(f"--report-only is for --study {', '.join(partial)} (the other "
                           "reports need every cell)")
     if report_only and not (out / "reproduce.json").is_file():
-        raise MbmarlError(f"{out}: no reproduction folder to report on")
+        raise InputError(f"{out}: no reproduction folder to report on")
     check_writable(out)
     manifest = out / "reproduce.json"
     if manifest.is_file():
         m = read_json_dict(manifest, FORMAT, "reproduction folder")
         made = (m.get("version"), m.get("scale"), m.get("study", "paper"))
         if made != (__version__, scale, study):
-            raise MbmarlError(f"{out}: holds cells of mbmarl {made[0]} at scale {made[1]!r} "
+            raise InputError(f"{out}: holds cells of mbmarl {made[0]} at scale {made[1]!r} "
                               f"(study {made[2]}), not {__version__} at {scale!r} (study "
                               f"{study}); choose another --out")
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise MbmarlError(f"{out}: exists and is not a reproduction folder")
+        raise InputError(f"{out}: exists and is not a reproduction folder")
 
 
 def connect_ray(address):
     try:
         import ray
     except ImportError:
-        raise MbmarlError("--backend ray needs Ray (pip install 'mbmarl[ray]')") from None
+        raise InputError("--backend ray needs Ray (pip install 'mbmarl[ray]')") from None
     if address and address != "auto":
         _check_reachable(address)
     try:
@@ -85,7 +85,7 @@ def connect_ray(address):
         else:
             ray.init(logging_level="ERROR", log_to_driver=False, include_dashboard=False)
     except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError...
-        raise MbmarlError(f"--address {address}: cannot reach a Ray cluster "
+        raise InputError(f"--address {address}: cannot reach a Ray cluster "
                           f"({exc.__class__.__name__})") from None
     return ray
 
@@ -98,7 +98,7 @@ def _check_reachable(address: str) -> None:
     try:
         socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
     except (OSError, ValueError):
-        raise MbmarlError(f"--address {address}: cannot reach a Ray cluster there") from None
+        raise InputError(f"--address {address}: cannot reach a Ray cluster there") from None
 
 
 def _quiet(msg):
@@ -115,7 +115,7 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
     out = Path(out if out is not None else default)
     check_request(scale, only, out, seeds, study, first_seed, budgets, report_only)
     if backend not in ("local", "ray"):
-        raise MbmarlError(f"unknown backend {backend!r} (local or ray)")
+        raise InputError(f"unknown backend {backend!r} (local or ray)")
     sc = SCALES[scale]
     experiments = st.plan(sc, only, seeds, first_seed, budgets)
     cells = {c.key: c for conds in experiments.values() for cs in conds.values() for c in cs}
@@ -156,7 +156,7 @@ def reproduce(scale: str = "smoke", only=None, seeds=None, out=None,
             _run_on_ray(ray, todo, out, finished)
         missing = [k for k in cells if k not in results]
         if missing:
-            raise MbmarlError(f"{out}: cells {missing[:3]} gave no result")
+            raise InputError(f"{out}: cells {missing[:3]} gave no result")
     return st.write_report(experiments, results, sc, out)
 
 
@@ -166,7 +166,7 @@ def _report_done(st, experiments, results, todo, sc, out, log) -> dict:
     done = {e: {k: cs for k, cs in conds.items() if cs} for e, conds in done.items()}
     done = {e: conds for e, conds in done.items() if conds}
     if not done:
-        raise MbmarlError(f"{out}: no finished cell to report on")
+        raise InputError(f"{out}: no finished cell to report on")
     log(f"report on {len(results)} finished cells; {len(todo)} missing (not run yet or damaged)")
     missing = [f"{c.seed}: {c.config.get('online_episodes')} online, "
                f"{c.config.get('collect', {}).get('episodes')} collection episodes"
@@ -178,8 +178,8 @@ def cell_estimate(sc, cell: Cell) -> float:
     """Rough seconds for one cell: the scale's figure, half of it fixed and half growing with
     the cell's online and collection episodes (the budget study's cells run up to 33 times the
     scale's)."""
-    from mbmarl.pipeline.config import RunConfig
-    from mbmarl.settings.config import default
+    from mbmarl.pipeline.run_config import RunConfig
+    from mbmarl.settings.config_files import default
 
     # what a cell runs where neither the scale nor the cell names it: the run config's defaults
     base_on = sc.base.get("online_episodes", default(RunConfig, "online_episodes"))
@@ -197,11 +197,11 @@ def finished_result(path: Path, cell: Cell, log, report_only: bool = False) -> d
     if not path.exists() and not path.is_symlink():
         return None
     if not path.is_file():
-        raise MbmarlError(f"{path}: a cell's result must be a file; move this away")
+        raise InputError(f"{path}: a cell's result must be a file; move this away")
     try:
         doc = read_json_dict(path, CELL, "reproduction cell")
         why = cell_damage(doc, cell)
-    except MbmarlError as exc:
+    except InputError as exc:
         why = str(exc).removeprefix(f"{path}: ").removeprefix(f"{path.parent}: ")
     if why is None:
         return doc["result"]

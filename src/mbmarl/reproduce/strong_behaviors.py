@@ -31,7 +31,7 @@ from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MBMARL, RANDOM_SWITCH
 from mbmarl.reproduce import generalist
 from mbmarl.reproduce.cells import Cell
 from mbmarl.reproduce.scales import config
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 FIRST_SEED = 610
 SEEDS = {"smoke": 1, "quick": 10, "paper": 10}
@@ -65,7 +65,7 @@ def check_seeds(seeds) -> None:
     """Only the plan's seeds (610-619): the others belong to other studies or to tuning."""
     bad = sorted(s for s in seeds if s not in RESERVED)
     if bad:
-        raise MbmarlError(f"seeds {bad[:5]}{'...' if len(bad) > 5 else ''} are not the "
+        raise InputError(f"seeds {bad[:5]}{'...' if len(bad) > 5 else ''} are not the "
                           f"strong-behaviors plan's (610-619; other studies hold 0-509, 600-609 "
                           f"and 700-709, tuning would use 620-624): it starts at seed "
                           f"{FIRST_SEED}, at most {len(RESERVED)} seeds")

@@ -18,7 +18,7 @@ from mbmarl.reproduce import (
     generalist,
     generalist_report,
     paper_budget,
-    report,
+    paper_report,
     science,
     science_report,
     strong_behaviors,
@@ -59,7 +59,7 @@ class Study:
 
 
 STUDIES = {
-    "paper": Study("paper", experiments.EXPERIMENTS, report.write_report,
+    "paper": Study("paper", experiments.EXPERIMENTS, paper_report.write_report,
                    default_out="results/{scale}"),
     "science": Study("science", science.EXPERIMENTS, science_report.write_report,
                      seeds=science.SEEDS),

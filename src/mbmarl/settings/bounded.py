@@ -1,7 +1,7 @@
 """Bounded parsing of the text a user or a stranger hands us: config files (TOML, YAML, JSON),
 ``--set`` values (YAML) and artifacts' JSON metadata.
 
-Every parser here refuses, with one :class:`MbmarlError` line, what would otherwise end in a
+Every parser here refuses, with one :class:`InputError` line, what would otherwise end in a
 traceback or exhaust the machine: a file over a size limit (checked before reading it whole),
 nesting deeper than :data:`MAX_DEPTH` (checked before the recursive parsers see it: a cheap
 bracket pre-scan for JSON and TOML, the parser's events for YAML; and again on the parsed
@@ -16,7 +16,7 @@ import json
 import re
 from pathlib import Path
 
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 MAX_DEPTH = 64  # nesting of lists and mappings; our configs and artifacts need fewer than 10
 MAX_DIGITS = 100  # digits of one integer literal (ours fit in 10: int32)
@@ -162,16 +162,16 @@ def read_text(path, limit: int) -> str:
     try:
         size = path.stat().st_size
         if size > limit:
-            raise MbmarlError(
+            raise InputError(
                 f"{path}: {size} bytes, larger than the maximum of {limit >> 20} MiB"
             )
         with open(path, "rb") as fh:
             data = fh.read(limit + 1)
     except OSError as exc:
         why = exc.strerror or exc.__class__.__name__
-        raise MbmarlError(f"{path}: unreadable ({why})") from None
+        raise InputError(f"{path}: unreadable ({why})") from None
     if len(data) > limit:  # grew, or not a regular file
-        raise MbmarlError(f"{path}: larger than the maximum of {limit >> 20} MiB")
+        raise InputError(f"{path}: larger than the maximum of {limit >> 20} MiB")
     # -sig: a UTF-8 byte-order mark (Windows editors write one) is no part of the text;
     # tomllib and json would report it as a bad first character
     return data.decode("utf-8-sig", errors="strict")
@@ -184,8 +184,8 @@ def load_json_file(path, limit: int = MAX_JSON_BYTES):
         text = read_text(path, limit)
         return loads_json(text)
     except UnicodeDecodeError as exc:
-        raise MbmarlError(f"{path}: malformed JSON (not UTF-8: {exc.reason})") from None
+        raise InputError(f"{path}: malformed JSON (not UTF-8: {exc.reason})") from None
     except json.JSONDecodeError as exc:
-        raise MbmarlError(f"{path}: malformed JSON ({exc})") from None
+        raise InputError(f"{path}: malformed JSON ({exc})") from None
     except Refused as exc:
-        raise MbmarlError(f"{path}: refused: {exc}") from None
+        raise InputError(f"{path}: refused: {exc}") from None

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 from mbmarl.support.npz import NpzMember, npz_members
 
 __all__ = ["INT_LIMIT", "NpzMember", "check_memory", "joint_input_bytes", "missions_bytes",
@@ -28,7 +28,7 @@ def _gib(n: float) -> str:
 def check_memory(nbytes: float, what: str) -> None:
     limit = FRACTION * machine_memory()
     if nbytes > limit:
-        raise MbmarlError(
+        raise InputError(
             f"{what} needs about {_gib(nbytes)} of memory, more than the limit of {_gib(limit)} "
             f"(half of this machine's {_gib(machine_memory())})"
         )
@@ -40,7 +40,7 @@ def check_disk(nbytes: float, where, what: str) -> None:
 
     free = shutil.disk_usage(where).free
     if nbytes > free:
-        raise MbmarlError(f"{what} needs about {_gib(nbytes)} of disk, more than the "
+        raise InputError(f"{what} needs about {_gib(nbytes)} of disk, more than the "
                           f"{_gib(free)} free at {where}")
 
 

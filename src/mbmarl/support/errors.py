@@ -4,11 +4,11 @@ The CLI turns it into a single line on stderr and exit code 2; library users cat
 """
 
 
-class MbmarlError(Exception):
+class InputError(Exception):
     """A problem with the user's input, reported as one line without a traceback."""
 
 
-class FieldError(MbmarlError):
+class FieldError(InputError):
     """A field file or field array that cannot be used."""
 
 
@@ -33,10 +33,10 @@ def number_checks(obj) -> dict:
 
 
 def require(checks: dict, what: str, hint: str = "", obj=None) -> None:
-    """Raise one :class:`MbmarlError` naming every parameter whose check is False; with
+    """Raise one :class:`InputError` naming every parameter whose check is False; with
     ``obj`` (the config dataclass) every number of it must also be finite and in range."""
     if obj is not None:
         checks = {**checks, **{k: False for k, ok in number_checks(obj).items() if not ok}}
     bad = [name for name, ok in checks.items() if not ok]
     if bad:
-        raise MbmarlError(f"impossible {what} parameter(s): {', '.join(bad)}{hint}")
+        raise InputError(f"impossible {what} parameter(s): {', '.join(bad)}{hint}")

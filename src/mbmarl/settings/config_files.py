@@ -27,7 +27,7 @@ from pathlib import Path
 import yaml
 
 from mbmarl.settings import bounded
-from mbmarl.support.errors import INT_LIMIT, MbmarlError
+from mbmarl.support.errors import INT_LIMIT, InputError
 
 
 def load_config_file(path) -> dict:
@@ -35,27 +35,27 @@ def load_config_file(path) -> dict:
     :mod:`mbmarl.settings.bounded` (size, nesting, integer digits, YAML anchors and aliases)."""
     path = Path(path)
     if not path.is_file():
-        raise MbmarlError(f"{path}: no such config file")
+        raise InputError(f"{path}: no such config file")
     suffix = path.suffix.lower()
     parse = {".toml": bounded.loads_toml, ".yaml": bounded.loads_yaml,
              ".yml": bounded.loads_yaml, ".json": bounded.loads_json}.get(suffix)
     if parse is None:
-        raise MbmarlError(f"{path}: config must be .toml, .yaml, .yml or .json")
+        raise InputError(f"{path}: config must be .toml, .yaml, .yml or .json")
     try:
         text = bounded.read_text(path, bounded.MAX_CONFIG_BYTES)
     except UnicodeDecodeError:
-        raise MbmarlError(f"{path}: malformed config (not UTF-8 text)") from None
+        raise InputError(f"{path}: malformed config (not UTF-8 text)") from None
     try:
         data = parse(text)
     except bounded.Refused as exc:
-        raise MbmarlError(f"{path}: config refused: {exc}") from None
+        raise InputError(f"{path}: config refused: {exc}") from None
     except (tomllib.TOMLDecodeError, yaml.YAMLError, json.JSONDecodeError) as exc:
         msg = str(exc).splitlines()[0]
-        raise MbmarlError(f"{path}: malformed config ({msg})") from None
+        raise InputError(f"{path}: malformed config ({msg})") from None
     if suffix in (".yaml", ".yml") and data is None:
         data = {}
     if not isinstance(data, dict):
-        raise MbmarlError(f"{path}: a config file must hold a mapping of options")
+        raise InputError(f"{path}: a config file must hold a mapping of options")
     return data
 
 
@@ -63,19 +63,19 @@ def parse_override(text: str) -> tuple[list[str], object]:
     """``comm.loss=0.2`` -> (["comm", "loss"], 0.2) (values parsed as YAML,
     within the bounds of config files; text that is not YAML stays text)."""
     if "=" not in text:
-        raise MbmarlError(f"override {text!r} must look like key=value")
+        raise InputError(f"override {text!r} must look like key=value")
     key, value = text.split("=", 1)
     path = key.strip().split(".")
     shown = key.strip()[:80]
     if len(path) > bounded.MAX_DEPTH:
-        raise MbmarlError(f"override {shown}: key nested more than {bounded.MAX_DEPTH} deep")
+        raise InputError(f"override {shown}: key nested more than {bounded.MAX_DEPTH} deep")
     if len(value) > bounded.MAX_CONFIG_BYTES:
-        raise MbmarlError(f"override {shown}: value longer than the maximum of "
+        raise InputError(f"override {shown}: value longer than the maximum of "
                           f"{bounded.MAX_CONFIG_BYTES >> 20} MiB")
     try:
         parsed = bounded.loads_yaml(value)
     except bounded.Refused as exc:
-        raise MbmarlError(f"override {shown}: value refused: {exc}") from None
+        raise InputError(f"override {shown}: value refused: {exc}") from None
     except yaml.YAMLError:
         parsed = value
     return path, parsed
@@ -86,7 +86,7 @@ def merge(base: dict, path: list[str], value) -> dict:
     for p in path[:-1]:
         node = node.setdefault(p, {})
         if not isinstance(node, dict):
-            raise MbmarlError(f"override {'.'.join(path)}: {p} is not a section")
+            raise InputError(f"override {'.'.join(path)}: {p} is not a section")
     node[path[-1]] = value
     return base
 
@@ -120,11 +120,11 @@ def build(cls, data: dict, where: str = "", more=(), hidden=()):
             valid = [*fields, *more]
             near = difflib.get_close_matches(str(key), valid, n=1, cutoff=0.6)
             hint = f"did you mean '{where}{near[0]}'? " if near else ""
-            raise MbmarlError(f"unknown option {name!r} ({hint}valid: {', '.join(valid)})")
+            raise InputError(f"unknown option {name!r} ({hint}valid: {', '.join(valid)})")
         kind = hints[key]
         if dataclasses.is_dataclass(kind):
             if not isinstance(value, dict):
-                raise MbmarlError(f"option {name!r} is a section, not a value")
+                raise InputError(f"option {name!r} is a section, not a value")
             kw[key] = build(kind, value, f"{name}.")
         else:
             kw[key] = _coerce(value, kind, fields[key].default, name)
@@ -140,13 +140,13 @@ def _coerce(value, kind, default, name):
         item = args[0] if args else type(default[0]) if default else float
         fixed = len(args) if args and Ellipsis not in args else None  # tuple[float, float]
         if fixed is not None and len(value) != fixed:
-            raise MbmarlError(f"option {name!r} takes {fixed} values, got {len(value)}")
+            raise InputError(f"option {name!r} takes {fixed} values, got {len(value)}")
         return tuple(_scalar(v, item, name) for v in value)
     optional = origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(kind)
     if value is None:
         if optional:
             return None
-        raise MbmarlError(f"option {name!r} needs a value (got nothing or null)")
+        raise InputError(f"option {name!r} needs a value (got nothing or null)")
     if origin in (typing.Union, types.UnionType):
         options = [a for a in typing.get_args(kind) if a is not type(None)]
         return _scalar(value, options[0], name)
@@ -157,24 +157,24 @@ def _scalar(value, kind, name):
     if kind is bool:
         if isinstance(value, bool):
             return value
-        raise MbmarlError(f"option {name!r} must be true or false, got {_short(value)}")
+        raise InputError(f"option {name!r} must be true or false, got {_short(value)}")
     if kind in (int, float):
         if isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as text
             value = _number(value)
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise MbmarlError(f"option {name!r} must be a number, got {_short(value)}")
+            raise InputError(f"option {name!r} must be a number, got {_short(value)}")
         if not math.isfinite(value):
-            raise MbmarlError(f"option {name!r} must be finite, got {_short(value)}")
+            raise InputError(f"option {name!r} must be finite, got {_short(value)}")
         if kind is int and float(value) != int(value):
-            raise MbmarlError(f"option {name!r} must be an integer, got {_short(value)}")
+            raise InputError(f"option {name!r} must be an integer, got {_short(value)}")
         if kind is int and abs(value) >= INT_LIMIT:
-            raise MbmarlError(
+            raise InputError(
                 f"option {name!r} must be below 2**31 in size, got {_short(value)}"
             )
         return kind(value)
     if kind is str:
         if isinstance(value, dict | list):
-            raise MbmarlError(f"option {name!r} must be a text value, got {_short(value)}")
+            raise InputError(f"option {name!r} must be a text value, got {_short(value)}")
         return str(value)
     return value
 

@@ -29,10 +29,10 @@ from mbmarl.artifacts.folders import (
     write_json,
 )
 from mbmarl.envs.registry import env_spec, make_env
-from mbmarl.pipeline import phases, report
+from mbmarl.pipeline import phases, run_report
 from mbmarl.pipeline.folder import FORMAT, RunFolder
 from mbmarl.settings.limits import check_memory, trials_bytes
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
@@ -47,7 +47,7 @@ def run(cfg, runs_dir="runs", overwrite=False, log=print, tensorboard=None,
     out = Path(runs_dir) / cfg.name
     with name_lock(runs_dir, cfg.name):
         if out.exists() and not overwrite:
-            raise MbmarlError(f"{out}: run folder exists (choose another --name or --overwrite)")
+            raise InputError(f"{out}: run folder exists (choose another --name or --overwrite)")
         for left in partial_folders(out):
             log(f"note: {left} holds an interrupted run of this name (--resume continues it)")
         with (
@@ -70,11 +70,11 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
     with name_lock(runs_dir, name):
         left = partial_folders(out)
         if not left:
-            raise MbmarlError(f"{out}: no interrupted run of this name to resume")
+            raise InputError(f"{out}: no interrupted run of this name to resume")
         cfg, _ = RunFolder(left[0]).read_config(complete=False)
         preset = RunFolder(left[0]).preset()
         if out.exists() and not overwrite:
-            raise MbmarlError(f"{out}: run folder exists (pass --overwrite to replace it)")
+            raise InputError(f"{out}: run folder exists (pass --overwrite to replace it)")
         log(f"resuming {out} from {left[0].name}")
         try:
             with (
@@ -82,8 +82,8 @@ def resume(name: str, runs_dir="runs", overwrite=False, log=print, tensorboard=N
                 _sink(board, cfg, True, log) as sink,
             ):
                 summary = _run(cfg, cfg.chosen(log), RunFolder(tmp), log, sink, preset)
-        except MbmarlError as exc:  # atomic_folder keeps a reused folder: say so
-            raise MbmarlError(f"{exc} ({left[0].name} is kept as it was)") from None
+        except InputError as exc:  # atomic_folder keeps a reused folder: say so
+            raise InputError(f"{exc} ({left[0].name} is kept as it was)") from None
         _drop_checkpoints(out)
     summary["run_dir"] = str(out)
     return summary
@@ -157,15 +157,15 @@ def _run(cfg, algos, folder: RunFolder, log, sink=None, preset=None) -> dict:
     evaluation = phases.evaluate(
         env, controllers, seeds, cfg.eval_trials, cfg.eval_epsilon, log, keep=folder.checkpoints
     )
-    report.write_metrics(folder, online, seeds, evaluation)
-    summary = report.summarize_run(cfg, algos, online, evaluation)
+    run_report.write_metrics(folder, online, seeds, evaluation)
+    summary = run_report.summarize_run(cfg, algos, online, evaluation)
     summary["seconds"] = time.perf_counter() - t_start
     curves = [ds["episode_avg_reward"] for ds in datasets]
     summary["collection_avg_reward"] = (
         float(np.mean([c.mean() for c in curves])) if curves else None
     )
     write_json(folder.summary, summary)
-    report.figures(folder, cfg, algos, online, curves, behavior_sets, env)
+    run_report.figures(folder, cfg, algos, online, curves, behavior_sets, env)
     return summary
 
 
@@ -183,7 +183,7 @@ def _reloaded(path, trials: int, on: dict | None):
                         split=on.get("split"))
         env = make_env(spec)
         if (env.obs_dim, env.num_actions) != (trained.obs_dim, trained.num_actions):
-            raise MbmarlError(f"{spec.env} has observations of {env.obs_dim} and "
+            raise InputError(f"{spec.env} has observations of {env.obs_dim} and "
                               f"{env.num_actions} actions; the run was trained with "
                               f"{trained.obs_dim} and {trained.num_actions}")
     return folder, cfg, spec, env
@@ -208,7 +208,7 @@ def replayed(path, algorithm: str | None, cfg=None, spec=None) -> str:
     names = [a.name for a in _evaluated(cfg, spec)]
     name = algorithm or (registry.MBMARL if registry.MBMARL in names else names[0])
     if name not in names:
-        raise MbmarlError(f"{path}: no {name!r} to replay (the run has {', '.join(names)})")
+        raise InputError(f"{path}: no {name!r} to replay (the run has {', '.join(names)})")
     return name
 
 
@@ -234,12 +234,12 @@ def evaluate_run(path, trials: int, log=print, epsilon: float | None = None,
     agents and step limit; a field family's held-out split, say): it must have the run's
     observation and action sizes."""
     if trials < 1:
-        raise MbmarlError(f"--trials must be >= 1, got {trials}")
+        raise InputError(f"--trials must be >= 1, got {trials}")
     if epsilon is not None and not 0 <= epsilon <= 1:
-        raise MbmarlError(f"--epsilon must be in [0, 1], got {epsilon}")
+        raise InputError(f"--epsilon must be in [0, 1], got {epsilon}")
     folder, cfg, spec, env = _reloaded(path, trials, on)
     algos = _evaluated(cfg, spec)
     controllers = phases.load_controllers(folder, cfg, env, algos)
     eps = cfg.eval_epsilon if epsilon is None else epsilon
     evaluation = phases.evaluate(env, controllers, cfg.seed_list, trials, eps, log)
-    return report.pooled_evaluation(evaluation)
+    return run_report.pooled_evaluation(evaluation)

@@ -11,11 +11,11 @@ import pytest
 from mbmarl.algos.registry import GRADIENT, INFOTAXIS, MBMARL
 from mbmarl.envs.base import EnvState
 from mbmarl.envs.plume import PlumeEnv
-from mbmarl.envs.plume_bank import BankAgents, PlumeBankEnv
+from mbmarl.envs.plume_family import BankAgents, PlumeBankEnv
 from mbmarl.fields.family import FamilySpec, as_cloud, draw_family
 from mbmarl.fields.synth import PlumeConfig
 from mbmarl.settings import limits
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 BASE = PlumeConfig(extent=(40.0, 40.0, 6.0), source=(8.0, 20.0, 2.0), spacing=2.0,
                    duration=240.0, average_window=40.0, average_snapshots=4)
@@ -94,15 +94,15 @@ def test_clouds_of_one_box_share_a_bank(fields):
 
 
 def test_an_empty_bank_other_boxes_and_a_bank_too_large_are_one_line(fields, monkeypatch):
-    with pytest.raises(MbmarlError, match="at least one field"):
+    with pytest.raises(InputError, match="at least one field"):
         PlumeBankEnv([], AGENTS)
     small = PlumeConfig(extent=(30.0, 40.0, 6.0), source=(8.0, 20.0, 2.0), spacing=2.0,
                         duration=240.0, average_window=40.0, average_snapshots=4)
     other = draw_family(FamilySpec(train=1, heldout=1, seed=3, base=small))[0]["train"]
-    with pytest.raises(MbmarlError, match="different boxes"):
+    with pytest.raises(InputError, match="different boxes"):
         PlumeBankEnv([*fields, *other], AGENTS)
     monkeypatch.setattr(limits, "machine_memory", lambda: 1000.0)
-    with pytest.raises(MbmarlError, match=r"a bank of 3 fields needs about .* more than"):
+    with pytest.raises(InputError, match=r"a bank of 3 fields needs about .* more than"):
         PlumeBankEnv(fields, AGENTS)
 
 
@@ -120,9 +120,9 @@ def test_a_family_is_an_environment_by_name_with_its_split_and_hash(small_family
     _, fields = load_family(small_family, "heldout")
     assert held.fields[0].digest == fields[0].digest
     for bad, message in [({"split": "test"}, "unknown split"), ({"field": None}, "needs --field")]:
-        with pytest.raises(MbmarlError, match=message):
+        with pytest.raises(InputError, match=message):
             env_spec("plume-family", **{"field": small_family, **bad})
-    with pytest.raises(MbmarlError, match="plume-family only"):
+    with pytest.raises(InputError, match="plume-family only"):
         env_spec("plume", split="train")
 
 

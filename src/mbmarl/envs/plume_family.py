@@ -19,7 +19,7 @@ import numpy as np
 from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.envs.plume import PlumeEnv, check_wall, land, move_rewards
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError
+from mbmarl.support.errors import InputError
 
 
 class BankAgents(NamedTuple):
@@ -69,7 +69,7 @@ class PlumeBankEnv(MultiAgentEnv):
 
         fields = list(fields)
         if not fields:
-            raise MbmarlError("a bank needs at least one field")
+            raise InputError("a bank needs at least one field")
         check_wall(wall)
         first = fields[0]
         scale = max(float(first.extent.max()), 1.0)
@@ -77,10 +77,10 @@ class PlumeBankEnv(MultiAgentEnv):
             same = (np.allclose(f.lower, first.lower, atol=1e-6 * scale)
                     and np.allclose(f.upper, first.upper, atol=1e-6 * scale))
             if not same:
-                raise MbmarlError(f"fields of different boxes in one bank: field {i}'s box "
+                raise InputError(f"fields of different boxes in one bank: field {i}'s box "
                                   f"{f.bounds()} differs from field 0's {first.bounds()}")
             if f.active_axes != first.active_axes:
-                raise MbmarlError(f"field {i} extends along other axes than field 0")
+                raise InputError(f"field {i} extends along other axes than field 0")
         check_memory(bank_bytes(fields), f"a bank of {len(fields)} fields")
         step = float(np.median([f.spacing for f in fields])) if step_size is None else step_size
         detect = 2.0 * step if detection_range is None else detection_range

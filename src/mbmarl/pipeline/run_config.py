@@ -20,10 +20,10 @@ from mbmarl.algos import registry
 from mbmarl.algos.dqn_config import DQNConfig
 from mbmarl.core.comm_config import CommConfig
 from mbmarl.pipeline.offline_config import OfflineConfig
-from mbmarl.settings import config as C
+from mbmarl.settings import config_files as C
 from mbmarl.settings import limits
 from mbmarl.settings.defaults import MAX_STEPS
-from mbmarl.support.errors import MbmarlError, require
+from mbmarl.support.errors import InputError, require
 
 if TYPE_CHECKING:
     from mbmarl.envs.registry import EnvSpec
@@ -70,7 +70,7 @@ class RunConfig:
         known = registry.sections()
         unknown = sorted(set(self.sections) - set(known))
         if unknown:
-            raise MbmarlError(f"unknown config section(s) {unknown}")
+            raise InputError(f"unknown config section(s) {unknown}")
         full = {name: self.sections.get(name) or cls() for name, cls in known.items()}
         # a section that refers to others (the selector's candidates) takes the run's
         full = {k: s.with_sections(full) if hasattr(s, "with_sections") else s
@@ -87,11 +87,11 @@ class RunConfig:
             if name in data:
                 value = data.pop(name)
                 if not isinstance(value, dict):
-                    raise MbmarlError(f"option {name!r} is a section, not a value")
+                    raise InputError(f"option {name!r} is a section, not a value")
                 sections[name] = C.build(section_cls, value, f"{name}.",
                                          hidden=getattr(section_cls, "HIDDEN", ()))
         if "sections" in data:
-            raise MbmarlError("unknown option 'sections'")
+            raise InputError("unknown option 'sections'")
         return dataclasses.replace(C.build(cls, data, more=known, hidden=("sections",)),
                                    sections=MappingProxyType(sections))
 
@@ -177,12 +177,12 @@ class RunConfig:
     def _check_eval_at(self):
         at = list(self.eval_at)
         if any(not 1 <= e < self.online_episodes for e in at):
-            raise MbmarlError(f"eval_at {at}: every value must be between 1 and online_episodes "
+            raise InputError(f"eval_at {at}: every value must be between 1 and online_episodes "
                               f"- 1 = {self.online_episodes - 1} (the last is always evaluated)")
         if any(b <= a for a, b in zip(at, at[1:], strict=False)):
-            raise MbmarlError(f"eval_at {at} must be increasing")
+            raise InputError(f"eval_at {at} must be increasing")
         if any(e % self.chunk for e in at):
-            raise MbmarlError(f"eval_at {at}: every value must be a multiple of chunk "
+            raise InputError(f"eval_at {at}: every value must be a multiple of chunk "
                               f"{self.chunk} (evaluations happen between compiled chunks)")
 
     @property
