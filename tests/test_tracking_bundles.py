@@ -1,8 +1,9 @@
 """The searchers of OTTO's source-tracking world on a robot (planner bundles): the numpy runtime
 (mbmarl.deploy.tracking_runtime) flies the compiled infotaxis, space-aware infotaxis and
-belief-value searchers' missions on a small world (the same steps and successes), the
-lookahead's values are the compiled ones, and a bundle or a model that does not fit its world
-is one line, exit 2, nothing written."""
+belief-value searchers' missions on a small world, two agents fusing each other's records over
+a link that loses half the messages (the same steps and successes), the fusion's known answers,
+the lookahead's values are the compiled ones, and a bundle or a model that does not fit its
+world is one line, exit 2, nothing written."""
 
 from __future__ import annotations
 
@@ -55,8 +56,8 @@ def model(env, tmp_path_factory):
 
 def _compiled(env, name, cfg):
     if name == BELIEF_VALUE:
-        return BV.value_controller(BV.load_model(cfg.model, env), env)
-    return T.tracking_controller(T.build_model(env, cfg))
+        return BV.value_controller(BV.load_model(cfg.model, env), env, p=P)
+    return T.tracking_controller(T.build_model(env, cfg), P)
 
 
 @pytest.mark.parametrize("name, space_aware", [(TRACKING_INFOTAXIS, False),
@@ -73,6 +74,37 @@ def test_numpy_flies_the_compiled_searchers_missions(env, model, tmp_path, name,
     np.testing.assert_array_equal(m.steps, np.asarray(r.steps))
     np.testing.assert_array_equal(m.success, np.asarray(r.success))
     assert len(np.unique(np.asarray(r.steps))) > 2  # the agents did different things
+
+
+def test_fusing_records_known_answers(env):
+    """Its own record alone is the one-record update; a teammate's record multiplies in its
+    likelihood; a sender on the source takes all the mass; a stopped one says nothing; the
+    numpy agent fuses the same."""
+    from mbmarl.deploy.planner_export import tracking_constants
+    from mbmarl.deploy.tracking_runtime import TrackingAgent, check_constants
+    from mbmarl.envs.source_tracking import FOUND, STOPPED
+
+    m = T.build_model(env)
+    b0 = T.initial_belief(m)
+    x = jnp.asarray([[3, 4], [10, 12]])
+    one = T.update(m, b0, x[0], 1)
+    both = np.asarray(one) * np.asarray(env.likelihood(m.table, x[1])[2])
+    cases = [((1, 0), [True, False], one), ((1, 2), [True, True], both / both.sum()),
+             ((1, STOPPED), [True, True], one)]
+    for h, arrived, want in cases:
+        got = T.fuse(m, b0, x, jnp.asarray(h), jnp.asarray(arrived))
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-5, atol=1e-9)
+    got = np.asarray(T.fuse(m, b0, x, jnp.asarray((1, FOUND)), jnp.asarray([True, True])))
+    assert got[10, 12] == 1.0 and got.sum() == 1.0
+    agent = TrackingAgent(*check_constants(*tracking_constants(TRACKING_INFOTAXIS, env, None),
+                                           "test"), index=0, num_agents=2)
+    agent.belief = np.asarray(b0)
+    agent.receive(1, [10, 12, 0, 2])
+    agent.decide([3, 4, 0, 1])
+    np.testing.assert_allclose(agent.belief, both / both.sum(), rtol=1e-5, atol=1e-9)
+    agent.receive(1, [10, 12, 0, FOUND])
+    agent.decide([3, 5, 0, 0])
+    assert agent.belief[10, 12] == 1.0 and agent.belief.sum() == 1.0
 
 
 def test_the_lookahead_gives_the_compiled_values(env, model):
@@ -144,6 +176,7 @@ def test_a_state_outside_the_world_is_refused(env, tmp_path):
         agent.decide([9, 9, 0, 1])
     assert 0 <= agent.start([9, 9, 0, 1]) < 4
     for state, needle in (([19, 9, 0, 1], "outside the grid"), ([9, 9, 0, 3], "outside 0..2"),
+                          ([9, 9, 0, -1], "on the source has nothing to decide"),
                           ([9, 9, 0, np.nan], "NaN")):
         with pytest.raises(BundleError, match=needle):
             agent.decide(state)

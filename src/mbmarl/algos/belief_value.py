@@ -150,9 +150,10 @@ class ValueState(NamedTuple):
     belief: jax.Array  # [n, N, ..., N] each agent's posterior over the source's cell
 
 
-def value_controller(params, env, average: bool = False) -> Controller:
-    """Each agent folds in its latest observation (the exact belief of
-    :mod:`tracking_infotaxis`), then takes the lookahead's move."""
+def value_controller(params, env, average: bool = False, p=1.0) -> Controller:
+    """Each agent fuses its own and the arrived records (the exact belief of
+    :mod:`tracking_infotaxis`; ``p``: the link's message loss), then takes the lookahead's
+    move."""
     m = T.build_model(env)
 
     def init(key, obs):
@@ -160,8 +161,7 @@ def value_controller(params, env, average: bool = False) -> Controller:
                                            + (env.Ngrid,) * env.ndim))
 
     def act(key, s: ValueState, obs):
-        x, h = T._cells(obs, m)
-        b = jax.vmap(lambda b, x, h: T.update(m, b, x, h))(s.belief, x, h)
+        b, x = T.fused_beliefs(m, key, s.belief, obs, p)
         acts = jax.vmap(lambda b, x: choose(m, params, b, x, average))(b, x)
         return acts, ValueState(b)
 
@@ -291,12 +291,12 @@ ALGORITHMS = [
         summary="a learned value of the exact belief, acting by one-step lookahead through the "
                 "model (OTTO's RL policy) in the source-tracking world; --set model=PATH",
         config=BeliefValueConfig,
-        needs=frozenset({"hits"}),
+        needs=frozenset({"hits", "comm"}),
         default=False,
         memory=memory_bytes,
         sequential=True,
         controller=lambda params, inputs, cfg, env: value_controller(
-            load_model((cfg or BeliefValueConfig()).model, env), env),
+            load_model((cfg or BeliefValueConfig()).model, env), env, p=inputs.loss()),
         bundle="planner",  # mbmarl.deploy.tracking_runtime flies its lookahead in numpy
     ),
 ]

@@ -5,8 +5,15 @@
 model (the searcher knows the physics, as in Vergassola et al. 2007 and OTTO): it starts
 uniform, and every observation (position x, hits h) multiplies it by P(h | source, x), with
 the cell x itself ruled out (the agent is there and has not found the source); each step's
-hits are a new draw, so a cell visited again brings new evidence. Agents do not talk: each
-belief holds its own hits (OTTO's world has one agent).
+hits are a new draw, so a cell visited again brings new evidence.
+
+**Teammates over the lossy link** (ours: OTTO's world has one agent). Every step each agent
+sends its record (cell, hits) to every other; each directed message is lost with probability
+p (:func:`mbmarl.core.comm.arrivals`). A receiver multiplies its belief by the likelihood of
+its own and of every arrived record, in sender order, then normalizes (:func:`fuse`); a lost
+record only withholds evidence. A record of ``FOUND`` hits (the sender is on the source) puts
+the whole belief on the sender's cell; one of ``STOPPED`` (it ended stuck) says nothing. One
+agent, or p = 1: each belief holds its own hits only, as before.
 
 **Decision** (OTTO's ``heuristicpolicy.py``, written here in JAX). For every move a landing on
 y: p_end = b(y) (the source is found there), b' the belief without y, and for each hit value
@@ -42,7 +49,9 @@ import numpy as np
 
 from mbmarl.algos import registry
 from mbmarl.algos.registry import Algorithm
+from mbmarl.core.comm import arrivals
 from mbmarl.core.rollout import Controller
+from mbmarl.envs.source_tracking import FOUND
 from mbmarl.support.errors import InputError, require
 
 EPS = 1e-10  # OTTO's EPSILON: a probability this small is zero
@@ -120,6 +129,24 @@ def update(m: Model, b, x, h):
     return _normalize(b * lik, _axes(m))
 
 
+def fuse(m: Model, b, x, h, arrived):
+    """One receiver's belief ``b`` after the step's records ``x [n, ndim]``, ``h [n]`` where
+    ``arrived [n]`` (its own among them): each multiplies it by P(h | source, x) in sender
+    order, then one normalization; the first arrived ``FOUND`` record's cell takes all the
+    mass. With the agent's own record alone it is :func:`update`."""
+
+    def one(b, rec):
+        xj, hj, use = rec
+        lik = m.env.likelihood(m.table, xj)[jnp.maximum(hj, 0)]
+        return jnp.where(use & (hj >= 0), b * lik, b), None
+
+    b, _ = jax.lax.scan(one, b, (x, h, arrived))
+    found = arrived & (h == FOUND)
+    at = x[jnp.argmax(found)]
+    point = jnp.zeros_like(b).at[tuple(at[i] for i in range(m.env.ndim))].set(1.0)
+    return jnp.where(found.any(), point, _normalize(b, _axes(m)))
+
+
 def _landing(m: Model, x):
     """``[A, ndim]`` where each move lands and ``[A]`` whether it stays on the grid."""
     a = jnp.arange(m.env.num_actions)
@@ -183,16 +210,24 @@ class TrackState(NamedTuple):
     belief: jax.Array  # [n, N, ..., N] each agent's posterior over the source's cell
 
 
-def tracking_controller(m: Model) -> Controller:
-    """Each agent folds in its latest observation, then takes its move."""
+def fused_beliefs(m: Model, key, beliefs, obs, p):
+    """``[n, N...]`` every agent's belief after the step's records that reach it (each
+    directed message lost with probability ``p``, drawn from ``key``)."""
+    x, h = _cells(obs, m)
+    arrived = arrivals(key, obs.shape[0], p)  # [receiver, sender]
+    return jax.vmap(lambda b, row: fuse(m, b, x, h, row))(beliefs, arrived), x
+
+
+def tracking_controller(m: Model, p=1.0) -> Controller:
+    """Each agent fuses its own and the arrived records (``p``: the link's message loss), then
+    takes its move."""
 
     def init(key, obs):
         return TrackState(jnp.broadcast_to(initial_belief(m), (obs.shape[0],)
                                            + (m.env.Ngrid,) * m.env.ndim))
 
     def act(key, s: TrackState, obs):
-        x, h = _cells(obs, m)
-        b = jax.vmap(lambda b, x, h: update(m, b, x, h))(s.belief, x, h)
+        b, x = fused_beliefs(m, key, s.belief, obs, p)
         acts = jax.vmap(lambda b, x: choose(m, b, x))(b, x)
         return acts.astype(jnp.int32), TrackState(b)
 
@@ -286,12 +321,13 @@ ALGORITHMS = [
         summary="infotaxis (space_aware: space-aware infotaxis) on the exact belief of OTTO's "
                 "source-tracking world",
         config=TrackingInfotaxisConfig,
-        needs=frozenset({"hits"}),
+        needs=frozenset({"hits", "comm"}),
         default=False,
         memory=memory_bytes,
         sequential=True,  # measured: 640 trials one after another 4x faster than vmapped
         bundle="planner",  # mbmarl.deploy.tracking_runtime flies it in numpy
         label=_label,
-        controller=lambda params, inputs, cfg, env: tracking_controller(build_model(env, cfg)),
+        controller=lambda params, inputs, cfg, env: tracking_controller(build_model(env, cfg),
+                                                                        inputs.loss()),
     ),
 ]

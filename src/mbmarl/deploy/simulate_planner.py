@@ -30,9 +30,11 @@ def _gradient_draws(k, n: int, actions: int):
 
 
 DRAWS = {GRADIENT: _gradient_draws}  # else infotaxis's
+# where the link is drawn from the act key: the act key itself (gradient ascent and the actors
+# hear nothing; OTTO's world's searchers draw nothing else), else infotaxis's split
 LINKS = {GRADIENT: "act", MAAC: "act", REINFORCE: "act", BCQ: "act", TRACKING_INFOTAXIS: "act",
-         BELIEF_VALUE: "act"}  # they hear nothing
-TRACKING = (TRACKING_INFOTAXIS, BELIEF_VALUE)  # OTTO's world: no draws, each belief its own
+         BELIEF_VALUE: "act"}
+TRACKING = (TRACKING_INFOTAXIS, BELIEF_VALUE)  # OTTO's world: no draws (ties: the first)
 
 
 @partial(jax.jit, static_argnums=(1, 2, 3, 4))

@@ -7,11 +7,16 @@
     action = agent.start(own_state)              # a new mission: a flat belief
     while not done:
         ...move by `action`, count the hits -> own_state...
-        action = agent.decide(own_state)         # receive(sender, state) is checked, unused
+        for sender, state in messages:           # the others' states this step
+            agent.receive(sender, state)
+        action = agent.decide(own_state)
 
-A state is the agent's observation: its cell ``(x, y, z)`` from the grid's corner (unused axes
-0) and the hits just received. Each agent's belief holds its own hits only, as the compiled
-searchers' do (OTTO's world has one agent). The operations are the compiled ones in float32,
+A state is an agent's observation: its cell ``(x, y, z)`` from the grid's corner (unused axes
+0) and the hits just received (-1: it is on the source; -2: it ended stuck). What was received
+since the last decision is fused with the agent's own record at the next ``start`` or
+``decide``, in sender order, as the compiled searchers fuse it
+(:func:`mbmarl.algos.tracking_infotaxis.fuse`): a lost message withholds evidence, a sender on
+the source puts the whole belief on its cell. The operations are the compiled ones in float32,
 in the same order where the order shows (the largest cell's entropy term from the others'
 mass, 1 - p_end summed from the other cells); summation order within an array may differ, so
 two moves scored within float32's rounding of each other may be ordered differently. The
@@ -32,6 +37,7 @@ from mbmarl.deploy.memory_runtime import check_state
 
 F32 = np.float32
 EPS = F32(1e-10)  # OTTO's EPSILON, as tracking_infotaxis.EPS
+FOUND, STOPPED = -1, -2  # a finished sender's hits, as mbmarl.envs.source_tracking's
 SETTINGS = {"ndim": int, "Ngrid": int, "space_aware": bool, "tie_tolerance": float,
             "value": bool}
 MAX_WINDOW = 4_000_000  # as the world's: (2 Ngrid - 1)^ndim x Nhits
@@ -126,10 +132,24 @@ class TrackingAgent:
             raise BundleError("a source-tracking agent reads a cell and its hits (obs_dim 4)")
         ax = np.abs(np.arange(-(self.n - 1), self.n))
         self.manhattan = sum(np.meshgrid(*([ax] * self.nd), indexing="ij")).astype(F32)
-        self.belief = None
+        self.belief, self.inbox = None, {}
+
+    def _record(self, state, what: str, own: bool):
+        x = np.round(state[: self.nd]).astype(np.int64)
+        h = int(F32(state[3]))
+        if (x < 0).any() or (x >= self.n).any():
+            raise BundleError(f"{what}: cell {x.tolist()} outside the grid 0..{self.n - 1}")
+        low = 0 if own else STOPPED
+        if not low <= h < self.nhits:
+            raise BundleError(f"{what}: {state[3]:g} hits, outside {low}..{self.nhits - 1}"
+                              + (" (an agent on the source has nothing to decide)"
+                                 if own and h == FOUND else ""))
+        return x, h
 
     def receive(self, sender: int, state) -> None:
-        message(self, sender, state)  # checked as every agent checks it; its belief is its own
+        sender, state = message(self, sender, state)
+        self.inbox[sender] = self._record(state, f"the state received from agent {sender}",
+                                          False)
 
     def start(self, own_state) -> int:
         self.belief = np.full((self.n,) * self.nd, F32(1.0 / self.n**self.nd), F32)
@@ -139,14 +159,21 @@ class TrackingAgent:
         if self.belief is None:
             raise ValueError("decide before start: a mission begins with start(own_state)")
         own = check_state(own_state, self.obs_dim, "own state", ())
-        x = np.round(own[: self.nd]).astype(np.int64)
-        h = int(F32(own[3]))
-        if (x < 0).any() or (x >= self.n).any():
-            raise BundleError(f"own state: cell {x.tolist()} outside the grid 0..{self.n - 1}")
-        if not 0 <= h < self.nhits:
-            raise BundleError(f"own state: {own[3]:g} hits, outside 0..{self.nhits - 1}")
-        self.belief = self._normalize(self.belief * self._likelihood(x)[h])
-        return self._choose(x)
+        records, self.inbox = {**self.inbox, self.index: self._record(own, "own state", True)}, {}
+        b, found = self.belief, None
+        for j in sorted(records):
+            xj, hj = records[j]
+            if hj >= 0:
+                b = b * self._likelihood(xj)[hj]
+            elif hj == FOUND and found is None:
+                found = xj
+        if found is not None:
+            b = np.zeros_like(b)
+            b[tuple(found)] = 1
+            self.belief = b
+        else:
+            self.belief = self._normalize(b)
+        return self._choose(records[self.index][0])
 
     # ---- the model's arithmetic (tracking_infotaxis's, in numpy) ----------------------------
 

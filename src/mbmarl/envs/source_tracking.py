@@ -25,7 +25,10 @@ given, are set as OTTO sets them: the smallest grid that holds the source with p
 1 - 1e-3 after any first hit; ``Nhits = ceil(mu(1) + sqrt(mu(1))) + 1``.
 
 **Observation**: ``(x, y, z, hits)`` per agent, the position in cells from the grid's corner
-(unused axes 0) and the hits just received; never the source. **Reward**: -1 per step (the
+(unused axes 0) and the hits just received; never the source. An agent that has stepped onto
+the source reports ``FOUND`` (-1) hits from then on (it receives none there), one that ended
+stuck ``STOPPED`` (-2): a teammate that fuses the records it receives must not read a finished
+agent's frozen last state as new evidence every step. **Reward**: -1 per step (the
 searcher's cost is its arrival time). **Stuck**: OTTO's evaluation ends an episode as a failure
 when the agent is back where it was two steps before more than 8 times in a row
 (``stuck_limit``; 0 turns it off). Several agents search for one source, each with its own
@@ -46,6 +49,7 @@ from mbmarl.envs.base import MultiAgentEnv
 from mbmarl.support.errors import INT_LIMIT, InputError
 
 NORMS = ("Euclidean", "Manhattan", "Chebyshev")
+FOUND, STOPPED = -1, -2  # the hits a finished agent reports: on the source, ended stuck
 STUCK_LIMIT = 8  # OTTO's evaluate.py: more than 8 repeated back-and-forth visits is a failure
 P_SOURCE_OUT = 1e-3  # OTTO's autoset of Ngrid
 MAX_WINDOW = 4_000_000  # cells of the likelihood window (2 Ngrid - 1)^ndim x Nhits
@@ -271,10 +275,11 @@ class SourceTrackingEnv(MultiAgentEnv):
         inside = jnp.all((new >= 0) & (new < self.Ngrid), axis=-1)
         new = jnp.where(inside[:, None], new, agent.pos)
         reached = jnp.all(new == agent.source, axis=-1)
-        hits = jnp.where(reached, 0, self._draw_hits(key, params.hit_table, new, agent.source))
+        hits = self._draw_hits(key, params.hit_table, new, agent.source)
         back = jnp.all(agent.prev == new, axis=-1)  # where it was two steps before
         repeats = jnp.where(back, agent.repeats + 1, 0)
         stuck = (params.stuck_limit > 0) & (repeats > params.stuck_limit)
+        hits = jnp.where(reached, FOUND, jnp.where(stuck, STOPPED, hits))
         moved = TrackingAgent(new, hits, agent.source, agent.pos, repeats)
         return moved, jnp.full(actions.shape, -1.0, jnp.float32), reached, stuck & ~reached
 
