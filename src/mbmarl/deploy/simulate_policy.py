@@ -163,6 +163,7 @@ class PolicyTeam(Team):
         self.encoders = ([[BeliefEncoder(pb.belief) for _ in range(n)] for _ in range(missions)]
                          if pb.belief is not None else None)
         self.h = np.zeros((missions * n, hid), np.float32)
+        self.feature_dim = int(pb.meta["feature_dim"])
         self.prev = np.full(missions * n, pb.num_actions, np.int64)
 
     def start(self, o, arrived):
@@ -176,12 +177,16 @@ class PolicyTeam(Team):
         missions, n = o.shape[:2]
         x = o.reshape(missions * n, -1)
         if self.encoders is not None:
-            feats = []
+            feats = np.zeros((missions * n, self.feature_dim), np.float32)
+            searching = np.ones((missions, n), bool) if self.searching is None \
+                else self.searching
             for m in range(missions):
                 for i, enc in enumerate(self.encoders[m]):
+                    if not searching[m, i]:
+                        continue  # done: it stays where it is, and nothing reads its belief
                     enc.update([(j, o[m, j]) for j in range(n) if arrived[m, i, j]], o[m, i, :3])
-                    feats.append(enc.features(o[m, i, :3], o[m, i, 3]))
-            x = np.stack(feats)
+                    feats[m * n + i] = enc.features(o[m, i, :3], o[m, i, 3])
+            x = feats
         self.h, self.prev = self.step_gru(self.h, x, self.prev)
         return self.prev.reshape(missions, n)
 
