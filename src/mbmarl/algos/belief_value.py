@@ -31,7 +31,10 @@ epsilon-greedy exploration (eps decays from ``eps_start`` to ``eps_end`` with e-
 on minibatches of that replay towards the Bellman target min_a Q(a) computed with a target
 network (loaded from the online one every ``target_every`` iterations), each input under a random
 rotation or mirror of the grid when ``symmetry`` (the POMDP is symmetric under them; OTTO's
-``SYM_TRAIN_RANDOMIZE``). Iterations run under one compiled ``lax.scan`` per evaluation period;
+``SYM_TRAIN_RANDOMIZE``). ``protocol_lanes`` of the lanes instead run OTTO's evaluation
+protocol, as OTTO's ``learn.py`` trains (no source: each hit drawn from the belief's
+prediction, a miss going on until P(not found) < 1e-6); ``init_model`` starts from a trained
+network. Iterations run under one compiled ``lax.scan`` per evaluation period;
 between periods the searcher's mean arrival time is measured on a fixed set of worlds under
 OTTO's evaluation protocol (:func:`tracking_infotaxis.bayes_episode`, hits drawn from the belief,
 the arrival time its expectation).
