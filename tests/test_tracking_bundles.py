@@ -63,7 +63,7 @@ def _compiled(env, name, cfg):
 @pytest.mark.parametrize("name, space_aware", [(TRACKING_INFOTAXIS, False),
                                                (TRACKING_INFOTAXIS, True),
                                                (BELIEF_VALUE, None)],
-                         ids=["infotaxis", "space-aware", "belief-value"])
+                         ids=[TRACKING_INFOTAXIS, "space-aware", BELIEF_VALUE])
 def test_numpy_flies_the_compiled_searchers_missions(env, model, tmp_path, name, space_aware):
     cfg = (BeliefValueConfig(model=model) if name == BELIEF_VALUE
            else T.TrackingInfotaxisConfig(space_aware=space_aware))

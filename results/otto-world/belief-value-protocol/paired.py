@@ -17,10 +17,11 @@ import numpy as np
 from scipy import stats
 
 from mbmarl.reporting.stats import holm
+from mbmarl.support.names import BELIEF_VALUE, INFOTAXIS
 
 LIMIT = 1283  # the world's step limit (OTTO's autoset for 2-D, lambda/dx 2, R dt 2)
-JUDGED = "belief-value (best on tuning worlds)"
-HEURISTICS = ("infotaxis", "space-aware infotaxis")
+JUDGED = f"{BELIEF_VALUE} (best on tuning worlds)"  # as train.py names its rows
+HEURISTICS = (INFOTAXIS, f"space-aware {INFOTAXIS}")
 
 
 def charged(z, name: str) -> np.ndarray:
