@@ -2,6 +2,8 @@
 judged network's expected arrival time (a failure's unfound mass charged at the step limit)
 against infotaxis's and space-aware infotaxis's on the same world; one-sided paired t-tests
 and Wilcoxon signed-rank tests, Holm over the two t-tests. Writes ``paired.json`` beside it.
+``--episodes`` and ``--judged`` name another file and searcher (evaluate.py's
+``--per-episode`` file and its row names).
 
     .venv/bin/python results/otto-world/belief-value-protocol/paired.py \\
         --run results/otto-world/belief-value-protocol
@@ -33,16 +35,18 @@ def charged(z, name: str) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", default="results/otto-world/belief-value-protocol")
+    ap.add_argument("--episodes", default="episodes.npz", help="in --run")
+    ap.add_argument("--judged", default=JUDGED, help="the searcher under test (its row name)")
     args = ap.parse_args()
-    run = Path(args.run)
-    with np.load(run / "episodes.npz") as z:
-        ours = charged(z, JUDGED)
+    run, judged = Path(args.run), args.judged
+    with np.load(run / args.episodes) as z:
+        ours = charged(z, judged)
         rows = []
         for h in HEURISTICS:
             theirs = charged(z, h)
             d = ours - theirs
             rows.append({
-                "comparison": f"{JUDGED} vs {h}", "hypothesis": "ours lower",
+                "comparison": f"{judged} vs {h}", "hypothesis": "ours lower",
                 "episodes": len(d), "ours_mean": float(ours.mean()),
                 "theirs_mean": float(theirs.mean()), "mean_difference": float(d.mean()),
                 "ci95_difference": float(1.96 * d.std(ddof=1) / np.sqrt(len(d))),

@@ -2,7 +2,9 @@
 2-D world of train.py, on the tuning worlds of training (``--worlds tune``) or the evaluation
 stream (``--worlds evaluate``, the keys of train.py's results.json), optionally with the value
 averaged over the grid's 8 symmetries (``--average``, OTTO's SYM_EVAL_ENSEMBLE_AVG), optionally
-beside infotaxis and space-aware infotaxis on the same keys (``--heuristics``).
+beside infotaxis and space-aware infotaxis on the same keys (``--heuristics``); with
+``--per-episode F.npz`` each searcher's per-world arrival, P(not found), failure and steps
+(train.py's ``episodes.npz`` keys, for paired tests).
 
     .venv/bin/python results/otto-world/belief-value/evaluate.py --model \\
         results/otto-world/belief-value/model.npz --worlds tune --episodes 500 --average
@@ -16,6 +18,7 @@ import os
 import time
 
 import jax
+import numpy as np
 
 from mbmarl.algos import belief_value as BV
 from mbmarl.algos import registry
@@ -33,6 +36,7 @@ def main() -> None:
     ap.add_argument("--average", action="store_true")
     ap.add_argument("--heuristics", action="store_true")
     ap.add_argument("--out", default=None, help="write the numbers here (JSON)")
+    ap.add_argument("--per-episode", default=None, help="write per-world numbers here (npz)")
     args = ap.parse_args()
     env = make_env(env_spec("source-tracking", agents=1, max_steps=1283))
     params = BV.load_model(args.model, env)
@@ -44,8 +48,18 @@ def main() -> None:
            "seed": args.seed, "load_at_start": os.getloadavg()}
     t = time.time()
     batch = 8 if args.worlds == "tune" else 1  # tune: train()'s batches, so train()'s worlds
+    per_episode = {}
+
+    def keep(name, r):  # written after each searcher, so a cut run keeps what finished
+        r = jax.device_get(r)
+        for f in ("arrival", "p_not_found", "failed", "steps"):
+            per_episode[f"{name}/{f}"] = np.asarray(getattr(r, f))
+        if args.per_episode:
+            np.savez(args.per_episode, **per_episode)
+
     r = BV.value_episodes(env, params, key, args.episodes, batch=batch, average=args.average)
     name = registry.BELIEF_VALUE + (" (symmetry-averaged)" if args.average else "")
+    keep(name, r)
     out[name] = {**BV.protocol_summary(r, env.max_steps), "seconds": round(time.time() - t, 1)}
     print(name, json.dumps(out[name]), flush=True)
     if args.heuristics:
@@ -53,6 +67,7 @@ def main() -> None:
             t = time.time()
             r = bayes_episodes(env, TrackingInfotaxisConfig(space_aware=sa), key, args.episodes,
                                batch=batch)
+            keep(label, r)
             out[label] = {**BV.protocol_summary(r, env.max_steps),
                           "seconds": round(time.time() - t, 1)}
             print(label, json.dumps(out[label]), flush=True)
