@@ -1,7 +1,8 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
-# make run needs the package alone; make test adds the test tools and the Ray, SB3 and video extras
-# (torch, ray: most of the install's time), into the same venv, from the same lock file.
+# make run needs the package's core alone (pyproject.toml: what the main job imports); make test
+# adds every extra, the test tools and the Ray, SB3 and video extras (torch, ray: most of the
+# install's time), into the same venv, from the same lock file.
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 # The BCQ comparison's own venv: d3rlpy 2.8.1 pins gymnasium 1.0.0, the core takes the newest.
@@ -17,7 +18,7 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
-	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[test,ray,sb3,video]"
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[all,test,ray,sb3,video]"
 	touch $(TEST_STAMP)
 
 $(BENCH_STAMP): pyproject.toml

@@ -120,6 +120,11 @@ def _failed(exc: BaseException) -> int:
     if isinstance(exc, InputError):
         print(f"mbmarl: error: {exc}", file=sys.stderr)
         return 2
+    from mbmarl.support.optional import missing
+
+    if (why := missing(exc)) is not None:  # an extra the command needs, not installed
+        print(f"mbmarl: error: {why}", file=sys.stderr)
+        return 2
     if isinstance(exc, SystemExit):  # argparse: --help (0), or its one-line error (2)
         return exc.code if isinstance(exc.code, int) else 0
     # a full disk, a folder taken away: the system's words, one line

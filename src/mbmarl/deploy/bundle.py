@@ -14,14 +14,12 @@ from pathlib import Path
 
 import jax
 import numpy as np
-import onnx
 
 from mbmarl import __version__
 from mbmarl.algos.registry import BCQ, MBMARL
 from mbmarl.artifacts.folders import atomic_folder, check_folder_out, write_json
 from mbmarl.artifacts.treeio import flatten
 from mbmarl.deploy.bundle_files import bundle_hash, sha256_file
-from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
 from mbmarl.deploy.runtime import FORMAT, VERSION
 from mbmarl.support.errors import InputError
 
@@ -74,6 +72,12 @@ def export_bundle(run, out, seed: int | None = None, overwrite: bool = False) ->
     """Write the bundle; returns its ``bundle.json`` content. ``overwrite`` replaces only a
     bundle, never the run it reads from nor a folder that is not ours."""
     check_folder_out(out, overwrite, kind=FORMAT)  # before any work
+    # here, not at the top: the bundles without a graph (planners, actors) share this module
+    # and must export on an install without the onnx extra
+    import onnx
+
+    from mbmarl.deploy.onnx_graphs import OPSET, bcq_model, selector_model
+
     cfg, spec, env, seed, bs, sel, sel_cfg = load_trained(run, seed)
     n, nb = env.num_agents, bs.n
     models = {f"behavior_{k}.onnx": bcq_model(bs.behavior(k), bs.g, bs.tau, f"behavior_{k}")

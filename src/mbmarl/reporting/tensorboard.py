@@ -55,7 +55,7 @@ def check_dir(root, name: str) -> Path:
     """Fail before any work unless ``root/name`` is or can be made a writable folder and
     tensorboardX is there; returns ``root/name``."""
     if importlib.util.find_spec("tensorboardX") is None:
-        raise InputError("--tensorboard needs tensorboardX (pip install tensorboardX)")
+        raise InputError("--tensorboard needs tensorboardX (pip install 'mbmarl[tensorboard]')")
     safe_name(name, "run name")
     out = Path(root) / name
     try:
