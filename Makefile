@@ -1,10 +1,11 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 # make run needs the package's core alone (pyproject.toml: what the main job imports); make test
-# adds every extra, the test tools and the Ray, SB3 and video extras (torch, ray: most of the
-# install's time), into the same venv, from the same lock file.
+# adds every extra, the test tools and the SB3 and video extras (torch: most of the install's
+# time); make test-slow adds Ray, which only slow tests use; one venv, one lock file.
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
+SLOW_STAMP := $(VENV)/.installed-slow
 # The BCQ comparison's own venv: d3rlpy 2.8.1 pins gymnasium 1.0.0, the core takes the newest.
 BENCH_VENV ?= .venv-bench
 BENCH_PY := $(BENCH_VENV)/bin/python
@@ -18,8 +19,12 @@ $(STAMP): pyproject.toml requirements.lock
 	touch $(STAMP)
 
 $(TEST_STAMP): $(STAMP)
-	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[all,test,ray,sb3,video]"
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[all,test,sb3,video]"
 	touch $(TEST_STAMP)
+
+$(SLOW_STAMP): $(TEST_STAMP)
+	$(PY) -m pip install -q --disable-pip-version-check -c requirements.lock -e ".[ray]"
+	touch $(SLOW_STAMP)
 
 $(BENCH_STAMP): pyproject.toml
 	python3 -m venv $(BENCH_VENV)
@@ -37,7 +42,7 @@ test: $(TEST_STAMP)
 # The tests marked slow (a minute or more each: Ray, the SIGKILL resumes, the GPU script), with
 # XLA's own CPU fusion emitters (tests/conftest.py picks the faster-compiling older ones unless
 # told): their long trainings check bit-identity across program shapes as the library compiles.
-test-slow: $(TEST_STAMP)
+test-slow: $(SLOW_STAMP)
 	XLA_FLAGS="$(XLA_FLAGS) --xla_cpu_use_fusion_emitters=true" $(VENV)/bin/pytest -n 2 --dist loadfile -m slow
 
 # Plume environment agent-steps per second (benchmarks/bench_env.py).
