@@ -116,6 +116,8 @@ def test_p0_shares_every_reading(small_field):
     ("current=.nan", "finite"),
     ("belief_spacing=0.001", "too large"),
     ("bins=0", "bins"),
+    ("on_misfit=follow", "on_misfit"),
+    ("misfit_after=0", "misfit_after"),
 ])
 def test_bad_physics_or_belief_is_one_line_exit_2(opt, needle, capsys):
     assert cli.main(["baseline", INFOTAXIS, "--trials", "2", "--set", opt]) == 2

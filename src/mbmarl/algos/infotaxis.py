@@ -53,6 +53,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
 
+from mbmarl.algos import misfit as mf
 from mbmarl.algos import plume_belief as pb
 from mbmarl.algos import plume_marginal as pm
 from mbmarl.algos import registry
@@ -84,6 +85,7 @@ class Model(NamedTuple):
     stay: bool  # the environment's wall rule: a move out of the box stays (static)
     env_params: object  # the environment's params: where moves land, the detection range
     cast: str = "infotaxis"  # until a detection (InfotaxisConfig.before_detection; static)
+    misfit: mf.Misfit | None = None  # where the model fits badly: gradient ascent (on_misfit)
 
     @property
     def cells(self):
@@ -141,7 +143,9 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
                           top),
                  f32(cfg.aware_offset), reach, min(cfg.plan_hypotheses or k, k),
                  is_marginal(cfg), int(cfg.bins), env.wall == "stay", p,
-                 cfg.before_detection)
+                 cfg.before_detection,
+                 mf.Misfit(float(cfg.misfit_below), int(cfg.misfit_after))
+                 if cfg.on_misfit == "gradient" else None)
 
 
 def _near(m: Model, x):
@@ -253,6 +257,7 @@ class InfoState(NamedTuple):
     received: jax.Array | None = None  # [receiver, sender] the last step's arrivals (a replay)
     cast: tuple | None = None  # a cast (Model.cast): (heard [n], heading [n], last position)
     fit: pm.Fit | None = None  # [n] each agent's model fit (marginal belief)
+    shadow: tuple | None = None  # gradient ascent's state beside it (Model.misfit)
 
 
 def fresh_records(arrived, idx, visited):
@@ -296,7 +301,7 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
         fit = s.fit
         if fit is not None:  # the log predictive of the records under the belief, per agent
             fit = pm.fit_update(m.plume, fit, rec, use, jax.vmap(logsumexp)(joint))
-        return InfoState(logb, visited, stats, arrived, cast, fit), mass
+        return InfoState(logb, visited, stats, arrived, cast, fit, s.shadow), mass
 
     def init(key, obs):
         n = obs.shape[0]
@@ -306,8 +311,11 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
                                         pm.empty(k, c)) if m.marginal else None)
         cast = ((jnp.zeros(n, bool), jnp.zeros(n, jnp.int32), jnp.full((n, 3), jnp.inf))
                 if m.cast != "infotaxis" else None)
+        shadow = (mf.init(m.env_params.moves.shape[0], key, obs) if m.misfit is not None
+                  else None)
         return InfoState(logb, jnp.zeros((n, m.env_params.points.shape[0]), bool), stats,
-                         jnp.ones((n, n), bool), cast, pm.fit_empty(n) if m.marginal else None)
+                         jnp.ones((n, n), bool), cast, pm.fit_empty(n) if m.marginal else None,
+                         shadow)
 
     def act(key, s: InfoState, obs):
         k_link, k_tie = jax.random.split(key)
@@ -330,6 +338,10 @@ def infotaxis_controller(m: Model, p, space_aware: bool = False) -> Controller:
                 cast &= s.visited[jnp.arange(acts.shape[0]), to]
             acts = jnp.where(cast, heading, acts)
             s = s._replace(cast=(heard, heading, obs[:, :3]))
+        if s.shadow is not None:
+            acts, shadow = mf.fall_back(m.misfit, m.env_params.moves.shape[0],
+                                        jax.random.fold_in(k_tie, 2), s.fit, s.shadow, obs, acts)
+            s = s._replace(shadow=shadow)
         return acts, s
 
     def view(s: InfoState):  # a replay: the first agent's belief over the source cells, the link

@@ -33,6 +33,7 @@ MODELS = ("inferred", "known", "fitted")
 AMPLITUDES = ("marginal", "prior")
 DISTANCES = ("moves", "manhattan")
 BEFORE_DETECTION = ("infotaxis", "cast", "idle-cast")
+ON_MISFIT = ("infotaxis", "gradient")
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
@@ -68,6 +69,12 @@ class InfotaxisConfig:
     # it); "idle-cast": the infotactic move unless it lands where the agent has a reading
     # already (it would learn nothing new there), then the cast's move
     before_detection: str = "infotaxis"
+    # ours (issue 34, mbmarl.algos.misfit): where the model explains an agent's readings badly
+    # (its model fit below misfit_below nats per reading, over at least misfit_after readings):
+    # "infotaxis" plans on it all the same; "gradient" takes gradient ascent's move instead
+    on_misfit: str = "infotaxis"
+    misfit_below: float = 0.0
+    misfit_after: int = 20
 
     def validate(self):
         def ok(v, cond):
@@ -75,7 +82,8 @@ class InfotaxisConfig:
 
         for name, allowed in (("model", MODELS), ("distance", DISTANCES),
                               ("amplitude", AMPLITUDES),
-                              ("before_detection", BEFORE_DETECTION)):
+                              ("before_detection", BEFORE_DETECTION),
+                              ("on_misfit", ON_MISFIT)):
             if getattr(self, name) not in allowed:
                 raise InputError(f"{registry.INFOTAXIS}: {name} must be one of "
                                   f"{', '.join(allowed)}, got {getattr(self, name)!r}")
@@ -92,7 +100,13 @@ class InfotaxisConfig:
             "diffusivity": ok(self.diffusivity, lambda v: v > 0),
             # marginal: the sensor's threshold in its own units; prior: below the maximum
             "threshold": ok(self.threshold, lambda v: v > 0 and (self.marginal() or v < 1)),
+            "misfit_below": math.isfinite(self.misfit_below),
+            "misfit_after": self.misfit_after >= 1,
         }, registry.INFOTAXIS, obj=self)
+        if self.on_misfit != "infotaxis" and not self.marginal():
+            raise InputError(f"{registry.INFOTAXIS}: on_misfit = {self.on_misfit} reads the "
+                              "model fit, which only the marginal model has (amplitude = "
+                              "marginal)")
         if self.model == "fitted" and not self.marginal():
             raise InputError(f"{registry.INFOTAXIS}: model = fitted fits the marginal model "
                               "(amplitude = marginal)")

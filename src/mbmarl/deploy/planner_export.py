@@ -35,6 +35,9 @@ def planner_constants(env, section) -> tuple[dict, dict]:
     if m.cast != BEFORE_DETECTION[0]:  # planning from the first step, the default
         raise InputError(f"infotaxis: before_detection = {m.cast} has no robot runtime yet "
                           "(export the default, before_detection = infotaxis)")
+    if m.misfit is not None:
+        raise InputError("infotaxis: on_misfit = gradient has no robot runtime yet (export "
+                          "the default, on_misfit = infotaxis)")
     p = m.env_params
     consts = dict(m.plume._asdict())
     consts |= {"points": p.points, "moves": p.moves, "step_size": p.step_size,
