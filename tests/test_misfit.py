@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_infotaxis import _fly
 
 from mbmarl.algos import misfit as mf
 from mbmarl.algos import plume_marginal as pm
@@ -44,21 +45,15 @@ def test_gradient_moves_only_where_enough_readings_fit_badly():
     assert np.allclose(nxt.anchor_c[1:], obs[1:, 3]) and not np.asarray(nxt.tried[1:]).any()
 
 
-def _actions(env, cfg, steps=25, key=jax.random.PRNGKey(4)):
+def _actions(env, cfg, steps=25):
+    """Per step: the actions, the controller state after and before, the observation, the
+    act key (test_infotaxis's flight)."""
+    key = jax.random.PRNGKey(4)
     ctl = infotaxis_controller(build_model(env, cfg), 0.5)
-    params = env.default_params()
-    obs, state = env.reset(jax.random.PRNGKey(11), params)
-    cs = ctl.init(key, obs)
-    act = jax.jit(ctl.act)
-    step = jax.jit(lambda k, s, a: env.step(k, s, a, params))
-    out = []
-    for t in range(steps):
-        k_act, k_env = jax.random.split(jax.random.fold_in(key, t))
-        before = cs
-        a, cs = act(k_act, cs, obs)
-        out.append((np.asarray(a), cs, before, obs, k_act))
-        obs, state, *_ = step(k_env, state, a)
-    return out
+    flight = _fly(env, ctl, key, steps)
+    before = [ctl.init(key, flight[0][0])] + [cs for _, _, cs in flight[:-1]]
+    return [(np.asarray(a), cs, b, obs, jax.random.split(jax.random.fold_in(key, t))[0])
+            for t, ((obs, a, cs), b) in enumerate(zip(flight, before, strict=True))]
 
 
 def test_a_fallback_that_never_triggers_is_the_searcher_exactly(small_field):
