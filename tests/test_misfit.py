@@ -73,6 +73,10 @@ def test_a_fallback_that_never_triggers_is_the_searcher_exactly(small_field):
 
 
 def test_the_fallback_needs_the_model_fit_and_has_no_robot_runtime(small_field):
+    from mbmarl.algos.infotaxis import _label
+
+    assert _label(dataclasses.replace(TINY, on_misfit="gradient")).endswith("gradient on misfit")
+    assert _label(TINY) == "space-aware infotaxis"
     with pytest.raises(InputError, match="on_misfit"):
         InfotaxisConfig(on_misfit="gradient", amplitude="prior").validate()
     with pytest.raises(InputError, match="misfit_below"):

@@ -365,6 +365,8 @@ def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
 
 def _label(cfg) -> str:
     name = "space-aware infotaxis" if cfg.space_aware else "infotaxis"
+    if cfg.on_misfit != "infotaxis":  # a table must not name the fallback as the searcher
+        name += f", {cfg.on_misfit} on misfit"
     oracle = {"known": "the generator's knobs", "fitted": "the model fitted to the whole field"}
     return f"{name} (oracle: {oracle[cfg.model]})" if cfg.model in oracle else name
 
