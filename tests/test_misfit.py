@@ -14,6 +14,7 @@ from mbmarl.algos import misfit as mf
 from mbmarl.algos import plume_marginal as pm
 from mbmarl.algos.gradient import RETURN, gradient_ascent
 from mbmarl.algos.infotaxis import InfotaxisConfig, build_model, infotaxis_controller
+from mbmarl.algos.registry import GRADIENT, INFOTAXIS
 from mbmarl.envs import PlumeEnv
 from mbmarl.support.errors import InputError
 
@@ -59,8 +60,8 @@ def _actions(env, cfg, steps=25):
 def test_a_fallback_that_never_triggers_is_the_searcher_exactly(small_field):
     env = PlumeEnv(small_field, num_agents=2, max_steps=40)
     plain = _actions(env, TINY)
-    never = _actions(env, dataclasses.replace(TINY, on_misfit="gradient", misfit_below=-1e9))
-    always = _actions(env, dataclasses.replace(TINY, on_misfit="gradient", misfit_below=1e9,
+    never = _actions(env, dataclasses.replace(TINY, on_misfit=GRADIENT, misfit_below=-1e9))
+    always = _actions(env, dataclasses.replace(TINY, on_misfit=GRADIENT, misfit_below=1e9,
                                                misfit_after=1))
     assert all((a[0] == b[0]).all() for a, b in zip(plain, never, strict=True))
     rule = gradient_ascent(env.num_actions)
@@ -75,14 +76,14 @@ def test_a_fallback_that_never_triggers_is_the_searcher_exactly(small_field):
 def test_the_fallback_needs_the_model_fit_and_has_no_robot_runtime(small_field):
     from mbmarl.algos.infotaxis import _label
 
-    assert _label(dataclasses.replace(TINY, on_misfit="gradient")).endswith("gradient on misfit")
-    assert _label(TINY) == "space-aware infotaxis"
+    assert _label(dataclasses.replace(TINY, on_misfit=GRADIENT)).endswith(f"{GRADIENT} on misfit")
+    assert _label(TINY) == f"space-aware {INFOTAXIS}"
     with pytest.raises(InputError, match="on_misfit"):
-        InfotaxisConfig(on_misfit="gradient", amplitude="prior").validate()
+        InfotaxisConfig(on_misfit=GRADIENT, amplitude="prior").validate()
     with pytest.raises(InputError, match="misfit_below"):
         InfotaxisConfig(misfit_below=float("nan")).validate()
     from mbmarl.deploy.planner_export import planner_constants
 
     env = PlumeEnv(small_field, num_agents=1, max_steps=10)
     with pytest.raises(InputError, match="no robot runtime"):
-        planner_constants(env, dataclasses.replace(TINY, on_misfit="gradient"))
+        planner_constants(env, dataclasses.replace(TINY, on_misfit=GRADIENT))

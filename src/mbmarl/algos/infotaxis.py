@@ -145,7 +145,7 @@ def build_model(env, cfg: InfotaxisConfig | None = None) -> Model:
                  is_marginal(cfg), int(cfg.bins), env.wall == "stay", p,
                  cfg.before_detection,
                  mf.Misfit(float(cfg.misfit_below), int(cfg.misfit_after))
-                 if cfg.on_misfit == "gradient" else None)
+                 if cfg.on_misfit == registry.GRADIENT else None)
 
 
 def _near(m: Model, x):
@@ -365,7 +365,7 @@ def memory_bytes(env, cfg: InfotaxisConfig | None, trials: int) -> float:
 
 def _label(cfg) -> str:
     name = "space-aware infotaxis" if cfg.space_aware else "infotaxis"
-    if cfg.on_misfit != "infotaxis":  # a table must not name the fallback as the searcher
+    if cfg.on_misfit != registry.INFOTAXIS:  # a table must not name the fallback as the searcher
         name += f", {cfg.on_misfit} on misfit"
     oracle = {"known": "the generator's knobs", "fitted": "the model fitted to the whole field"}
     return f"{name} (oracle: {oracle[cfg.model]})" if cfg.model in oracle else name

@@ -33,7 +33,7 @@ MODELS = ("inferred", "known", "fitted")
 AMPLITUDES = ("marginal", "prior")
 DISTANCES = ("moves", "manhattan")
 BEFORE_DETECTION = ("infotaxis", "cast", "idle-cast")
-ON_MISFIT = ("infotaxis", "gradient")
+ON_MISFIT = (registry.INFOTAXIS, registry.GRADIENT)
 
 @dataclass(frozen=True)
 class InfotaxisConfig:
@@ -72,7 +72,7 @@ class InfotaxisConfig:
     # ours (issue 34, mbmarl.algos.misfit): where the model explains an agent's readings badly
     # (its model fit below misfit_below nats per reading, over at least misfit_after readings):
     # "infotaxis" plans on it all the same; "gradient" takes gradient ascent's move instead
-    on_misfit: str = "infotaxis"
+    on_misfit: str = registry.INFOTAXIS
     misfit_below: float = 0.0
     misfit_after: int = 20
 
@@ -103,7 +103,7 @@ class InfotaxisConfig:
             "misfit_below": math.isfinite(self.misfit_below),
             "misfit_after": self.misfit_after >= 1,
         }, registry.INFOTAXIS, obj=self)
-        if self.on_misfit != "infotaxis" and not self.marginal():
+        if self.on_misfit != ON_MISFIT[0] and not self.marginal():
             raise InputError(f"{registry.INFOTAXIS}: on_misfit = {self.on_misfit} reads the "
                               "model fit, which only the marginal model has (amplitude = "
                               "marginal)")

@@ -33,11 +33,11 @@ def planner_constants(env, section) -> tuple[dict, dict]:
     cfg = section or InfotaxisConfig()
     m = build_model(env, cfg)
     if m.cast != BEFORE_DETECTION[0]:  # planning from the first step, the default
-        raise InputError(f"infotaxis: before_detection = {m.cast} has no robot runtime yet "
-                          "(export the default, before_detection = infotaxis)")
+        raise InputError(f"{INFOTAXIS}: before_detection = {m.cast} has no robot runtime yet "
+                          f"(export the default, before_detection = {BEFORE_DETECTION[0]})")
     if m.misfit is not None:
-        raise InputError("infotaxis: on_misfit = gradient has no robot runtime yet (export "
-                          "the default, on_misfit = infotaxis)")
+        raise InputError(f"{INFOTAXIS}: on_misfit = {GRADIENT} has no robot runtime yet "
+                          f"(export the default, on_misfit = {INFOTAXIS})")
     p = m.env_params
     consts = dict(m.plume._asdict())
     consts |= {"points": p.points, "moves": p.moves, "step_size": p.step_size,
