@@ -51,9 +51,7 @@ def main() -> None:
     per_episode = {}
 
     def keep(name, r):  # written after each searcher, so a cut run keeps what finished
-        r = jax.device_get(r)
-        for f in ("arrival", "p_not_found", "failed", "steps"):
-            per_episode[f"{name}/{f}"] = np.asarray(getattr(r, f))
+        per_episode.update(BV.episode_arrays(name, r))
         if args.per_episode:
             np.savez(args.per_episode, **per_episode)
 

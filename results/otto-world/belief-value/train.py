@@ -98,9 +98,7 @@ def main() -> None:
     per_episode = {}
 
     def keep(name, r):
-        r = jax.device_get(r)
-        for f in ("arrival", "p_not_found", "failed", "steps"):
-            per_episode[f"{name}/{f}"] = np.asarray(getattr(r, f))
+        per_episode.update(BV.episode_arrays(name, r))
         np.savez(out / "episodes.npz", **per_episode)
 
     for name, params in ((f"{BELIEF_VALUE} (best on tuning worlds)", best),

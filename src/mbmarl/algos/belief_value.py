@@ -228,6 +228,14 @@ def protocol_summary(r, max_steps: int | None = None) -> dict:
     return out
 
 
+def episode_arrays(name: str, r) -> dict:
+    """Per episode of :class:`tracking_infotaxis.BayesResult` ``r``, the arrays a paired test
+    reads (``name/arrival``, ``/p_not_found``, ``/failed``, ``/steps``), for an ``.npz``."""
+    r = jax.device_get(r)
+    return {f"{name}/{f}": np.asarray(getattr(r, f))
+            for f in ("arrival", "p_not_found", "failed", "steps")}
+
+
 # ---- the trained model on disk ----------------------------------------------------------------
 
 
