@@ -103,8 +103,9 @@ def test_run_interrupted_at_any_moment(tmp_path, sig, delay):
 @pytest.mark.parametrize("sig, delay", [(signal.SIGTERM, 0.0), (signal.SIGTERM, 2.5),
                                         (signal.SIGINT, 4.0)])
 def test_another_command_interrupted_at_any_moment(tmp_path, sig, delay):
-    # still simulating at the last delay (about 7 s of puffs here)
-    _assert_interrupted(*_signalled(_generate(tmp_path, duration=8000), sig, delay), tmp_path)
+    # still simulating at the last delay: 20000 s of puffs take about 20 s on an idle 2-core
+    # host (8000 took 3.5 s, and a CI run finished before the signal at 4 s)
+    _assert_interrupted(*_signalled(_generate(tmp_path, duration=20000), sig, delay), tmp_path)
 
 
 def test_the_command_module_loads_without_jax():
