@@ -96,7 +96,10 @@ def test_another_command_interrupted_during_its_imports(tmp_path):
     (signal.SIGTERM, 2.5), (signal.SIGTERM, 4.0), (signal.SIGINT, 8.0), (signal.SIGTERM, 12.0),
 ])  # fmt: skip
 def test_run_interrupted_at_any_moment(tmp_path, sig, delay):
-    _assert_interrupted(*_signalled(_run(tmp_path), sig, delay), tmp_path)
+    # 2000 online episodes: with the suite's compile cache warm the small run is done in about
+    # 10 s, before the last signal; this one runs about 35 s
+    argv = [*_run(tmp_path), "--online-episodes", "2000"]
+    _assert_interrupted(*_signalled(argv, sig, delay), tmp_path)
 
 
 @pytest.mark.slow
