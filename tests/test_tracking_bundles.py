@@ -56,16 +56,20 @@ def model(env, tmp_path_factory):
 
 def _compiled(env, name, cfg):
     if name == BELIEF_VALUE:
-        return BV.value_controller(BV.load_model(cfg.model, env), env, p=P)
+        return BV.value_controller(BV.load_model(cfg.model, env), env, p=P,
+                                   before_hit=cfg.before_hit)
     return T.tracking_controller(T.build_model(env, cfg), P)
 
 
 @pytest.mark.parametrize("name, space_aware", [(TRACKING_INFOTAXIS, False),
                                                (TRACKING_INFOTAXIS, True),
-                                               (BELIEF_VALUE, None)],
-                         ids=[TRACKING_INFOTAXIS, "space-aware", BELIEF_VALUE])
+                                               (BELIEF_VALUE, "value"),
+                                               (BELIEF_VALUE, "space-aware")],
+                         ids=[TRACKING_INFOTAXIS, "space-aware", BELIEF_VALUE,
+                              f"{BELIEF_VALUE}, space-aware before a hit"])
 def test_numpy_flies_the_compiled_searchers_missions(env, model, tmp_path, name, space_aware):
-    cfg = (BeliefValueConfig(model=model) if name == BELIEF_VALUE
+    # for the belief-value searcher, space_aware is its before_hit
+    cfg = (BeliefValueConfig(model=model, before_hit=space_aware) if name == BELIEF_VALUE
            else T.TrackingInfotaxisConfig(space_aware=space_aware))
     r = run_trials(env, env.default_params(), _compiled(env, name, cfg),
                    loop.phase_key(0, "evaluate"), TRIALS, STEPS)
@@ -124,6 +128,29 @@ def test_the_lookahead_gives_the_compiled_values(env, model):
         np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], rtol=1e-5)
 
 
+def test_before_a_hit_it_moves_as_space_aware_infotaxis_then_by_the_network(env, model):
+    """``before_hit = "space-aware"``: an agent that has heard nothing yet (a first reading of
+    0, p 1: no teammate's record) takes space-aware infotaxis's move on its belief; the agent
+    whose first reading is a hit, and every agent once a hit reached it, the network's. The
+    default is the network from the first step."""
+    params = BV.load_model(model, env)
+    ctl = {bh: BV.value_controller(params, env, p=1.0, before_hit=bh)
+           for bh in ("value", "space-aware")}
+    aware = T.tracking_controller(T.build_model(env, T.TrackingInfotaxisConfig(True)), 1.0)
+    c = env.Ngrid // 2
+    first = jnp.array([[c, c, 0, 1], [c, c, 0, 0]], jnp.float32)  # agent 1 read 0
+    acts = {}
+    for name, k in (*ctl.items(), ("aware", aware)):
+        s = k.init(jax.random.PRNGKey(0), first)
+        acts[name], s = k.act(jax.random.PRNGKey(1), s, first)
+        if name != "aware":  # then both read a hit one cell further on
+            later = first.at[:, 0].add(1.0).at[:, 3].set(1.0)
+            acts[name + " later"], _ = k.act(jax.random.PRNGKey(2), s, later)
+    v, sa, heur = (np.asarray(acts[k]) for k in ("value", "space-aware", "aware"))
+    assert sa[1] == heur[1] != v[1] and sa[0] == v[0]  # the network and the heuristic differ
+    np.testing.assert_array_equal(acts["space-aware later"], acts["value later"])
+
+
 def test_export_and_simulate_from_the_command_line(model, tmp_path, capsys):
     b = tmp_path / "b"
     assert cli.main(["export", "searcher", BELIEF_VALUE, *WORLD, "--set", f"model={model}",
@@ -157,7 +184,9 @@ def test_a_model_or_a_world_that_does_not_fit_is_one_line(env, model, tmp_path, 
      "probabilities in [0, 1]"),
     (dict(edit_weights=lambda a: a.update({"belief-value/moves":
                                            -a["belief-value/moves"]})), "unit steps"),
-], ids=["network-size", "grid", "value-flag", "table", "moves"])
+    (dict(edit_meta=lambda m: m["planner"].update(before_hit="infotaxis")),
+     "before_hit must be one of value, space-aware"),
+], ids=["network-size", "grid", "value-flag", "table", "moves", "before-hit"])
 def test_a_tampered_bundle_is_one_line(env, model, tmp_path, capsys, edit, needle):
     b = tmp_path / "b"
     export_planner_bundle(BELIEF_VALUE, env, _Spec(), BeliefValueConfig(model=model), b, P,

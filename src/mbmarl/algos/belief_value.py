@@ -151,22 +151,31 @@ def bellman_target(m: T.Model, params, b, x):
 
 class ValueState(NamedTuple):
     belief: jax.Array  # [n, N, ..., N] each agent's posterior over the source's cell
+    heard: jax.Array  # [n] a record of at least one hit has reached the agent
 
 
-def value_controller(params, env, average: bool = False, p=1.0) -> Controller:
+def value_controller(params, env, average: bool = False, p=1.0,
+                     before_hit: str = "value") -> Controller:
     """Each agent fuses its own and the arrived records (the exact belief of
     :mod:`tracking_infotaxis`; ``p``: the link's message loss), then takes the lookahead's
-    move."""
+    move; with ``before_hit = "space-aware"`` space-aware infotaxis's until a record of at
+    least one hit has reached it (:class:`BeliefValueConfig`)."""
     m = T.build_model(env)
+    aware = (T.build_model(env, T.TrackingInfotaxisConfig(space_aware=True))
+             if before_hit == "space-aware" else None)
 
     def init(key, obs):
-        return ValueState(jnp.broadcast_to(T.initial_belief(m), (obs.shape[0],)
-                                           + (env.Ngrid,) * env.ndim))
+        n = obs.shape[0]
+        return ValueState(jnp.broadcast_to(T.initial_belief(m), (n,) + (env.Ngrid,) * env.ndim),
+                          jnp.zeros(n, bool))
 
     def act(key, s: ValueState, obs):
-        b, x = T.fused_beliefs(m, key, s.belief, obs, p)
+        b, x, hit = T.fused_beliefs(m, key, s.belief, obs, p)
+        heard = s.heard | hit
         acts = jax.vmap(lambda b, x: choose(m, params, b, x, average))(b, x)
-        return acts, ValueState(b)
+        if aware is not None:
+            acts = jnp.where(heard, acts, jax.vmap(lambda b, x: T.choose(aware, b, x))(b, x))
+        return acts.astype(jnp.int32), ValueState(b, heard)
 
     return Controller(init, act)
 
@@ -283,6 +292,12 @@ def load_model(path, env) -> dict:
 # ---- the registry's record ---------------------------------------------------------------------
 
 
+def _label(cfg) -> str:
+    if cfg is not None and cfg.before_hit != "value":  # a table must not hide the heuristic
+        return f"{registry.BELIEF_VALUE}, {cfg.before_hit} infotaxis before a hit"
+    return registry.BELIEF_VALUE
+
+
 def memory_bytes(env, cfg, trials: int) -> float:
     """The belief, one decision's lookahead (moves x hit values x window) and the network; the
     trials run one after another."""
@@ -307,7 +322,9 @@ ALGORITHMS = [
         memory=memory_bytes,
         sequential=True,
         controller=lambda params, inputs, cfg, env: value_controller(
-            load_model((cfg or BeliefValueConfig()).model, env), env, p=inputs.loss()),
+            load_model((cfg or BeliefValueConfig()).model, env), env, p=inputs.loss(),
+            before_hit=(cfg or BeliefValueConfig()).before_hit),
+        label=_label,
         bundle="planner",  # mbmarl.deploy.tracking_runtime flies its lookahead in numpy
     ),
 ]

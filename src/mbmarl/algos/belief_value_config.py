@@ -9,10 +9,18 @@ from dataclasses import dataclass
 from mbmarl.support.errors import require
 from mbmarl.support.names import BELIEF_VALUE
 
+BEFORE_HIT = ("value", "space-aware")
+
 
 @dataclass(frozen=True)
 class BeliefValueConfig:
     model: str = ""  # the trained value network (.npz, written by belief_value.save_model)
+    # how an agent moves until a record of at least one hit has reached it (its own or a
+    # teammate's): "value", the network from the first step (OTTO's policy); "space-aware",
+    # space-aware infotaxis on the same belief (ours: the network was trained on OTTO's
+    # protocol, whose first hit is at least 1; a teammate whose first reading is 0 holds a
+    # belief it never met, and in 4-agent worlds half of those agents ended stuck)
+    before_hit: str = "value"
     hidden: tuple[int, ...] = (256, 256, 256)  # OTTO: 3 hidden layers (its 2-D zoo: 512)
     lr: float = 1e-3  # Adam (OTTO's LEARNING_RATE)
     batch_size: int = 64  # beliefs per gradient step (OTTO's BATCH_SIZE)
@@ -60,5 +68,6 @@ class BeliefValueConfig:
             "eval_every": self.eval_every >= 1,
             "eval_episodes": self.eval_episodes >= 1,
             "model": isinstance(self.model, str),
+            "before_hit": self.before_hit in BEFORE_HIT,
         }
         require(checks, BELIEF_VALUE, obj=self)

@@ -40,16 +40,24 @@ EPS = F32(1e-10)  # OTTO's EPSILON, as tracking_infotaxis.EPS
 FOUND, STOPPED = -1, -2  # a finished sender's hits, as mbmarl.envs.source_tracking's
 SETTINGS = {"ndim": int, "Ngrid": int, "space_aware": bool, "tie_tolerance": float,
             "value": bool}
+# a belief-value bundle's move until a hit has reached the agent (BeliefValueConfig.before_hit;
+# bundles written before it have none: "value")
+BEFORE_HIT = ("value", "space-aware")
 MAX_WINDOW = 4_000_000  # as the world's: (2 Ngrid - 1)^ndim x Nhits
 
 
 def _setting(settings, where):
-    if not isinstance(settings, dict) or set(settings) != set(SETTINGS) or not all(
+    keys = set(settings) - {"before_hit"} if isinstance(settings, dict) else None
+    if keys != set(SETTINGS) or not all(
             type(settings[k]) is t or (t is float and type(settings[k]) is int)
             for k, t in SETTINGS.items()):
         raise BundleError(f"{where}: planner settings must be exactly "
-                          + ", ".join(f"{k} ({t.__name__})" for k, t in SETTINGS.items()))
-    s = dict(settings)
+                          + ", ".join(f"{k} ({t.__name__})" for k, t in SETTINGS.items())
+                          + " (and before_hit, a string, for a value network)")
+    s = {"before_hit": "value", **settings}
+    if s["before_hit"] not in BEFORE_HIT or (s["before_hit"] != "value" and not s["value"]):
+        raise BundleError(f"{where}: before_hit must be one of {', '.join(BEFORE_HIT)} with "
+                          f"a value network, got {s['before_hit']!r}")
     if s["ndim"] not in (1, 2, 3):
         raise BundleError(f"{where}: ndim must be 1, 2 or 3, got {s['ndim']}")
     if not 3 <= s["Ngrid"] <= 4097 or s["Ngrid"] % 2 == 0:
@@ -132,7 +140,7 @@ class TrackingAgent:
             raise BundleError("a source-tracking agent reads a cell and its hits (obs_dim 4)")
         ax = np.abs(np.arange(-(self.n - 1), self.n))
         self.manhattan = sum(np.meshgrid(*([ax] * self.nd), indexing="ij")).astype(F32)
-        self.belief, self.inbox = None, {}
+        self.belief, self.inbox, self.heard = None, {}, False
 
     def _record(self, state, what: str, own: bool):
         x = np.round(state[: self.nd]).astype(np.int64)
@@ -153,6 +161,7 @@ class TrackingAgent:
 
     def start(self, own_state) -> int:
         self.belief = np.full((self.n,) * self.nd, F32(1.0 / self.n**self.nd), F32)
+        self.heard = False
         return self.decide(own_state)
 
     def decide(self, own_state) -> int:
@@ -163,6 +172,7 @@ class TrackingAgent:
         b, found = self.belief, None
         for j in sorted(records):
             xj, hj = records[j]
+            self.heard |= hj >= 1 or hj == FOUND
             if hj >= 0:
                 b = b * self._likelihood(xj)[hj]
             elif hj == FOUND and found is None:
@@ -207,12 +217,12 @@ class TrackingAgent:
         ok = ((ys >= 0) & (ys < self.n)).all(-1)
         return np.clip(ys, 0, self.n - 1), ok
 
-    def _score(self, y):
+    def _score(self, y, aware: bool):
         p_miss, p_hit, post = self._after_move(y)
         if p_miss < EPS:
             return F32(-EPS)  # the source is surely there
         h = entropy_bits(post)
-        if self.s["space_aware"]:
+        if aware:
             dist = self._window(self.manhattan, y, 0)
             d = (post * dist[None]).reshape(len(post), -1).sum(-1, dtype=F32)
             v = (d + F32(0.5) * np.expm1(h * F32(math.log(2)))).astype(F32)
@@ -257,13 +267,15 @@ class TrackingAgent:
 
     def _choose(self, x) -> int:
         ys, ok = self._landings(x)
-        if self.s["value"]:
+        network = self.s["value"] and (self.heard or self.s.get("before_hit", "value") == "value")
+        if network:
             q = self._lookahead(x)
             if not np.isfinite(q[ok]).all():
                 raise BundleError("a lookahead of NaN or inf values (weights that overflow "
                                   "float32)")
             return int(np.argmin(q))
-        vals = np.array([self._score(y) if good else np.inf
+        aware = self.s["space_aware"] or self.s["value"]  # before a hit: space-aware infotaxis
+        vals = np.array([self._score(y, aware) if good else np.inf
                          for y, good in zip(ys, ok, strict=True)], F32)
         best = vals.min()
         return int(np.argmax(vals - best < max(EPS, F32(self.s["tie_tolerance"]) * abs(best))))

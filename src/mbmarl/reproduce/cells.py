@@ -26,13 +26,14 @@ from mbmarl import __version__
 from mbmarl.artifacts.files import plain_dir
 from mbmarl.artifacts.folders import dumps, name_lock
 from mbmarl.support.errors import InputError
-from mbmarl.support.names import INFOTAXIS
+from mbmarl.support.names import BELIEF_VALUE, INFOTAXIS
 
 # Options added after cells were committed, left out of a cell's key while at their default,
 # so that adding an option does not orphan the finished cells of every study.
 ADDED_LATER = (("eval_at",), ("offline", "epoch_batches"), (INFOTAXIS, "prior_contrast"),
                (INFOTAXIS, "before_detection"), (INFOTAXIS, "on_misfit"),
-               (INFOTAXIS, "misfit_below"), (INFOTAXIS, "misfit_after"))
+               (INFOTAXIS, "misfit_below"), (INFOTAXIS, "misfit_after"),
+               (BELIEF_VALUE, "before_hit"))
 # Options added with a new default, left out of the key at the value that reproduces the cells
 # made before them (the studies that ran those cells give that value in their plans).
 ADDED_AT_OLD_VALUE = {(INFOTAXIS, "amplitude"): "prior"}  # the model before issue 34
