@@ -1,0 +1,68 @@
+"""The cells of PLAN.md: 4 agents in OTTO's 2-D world, each searcher at each link loss on the
+500 worlds of seed 710; each cell's per-world arrays go to cells/<searcher>-p<p>.npz when it
+finishes (a finished cell is not run again).
+
+    .venv/bin/python results/otto-world/team-lossy/run.py
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mbmarl.algos import belief_value as BV
+from mbmarl.algos import tracking_infotaxis as T
+from mbmarl.core.loop import phase_key
+from mbmarl.core.rollout import run_trials
+from mbmarl.envs.registry import env_spec, make_env
+
+HERE = Path(__file__).resolve().parent
+MODEL = HERE.parent / "belief-value-protocol" / "model_final.npz"
+SEED, WORLDS, AGENTS, LIMIT = 710, 500, 4, 1283
+LOSSES = (0.0, 0.5, 0.8)
+SEARCHERS = ("belief-value", "belief-value, space-aware before a hit", "infotaxis",
+             "space-aware infotaxis")
+
+
+def controller(name, env, p):
+    if name.startswith("belief-value"):
+        before = "space-aware" if "space-aware" in name else "value"
+        return BV.value_controller(BV.load_model(str(MODEL), env), env, p=p, before_hit=before)
+    cfg = T.TrackingInfotaxisConfig(space_aware=name.startswith("space-aware"))
+    return T.tracking_controller(T.build_model(env, cfg), p)
+
+
+def cell_path(name, p) -> Path:
+    return HERE / "cells" / f"{name.replace(', ', '_').replace(' ', '-')}-p{p}.npz"
+
+
+def main() -> None:
+    env = make_env(env_spec("source-tracking", agents=AGENTS, max_steps=LIMIT))
+    (HERE / "cells").mkdir(exist_ok=True)
+    for p in LOSSES:
+        for name in SEARCHERS:
+            out = cell_path(name, p)
+            if out.exists():
+                continue
+            t = time.time()
+            r = run_trials(env, env.default_params(), controller(name, env, p),
+                           phase_key(SEED, "evaluate"), WORLDS, LIMIT, False, True)
+            r = jax.device_get(r)
+            part = out.with_suffix(".part.npz")
+            np.savez(part, success=np.asarray(r.success), steps=np.asarray(r.steps))
+            os.replace(part, out)
+            took = time.time() - t
+            print(json.dumps({"cell": out.name, "seconds": round(took, 1),
+                              "agent_success": float(np.mean(r.success)),
+                              "load": os.getloadavg()[0]}), flush=True)
+    print("all cells done", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
