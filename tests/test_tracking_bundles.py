@@ -57,7 +57,7 @@ def model(env, tmp_path_factory):
 def _compiled(env, name, cfg):
     if name == BELIEF_VALUE:
         return BV.value_controller(BV.load_model(cfg.model, env), env, p=P,
-                                   before_hit=cfg.before_hit)
+                                   before_hit=cfg.before_hit, after_found=cfg.after_found)
     return T.tracking_controller(T.build_model(env, cfg), P)
 
 
@@ -66,11 +66,11 @@ def _compiled(env, name, cfg):
                                                (BELIEF_VALUE, "value"),
                                                (BELIEF_VALUE, "space-aware")],
                          ids=[TRACKING_INFOTAXIS, "space-aware", BELIEF_VALUE,
-                              f"{BELIEF_VALUE}, space-aware before a hit"])
+                              f"{BELIEF_VALUE}, space-aware before a hit and once found"])
 def test_numpy_flies_the_compiled_searchers_missions(env, model, tmp_path, name, space_aware):
-    # for the belief-value searcher, space_aware is its before_hit
-    cfg = (BeliefValueConfig(model=model, before_hit=space_aware) if name == BELIEF_VALUE
-           else T.TrackingInfotaxisConfig(space_aware=space_aware))
+    # for the belief-value searcher, space_aware is its before_hit and after_found
+    cfg = (BeliefValueConfig(model=model, before_hit=space_aware, after_found=space_aware)
+           if name == BELIEF_VALUE else T.TrackingInfotaxisConfig(space_aware=space_aware))
     r = run_trials(env, env.default_params(), _compiled(env, name, cfg),
                    loop.phase_key(0, "evaluate"), TRIALS, STEPS)
     export_planner_bundle(name, env, _Spec(), cfg, tmp_path / "b", P, {"source": "test"})
@@ -151,6 +151,20 @@ def test_before_a_hit_it_moves_as_space_aware_infotaxis_then_by_the_network(env,
     np.testing.assert_array_equal(acts["space-aware later"], acts["value later"])
 
 
+def test_once_a_teammate_found_the_source_it_walks_there(env, model):
+    """``after_found = "space-aware"``: the record of a teammate on the source puts the
+    belief on that cell; the agent then takes space-aware infotaxis's move (towards it) where
+    the network, which never met that belief away from the source, takes another."""
+    params = BV.load_model(model, env)
+    c = env.Ngrid // 2
+    obs = jnp.array([[c + 3, c, 0, -1], [c, c, 0, 1]], jnp.float32)  # agent 0 on the source
+    acts = {}
+    for after in ("value", "space-aware"):
+        k = BV.value_controller(params, env, p=0.0, after_found=after)
+        acts[after] = np.asarray(k.act(jax.random.PRNGKey(1), k.init(None, obs), obs)[0])
+    assert acts["space-aware"][1] == 1 != acts["value"][1]  # +x: one of the shortest paths
+
+
 def test_export_and_simulate_from_the_command_line(model, tmp_path, capsys):
     b = tmp_path / "b"
     assert cli.main(["export", "searcher", BELIEF_VALUE, *WORLD, "--set", f"model={model}",
@@ -186,7 +200,9 @@ def test_a_model_or_a_world_that_does_not_fit_is_one_line(env, model, tmp_path, 
                                            -a["belief-value/moves"]})), "unit steps"),
     (dict(edit_meta=lambda m: m["planner"].update(before_hit="infotaxis")),
      "before_hit must be one of value, space-aware"),
-], ids=["network-size", "grid", "value-flag", "table", "moves", "before-hit"])
+    (dict(edit_meta=lambda m: m["planner"].update(after_found=None)),
+     "after_found must be one of value, space-aware"),
+], ids=["network-size", "grid", "value-flag", "table", "moves", "before-hit", "after-found"])
 def test_a_tampered_bundle_is_one_line(env, model, tmp_path, capsys, edit, needle):
     b = tmp_path / "b"
     export_planner_bundle(BELIEF_VALUE, env, _Spec(), BeliefValueConfig(model=model), b, P,

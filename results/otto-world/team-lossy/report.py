@@ -12,7 +12,7 @@ import json
 import math
 
 import numpy as np
-from run import HERE, LIMIT, LOSSES, SEARCHERS, cell_path
+from run import HERE, LIMIT, LOSSES, SEARCHERS, SEED, cell_path
 from scipy import stats
 
 from mbmarl.reporting.stats import holm
@@ -20,10 +20,10 @@ from mbmarl.reporting.stats import holm
 BELIEF_VALUE, BAYES = SEARCHERS[:2], SEARCHERS[2:]
 
 
-def outcomes(name, p):
+def outcomes(name, p, here=HERE):
     """Per world: mean per-agent steps (failures at the limit), per-agent success, team
     steps (the first agent on the source; a failure at the limit); None if not run."""
-    path = cell_path(name, p)
+    path = cell_path(name, p, here)
     if not path.exists():
         return None
     z = np.load(path)
@@ -36,18 +36,26 @@ def ci(x) -> tuple[float, float]:
     return float(np.mean(x)), float(1.96 * np.std(x, ddof=1) / math.sqrt(len(x)))
 
 
-def main() -> None:
-    cells = {(n, p): outcomes(n, p) for n in SEARCHERS for p in LOSSES}
-    missing = [cell_path(n, p).name for (n, p), v in cells.items() if v is None]
-    lines = ["# Four agents over the lossy link in OTTO's world: the result", "",
+def one_sided(d) -> tuple[float, float]:
+    """``(t-test p, Wilcoxon p)`` of H: mean of ``d`` below 0."""
+    t = stats.ttest_1samp(d, 0.0, alternative="less").pvalue
+    return float(t), float(stats.wilcoxon(d, alternative="less").pvalue if np.any(d != 0)
+                           else 1.0)
+
+
+def outcome_table(searchers, here, title, seed):
+    """``(cells, missing, markdown lines, table rows)`` of every searcher at every loss."""
+    cells = {(n, p): outcomes(n, p, here) for n in searchers for p in LOSSES}
+    missing = [cell_path(n, p, here).name for (n, p), v in cells.items() if v is None]
+    lines = [f"# {title}: the result", "",
              "Made by `run.py` and `report.py` (this folder) on the plan of PLAN.md; 500 worlds "
-             "of seed 710, 4 agents, 1283 steps.", ""]
+             f"of seed {seed}, 4 agents, 1283 steps.", ""]
     if missing:
         lines += [f"**Partial**: not yet run: {', '.join(missing)}.", ""]
     lines += ["| searcher | p | per-agent steps, failures at 1283 (± 95 %) | per-agent success "
               "| team steps (± 95 %) |", "| --- | --- | --- | --- | --- |"]
     table = []
-    for n in SEARCHERS:
+    for n in searchers:
         for p in LOSSES:
             v = cells[(n, p)]
             if v is None:
@@ -57,6 +65,12 @@ def main() -> None:
                           "success": float(v["success"].mean()), "team": t, "team_ci95": tc})
             lines.append(f"| {n} | {p:g} | {s:.1f} ± {sc:.1f} | {v['success'].mean():.3f} "
                          f"| {t:.1f} ± {tc:.1f} |")
+    return cells, missing, lines, table
+
+
+def main() -> None:
+    cells, missing, lines, table = outcome_table(
+        SEARCHERS, HERE, "Four agents over the lossy link in OTTO's world", SEED)
     tests = []
     for b in BELIEF_VALUE:
         for s in BAYES:
@@ -66,12 +80,10 @@ def main() -> None:
             lb = need[1]["steps"] - need[0]["steps"]
             ls = need[3]["steps"] - need[2]["steps"]
             d = lb - ls
-            t = stats.ttest_1samp(d, 0.0, alternative="less")
-            w = (stats.wilcoxon(d, alternative="less").pvalue if np.any(d != 0) else 1.0)
+            t, w = one_sided(d)
             tests.append({"judged": b, "against": s, "loss_judged": float(lb.mean()),
                           "loss_against": float(ls.mean()), "difference": ci(d)[0],
-                          "difference_ci95": ci(d)[1], "p": float(t.pvalue),
-                          "wilcoxon_p": float(w)})
+                          "difference_ci95": ci(d)[1], "p": t, "wilcoxon_p": w})
     for row, adj in zip(tests, holm([r["p"] for r in tests]), strict=True):
         row["holm_p"] = adj
         row["verdict"] = "shown" if adj is not None and adj < 0.05 else "not shown"

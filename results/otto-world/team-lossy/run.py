@@ -32,27 +32,30 @@ SEARCHERS = ("belief-value", "belief-value, space-aware before a hit", "infotaxi
 
 def controller(name, env, p):
     if name.startswith("belief-value"):
-        before = "space-aware" if "space-aware" in name else "value"
-        return BV.value_controller(BV.load_model(str(MODEL), env), env, p=p, before_hit=before)
+        before = "space-aware" if "space-aware before a hit" in name else "value"
+        after = "space-aware" if "once found" in name else "value"
+        return BV.value_controller(BV.load_model(str(MODEL), env), env, p=p, before_hit=before,
+                                   after_found=after)
     cfg = T.TrackingInfotaxisConfig(space_aware=name.startswith("space-aware"))
     return T.tracking_controller(T.build_model(env, cfg), p)
 
 
-def cell_path(name, p) -> Path:
-    return HERE / "cells" / f"{name.replace(', ', '_').replace(' ', '-')}-p{p}.npz"
+def cell_path(name, p, here: Path = HERE) -> Path:
+    return here / "cells" / f"{name.replace(', ', '_').replace(' ', '-')}-p{p}.npz"
 
 
-def main() -> None:
+def main(seed: int = SEED, searchers=SEARCHERS, here: Path = HERE) -> None:
+    """Every cell of ``searchers`` at every loss on the worlds of ``seed``, into ``here``."""
     env = make_env(env_spec("source-tracking", agents=AGENTS, max_steps=LIMIT))
-    (HERE / "cells").mkdir(exist_ok=True)
+    (here / "cells").mkdir(exist_ok=True)
     for p in LOSSES:
-        for name in SEARCHERS:
-            out = cell_path(name, p)
+        for name in searchers:
+            out = cell_path(name, p, here)
             if out.exists():
                 continue
             t = time.time()
             r = run_trials(env, env.default_params(), controller(name, env, p),
-                           phase_key(SEED, "evaluate"), WORLDS, LIMIT, False, True)
+                           phase_key(seed, "evaluate"), WORLDS, LIMIT, False, True)
             r = jax.device_get(r)
             part = out.with_suffix(".part.npz")
             np.savez(part, success=np.asarray(r.success), steps=np.asarray(r.steps))

@@ -152,30 +152,35 @@ def bellman_target(m: T.Model, params, b, x):
 class ValueState(NamedTuple):
     belief: jax.Array  # [n, N, ..., N] each agent's posterior over the source's cell
     heard: jax.Array  # [n] a record of at least one hit has reached the agent
+    found: jax.Array  # [n] a record of the source found has reached the agent
 
 
-def value_controller(params, env, average: bool = False, p=1.0,
-                     before_hit: str = "value") -> Controller:
+def value_controller(params, env, average: bool = False, p=1.0, before_hit: str = "value",
+                     after_found: str = "value") -> Controller:
     """Each agent fuses its own and the arrived records (the exact belief of
     :mod:`tracking_infotaxis`; ``p``: the link's message loss), then takes the lookahead's
-    move; with ``before_hit = "space-aware"`` space-aware infotaxis's until a record of at
-    least one hit has reached it (:class:`BeliefValueConfig`)."""
+    move; space-aware infotaxis's instead until a record of at least one hit has reached it
+    (``before_hit = "space-aware"``) and once a record of the source found has
+    (``after_found = "space-aware"``): :class:`BeliefValueConfig` says why."""
     m = T.build_model(env)
     aware = (T.build_model(env, T.TrackingInfotaxisConfig(space_aware=True))
-             if before_hit == "space-aware" else None)
+             if "space-aware" in (before_hit, after_found) else None)
 
     def init(key, obs):
         n = obs.shape[0]
+        no = jnp.zeros(n, bool)
         return ValueState(jnp.broadcast_to(T.initial_belief(m), (n,) + (env.Ngrid,) * env.ndim),
-                          jnp.zeros(n, bool))
+                          no, no)
 
     def act(key, s: ValueState, obs):
-        b, x, hit = T.fused_beliefs(m, key, s.belief, obs, p)
-        heard = s.heard | hit
+        b, x, hit, found = T.fused_beliefs(m, key, s.belief, obs, p)
+        heard, found = s.heard | hit, s.found | found
         acts = jax.vmap(lambda b, x: choose(m, params, b, x, average))(b, x)
         if aware is not None:
-            acts = jnp.where(heard, acts, jax.vmap(lambda b, x: T.choose(aware, b, x))(b, x))
-        return acts.astype(jnp.int32), ValueState(b, heard)
+            use = ((~heard if before_hit == "space-aware" else False)
+                   | (found if after_found == "space-aware" else False))
+            acts = jnp.where(use, jax.vmap(lambda b, x: T.choose(aware, b, x))(b, x), acts)
+        return acts.astype(jnp.int32), ValueState(b, heard, found)
 
     return Controller(init, act)
 
@@ -293,9 +298,12 @@ def load_model(path, env) -> dict:
 
 
 def _label(cfg) -> str:
-    if cfg is not None and cfg.before_hit != "value":  # a table must not hide the heuristic
-        return f"{registry.BELIEF_VALUE}, {cfg.before_hit} infotaxis before a hit"
-    return registry.BELIEF_VALUE
+    """A table must not hide the heuristic where it moves the agents."""
+    cfg = cfg or BeliefValueConfig()
+    parts = [f"{h} infotaxis {when}" for h, when in ((cfg.before_hit, "before a hit"),
+                                                   (cfg.after_found, "once found"))
+             if h != "value"]
+    return ", ".join([registry.BELIEF_VALUE, *parts])
 
 
 def memory_bytes(env, cfg, trials: int) -> float:
@@ -323,7 +331,8 @@ ALGORITHMS = [
         sequential=True,
         controller=lambda params, inputs, cfg, env: value_controller(
             load_model((cfg or BeliefValueConfig()).model, env), env, p=inputs.loss(),
-            before_hit=(cfg or BeliefValueConfig()).before_hit),
+            before_hit=(cfg or BeliefValueConfig()).before_hit,
+            after_found=(cfg or BeliefValueConfig()).after_found),
         label=_label,
         bundle="planner",  # mbmarl.deploy.tracking_runtime flies its lookahead in numpy
     ),

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from mbmarl.support.errors import require
 from mbmarl.support.names import BELIEF_VALUE
 
-BEFORE_HIT = ("value", "space-aware")
+BEFORE_HIT = ("value", "space-aware")  # the moves before_hit and after_found may take
 
 
 @dataclass(frozen=True)
@@ -21,6 +21,11 @@ class BeliefValueConfig:
     # protocol, whose first hit is at least 1; a teammate whose first reading is 0 holds a
     # belief it never met, and in 4-agent worlds half of those agents ended stuck)
     before_hit: str = "value"
+    # once a record of the source found has reached it (the belief on one cell): "value", the
+    # network; "space-aware", space-aware infotaxis, which walks there (ours: the network never
+    # met such a belief away from the source; in 4-agent worlds at p 0.5 every failure came
+    # after a teammate had found the source)
+    after_found: str = "value"
     hidden: tuple[int, ...] = (256, 256, 256)  # OTTO: 3 hidden layers (its 2-D zoo: 512)
     lr: float = 1e-3  # Adam (OTTO's LEARNING_RATE)
     batch_size: int = 64  # beliefs per gradient step (OTTO's BATCH_SIZE)
@@ -69,5 +74,6 @@ class BeliefValueConfig:
             "eval_episodes": self.eval_episodes >= 1,
             "model": isinstance(self.model, str),
             "before_hit": self.before_hit in BEFORE_HIT,
+            "after_found": self.after_found in BEFORE_HIT,
         }
         require(checks, BELIEF_VALUE, obj=self)

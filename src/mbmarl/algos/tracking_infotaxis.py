@@ -213,11 +213,13 @@ class TrackState(NamedTuple):
 def fused_beliefs(m: Model, key, beliefs, obs, p):
     """``[n, N...]`` every agent's belief after the step's records that reach it (each
     directed message lost with probability ``p``, drawn from ``key``), the agents' cells, and
-    ``[n]`` whether a record of at least one hit (or of the source found) reached each."""
+    ``[n]`` whether a record of at least one hit (or of the source found) and whether one of the
+    source found reached each."""
     x, h = _cells(obs, m)
     arrived = arrivals(key, obs.shape[0], p)  # [receiver, sender]
     hit = (arrived & ((h >= 1) | (h == FOUND))[None]).any(1)
-    return jax.vmap(lambda b, row: fuse(m, b, x, h, row))(beliefs, arrived), x, hit
+    found = (arrived & (h == FOUND)[None]).any(1)
+    return jax.vmap(lambda b, row: fuse(m, b, x, h, row))(beliefs, arrived), x, hit, found
 
 
 def tracking_controller(m: Model, p=1.0) -> Controller:
@@ -229,7 +231,7 @@ def tracking_controller(m: Model, p=1.0) -> Controller:
                                            + (m.env.Ngrid,) * m.env.ndim))
 
     def act(key, s: TrackState, obs):
-        b, x, _ = fused_beliefs(m, key, s.belief, obs, p)
+        b, x, _, _ = fused_beliefs(m, key, s.belief, obs, p)
         acts = jax.vmap(lambda b, x: choose(m, b, x))(b, x)
         return acts.astype(jnp.int32), TrackState(b)
 

@@ -73,15 +73,16 @@ def tracking_constants(algorithm: str, env, section) -> tuple[dict, dict]:
                            "layers": [{k: np.asarray(v, np.float32) for k, v in ly.items()}
                                       for ly in params["layers"]]}
         cfg = T.TrackingInfotaxisConfig()
-        before_hit = (section or BeliefValueConfig()).before_hit
+        chosen = {k: getattr(section or BeliefValueConfig(), k)
+                  for k in ("before_hit", "after_found")}
     else:
         cfg = section or T.TrackingInfotaxisConfig()
         cfg.validate()
     settings = {"ndim": int(env.ndim), "Ngrid": int(env.Ngrid),
                 "space_aware": bool(cfg.space_aware), "tie_tolerance": float(cfg.tie_tolerance),
                 "value": algorithm == BELIEF_VALUE}
-    if algorithm == BELIEF_VALUE and before_hit != "value":  # bundles before it have none
-        settings["before_hit"] = before_hit
+    if algorithm == BELIEF_VALUE:  # at "value" left out, as bundles made before them
+        settings.update({k: v for k, v in chosen.items() if v != "value"})
     return consts, settings
 
 

@@ -40,24 +40,26 @@ EPS = F32(1e-10)  # OTTO's EPSILON, as tracking_infotaxis.EPS
 FOUND, STOPPED = -1, -2  # a finished sender's hits, as mbmarl.envs.source_tracking's
 SETTINGS = {"ndim": int, "Ngrid": int, "space_aware": bool, "tie_tolerance": float,
             "value": bool}
-# a belief-value bundle's move until a hit has reached the agent (BeliefValueConfig.before_hit;
-# bundles written before it have none: "value")
+# a belief-value bundle's move until a hit has reached the agent and once the source found has
+# (BeliefValueConfig.before_hit, after_found; bundles written before them have none: "value")
 BEFORE_HIT = ("value", "space-aware")
+OPTIONAL = ("before_hit", "after_found")
 MAX_WINDOW = 4_000_000  # as the world's: (2 Ngrid - 1)^ndim x Nhits
 
 
 def _setting(settings, where):
-    keys = set(settings) - {"before_hit"} if isinstance(settings, dict) else None
+    keys = set(settings) - set(OPTIONAL) if isinstance(settings, dict) else None
     if keys != set(SETTINGS) or not all(
             type(settings[k]) is t or (t is float and type(settings[k]) is int)
             for k, t in SETTINGS.items()):
         raise BundleError(f"{where}: planner settings must be exactly "
                           + ", ".join(f"{k} ({t.__name__})" for k, t in SETTINGS.items())
-                          + " (and before_hit, a string, for a value network)")
-    s = {"before_hit": "value", **settings}
-    if s["before_hit"] not in BEFORE_HIT or (s["before_hit"] != "value" and not s["value"]):
-        raise BundleError(f"{where}: before_hit must be one of {', '.join(BEFORE_HIT)} with "
-                          f"a value network, got {s['before_hit']!r}")
+                          + " (and before_hit, after_found, strings, for a value network)")
+    s = {**dict.fromkeys(OPTIONAL, "value"), **settings}
+    for k in OPTIONAL:
+        if s[k] not in BEFORE_HIT or (s[k] != "value" and not s["value"]):
+            raise BundleError(f"{where}: {k} must be one of {', '.join(BEFORE_HIT)} with a "
+                              f"value network, got {s[k]!r}")
     if s["ndim"] not in (1, 2, 3):
         raise BundleError(f"{where}: ndim must be 1, 2 or 3, got {s['ndim']}")
     if not 3 <= s["Ngrid"] <= 4097 or s["Ngrid"] % 2 == 0:
@@ -140,7 +142,7 @@ class TrackingAgent:
             raise BundleError("a source-tracking agent reads a cell and its hits (obs_dim 4)")
         ax = np.abs(np.arange(-(self.n - 1), self.n))
         self.manhattan = sum(np.meshgrid(*([ax] * self.nd), indexing="ij")).astype(F32)
-        self.belief, self.inbox, self.heard = None, {}, False
+        self.belief, self.inbox, self.heard, self.found = None, {}, False, False
 
     def _record(self, state, what: str, own: bool):
         x = np.round(state[: self.nd]).astype(np.int64)
@@ -161,7 +163,7 @@ class TrackingAgent:
 
     def start(self, own_state) -> int:
         self.belief = np.full((self.n,) * self.nd, F32(1.0 / self.n**self.nd), F32)
-        self.heard = False
+        self.heard = self.found = False
         return self.decide(own_state)
 
     def decide(self, own_state) -> int:
@@ -173,6 +175,7 @@ class TrackingAgent:
         for j in sorted(records):
             xj, hj = records[j]
             self.heard |= hj >= 1 or hj == FOUND
+            self.found |= hj == FOUND
             if hj >= 0:
                 b = b * self._likelihood(xj)[hj]
             elif hj == FOUND and found is None:
@@ -267,14 +270,16 @@ class TrackingAgent:
 
     def _choose(self, x) -> int:
         ys, ok = self._landings(x)
-        network = self.s["value"] and (self.heard or self.s.get("before_hit", "value") == "value")
+        heuristic = ((not self.heard and self.s.get("before_hit") == "space-aware")
+                     or (self.found and self.s.get("after_found") == "space-aware"))
+        network = self.s["value"] and not heuristic
         if network:
             q = self._lookahead(x)
             if not np.isfinite(q[ok]).all():
                 raise BundleError("a lookahead of NaN or inf values (weights that overflow "
                                   "float32)")
             return int(np.argmin(q))
-        aware = self.s["space_aware"] or self.s["value"]  # before a hit: space-aware infotaxis
+        aware = self.s["space_aware"] or self.s["value"]  # a value bundle's heuristic
         vals = np.array([self._score(y, aware) if good else np.inf
                          for y, good in zip(ys, ok, strict=True)], F32)
         best = vals.min()

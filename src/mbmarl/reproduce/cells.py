@@ -33,7 +33,7 @@ from mbmarl.support.names import BELIEF_VALUE, INFOTAXIS
 ADDED_LATER = (("eval_at",), ("offline", "epoch_batches"), (INFOTAXIS, "prior_contrast"),
                (INFOTAXIS, "before_detection"), (INFOTAXIS, "on_misfit"),
                (INFOTAXIS, "misfit_below"), (INFOTAXIS, "misfit_after"),
-               (BELIEF_VALUE, "before_hit"))
+               (BELIEF_VALUE, "before_hit"), (BELIEF_VALUE, "after_found"))
 # Options added with a new default, left out of the key at the value that reproduces the cells
 # made before them (the studies that ran those cells give that value in their plans).
 ADDED_AT_OLD_VALUE = {(INFOTAXIS, "amplitude"): "prior"}  # the model before issue 34
