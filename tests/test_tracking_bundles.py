@@ -198,7 +198,7 @@ def test_a_model_or_a_world_that_does_not_fit_is_one_line(env, model, tmp_path, 
      "probabilities in [0, 1]"),
     (dict(edit_weights=lambda a: a.update({"belief-value/moves":
                                            -a["belief-value/moves"]})), "unit steps"),
-    (dict(edit_meta=lambda m: m["planner"].update(before_hit="infotaxis")),
+    (dict(edit_meta=lambda m: m["planner"].update(before_hit=TRACKING_INFOTAXIS)),
      "before_hit must be one of value, space-aware"),
     (dict(edit_meta=lambda m: m["planner"].update(after_found=None)),
      "after_found must be one of value, space-aware"),

@@ -17,7 +17,7 @@ from scipy import stats
 
 from mbmarl.reporting.stats import holm
 
-BELIEF_VALUE, BAYES = SEARCHERS[:2], SEARCHERS[2:]
+BELIEF_VALUE, BAYES = SEARCHERS[:2], SEARCHERS[2:]  # the variants judged, the searchers against
 
 
 def outcomes(name, p, here=HERE):
@@ -41,6 +41,34 @@ def one_sided(d) -> tuple[float, float]:
     t = stats.ttest_1samp(d, 0.0, alternative="less").pvalue
     return float(t), float(stats.wilcoxon(d, alternative="less").pvalue if np.any(d != 0)
                            else 1.0)
+
+
+def paired_row(head: dict, d) -> dict:
+    """``head`` with the one-sided test of the per-world differences ``d`` (H: below 0)."""
+    t, w = one_sided(d)
+    mean, half = ci(d)
+    return {**head, "difference": mean, "difference_ci95": half, "p": t, "wilcoxon_p": w}
+
+
+def judge(rows) -> None:
+    """Holm over ``rows``' p and each one's verdict, in place."""
+    for row, adj in zip(rows, holm([r["p"] for r in rows]), strict=True):
+        row["holm_p"] = adj
+        row["verdict"] = "shown" if adj is not None and adj < 0.05 else "not shown"
+
+
+def stats_cells(r) -> str:
+    """A test row's difference, p values and verdict as table cells."""
+    return (f"{r['difference']:+.1f} ± {r['difference_ci95']:.1f} | {r['p']:.2g} | "
+            f"{r['wilcoxon_p']:.2g} | {r['holm_p']:.2g} | {r['verdict']} |")
+
+
+def write(here, lines, table, tests, missing) -> None:
+    """report.md and results.json in ``here``; the report printed."""
+    (here / "report.md").write_text("\n".join(lines) + "\n")
+    (here / "results.json").write_text(json.dumps({"cells": table, "tests": tests,
+                                                   "missing": missing}, indent=1) + "\n")
+    print("\n".join(lines))
 
 
 def outcome_table(searchers, here, title, seed):
@@ -79,14 +107,9 @@ def main() -> None:
                 continue
             lb = need[1]["steps"] - need[0]["steps"]
             ls = need[3]["steps"] - need[2]["steps"]
-            d = lb - ls
-            t, w = one_sided(d)
-            tests.append({"judged": b, "against": s, "loss_judged": float(lb.mean()),
-                          "loss_against": float(ls.mean()), "difference": ci(d)[0],
-                          "difference_ci95": ci(d)[1], "p": t, "wilcoxon_p": w})
-    for row, adj in zip(tests, holm([r["p"] for r in tests]), strict=True):
-        row["holm_p"] = adj
-        row["verdict"] = "shown" if adj is not None and adj < 0.05 else "not shown"
+            tests.append(paired_row({"judged": b, "against": s, "loss_judged": float(lb.mean()),
+                                     "loss_against": float(ls.mean())}, lb - ls))
+    judge(tests)
     if tests:
         lines += ["", "The plan's tests: the loss L = outcome(p 0.8) - outcome(p 0) in per-agent "
                   "steps (failures at the limit), per world; H: the belief-value variant's loss "
@@ -97,13 +120,8 @@ def main() -> None:
                   "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for r in tests:
             lines.append(f"| {r['judged']} | {r['against']} | {r['loss_judged']:+.1f} | "
-                         f"{r['loss_against']:+.1f} | {r['difference']:+.1f} ± "
-                         f"{r['difference_ci95']:.1f} | {r['p']:.2g} | {r['wilcoxon_p']:.2g} | "
-                         f"{r['holm_p']:.2g} | {r['verdict']} |")
-    (HERE / "report.md").write_text("\n".join(lines) + "\n")
-    (HERE / "results.json").write_text(json.dumps({"cells": table, "tests": tests,
-                                                   "missing": missing}, indent=1) + "\n")
-    print("\n".join(lines))
+                         f"{r['loss_against']:+.1f} | {stats_cells(r)}")
+    write(HERE, lines, table, tests, missing)
 
 
 if __name__ == "__main__":

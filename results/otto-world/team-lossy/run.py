@@ -21,22 +21,30 @@ from mbmarl.algos import tracking_infotaxis as T
 from mbmarl.core.loop import phase_key
 from mbmarl.core.rollout import run_trials
 from mbmarl.envs.registry import env_spec, make_env
+from mbmarl.support.names import BELIEF_VALUE, INFOTAXIS
 
 HERE = Path(__file__).resolve().parent
 MODEL = HERE.parent / "belief-value-protocol" / "model_final.npz"
 SEED, WORLDS, AGENTS, LIMIT = 710, 500, 4, 1283
 LOSSES = (0.0, 0.5, 0.8)
-SEARCHERS = ("belief-value", "belief-value, space-aware before a hit", "infotaxis",
-             "space-aware infotaxis")
+BV_H = f"{BELIEF_VALUE}, space-aware before a hit"
+BV_F = f"{BV_H} and once found"
+SA = f"space-aware {INFOTAXIS}"
+# each searcher's name in the tables: belief-value's (before_hit, after_found), or infotaxis's
+# space_aware
+SETTINGS = {BELIEF_VALUE: ("value", "value"), BV_H: ("space-aware", "value"),
+            BV_F: ("space-aware", "space-aware"), INFOTAXIS: False, SA: True}
+SEARCHERS = (BELIEF_VALUE, BV_H, INFOTAXIS, SA)
+STUDIES = {"team-lossy": (SEED, SEARCHERS), "team-found": (711, (BV_F, BV_H, SA))}
 
 
 def controller(name, env, p):
-    if name.startswith("belief-value"):
-        before = "space-aware" if "space-aware before a hit" in name else "value"
-        after = "space-aware" if "once found" in name else "value"
+    setting = SETTINGS[name]
+    if isinstance(setting, tuple):
+        before, after = setting
         return BV.value_controller(BV.load_model(str(MODEL), env), env, p=p, before_hit=before,
                                    after_found=after)
-    cfg = T.TrackingInfotaxisConfig(space_aware=name.startswith("space-aware"))
+    cfg = T.TrackingInfotaxisConfig(space_aware=setting)
     return T.tracking_controller(T.build_model(env, cfg), p)
 
 
